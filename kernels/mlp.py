@@ -1,0 +1,472 @@
+"""Dense layers of the learned networks as Warp tile GEMMs, with their tangent and adjoint passes.
+
+An MLP of :mod:`pepc_warp.models.mlp` is evaluated layer by layer over a batch of points (the
+rows of a 2D array). Each layer is one tiled launch: a block of :data:`BLOCK_DIM` threads owns a
+``TILE_M x TILE_N`` output tile and accumulates ``x @ W^T`` over ``TILE_K`` chunks with
+``wp.tile_matmul`` (cuBLASDx on CUDA, a scalar GEMM on the CPU), then applies bias and activation
+in the epilogue. Widths are runtime values (out-of-range tile elements read as zero and are not
+stored), so one kernel serves every layer of every network with the same activation.
+
+Three passes are offered:
+
+- ``forward``: ``y = act(x W^T + b)``, optionally with ``s = act'(x W^T + b)`` for later passes;
+- ``dual`` (forward mode): also pushes a tangent ``t`` through, ``t_out = (t W^T) * s``;
+- ``reverse`` (adjoint): ``g_in = (g W) * s_in``, the vector-Jacobian product of one layer.
+
+Weights are copied once from the PyTorch modules into :class:`DenseLayer` structs
+(:func:`mlp_weights_from_torch`); nothing is read from PyTorch afterwards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+import warp as wp
+
+TILE_M = 32
+"""Rows (points) per output tile."""
+TILE_N = 64
+"""Output features per output tile."""
+TILE_K = 32
+"""Reduction chunk of the tile GEMM."""
+BLOCK_DIM = 128
+"""Threads per block of the tiled launches (CUDA; the CPU runs each block serially)."""
+
+ACTIVATIONS = ("tanh", "elu", "softplus", "relu", "silu", "linear")
+"""Activations the kernels implement (``linear`` is the output layer of every MLP)."""
+
+PRECISIONS = ("float32", "tf32")
+"""GEMM input precisions: exact float32 FMA, or TF32 tensor cores (CUDA, sm_80+) with float32 sums."""
+
+
+@wp.struct
+class DenseLayer:
+    """One ``torch.nn.Linear``: ``y = x @ weight^T + bias``."""
+
+    weight: wp.array2d[float]
+    """Weight, shape (out, in), float32 (the adjoint pass multiplies by it)."""
+    weight_t: wp.array2d[float]
+    """Transposed weight, shape (in, out), float32 (the forward passes multiply by it)."""
+    bias: wp.array[float]
+    """Bias, shape (out,), float32."""
+
+
+@dataclasses.dataclass(frozen=True)
+class MLPWeights:
+    """The Warp copy of one :class:`pepc_warp.models.mlp.MLP`."""
+
+    layers: tuple[DenseLayer, ...]
+    """One struct per ``nn.Linear``, input layer first."""
+    dims: tuple[int, ...]
+    """Widths ``(in, hidden..., out)``."""
+    activation: str
+    """Activation after every layer but the last, one of :data:`ACTIVATIONS`."""
+    in_mean: wp.array[float]
+    """Input standardisation mean, shape (in,)."""
+    in_std: wp.array[float]
+    """Input standardisation std, shape (in,)."""
+
+    @property
+    def in_dim(self) -> int:
+        return self.dims[0]
+
+    @property
+    def out_dim(self) -> int:
+        return self.dims[-1]
+
+    @property
+    def max_hidden(self) -> int:
+        return max(self.dims[1:-1]) if len(self.dims) > 2 else 1
+
+
+def mlp_weights_from_torch(mlp, device=None) -> MLPWeights:
+    """Copy an :class:`pepc_warp.models.mlp.MLP` (or anything with ``layers``, ``activation``,
+    ``in_mean`` and ``in_std``) into Warp arrays on ``device``, as float32."""
+    layers = []
+    dims = []
+    for lin in mlp.layers:
+        w = lin.weight.detach().cpu().double().numpy().astype(np.float32)
+        b = lin.bias.detach().cpu().double().numpy().astype(np.float32)
+        layer = DenseLayer()
+        layer.weight = wp.array(np.ascontiguousarray(w), dtype=float, device=device)
+        layer.weight_t = wp.array(np.ascontiguousarray(w.T), dtype=float, device=device)
+        layer.bias = wp.array(b, dtype=float, device=device)
+        layers.append(layer)
+        if not dims:
+            dims.append(w.shape[1])
+        elif dims[-1] != w.shape[1]:
+            raise ValueError(f"layer widths do not chain: {dims[-1]} -> {w.shape[1]}")
+        dims.append(w.shape[0])
+    if mlp.activation not in ACTIVATIONS:
+        raise ValueError(f"activation {mlp.activation!r} not implemented in Warp; expected one of {ACTIVATIONS}")
+    mean = mlp.in_mean.detach().cpu().double().numpy().astype(np.float32)
+    std = mlp.in_std.detach().cpu().double().numpy().astype(np.float32)
+    return MLPWeights(
+        layers=tuple(layers),
+        dims=tuple(int(d) for d in dims),
+        activation=str(mlp.activation),
+        in_mean=wp.array(mean, dtype=float, device=device),
+        in_std=wp.array(std, dtype=float, device=device),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Activations: value and derivative as functions of the pre-activation z (torch's definitions).
+
+
+@wp.func
+def _tanh(z: float):
+    return wp.tanh(z)
+
+
+@wp.func
+def _tanh_grad(z: float):
+    t = wp.tanh(z)
+    return 1.0 - t * t
+
+
+@wp.func
+def _elu(z: float):
+    if z > 0.0:
+        return z
+    return wp.exp(z) - 1.0
+
+
+@wp.func
+def _elu_grad(z: float):
+    if z > 0.0:
+        return 1.0
+    return wp.exp(z)
+
+
+@wp.func
+def softplus(z: float):
+    """torch.nn.functional.softplus (beta 1, threshold 20)."""
+    if z > 20.0:
+        return z
+    return wp.max(z, 0.0) + wp.log(1.0 + wp.exp(-wp.abs(z)))
+
+
+@wp.func
+def sigmoid(z: float):
+    """The logistic function, evaluated without overflow."""
+    if z >= 0.0:
+        return 1.0 / (1.0 + wp.exp(-z))
+    e = wp.exp(z)
+    return e / (1.0 + e)
+
+
+@wp.func
+def _softplus_grad(z: float):
+    if z > 20.0:
+        return 1.0
+    return sigmoid(z)
+
+
+@wp.func
+def _relu(z: float):
+    return wp.max(z, 0.0)
+
+
+@wp.func
+def _relu_grad(z: float):
+    if z > 0.0:
+        return 1.0
+    return 0.0
+
+
+@wp.func
+def _silu(z: float):
+    return z * sigmoid(z)
+
+
+@wp.func
+def _silu_grad(z: float):
+    g = sigmoid(z)
+    return g * (1.0 + z * (1.0 - g))
+
+
+@wp.func
+def _linear(z: float):
+    return z
+
+
+@wp.func
+def _linear_grad(z: float):
+    return 1.0
+
+
+_ACT_FUNCS = {
+    "tanh": (_tanh, _tanh_grad),
+    "elu": (_elu, _elu_grad),
+    "softplus": (softplus, _softplus_grad),
+    "relu": (_relu, _relu_grad),
+    "silu": (_silu, _silu_grad),
+    "linear": (_linear, _linear_grad),
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Kernel factories (one compiled module per activation / pass / precision, built on first use).
+
+
+@functools.cache
+def _forward_kernel(activation: str, store_grad: bool, precision: str):
+    act, act_grad = _ACT_FUNCS[activation]
+    prec = "tf32" if precision == "tf32" else "default"
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def dense_forward(
+        x_in: wp.array2d[float],
+        layer: DenseLayer,
+        # outputs
+        y_out: wp.array2d[float],
+        s_out: wp.array2d[float],
+    ):
+        i, j = wp.tid()
+        acc = wp.tile_zeros(shape=(TILE_M, TILE_N), dtype=float)
+        nk = (layer.weight_t.shape[0] + TILE_K - 1) // TILE_K
+        for kk in range(nk):
+            a = wp.tile_load(x_in, shape=(TILE_M, TILE_K), offset=(i * TILE_M, kk * TILE_K))
+            b = wp.tile_load(layer.weight_t, shape=(TILE_K, TILE_N), offset=(kk * TILE_K, j * TILE_N))
+            wp.tile_matmul(a, b, acc, precision=prec)
+        bias = wp.tile_load(layer.bias, shape=(TILE_N,), offset=(j * TILE_N,))
+        z = wp.tile_map(wp.add, acc, wp.tile_broadcast(bias, shape=(TILE_M, TILE_N)))
+        wp.tile_store(y_out, wp.tile_map(act, z), offset=(i * TILE_M, j * TILE_N))
+        if wp.static(store_grad):
+            wp.tile_store(s_out, wp.tile_map(act_grad, z), offset=(i * TILE_M, j * TILE_N))
+
+    return dense_forward
+
+
+@functools.cache
+def _dual_kernel(activation: str, precision: str):
+    act, act_grad = _ACT_FUNCS[activation]
+    prec = "tf32" if precision == "tf32" else "default"
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def dense_dual(
+        x_in: wp.array2d[float],
+        t_in: wp.array2d[float],
+        layer: DenseLayer,
+        # outputs
+        y_out: wp.array2d[float],
+        s_out: wp.array2d[float],
+        t_out: wp.array2d[float],
+    ):
+        i, j = wp.tid()
+        acc = wp.tile_zeros(shape=(TILE_M, TILE_N), dtype=float)
+        acc_t = wp.tile_zeros(shape=(TILE_M, TILE_N), dtype=float)
+        nk = (layer.weight_t.shape[0] + TILE_K - 1) // TILE_K
+        for kk in range(nk):
+            b = wp.tile_load(layer.weight_t, shape=(TILE_K, TILE_N), offset=(kk * TILE_K, j * TILE_N))
+            a = wp.tile_load(x_in, shape=(TILE_M, TILE_K), offset=(i * TILE_M, kk * TILE_K))
+            wp.tile_matmul(a, b, acc, precision=prec)
+            at = wp.tile_load(t_in, shape=(TILE_M, TILE_K), offset=(i * TILE_M, kk * TILE_K))
+            wp.tile_matmul(at, b, acc_t, precision=prec)
+        bias = wp.tile_load(layer.bias, shape=(TILE_N,), offset=(j * TILE_N,))
+        z = wp.tile_map(wp.add, acc, wp.tile_broadcast(bias, shape=(TILE_M, TILE_N)))
+        s = wp.tile_map(act_grad, z)
+        wp.tile_store(y_out, wp.tile_map(act, z), offset=(i * TILE_M, j * TILE_N))
+        wp.tile_store(s_out, s, offset=(i * TILE_M, j * TILE_N))
+        wp.tile_store(t_out, wp.tile_map(wp.mul, acc_t, s), offset=(i * TILE_M, j * TILE_N))
+
+    return dense_dual
+
+
+@functools.cache
+def _reverse_kernel(scale_by_s: bool, precision: str):
+    prec = "tf32" if precision == "tf32" else "default"
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def dense_reverse(
+        g_in: wp.array2d[float],
+        layer: DenseLayer,
+        s_in: wp.array2d[float],
+        # outputs
+        g_out: wp.array2d[float],
+    ):
+        i, j = wp.tid()
+        acc = wp.tile_zeros(shape=(TILE_M, TILE_N), dtype=float)
+        nk = (layer.weight.shape[0] + TILE_K - 1) // TILE_K
+        for kk in range(nk):
+            a = wp.tile_load(g_in, shape=(TILE_M, TILE_K), offset=(i * TILE_M, kk * TILE_K))
+            b = wp.tile_load(layer.weight, shape=(TILE_K, TILE_N), offset=(kk * TILE_K, j * TILE_N))
+            wp.tile_matmul(a, b, acc, precision=prec)
+        if wp.static(scale_by_s):
+            s = wp.tile_load(s_in, shape=(TILE_M, TILE_N), offset=(i * TILE_M, j * TILE_N))
+            wp.tile_store(g_out, wp.tile_map(wp.mul, acc, s), offset=(i * TILE_M, j * TILE_N))
+        else:
+            wp.tile_store(g_out, acc, offset=(i * TILE_M, j * TILE_N))
+
+    return dense_reverse
+
+
+def _grid(rows: int, cols: int) -> tuple[int, int]:
+    return ((rows + TILE_M - 1) // TILE_M, (cols + TILE_N - 1) // TILE_N)
+
+
+def _check(arr, rows: int, cols: int, name: str) -> None:
+    if arr.shape != (rows, cols):
+        raise ValueError(f"{name} must have shape {(rows, cols)}, got {arr.shape}")
+
+
+# --------------------------------------------------------------------------------------------
+# Typed launchers: each launch is written once, here.
+
+
+def dense_forward(
+    layer: DenseLayer,
+    dims: tuple[int, int],
+    activation: str,
+    x: wp.array2d[float],
+    y: wp.array2d[float],
+    s: wp.array2d[float] | None = None,
+    precision: str = "float32",
+) -> None:
+    """``y = act(x W^T + b)``; with ``s`` also ``s = act'(x W^T + b)``.
+
+    Args:
+        layer: The layer's weights.
+        dims: ``(in, out)`` of the layer.
+        activation: One of :data:`ACTIVATIONS`.
+        x: Inputs, shape (P, in).
+        y: Outputs, shape (P, out).
+        s: Optional activation derivatives, shape (P, out).
+        precision: One of :data:`PRECISIONS`.
+    """
+    rows = x.shape[0]
+    _check(x, rows, dims[0], "x")
+    _check(y, rows, dims[1], "y")
+    if s is not None:
+        _check(s, rows, dims[1], "s")
+    kernel = _forward_kernel(activation, s is not None, precision)
+    wp.launch_tiled(
+        kernel,
+        dim=_grid(rows, dims[1]),
+        inputs=[x, layer],
+        outputs=[y, s if s is not None else y],
+        block_dim=BLOCK_DIM,
+        device=x.device,
+    )
+
+
+def dense_dual(
+    layer: DenseLayer,
+    dims: tuple[int, int],
+    activation: str,
+    x: wp.array2d[float],
+    t: wp.array2d[float],
+    y: wp.array2d[float],
+    s: wp.array2d[float],
+    t_out: wp.array2d[float],
+    precision: str = "float32",
+) -> None:
+    """Primal and tangent: ``y = act(z)``, ``s = act'(z)``, ``t_out = (t W^T) * s`` with
+    ``z = x W^T + b``. Shapes: x, t (P, in); y, s, t_out (P, out)."""
+    rows = x.shape[0]
+    _check(x, rows, dims[0], "x")
+    _check(t, rows, dims[0], "t")
+    for name, arr in (("y", y), ("s", s), ("t_out", t_out)):
+        _check(arr, rows, dims[1], name)
+    wp.launch_tiled(
+        _dual_kernel(activation, precision),
+        dim=_grid(rows, dims[1]),
+        inputs=[x, t, layer],
+        outputs=[y, s, t_out],
+        block_dim=BLOCK_DIM,
+        device=x.device,
+    )
+
+
+def dense_reverse(
+    layer: DenseLayer,
+    dims: tuple[int, int],
+    g: wp.array2d[float],
+    g_out: wp.array2d[float],
+    s: wp.array2d[float] | None = None,
+    precision: str = "float32",
+) -> None:
+    """Adjoint of one layer: ``g_out = (g W) * s`` (``* s`` only when ``s`` is given).
+
+    Shapes: g (P, out); g_out and s (P, in), with ``dims = (in, out)``."""
+    rows = g.shape[0]
+    _check(g, rows, dims[1], "g")
+    _check(g_out, rows, dims[0], "g_out")
+    if s is not None:
+        _check(s, rows, dims[0], "s")
+    wp.launch_tiled(
+        _reverse_kernel(s is not None, precision),
+        dim=_grid(rows, dims[0]),
+        inputs=[g, layer, s if s is not None else g_out],
+        outputs=[g_out],
+        block_dim=BLOCK_DIM,
+        device=g.device,
+    )
+
+
+class Scratch:
+    """Flat float32 buffers handed out as contiguous 2D views, reused across networks.
+
+    Args:
+        count: Number of buffers.
+        size: Floats per buffer.
+        device: Warp device.
+    """
+
+    def __init__(self, count: int, size: int, device=None):
+        self.size = int(size)
+        self.buffers = [wp.zeros(self.size, dtype=float, device=device) for _ in range(count)]
+
+    def view(self, index: int, rows: int, cols: int) -> wp.array2d[float]:
+        """Buffer ``index`` as a (rows, cols) array."""
+        if rows * cols > self.size:
+            raise ValueError(f"scratch buffer of {self.size} floats cannot hold ({rows}, {cols})")
+        return self.buffers[index][: rows * cols].reshape((rows, cols))
+
+
+def mlp_forward(
+    net: MLPWeights,
+    x: wp.array2d[float],
+    y: wp.array2d[float],
+    scratch: Scratch,
+    slots: tuple[int, int] = (0, 1),
+    precision: str = "float32",
+) -> None:
+    """Evaluate a whole MLP on already standardised inputs ``x`` (P, in) into ``y`` (P, out).
+
+    Hidden activations ping-pong between the two scratch buffers ``slots``."""
+    rows = x.shape[0]
+    h = x
+    n = len(net.layers)
+    for li, layer in enumerate(net.layers):
+        dims = (net.dims[li], net.dims[li + 1])
+        if li == n - 1:
+            dense_forward(layer, dims, "linear", h, y, precision=precision)
+        else:
+            out = scratch.view(slots[li % 2], rows, dims[1])
+            dense_forward(layer, dims, net.activation, h, out, precision=precision)
+            h = out
+
+
+@wp.kernel(enable_backward=False)
+def standardize_kernel(
+    x_in: wp.array2d[float],
+    mean_in: wp.array[float],
+    std_in: wp.array[float],
+    # outputs
+    x_out: wp.array2d[float],
+):
+    i, j = wp.tid()
+    x_out[i, j] = (x_in[i, j] - mean_in[j]) / std_in[j]
+
+
+def standardize(net: MLPWeights, x: wp.array2d[float], x_out: wp.array2d[float]) -> None:
+    """``x_out = (x - in_mean) / in_std`` for network ``net``; shapes (P, in)."""
+    _check(x, x.shape[0], net.in_dim, "x")
+    _check(x_out, x.shape[0], net.in_dim, "x_out")
+    wp.launch(
+        standardize_kernel, dim=x.shape, inputs=[x, net.in_mean, net.in_std], outputs=[x_out], device=x.device
+    )

@@ -1,0 +1,110 @@
+"""Helpers for frozen dataclass configs: strict dict loading and ``key.path=value`` overrides."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import typing
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+def _field_types(cls) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _is_dataclass_type(tp) -> bool:
+    return isinstance(tp, type) and dataclasses.is_dataclass(tp)
+
+
+def from_dict(cls: type[T], data: dict[str, Any], path: str = "") -> T:
+    """Build the dataclass ``cls`` from a (nested) dict; unknown keys raise ``KeyError``.
+
+    Missing keys keep their defaults. Nested dataclass fields accept nested dicts.
+    """
+    if not isinstance(data, dict):
+        raise TypeError(f"config {path or cls.__name__} must be a dict, got {type(data).__name__}")
+    types = _field_types(cls)
+    unknown = sorted(set(data) - set(types))
+    if unknown:
+        raise KeyError(
+            f"unknown config key(s) {unknown} in {path or cls.__name__}; valid keys: {sorted(types)}"
+        )
+    kwargs = {}
+    for key, value in data.items():
+        tp = types[key]
+        if _is_dataclass_type(tp) and isinstance(value, dict):
+            value = from_dict(tp, value, f"{path}.{key}" if path else key)
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+def to_dict(cfg) -> dict[str, Any]:
+    """The dataclass as a plain nested dict (tuples become lists)."""
+
+    def convert(v):
+        if dataclasses.is_dataclass(v):
+            return {f.name: convert(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, tuple | list):
+            return [convert(x) for x in v]
+        return v
+
+    return convert(cfg)
+
+
+def _parse_value(text: str, current: Any) -> Any:
+    if isinstance(current, bool):
+        low = text.lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"expected a boolean, got {text!r}")
+    if isinstance(current, str) or current is None:
+        try:
+            return ast.literal_eval(text) if current is None else text
+        except (ValueError, SyntaxError):
+            return text
+    value = ast.literal_eval(text)
+    if isinstance(current, float) and isinstance(value, int):
+        value = float(value)
+    if isinstance(current, tuple) and isinstance(value, list | tuple):
+        value = tuple(value)
+    if not isinstance(value, type(current)):
+        raise ValueError(f"expected {type(current).__name__}, got {text!r}")
+    return value
+
+
+def apply_overrides(cfg: T, overrides: list[str] | tuple[str, ...]) -> T:
+    """Return ``cfg`` with ``dotted.key=value`` overrides applied (``dataclasses.replace`` all the way).
+
+    Example: ``apply_overrides(cfg, ["rewards.feet_air_time=1.5", "commands.lin_vel_x=(-1.0, 2.0)"])``.
+    Unknown keys and values of the wrong type raise with the offending key named.
+    """
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} must look like key.path=value")
+        key, text = item.split("=", 1)
+        parts = key.strip().split(".")
+        cfg = _replace_path(cfg, parts, text.strip(), key)
+    return cfg
+
+
+def _replace_path(obj, parts: list[str], text: str, full_key: str):
+    name = parts[0]
+    if not dataclasses.is_dataclass(obj) or name not in {f.name for f in dataclasses.fields(obj)}:
+        valid = [f.name for f in dataclasses.fields(obj)] if dataclasses.is_dataclass(obj) else []
+        raise KeyError(f"unknown config key {full_key!r} (at {name!r}; valid: {valid})")
+    current = getattr(obj, name)
+    if len(parts) == 1:
+        try:
+            value = _parse_value(text, current)
+        except (ValueError, SyntaxError) as err:
+            raise ValueError(f"bad value for {full_key!r}: {err}") from None
+    else:
+        value = _replace_path(current, parts[1:], text, full_key)
+    return dataclasses.replace(obj, **{name: value})

@@ -1,0 +1,217 @@
+"""Configuration of :class:`~pepc_warp.envs.Go1Env` (frozen dataclasses, documented fields).
+
+Build variants with :func:`dataclasses.replace` or :func:`pepc_warp.config.apply_overrides`;
+nothing here is mutated after construction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pepc_warp.robots import go1
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Physics settings (Newton ``SolverMuJoCo`` / MuJoCo-Warp)."""
+
+    dt: float = 0.005
+    """Physics step [s]."""
+    decimation: int = 4
+    """Physics steps per control step (0.02 s, 50 Hz policy)."""
+    episode_length_s: float = 20.0
+    """Episode length [s]; episodes end earlier on termination."""
+    rigid_gap: float = 0.01
+    """Newton's contact gap [m]. The default 0.1 makes ~80 candidate contacts per Go1 and overflows
+    the contact buffers (robots fall through the floor); 0.01 gives ~16 per robot on flat ground."""
+    contacts_per_world: int = 48
+    """``nconmax`` per world (MuJoCo-Warp's contact buffer is sized ``num_envs`` times this)."""
+    constraints_per_world: int = 160
+    """``njmax`` per world (constraint rows: 4 per pyramidal contact plus joint limits)."""
+    solver_iterations: int = 10
+    """MuJoCo Newton-solver iterations per step (MuJoCo's default 100 is far more than a legged
+    robot on ground needs; mjlab uses 10)."""
+    ls_iterations: int = 20
+    """Line-search iterations per solver iteration."""
+    use_cuda_graph: bool = True
+    """Capture the ``decimation`` physics substeps (actuator + solver) in one CUDA graph on GPU."""
+    ground_friction: float = 0.0
+    """Friction of the ground plane. MuJoCo combines friction by the maximum of the two geoms, so
+    the ground carries the lowest value and the robot's (randomized) coefficient decides."""
+
+
+@dataclass(frozen=True)
+class ActuatorConfig:
+    """Joint actuator model: PD with torque limits, or a learned actuator network."""
+
+    kind: str = "pd"
+    """``"pd"`` (:class:`~pepc_warp.envs.actuators.PDActuator`) or ``"net"``
+    (:class:`~pepc_warp.envs.actuators.ActuatorNet`, needs ``net_checkpoint``)."""
+    kp: float = go1.DEFAULT_KP
+    """Proportional gain [N m/rad]. With this model, Kp 20 / Kd 0.5 (legged_gym's Go1) leaves the
+    robot crouched on its calves at 0.20 m: Menagerie's joints carry damping 0.6-1.0 N m s/rad and
+    friction loss 0.2 N m, which the PD must overcome, and the torque at the knee under ~31 N per
+    leg needs a larger stiffness to hold the default pose. Kp 40 / Kd 1.0 stands the robot at
+    0.30 m with a 0.05 rad knee sag, leaving authority for the 0.25 rad action scale."""
+    kd: float = go1.DEFAULT_KD
+    """Derivative gain [N m s/rad]."""
+    torque_limits: tuple[float, ...] = tuple(float(x) for x in go1.TORQUE_LIMIT)
+    """Per-joint torque limits [N m] (23.7 hip/thigh, 35.55 knee)."""
+    velocity_limit: float = go1.VELOCITY_LIMIT
+    """Motor no-load speed [rad/s] of the DC-motor torque-speed limit."""
+    torque_speed_limit: bool = True
+    """Clip torque by the DC-motor line ``|tau| <= tau_max (1 - |qd| / velocity_limit)`` when the
+    torque would speed the joint up (regenerative braking is not limited)."""
+    net_checkpoint: str = ""
+    """Path of a trained actuator network (``ActuatorNet.save``), used when ``kind == "net"``."""
+
+
+@dataclass(frozen=True)
+class CommandConfig:
+    """Velocity commands (base frame), sampled uniformly per env."""
+
+    lin_vel_x: tuple[float, float] = (-1.0, 1.0)
+    """Forward velocity range [m/s]."""
+    lin_vel_y: tuple[float, float] = (-1.0, 1.0)
+    """Lateral velocity range [m/s]."""
+    ang_vel_yaw: tuple[float, float] = (-1.0, 1.0)
+    """Yaw rate range [rad/s]."""
+    resampling_time_s: float = 10.0
+    """Commands are resampled this often [s]."""
+    min_norm: float = 0.2
+    """Planar commands with a smaller norm [m/s] are set to zero (standing still is a task too)."""
+
+
+@dataclass(frozen=True)
+class RewardScales:
+    """legged_gym reward terms and scales; each is multiplied by the control dt at run time."""
+
+    tracking_lin_vel: float = 1.0
+    tracking_ang_vel: float = 0.5
+    lin_vel_z: float = -2.0
+    ang_vel_xy: float = -0.05
+    torques: float = -2.0e-4
+    dof_acc: float = -2.5e-7
+    action_rate: float = -0.01
+    feet_air_time: float = 1.0
+    collision: float = -1.0
+    dof_pos_limits: float = -10.0
+    termination: float = 0.0
+    tracking_sigma: float = 0.25
+    """Width of the exp(-err^2 / sigma) tracking kernels."""
+    feet_air_time_target: float = 0.5
+    """Air time [s] above which a step is rewarded."""
+    soft_dof_pos_limit: float = 0.9
+    """Fraction of the joint range inside which no limit penalty applies."""
+    only_positive: bool = True
+    """Clip negative total rewards to zero (legged_gym's ``only_positive_rewards``)."""
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Uniform observation noise (legged_gym scales, multiplied by ``level``)."""
+
+    enabled: bool = True
+    level: float = 1.0
+    joint_pos: float = 0.01
+    joint_vel: float = 1.5
+    ang_vel: float = 0.2
+    gravity: float = 0.05
+
+
+@dataclass(frozen=True)
+class ObsScales:
+    """Observation scales (legged_gym)."""
+
+    lin_vel: float = 2.0
+    ang_vel: float = 0.25
+    joint_pos: float = 1.0
+    joint_vel: float = 0.05
+    clip: float = 100.0
+
+
+@dataclass(frozen=True)
+class DomainRandConfig:
+    """Domain randomization (legged_gym ranges)."""
+
+    enabled: bool = True
+    friction: tuple[float, float] = (0.5, 1.25)
+    """Robot friction coefficient range, one value per env."""
+    added_mass: tuple[float, float] = (-1.0, 3.0)
+    """Mass added to the trunk [kg], one value per env."""
+    push_interval_s: float = 15.0
+    """A random planar velocity kick hits every env this often [s] (0 disables)."""
+    max_push_vel: float = 1.0
+    """Largest kick per planar axis [m/s]."""
+    motor_strength: tuple[float, float] = (0.9, 1.1)
+    """Torque multiplier range, one value per env and joint."""
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    """Reset distribution."""
+
+    base_height: float = go1.BASE_SPAWN_HEIGHT
+    """Base height at reset [m] above the terrain under the spawn point."""
+    joint_pos_scale: tuple[float, float] = (0.5, 1.5)
+    """Reset joint angles are the default pose times a factor in this range (legged_gym)."""
+    base_vel: float = 0.5
+    """Reset base linear and angular velocities uniform in [-v, v] per axis."""
+    spacing: float = 1.0
+    """Grid spacing [m] between env origins on flat ground (separate worlds never collide; the
+    spacing only matters for viewing)."""
+
+
+@dataclass(frozen=True)
+class TerminationConfig:
+    """When an episode ends before its time limit."""
+
+    trunk_contact: bool = True
+    """End on any trunk contact with the ground."""
+    max_tilt_cos: float = 0.5
+    """End when the base z axis tilts so far that ``-projected_gravity_z`` < this (60 degrees)."""
+    min_base_height: float = 0.12
+    """End when the base is lower than this above the terrain [m]."""
+
+
+@dataclass(frozen=True)
+class Go1EnvConfig:
+    """Everything :class:`~pepc_warp.envs.Go1Env` needs."""
+
+    num_envs: int = 4096
+    device: str = "cuda"
+    """``"cuda"``, ``"cuda:N"`` or ``"cpu"``."""
+    seed: int = 0
+    robot_path: str = str(go1.MJCF_PATH)
+    """MJCF (``.xml``) or URDF (``.urdf``) of the robot; must have the Go1's 12 joints."""
+    history_length: int = 5
+    """M: policy observations stacked in the ``history`` group for the encoder."""
+    action_clip: float = 100.0
+    """Actions are clipped to +-this before scaling."""
+    action_scale: float = go1.ACTION_SCALE
+    """Joint target = default pose + scale * action."""
+    contact_distance: float = 0.005
+    """A geom counts as touching the ground when its contact distance is below this [m]."""
+    terrain: object | None = None
+    """A ``pepc_warp.terrains`` grid config, or ``None`` for a flat plane."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
+    commands: CommandConfig = field(default_factory=CommandConfig)
+    rewards: RewardScales = field(default_factory=RewardScales)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    obs_scales: ObsScales = field(default_factory=ObsScales)
+    domain_rand: DomainRandConfig = field(default_factory=DomainRandConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    termination: TerminationConfig = field(default_factory=TerminationConfig)
+
+    def __post_init__(self):
+        if self.num_envs <= 0:
+            raise ValueError(f"num_envs must be positive, got {self.num_envs}")
+        if self.history_length <= 0:
+            raise ValueError(f"history_length must be positive, got {self.history_length}")
+        if self.sim.decimation <= 0 or self.sim.dt <= 0:
+            raise ValueError(f"sim.dt and sim.decimation must be positive, got {self.sim.dt}, {self.sim.decimation}")
+        if self.actuator.kind not in ("pd", "net"):
+            raise ValueError(f"actuator.kind must be 'pd' or 'net', got {self.actuator.kind!r}")
+        if len(self.actuator.torque_limits) != go1.NUM_JOINTS:
+            raise ValueError(f"actuator.torque_limits needs {go1.NUM_JOINTS} values")

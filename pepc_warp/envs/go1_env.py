@@ -1,0 +1,517 @@
+"""Batched Unitree Go1 locomotion env on Newton (SolverMuJoCo / MuJoCo-Warp), an rsl-rl VecEnv."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+import warp as wp
+from tensordict import TensorDict
+
+import newton
+from pepc_warp.envs import rewards as R
+from pepc_warp.envs.actuators import JointLayout, _Buffers, make_actuator
+from pepc_warp.envs.config import Go1EnvConfig
+from pepc_warp.envs.kernels import launch_base_state, launch_contact_flags
+from pepc_warp.robots import go1
+
+POLICY_OBS_DIM = 45
+"""ang vel (3) + projected gravity (3) + commands (3) + joint pos (12) + joint vel (12) + last action (12)."""
+
+
+def resolve_device(device: str) -> str:
+    """Check that ``device`` exists here; raise a clear error if not."""
+    if device == "cpu":
+        return device
+    if device.startswith("cuda"):
+        if not torch.cuda.is_available() or wp.get_cuda_device_count() == 0:
+            raise RuntimeError(f"device {device!r} requested but no CUDA GPU is available here; use device='cpu'")
+        index = int(device.split(":")[1]) if ":" in device else 0
+        if index >= torch.cuda.device_count():
+            raise RuntimeError(f"device {device!r} requested but only {torch.cuda.device_count()} CUDA GPU(s) exist")
+        return f"cuda:{index}"
+    raise ValueError(f"unknown device {device!r}; expected 'cpu', 'cuda' or 'cuda:N'")
+
+
+def build_robot(robot_path: str) -> newton.ModelBuilder:
+    """A builder holding one Go1 (floating base) from an MJCF or URDF file, in the default pose."""
+    path = Path(robot_path)
+    if not path.is_file():
+        raise FileNotFoundError(f"robot model {path} does not exist")
+    builder = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(builder)
+    common = dict(floating=True, enable_self_collisions=False, collapse_fixed_joints=True)
+    if path.suffix.lower() == ".xml":
+        builder.add_mjcf(str(path), parse_visuals=False, parse_sites=False, **common)
+    elif path.suffix.lower() == ".urdf":
+        builder.add_urdf(str(path), **common)
+    else:
+        raise ValueError(f"robot model {path} must be an MJCF (.xml) or URDF (.urdf) file")
+    names = [label.rsplit("/", 1)[-1] for label in builder.joint_label[1:]]
+    if tuple(names) != go1.JOINT_NAMES:
+        raise ValueError(f"robot model {path} must have the Go1 joints {go1.JOINT_NAMES} in that order, got {names}")
+    builder.joint_q[2] = go1.BASE_SPAWN_HEIGHT
+    builder.joint_q[7:] = [float(x) for x in go1.DEFAULT_JOINT_POS]
+    return builder
+
+
+class Go1Env:
+    """N Go1s in separate Newton worlds on one device, stepping at 50 Hz.
+
+    Observation groups (a ``TensorDict`` of 2-D tensors): ``policy`` (45, noisy proprioception),
+    ``critic`` (privileged: noise-free policy terms, base linear velocity, friction, added mass,
+    push velocity, foot contacts, motor strengths), ``state`` (ground-truth z = [q, qdot], 36) and
+    ``history`` (the last ``history_length`` policy observations, oldest first, flattened).
+
+    ``step`` returns ``(obs, rewards (N,), dones (N,), extras)``; done envs are reset inside it.
+    ``extras`` holds ``time_outs``, ``episode`` (per-term mean episode rewards, on resets),
+    ``torques`` (u (N, 12), mean applied torque over the control step), ``terminal_state`` (z at
+    the end of the step, before resets) and ``nan_resets`` (envs reset because their state was not
+    finite).
+    """
+
+    def __init__(self, cfg: Go1EnvConfig):
+        self.cfg = cfg
+        self.device = resolve_device(cfg.device)
+        self.num_envs = cfg.num_envs
+        self.num_actions = go1.NUM_JOINTS
+        self.dt = cfg.sim.dt * cfg.sim.decimation
+        self.max_episode_length = int(math.ceil(cfg.sim.episode_length_s / self.dt))
+        self._gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        self.common_step_counter = 0
+
+        self._build_sim()
+        self._allocate_buffers()
+        self._randomize_model()
+        self._capture()
+        self.reset()
+
+    # ------------------------------------------------------------------ construction
+    def _build_sim(self) -> None:
+        cfg, n = self.cfg, self.num_envs
+        robot = build_robot(cfg.robot_path)
+        scene = newton.ModelBuilder()
+        newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
+        scene.rigid_gap = cfg.sim.rigid_gap
+        side = int(math.ceil(math.sqrt(n)))
+        scene.replicate(robot, n, spacing=(cfg.init.spacing, cfg.init.spacing, 0.0))
+        self.terrain = self._add_terrain(scene)
+        with wp.ScopedDevice(self.device):
+            self.model = scene.finalize(device=self.device)
+        self.solver = newton.solvers.SolverMuJoCo(
+            self.model,
+            use_mujoco_contacts=True,
+            nconmax=n * cfg.sim.contacts_per_world,
+            njmax=n * cfg.sim.constraints_per_world,
+            cone="pyramidal",
+            impratio=1.0,
+            iterations=cfg.sim.solver_iterations,
+            ls_iterations=cfg.sim.ls_iterations,
+        )
+        self.state_0 = self.model.state()
+        self.state_1 = self.model.state()
+        self.control = self.model.control()
+        self.layout = JointLayout()
+        self.layout.coords_per_world = self.model.joint_coord_count // n
+        self.layout.dofs_per_world = self.model.joint_dof_count // n
+        self.layout.q_offset = 7
+        self.layout.qd_offset = 6
+        self.bodies_per_world = self.model.body_count // n
+        trunk_com = self.model.body_com.numpy()[0]
+        self.trunk_com = wp.vec3(*[float(x) for x in trunk_com])
+        # env origins on a grid (flat ground); a terrain supplies its own spawn points
+        ij = torch.arange(n, device=self.device)
+        self.env_origins = torch.zeros(n, 3, device=self.device)
+        self.env_origins[:, 0] = (ij // side).float() * cfg.init.spacing
+        self.env_origins[:, 1] = (ij % side).float() * cfg.init.spacing
+        self._map_contact_geoms()
+
+    def _add_terrain(self, scene: newton.ModelBuilder):
+        """The terrain seam: a flat plane now; a ``pepc_warp.terrains`` grid once configured."""
+        if self.cfg.terrain is not None:
+            raise NotImplementedError("terrain grids are wired in by the terrains package; use terrain=None (flat)")
+        cfg = newton.ModelBuilder.ShapeConfig(mu=self.cfg.sim.ground_friction)
+        scene.add_ground_plane(cfg=cfg)
+        return None
+
+    def _map_contact_geoms(self) -> None:
+        """Per MuJoCo geom: the robot link it belongs to (-1: ground) and its foot index (-1: none)."""
+        m = self.solver.mjw_model
+        geom_body = m.geom_bodyid.numpy()
+        body_to_newton = self.solver.mjc_body_to_newton.numpy()[0]
+        geom_to_shape = self.solver.mjc_geom_to_newton_shape.numpy()[0]
+        labels = self.model.shape_label
+        body_labels = [b.rsplit("/", 1)[-1] for b in self.model.body_label[: self.bodies_per_world]]
+        geom_link = np.full(len(geom_body), -1, dtype=np.int32)
+        geom_foot = np.full(len(geom_body), -1, dtype=np.int32)
+        for g, b in enumerate(geom_body):
+            if b > 0 and body_to_newton[b] >= 0:
+                geom_link[g] = int(body_to_newton[b]) % self.bodies_per_world
+            s = int(geom_to_shape[g])
+            if s >= 0:
+                name = labels[s].rsplit("/", 1)[-1]
+                if name in go1.FOOT_SHAPES:  # feet sit on the calf bodies but are not calf collisions
+                    geom_foot[g] = go1.FOOT_SHAPES.index(name)
+                    geom_link[g] = -1
+        if sorted(geom_foot[geom_foot >= 0].tolist()) != [0, 1, 2, 3]:
+            raise ValueError(f"robot model must have foot collision shapes named {go1.FOOT_SHAPES}")
+        self.geom_link = wp.array(geom_link, dtype=int, device=self.device)
+        self.geom_foot = wp.array(geom_foot, dtype=int, device=self.device)
+        self.link_names = tuple(body_labels)
+        self.penalized_links = torch.tensor(
+            [body_labels.index(b) for b in go1.PENALIZED_CONTACT_BODIES], device=self.device
+        )
+        self.trunk_link = body_labels.index(go1.TRUNK_BODY)
+
+    def _allocate_buffers(self) -> None:
+        n, dev = self.num_envs, self.device
+        nl = self.bodies_per_world
+        self.joint_q = wp.to_torch(self.state_0.joint_q).view(n, -1)
+        self.joint_qd = wp.to_torch(self.state_0.joint_qd).view(n, -1)
+
+        def warp_zeros(shape, dtype=float):
+            a = wp.zeros(shape, dtype=dtype, device=dev)
+            return a, wp.to_torch(a)
+
+        self._targets_wp, self.joint_targets = warp_zeros((n, 12))
+        self._strength_wp, self.motor_strength = warp_zeros((n, 12))
+        self._torque_wp, self.torques = warp_zeros((n, 12))
+        self._yaw_wp, self._yaw = warp_zeros(n)
+        self._z_wp, self.z = warp_zeros((n, 36))
+        self._lin_wp, self.base_lin_vel_b = warp_zeros((n, 3))
+        self._ang_wp, self.base_ang_vel_b = warp_zeros((n, 3))
+        self._grav_wp, self.projected_gravity = warp_zeros((n, 3))
+        self._finite_wp, self._finite = warp_zeros(n, wp.int32)
+        self._link_contact_wp, self.link_contact = warp_zeros((n, nl), wp.int32)
+        self._foot_contact_wp, self.foot_contact = warp_zeros((n, 4), wp.int32)
+        self._reset_mask_wp, self._reset_mask = warp_zeros(n + 1, wp.bool)
+        self.motor_strength.fill_(1.0)
+        self.actuator = make_actuator(self.cfg.actuator, self.layout, n, self.cfg.sim.decimation, dev)
+        self._act_buf = _Buffers(
+            self.state_0.joint_q, self.state_0.joint_qd, self._targets_wp, self._strength_wp,
+            self.control.joint_f, self._torque_wp,
+        )
+
+        self.default_joint_pos = torch.tensor(go1.DEFAULT_JOINT_POS, device=dev)
+        lower = torch.tensor(go1.JOINT_LOWER, device=dev)
+        upper = torch.tensor(go1.JOINT_UPPER, device=dev)
+        mid, half = (lower + upper) / 2, (upper - lower) / 2
+        soft = self.cfg.rewards.soft_dof_pos_limit
+        self.joint_lower, self.joint_upper = lower, upper
+        self.soft_lower, self.soft_upper = mid - soft * half, mid + soft * half
+
+        self.actions = torch.zeros(n, 12, device=dev)
+        self.last_actions = torch.zeros(n, 12, device=dev)
+        self.last_joint_vel = torch.zeros(n, 12, device=dev)
+        self.commands = torch.zeros(n, 3, device=dev)
+        self.feet_air_time_buf = torch.zeros(n, 4, device=dev)
+        self.last_foot_contact = torch.zeros(n, 4, dtype=torch.bool, device=dev)
+        self._episode_length = torch.zeros(n, dtype=torch.long, device=dev)
+        self.friction = torch.ones(n, device=dev)
+        self.added_mass = torch.zeros(n, device=dev)
+        self.push_vel = torch.zeros(n, 2, device=dev)
+        hist = self.cfg.history_length
+        self.obs_history = torch.zeros(n, hist, POLICY_OBS_DIM, device=dev)
+        self.reward_terms = tuple(
+            k for k in ("tracking_lin_vel", "tracking_ang_vel", "lin_vel_z", "ang_vel_xy", "torques", "dof_acc",
+                        "action_rate", "feet_air_time", "collision", "dof_pos_limits", "termination")
+            if getattr(self.cfg.rewards, k) != 0.0
+        )
+        self.episode_sums = {k: torch.zeros(n, device=dev) for k in self.reward_terms}
+        ns = self.cfg.noise
+        self.noise_vec = torch.zeros(POLICY_OBS_DIM, device=dev)
+        if ns.enabled:
+            sc = self.cfg.obs_scales
+            self.noise_vec[0:3] = ns.ang_vel * sc.ang_vel
+            self.noise_vec[3:6] = ns.gravity
+            self.noise_vec[9:21] = ns.joint_pos * sc.joint_pos
+            self.noise_vec[21:33] = ns.joint_vel * sc.joint_vel
+            self.noise_vec *= ns.level
+        c = self.cfg.commands
+        self._cmd_low = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]], device=dev)
+        self._cmd_high = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]], device=dev)
+        self._cmd_scale = torch.tensor([self.cfg.obs_scales.lin_vel, self.cfg.obs_scales.lin_vel,
+                                        self.cfg.obs_scales.ang_vel], device=dev)
+        self._resample_steps = max(1, int(round(c.resampling_time_s / self.dt)))
+        dr = self.cfg.domain_rand
+        self._push_steps = int(round(dr.push_interval_s / self.dt)) if dr.enabled and dr.push_interval_s > 0 else 0
+        self.nan_reset_count = 0
+
+    def _uniform(self, shape, low, high) -> torch.Tensor:
+        return low + (high - low) * torch.rand(shape, generator=self._gen, device=self.device)
+
+    def _randomize_model(self) -> None:
+        """Per-env friction, added trunk mass and motor strength (once, at start-up, as legged_gym)."""
+        dr, n = self.cfg.domain_rand, self.num_envs
+        if not dr.enabled:
+            return
+        self.friction[:] = self._uniform(n, *dr.friction)
+        self.added_mass[:] = self._uniform(n, *dr.added_mass)
+        self.motor_strength[:] = self._uniform((n, 12), *dr.motor_strength)
+        shape_world = wp.to_torch(self.model.shape_world).long()
+        mu = wp.to_torch(self.model.shape_material_mu)
+        robot = shape_world >= 0
+        mu[robot] = self.friction[shape_world[robot]]
+        mass = wp.to_torch(self.model.body_mass).view(n, -1)
+        inv_mass = wp.to_torch(self.model.body_inv_mass).view(n, -1)
+        mass[:, 0] += self.added_mass
+        inv_mass[:, 0] = 1.0 / mass[:, 0]
+        self.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES | newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
+
+    def _capture(self) -> None:
+        self._graph = None
+        if self.cfg.sim.use_cuda_graph and wp.get_device(self.device).is_cuda:
+            self._simulate()  # warm-up: compiles kernels and allocates solver scratch outside the capture
+            with wp.ScopedCapture(device=self.device) as capture:
+                self._simulate()
+            self._graph = capture.graph
+
+    # ------------------------------------------------------------------ physics
+    def _simulate(self) -> None:
+        """``decimation`` substeps of actuator + MuJoCo-Warp; contact flags OR-ed over the substeps."""
+        self._torque_wp.zero_()
+        self._link_contact_wp.zero_()
+        self._foot_contact_wp.zero_()
+        for _ in range(self.cfg.sim.decimation):
+            self.actuator.compute(self._act_buf)
+            self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.sim.dt)
+            self.state_0.assign(self.state_1)
+            launch_contact_flags(
+                self.solver.mjw_data, self.geom_link, self.geom_foot, self.cfg.contact_distance,
+                self._link_contact_wp, self._foot_contact_wp, self.device,
+            )
+
+    def _update_base_state(self) -> None:
+        launch_base_state(
+            self.layout, self.state_0.joint_q, self.state_0.joint_qd, self.trunk_com, self._yaw_wp, self._z_wp,
+            self._lin_wp, self._ang_wp, self._grav_wp, self._finite_wp, self.device,
+        )
+
+    # ------------------------------------------------------------------ rsl-rl VecEnv API
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        return self._episode_length
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        self._episode_length.copy_(value)
+
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    def reset(self) -> TensorDict:
+        """Reset every env; returns the observations."""
+        all_ids = torch.arange(self.num_envs, device=self.device)
+        self._reset_envs(all_ids)
+        self._update_base_state()
+        self.obs_history[:] = self._policy_obs_clean().unsqueeze(1)
+        self._obs = self._compute_observations(all_ids)
+        return self._obs
+
+    def _validate_actions(self, actions) -> torch.Tensor:
+        if not isinstance(actions, torch.Tensor):
+            raise TypeError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
+        if actions.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
+        if not actions.is_floating_point():
+            raise TypeError(f"actions must be a floating-point tensor, got {actions.dtype}")
+        if actions.device != torch.device(self.device):
+            raise ValueError(f"actions are on {actions.device}, the env runs on {self.device}")
+        bad = ~torch.isfinite(actions).all(dim=1)
+        if bool(bad.any()):
+            ids = torch.nonzero(bad).flatten()[:8].tolist()
+            raise ValueError(f"actions contain NaN or Inf in {int(bad.sum())} env(s), e.g. envs {ids}")
+        return actions
+
+    def step(self, actions: torch.Tensor):
+        actions = self._validate_actions(actions)
+        clip = self.cfg.action_clip
+        self.actions[:] = actions.clamp(-clip, clip)
+        self.joint_targets[:] = self.default_joint_pos + self.cfg.action_scale * self.actions
+        if self._graph is not None:
+            wp.capture_launch(self._graph)
+        else:
+            self._simulate()
+        return self._post_physics()
+
+    def _post_physics(self):
+        self._episode_length += 1
+        self.common_step_counter += 1
+        self._update_base_state()
+        joint_vel = self.z[:, 24:36]
+
+        contact = self.foot_contact.bool()
+        contact_filt = contact | self.last_foot_contact
+        self.last_foot_contact = contact
+        first_contact = (self.feet_air_time_buf > 0.0) & contact_filt
+        self.feet_air_time_buf += self.dt
+
+        self._maybe_resample_commands()
+        self._maybe_push()
+
+        finite = self._finite.bool()
+        tc = self.cfg.termination
+        terminated = ~finite
+        if tc.trunk_contact:
+            terminated |= self.link_contact[:, self.trunk_link].bool()
+        terminated |= -self.projected_gravity[:, 2] < tc.max_tilt_cos
+        terminated |= (self.z[:, 2] - self._ground_height()) < tc.min_base_height
+        time_outs = (self._episode_length >= self.max_episode_length) & ~terminated
+        dones = terminated | time_outs
+
+        rew = self._compute_rewards(joint_vel, first_contact, terminated)
+        self.feet_air_time_buf *= ~contact_filt
+        self.last_actions[:] = self.actions
+        self.last_joint_vel[:] = joint_vel
+
+        extras = {
+            "time_outs": time_outs,
+            "torques": self.torques.clone(),
+            "terminal_state": torch.nan_to_num(self.z, nan=0.0, posinf=0.0, neginf=0.0),
+        }
+        reset_ids = torch.nonzero(dones).flatten()
+        n_nan = 0
+        if reset_ids.numel() > 0:
+            n_nan = int((~finite).sum())
+            self.nan_reset_count += n_nan
+            extras["episode"] = self._episode_stats(reset_ids)
+            self._reset_envs(reset_ids)
+            self._update_base_state()
+        extras["nan_resets"] = n_nan
+        policy_clean = self._policy_obs_clean()
+        self.obs_history[:, :-1] = self.obs_history[:, 1:].clone()
+        self.obs_history[:, -1] = policy_clean
+        if reset_ids.numel() > 0:
+            self.obs_history[reset_ids] = policy_clean[reset_ids].unsqueeze(1)
+        self._obs = self._compute_observations(None, policy_clean)
+        return self._obs, rew, dones, extras
+
+    def _ground_height(self) -> torch.Tensor:
+        return torch.zeros(self.num_envs, device=self.device)
+
+    # ------------------------------------------------------------------ rewards, commands, resets
+    def _compute_rewards(self, joint_vel, first_contact, terminated) -> torch.Tensor:
+        s = self.cfg.rewards
+        terms = {
+            "tracking_lin_vel": lambda: R.tracking_lin_vel(self.commands, self.base_lin_vel_b, s.tracking_sigma),
+            "tracking_ang_vel": lambda: R.tracking_ang_vel(self.commands, self.base_ang_vel_b, s.tracking_sigma),
+            "lin_vel_z": lambda: R.lin_vel_z(self.base_lin_vel_b),
+            "ang_vel_xy": lambda: R.ang_vel_xy(self.base_ang_vel_b),
+            "torques": lambda: R.torques(self.torques),
+            "dof_acc": lambda: R.dof_acc(joint_vel, self.last_joint_vel, self.dt),
+            "action_rate": lambda: R.action_rate(self.actions, self.last_actions),
+            "feet_air_time": lambda: R.feet_air_time(first_contact, self.feet_air_time_buf, self.commands,
+                                                     s.feet_air_time_target),
+            "collision": lambda: R.collision(self.link_contact, self.penalized_links),
+            "dof_pos_limits": lambda: R.dof_pos_limits(self.z[:, 6:18], self.soft_lower, self.soft_upper),
+            "termination": lambda: terminated.float(),
+        }
+        total = torch.zeros(self.num_envs, device=self.device)
+        for name in self.reward_terms:
+            value = torch.nan_to_num(terms[name](), nan=0.0, posinf=0.0, neginf=0.0) * (getattr(s, name) * self.dt)
+            self.episode_sums[name] += value
+            total += value
+        if s.only_positive:
+            total.clamp_(min=0.0)
+        return total
+
+    def _episode_stats(self, ids: torch.Tensor) -> dict[str, torch.Tensor]:
+        stats = {}
+        for name, buf in self.episode_sums.items():
+            stats[f"rew_{name}"] = buf[ids].mean() / self.cfg.sim.episode_length_s
+            buf[ids] = 0.0
+        stats["episode_length_s"] = self._episode_length[ids].float().mean() * self.dt
+        return stats
+
+    def _resample_commands(self, ids: torch.Tensor) -> None:
+        if ids.numel() == 0:
+            return
+        cmd = self._uniform((ids.numel(), 3), self._cmd_low, self._cmd_high)
+        small = torch.norm(cmd[:, :2], dim=1) < self.cfg.commands.min_norm
+        cmd[:, :2] *= (~small).unsqueeze(1)
+        self.commands[ids] = cmd
+
+    def _maybe_resample_commands(self) -> None:
+        ids = torch.nonzero(self._episode_length % self._resample_steps == 0).flatten()
+        self._resample_commands(ids)
+
+    def _maybe_push(self) -> None:
+        if self._push_steps and self.common_step_counter % self._push_steps == 0:
+            v = self.cfg.domain_rand.max_push_vel
+            self.push_vel[:] = self._uniform((self.num_envs, 2), -v, v)
+            self.joint_qd[:, 0:2] = self.push_vel
+
+    def _reset_envs(self, ids: torch.Tensor) -> None:
+        n, init = ids.numel(), self.cfg.init
+        yaw = self._uniform(n, -math.pi, math.pi)
+        q = torch.zeros(n, self.layout.coords_per_world, device=self.device)
+        q[:, 0:3] = self.env_origins[ids]
+        q[:, 2] += init.base_height
+        q[:, 5] = torch.sin(0.5 * yaw)
+        q[:, 6] = torch.cos(0.5 * yaw)
+        scale = self._uniform((n, 12), *init.joint_pos_scale)
+        q[:, 7:] = torch.clamp(self.default_joint_pos * scale, self.joint_lower, self.joint_upper)
+        qd = torch.zeros(n, self.layout.dofs_per_world, device=self.device)
+        qd[:, 0:6] = self._uniform((n, 6), -init.base_vel, init.base_vel)
+        self.joint_q[ids] = q
+        self.joint_qd[ids] = qd
+        self._yaw[ids] = yaw
+        self._reset_mask.zero_()
+        self._reset_mask[ids] = True
+        # clear MuJoCo's warm start and applied forces in those worlds (they may hold NaN)
+        self.solver.reset(self.state_0, world_mask=self._reset_mask_wp, flags=newton.StateFlags.NONE)
+        self.actuator.reset(ids)
+        self.actions[ids] = 0.0
+        self.last_actions[ids] = 0.0
+        self.last_joint_vel[ids] = 0.0
+        self.feet_air_time_buf[ids] = 0.0
+        self.last_foot_contact[ids] = False
+        self._episode_length[ids] = 0
+        self.push_vel[ids] = 0.0
+        self._resample_commands(ids)
+
+    # ------------------------------------------------------------------ observations
+    def _policy_obs_clean(self) -> torch.Tensor:
+        sc = self.cfg.obs_scales
+        return torch.cat(
+            [
+                self.base_ang_vel_b * sc.ang_vel,
+                self.projected_gravity,
+                self.commands * self._cmd_scale,
+                (self.z[:, 6:18] - self.default_joint_pos) * sc.joint_pos,
+                self.z[:, 24:36] * sc.joint_vel,
+                self.actions,
+            ],
+            dim=1,
+        )
+
+    def _compute_observations(self, _ids, policy_clean: torch.Tensor | None = None) -> TensorDict:
+        sc = self.cfg.obs_scales
+        if policy_clean is None:
+            policy_clean = self._policy_obs_clean()
+        noise = (2.0 * torch.rand(policy_clean.shape, generator=self._gen, device=self.device) - 1.0) * self.noise_vec
+        policy = (policy_clean + noise).clamp(-sc.clip, sc.clip)
+        critic = torch.cat(
+            [
+                policy_clean,
+                self.base_lin_vel_b * sc.lin_vel,
+                self.friction.unsqueeze(1),
+                self.added_mass.unsqueeze(1),
+                self.push_vel,
+                self.foot_contact.float(),
+                self.motor_strength,
+            ],
+            dim=1,
+        ).clamp(-sc.clip, sc.clip)
+        return TensorDict(
+            {
+                "policy": policy,
+                "critic": critic,
+                "state": self.z.clone(),
+                "history": self.obs_history.flatten(1).clone(),
+            },
+            batch_size=[self.num_envs],
+            device=self.device,
+        )

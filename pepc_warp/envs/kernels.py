@@ -1,0 +1,125 @@
+"""Per-step Warp kernels of :class:`~pepc_warp.envs.Go1Env` with their typed launchers.
+
+- :func:`launch_base_state`: Newton's free-joint state -> the generalized state z, body-frame
+  base velocities, projected gravity and a finite-state flag, one thread per env.
+- :func:`launch_contact_flags`: MuJoCo-Warp's contact list -> per-env link and foot contact flags.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from pepc_warp.envs.actuators import JointLayout
+from pepc_warp.envs.coords import omega_to_rpy_rates, quat_to_rpy, wrap_to_pi
+
+
+@wp.kernel(enable_backward=False)
+def base_state_kernel(
+    layout: JointLayout,
+    joint_q_in: wp.array[float],
+    joint_qd_in: wp.array[float],
+    trunk_com_in: wp.vec3,
+    # outputs
+    yaw_io: wp.array[float],
+    z_out: wp.array2d[float],
+    base_lin_vel_b_out: wp.array2d[float],
+    base_ang_vel_b_out: wp.array2d[float],
+    projected_gravity_out: wp.array2d[float],
+    finite_out: wp.array[wp.int32],
+):
+    env = wp.tid()
+    qs = env * layout.coords_per_world
+    ds = env * layout.dofs_per_world
+    pos = wp.vec3(joint_q_in[qs + 0], joint_q_in[qs + 1], joint_q_in[qs + 2])
+    rot = wp.normalize(wp.quat(joint_q_in[qs + 3], joint_q_in[qs + 4], joint_q_in[qs + 5], joint_q_in[qs + 6]))
+    v_com = wp.vec3(joint_qd_in[ds + 0], joint_qd_in[ds + 1], joint_qd_in[ds + 2])
+    omega = wp.vec3(joint_qd_in[ds + 3], joint_qd_in[ds + 4], joint_qd_in[ds + 5])
+    # Newton's free-joint linear velocity is the trunk COM's; q holds the trunk origin.
+    v = v_com - wp.cross(omega, wp.quat_rotate(rot, trunk_com_in))
+
+    rpy = quat_to_rpy(rot)
+    yaw = yaw_io[env] + wrap_to_pi(rpy[2] - yaw_io[env])
+    yaw_io[env] = yaw
+    rpy = wp.vec3(rpy[0], rpy[1], yaw)
+    rates = omega_to_rpy_rates(rpy, omega)
+
+    ok = int(1)
+    for k in range(3):
+        z_out[env, k] = pos[k]
+        z_out[env, 3 + k] = rpy[k]
+        z_out[env, 18 + k] = v[k]
+        z_out[env, 21 + k] = rates[k]
+    for j in range(12):
+        z_out[env, 6 + j] = joint_q_in[qs + layout.q_offset + j]
+        z_out[env, 24 + j] = joint_qd_in[ds + layout.qd_offset + j]
+    for k in range(36):
+        if not wp.isfinite(z_out[env, k]):
+            ok = 0
+    vb = wp.quat_rotate_inv(rot, v)
+    wb = wp.quat_rotate_inv(rot, omega)
+    gb = wp.quat_rotate_inv(rot, wp.vec3(0.0, 0.0, -1.0))
+    for k in range(3):
+        base_lin_vel_b_out[env, k] = vb[k]
+        base_ang_vel_b_out[env, k] = wb[k]
+        projected_gravity_out[env, k] = gb[k]
+    finite_out[env] = ok
+
+
+def launch_base_state(layout, joint_q, joint_qd, trunk_com, yaw, z, lin_vel_b, ang_vel_b, gravity_b, finite, device):
+    """Fill z (N, 36), body-frame base velocities, projected gravity and ``finite`` (N,)."""
+    wp.launch(
+        base_state_kernel,
+        dim=z.shape[0],
+        inputs=[layout, joint_q, joint_qd, trunk_com],
+        outputs=[yaw, z, lin_vel_b, ang_vel_b, gravity_b, finite],
+        device=device,
+    )
+
+
+@wp.kernel(enable_backward=False)
+def contact_flags_kernel(
+    nacon_in: wp.array[int],
+    contact_geom_in: wp.array[wp.vec2i],
+    contact_dist_in: wp.array[float],
+    contact_worldid_in: wp.array[int],
+    geom_link_in: wp.array[int],
+    geom_foot_in: wp.array[int],
+    contact_distance: float,
+    # outputs
+    link_contact_out: wp.array2d[wp.int32],
+    foot_contact_out: wp.array2d[wp.int32],
+):
+    c = wp.tid()
+    if c >= nacon_in[0]:
+        return
+    if contact_dist_in[c] >= contact_distance:
+        return
+    world = contact_worldid_in[c]
+    pair = contact_geom_in[c]
+    for side in range(2):
+        g = pair[side]
+        link = geom_link_in[g]
+        if link >= 0:
+            link_contact_out[world, link] = 1
+        foot = geom_foot_in[g]
+        if foot >= 0:
+            foot_contact_out[world, foot] = 1
+
+
+def launch_contact_flags(mjw_data, geom_link, geom_foot, contact_distance, link_contact, foot_contact, device):
+    """OR this substep's touching contacts into ``link_contact`` (N, links) and ``foot_contact`` (N, 4)."""
+    wp.launch(
+        contact_flags_kernel,
+        dim=mjw_data.contact.dist.shape[0],
+        inputs=[
+            mjw_data.nacon,
+            mjw_data.contact.geom,
+            mjw_data.contact.dist,
+            mjw_data.contact.worldid,
+            geom_link,
+            geom_foot,
+            float(contact_distance),
+        ],
+        outputs=[link_contact, foot_contact],
+        device=device,
+    )

@@ -1,0 +1,310 @@
+"""Lagrangian dynamics networks (paper section III-A; DeLaN and LNN baselines of section IV).
+
+The equations of motion in generalized coordinates ``q`` (nq), velocities ``qdot = dq/dt``::
+
+    M(q) qddot + C(q, qdot) qdot + G(q) = B u + H(q, qdot)
+
+with three networks: ``mass_net`` (q -> the mass matrix M, SPD by construction), ``potential_net``
+(q -> V, G = dV/dq) and ``force_net`` ((q, qdot) -> the external / contact generalized force H).
+``B u = cat([zeros(nq - nu), u])``: the first ``nq - nu`` coordinates (the floating base of the
+Go1) are unactuated.
+
+Mass structures (the ``mass`` field of :class:`LagrangianConfig`):
+
+* ``"full"``: ``mass_net`` has ``nq + nq (nq - 1) / 2`` outputs; the first ``nq`` give the
+  diagonal of a lower-triangular ``L`` through ``softplus``, the rest its strictly-lower entries
+  in ``torch.tril_indices(nq, nq, offset=-1)`` order; ``M = L L^T + eps I``.
+* ``"diagonal"``: ``mass_net`` has ``nq`` outputs, ``M = diag(softplus(out) + eps)``.
+
+The Coriolis term ``c = C qdot = Mdot qdot - 1/2 d/dq (qdot^T M qdot)`` and ``G`` come from analytic
+layer-by-layer derivatives of the MLPs (:mod:`pepc_warp.models.derivatives`): one forward-mode
+tangent along ``qdot`` for ``Mdot``, one reverse pass each for the two gradients, no Jacobians.
+
+Discrete update (paper eq. 3, semi-implicit Euler)::
+
+    q'    = q + qdot dt + qddot dt^2
+    qdot' = qdot + qddot dt
+
+so that ``qdot' = (q' - q) / dt`` and, with ``q_prev = q - qdot dt``, the planner's finite
+differences (:func:`finite_differences`) recover exactly the ``qddot`` of :meth:`LagrangianDynamics.step`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import nn
+
+from pepc_warp.models._checks import check_input, check_same_batch, masked_mean, require_keys
+from pepc_warp.models.derivatives import mlp_forward, mlp_vjp
+from pepc_warp.models.mlp import MLP
+
+MASS_STRUCTURES = ("full", "diagonal")
+OBJECTIVES = ("forward", "inverse")
+
+
+@dataclass(frozen=True)
+class LagrangianConfig:
+    """Configuration of a :class:`LagrangianDynamics`."""
+
+    mass: Literal["full", "diagonal"] = "diagonal"
+    """Mass-matrix structure: ``"full"`` (``L L^T + eps I``) or ``"diagonal"`` (DeLaN-diagonal)."""
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden widths of the three networks (paper: Dreamer MLP [256, 256])."""
+    activation: str = "tanh"
+    """Activation of the three networks."""
+    eps: float = 1e-3
+    """Added to the mass-matrix diagonal, in the units of M ([kg] or [kg m^2]); keeps M SPD."""
+    dt: float = 0.02
+    """Step of the discrete update [s] (the 50 Hz policy / planner step)."""
+    nq: int = 18
+    """Generalized coordinates (Go1: base position 3, roll-pitch-yaw 3, joints 12)."""
+    nu: int = 12
+    """Actuated coordinates, the last ``nu`` of ``q``."""
+    objective: Literal["forward", "inverse"] = "forward"
+    """Training loss: ``"forward"`` (next state through f) or ``"inverse"`` (torques + root forces through g)."""
+    root_weight: float = 1.0
+    """Weight of the root-force term of the inverse loss."""
+
+    def __post_init__(self) -> None:
+        if self.mass not in MASS_STRUCTURES:
+            raise ValueError(f"mass must be one of {MASS_STRUCTURES}, got {self.mass!r}")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
+        if self.nq <= 0 or not 0 <= self.nu <= self.nq:
+            raise ValueError(f"need nq > 0 and 0 <= nu <= nq, got nq={self.nq}, nu={self.nu}")
+        if self.eps <= 0 or self.dt <= 0:
+            raise ValueError(f"eps and dt must be positive, got eps={self.eps}, dt={self.dt}")
+
+
+def finite_differences(
+    q_prev: torch.Tensor, q: torch.Tensor, q_next: torch.Tensor, dt: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The planner's operator F: ``(qdot, qddot) = ((q - q_prev)/dt, (q_next - 2 q + q_prev)/dt^2)``."""
+    return (q - q_prev) / dt, (q_next - 2.0 * q + q_prev) / (dt * dt)
+
+
+def _inv_softplus(y: float) -> float:
+    return y + math.log(-math.expm1(-y))
+
+
+class LagrangianDynamics(nn.Module):
+    """A Lagrangian (DeLaN / LNN) dynamics model: forward map f and inverse map g.
+
+    All methods are batched over a leading dimension; ``q``, ``qdot``, ``qddot`` have shape
+    (N, nq), ``u`` (N, nu), ``z = cat([q, qdot])`` (N, 2 nq).
+
+    Attributes:
+        planner: ``"forward"`` or ``"inverse"``, set by :func:`~pepc_warp.models.variants.make_dynamics`
+            (which planner the variant is meant for).
+        z_scale: Per-coordinate scale of the forward loss, shape (2 nq,) (ones: the paper's plain MSE).
+        torque_scale: Per-joint scale of the inverse loss [N m], shape (nu,).
+        root_scale: Scale of the root-force term, shape (nq - nu,).
+    """
+
+    def __init__(self, cfg: LagrangianConfig = LagrangianConfig()):
+        super().__init__()
+        self.cfg = cfg
+        self.nq, self.nu, self.nz = cfg.nq, cfg.nu, 2 * cfg.nq
+        self.nb = cfg.nq - cfg.nu
+        self.name = f"lagrangian_{cfg.mass}"
+        self.planner = "forward"
+        nq = cfg.nq
+        n_mass = nq if cfg.mass == "diagonal" else nq + nq * (nq - 1) // 2
+        self.mass_net = MLP(nq, n_mass, cfg.hidden, cfg.activation)
+        self.potential_net = MLP(nq, 1, cfg.hidden, cfg.activation)
+        self.force_net = MLP(2 * nq, nq, cfg.hidden, cfg.activation)
+        rows, cols = torch.tril_indices(nq, nq, offset=-1)
+        self.register_buffer("_tril_flat", rows * nq + cols, persistent=False)
+        self.register_buffer("_diag_flat", torch.arange(nq) * (nq + 1), persistent=False)
+        self.register_buffer("z_scale", torch.ones(2 * nq))
+        self.register_buffer("torque_scale", torch.ones(cfg.nu))
+        self.register_buffer("root_scale", torch.ones(self.nb))
+        with torch.no_grad():  # start near M = I (diagonal of L and M = softplus(out) = 1)
+            self.mass_net.layers[-1].bias[:nq].fill_(_inv_softplus(1.0))
+
+    # ------------------------------------------------------------------ mass matrix pieces
+    def _tril(self, diag: torch.Tensor, lower: torch.Tensor) -> torch.Tensor:
+        n, nq = diag.shape[0], self.nq
+        L = diag.new_zeros(n, nq * nq)
+        L = L.index_copy(1, self._diag_flat, diag).index_copy(1, self._tril_flat, lower)
+        return L.view(n, nq, nq)
+
+    def _mass_parts(self, q: torch.Tensor, qdot: torch.Tensor | None):
+        """Compact mass representation: (M-or-L, Mdot-or-Ldot, raw outputs, derivs)."""
+        nq = self.nq
+        out, dout, derivs = mlp_forward(self.mass_net, q, qdot)
+        if self.cfg.mass == "diagonal":
+            m = nn.functional.softplus(out) + self.cfg.eps
+            mdot = None if dout is None else torch.sigmoid(out) * dout
+            return m, mdot, out, derivs
+        diag = nn.functional.softplus(out[:, :nq])
+        L = self._tril(diag, out[:, nq:])
+        Ldot = None
+        if dout is not None:
+            Ldot = self._tril(torch.sigmoid(out[:, :nq]) * dout[:, :nq], dout[:, nq:])
+        return L, Ldot, out, derivs
+
+    def _mass_times(self, mass: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """``M x`` from the compact representation."""
+        if self.cfg.mass == "diagonal":
+            return mass * x
+        Ltx = torch.einsum("nji,nj->ni", mass, x)
+        return torch.einsum("nij,nj->ni", mass, Ltx) + self.cfg.eps * x
+
+    def _dense(self, mass: torch.Tensor) -> torch.Tensor:
+        if self.cfg.mass == "diagonal":
+            return torch.diag_embed(mass)
+        eye = torch.eye(self.nq, dtype=mass.dtype, device=mass.device)
+        return mass @ mass.transpose(-1, -2) + self.cfg.eps * eye
+
+    def _flatten(self, q: torch.Tensor, *more: torch.Tensor):
+        lead = q.shape[:-1]
+        return lead, [t.reshape(-1, t.shape[-1]) for t in (q, *more)]
+
+    # ------------------------------------------------------------------ public API
+    def mass_matrix(self, q: torch.Tensor) -> torch.Tensor:
+        """The mass matrix ``M(q)``, dense, shape (N, nq, nq) (diagonal structure included)."""
+        check_input(q, "q", self.nq)
+        lead, (qf,) = self._flatten(q)
+        mass, _, _, _ = self._mass_parts(qf, None)
+        return self._dense(mass).reshape(*lead, self.nq, self.nq)
+
+    def _terms_compact(self, q: torch.Tensor, qdot: torch.Tensor):
+        nq = self.nq
+        mass, mass_dot, out, derivs = self._mass_parts(q, qdot)
+        if self.cfg.mass == "diagonal":
+            mdot_qdot = mass_dot * qdot
+            g_out = 0.5 * qdot * qdot * torch.sigmoid(out)  # d(1/2 qdot^T M qdot)/d out
+        else:
+            L, Ldot = mass, mass_dot
+            w = torch.einsum("nji,nj->ni", L, qdot)  # L^T qdot
+            wdot = torch.einsum("nji,nj->ni", Ldot, qdot)  # Ldot^T qdot
+            mdot_qdot = torch.einsum("nij,nj->ni", Ldot, w) + torch.einsum("nij,nj->ni", L, wdot)
+            outer = (qdot[:, :, None] * w[:, None, :]).reshape(-1, nq * nq)  # dKE/dL_ij = qdot_i w_j
+            g_diag = outer[:, self._diag_flat] * torch.sigmoid(out[:, :nq])
+            g_out = torch.cat([g_diag, outer[:, self._tril_flat]], dim=-1)
+        dke_dq = mlp_vjp(self.mass_net, derivs, g_out)
+        c = mdot_qdot - dke_dq
+        v, _, v_derivs = mlp_forward(self.potential_net, q)
+        G = mlp_vjp(self.potential_net, v_derivs, torch.ones_like(v))
+        H = self.force_net(torch.cat([q, qdot], dim=-1))
+        return mass, c, G, H
+
+    def terms(self, q: torch.Tensor, qdot: torch.Tensor):
+        """``(M, c, G, H)``: dense M (N, nq, nq), ``c = C(q, qdot) qdot``, ``G = dV/dq``, ``H`` (N, nq)."""
+        self._check_q_qdot(q, qdot)
+        lead, (qf, qdf) = self._flatten(q, qdot)
+        mass, c, G, H = self._terms_compact(qf, qdf)
+        nq = self.nq
+        M = self._dense(mass).reshape(*lead, nq, nq)
+        return M, c.reshape(*lead, nq), G.reshape(*lead, nq), H.reshape(*lead, nq)
+
+    def potential(self, q: torch.Tensor) -> torch.Tensor:
+        """The potential energy ``V(q)``, shape (N,)."""
+        check_input(q, "q", self.nq)
+        return self.potential_net(q)[..., 0]
+
+    def actuation(self, u: torch.Tensor) -> torch.Tensor:
+        """``B u = cat([zeros(nq - nu), u])``, shape (N, nq)."""
+        return nn.functional.pad(u, (self.nb, 0))
+
+    def forward_accel(self, q: torch.Tensor, qdot: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """``qddot = M^-1 (B u + H - c - G)`` (Cholesky solve for full M, a division for diagonal)."""
+        self._check_q_qdot(q, qdot)
+        check_input(u, "u", self.nu)
+        check_same_batch(q=q, u=u)
+        lead, (qf, qdf, uf) = self._flatten(q, qdot, u)
+        return self._accel(qf, qdf, uf).reshape(*lead, self.nq)
+
+    def _accel(self, q, qdot, u):
+        mass, c, G, H = self._terms_compact(q, qdot)
+        rhs = self.actuation(u) + H - c - G
+        if self.cfg.mass == "diagonal":
+            return rhs / mass
+        chol = torch.linalg.cholesky(self._dense(mass))
+        return torch.cholesky_solve(rhs[..., None], chol)[..., 0]
+
+    def step(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """The forward map f (paper eq. 3): ``z_next`` (N, 2 nq) from ``z`` (N, 2 nq) and ``u`` (N, nu)."""
+        check_input(z, "z", self.nz)
+        check_input(u, "u", self.nu)
+        check_same_batch(z=z, u=u)
+        lead, (zf, uf) = self._flatten(z, u)
+        q, qdot = zf[:, : self.nq], zf[:, self.nq :]
+        qddot = self._accel(q, qdot, uf)
+        dt = self.cfg.dt
+        qdot_next = qdot + qddot * dt
+        z_next = torch.cat([q + qdot_next * dt, qdot_next], dim=-1)
+        return z_next.reshape(*lead, self.nz)
+
+    def forward(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.step(z, u)
+
+    def inverse(self, q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor) -> torch.Tensor:
+        """The inverse map g: generalized force ``tau = B u = M qddot + c + G - H``, shape (N, nq)."""
+        self._check_q_qdot(q, qdot)
+        check_input(qddot, "qddot", self.nq)
+        check_same_batch(q=q, qddot=qddot)
+        lead, (qf, qdf, qddf) = self._flatten(q, qdot, qddot)
+        mass, c, G, H = self._terms_compact(qf, qdf)
+        return (self._mass_times(mass, qddf) + c + G - H).reshape(*lead, self.nq)
+
+    def root_force(self, tau: torch.Tensor) -> torch.Tensor:
+        """The unactuated (root / base) part of a generalized force, ``tau[..., :nq - nu]``."""
+        return tau[..., : self.nb]
+
+    def joint_torques(self, tau: torch.Tensor) -> torch.Tensor:
+        """The actuated part of a generalized force, ``tau[..., nq - nu:]`` (the joint torques u)."""
+        return tau[..., self.nb :]
+
+    def accelerations_from_transition(self, z: torch.Tensor, z_next: torch.Tensor) -> torch.Tensor:
+        """``qddot = (qdot_next - qdot) / dt``, the acceleration eq. 3 implies for a transition."""
+        return (z_next[..., self.nq :] - z[..., self.nq :]) / self.cfg.dt
+
+    # ------------------------------------------------------------------ training
+    def loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Training loss on a batch (keys ``z``, ``torques``, ``z_next``, optional ``dones``).
+
+        ``objective="forward"``: scaled MSE of ``step(z, u)`` against ``z_next``.
+        ``objective="inverse"``: scaled MSE of the joint part of ``inverse`` against the torques plus
+        ``root_weight`` times the scaled squared root force. Done transitions are masked out.
+        """
+        require_keys(batch, ("z", "torques", "z_next"), type(self).__name__ + ".loss")
+        z, u, z_next, dones = batch["z"], batch["torques"], batch["z_next"], batch.get("dones")
+        if self.cfg.objective == "forward":
+            err = (self.step(z, u) - z_next) / self.z_scale
+            return masked_mean(err.pow(2).mean(-1), dones)
+        check_input(z_next, "z_next", self.nz)
+        qddot = self.accelerations_from_transition(z, z_next)
+        tau = self.inverse(z[..., : self.nq], z[..., self.nq :], qddot)
+        per = ((self.joint_torques(tau) - u) / self.torque_scale).pow(2).mean(-1)
+        if self.nb > 0:
+            per = per + self.cfg.root_weight * (self.root_force(tau) / self.root_scale).pow(2).mean(-1)
+        return masked_mean(per, dones)
+
+    @torch.no_grad()
+    def fit_normalization(self, z: torch.Tensor, u: torch.Tensor, z_next: torch.Tensor) -> None:
+        """Set the networks' input standardisation and the loss scales from a data set.
+
+        Inputs of the three networks are standardised with the data's mean / std; the forward loss is
+        scaled per coordinate by the std of ``z_next - z``; the inverse loss by the std of the torques
+        (root forces by their median).
+        """
+        z, u, z_next = (t.reshape(-1, t.shape[-1]) for t in (z, u, z_next))
+        mean, std = z.mean(0), z.std(0)
+        self.mass_net.set_input_normalization(mean[: self.nq], std[: self.nq])
+        self.potential_net.set_input_normalization(mean[: self.nq], std[: self.nq])
+        self.force_net.set_input_normalization(mean, std)
+        self.z_scale.copy_((z_next - z).std(0).clamp_min(1e-6))
+        t_std = u.std(0).clamp_min(1e-3)
+        self.torque_scale.copy_(t_std)
+        self.root_scale.fill_(float(t_std.median()))
+
+    def _check_q_qdot(self, q: torch.Tensor, qdot: torch.Tensor) -> None:
+        check_input(q, "q", self.nq)
+        check_input(qdot, "qdot", self.nq)
+        check_same_batch(q=q, qdot=qdot)
