@@ -23,10 +23,10 @@
       <joint damping="0.6" armature="0.01" frictionloss="0.2"/>
     </default>
     <default class="collision">
-      <geom friction="0.6" margin="0.001" condim="1"/>
+      <geom friction="0.6" condim="1"/>
     </default>
     <default class="foot">
-      <geom friction="0.8" margin="0.001" condim="3" priority="1"/>
+      <geom friction="0.8" condim="3" priority="1"/>
     </default>
   </default>
   <worldbody>

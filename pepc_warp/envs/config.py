@@ -35,9 +35,10 @@ class SimConfig:
     """Line-search iterations per solver iteration."""
     use_cuda_graph: bool = True
     """Capture the ``decimation`` physics substeps (actuator + solver) in one CUDA graph on GPU."""
-    ground_friction: float = 0.0
+    ground_friction: float = 0.05
     """Friction of the ground plane. MuJoCo combines friction by the maximum of the two geoms, so
-    the ground carries the lowest value and the robot's (randomized) coefficient decides."""
+    the ground carries a value below the randomization range and the robot's coefficient decides
+    (MuJoCo warns that exactly 0 may give NaN)."""
 
 
 @dataclass(frozen=True)

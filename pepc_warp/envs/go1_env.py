@@ -82,6 +82,11 @@ class Go1Env:
         self._gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.common_step_counter = 0
 
+        if self.device.startswith("cuda"):
+            # torch and Warp share one stream, so torch writes (actions, resets) are ordered with the
+            # captured physics graph without extra synchronization
+            torch.cuda.set_device(self.device)
+            torch.cuda.set_stream(wp.stream_to_torch(wp.get_stream(self.device)))
         self._build_sim()
         self._allocate_buffers()
         self._randomize_model()
@@ -297,6 +302,13 @@ class Go1Env:
     @episode_length_buf.setter
     def episode_length_buf(self, value: torch.Tensor) -> None:
         self._episode_length.copy_(value)
+
+    def state_dict(self) -> dict:
+        """Persistent env state stored in training checkpoints."""
+        return {"common_step_counter": self.common_step_counter}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.common_step_counter = int(state.get("common_step_counter", 0))
 
     def get_observations(self) -> TensorDict:
         return self._obs

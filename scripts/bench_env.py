@@ -1,0 +1,175 @@
+"""Benchmark: Go1Env control steps per second vs Newton's bare physics on the same model.
+
+    python scripts/bench_env.py --num-envs 1024 4096 8192 --out bench_out
+
+For each N: our env (random actions, full step: actuator kernels + physics graph + state,
+rewards, resets, observations) and Newton's bare physics on the same Go1 model and contact
+settings (Newton's own PD drive holding the default pose, ``decimation`` substeps of
+``SolverMuJoCo.step`` captured in one CUDA graph). Median of ``--repeats`` timed runs, each
+``--steps`` control steps after a warm-up; CUDA events time the GPU. Writes a CSV and prints a
+short table last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import statistics
+import sys
+import time
+from pathlib import Path
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--num-envs", type=int, nargs="+", default=[1024, 4096, 8192])
+    p.add_argument("--device", default="cuda")
+    p.add_argument("--steps", type=int, default=200, help="control steps per timed run")
+    p.add_argument("--warmup", type=int, default=30)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--out", default="bench_out", help="folder for bench_env.csv")
+    p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE", help="Go1EnvConfig override")
+    return p.parse_args(argv)
+
+
+def _timer(device: str):
+    import torch
+
+    if device.startswith("cuda"):
+        start, stop = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+
+        def run(fn, n):
+            start.record()
+            for _ in range(n):
+                fn()
+            stop.record()
+            stop.synchronize()
+            return start.elapsed_time(stop) / 1e3
+
+        return run
+
+    def run_cpu(fn, n):
+        t = time.perf_counter()
+        for _ in range(n):
+            fn()
+        return time.perf_counter() - t
+
+    return run_cpu
+
+
+def bench_env(cfg, args) -> tuple[float, int]:
+    import torch
+
+    from pepc_warp.envs import Go1Env
+
+    env = Go1Env(cfg)
+    gen = torch.Generator(device=env.device).manual_seed(0)
+    actions = torch.empty(env.num_envs, 12, device=env.device)
+
+    def step():
+        actions.normal_(generator=gen)
+        env.step(actions)
+
+    timer = _timer(env.device)
+    timer(step, args.warmup)
+    times = [timer(step, args.steps) for _ in range(args.repeats)]
+    n_nan = env.nan_reset_count
+    del env
+    return cfg.num_envs * args.steps / statistics.median(times), n_nan
+
+
+def bench_bare(cfg, args) -> float:
+    """Newton alone: same robot, contacts and solver settings; Newton's PD drive; CUDA graph."""
+    import warp as wp
+
+    import newton
+    from pepc_warp.envs import build_robot
+    from pepc_warp.envs.go1_env import resolve_device
+
+    device = resolve_device(cfg.device)
+    robot = build_robot(cfg.robot_path)
+    for i in range(6, robot.joint_dof_count):
+        robot.joint_target_ke[i] = cfg.actuator.kp
+        robot.joint_target_kd[i] = cfg.actuator.kd
+        robot.joint_target_mode[i] = int(newton.JointTargetMode.POSITION)
+        robot.joint_effort_limit[i] = cfg.actuator.torque_limits[(i - 6) % 12]
+    scene = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
+    scene.rigid_gap = cfg.sim.rigid_gap
+    scene.replicate(robot, cfg.num_envs, spacing=(cfg.init.spacing, cfg.init.spacing, 0.0))
+    scene.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=1.0))
+    model = scene.finalize(device=device)
+    solver = newton.solvers.SolverMuJoCo(
+        model,
+        use_mujoco_contacts=True,
+        nconmax=cfg.num_envs * cfg.sim.contacts_per_world,
+        njmax=cfg.num_envs * cfg.sim.constraints_per_world,
+        cone="pyramidal",
+        impratio=1.0,
+        iterations=cfg.sim.solver_iterations,
+        ls_iterations=cfg.sim.ls_iterations,
+    )
+    s0, s1, control = model.state(), model.state(), model.control()
+    control.joint_target_q.assign(model.joint_q)
+
+    def substeps():
+        for _ in range(cfg.sim.decimation):
+            solver.step(s0, s1, control, None, cfg.sim.dt)
+            s0.assign(s1)
+
+    graph = None
+    substeps()
+    if wp.get_device(device).is_cuda:
+        with wp.ScopedCapture(device=device) as cap:
+            substeps()
+        graph = cap.graph
+
+    def step():
+        if graph is not None:
+            wp.capture_launch(graph)
+        else:
+            substeps()
+
+    if wp.get_device(device).is_cuda:  # time on the stream Warp launches on
+        import torch
+
+        torch.cuda.set_stream(wp.stream_to_torch(wp.get_stream(device)))
+    timer = _timer(device)
+    timer(step, args.warmup)
+    times = [timer(step, args.steps) for _ in range(args.repeats)]
+    return cfg.num_envs * args.steps / statistics.median(times)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import torch
+    import warp as wp
+
+    from pepc_warp.config import apply_overrides
+    from pepc_warp.envs import Go1EnvConfig
+
+    wp.config.quiet = True
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    device_name = torch.cuda.get_device_name() if args.device.startswith("cuda") and torch.cuda.is_available() else "cpu"
+    rows = []
+    for n in args.num_envs:
+        cfg = apply_overrides(Go1EnvConfig(num_envs=n, device=args.device), args.env)
+        bare = bench_bare(cfg, args)
+        env_rate, n_nan = bench_env(cfg, args)
+        rows.append({"num_envs": n, "env_steps_per_s": env_rate, "bare_steps_per_s": bare,
+                     "ratio": env_rate / bare, "nan_resets": n_nan, "device": device_name})
+        print(f"N={n}: env {env_rate:,.0f} control steps/s, bare {bare:,.0f} ({env_rate / bare:.0%})", flush=True)
+    with open(out / "bench_env.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    print(f"\nGo1Env vs bare Newton physics on {device_name} (control steps/s, median of {args.repeats} x {args.steps})")
+    print(f"{'N':>6} {'env':>12} {'bare':>12} {'env/bare':>9}")
+    for r in rows:
+        print(f"{r['num_envs']:>6} {r['env_steps_per_s']:>12,.0f} {r['bare_steps_per_s']:>12,.0f} {r['ratio']:>9.0%}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,37 @@
+"""Shared fixtures. Warp compiles kernels on first use (minutes on CPU): the cache lives in the
+clone (``.warp_cache``) unless ``WARP_CACHE_PATH`` is set, and envs are built once per session."""
+
+import os
+from pathlib import Path
+
+os.environ.setdefault("WARP_CACHE_PATH", str(Path(__file__).resolve().parents[1] / ".warp_cache"))
+
+import pytest  # noqa: E402
+import warp as wp  # noqa: E402
+
+wp.config.quiet = True
+
+
+@pytest.fixture(scope="session")
+def env4():
+    """Four Go1s on Warp's CPU device, default config."""
+    from pepc_warp.envs import Go1Env, Go1EnvConfig
+
+    return Go1Env(Go1EnvConfig(num_envs=4, device="cpu", seed=1))
+
+
+@pytest.fixture(scope="session")
+def env_fine():
+    """Two Go1s stepping one physics step per control step (dt 0.005 s), no randomization."""
+    from pepc_warp.envs import Go1Env, Go1EnvConfig, SimConfig
+    from pepc_warp.envs.config import DomainRandConfig, NoiseConfig
+
+    cfg = Go1EnvConfig(
+        num_envs=2,
+        device="cpu",
+        seed=2,
+        sim=SimConfig(decimation=1),
+        domain_rand=DomainRandConfig(enabled=False),
+        noise=NoiseConfig(enabled=False),
+    )
+    return Go1Env(cfg)

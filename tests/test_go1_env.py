@@ -1,0 +1,164 @@
+"""Go1Env on Warp's CPU device: standing, shapes, state conversion, finite differences, resets, bad input."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from pepc_warp.config import from_dict
+from pepc_warp.envs import POLICY_OBS_DIM, Go1Env, Go1EnvConfig
+from pepc_warp.envs.coords import omega_to_rpy_rates_np, quat_to_rpy_np, unwrap_yaw_np
+from pepc_warp.robots import go1
+
+
+def test_observation_groups(env4):
+    obs = env4.get_observations()
+    m = env4.cfg.history_length
+    assert set(obs.keys()) == {"policy", "critic", "state", "history"}
+    assert obs["policy"].shape == (4, POLICY_OBS_DIM)
+    assert obs["critic"].shape == (4, POLICY_OBS_DIM + 3 + 1 + 1 + 2 + 4 + 12)
+    assert obs["state"].shape == (4, 36)
+    assert obs["history"].shape == (4, m * POLICY_OBS_DIM)
+    assert all(v.dim() == 2 for v in obs.values())
+
+
+def test_zero_actions_stand_for_two_seconds(env4):
+    env4.reset()
+    zeros = torch.zeros(4, 12)
+    heights = []
+    for _ in range(int(2.0 / env4.dt)):
+        obs, rew, dones, extras = env4.step(zeros)
+        assert not dones.any(), "a robot fell or timed out while standing"
+        assert torch.isfinite(obs["state"]).all() and torch.isfinite(rew).all()
+        heights.append(obs["state"][:, 2].clone())
+    h = torch.stack(heights[-25:])
+    assert (h > go1.NOMINAL_BASE_HEIGHT - 0.04).all() and (h < go1.NOMINAL_BASE_HEIGHT + 0.04).all(), h[-1]
+    assert env4.foot_contact.all(), "all four feet should be on the ground"
+    assert extras["torques"].shape == (4, 12) and extras["torques"].abs().max() > 0.1
+    # the history's newest entry is the current clean policy observation
+    np.testing.assert_allclose(
+        obs["history"][:, -POLICY_OBS_DIM:].numpy(), env4._policy_obs_clean().numpy(), atol=1e-6
+    )
+
+
+def test_state_matches_newton(env4):
+    rng = torch.Generator().manual_seed(3)
+    prev_yaw = env4.z[:, 5].numpy().astype(np.float64)
+    env4.step(0.5 * torch.randn(4, 12, generator=rng))
+    q = env4.joint_q.numpy().astype(np.float64)
+    qd = env4.joint_qd.numpy().astype(np.float64)
+    z = env4.get_observations()["state"].numpy()
+    rpy = quat_to_rpy_np(q[:, 3:7] / np.linalg.norm(q[:, 3:7], axis=1, keepdims=True))
+    rpy[:, 2] = unwrap_yaw_np(prev_yaw, rpy[:, 2])
+    np.testing.assert_allclose(z[:, 0:3], q[:, 0:3], atol=1e-6)
+    np.testing.assert_allclose(z[:, 3:6], rpy, atol=1e-5)
+    np.testing.assert_allclose(z[:, 6:18], q[:, 7:19], atol=1e-6)
+    # Newton's free-joint velocity is the COM's; z holds the base origin's
+    x, y, zq, w = (q[:, 3:7] / np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)).T
+    rot = np.stack(
+        [
+            [1 - 2 * (y * y + zq * zq), 2 * (x * y - zq * w), 2 * (x * zq + y * w)],
+            [2 * (x * y + zq * w), 1 - 2 * (x * x + zq * zq), 2 * (y * zq - x * w)],
+            [2 * (x * zq - y * w), 2 * (y * zq + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    ).transpose(2, 0, 1)
+    com = rot @ env4.model.body_com.numpy()[0].astype(np.float64)
+    v_origin = qd[:, 0:3] - np.cross(qd[:, 3:6], com)
+    np.testing.assert_allclose(z[:, 18:21], v_origin, atol=1e-4)
+    np.testing.assert_allclose(z[:, 21:24], omega_to_rpy_rates_np(rpy, qd[:, 3:6]), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(z[:, 24:36], qd[:, 6:18], atol=1e-6)
+
+
+def test_finite_differences_of_q_match_qdot(env_fine):
+    """(q_{t+1} - q_t) / dt equals qdot at t+1 (semi-implicit Euler) up to float32 round-off."""
+    env = env_fine
+    env.reset()
+    rng = torch.Generator().manual_seed(4)
+    zs = []
+    for _ in range(60):
+        env.step(0.3 * torch.randn(2, 12, generator=rng))
+        zs.append(env.z.clone().double())
+    z = torch.stack(zs)  # (T, N, 36)
+    fd = (z[1:, :, :18] - z[:-1, :, :18]) / env.dt
+    qdot = z[1:, :, 18:]
+    err = (fd - qdot).abs()
+    scale = qdot.abs().clamp_min(0.05)
+    # base angles and joints are exact to integration order; position error is float32 round-off
+    assert torch.median(err / scale) < 0.02, torch.median(err / scale)
+    assert (err[:, :, 3:] / scale[:, :, 3:]).quantile(0.99) < 0.1
+
+
+def test_fallen_robot_resets(env4):
+    env4.reset()
+    env4.joint_q[2, 2] = 0.08  # upside down, on the ground
+    env4.joint_q[2, 3:7] = torch.tensor([1.0, 0.0, 0.0, 0.0])
+    obs, rew, dones, extras = env4.step(torch.zeros(4, 12))
+    assert dones.tolist() == [False, False, True, False]
+    assert not extras["time_outs"][2]
+    assert extras["terminal_state"][2, 2] < 0.2
+    assert env4.episode_length_buf[2] == 0
+    assert obs["state"][2, 2] == pytest.approx(env4.cfg.init.base_height, abs=0.02)
+    assert "episode" in extras and "rew_tracking_lin_vel" in extras["episode"]
+
+
+def test_nan_state_resets_only_that_env(env4):
+    env4.reset()
+    for _ in range(3):
+        env4.step(torch.zeros(4, 12))
+    env4.joint_qd[1, 8] = float("nan")
+    before = env4.nan_reset_count
+    obs, rew, dones, extras = env4.step(torch.zeros(4, 12))
+    assert extras["nan_resets"] == 1 and env4.nan_reset_count == before + 1
+    assert dones[1] and not dones[[0, 2, 3]].any()
+    for value in obs.values():
+        assert torch.isfinite(value).all()
+    assert torch.isfinite(rew).all()
+    obs, rew, dones, _ = env4.step(torch.zeros(4, 12))
+    assert torch.isfinite(obs["state"]).all() and not dones.any()
+
+
+def test_timeouts_are_flagged(env4):
+    env4.reset()
+    env4.episode_length_buf = torch.full((4,), env4.max_episode_length - 1)
+    _, _, dones, extras = env4.step(torch.zeros(4, 12))
+    assert dones.all() and extras["time_outs"].all()
+    assert (env4.episode_length_buf == 0).all()
+
+
+def test_bad_actions(env4):
+    with pytest.raises(ValueError, match="shape"):
+        env4.step(torch.zeros(4, 11))
+    with pytest.raises(TypeError, match="floating"):
+        env4.step(torch.zeros(4, 12, dtype=torch.int64))
+    with pytest.raises(TypeError, match="torch.Tensor"):
+        env4.step(np.zeros((4, 12)))
+    bad = torch.zeros(4, 12)
+    bad[3, 0] = float("inf")
+    with pytest.raises(ValueError, match="NaN or Inf in 1 env"):
+        env4.step(bad)
+
+
+def test_bad_config():
+    with pytest.raises(KeyError, match="unknown config key"):
+        from_dict(Go1EnvConfig, {"num_envs": 2, "rewardz": {}})
+    with pytest.raises(KeyError, match="valid keys"):
+        from_dict(Go1EnvConfig, {"rewards": {"tracking": 1.0}})
+    with pytest.raises(ValueError, match="num_envs"):
+        Go1EnvConfig(num_envs=0)
+    if not torch.cuda.is_available():
+        with pytest.raises(RuntimeError, match="no CUDA GPU"):
+            Go1Env(Go1EnvConfig(num_envs=2, device="cuda"))
+    with pytest.raises(ValueError, match="unknown device"):
+        Go1Env(Go1EnvConfig(num_envs=2, device="tpu"))
+
+
+def test_commands_in_range(env4):
+    env4.reset()
+    cmd = env4.commands
+    c = env4.cfg.commands
+    assert (cmd[:, 0] >= c.lin_vel_x[0]).all() and (cmd[:, 0] <= c.lin_vel_x[1]).all()
+    assert (cmd[:, 2].abs() <= max(map(abs, c.ang_vel_yaw))).all()
+    small = torch.norm(cmd[:, :2], dim=1)
+    assert ((small == 0) | (small >= c.min_norm)).all()
+    assert env4.max_episode_length == math.ceil(20.0 / 0.02)

@@ -1,0 +1,57 @@
+"""PPO wiring: config -> rsl-rl dict, a short CPU run through the runner, checkpoints and resume."""
+
+import pytest
+import torch
+
+from pepc_warp.config import apply_overrides
+from pepc_warp.training import Go1Runner, TrainConfig, load_checkpoint_file, to_rsl_rl_dict
+
+
+def test_rsl_rl_dict():
+    cfg = apply_overrides(TrainConfig(), ["algorithm.entropy_coef=0.005", "actor.hidden_dims=(64, 64)"])
+    d = to_rsl_rl_dict(cfg)
+    assert d["obs_groups"] == {"actor": ["policy"], "critic": ["critic"]}
+    assert d["actor"]["class_name"] == "MLPModel" and d["actor"]["hidden_dims"] == [64, 64]
+    assert d["actor"]["distribution_cfg"]["class_name"] == "GaussianDistribution"
+    assert d["algorithm"]["class_name"] == "PPO" and d["algorithm"]["entropy_coef"] == 0.005
+    with pytest.raises(KeyError, match="unknown config key"):
+        apply_overrides(cfg, ["algorithm.entropy=0.1"])
+    with pytest.raises(ValueError, match="bad value"):
+        apply_overrides(cfg, ["num_steps_per_env=abc"])
+
+
+def test_runner_learns_saves_and_resumes(env4, tmp_path):
+    cfg = TrainConfig(num_steps_per_env=6, save_interval=1, logger="tensorboard")
+    cfg = apply_overrides(cfg, ["actor.hidden_dims=(32, 32)", "critic.hidden_dims=(32, 32)"])
+    runner = Go1Runner(env4, to_rsl_rl_dict(cfg), log_dir=str(tmp_path), device="cpu")
+    before = [p.detach().clone() for p in runner.alg.get_policy().parameters()]
+    runner.learn(2, init_at_random_ep_len=True)
+    after = list(runner.alg.get_policy().parameters())
+    assert any(not torch.equal(a, b) for a, b in zip(before, after)), "PPO did not update the actor"
+    ckpt = tmp_path / "model_1.pt"
+    assert ckpt.is_file()
+    data = load_checkpoint_file(ckpt)
+    assert data["infos"]["env_state"]["common_step_counter"] == env4.common_step_counter
+    resumed = Go1Runner(env4, to_rsl_rl_dict(cfg), log_dir=None, device="cpu")
+    resumed.load(str(ckpt))
+    assert resumed.current_learning_iteration == 1
+    for a, b in zip(resumed.alg.get_policy().parameters(), runner.alg.get_policy().parameters()):
+        torch.testing.assert_close(a, b)
+
+
+def test_bad_checkpoints(env4, tmp_path):
+    with pytest.raises(FileNotFoundError):
+        load_checkpoint_file(tmp_path / "missing.pt")
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"\x00garbage")
+    with pytest.raises(ValueError, match="corrupt"):
+        load_checkpoint_file(corrupt)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": 1}, other)
+    with pytest.raises(ValueError, match="not an rsl-rl checkpoint"):
+        load_checkpoint_file(other)
+    runner = Go1Runner(env4, to_rsl_rl_dict(TrainConfig(num_steps_per_env=4)), log_dir=None, device="cpu")
+    with pytest.raises(FileNotFoundError):
+        runner.load(str(tmp_path / "missing.pt"))
+    with pytest.raises(ValueError, match="could not be loaded"):
+        runner.load(str(corrupt))
