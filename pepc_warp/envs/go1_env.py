@@ -242,7 +242,7 @@ class Go1Env:
         self._resample_steps = max(1, int(round(c.resampling_time_s / self.dt)))
         dr = self.cfg.domain_rand
         self._push_steps = int(round(dr.push_interval_s / self.dt)) if dr.enabled and dr.push_interval_s > 0 else 0
-        self.nan_reset_count = 0
+        self._nan_resets = torch.zeros((), dtype=torch.long, device=dev)
 
     def _uniform(self, shape, low, high) -> torch.Tensor:
         return low + (high - low) * torch.rand(shape, generator=self._gen, device=self.device)
@@ -302,6 +302,11 @@ class Go1Env:
     @episode_length_buf.setter
     def episode_length_buf(self, value: torch.Tensor) -> None:
         self._episode_length.copy_(value)
+
+    @property
+    def nan_reset_count(self) -> int:
+        """Envs reset so far because their simulated state was not finite."""
+        return int(self._nan_resets)
 
     def state_dict(self) -> dict:
         """Persistent env state stored in training checkpoints."""
@@ -383,11 +388,10 @@ class Go1Env:
             "torques": self.torques.clone(),
             "terminal_state": torch.nan_to_num(self.z, nan=0.0, posinf=0.0, neginf=0.0),
         }
+        n_nan = (~finite).sum()
+        self._nan_resets += n_nan
         reset_ids = torch.nonzero(dones).flatten()
-        n_nan = 0
         if reset_ids.numel() > 0:
-            n_nan = int((~finite).sum())
-            self.nan_reset_count += n_nan
             extras["episode"] = self._episode_stats(reset_ids)
             self._reset_envs(reset_ids)
             self._update_base_state()
@@ -437,17 +441,20 @@ class Go1Env:
         stats["episode_length_s"] = self._episode_length[ids].float().mean() * self.dt
         return stats
 
-    def _resample_commands(self, ids: torch.Tensor) -> None:
-        if ids.numel() == 0:
-            return
-        cmd = self._uniform((ids.numel(), 3), self._cmd_low, self._cmd_high)
+    def _sample_commands(self, n: int) -> torch.Tensor:
+        cmd = self._uniform((n, 3), self._cmd_low, self._cmd_high)
         small = torch.norm(cmd[:, :2], dim=1) < self.cfg.commands.min_norm
         cmd[:, :2] *= (~small).unsqueeze(1)
-        self.commands[ids] = cmd
+        return cmd
+
+    def _resample_commands(self, ids: torch.Tensor) -> None:
+        if ids.numel() > 0:
+            self.commands[ids] = self._sample_commands(ids.numel())
 
     def _maybe_resample_commands(self) -> None:
-        ids = torch.nonzero(self._episode_length % self._resample_steps == 0).flatten()
-        self._resample_commands(ids)
+        """Resample the commands of envs whose episode time hit a multiple of the period (no host sync)."""
+        due = (self._episode_length % self._resample_steps == 0).unsqueeze(1)
+        self.commands[:] = torch.where(due, self._sample_commands(self.num_envs), self.commands)
 
     def _maybe_push(self) -> None:
         if self._push_steps and self.common_step_counter % self._push_steps == 0:
