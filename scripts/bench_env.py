@@ -102,8 +102,8 @@ def bench_bare(cfg, args) -> float:
     solver = newton.solvers.SolverMuJoCo(
         model,
         use_mujoco_contacts=True,
-        nconmax=cfg.num_envs * cfg.sim.contacts_per_world,
-        njmax=cfg.num_envs * cfg.sim.constraints_per_world,
+        nconmax=cfg.sim.contacts_per_world,
+        njmax=cfg.sim.constraints_per_world,
         cone="pyramidal",
         impratio=1.0,
         iterations=cfg.sim.solver_iterations,

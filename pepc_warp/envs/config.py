@@ -25,7 +25,7 @@ class SimConfig:
     """Newton's contact gap [m]. The default 0.1 makes ~80 candidate contacts per Go1 and overflows
     the contact buffers (robots fall through the floor); 0.01 gives ~16 per robot on flat ground."""
     contacts_per_world: int = 48
-    """``nconmax`` per world (MuJoCo-Warp's contact buffer is sized ``num_envs`` times this)."""
+    """``nconmax``: contacts per world (Newton sizes MuJoCo-Warp's pool ``num_envs`` times this)."""
     constraints_per_world: int = 160
     """``njmax`` per world (constraint rows: 4 per pyramidal contact plus joint limits)."""
     solver_iterations: int = 10

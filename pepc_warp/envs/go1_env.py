@@ -108,8 +108,8 @@ class Go1Env:
         self.solver = newton.solvers.SolverMuJoCo(
             self.model,
             use_mujoco_contacts=True,
-            nconmax=n * cfg.sim.contacts_per_world,
-            njmax=n * cfg.sim.constraints_per_world,
+            nconmax=cfg.sim.contacts_per_world,
+            njmax=cfg.sim.constraints_per_world,
             cone="pyramidal",
             impratio=1.0,
             iterations=cfg.sim.solver_iterations,
