@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from pepc_warp.robots import go1
+from pepc_warp.terrains import TerrainGridConfig
 
 
 @dataclass(frozen=True)
@@ -193,8 +194,17 @@ class Go1EnvConfig:
     """Joint target = default pose + scale * action."""
     contact_distance: float = 0.005
     """A geom counts as touching the ground when its contact distance is below this [m]."""
-    terrain: object | None = None
-    """A ``pepc_warp.terrains`` grid config, or ``None`` for a flat plane."""
+    terrain: TerrainGridConfig | None = None
+    """A terrain grid (``pepc_warp.terrains.TerrainGridConfig``) with a curriculum and a height scan
+    in the critic group, or ``None`` for a flat plane."""
+    terrain_max_init_level: int = 5
+    """Curriculum: initial levels uniform in [0, this] (legged_gym 5); -1 starts every robot on the
+    top row (evaluation on a fixed terrain)."""
+    spawn_jitter: float = 1.0
+    """Random xy offset [m] around a tile's spawn point (legged_gym: +-1 m)."""
+    height_scan_offset: float = 0.5
+    """Critic height scan: clip(base_z - terrain_z - offset, -1, 1) * height_scan_scale."""
+    height_scan_scale: float = 5.0
     sim: SimConfig = field(default_factory=SimConfig)
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
     commands: CommandConfig = field(default_factory=CommandConfig)

@@ -16,6 +16,7 @@ from pepc_warp.envs.actuators import JointLayout, _Buffers, make_actuator
 from pepc_warp.envs.config import Go1EnvConfig
 from pepc_warp.envs.kernels import launch_base_state, launch_contact_flags
 from pepc_warp.robots import go1
+from pepc_warp.terrains import HeightScanner, TerrainCurriculum, TerrainGrid
 
 POLICY_OBS_DIM = 45
 """ang vel (3) + projected gravity (3) + commands (3) + joint pos (12) + joint vel (12) + last action (12)."""
@@ -101,7 +102,9 @@ class Go1Env:
         newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
         scene.rigid_gap = cfg.sim.rigid_gap
         side = int(math.ceil(math.sqrt(n)))
-        scene.replicate(robot, n, spacing=(cfg.init.spacing, cfg.init.spacing, 0.0))
+        # on a terrain the robots are placed at absolute spawn points, so the worlds share one frame
+        spacing = 0.0 if cfg.terrain is not None else cfg.init.spacing
+        scene.replicate(robot, n, spacing=(spacing, spacing, 0.0))
         self.terrain = self._add_terrain(scene)
         with wp.ScopedDevice(self.device):
             self.model = scene.finalize(device=self.device)
@@ -126,20 +129,35 @@ class Go1Env:
         self.bodies_per_world = self.model.body_count // n
         trunk_com = self.model.body_com.numpy()[0]
         self.trunk_com = wp.vec3(*[float(x) for x in trunk_com])
-        # env origins on a grid (flat ground); a terrain supplies its own spawn points
-        ij = torch.arange(n, device=self.device)
-        self.env_origins = torch.zeros(n, 3, device=self.device)
-        self.env_origins[:, 0] = (ij // side).float() * cfg.init.spacing
-        self.env_origins[:, 1] = (ij % side).float() * cfg.init.spacing
+        self.curriculum = None
+        self.scanner = None
+        if self.terrain is None:
+            # env origins on a grid (flat ground; each world has its own frame offset by replicate)
+            ij = torch.arange(n, device=self.device)
+            self.env_origins = torch.zeros(n, 3, device=self.device)
+            self.env_origins[:, 0] = (ij // side).float() * cfg.init.spacing
+            self.env_origins[:, 1] = (ij % side).float() * cfg.init.spacing
+        else:
+            init_level = None if cfg.terrain_max_init_level < 0 else cfg.terrain_max_init_level
+            self.curriculum = TerrainCurriculum(
+                self.terrain.tile_origins, n, tile_size=self.terrain.tile_size, max_init_level=init_level,
+                device=self.device, seed=cfg.seed,
+            )
+            self.scanner = HeightScanner(self.terrain, device=self.device)
+            self.env_origins = self.curriculum.spawn_origins().clone()
         self._map_contact_geoms()
 
-    def _add_terrain(self, scene: newton.ModelBuilder):
-        """The terrain seam: a flat plane now; a ``pepc_warp.terrains`` grid once configured."""
-        if self.cfg.terrain is not None:
-            raise NotImplementedError("terrain grids are wired in by the terrains package; use terrain=None (flat)")
-        cfg = newton.ModelBuilder.ShapeConfig(mu=self.cfg.sim.ground_friction)
-        scene.add_ground_plane(cfg=cfg)
-        return None
+    def _add_terrain(self, scene: newton.ModelBuilder) -> TerrainGrid | None:
+        """A flat plane, or the configured terrain grid as one heightfield shared by all worlds."""
+        import dataclasses
+
+        if self.cfg.terrain is None:
+            scene.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=self.cfg.sim.ground_friction))
+            return None
+        grid = TerrainGrid.from_config(self.cfg.terrain)
+        shape_cfg = dataclasses.replace(scene.default_shape_cfg, gap=0.0, mu=self.cfg.sim.ground_friction)
+        grid.add_to_builder(scene, shape_cfg)
+        return grid
 
     def _map_contact_geoms(self) -> None:
         """Per MuJoCo geom: the robot link it belongs to (-1: ground) and its foot index (-1: none)."""
@@ -310,10 +328,16 @@ class Go1Env:
 
     def state_dict(self) -> dict:
         """Persistent env state stored in training checkpoints."""
-        return {"common_step_counter": self.common_step_counter}
+        state = {"common_step_counter": self.common_step_counter}
+        if self.curriculum is not None:
+            state["terrain_curriculum"] = self.curriculum.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         self.common_step_counter = int(state.get("common_step_counter", 0))
+        if self.curriculum is not None and "terrain_curriculum" in state:
+            self.curriculum.load_state_dict(state["terrain_curriculum"])
+            self.env_origins[:] = self.curriculum.spawn_origins()
 
     def get_observations(self) -> TensorDict:
         return self._obs
@@ -393,6 +417,9 @@ class Go1Env:
         reset_ids = torch.nonzero(dones).flatten()
         if reset_ids.numel() > 0:
             extras["episode"] = self._episode_stats(reset_ids)
+            if self.curriculum is not None:
+                self._update_curriculum(reset_ids, time_outs)
+                extras["episode"]["terrain_level"] = self.curriculum.levels.float().mean()
             self._reset_envs(reset_ids)
             self._update_base_state()
         extras["nan_resets"] = n_nan
@@ -405,7 +432,15 @@ class Go1Env:
         return self._obs, rew, dones, extras
 
     def _ground_height(self) -> torch.Tensor:
-        return torch.zeros(self.num_envs, device=self.device)
+        """Terrain height under each base [m]."""
+        if self.scanner is None:
+            return torch.zeros(self.num_envs, device=self.device)
+        return self.scanner.terrain_height(self.z[:, 0:2].contiguous())
+
+    def _height_scan(self) -> torch.Tensor:
+        """legged_gym's privileged height scan, (N, 187)."""
+        scan = self.scanner(self.z[:, 0:3].contiguous(), base_yaw=self.z[:, 5].contiguous())
+        return torch.clamp(scan - self.cfg.height_scan_offset, -1.0, 1.0) * self.cfg.height_scan_scale
 
     # ------------------------------------------------------------------ rewards, commands, resets
     def _compute_rewards(self, joint_vel, first_contact, terminated) -> torch.Tensor:
@@ -462,11 +497,20 @@ class Go1Env:
             self.push_vel[:] = self._uniform((self.num_envs, 2), -v, v)
             self.joint_qd[:, 0:2] = self.push_vel
 
+    def _update_curriculum(self, ids: torch.Tensor, time_outs: torch.Tensor) -> None:
+        """Promote / demote the robots being reset and move their origins to their new tiles."""
+        walked = torch.norm(self.z[ids, 0:2] - self.env_origins[ids, 0:2], dim=1)
+        commanded = torch.norm(self.commands[ids, :2], dim=1) * self.cfg.sim.episode_length_s
+        self.curriculum.update(ids, walked, commanded, time_outs[ids])
+        self.env_origins[ids] = self.curriculum.spawn_origins(ids)
+
     def _reset_envs(self, ids: torch.Tensor) -> None:
         n, init = ids.numel(), self.cfg.init
         yaw = self._uniform(n, -math.pi, math.pi)
         q = torch.zeros(n, self.layout.coords_per_world, device=self.device)
         q[:, 0:3] = self.env_origins[ids]
+        if self.terrain is not None:
+            q[:, 0:2] += self._uniform((n, 2), -self.cfg.spawn_jitter, self.cfg.spawn_jitter)
         q[:, 2] += init.base_height
         q[:, 5] = torch.sin(0.5 * yaw)
         q[:, 6] = torch.cos(0.5 * yaw)
@@ -512,18 +556,18 @@ class Go1Env:
             policy_clean = self._policy_obs_clean()
         noise = (2.0 * torch.rand(policy_clean.shape, generator=self._gen, device=self.device) - 1.0) * self.noise_vec
         policy = (policy_clean + noise).clamp(-sc.clip, sc.clip)
-        critic = torch.cat(
-            [
-                policy_clean,
-                self.base_lin_vel_b * sc.lin_vel,
-                self.friction.unsqueeze(1),
-                self.added_mass.unsqueeze(1),
-                self.push_vel,
-                self.foot_contact.float(),
-                self.motor_strength,
-            ],
-            dim=1,
-        ).clamp(-sc.clip, sc.clip)
+        terms = [
+            policy_clean,
+            self.base_lin_vel_b * sc.lin_vel,
+            self.friction.unsqueeze(1),
+            self.added_mass.unsqueeze(1),
+            self.push_vel,
+            self.foot_contact.float(),
+            self.motor_strength,
+        ]
+        if self.scanner is not None:
+            terms.append(self._height_scan())
+        critic = torch.cat(terms, dim=1).clamp(-sc.clip, sc.clip)
         return TensorDict(
             {
                 "policy": policy,
