@@ -1,1 +1,40 @@
+"""Learned models of pepc-warp: Lagrangian dynamics variants, encoder and Dreamer (paper III-A/B, IV)."""
 
+from pepc_warp.models._checks import set_finite_checks
+from pepc_warp.models.com import ComConfig, ComLagrangianDynamics
+from pepc_warp.models.derivatives import coriolis_matrix, lagrangian_terms_autograd, mlp_forward, mlp_vjp
+from pepc_warp.models.dreamer import Dreamer, DreamRollout, Encoder, PDActuator, dream
+from pepc_warp.models.lagrangian import LagrangianConfig, LagrangianDynamics, finite_differences
+from pepc_warp.models.mlp import MLP
+from pepc_warp.models.onn import OnnConfig, OpaqueDynamics, OpaqueInverseDynamics
+from pepc_warp.models.training import BATCH_KEYS, DreamerTrainConfig, DreamerTrainer, optimizer_step
+from pepc_warp.models.variants import VARIANT_NAMES, VARIANTS, make_dynamics
+
+__all__ = [
+    "BATCH_KEYS",
+    "MLP",
+    "VARIANTS",
+    "VARIANT_NAMES",
+    "ComConfig",
+    "ComLagrangianDynamics",
+    "DreamRollout",
+    "Dreamer",
+    "DreamerTrainConfig",
+    "DreamerTrainer",
+    "Encoder",
+    "LagrangianConfig",
+    "LagrangianDynamics",
+    "OnnConfig",
+    "OpaqueDynamics",
+    "OpaqueInverseDynamics",
+    "PDActuator",
+    "coriolis_matrix",
+    "dream",
+    "finite_differences",
+    "lagrangian_terms_autograd",
+    "make_dynamics",
+    "mlp_forward",
+    "mlp_vjp",
+    "optimizer_step",
+    "set_finite_checks",
+]

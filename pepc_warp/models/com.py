@@ -57,7 +57,13 @@ class ComLagrangianDynamics(nn.Module):
         self.name = "com_lnn"
         self.planner = "forward"
         body_cfg = LagrangianConfig(
-            mass=cfg.mass, hidden=cfg.hidden, activation=cfg.activation, eps=cfg.eps, dt=cfg.dt, nq=self.nb, nu=self.nb
+            mass=cfg.mass,
+            hidden=cfg.hidden,
+            activation=cfg.activation,
+            eps=cfg.eps,
+            dt=cfg.dt,
+            nq=self.nb,
+            nu=self.nb,
         )
         self.body = LagrangianDynamics(body_cfg)
         self.wrench_net = MLP(2 * self.nb + self.nu, self.nb, cfg.hidden, cfg.activation)

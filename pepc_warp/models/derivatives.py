@@ -88,7 +88,11 @@ PotentialFn = Callable[[torch.Tensor], torch.Tensor]
 
 
 def lagrangian_terms_autograd(
-    mass_fn: MassFn, potential_fn: PotentialFn, q: torch.Tensor, qdot: torch.Tensor, create_graph: bool = False
+    mass_fn: MassFn,
+    potential_fn: PotentialFn,
+    q: torch.Tensor,
+    qdot: torch.Tensor,
+    create_graph: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Reference ``(M, c, G)`` for arbitrary batched callables, with autograd.
 
@@ -122,7 +126,9 @@ def coriolis_matrix(mass_fn: MassFn, q: torch.Tensor, qdot: torch.Tensor) -> tor
     """
     eye = torch.eye(q.shape[-1], dtype=q.dtype, device=q.device)
     # dM[n, a, b, i] = dM_ab / dq_i, one forward-mode tangent per coordinate
-    dM = torch.stack([torch.func.jvp(mass_fn, (q,), (eye[i].expand_as(q),))[1] for i in range(q.shape[-1])], -1)
+    dM = torch.stack(
+        [torch.func.jvp(mass_fn, (q,), (eye[i].expand_as(q),))[1] for i in range(q.shape[-1])], -1
+    )
     t1 = torch.einsum("nkji,ni->nkj", dM, qdot)
     t2 = torch.einsum("nkij,ni->nkj", dM, qdot)
     t3 = torch.einsum("nijk,ni->nkj", dM, qdot)

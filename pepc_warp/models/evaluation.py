@@ -24,16 +24,22 @@ def as_dataset(arrays, dtype: torch.dtype = torch.float32, device: str | torch.d
     """
     missing = [k for k in DATA_KEYS if k not in arrays]
     if missing:
-        raise KeyError(f"transition data needs arrays {list(DATA_KEYS)}; missing {missing} (got {sorted(arrays)})")
+        raise KeyError(
+            f"transition data needs arrays {list(DATA_KEYS)}; missing {missing} (got {sorted(arrays)})"
+        )
     out = {k: torch.as_tensor(np.asarray(arrays[k]), dtype=dtype, device=device) for k in DATA_KEYS}
     if out["done"].ndim == 1:
         out = {k: v.unsqueeze(1) for k, v in out.items()}
     if out["z"].ndim != 3 or out["done"].ndim != 2:
-        raise ValueError(f"z must be (T, E, nz) or (T, nz) and done (T, E) or (T,), got {tuple(out['z'].shape)}")
+        raise ValueError(
+            f"z must be (T, E, nz) or (T, nz) and done (T, E) or (T,), got {tuple(out['z'].shape)}"
+        )
     t, e, nz = out["z"].shape
     for k, shape in (("z_next", (t, e, nz)), ("done", (t, e))):
         if tuple(out[k].shape) != shape:
-            raise ValueError(f"{k} must have shape {shape} to match z {tuple(out['z'].shape)}, got {tuple(out[k].shape)}")
+            raise ValueError(
+                f"{k} must have shape {shape} to match z {tuple(out['z'].shape)}, got {tuple(out[k].shape)}"
+            )
     if tuple(out["u"].shape[:2]) != (t, e) or out["u"].ndim != 3:
         raise ValueError(f"u must have shape ({t}, {e}, nu), got {tuple(out['u'].shape)}")
     if nz % 2:
@@ -41,6 +47,27 @@ def as_dataset(arrays, dtype: torch.dtype = torch.float32, device: str | torch.d
     for k, v in out.items():
         if not bool(torch.isfinite(v).all()):
             raise ValueError(f"transition array {k!r} contains non-finite values")
+    return out
+
+
+def wrap_angle(x: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped to [-pi, pi)."""
+    return torch.remainder(x + math.pi, 2 * math.pi) - math.pi
+
+
+def unwrap_transitions(data: dict, angle_dims: tuple[int, ...]) -> dict:
+    """Make ``z_next`` continuous with ``z`` on the angle coordinates ``angle_dims`` (indices into q).
+
+    ``z_next[..., d] = z[..., d] + wrap(z_next[..., d] - z[..., d])``, so a yaw crossing +-pi is a small
+    step rather than a 2 pi jump. Rollout errors on those coordinates are wrapped the same way.
+    """
+    if not angle_dims:
+        return data
+    out = dict(data)
+    zn = data["z_next"].clone()
+    idx = list(angle_dims)
+    zn[..., idx] = data["z"][..., idx] + wrap_angle(data["z_next"][..., idx] - data["z"][..., idx])
+    out["z_next"] = zn
     return out
 
 
@@ -116,12 +143,19 @@ def scored_state(model: nn.Module, z: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def rollout_errors(model: nn.Module, data: dict, horizon: int, normalize: torch.Tensor | None = None) -> torch.Tensor:
+def rollout_errors(
+    model: nn.Module,
+    data: dict,
+    horizon: int,
+    normalize: torch.Tensor | None = None,
+    angle_dims: tuple[int, ...] = (),
+) -> torch.Tensor:
     """MSE of open-loop rollouts under the recorded torques, per horizon 1..H, shape (H,).
 
     Windows start at every step whose next ``horizon`` transitions contain no ``done``. The error is
     averaged over windows and scored coordinates; ``normalize`` (per scored coordinate) divides the
-    squared error (e.g. by the variance of the state).
+    squared error (e.g. by the variance of the state). Errors on the q coordinates ``angle_dims`` are
+    wrapped to [-pi, pi).
     """
     z, u, z_next, done = data["z"], data["u"], data["z_next"], data["done"]
     t = z.shape[0]
@@ -141,7 +175,10 @@ def rollout_errors(model: nn.Module, data: dict, horizon: int, normalize: torch.
         if not bool(torch.isfinite(pred).all()):
             errs.extend([math.inf] * (horizon - k))
             break
-        se = (scored_state(model, pred) - scored_state(model, truth[:, k])).pow(2)
+        diff = pred - truth[:, k]
+        if angle_dims:
+            diff[:, list(angle_dims)] = wrap_angle(diff[:, list(angle_dims)])
+        se = scored_state(model, diff).pow(2)
         if normalize is not None:
             se = se / normalize
         errs.append(float(se.mean()))

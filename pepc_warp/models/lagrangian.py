@@ -43,7 +43,7 @@ from pepc_warp.models.derivatives import mlp_forward, mlp_vjp
 from pepc_warp.models.mlp import MLP
 
 MASS_STRUCTURES = ("full", "diagonal")
-OBJECTIVES = ("forward", "inverse")
+OBJECTIVES = ("forward", "inverse", "both")
 
 
 @dataclass(frozen=True)
@@ -64,10 +64,14 @@ class LagrangianConfig:
     """Generalized coordinates (Go1: base position 3, roll-pitch-yaw 3, joints 12)."""
     nu: int = 12
     """Actuated coordinates, the last ``nu`` of ``q``."""
-    objective: Literal["forward", "inverse"] = "forward"
-    """Training loss: ``"forward"`` (next state through f) or ``"inverse"`` (torques + root forces through g)."""
+    objective: Literal["forward", "inverse", "both"] = "forward"
+    """Training loss: ``"forward"`` (next state through f), ``"inverse"`` (torques and root forces
+    through g) or ``"both"`` (their sum; no paper variant uses it)."""
     root_weight: float = 1.0
     """Weight of the root-force term of the inverse loss."""
+    force_reg: float = 0.0
+    """Weight of a penalty on the scaled external force ``H``, ``mean((H / tau scale)^2)``, added to
+    either loss: it makes the model explain what it can through ``M`` and ``V`` (0: off)."""
 
     def __post_init__(self) -> None:
         if self.mass not in MASS_STRUCTURES:
@@ -218,28 +222,31 @@ class LagrangianDynamics(nn.Module):
         check_input(u, "u", self.nu)
         check_same_batch(q=q, u=u)
         lead, (qf, qdf, uf) = self._flatten(q, qdot, u)
-        return self._accel(qf, qdf, uf).reshape(*lead, self.nq)
+        return self._accel(qf, qdf, uf)[0].reshape(*lead, self.nq)
 
     def _accel(self, q, qdot, u):
         mass, c, G, H = self._terms_compact(q, qdot)
         rhs = self.actuation(u) + H - c - G
         if self.cfg.mass == "diagonal":
-            return rhs / mass
+            return rhs / mass, H
         chol = torch.linalg.cholesky(self._dense(mass))
-        return torch.cholesky_solve(rhs[..., None], chol)[..., 0]
+        return torch.cholesky_solve(rhs[..., None], chol)[..., 0], H
 
     def step(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """The forward map f (paper eq. 3): ``z_next`` (N, 2 nq) from ``z`` (N, 2 nq) and ``u`` (N, nu)."""
+        return self._step(z, u)[0]
+
+    def _step(self, z: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         check_input(z, "z", self.nz)
         check_input(u, "u", self.nu)
         check_same_batch(z=z, u=u)
         lead, (zf, uf) = self._flatten(z, u)
         q, qdot = zf[:, : self.nq], zf[:, self.nq :]
-        qddot = self._accel(q, qdot, uf)
+        qddot, H = self._accel(q, qdot, uf)
         dt = self.cfg.dt
         qdot_next = qdot + qddot * dt
         z_next = torch.cat([q + qdot_next * dt, qdot_next], dim=-1)
-        return z_next.reshape(*lead, self.nz)
+        return z_next.reshape(*lead, self.nz), H
 
     def forward(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return self.step(z, u)
@@ -249,9 +256,12 @@ class LagrangianDynamics(nn.Module):
         self._check_q_qdot(q, qdot)
         check_input(qddot, "qddot", self.nq)
         check_same_batch(q=q, qddot=qddot)
+        return self._inverse(q, qdot, qddot)[0]
+
+    def _inverse(self, q, qdot, qddot):
         lead, (qf, qdf, qddf) = self._flatten(q, qdot, qddot)
         mass, c, G, H = self._terms_compact(qf, qdf)
-        return (self._mass_times(mass, qddf) + c + G - H).reshape(*lead, self.nq)
+        return (self._mass_times(mass, qddf) + c + G - H).reshape(*lead, self.nq), H
 
     def root_force(self, tau: torch.Tensor) -> torch.Tensor:
         """The unactuated (root / base) part of a generalized force, ``tau[..., :nq - nu]``."""
@@ -271,19 +281,28 @@ class LagrangianDynamics(nn.Module):
 
         ``objective="forward"``: scaled MSE of ``step(z, u)`` against ``z_next``.
         ``objective="inverse"``: scaled MSE of the joint part of ``inverse`` against the torques plus
-        ``root_weight`` times the scaled squared root force. Done transitions are masked out.
+        ``root_weight`` times the scaled squared root force. ``"both"``: the sum. Done transitions
+        are masked out.
         """
         require_keys(batch, ("z", "torques", "z_next"), type(self).__name__ + ".loss")
         z, u, z_next, dones = batch["z"], batch["torques"], batch["z_next"], batch.get("dones")
-        if self.cfg.objective == "forward":
-            err = (self.step(z, u) - z_next) / self.z_scale
-            return masked_mean(err.pow(2).mean(-1), dones)
+        check_input(z, "z", self.nz)
+        check_input(u, "u", self.nu)
         check_input(z_next, "z_next", self.nz)
-        qddot = self.accelerations_from_transition(z, z_next)
-        tau = self.inverse(z[..., : self.nq], z[..., self.nq :], qddot)
-        per = ((self.joint_torques(tau) - u) / self.torque_scale).pow(2).mean(-1)
-        if self.nb > 0:
-            per = per + self.cfg.root_weight * (self.root_force(tau) / self.root_scale).pow(2).mean(-1)
+        check_same_batch(z=z, u=u, z_next=z_next)
+        per = z.new_zeros(z.shape[:-1])
+        if self.cfg.objective in ("forward", "both"):
+            pred, H = self._step(z, u)
+            per = per + ((pred - z_next) / self.z_scale).pow(2).mean(-1)
+        if self.cfg.objective in ("inverse", "both"):
+            qddot = self.accelerations_from_transition(z, z_next)
+            tau, H = self._inverse(z[..., : self.nq], z[..., self.nq :], qddot)
+            per = per + ((self.joint_torques(tau) - u) / self.torque_scale).pow(2).mean(-1)
+            if self.nb > 0:
+                per = per + self.cfg.root_weight * (self.root_force(tau) / self.root_scale).pow(2).mean(-1)
+        if self.cfg.force_reg > 0:
+            scale = torch.cat([self.root_scale, self.torque_scale])
+            per = per + self.cfg.force_reg * (H.reshape(per.shape + H.shape[-1:]) / scale).pow(2).mean(-1)
         return masked_mean(per, dones)
 
     @torch.no_grad()

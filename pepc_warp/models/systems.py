@@ -18,6 +18,12 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def _uniform_box(rng: np.random.Generator, n: int, lo, hi, spread: float) -> np.ndarray:
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * spread
+    return rng.uniform(mid - half, mid + half, size=(n, lo.size))
+
+
 @dataclass(frozen=True)
 class PolarArm:
     """Revolute-prismatic arm; see the module docstring. Angles from the horizontal."""
@@ -67,10 +73,9 @@ class PolarArm:
         qdot_next = qdot + self.accel(q, qdot, u) * self.dt
         return np.concatenate([q + qdot_next * self.dt, qdot_next], -1)
 
-    def sample_states(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        lo = np.array([-np.pi, 0.5, -2.0, -1.0])
-        hi = np.array([np.pi, 1.5, 2.0, 1.0])
-        return rng.uniform(lo, hi, size=(n, 4))
+    def sample_states(self, rng: np.random.Generator, n: int, spread: float = 1.0) -> np.ndarray:
+        """Uniform initial states; ``spread`` scales the box about its centre."""
+        return _uniform_box(rng, n, [-np.pi, 0.5, -2.0, -1.0], [np.pi, 1.5, 2.0, 1.0], spread)
 
     def sample_torques(self, rng: np.random.Generator, z: np.ndarray) -> np.ndarray:
         """Random torques around gravity compensation."""
@@ -123,10 +128,8 @@ class TwoLinkArm:
     inverse = PolarArm.inverse
     step = PolarArm.step
 
-    def sample_states(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        lo = np.array([-np.pi, -2.5, -2.0, -2.0])
-        hi = np.array([np.pi, 2.5, 2.0, 2.0])
-        return rng.uniform(lo, hi, size=(n, 4))
+    def sample_states(self, rng: np.random.Generator, n: int, spread: float = 1.0) -> np.ndarray:
+        return _uniform_box(rng, n, [-np.pi, -2.5, -2.0, -2.0], [np.pi, 2.5, 2.0, 2.0], spread)
 
     def sample_torques(self, rng: np.random.Generator, z: np.ndarray) -> np.ndarray:
         return self.gravity_force(z[..., : self.nq]) + rng.uniform(-2.0, 2.0, size=(*z.shape[:-1], self.nu))
@@ -135,15 +138,21 @@ class TwoLinkArm:
 SYSTEMS = {"polar_arm": PolarArm, "two_link_arm": TwoLinkArm}
 
 
-def simulate_episodes(system, n_episodes: int, steps: int, seed: int = 0) -> dict[str, np.ndarray]:
+def simulate_episodes(
+    system, n_episodes: int, steps: int, seed: int = 0, spread: float = 1.0
+) -> dict[str, np.ndarray]:
     """Roll out ``n_episodes`` episodes of ``steps`` transitions with random torques.
+
+    Initial states are uniform in the system's box scaled by ``spread`` (a held-out set drawn with
+    ``spread < 1`` stays inside the support of a training set drawn with 1, so rollout errors
+    measure accuracy rather than extrapolation).
 
     Returns arrays in the layout of ``scripts/eval_dynamics.py``: ``z`` and ``z_next``
     (steps, n_episodes, 2 nq), ``u`` (steps, n_episodes, nu) and ``done`` (steps, n_episodes),
-    1 on the last transition of each episode.
+    all zero (each column is one episode, never reset).
     """
     rng = np.random.default_rng(seed)
-    z = system.sample_states(rng, n_episodes)
+    z = system.sample_states(rng, n_episodes, spread)
     zs, us, zn = [], [], []
     for _ in range(steps):
         u = system.sample_torques(rng, z)
@@ -152,6 +161,5 @@ def simulate_episodes(system, n_episodes: int, steps: int, seed: int = 0) -> dic
         us.append(u)
         zn.append(z_next)
         z = z_next
-    done = np.zeros((steps, n_episodes))
-    done[-1] = 1.0
+    done = np.zeros((steps, n_episodes))  # episodes are columns; none is reset inside
     return {"z": np.stack(zs), "u": np.stack(us), "z_next": np.stack(zn), "done": done}

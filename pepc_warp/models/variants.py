@@ -51,12 +51,18 @@ VARIANTS: dict[str, VariantSpec] = {
         LagrangianConfig, LagrangianDynamics, "forward", {"mass": "full", "objective": "forward"}, "full M, f"
     ),
     "delan": VariantSpec(
-        LagrangianConfig, LagrangianDynamics, "forward", {"mass": "diagonal", "objective": "forward"}, "diagonal M, f"
+        LagrangianConfig,
+        LagrangianDynamics,
+        "forward",
+        {"mass": "diagonal", "objective": "forward"},
+        "diagonal M, f",
     ),
     "lnn_inverse": VariantSpec(
         LagrangianConfig, LagrangianDynamics, "inverse", {"mass": "full", "objective": "inverse"}, "full M, g"
     ),
-    "com_lnn": VariantSpec(ComConfig, ComLagrangianDynamics, "forward", {}, "single rigid body (base), Lagrangian"),
+    "com_lnn": VariantSpec(
+        ComConfig, ComLagrangianDynamics, "forward", {}, "single rigid body (base), Lagrangian"
+    ),
     "ours": VariantSpec(
         LagrangianConfig,
         LagrangianDynamics,
@@ -91,7 +97,7 @@ def make_dynamics(name: str, **cfg: Any) -> nn.Module:
         raise TypeError(f"unknown dynamics config field(s) {unknown}; known: {sorted(known)}")
     fixed = sorted(set(cfg) & set(spec.defaults))
     if fixed and any(cfg[k] != spec.defaults[k] for k in fixed):
-        raise ValueError(f"variant {name!r} fixes {spec.defaults}; got {({k: cfg[k] for k in fixed})}")
+        raise ValueError(f"variant {name!r} fixes {spec.defaults}; got { ({k: cfg[k] for k in fixed}) }")
     own = {f.name for f in dataclasses.fields(spec.config_cls)}
     kwargs = {k: (tuple(v) if k == "hidden" else v) for k, v in cfg.items() if k in own}
     model = spec.model_cls(spec.config_cls(**{**kwargs, **spec.defaults}))
