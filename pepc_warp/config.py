@@ -29,9 +29,7 @@ def from_dict(cls: type[T], data: dict[str, Any], path: str = "") -> T:
     types = _field_types(cls)
     unknown = sorted(set(data) - set(types))
     if unknown:
-        raise KeyError(
-            f"unknown config key(s) {unknown} in {path or cls.__name__}; valid keys: {sorted(types)}"
-        )
+        raise KeyError(f"unknown config key(s) {unknown} in {path or cls.__name__}; valid keys: {sorted(types)}")
     kwargs = {}
     for key, value in data.items():
         tp = types[key]

@@ -74,15 +74,15 @@ def bench_env(cfg, args) -> tuple[float, int]:
     timer(step, args.warmup)
     times = [timer(step, args.steps) for _ in range(args.repeats)]
     n_nan = env.nan_reset_count
-    del env
+    del step
     return cfg.num_envs * args.steps / statistics.median(times), n_nan
 
 
 def bench_bare(cfg, args) -> float:
     """Newton alone: same robot, contacts and solver settings; Newton's PD drive; CUDA graph."""
+    import newton
     import warp as wp
 
-    import newton
     from pepc_warp.envs import build_robot
     from pepc_warp.envs.go1_env import resolve_device
 
@@ -151,20 +151,35 @@ def main(argv=None) -> int:
     wp.config.quiet = True
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    device_name = torch.cuda.get_device_name() if args.device.startswith("cuda") and torch.cuda.is_available() else "cpu"
+    device_name = (
+        torch.cuda.get_device_name() if args.device.startswith("cuda") and torch.cuda.is_available() else "cpu"
+    )
     rows = []
     for n in args.num_envs:
         cfg = apply_overrides(Go1EnvConfig(num_envs=n, device=args.device), args.env)
         bare = bench_bare(cfg, args)
         env_rate, n_nan = bench_env(cfg, args)
-        rows.append({"num_envs": n, "env_steps_per_s": env_rate, "bare_steps_per_s": bare,
-                     "ratio": env_rate / bare, "nan_resets": n_nan, "device": device_name})
-        print(f"N={n}: env {env_rate:,.0f} control steps/s, bare {bare:,.0f} ({env_rate / bare:.0%})", flush=True)
+        rows.append(
+            {
+                "num_envs": n,
+                "env_steps_per_s": env_rate,
+                "bare_steps_per_s": bare,
+                "ratio": env_rate / bare,
+                "nan_resets": n_nan,
+                "device": device_name,
+            }
+        )
+        print(
+            f"N={n}: env {env_rate:,.0f} control steps/s, bare {bare:,.0f} ({env_rate / bare:.0%})",
+            flush=True,
+        )
     with open(out / "bench_env.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    print(f"\nGo1Env vs bare Newton physics on {device_name} (control steps/s, median of {args.repeats} x {args.steps})")
+    print(
+        f"\nGo1Env vs bare Newton physics on {device_name} (control steps/s, median of {args.repeats} x {args.steps})"
+    )
     print(f"{'N':>6} {'env':>12} {'bare':>12} {'env/bare':>9}")
     for r in rows:
         print(f"{r['num_envs']:>6} {r['env_steps_per_s']:>12,.0f} {r['bare_steps_per_s']:>12,.0f} {r['ratio']:>9.0%}")

@@ -57,7 +57,9 @@ def main(argv=None) -> int:
             if policy is not None:
                 a = policy(obs)
             else:
-                a = keep * a + (1 - keep**2) ** 0.5 * args.action_std * torch.randn(a.shape, generator=gen, device=a.device)
+                a = keep * a + (1 - keep**2) ** 0.5 * args.action_std * torch.randn(
+                    a.shape, generator=gen, device=a.device
+                )
             z = obs["state"].clone()
             hist = obs["history"].clone()
             obs, rew, dones, extras = env.step(a)
@@ -72,8 +74,10 @@ def main(argv=None) -> int:
     arrays["dt"] = np.float32(env.dt)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(args.out, **arrays)
-    print(f"wrote {args.out}: {args.steps} steps x {env.num_envs} envs, {int(arrays['done'].sum())} episode ends, "
-          f"NaN resets {env.nan_reset_count}")
+    print(
+        f"wrote {args.out}: {args.steps} steps x {env.num_envs} envs, {int(arrays['done'].sum())} episode ends, "
+        f"NaN resets {env.nan_reset_count}"
+    )
     return 0
 
 

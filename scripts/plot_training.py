@@ -1,6 +1,6 @@
 """Plot a training run's curves (from its TensorBoard events) to a PNG and print the last values.
 
-    python scripts/plot_training.py logs/go1_flat/<run> --out curve.png
+python scripts/plot_training.py logs/go1_flat/<run> --out curve.png
 """
 
 from __future__ import annotations
@@ -43,8 +43,8 @@ def main(argv=None) -> int:
     if not tags:
         raise SystemExit(f"none of {list(TAGS)} logged in {args.run_dir}")
     fig, axes = plt.subplots(1, len(tags), figsize=(4.2 * len(tags), 3.4))
-    for ax, tag in zip(list(axes) if len(tags) > 1 else [axes], tags):
-        steps, values = zip(*scalars[tag])
+    for ax, tag in zip(list(axes) if len(tags) > 1 else [axes], tags, strict=False):
+        steps, values = zip(*scalars[tag], strict=False)
         ax.plot(steps, values)
         ax.set_title(TAGS[tag], fontsize=10)
         ax.set_xlabel("iteration")
@@ -54,7 +54,7 @@ def main(argv=None) -> int:
     fig.savefig(out, dpi=120)
     print(f"wrote {out}")
     for tag in sorted(scalars):
-        steps, values = zip(*scalars[tag])
+        steps, values = zip(*scalars[tag], strict=False)
         print(f"{tag:45s} first {values[0]:10.4f}  last {values[-1]:10.4f}  (iteration {steps[-1]})")
     return 0
 

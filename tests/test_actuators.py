@@ -31,8 +31,14 @@ def _buffers(rng):
     target = rng.uniform(-1, 1, (N, 12)).astype(np.float32)
     strength = rng.uniform(0.9, 1.1, (N, 12)).astype(np.float32)
     arr = lambda a: wp.array(a, dtype=float, device="cpu")  # noqa: E731
-    buf = _Buffers(arr(q.ravel()), arr(qd.ravel()), arr(target), arr(strength),
-                   wp.zeros(N * 18, dtype=float, device="cpu"), wp.zeros((N, 12), dtype=float, device="cpu"))
+    buf = _Buffers(
+        arr(q.ravel()),
+        arr(qd.ravel()),
+        arr(target),
+        arr(strength),
+        wp.zeros(N * 18, dtype=float, device="cpu"),
+        wp.zeros((N, 12), dtype=float, device="cpu"),
+    )
     return buf, q, qd, target, strength
 
 

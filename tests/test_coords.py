@@ -86,8 +86,10 @@ def test_rates_are_finite_differences_of_rpy():
     step = np.eye(3) + np.sin(ang) * kx + (1 - np.cos(ang)) * kx @ kx  # exp(omega dt), world frame
     m1 = step @ m
     m_1 = step.T @ m
+
     def rpy_of(mat):
         return np.array([np.arctan2(mat[2, 1], mat[2, 2]), -np.arcsin(mat[2, 0]), np.arctan2(mat[1, 0], mat[0, 0])])
+
     fd = (rpy_of(m1) - rpy_of(m_1)) / (2 * dt)
     rpy_w, rates_w, _, _ = _run(coords.rpy_to_quat_np(rpy0[None]).astype(np.float32), omega[None].astype(np.float32))
     np.testing.assert_allclose(rates_w[0], fd, rtol=1e-3, atol=1e-4)

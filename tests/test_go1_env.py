@@ -37,9 +37,7 @@ def test_zero_actions_stand_for_two_seconds(env4):
     assert env4.foot_contact.all(), "all four feet should be on the ground"
     assert extras["torques"].shape == (4, 12) and extras["torques"].abs().max() > 0.1
     # the history's newest entry is the current clean policy observation
-    np.testing.assert_allclose(
-        obs["history"][:, -POLICY_OBS_DIM:].numpy(), env4._policy_obs_clean().numpy(), atol=1e-6
-    )
+    np.testing.assert_allclose(obs["history"][:, -POLICY_OBS_DIM:].numpy(), env4._policy_obs_clean().numpy(), atol=1e-6)
 
 
 def test_state_matches_newton(env4):

@@ -2,17 +2,23 @@
 
 import pytest
 import torch
+from pepc_warp.terrains import TerrainGridConfig
 
 from pepc_warp.envs import POLICY_OBS_DIM, Go1Env, Go1EnvConfig
 from pepc_warp.envs.config import DomainRandConfig
-from pepc_warp.terrains import TerrainGridConfig
 
 
 @pytest.fixture(scope="module")
 def terrain_env():
     grid = TerrainGridConfig(num_rows=2, num_cols=2, tile_size=4.0, border=1.0, seed=3)
-    cfg = Go1EnvConfig(num_envs=4, device="cpu", seed=5, terrain=grid, terrain_max_init_level=1,
-                       domain_rand=DomainRandConfig(push_interval_s=0.0))
+    cfg = Go1EnvConfig(
+        num_envs=4,
+        device="cpu",
+        seed=5,
+        terrain=grid,
+        terrain_max_init_level=1,
+        domain_rand=DomainRandConfig(push_interval_s=0.0),
+    )
     return Go1Env(cfg)
 
 

@@ -14,7 +14,7 @@ def robot():
 
 def test_total_mass(robot):
     assert sum(robot.body_mass) == pytest.approx(12.74, abs=0.01)
-    trunk = [m for m, label in zip(robot.body_mass, robot.body_label) if label.endswith("/trunk")]
+    trunk = [m for m, label in zip(robot.body_mass, robot.body_label, strict=False) if label.endswith("/trunk")]
     assert trunk == [pytest.approx(go1.TRUNK_MASS)]
 
 

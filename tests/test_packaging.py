@@ -2,17 +2,21 @@
 
 import subprocess
 import sys
-import tomllib
 import zipfile
 from pathlib import Path
+
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_package_list_covers_every_package_folder():
     listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
-    found = {"pepc_warp." + p.parent.relative_to(ROOT / "pepc_warp").as_posix().replace("/", ".")
-             for p in (ROOT / "pepc_warp").glob("**/__init__.py") if p.parent != ROOT / "pepc_warp"}
+    found = {
+        "pepc_warp." + p.parent.relative_to(ROOT / "pepc_warp").as_posix().replace("/", ".")
+        for p in (ROOT / "pepc_warp").glob("**/__init__.py")
+        if p.parent != ROOT / "pepc_warp"
+    }
     found |= {"pepc_warp", "pepc_warp.kernels", "pepc_warp.terrains"}
     assert listed == found
 
@@ -27,7 +31,18 @@ def test_mapped_packages_import_from_the_project():
 
 def test_wheel_contains_mapped_packages(tmp_path):
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path), str(ROOT)],
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path),
+            str(ROOT),
+        ],
         check=True,
     )
     wheel = next(tmp_path.glob("pepc_warp-*.whl"))

@@ -27,7 +27,7 @@ def test_runner_learns_saves_and_resumes(env4, tmp_path):
     before = [p.detach().clone() for p in runner.alg.get_policy().parameters()]
     runner.learn(2, init_at_random_ep_len=True)
     after = list(runner.alg.get_policy().parameters())
-    assert any(not torch.equal(a, b) for a, b in zip(before, after)), "PPO did not update the actor"
+    assert any(not torch.equal(a, b) for a, b in zip(before, after, strict=False)), "PPO did not update the actor"
     ckpt = tmp_path / "model_1.pt"
     assert ckpt.is_file()
     data = load_checkpoint_file(ckpt)
@@ -35,7 +35,7 @@ def test_runner_learns_saves_and_resumes(env4, tmp_path):
     resumed = Go1Runner(env4, to_rsl_rl_dict(cfg), log_dir=None, device="cpu")
     resumed.load(str(ckpt))
     assert resumed.current_learning_iteration == 1
-    for a, b in zip(resumed.alg.get_policy().parameters(), runner.alg.get_policy().parameters()):
+    for a, b in zip(resumed.alg.get_policy().parameters(), runner.alg.get_policy().parameters(), strict=False):
         torch.testing.assert_close(a, b)
 
 

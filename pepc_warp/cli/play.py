@@ -77,8 +77,10 @@ def main(argv=None) -> int:
     if viewer is not None:
         viewer.close()
         print(f"recorded {args.record}")
-    print(f"{env.num_envs} envs x {args.seconds:.0f} s: mean |v_cmd - v| = {float(lin_err) / steps:.3f} m/s, "
-          f"mean |yaw_cmd - yaw rate| = {float(yaw_err) / steps:.3f} rad/s, falls = {falls}")
+    print(
+        f"{env.num_envs} envs x {args.seconds:.0f} s: mean |v_cmd - v| = {float(lin_err) / steps:.3f} m/s, "
+        f"mean |yaw_cmd - yaw rate| = {float(yaw_err) / steps:.3f} rad/s, falls = {falls}"
+    )
     return 0
 
 

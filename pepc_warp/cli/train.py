@@ -21,8 +21,12 @@ GPU_DEFAULT_NUM_ENVS = 4096
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--num-envs", type=int, default=None,
-                   help=f"parallel envs (default {GPU_DEFAULT_NUM_ENVS} on GPU, {CPU_DEFAULT_NUM_ENVS} on CPU)")
+    p.add_argument(
+        "--num-envs",
+        type=int,
+        default=None,
+        help=f"parallel envs (default {GPU_DEFAULT_NUM_ENVS} on GPU, {CPU_DEFAULT_NUM_ENVS} on CPU)",
+    )
     p.add_argument("--device", default=None, help="cuda, cuda:N or cpu (default: cuda if present)")
     p.add_argument("--max-iterations", type=int, default=None, help="PPO iterations (default 1500; 5 on CPU)")
     p.add_argument("--num-steps-per-env", type=int, default=None, help="rollout length per iteration (default 24)")
@@ -30,10 +34,20 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--log-dir", default="logs/go1_flat", help="parent folder of the run folder")
     p.add_argument("--run-name", default="", help="suffix of the run folder")
     p.add_argument("--resume", default=None, help="checkpoint (model_<it>.pt) to continue from")
-    p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
-                   help="Go1EnvConfig override, e.g. --env rewards.feet_air_time=1.5 (repeatable)")
-    p.add_argument("--train", action="append", default=[], metavar="KEY=VALUE",
-                   help="TrainConfig override, e.g. --train algorithm.entropy_coef=0.005 (repeatable)")
+    p.add_argument(
+        "--env",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="Go1EnvConfig override, e.g. --env rewards.feet_air_time=1.5 (repeatable)",
+    )
+    p.add_argument(
+        "--train",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="TrainConfig override, e.g. --train algorithm.entropy_coef=0.005 (repeatable)",
+    )
     return p.parse_args(argv)
 
 
@@ -53,8 +67,11 @@ def main(argv=None) -> int:
     on_cpu = device == "cpu"
     num_envs = args.num_envs or (CPU_DEFAULT_NUM_ENVS if on_cpu else GPU_DEFAULT_NUM_ENVS)
     if on_cpu:
-        print(f"[pepc-warp] no GPU in use: training on the CPU with {num_envs} envs "
-              "(slow; for real training run on a CUDA GPU with --num-envs 4096)", flush=True)
+        print(
+            f"[pepc-warp] no GPU in use: training on the CPU with {num_envs} envs "
+            "(slow; for real training run on a CUDA GPU with --num-envs 4096)",
+            flush=True,
+        )
 
     env_cfg = apply_overrides(Go1EnvConfig(num_envs=num_envs, device=device, seed=args.seed), args.env)
     train_cfg = TrainConfig(max_iterations=5 if on_cpu else 1500, run_name=args.run_name)

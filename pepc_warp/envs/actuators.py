@@ -196,8 +196,11 @@ class ActuatorNetModule(nn.Module):
         super().__init__()
         n_in = 2 * ACTUATOR_NET_HISTORY
         self.layers = nn.ModuleList(
-            [nn.Linear(n_in, ACTUATOR_NET_HIDDEN), nn.Linear(ACTUATOR_NET_HIDDEN, ACTUATOR_NET_HIDDEN),
-             nn.Linear(ACTUATOR_NET_HIDDEN, 1)]
+            [
+                nn.Linear(n_in, ACTUATOR_NET_HIDDEN),
+                nn.Linear(ACTUATOR_NET_HIDDEN, ACTUATOR_NET_HIDDEN),
+                nn.Linear(ACTUATOR_NET_HIDDEN, 1),
+            ]
         )
         self.register_buffer("in_scale", torch.ones(n_in))
 
@@ -242,7 +245,9 @@ class ActuatorNet(PDActuator):
         super().__init__(cfg, layout, num_envs, decimation, device)
         if module is None:
             if not cfg.net_checkpoint:
-                raise ValueError("actuator.kind='net' needs actuator.net_checkpoint (a file saved by ActuatorNetModule.save)")
+                raise ValueError(
+                    "actuator.kind='net' needs actuator.net_checkpoint (a file saved by ActuatorNetModule.save)"
+                )
             module = ActuatorNetModule.load(cfg.net_checkpoint)
         self.module = module
         self.weights = ActuatorNetWeights()
@@ -264,7 +269,15 @@ class ActuatorNet(PDActuator):
         wp.launch(
             net_torque_kernel,
             dim=(self.num_envs, 12),
-            inputs=[self.layout, self.motor, self.weights, buf.joint_q, buf.joint_qd, buf.target, buf.strength],
+            inputs=[
+                self.layout,
+                self.motor,
+                self.weights,
+                buf.joint_q,
+                buf.joint_qd,
+                buf.target,
+                buf.strength,
+            ],
             outputs=[self.history, buf.joint_f, buf.torque_mean],
             device=self.device,
         )

@@ -5,12 +5,12 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import newton
 import numpy as np
 import torch
 import warp as wp
 from tensordict import TensorDict
 
-import newton
 from pepc_warp.envs import rewards as R
 from pepc_warp.envs.actuators import JointLayout, _Buffers, make_actuator
 from pepc_warp.envs.config import Go1EnvConfig
@@ -140,8 +140,12 @@ class Go1Env:
         else:
             init_level = None if cfg.terrain_max_init_level < 0 else cfg.terrain_max_init_level
             self.curriculum = TerrainCurriculum(
-                self.terrain.tile_origins, n, tile_size=self.terrain.tile_size, max_init_level=init_level,
-                device=self.device, seed=cfg.seed,
+                self.terrain.tile_origins,
+                n,
+                tile_size=self.terrain.tile_size,
+                max_init_level=init_level,
+                device=self.device,
+                seed=cfg.seed,
             )
             self.scanner = HeightScanner(self.terrain, device=self.device)
             self.env_origins = self.curriculum.spawn_origins().clone()
@@ -213,8 +217,12 @@ class Go1Env:
         self.motor_strength.fill_(1.0)
         self.actuator = make_actuator(self.cfg.actuator, self.layout, n, self.cfg.sim.decimation, dev)
         self._act_buf = _Buffers(
-            self.state_0.joint_q, self.state_0.joint_qd, self._targets_wp, self._strength_wp,
-            self.control.joint_f, self._torque_wp,
+            self.state_0.joint_q,
+            self.state_0.joint_qd,
+            self._targets_wp,
+            self._strength_wp,
+            self.control.joint_f,
+            self._torque_wp,
         )
 
         self.default_joint_pos = torch.tensor(go1.DEFAULT_JOINT_POS, device=dev)
@@ -238,8 +246,20 @@ class Go1Env:
         hist = self.cfg.history_length
         self.obs_history = torch.zeros(n, hist, POLICY_OBS_DIM, device=dev)
         self.reward_terms = tuple(
-            k for k in ("tracking_lin_vel", "tracking_ang_vel", "lin_vel_z", "ang_vel_xy", "torques", "dof_acc",
-                        "action_rate", "feet_air_time", "collision", "dof_pos_limits", "termination")
+            k
+            for k in (
+                "tracking_lin_vel",
+                "tracking_ang_vel",
+                "lin_vel_z",
+                "ang_vel_xy",
+                "torques",
+                "dof_acc",
+                "action_rate",
+                "feet_air_time",
+                "collision",
+                "dof_pos_limits",
+                "termination",
+            )
             if getattr(self.cfg.rewards, k) != 0.0
         )
         self.episode_sums = {k: torch.zeros(n, device=dev) for k in self.reward_terms}
@@ -255,8 +275,10 @@ class Go1Env:
         c = self.cfg.commands
         self._cmd_low = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]], device=dev)
         self._cmd_high = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]], device=dev)
-        self._cmd_scale = torch.tensor([self.cfg.obs_scales.lin_vel, self.cfg.obs_scales.lin_vel,
-                                        self.cfg.obs_scales.ang_vel], device=dev)
+        self._cmd_scale = torch.tensor(
+            [self.cfg.obs_scales.lin_vel, self.cfg.obs_scales.lin_vel, self.cfg.obs_scales.ang_vel],
+            device=dev,
+        )
         self._resample_steps = max(1, int(round(c.resampling_time_s / self.dt)))
         dr = self.cfg.domain_rand
         self._push_steps = int(round(dr.push_interval_s / self.dt)) if dr.enabled and dr.push_interval_s > 0 else 0
@@ -281,7 +303,9 @@ class Go1Env:
         inv_mass = wp.to_torch(self.model.body_inv_mass).view(n, -1)
         mass[:, 0] += self.added_mass
         inv_mass[:, 0] = 1.0 / mass[:, 0]
-        self.solver.notify_model_changed(newton.ModelFlags.SHAPE_PROPERTIES | newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
+        self.solver.notify_model_changed(
+            newton.ModelFlags.SHAPE_PROPERTIES | newton.ModelFlags.BODY_INERTIAL_PROPERTIES
+        )
 
     def _capture(self) -> None:
         self._graph = None
@@ -302,14 +326,28 @@ class Go1Env:
             self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.sim.dt)
             self.state_0.assign(self.state_1)
             launch_contact_flags(
-                self.solver.mjw_data, self.geom_link, self.geom_foot, self.cfg.contact_distance,
-                self._link_contact_wp, self._foot_contact_wp, self.device,
+                self.solver.mjw_data,
+                self.geom_link,
+                self.geom_foot,
+                self.cfg.contact_distance,
+                self._link_contact_wp,
+                self._foot_contact_wp,
+                self.device,
             )
 
     def _update_base_state(self) -> None:
         launch_base_state(
-            self.layout, self.state_0.joint_q, self.state_0.joint_qd, self.trunk_com, self._yaw_wp, self._z_wp,
-            self._lin_wp, self._ang_wp, self._grav_wp, self._finite_wp, self.device,
+            self.layout,
+            self.state_0.joint_q,
+            self.state_0.joint_qd,
+            self.trunk_com,
+            self._yaw_wp,
+            self._z_wp,
+            self._lin_wp,
+            self._ang_wp,
+            self._grav_wp,
+            self._finite_wp,
+            self.device,
         )
 
     # ------------------------------------------------------------------ rsl-rl VecEnv API
@@ -355,7 +393,9 @@ class Go1Env:
         if not isinstance(actions, torch.Tensor):
             raise TypeError(f"actions must be a torch.Tensor, got {type(actions).__name__}")
         if actions.shape != (self.num_envs, self.num_actions):
-            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
+            raise ValueError(
+                f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}"
+            )
         if not actions.is_floating_point():
             raise TypeError(f"actions must be a floating-point tensor, got {actions.dtype}")
         if actions.device != torch.device(self.device):
@@ -453,8 +493,9 @@ class Go1Env:
             "torques": lambda: R.torques(self.torques),
             "dof_acc": lambda: R.dof_acc(joint_vel, self.last_joint_vel, self.dt),
             "action_rate": lambda: R.action_rate(self.actions, self.last_actions),
-            "feet_air_time": lambda: R.feet_air_time(first_contact, self.feet_air_time_buf, self.commands,
-                                                     s.feet_air_time_target),
+            "feet_air_time": lambda: R.feet_air_time(
+                first_contact, self.feet_air_time_buf, self.commands, s.feet_air_time_target
+            ),
             "collision": lambda: R.collision(self.link_contact, self.penalized_links),
             "dof_pos_limits": lambda: R.dof_pos_limits(self.z[:, 6:18], self.soft_lower, self.soft_upper),
             "termination": lambda: terminated.float(),

@@ -44,14 +44,10 @@ class MLP(nn.Module):
         activation: One of :data:`ACTIVATIONS`, applied after every hidden layer.
     """
 
-    def __init__(
-        self, in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256), activation: str = "tanh"
-    ):
+    def __init__(self, in_dim: int, out_dim: int, hidden: Sequence[int] = (256, 256), activation: str = "tanh"):
         super().__init__()
         if in_dim <= 0 or out_dim <= 0 or any(h <= 0 for h in hidden):
-            raise ValueError(
-                f"MLP widths must be positive, got in={in_dim}, hidden={tuple(hidden)}, out={out_dim}"
-            )
+            raise ValueError(f"MLP widths must be positive, got in={in_dim}, hidden={tuple(hidden)}, out={out_dim}")
         activation_fn(activation)  # validates the name
         self.in_dim = int(in_dim)
         self.out_dim = int(out_dim)
@@ -63,22 +59,16 @@ class MLP(nn.Module):
         self.register_buffer("in_std", torch.ones(self.in_dim))
 
     @torch.no_grad()
-    def set_input_normalization(
-        self, mean: torch.Tensor, std: torch.Tensor, min_std: float = 1e-3
-    ) -> None:
+    def set_input_normalization(self, mean: torch.Tensor, std: torch.Tensor, min_std: float = 1e-3) -> None:
         """Fix the input standardisation, e.g. from a data set's statistics."""
         if mean.shape != (self.in_dim,) or std.shape != (self.in_dim,):
-            raise ValueError(
-                f"normalization needs shape ({self.in_dim},), got {tuple(mean.shape)}, {tuple(std.shape)}"
-            )
+            raise ValueError(f"normalization needs shape ({self.in_dim},), got {tuple(mean.shape)}, {tuple(std.shape)}")
         self.in_mean.copy_(mean)
         self.in_std.copy_(std.clamp_min(min_std))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.shape[-1] != self.in_dim:
-            raise ValueError(
-                f"MLP expects inputs with last dimension {self.in_dim}, got shape {tuple(x.shape)}"
-            )
+            raise ValueError(f"MLP expects inputs with last dimension {self.in_dim}, got shape {tuple(x.shape)}")
         act = activation_fn(self.activation)
         h = (x - self.in_mean) / self.in_std
         for i, layer in enumerate(self.layers):

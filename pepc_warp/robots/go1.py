@@ -40,9 +40,7 @@ TRUNK_MASS = 5.204
 
 # Default standing pose (legged_gym / Isaac Lab Go1 convention): hips +-0.1 (left +, right -),
 # thighs 0.8 front / 1.0 rear, calves -1.5.
-DEFAULT_JOINT_POS = np.array(
-    [0.1, 0.8, -1.5, -0.1, 0.8, -1.5, 0.1, 1.0, -1.5, -0.1, 1.0, -1.5], dtype=np.float32
-)
+DEFAULT_JOINT_POS = np.array([0.1, 0.8, -1.5, -0.1, 0.8, -1.5, 0.1, 1.0, -1.5, -0.1, 1.0, -1.5], dtype=np.float32)
 """Default (nominal) joint angles [rad], shape (12,)."""
 
 JOINT_LOWER = np.array([-0.863, -0.686, -2.818] * 4, dtype=np.float32)
@@ -64,7 +62,16 @@ NOMINAL_BASE_HEIGHT = 0.30
 TRUNK_BODY = "trunk"
 """Name of the floating base body."""
 
-PENALIZED_CONTACT_BODIES = ("FL_thigh", "FR_thigh", "RL_thigh", "RR_thigh", "FL_calf", "FR_calf", "RL_calf", "RR_calf")
+PENALIZED_CONTACT_BODIES = (
+    "FL_thigh",
+    "FR_thigh",
+    "RL_thigh",
+    "RR_thigh",
+    "FL_calf",
+    "FR_calf",
+    "RL_calf",
+    "RR_calf",
+)
 """Bodies whose ground contact counts as a collision penalty (legged_gym: thighs and calves)."""
 
 DEFAULT_KP = 40.0

@@ -61,7 +61,11 @@ def to_rsl_rl_dict(cfg: TrainConfig) -> dict:
     critic = to_dict(cfg.critic)
     actor.update(
         class_name="MLPModel",
-        distribution_cfg={"class_name": "GaussianDistribution", "init_std": cfg.init_std, "std_type": "scalar"},
+        distribution_cfg={
+            "class_name": "GaussianDistribution",
+            "init_std": cfg.init_std,
+            "std_type": "scalar",
+        },
     )
     critic.update(class_name="MLPModel")
     algorithm = to_dict(cfg.algorithm)
