@@ -43,7 +43,9 @@ class TerrainCurriculum:
     ):
         origins = torch.as_tensor(np.asarray(tile_origins, dtype=np.float32), device=device)
         if origins.ndim != 3 or origins.shape[-1] != 3:
-            raise ValueError(f"tile_origins must have shape (num_rows, num_cols, 3), got {tuple(origins.shape)}")
+            raise ValueError(
+                f"tile_origins must have shape (num_rows, num_cols, 3), got {tuple(origins.shape)}"
+            )
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.device = torch.device(device)
@@ -124,7 +126,9 @@ class TerrainCurriculum:
         """Restore :meth:`state_dict`; the grid shape and env count must match."""
         shape = tuple(int(v) for v in state["grid_shape"])
         if shape != (self.num_rows, self.num_cols):
-            raise ValueError(f"checkpoint curriculum is for a {shape} grid, this one is {(self.num_rows, self.num_cols)}")
+            raise ValueError(
+                f"checkpoint curriculum is for a {shape} grid, this one is {(self.num_rows, self.num_cols)}"
+            )
         levels = torch.as_tensor(state["levels"], device=self.device, dtype=torch.long)
         if levels.shape != (self.num_envs,):
             raise ValueError(f"checkpoint curriculum has {levels.shape[0]} envs, this one {self.num_envs}")

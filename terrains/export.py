@@ -1,6 +1,6 @@
 """Export views of a :class:`~pepc_warp.terrains.TerrainGrid`: trimesh, USD stage, PNG preview.
 
-The mesh is Newton's ``create_mesh_heightfield`` of the grid (the surface triangulated as the
+The mesh is Newton's ``Mesh.create_heightfield`` of the grid (the surface triangulated as the
 collision heightfield is, plus side walls and a bottom), so its top vertices carry the grid's
 exact heights. The USD stage holds that mesh as ``/Terrain/Mesh`` (``UsdGeom.Mesh``, Z up,
 metres) and one ``UsdGeom.Xform`` per tile under ``/Terrain/Tiles`` at the tile's spawn origin,
@@ -28,20 +28,21 @@ def mesh_arrays(grid: TerrainGrid, *, thickness: float = 1.0) -> tuple[np.ndarra
 
     The first ``nx * ny`` vertices are the surface, vertex ``ix * ny + iy`` at grid ``[iy, ix]``.
     """
-    from newton._src.geometry.terrain_generator import create_mesh_heightfield  # noqa: PLC0415
+    import newton  # noqa: PLC0415
 
     if not thickness > 0.0:
         raise ValueError(f"thickness must be positive, got {thickness}")
     xmin, xmax, ymin, ymax = grid.extent
-    vertices, indices = create_mesh_heightfield(
+    mesh = newton.Mesh.create_heightfield(
         heightfield=grid.heights.T,  # Newton's helper is indexed [ix, iy]
         extent_x=xmax - xmin,
         extent_y=ymax - ymin,
         center_x=0.5 * (xmin + xmax),
         center_y=0.5 * (ymin + ymax),
         ground_z=float(grid.heights.min()) - thickness,
+        compute_inertia=False,
     )
-    return vertices, np.asarray(indices, dtype=np.int32).reshape(-1, 3)
+    return mesh.vertices, mesh.indices.reshape(-1, 3)
 
 
 def grid_to_trimesh(grid: TerrainGrid, *, thickness: float = 1.0) -> trimesh.Trimesh:
@@ -99,6 +100,19 @@ def grid_to_usd(grid: TerrainGrid, path: str | Path, *, thickness: float = 1.0) 
     return path
 
 
+def _param_label(params: dict) -> str:
+    """Short label of a tile's main parameter for the preview."""
+    for key, fmt in (
+        ("step_height", "step {:.2f} m"),
+        ("slope", "slope {:.2f}"),
+        ("obstacle_height", "obstacles {:.2f} m"),
+        ("noise", "noise {:.2f} m"),
+    ):
+        if key in params:
+            return fmt.format(params[key])
+    return ""
+
+
 def grid_to_png(grid: TerrainGrid, path: str | Path, *, max_pixels: int = 4000) -> Path:
     """Write a height-map preview of the grid to ``path`` (tile outlines, type and difficulty labels)."""
     import matplotlib  # noqa: PLC0415
@@ -129,7 +143,7 @@ def grid_to_png(grid: TerrainGrid, path: str | Path, *, max_pixels: int = 4000) 
             ax.add_patch(
                 plt.Rectangle((x, y), grid.tile_size, grid.tile_size, fill=False, lw=0.4, ec="k", alpha=0.6)
             )
-            label = f"{grid.tile_types[i, j]}\nd={grid.difficulty[i, j]:.2f}"
+            label = f"{grid.tile_types[i, j]}\n{_param_label(grid.tile_configs[i][j].params)}"
             ax.text(
                 x + 0.5 * grid.tile_size,
                 y + 0.5 * grid.tile_size,

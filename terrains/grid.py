@@ -8,7 +8,7 @@ and the Warp height scanner (:class:`pepc_warp.terrains.HeightScanner`).
 
 Surface between vertices: every cell is split into two triangles along the diagonal from
 ``(x0, y1)`` to ``(x1, y0)``, the triangulation MuJoCo's heightfield collision and Newton's
-``create_mesh_heightfield`` use, so collision, mesh, height queries and the scan see the same
+``Mesh.create_heightfield`` use, so collision, mesh, height queries and the scan see the same
 surface.
 """
 
@@ -40,7 +40,7 @@ def interpolate_heights(
     ``origin + (ix, iy) * cell_size``. Points outside the grid take the height of the nearest
     edge. This is the NumPy reference of the Warp height scanner.
     """
-    h = np.asarray(heights, dtype=np.float64)
+    h = np.asarray(heights)
     ny, nx = h.shape
     xy = np.asarray(xy, dtype=np.float64)
     u = np.clip((xy[..., 0] - origin[0]) / cell_size, 0.0, nx - 1.0)
@@ -48,8 +48,8 @@ def interpolate_heights(
     ix = np.minimum(np.floor(u).astype(np.int64), nx - 2)
     iy = np.minimum(np.floor(v).astype(np.int64), ny - 2)
     fu, fv = u - ix, v - iy
-    h00, h10 = h[iy, ix], h[iy, ix + 1]
-    h01, h11 = h[iy + 1, ix], h[iy + 1, ix + 1]
+    h00, h10 = h[iy, ix].astype(np.float64), h[iy, ix + 1].astype(np.float64)
+    h01, h11 = h[iy + 1, ix].astype(np.float64), h[iy + 1, ix + 1].astype(np.float64)
     lower = h00 + fu * (h10 - h00) + fv * (h01 - h00)
     upper = h11 + (1.0 - fu) * (h01 - h11) + (1.0 - fv) * (h10 - h11)
     return np.where(fu + fv <= 1.0, lower, upper)
@@ -70,6 +70,8 @@ class TerrainGrid:
         tile_configs: list[list[TerrainConfig]],
         tile_size: float,
         border: float,
+        *,
+        spawn_window: float = 2.0,
     ):
         self.heights: np.ndarray = np.ascontiguousarray(heights, dtype=np.float32)
         """Vertex heights [m], shape (ny, nx) float32, indexed ``[iy, ix]`` (rows along y)."""
@@ -93,10 +95,28 @@ class TerrainGrid:
             [[c.difficulty for c in row] for row in tile_configs], dtype=np.float32
         )
         """Difficulty of each tile in [0, 1], shape (num_rows, num_cols)."""
+        self.spawn_window: float = float(spawn_window)
+        """Side of the square at each tile centre whose highest point sets the spawn height [m]."""
         centres = self.tile_corners() + 0.5 * self.tile_size
-        z = self.height_at(centres)
+        xs, ys = self.vertex_xy()
+        z = np.array([[self._window_max(c, xs, ys) for c in row] for row in centres]).reshape(
+            centres.shape[:2]
+        )
         self.tile_origins: np.ndarray = np.concatenate([centres, z[..., None]], axis=-1).astype(np.float32)
-        """Spawn points: world xyz [m] on the surface at the tile centres, shape (num_rows, num_cols, 3)."""
+        """Spawn points [m], shape (num_rows, num_cols, 3): the tile centres, at the height of the
+        highest terrain point within :attr:`spawn_window` of them (legged_gym's rule: 2 m), so a
+        base placed ``h`` above it never starts with a foot in the ground. On the flat platforms
+        of the pyramid and obstacle tiles this is the surface height at the centre."""
+
+    def _window_max(self, centre: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> float:
+        """Highest vertex within the spawn window around ``centre`` (the centre's height if none)."""
+        half = 0.5 * self.spawn_window + 1e-6
+        ix = np.nonzero(np.abs(xs - centre[0]) <= half)[0]
+        iy = np.nonzero(np.abs(ys - centre[1]) <= half)[0]
+        z = float(self.height_at(np.asarray(centre)))
+        if len(ix) and len(iy):
+            z = max(z, float(self.heights[iy[0] : iy[-1] + 1, ix[0] : ix[-1] + 1].max()))
+        return z
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -196,7 +216,7 @@ class TerrainGrid:
         cfg = self.tile_configs[row][col]
         params = dict(cfg.params)
         if "step_width" in params:
-            params["step_width"] = stair_tread_cells(cfg, self.cell_size) * self.cell_size
+            params["step_width"] = round(stair_tread_cells(cfg, self.cell_size) * self.cell_size, 9)
         return {
             "type": cfg.type,
             "difficulty": float(cfg.difficulty),
@@ -210,7 +230,7 @@ class TerrainGrid:
 
     # ------------------------------------------------------------------ collision
     def heightfield(self) -> newton.Heightfield:
-        """The grid as a :class:`newton.Heightfield` (centred on its own frame, see :meth:`heightfield_xform`)."""
+        """The grid as a :class:`newton.Heightfield`, centred on its frame (:meth:`heightfield_xform`)."""
         import newton  # noqa: PLC0415
 
         ny, nx = self.heights.shape
@@ -249,6 +269,9 @@ class TerrainGrid:
         a large terrain gap fills MuJoCo's 50 heightfield contacts per geom pair with far
         prisms). Collides right under SolverMuJoCo (MuJoCo-Warp heightfield prisms); do not
         collide :meth:`to_trimesh` through MuJoCo contacts, which uses its convex hull.
+
+        ``ModelBuilder.finalize`` then also builds a BVH of the field for Newton's own queries:
+        about 20 s on Warp's CPU device for the full 10 x 20 grid at 5 cm (6 M cells).
         """
         if cfg is None:
             cfg = dataclasses.replace(builder.default_shape_cfg, gap=0.0)
@@ -258,7 +281,7 @@ class TerrainGrid:
 
     # ------------------------------------------------------------------ exports
     def to_trimesh(self, *, thickness: float = 1.0) -> trimesh.Trimesh:
-        """Watertight mesh of the grid: the surface, side walls and a bottom ``thickness`` below the lowest point."""
+        """Watertight mesh: the surface, side walls and a bottom ``thickness`` below the lowest point."""
         from .export import grid_to_trimesh  # noqa: PLC0415
 
         return grid_to_trimesh(self, thickness=thickness)

@@ -125,6 +125,18 @@ def _scan_quat_kernel(
     scan_out[env, k] = _scan_point(grid, base_pos_in[env], yaw, points[k])
 
 
+@wp.kernel(enable_backward=False)
+def _terrain_height_kernel(
+    grid: HeightGridData,
+    xy_in: wp.array[wp.vec2],
+    # outputs
+    height_out: wp.array[float],
+):
+    i = wp.tid()
+    p = xy_in[i]
+    height_out[i] = grid_height(grid, p[0], p[1])
+
+
 def _is_torch(x: Any) -> bool:
     return type(x).__module__.startswith("torch")
 
@@ -134,9 +146,12 @@ class HeightScanner:
 
     Call with base positions (N, 3) and either yaws (N,) or base quaternions (N, 4, x-y-z-w),
     as ``wp.array`` (``vec3``/``float``/``vec4`` or 2-D ``float32``), torch tensors (zero-copy
-    through ``wp.from_torch``) or NumPy arrays; the scan (N, :attr:`num_points`) float32 comes
+    through ``wp.from_torch``, row-strided views such as ``joint_q[:, 0:3]`` and
+    ``joint_q[:, 3:7]`` included) or NumPy arrays; the scan (N, :attr:`num_points`) float32 comes
     back in the same kind (``wp.array``, torch tensor on the input's device, NumPy). Values are
-    ``base_z - terrain_z`` [m] (see the module docstring).
+    ``base_z - terrain_z`` [m] (see the module docstring). Pass ``out`` (a preallocated
+    (N, num_points) float32 tensor or ``wp.array``) to allocate nothing per call, e.g. inside a
+    CUDA graph.
 
     Args:
         grid: The terrain.
@@ -170,14 +185,57 @@ class HeightScanner:
                 raise ValueError(f"{name} is on {x.device}, the scanner on {self.device}")
             if x.dtype == dtype:
                 return x
-            if x.dtype == wp.float32 and x.ndim == 2 and x.shape[1] == wp.types.type_length(dtype):
+            if x.dtype == wp.float32 and x.ndim == 2 and x.shape[1] == getattr(dtype, "_length_", 0):
                 return x.view(dtype)
             raise ValueError(f"{name} must be a wp.array of {dtype.__name__}, got {x.dtype.__name__}")
         if _is_torch(x):
             if wp.device_from_torch(x.device) != self.device:
                 raise ValueError(f"{name} is on torch device {x.device}, the scanner on {self.device}")
-            return wp.from_torch(x.float().contiguous(), dtype=dtype)
+            import torch  # noqa: PLC0415
+
+            t = x if x.dtype == torch.float32 else x.float()
+            if t.ndim > 1 and t.stride(-1) != 1:
+                t = t.contiguous()
+            return wp.from_torch(t, dtype=dtype)  # strided views (joint_q[:, :3]) stay zero-copy
         return wp.array(np.asarray(x, dtype=np.float32), dtype=dtype, device=self.device)
+
+    def terrain_height(
+        self,
+        xy: wp.array | torch.Tensor | np.ndarray,
+        *,
+        out: wp.array | torch.Tensor | None = None,
+    ) -> wp.array | torch.Tensor | np.ndarray:
+        """Terrain height [m] under world points ``xy`` (N, 2) -> (N,) float32, same kind as ``xy``.
+
+        For the env's terrain-relative terms: base height above the ground (termination), foot
+        clearance. Accepts the same array kinds as the scan (``wp.vec2`` arrays, (N, 2) float32
+        arrays or tensors, strided views included).
+        """
+        pts = self._to_wp(xy, wp.vec2, "xy")
+        n = pts.shape[0]
+        torch_out = None
+        if out is None:
+            if _is_torch(xy):
+                import torch  # noqa: PLC0415
+
+                torch_out = torch.empty(n, dtype=torch.float32, device=xy.device)
+                out_wp = wp.from_torch(torch_out)
+            else:
+                out_wp = wp.empty(n, dtype=float, device=self.device)
+        elif _is_torch(out):
+            torch_out, out_wp = out, wp.from_torch(out)
+        else:
+            out_wp = out
+        if tuple(out_wp.shape) != (n,):
+            raise ValueError(f"out must have shape {(n,)}, got {tuple(out_wp.shape)}")
+        wp.launch(
+            _terrain_height_kernel, dim=n, inputs=[self._data, pts], outputs=[out_wp], device=self.device
+        )
+        if torch_out is not None:
+            return torch_out
+        if isinstance(xy, wp.array) or isinstance(out, wp.array):
+            return out_wp
+        return out_wp.numpy()
 
     def __call__(
         self,
