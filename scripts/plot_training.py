@@ -13,7 +13,7 @@ TAGS = {
     "Episode/rew_tracking_lin_vel": "lin-vel tracking reward (per s)",
     "Episode/rew_tracking_ang_vel": "ang-vel tracking reward (per s)",
     "Train/mean_episode_length": "episode length (steps)",
-    "Train/mean_reward": "mean step reward x episode (return)",
+    "Train/mean_reward": "mean episode return",
 }
 
 
@@ -28,17 +28,67 @@ def read_scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
     return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
 
 
+LOG_FIELDS = {
+    "Mean episode rew_tracking_lin_vel": "Episode/rew_tracking_lin_vel",
+    "Mean episode rew_tracking_ang_vel": "Episode/rew_tracking_ang_vel",
+    "Mean episode length": "Train/mean_episode_length",
+    "Mean reward": "Train/mean_reward",
+    "Steps per second": "Perf/total_fps",
+    "Collection time": "Perf/collection_time",
+}
+
+
+def read_console_log(path: Path) -> dict[str, list[tuple[int, float]]]:
+    """Scalars from rsl-rl's console output (``Learning iteration i/n`` blocks)."""
+    import re
+
+    if not path.is_file():
+        raise FileNotFoundError(f"log {path} does not exist")
+    text = re.sub(r"\x1b\[[0-9;]*m", "", path.read_text(errors="replace"))
+    scalars: dict[str, list[tuple[int, float]]] = {}
+    it = None
+    for line in text.splitlines():
+        m = re.search(r"Learning iteration (\d+)/\d+", line)
+        if m:
+            it = int(m.group(1))
+            continue
+        if it is None or ":" not in line:
+            continue
+        key, _, value = line.strip().partition(":")
+        tag = LOG_FIELDS.get(key.strip())
+        if tag is not None:
+            try:
+                scalars.setdefault(tag, []).append((it, float(value.strip().rstrip("s"))))
+            except ValueError:
+                pass
+    if not scalars:
+        raise ValueError(f"no rsl-rl iteration output found in {path}")
+    return scalars
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("run_dir", type=Path)
+    p.add_argument("run_dir", type=Path, nargs="?", default=None)
+    p.add_argument("--log", type=Path, default=None, help="rsl-rl console log instead of a run folder")
     p.add_argument("--out", type=Path, default=None, help="PNG path (default: <run_dir>/training_curves.png)")
+    p.add_argument("--csv", type=Path, default=None, help="also write the curves as CSV")
     args = p.parse_args(argv)
+    if (args.run_dir is None) == (args.log is None):
+        p.error("give a run folder or --log, not both")
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    scalars = read_scalars(args.run_dir)
+    scalars = read_scalars(args.run_dir) if args.run_dir is not None else read_console_log(args.log)
+    if args.csv is not None:
+        tags = sorted(scalars)
+        steps = sorted({s for t in tags for s, _ in scalars[t]})
+        table = {t: dict(scalars[t]) for t in tags}
+        with open(args.csv, "w") as f:
+            f.write("iteration," + ",".join(tags) + "\n")
+            for s in steps:
+                f.write(f"{s}," + ",".join(f"{table[t].get(s, float('nan')):.6g}" for t in tags) + "\n")
     tags = [t for t in TAGS if t in scalars]
     if not tags:
         raise SystemExit(f"none of {list(TAGS)} logged in {args.run_dir}")
@@ -50,7 +100,7 @@ def main(argv=None) -> int:
         ax.set_xlabel("iteration")
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    out = args.out or args.run_dir / "training_curves.png"
+    out = args.out or (args.run_dir or args.log.parent) / "training_curves.png"
     fig.savefig(out, dpi=120)
     print(f"wrote {out}")
     for tag in sorted(scalars):

@@ -1,0 +1,39 @@
+"""plot_training.py parses rsl-rl's console log into curves."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "plot_training.py"
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("plot_training", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_console_log_parsing_and_plot(tmp_path):
+    log = tmp_path / "train.log"
+    blocks = []
+    for it, (length, lin) in enumerate([(13.2, 0.002), (430.8, 0.07), (990.6, 0.91)]):
+        blocks.append(
+            f"\x1b[1m  Learning iteration {it}/3  \x1b[0m\n  Collection time: 0.236s\n"
+            f"  Mean reward: {it * 10.0:.2f}\n  Mean episode length: {length:.2f}\n"
+            f"  Mean episode rew_tracking_lin_vel: {lin:.4f}\n"
+        )
+    log.write_text("Warp initialized\n" + "".join(blocks))
+    mod = _module()
+    scalars = mod.read_console_log(log)
+    assert scalars["Train/mean_episode_length"] == [(0, 13.2), (1, 430.8), (2, 990.6)]
+    assert scalars["Perf/collection_time"][0] == (0, 0.236)
+    out, csv = tmp_path / "c.png", tmp_path / "c.csv"
+    assert mod.main(["--log", str(log), "--out", str(out), "--csv", str(csv)]) == 0
+    assert out.stat().st_size > 1000
+    assert csv.read_text().splitlines()[0].startswith("iteration,")
+    with pytest.raises(ValueError, match="no rsl-rl"):
+        empty = tmp_path / "empty.log"
+        empty.write_text("nothing here\n")
+        mod.read_console_log(empty)
