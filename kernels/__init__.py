@@ -1,1 +1,93 @@
+"""Warp kernels of pepc-warp (installed as ``pepc_warp.kernels``).
 
+Flat modules by pipeline stage, each kernel beside its typed launcher:
+
+- :mod:`.mlp`: dense layers as tile GEMMs (forward, tangent, adjoint), weight import;
+- :mod:`.lagrangian`: Lagrangian dynamics terms, inverse dynamics, forward step (Cholesky);
+- :mod:`.cem`: sampling, top-k elites, MPPI weights, refit with momentum, warm start, shift;
+- :mod:`.trajectory`: finite differences, actuator, reward/value inputs, returns, commands.
+"""
+
+from .cem import refit, sample, select_elites, shift, warm_start
+from .lagrangian import (
+    MASS_KINDS,
+    NQ,
+    NU,
+    LagrangianWeights,
+    LagrangianWorkspace,
+    forward_step,
+    inverse_dynamics,
+    lagrangian_terms,
+    lagrangian_weights_from_torch,
+)
+from .mlp import (
+    ACTIVATIONS,
+    PRECISIONS,
+    DenseLayer,
+    MLPWeights,
+    Scratch,
+    TileConfig,
+    dense_dual,
+    dense_forward,
+    dense_reverse,
+    mlp_forward,
+    mlp_weights_from_torch,
+    set_tile_config,
+    standardize,
+)
+from .trajectory import (
+    actuator_torques,
+    broadcast_state,
+    discounted_returns,
+    finite_differences,
+    first_point,
+    forward_command,
+    inverse_command,
+    record_rollout,
+    reward_inputs,
+    sampled_actuator_torques,
+    split_state,
+    state_inputs,
+)
+
+__all__ = [
+    "ACTIVATIONS",
+    "MASS_KINDS",
+    "NQ",
+    "NU",
+    "PRECISIONS",
+    "DenseLayer",
+    "LagrangianWeights",
+    "LagrangianWorkspace",
+    "MLPWeights",
+    "Scratch",
+    "TileConfig",
+    "actuator_torques",
+    "broadcast_state",
+    "dense_dual",
+    "dense_forward",
+    "dense_reverse",
+    "discounted_returns",
+    "finite_differences",
+    "first_point",
+    "forward_command",
+    "forward_step",
+    "inverse_command",
+    "inverse_dynamics",
+    "lagrangian_terms",
+    "lagrangian_weights_from_torch",
+    "mlp_forward",
+    "mlp_weights_from_torch",
+    "record_rollout",
+    "refit",
+    "reward_inputs",
+    "sample",
+    "sampled_actuator_torques",
+    "select_elites",
+    "set_tile_config",
+    "shift",
+    "split_state",
+    "standardize",
+    "state_inputs",
+    "warm_start",
+]

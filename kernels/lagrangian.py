@@ -309,7 +309,7 @@ def forward_head_kernel(
     p = wp.tid()
     rhs = vec18()
     for i in range(NQ):
-        bu = float(0.0)
+        bu = wp.float32(0.0)
         if i >= NROOT:
             bu = u_in[p, i - NROOT]
         c = mdv_in[p, i] - gk_in[p, i] / mass_std_in[i]
@@ -320,10 +320,10 @@ def forward_head_kernel(
         for i in range(NQ):
             for j in range(i + 1):
                 # (L L^T)_ij = sum_k<=j L_ik L_jk
-                acc = float(0.0)
+                acc = wp.float32(0.0)
                 for k in range(j + 1):
-                    lik = float(0.0)
-                    ljk = float(0.0)
+                    lik = wp.float32(0.0)
+                    ljk = wp.float32(0.0)
                     if k == i:
                         lik = softplus(o_in[p, i])
                     else:
@@ -355,18 +355,21 @@ def forward_head_kernel(
 class LagrangianWorkspace:
     """Buffers for evaluating the Lagrangian terms on up to ``rows`` points.
 
+    ``hidden``/``depth`` enlarge the scratch so that other networks (reward, value, policy) can
+    be evaluated in it between uses.
+
     Attributes (shape (rows, ...), float32): ``o``/``do`` mass network output and tangent,
     ``seed`` adjoint seed on the mass outputs, ``mdv`` = Mdot qdot, ``gk`` = dK/dx (standardised
     mass input), ``gv`` = dV/dx (standardised potential input), ``h`` = H(q, qdot), ``tau``
     inverse-dynamics result, ``qddot`` forward-dynamics result.
     """
 
-    def __init__(self, weights: LagrangianWeights, rows: int, device=None):
+    def __init__(self, weights: LagrangianWeights, rows: int, device=None, hidden: int = 0, depth: int = 0):
         self.rows = int(rows)
         self.weights = weights
         n_out = weights.mass.out_dim
-        depth = weights.max_depth
-        self.scratch = Scratch(depth + 4, self.rows * weights.max_hidden, device)
+        depth = max(weights.max_depth, int(depth))
+        self.scratch = Scratch(depth + 4, self.rows * max(weights.max_hidden, int(hidden)), device)
         self.depth = depth
 
         def z(cols):

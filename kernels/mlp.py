@@ -1,8 +1,8 @@
 """Dense layers of the learned networks as Warp tile GEMMs, with their tangent and adjoint passes.
 
 An MLP of :mod:`pepc_warp.models.mlp` is evaluated layer by layer over a batch of points (the
-rows of a 2D array). Each layer is one tiled launch: a block of :data:`BLOCK_DIM` threads owns a
-``TILE_M x TILE_N`` output tile and accumulates ``x @ W^T`` over ``TILE_K`` chunks with
+rows of a 2D array). Each layer is one tiled launch: a block of ``block_dim`` threads owns an
+``m x n`` output tile (:class:`TileConfig`) and accumulates ``x @ W^T`` over ``k`` chunks with
 ``wp.tile_matmul`` (cuBLASDx on CUDA, a scalar GEMM on the CPU), then applies bias and activation
 in the epilogue. Widths are runtime values (out-of-range tile elements read as zero and are not
 stored), so one kernel serves every layer of every network with the same activation.
@@ -25,14 +25,37 @@ import functools
 import numpy as np
 import warp as wp
 
-TILE_M = 32
-"""Rows (points) per output tile."""
-TILE_N = 64
-"""Output features per output tile."""
-TILE_K = 32
-"""Reduction chunk of the tile GEMM."""
-BLOCK_DIM = 128
-"""Threads per block of the tiled launches (CUDA; the CPU runs each block serially)."""
+
+@dataclasses.dataclass(frozen=True)
+class TileConfig:
+    """Tile shape of the dense-layer GEMMs."""
+
+    m: int = 32
+    """Rows (points) per output tile."""
+    n: int = 64
+    """Output features per output tile."""
+    k: int = 32
+    """Reduction chunk."""
+    block_dim: int = 128
+    """Threads per block (CUDA; the CPU runs each block serially)."""
+
+
+_TILES = [TileConfig()]
+
+
+def _tag(tiles: TileConfig) -> str:
+    return f"{tiles.m}x{tiles.n}x{tiles.k}x{tiles.block_dim}"
+
+
+def set_tile_config(tiles: TileConfig) -> None:
+    """Tile shape for the dense layers launched from now on (each shape compiles its own kernels)."""
+    _TILES[0] = tiles
+
+
+def tile_config() -> TileConfig:
+    """The tile shape in use."""
+    return _TILES[0]
+
 
 ACTIVATIONS = ("tanh", "elu", "softplus", "relu", "silu", "linear")
 """Activations the kernels implement (``linear`` is the output layer of every MLP)."""
@@ -130,7 +153,7 @@ def _tanh_grad(z: float):
 @wp.func
 def _elu(z: float):
     if z > 0.0:
-        return z
+        return 1.0 * z
     return wp.exp(z) - 1.0
 
 
@@ -145,7 +168,7 @@ def _elu_grad(z: float):
 def softplus(z: float):
     """torch.nn.functional.softplus (beta 1, threshold 20)."""
     if z > 20.0:
-        return z
+        return 1.0 * z
     return wp.max(z, 0.0) + wp.log(1.0 + wp.exp(-wp.abs(z)))
 
 
@@ -190,7 +213,7 @@ def _silu_grad(z: float):
 
 @wp.func
 def _linear(z: float):
-    return z
+    return 1.0 * z
 
 
 @wp.func
@@ -210,14 +233,21 @@ _ACT_FUNCS = {
 
 # --------------------------------------------------------------------------------------------
 # Kernel factories (one compiled module per activation / pass / precision, built on first use).
+# Each variant needs its own ``name``: the module hash does not see the closure's activation.
 
 
 @functools.cache
-def _forward_kernel(activation: str, store_grad: bool, precision: str):
+def _forward_kernel(activation: str, store_grad: bool, precision: str, tiles: TileConfig):
+    TM, TN, TK = tiles.m, tiles.n, tiles.k
     act, act_grad = _ACT_FUNCS[activation]
-    prec = "tf32" if precision == "tf32" else "default"
+    is_linear = activation == "linear"
+    tf32 = precision == "tf32"
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(
+        enable_backward=False,
+        module="unique",
+        name=f"dense_forward_{activation}_{int(store_grad)}_{precision}_{_tag(tiles)}",
+    )
     def dense_forward(
         x_in: wp.array2d[float],
         layer: DenseLayer,
@@ -226,27 +256,39 @@ def _forward_kernel(activation: str, store_grad: bool, precision: str):
         s_out: wp.array2d[float],
     ):
         i, j = wp.tid()
-        acc = wp.tile_zeros(shape=(TILE_M, TILE_N), dtype=float)
-        nk = (layer.weight_t.shape[0] + TILE_K - 1) // TILE_K
+        acc = wp.tile_zeros(shape=(TM, TN), dtype=float)
+        nk = (layer.weight_t.shape[0] + TK - 1) // TK
         for kk in range(nk):
-            a = wp.tile_load(x_in, shape=(TILE_M, TILE_K), offset=(i * TILE_M, kk * TILE_K))
-            b = wp.tile_load(layer.weight_t, shape=(TILE_K, TILE_N), offset=(kk * TILE_K, j * TILE_N))
-            wp.tile_matmul(a, b, acc, precision=prec)
-        bias = wp.tile_load(layer.bias, shape=(TILE_N,), offset=(j * TILE_N,))
-        z = wp.tile_map(wp.add, acc, wp.tile_broadcast(bias, shape=(TILE_M, TILE_N)))
-        wp.tile_store(y_out, wp.tile_map(act, z), offset=(i * TILE_M, j * TILE_N))
+            a = wp.tile_load(x_in, shape=(TM, TK), offset=(i * TM, kk * TK))
+            b = wp.tile_load(layer.weight_t, shape=(TK, TN), offset=(kk * TK, j * TN))
+            if wp.static(tf32):
+                wp.tile_matmul(a, b, acc, precision="tf32")
+            else:
+                wp.tile_matmul(a, b, acc)
+        bias = wp.tile_load(layer.bias, shape=(TN,), offset=(j * TN,))
+        z = wp.tile_map(wp.add, acc, wp.tile_broadcast(bias, shape=(TM, TN)))
+        if wp.static(is_linear):
+            wp.tile_store(y_out, z, offset=(i * TM, j * TN))
+        else:
+            wp.tile_store(y_out, wp.tile_map(act, z), offset=(i * TM, j * TN))
         if wp.static(store_grad):
-            wp.tile_store(s_out, wp.tile_map(act_grad, z), offset=(i * TILE_M, j * TILE_N))
+            wp.tile_store(s_out, wp.tile_map(act_grad, z), offset=(i * TM, j * TN))
 
     return dense_forward
 
 
 @functools.cache
-def _dual_kernel(activation: str, precision: str):
+def _dual_kernel(activation: str, precision: str, tiles: TileConfig):
+    TM, TN, TK = tiles.m, tiles.n, tiles.k
     act, act_grad = _ACT_FUNCS[activation]
-    prec = "tf32" if precision == "tf32" else "default"
+    is_linear = activation == "linear"
+    tf32 = precision == "tf32"
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(
+        enable_backward=False,
+        module="unique",
+        name=f"dense_dual_{activation}_{precision}_{_tag(tiles)}",
+    )
     def dense_dual(
         x_in: wp.array2d[float],
         t_in: wp.array2d[float],
@@ -257,30 +299,45 @@ def _dual_kernel(activation: str, precision: str):
         t_out: wp.array2d[float],
     ):
         i, j = wp.tid()
-        acc = wp.tile_zeros(shape=(TILE_M, TILE_N), dtype=float)
-        acc_t = wp.tile_zeros(shape=(TILE_M, TILE_N), dtype=float)
-        nk = (layer.weight_t.shape[0] + TILE_K - 1) // TILE_K
+        acc = wp.tile_zeros(shape=(TM, TN), dtype=float)
+        acc_t = wp.tile_zeros(shape=(TM, TN), dtype=float)
+        nk = (layer.weight_t.shape[0] + TK - 1) // TK
         for kk in range(nk):
-            b = wp.tile_load(layer.weight_t, shape=(TILE_K, TILE_N), offset=(kk * TILE_K, j * TILE_N))
-            a = wp.tile_load(x_in, shape=(TILE_M, TILE_K), offset=(i * TILE_M, kk * TILE_K))
-            wp.tile_matmul(a, b, acc, precision=prec)
-            at = wp.tile_load(t_in, shape=(TILE_M, TILE_K), offset=(i * TILE_M, kk * TILE_K))
-            wp.tile_matmul(at, b, acc_t, precision=prec)
-        bias = wp.tile_load(layer.bias, shape=(TILE_N,), offset=(j * TILE_N,))
-        z = wp.tile_map(wp.add, acc, wp.tile_broadcast(bias, shape=(TILE_M, TILE_N)))
-        s = wp.tile_map(act_grad, z)
-        wp.tile_store(y_out, wp.tile_map(act, z), offset=(i * TILE_M, j * TILE_N))
-        wp.tile_store(s_out, s, offset=(i * TILE_M, j * TILE_N))
-        wp.tile_store(t_out, wp.tile_map(wp.mul, acc_t, s), offset=(i * TILE_M, j * TILE_N))
+            b = wp.tile_load(layer.weight_t, shape=(TK, TN), offset=(kk * TK, j * TN))
+            a = wp.tile_load(x_in, shape=(TM, TK), offset=(i * TM, kk * TK))
+            if wp.static(tf32):
+                wp.tile_matmul(a, b, acc, precision="tf32")
+            else:
+                wp.tile_matmul(a, b, acc)
+            at = wp.tile_load(t_in, shape=(TM, TK), offset=(i * TM, kk * TK))
+            if wp.static(tf32):
+                wp.tile_matmul(at, b, acc_t, precision="tf32")
+            else:
+                wp.tile_matmul(at, b, acc_t)
+        bias = wp.tile_load(layer.bias, shape=(TN,), offset=(j * TN,))
+        z = wp.tile_map(wp.add, acc, wp.tile_broadcast(bias, shape=(TM, TN)))
+        if wp.static(is_linear):
+            wp.tile_store(y_out, z, offset=(i * TM, j * TN))
+            wp.tile_store(t_out, acc_t, offset=(i * TM, j * TN))
+        else:
+            s = wp.tile_map(act_grad, z)
+            wp.tile_store(y_out, wp.tile_map(act, z), offset=(i * TM, j * TN))
+            wp.tile_store(s_out, s, offset=(i * TM, j * TN))
+            wp.tile_store(t_out, wp.tile_map(wp.mul, acc_t, s), offset=(i * TM, j * TN))
 
     return dense_dual
 
 
 @functools.cache
-def _reverse_kernel(scale_by_s: bool, precision: str):
-    prec = "tf32" if precision == "tf32" else "default"
+def _reverse_kernel(scale_by_s: bool, precision: str, tiles: TileConfig):
+    TM, TN, TK = tiles.m, tiles.n, tiles.k
+    tf32 = precision == "tf32"
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(
+        enable_backward=False,
+        module="unique",
+        name=f"dense_reverse_{int(scale_by_s)}_{precision}_{_tag(tiles)}",
+    )
     def dense_reverse(
         g_in: wp.array2d[float],
         layer: DenseLayer,
@@ -289,23 +346,27 @@ def _reverse_kernel(scale_by_s: bool, precision: str):
         g_out: wp.array2d[float],
     ):
         i, j = wp.tid()
-        acc = wp.tile_zeros(shape=(TILE_M, TILE_N), dtype=float)
-        nk = (layer.weight.shape[0] + TILE_K - 1) // TILE_K
+        acc = wp.tile_zeros(shape=(TM, TN), dtype=float)
+        nk = (layer.weight.shape[0] + TK - 1) // TK
         for kk in range(nk):
-            a = wp.tile_load(g_in, shape=(TILE_M, TILE_K), offset=(i * TILE_M, kk * TILE_K))
-            b = wp.tile_load(layer.weight, shape=(TILE_K, TILE_N), offset=(kk * TILE_K, j * TILE_N))
-            wp.tile_matmul(a, b, acc, precision=prec)
+            a = wp.tile_load(g_in, shape=(TM, TK), offset=(i * TM, kk * TK))
+            b = wp.tile_load(layer.weight, shape=(TK, TN), offset=(kk * TK, j * TN))
+            if wp.static(tf32):
+                wp.tile_matmul(a, b, acc, precision="tf32")
+            else:
+                wp.tile_matmul(a, b, acc)
         if wp.static(scale_by_s):
-            s = wp.tile_load(s_in, shape=(TILE_M, TILE_N), offset=(i * TILE_M, j * TILE_N))
-            wp.tile_store(g_out, wp.tile_map(wp.mul, acc, s), offset=(i * TILE_M, j * TILE_N))
+            s = wp.tile_load(s_in, shape=(TM, TN), offset=(i * TM, j * TN))
+            wp.tile_store(g_out, wp.tile_map(wp.mul, acc, s), offset=(i * TM, j * TN))
         else:
-            wp.tile_store(g_out, acc, offset=(i * TILE_M, j * TILE_N))
+            wp.tile_store(g_out, acc, offset=(i * TM, j * TN))
 
     return dense_reverse
 
 
 def _grid(rows: int, cols: int) -> tuple[int, int]:
-    return ((rows + TILE_M - 1) // TILE_M, (cols + TILE_N - 1) // TILE_N)
+    t = tile_config()
+    return ((rows + t.m - 1) // t.m, (cols + t.n - 1) // t.n)
 
 
 def _check(arr, rows: int, cols: int, name: str) -> None:
@@ -342,13 +403,13 @@ def dense_forward(
     _check(y, rows, dims[1], "y")
     if s is not None:
         _check(s, rows, dims[1], "s")
-    kernel = _forward_kernel(activation, s is not None, precision)
+    kernel = _forward_kernel(activation, s is not None, precision, tile_config())
     wp.launch_tiled(
         kernel,
         dim=_grid(rows, dims[1]),
         inputs=[x, layer],
         outputs=[y, s if s is not None else y],
-        block_dim=BLOCK_DIM,
+        block_dim=tile_config().block_dim,
         device=x.device,
     )
 
@@ -372,11 +433,11 @@ def dense_dual(
     for name, arr in (("y", y), ("s", s), ("t_out", t_out)):
         _check(arr, rows, dims[1], name)
     wp.launch_tiled(
-        _dual_kernel(activation, precision),
+        _dual_kernel(activation, precision, tile_config()),
         dim=_grid(rows, dims[1]),
         inputs=[x, t, layer],
         outputs=[y, s, t_out],
-        block_dim=BLOCK_DIM,
+        block_dim=tile_config().block_dim,
         device=x.device,
     )
 
@@ -398,11 +459,11 @@ def dense_reverse(
     if s is not None:
         _check(s, rows, dims[0], "s")
     wp.launch_tiled(
-        _reverse_kernel(s is not None, precision),
+        _reverse_kernel(s is not None, precision, tile_config()),
         dim=_grid(rows, dims[0]),
         inputs=[g, layer, s if s is not None else g_out],
         outputs=[g_out],
-        block_dim=BLOCK_DIM,
+        block_dim=tile_config().block_dim,
         device=g.device,
     )
 
@@ -467,6 +528,4 @@ def standardize(net: MLPWeights, x: wp.array2d[float], x_out: wp.array2d[float])
     """``x_out = (x - in_mean) / in_std`` for network ``net``; shapes (P, in)."""
     _check(x, x.shape[0], net.in_dim, "x")
     _check(x_out, x.shape[0], net.in_dim, "x_out")
-    wp.launch(
-        standardize_kernel, dim=x.shape, inputs=[x, net.in_mean, net.in_std], outputs=[x_out], device=x.device
-    )
+    wp.launch(standardize_kernel, dim=x.shape, inputs=[x, net.in_mean, net.in_std], outputs=[x_out], device=x.device)

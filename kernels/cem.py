@@ -1,0 +1,293 @@
+"""Sampling-based optimiser kernels: Gaussian sampling, top-k elites, refit with momentum.
+
+Decision variables are trajectories of ``D`` values over ``H`` steps (joint-space ``q_{1:H}``,
+D = 18, for the inverse planner; actions ``a_{0:H-1}``, D = 12, for the forward planner).
+Shapes: mean/std ``(B, H, D)``; samples ``(B, S, H, D)`` with ``S = M + M_pi``: the first ``M``
+around the current mean, the last ``M_pi`` around the Dreamer (RL) rollout; returns ``(B, S)``.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+DISCARDED = -1.0e30
+"""Return given to trajectories that are discarded (root force over the limit)."""
+
+
+@wp.kernel(enable_backward=False)
+def sample_kernel(
+    seed_in: wp.array[int],
+    mu_in: wp.array3d[float],
+    sigma_in: wp.array3d[float],
+    mu_rl_in: wp.array3d[float],
+    sigma_rl: float,
+    n_main: int,
+    include_mean: int,
+    # outputs
+    samples_out: wp.array4d[float],
+):
+    """``samples[b, s] ~ N(mu, sigma)`` for ``s < n_main``, else ``N(mu_rl, sigma_rl)``; with
+    ``include_mean`` the first sample of each group is its mean itself."""
+    b, s, k = wp.tid()
+    n_s = samples_out.shape[1]
+    n_h = samples_out.shape[2]
+    rng = wp.rand_init(seed_in[0], ((b * n_s + s) * n_h + k))
+    for d in range(samples_out.shape[3]):
+        n = wp.randn(rng)
+        if s < n_main:
+            if include_mean != 0 and s == 0:
+                n = 0.0
+            samples_out[b, s, k, d] = mu_in[b, k, d] + sigma_in[b, k, d] * n
+        else:
+            if include_mean != 0 and s == n_main:
+                n = 0.0
+            samples_out[b, s, k, d] = mu_rl_in[b, k, d] + sigma_rl * n
+
+
+@wp.kernel(enable_backward=False)
+def advance_seed_kernel(
+    # outputs
+    seed_out: wp.array[int],
+):
+    seed_out[0] = seed_out[0] + 1
+
+
+@wp.kernel(enable_backward=False)
+def elite_rank_kernel(
+    returns_in: wp.array2d[float],
+    iteration: int,
+    # outputs
+    elite_out: wp.array2d[int],
+    best_out: wp.array2d[float],
+):
+    """Rank of each sample by return (ties by index); the top ``E`` go to ``elite_out[b, rank]``
+    (best first), the best return to ``best_out[b, iteration]``."""
+    b, s = wp.tid()
+    r = returns_in[b, s]
+    rank = wp.int32(0)
+    for j in range(returns_in.shape[1]):
+        rj = returns_in[b, j]
+        if rj > r or (rj == r and j < s):
+            rank += 1
+    if rank < elite_out.shape[1]:
+        elite_out[b, rank] = s
+    if rank == 0:
+        best_out[b, iteration] = r
+
+
+@wp.kernel(enable_backward=False)
+def elite_weights_kernel(
+    returns_in: wp.array2d[float],
+    elite_in: wp.array2d[int],
+    temperature: float,
+    mppi: int,
+    # outputs
+    weights_out: wp.array2d[float],
+):
+    """Uniform weights over the elites, or MPPI weights ``exp((R - R_best) / temperature)``."""
+    b = wp.tid()
+    n_e = elite_in.shape[1]
+    best = returns_in[b, elite_in[b, 0]]
+    total = wp.float32(0.0)
+    for e in range(n_e):
+        w = wp.float32(1.0)
+        if mppi != 0:
+            w = wp.exp((returns_in[b, elite_in[b, e]] - best) / temperature)
+        weights_out[b, e] = w
+        total += w
+    for e in range(n_e):
+        weights_out[b, e] = weights_out[b, e] / total
+
+
+@wp.kernel(enable_backward=False)
+def refit_kernel(
+    samples_in: wp.array4d[float],
+    elite_in: wp.array2d[int],
+    weights_in: wp.array2d[float],
+    momentum: float,
+    sigma_min: float,
+    sigma_max: float,
+    # outputs
+    mu_out: wp.array3d[float],
+    sigma_out: wp.array3d[float],
+):
+    """Weighted Gaussian fit to the elites, blended in: ``mu = beta mu_elite + (1 - beta) mu``
+    (same for sigma, then clipped to [sigma_min, sigma_max])."""
+    b, k, d = wp.tid()
+    n_e = elite_in.shape[1]
+    m = wp.float32(0.0)
+    for e in range(n_e):
+        m += weights_in[b, e] * samples_in[b, elite_in[b, e], k, d]
+    var = wp.float32(0.0)
+    for e in range(n_e):
+        x = samples_in[b, elite_in[b, e], k, d] - m
+        var += weights_in[b, e] * x * x
+    mu_out[b, k, d] = momentum * m + (1.0 - momentum) * mu_out[b, k, d]
+    sig = momentum * wp.sqrt(var) + (1.0 - momentum) * sigma_out[b, k, d]
+    sigma_out[b, k, d] = wp.clamp(sig, sigma_min, sigma_max)
+
+
+@wp.kernel(enable_backward=False)
+def warm_start_kernel(
+    mu_prev_in: wp.array3d[float],
+    sigma_prev_in: wp.array3d[float],
+    mu_rl_in: wp.array3d[float],
+    has_prev_in: wp.array[int],
+    alpha: float,
+    sigma_rl: float,
+    # outputs
+    mu_out: wp.array3d[float],
+    sigma_out: wp.array3d[float],
+):
+    """``(mu_0, sigma_0) = alpha (mu_prev, sigma_prev) + (1 - alpha)(mu_RL, sigma_RL)``; without a
+    previous solution, ``(mu_RL, sigma_RL)``."""
+    b, k, d = wp.tid()
+    if has_prev_in[b] != 0:
+        mu_out[b, k, d] = alpha * mu_prev_in[b, k, d] + (1.0 - alpha) * mu_rl_in[b, k, d]
+        sigma_out[b, k, d] = alpha * sigma_prev_in[b, k, d] + (1.0 - alpha) * sigma_rl
+    else:
+        mu_out[b, k, d] = mu_rl_in[b, k, d]
+        sigma_out[b, k, d] = sigma_rl
+
+
+@wp.kernel(enable_backward=False)
+def shift_kernel(
+    mu_in: wp.array3d[float],
+    sigma_in: wp.array3d[float],
+    extrapolate: int,
+    # outputs
+    mu_prev_out: wp.array3d[float],
+    sigma_prev_out: wp.array3d[float],
+    has_prev_out: wp.array[int],
+):
+    """Receding-horizon shift of the solution by one step, kept for the next warm start; the new
+    last step repeats the old one, or (``extrapolate``, for positions) continues it linearly."""
+    b, k, d = wp.tid()
+    n_h = mu_in.shape[1]
+    if k < n_h - 1:
+        mu_prev_out[b, k, d] = mu_in[b, k + 1, d]
+        sigma_prev_out[b, k, d] = sigma_in[b, k + 1, d]
+    else:
+        last = mu_in[b, n_h - 1, d]
+        if extrapolate != 0 and n_h > 1:
+            last = 2.0 * last - mu_in[b, n_h - 2, d]
+        mu_prev_out[b, k, d] = last
+        sigma_prev_out[b, k, d] = sigma_in[b, n_h - 1, d]
+    if k == 0 and d == 0:
+        has_prev_out[b] = 1
+
+
+# --------------------------------------------------------------------------------------------
+# Launchers
+
+
+def sample(
+    seed: wp.array[int],
+    mu: wp.array3d[float],
+    sigma: wp.array3d[float],
+    mu_rl: wp.array3d[float],
+    sigma_rl: float,
+    n_main: int,
+    include_mean: bool,
+    samples: wp.array4d[float],
+) -> None:
+    """Draw ``samples`` (B, S, H, D) and advance the device-side seed (graph-safe)."""
+    b, s, h, d = samples.shape
+    if mu.shape != (b, h, d) or sigma.shape != mu.shape or mu_rl.shape != mu.shape:
+        raise ValueError(f"mu, sigma, mu_rl must be {(b, h, d)}; got {mu.shape}, {sigma.shape}, {mu_rl.shape}")
+    wp.launch(
+        sample_kernel,
+        dim=(b, s, h),
+        inputs=[seed, mu, sigma, mu_rl, float(sigma_rl), int(n_main), int(include_mean)],
+        outputs=[samples],
+        device=samples.device,
+    )
+    wp.launch(advance_seed_kernel, dim=1, outputs=[seed], device=samples.device)
+
+
+def select_elites(
+    returns: wp.array2d[float],
+    iteration: int,
+    temperature: float,
+    mppi: bool,
+    elite: wp.array2d[int],
+    weights: wp.array2d[float],
+    best: wp.array2d[float],
+) -> None:
+    """Top-``E`` samples by return into ``elite`` (B, E) with their weights (B, E); the best
+    return of this iteration into ``best[:, iteration]``."""
+    b, s = returns.shape
+    if elite.shape[0] != b or elite.shape[1] > s or weights.shape != elite.shape:
+        raise ValueError(f"elite/weights must be (B={b}, E<={s}); got {elite.shape}, {weights.shape}")
+    wp.launch(
+        elite_rank_kernel,
+        dim=(b, s),
+        inputs=[returns, int(iteration)],
+        outputs=[elite, best],
+        device=returns.device,
+    )
+    wp.launch(
+        elite_weights_kernel,
+        dim=b,
+        inputs=[returns, elite, float(temperature), int(mppi)],
+        outputs=[weights],
+        device=returns.device,
+    )
+
+
+def refit(
+    samples: wp.array4d[float],
+    elite: wp.array2d[int],
+    weights: wp.array2d[float],
+    momentum: float,
+    sigma_min: float,
+    sigma_max: float,
+    mu: wp.array3d[float],
+    sigma: wp.array3d[float],
+) -> None:
+    """Blend the elites' weighted Gaussian into (mu, sigma), in place."""
+    wp.launch(
+        refit_kernel,
+        dim=mu.shape,
+        inputs=[samples, elite, weights, float(momentum), float(sigma_min), float(sigma_max)],
+        outputs=[mu, sigma],
+        device=mu.device,
+    )
+
+
+def warm_start(
+    mu_prev: wp.array3d[float],
+    sigma_prev: wp.array3d[float],
+    mu_rl: wp.array3d[float],
+    has_prev: wp.array[int],
+    alpha: float,
+    sigma_rl: float,
+    mu: wp.array3d[float],
+    sigma: wp.array3d[float],
+) -> None:
+    """Initial (mu, sigma) of a control step from the previous solution and the RL rollout."""
+    wp.launch(
+        warm_start_kernel,
+        dim=mu.shape,
+        inputs=[mu_prev, sigma_prev, mu_rl, has_prev, float(alpha), float(sigma_rl)],
+        outputs=[mu, sigma],
+        device=mu.device,
+    )
+
+
+def shift(
+    mu: wp.array3d[float],
+    sigma: wp.array3d[float],
+    extrapolate: bool,
+    mu_prev: wp.array3d[float],
+    sigma_prev: wp.array3d[float],
+    has_prev: wp.array[int],
+) -> None:
+    """Store the one-step-shifted solution for the next control step."""
+    wp.launch(
+        shift_kernel,
+        dim=mu.shape,
+        inputs=[mu, sigma, int(extrapolate)],
+        outputs=[mu_prev, sigma_prev, has_prev],
+        device=mu.device,
+    )

@@ -1,0 +1,471 @@
+"""Trajectory kernels of the planners: finite differences, actuator, reward/value inputs,
+discounted returns with the root-force penalty, and the applied command.
+
+Point layout: the trajectory points of all robots and samples form the rows of (P, ...) arrays
+with ``P = H * B * S`` and row ``p = k * (B * S) + b * S + s`` (step-major, so one step of every
+rollout is a contiguous block, as the forward rollout produces them).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from .cem import DISCARDED
+from .lagrangian import NQ, NROOT, NU
+
+PENALTIES = ("norm", "squared")
+"""Root-force penalty per step: ``||tau[:6]||`` or ``||tau[:6]||^2``."""
+
+
+@wp.kernel(enable_backward=False)
+def inverse_points_kernel(
+    samples_in: wp.array4d[float],
+    q0_in: wp.array2d[float],
+    qdot0_in: wp.array2d[float],
+    dt: float,
+    # outputs
+    q_out: wp.array2d[float],
+    qdot_out: wp.array2d[float],
+    qddot_out: wp.array2d[float],
+    z_last_out: wp.array2d[float],
+):
+    """Operator F on sampled ``q_{1:H}`` with ``q_0`` and ``q_{-1} = q_0 - dt qdot_0``: points
+    k = 0..H-1 get ``(q_k, (q_k - q_{k-1})/dt, (q_{k+1} - 2 q_k + q_{k-1})/dt^2)``; the terminal
+    state ``z_H = (q_H, (q_H - q_{H-1})/dt)`` goes to ``z_last_out`` (B*S, 36)."""
+    b, s, k = wp.tid()
+    n_s = samples_in.shape[1]
+    n_h = samples_in.shape[2]
+    j = b * n_s + s
+    p = k * (samples_in.shape[0] * n_s) + j
+    inv_dt = 1.0 / dt
+    for d in range(NQ):
+        q0 = q0_in[b, d]
+        qk = q0
+        qm = q0 - dt * qdot0_in[b, d]
+        if k >= 1:
+            qk = samples_in[b, s, k - 1, d]
+            qm = q0
+        if k >= 2:
+            qm = samples_in[b, s, k - 2, d]
+        qn = samples_in[b, s, k, d]
+        q_out[p, d] = qk
+        if k == 0:
+            qdot_out[p, d] = qdot0_in[b, d]
+        else:
+            qdot_out[p, d] = (qk - qm) * inv_dt
+        qddot_out[p, d] = (qn - 2.0 * qk + qm) * inv_dt * inv_dt
+        if k == n_h - 1:
+            z_last_out[j, d] = qn
+            z_last_out[j, NQ + d] = (qn - qk) * inv_dt
+
+
+@wp.func
+def actuator(a: float, q: float, qdot: float, q_default: float, kp: float, kd: float, scale: float, limit: float):
+    """PD actuator: ``u = clip(Kp (q_default + scale a - q) - Kd qdot, +-limit)``."""
+    u = kp * (q_default + scale * a - q) - kd * qdot
+    return wp.clamp(u, -limit, limit)
+
+
+@wp.kernel(enable_backward=False)
+def sampled_actuator_kernel(
+    samples_in: wp.array4d[float],
+    step: int,
+    q_in: wp.array2d[float],
+    qdot_in: wp.array2d[float],
+    q_default_in: wp.array[float],
+    limit_in: wp.array[float],
+    kp: float,
+    kd: float,
+    scale: float,
+    # outputs
+    u_out: wp.array2d[float],
+):
+    """Torques of the sampled actions ``a_step`` of every rollout row ``j = b * S + s``."""
+    j, i = wp.tid()
+    n_s = samples_in.shape[1]
+    b = j // n_s
+    s = j - b * n_s
+    a = samples_in[b, s, step, i]
+    u_out[j, i] = actuator(a, q_in[j, NROOT + i], qdot_in[j, NROOT + i], q_default_in[i], kp, kd, scale, limit_in[i])
+
+
+@wp.kernel(enable_backward=False)
+def actuator_kernel(
+    a_in: wp.array2d[float],
+    q_in: wp.array2d[float],
+    qdot_in: wp.array2d[float],
+    q_default_in: wp.array[float],
+    limit_in: wp.array[float],
+    kp: float,
+    kd: float,
+    scale: float,
+    # outputs
+    u_out: wp.array2d[float],
+):
+    j, i = wp.tid()
+    u_out[j, i] = actuator(
+        a_in[j, i], q_in[j, NROOT + i], qdot_in[j, NROOT + i], q_default_in[i], kp, kd, scale, limit_in[i]
+    )
+
+
+@wp.kernel(enable_backward=False)
+def reward_inputs_kernel(
+    q_in: wp.array2d[float],
+    qdot_in: wp.array2d[float],
+    u_in: wp.array2d[float],
+    u_offset: int,
+    row_offset: int,
+    mean_in: wp.array[float],
+    std_in: wp.array[float],
+    # outputs
+    x_out: wp.array2d[float],
+    root_out: wp.array[float],
+):
+    """Standardised reward input ``cat([q, qdot, u])`` with ``u = u_in[:, u_offset:]`` into row
+    ``p``; ``root_out[row_offset + p] = ||u_in[p, :u_offset]||`` (the root force when ``u_in``
+    is tau, zero otherwise)."""
+    p = wp.tid()
+    r = row_offset + p
+    for i in range(NQ):
+        x_out[p, i] = (q_in[p, i] - mean_in[i]) / std_in[i]
+        x_out[p, NQ + i] = (qdot_in[p, i] - mean_in[NQ + i]) / std_in[NQ + i]
+    for i in range(NU):
+        x_out[p, 2 * NQ + i] = (u_in[p, u_offset + i] - mean_in[2 * NQ + i]) / std_in[2 * NQ + i]
+    acc = wp.float32(0.0)
+    for i in range(u_offset):
+        acc += u_in[p, i] * u_in[p, i]
+    root_out[r] = wp.sqrt(acc)
+
+
+@wp.kernel(enable_backward=False)
+def state_inputs_kernel(
+    q_in: wp.array2d[float],
+    qdot_in: wp.array2d[float],
+    mean_in: wp.array[float],
+    std_in: wp.array[float],
+    # outputs
+    x_out: wp.array2d[float],
+):
+    """Standardised network input ``z = cat([q, qdot])``."""
+    p, i = wp.tid()
+    x_out[p, i] = (q_in[p, i] - mean_in[i]) / std_in[i]
+    x_out[p, NQ + i] = (qdot_in[p, i] - mean_in[NQ + i]) / std_in[NQ + i]
+
+
+@wp.kernel(enable_backward=False)
+def returns_kernel(
+    reward_in: wp.array2d[float],
+    root_in: wp.array[float],
+    value_in: wp.array2d[float],
+    n_steps: int,
+    gamma: float,
+    root_weight: float,
+    squared: int,
+    root_limit: float,
+    # outputs
+    returns_out: wp.array2d[float],
+):
+    """``R = sum_k gamma^k r_k - lambda sum_k pen(||f_root,k||) + gamma^H V(z_H)``; trajectories
+    with any ``||f_root,k|| > root_limit`` get :data:`~pepc_warp.kernels.cem.DISCARDED`."""
+    b, s = wp.tid()
+    n_s = returns_out.shape[1]
+    n_bs = returns_out.shape[0] * n_s
+    j = b * n_s + s
+    ret = wp.float32(0.0)
+    pen = wp.float32(0.0)
+    disc = wp.float32(1.0)
+    worst = wp.float32(0.0)
+    for k in range(n_steps):
+        p = k * n_bs + j
+        ret += disc * reward_in[p, 0]
+        f = root_in[p]
+        worst = wp.max(worst, f)
+        if squared != 0:
+            pen += f * f
+        else:
+            pen += f
+        disc *= gamma
+    ret += disc * value_in[j, 0] - root_weight * pen
+    if worst > root_limit:
+        ret = DISCARDED
+    returns_out[b, s] = ret
+
+
+@wp.kernel(enable_backward=False)
+def broadcast_state_kernel(
+    q0_in: wp.array2d[float],
+    qdot0_in: wp.array2d[float],
+    n_samples: int,
+    # outputs
+    q_out: wp.array2d[float],
+    qdot_out: wp.array2d[float],
+):
+    """Rollout rows ``j = b * S + s`` start from robot b's state."""
+    j, i = wp.tid()
+    b = j // n_samples
+    q_out[j, i] = q0_in[b, i]
+    qdot_out[j, i] = qdot0_in[b, i]
+
+
+@wp.kernel(enable_backward=False)
+def record_rollout_kernel(
+    q_in: wp.array2d[float],
+    a_in: wp.array2d[float],
+    step: int,
+    # outputs
+    q_traj_out: wp.array3d[float],
+    a_traj_out: wp.array3d[float],
+):
+    """Store the state after step ``step`` and the action taken in it (Dreamer rollout)."""
+    b, i = wp.tid()
+    q_traj_out[b, step, i] = q_in[b, i]
+    if i < NU:
+        a_traj_out[b, step, i] = a_in[b, i]
+
+
+@wp.kernel(enable_backward=False)
+def first_point_kernel(
+    mu_in: wp.array3d[float],
+    q0_in: wp.array2d[float],
+    qdot0_in: wp.array2d[float],
+    dt: float,
+    # outputs
+    q_out: wp.array2d[float],
+    qdot_out: wp.array2d[float],
+    qddot_out: wp.array2d[float],
+):
+    """Point k = 0 of the planned mean: ``(q_0, qdot_0, (q_1 - q_0 - dt qdot_0)/dt^2)``."""
+    b, d = wp.tid()
+    q0 = q0_in[b, d]
+    v0 = qdot0_in[b, d]
+    q_out[b, d] = q0
+    qdot_out[b, d] = v0
+    qddot_out[b, d] = (mu_in[b, 0, d] - q0 - dt * v0) / (dt * dt)
+
+
+@wp.kernel(enable_backward=False)
+def inverse_command_kernel(
+    mu_in: wp.array3d[float],
+    q0_in: wp.array2d[float],
+    qdot0_in: wp.array2d[float],
+    tau_in: wp.array2d[float],
+    kp: float,
+    kd: float,
+    pd_inversion: int,
+    # outputs
+    target_out: wp.array2d[float],
+    u_out: wp.array2d[float],
+    root_out: wp.array2d[float],
+):
+    """Joint target of the first planned step: the planned angles ``q_1``, or the exact PD
+    inversion of the planned torque, ``q + (u + Kd qdot) / Kp``."""
+    b, i = wp.tid()
+    u = tau_in[b, NROOT + i]
+    u_out[b, i] = u
+    if pd_inversion != 0:
+        target_out[b, i] = q0_in[b, NROOT + i] + (u + kd * qdot0_in[b, NROOT + i]) / kp
+    else:
+        target_out[b, i] = mu_in[b, 0, NROOT + i]
+    if i < NROOT:
+        root_out[b, i] = tau_in[b, i]
+
+
+@wp.kernel(enable_backward=False)
+def forward_command_kernel(
+    mu_in: wp.array3d[float],
+    q0_in: wp.array2d[float],
+    qdot0_in: wp.array2d[float],
+    q_default_in: wp.array[float],
+    limit_in: wp.array[float],
+    kp: float,
+    kd: float,
+    scale: float,
+    # outputs
+    target_out: wp.array2d[float],
+    u_out: wp.array2d[float],
+):
+    """Joint target ``q_default + scale a_0`` of the first planned action, and its torque."""
+    b, i = wp.tid()
+    a = mu_in[b, 0, i]
+    target_out[b, i] = q_default_in[i] + scale * a
+    u_out[b, i] = actuator(a, q0_in[b, NROOT + i], qdot0_in[b, NROOT + i], q_default_in[i], kp, kd, scale, limit_in[i])
+
+
+@wp.kernel(enable_backward=False)
+def split_state_kernel(
+    z_in: wp.array2d[float],
+    # outputs
+    q_out: wp.array2d[float],
+    qdot_out: wp.array2d[float],
+):
+    b, i = wp.tid()
+    q_out[b, i] = z_in[b, i]
+    qdot_out[b, i] = z_in[b, NQ + i]
+
+
+# --------------------------------------------------------------------------------------------
+# Typed launchers
+
+
+def finite_differences(
+    samples: wp.array4d[float],
+    q0: wp.array2d[float],
+    qdot0: wp.array2d[float],
+    dt: float,
+    q: wp.array2d[float],
+    qdot: wp.array2d[float],
+    qddot: wp.array2d[float],
+    z_last: wp.array2d[float],
+) -> None:
+    """Operator F on samples (B, S, H, 18) from (q0, qdot0) (B, 18): points (H*B*S, 18) and the
+    terminal states (B*S, 36)."""
+    b, s, h, _ = samples.shape
+    wp.launch(inverse_points_kernel, dim=(b, s, h), inputs=[samples, q0, qdot0, float(dt)],
+              outputs=[q, qdot, qddot, z_last], device=samples.device)  # fmt: skip
+
+
+def actuator_torques(
+    a: wp.array2d[float],
+    q: wp.array2d[float],
+    qdot: wp.array2d[float],
+    q_default: wp.array[float],
+    limit: wp.array[float],
+    kp: float,
+    kd: float,
+    scale: float,
+    u: wp.array2d[float],
+) -> None:
+    """PD actuator torques u (N, 12) of actions a (N, 12) in states (q, qdot) (N, 18)."""
+    wp.launch(actuator_kernel, dim=(a.shape[0], NU),
+              inputs=[a, q, qdot, q_default, limit, float(kp), float(kd), float(scale)], outputs=[u],
+              device=a.device)  # fmt: skip
+
+
+def sampled_actuator_torques(
+    samples: wp.array4d[float],
+    step: int,
+    q: wp.array2d[float],
+    qdot: wp.array2d[float],
+    q_default: wp.array[float],
+    limit: wp.array[float],
+    kp: float,
+    kd: float,
+    scale: float,
+    u: wp.array2d[float],
+) -> None:
+    """PD torques (B*S, 12) of the sampled actions ``samples[:, :, step]`` (samples (B, S, H, 12))."""
+    wp.launch(sampled_actuator_kernel, dim=(q.shape[0], NU),
+              inputs=[samples, int(step), q, qdot, q_default, limit, float(kp), float(kd), float(scale)],
+              outputs=[u], device=q.device)  # fmt: skip
+
+
+def reward_inputs(
+    q: wp.array2d[float],
+    qdot: wp.array2d[float],
+    u: wp.array2d[float],
+    u_offset: int,
+    row_offset: int,
+    mean: wp.array[float],
+    std: wp.array[float],
+    x: wp.array2d[float],
+    root: wp.array[float],
+) -> None:
+    """Standardised reward-network inputs (P, 48) and root-force norms (into ``root[row_offset:]``)."""
+    wp.launch(reward_inputs_kernel, dim=q.shape[0], inputs=[q, qdot, u, int(u_offset), int(row_offset), mean, std],
+              outputs=[x, root], device=q.device)  # fmt: skip
+
+
+def state_inputs(
+    q: wp.array2d[float], qdot: wp.array2d[float], mean: wp.array[float], std: wp.array[float], x: wp.array2d[float]
+) -> None:
+    """Standardised network inputs (N, 36) of states (q, qdot) (N, 18)."""
+    wp.launch(state_inputs_kernel, dim=(q.shape[0], NQ), inputs=[q, qdot, mean, std], outputs=[x], device=q.device)
+
+
+def discounted_returns(
+    reward: wp.array2d[float],
+    root: wp.array[float],
+    value: wp.array2d[float],
+    horizon: int,
+    gamma: float,
+    root_weight: float,
+    squared: bool,
+    root_limit: float,
+    returns: wp.array2d[float],
+) -> None:
+    """Returns (B, S) from step-major rewards (H*B*S, 1), root norms (H*B*S,), values (B*S, 1)."""
+    wp.launch(returns_kernel, dim=returns.shape,
+              inputs=[reward, root, value, int(horizon), float(gamma), float(root_weight), int(squared),
+                      float(root_limit)],
+              outputs=[returns], device=returns.device)  # fmt: skip
+
+
+def broadcast_state(
+    q0: wp.array2d[float], qdot0: wp.array2d[float], samples: int, q: wp.array2d[float], qdot: wp.array2d[float]
+) -> None:
+    """Rollout start states (B*S, 18) from the robots' states (B, 18)."""
+    wp.launch(broadcast_state_kernel, dim=(q.shape[0], NQ), inputs=[q0, qdot0, int(samples)], outputs=[q, qdot],
+              device=q.device)  # fmt: skip
+
+
+def record_rollout(
+    q: wp.array2d[float], a: wp.array2d[float], step: int, q_traj: wp.array3d[float], a_traj: wp.array3d[float]
+) -> None:
+    """``q_traj[:, step] = q`` (B, 18), ``a_traj[:, step] = a`` (B, 12)."""
+    wp.launch(record_rollout_kernel, dim=(q.shape[0], NQ), inputs=[q, a, int(step)], outputs=[q_traj, a_traj],
+              device=q.device)  # fmt: skip
+
+
+def first_point(
+    mu: wp.array3d[float],
+    q0: wp.array2d[float],
+    qdot0: wp.array2d[float],
+    dt: float,
+    q: wp.array2d[float],
+    qdot: wp.array2d[float],
+    qddot: wp.array2d[float],
+) -> None:
+    """Point k = 0 (B, 18) of the planned joint-space mean mu (B, H, 18)."""
+    wp.launch(first_point_kernel, dim=(q0.shape[0], NQ), inputs=[mu, q0, qdot0, float(dt)],
+              outputs=[q, qdot, qddot], device=q0.device)  # fmt: skip
+
+
+def inverse_command(
+    mu: wp.array3d[float],
+    q0: wp.array2d[float],
+    qdot0: wp.array2d[float],
+    tau: wp.array2d[float],
+    kp: float,
+    kd: float,
+    pd_inversion: bool,
+    target: wp.array2d[float],
+    u: wp.array2d[float],
+    root: wp.array2d[float],
+) -> None:
+    """Joint targets, torques (B, 12) and root forces (B, 6) of the first planned step."""
+    wp.launch(inverse_command_kernel, dim=(q0.shape[0], NU),
+              inputs=[mu, q0, qdot0, tau, float(kp), float(kd), int(pd_inversion)], outputs=[target, u, root],
+              device=q0.device)  # fmt: skip
+
+
+def forward_command(
+    mu: wp.array3d[float],
+    q0: wp.array2d[float],
+    qdot0: wp.array2d[float],
+    q_default: wp.array[float],
+    limit: wp.array[float],
+    kp: float,
+    kd: float,
+    scale: float,
+    target: wp.array2d[float],
+    u: wp.array2d[float],
+) -> None:
+    """Joint targets and torques (B, 12) of the first planned action of mu (B, H, 12)."""
+    wp.launch(forward_command_kernel, dim=(q0.shape[0], NU),
+              inputs=[mu, q0, qdot0, q_default, limit, float(kp), float(kd), float(scale)], outputs=[target, u],
+              device=q0.device)  # fmt: skip
+
+
+def split_state(z: wp.array2d[float], q: wp.array2d[float], qdot: wp.array2d[float]) -> None:
+    """``(q, qdot) = (z[:, :18], z[:, 18:])``."""
+    wp.launch(split_state_kernel, dim=(z.shape[0], NQ), inputs=[z], outputs=[q, qdot], device=z.device)

@@ -1,0 +1,199 @@
+"""What the inverse and forward planners share: buffers, the Dreamer rollout, graph capture."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import numpy as np
+import warp as wp
+
+from pepc_warp.kernels import cem, trajectory
+from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_step
+from pepc_warp.kernels.mlp import mlp_forward
+from pepc_warp.robots import go1
+
+from .config import PlannerConfig
+from .networks import NZ, PlannerNetworks, WarpNetworks, warp_networks
+
+ROOT_LIMIT_NONE = 3.0e38
+"""Root-force limit standing for "keep every trajectory"."""
+
+
+class PlannerBase:
+    """Buffers and the per-control-step pipeline; subclasses add the iterations and the command.
+
+    Args:
+        networks: PyTorch networks (copied to Warp once) or already converted weights.
+        config: Planner settings.
+        num_robots: B, robots planned for at once.
+        device: Warp device (default: Warp's default device).
+        dim: Decision variables per step (18 joint-space coordinates or 12 actions).
+    """
+
+    dim: int = NQ
+
+    def __init__(
+        self,
+        networks: PlannerNetworks | WarpNetworks,
+        config: PlannerConfig | None = None,
+        num_robots: int = 1,
+        device=None,
+    ):
+        self.device = wp.get_device(device)
+        config = PlannerConfig() if config is None else config
+        self.config = config
+        self.num_robots = int(num_robots)
+        if isinstance(networks, PlannerNetworks):
+            networks = warp_networks(networks, self.device)
+        self.nets = networks
+        self.dt = networks.dt
+        cfg = config
+        b, s, h, d = self.num_robots, cfg.total_samples, cfg.horizon, self.dim
+        self.shape = (b, s, h, d)
+        dev = self.device
+
+        def zeros(*shape, dtype=float):
+            return wp.zeros(shape, dtype=dtype, device=dev)
+
+        self.z = zeros(b, NZ)
+        self.q0, self.qdot0 = zeros(b, NQ), zeros(b, NQ)
+        self.seed = wp.array([cfg.seed], dtype=int, device=dev)
+        self.samples = zeros(b, s, h, d)
+        self.mu, self.sigma = zeros(b, h, d), zeros(b, h, d)
+        self.mu_prev, self.sigma_prev = zeros(b, h, d), zeros(b, h, d)
+        self.has_prev = zeros(b, dtype=int)
+        self.returns = zeros(b, s)
+        self.elite = zeros(b, cfg.elites, dtype=int)
+        self.weights = zeros(b, cfg.elites)
+        self.best = zeros(b, cfg.iterations)
+        """Best sampled return of each iteration of the last control step, (B, N)."""
+        self.target = zeros(b, NU)
+        """Joint target of the last control step [rad], (B, 12)."""
+        self.u_cmd = zeros(b, NU)
+        """Planned joint torque of the first step [N m], (B, 12)."""
+        # Dreamer (RL) rollout: joint-space trajectory q_{1:H} and actions a_{0:H-1}
+        self.q_rl, self.a_rl = zeros(b, h, NQ), zeros(b, h, NU)
+        self._rq, self._rqd = zeros(b, NQ), zeros(b, NQ)
+        self._ra, self._ru = zeros(b, NU), zeros(b, NU)
+        self._rx = zeros(b, NZ)
+        hidden = max(networks.max_hidden, 1)
+        depth = max(len(n.layers) for n in (networks.policy, networks.reward, networks.value)) - 1
+        self._small = LagrangianWorkspace(networks.dynamics, b, dev, hidden=hidden, depth=depth)
+        self.q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=dev)
+        self.torque_limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=dev)
+        self.root_limit = ROOT_LIMIT_NONE if cfg.root_force_limit is None else float(cfg.root_force_limit)
+        self._graph = None
+        self._steps = 0
+
+    # ---------------------------------------------------------------------------- public API
+    def reset(self) -> None:
+        """Forget the previous solutions (the next step warm-starts from the RL rollout only)."""
+        self.has_prev.zero_()
+
+    def plan(self, z) -> wp.array2d[float]:
+        """One control step from full states ``z = [q, qdot]`` (B, 36) (Warp array, NumPy or
+        torch); returns the joint targets ``self.target`` (B, 12) (also in ``self.u_cmd``: the
+        planned torques; ``self.mu``: the planned trajectory)."""
+        self._set_state(z)
+        use_graph = self.config.use_graph and self.device.is_cuda
+        if use_graph and self._graph is None and self._steps > 0:
+            # capture after one eager step, so that every module is compiled and loaded
+            try:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self._control_step()
+                self._graph = capture.graph
+            except Exception as exc:  # keep planning eagerly rather than fail
+                warnings.warn(f"CUDA graph capture failed ({exc}); planning without a graph", stacklevel=2)
+                self.config = dataclasses.replace(self.config, use_graph=False)
+        if self._graph is not None:
+            wp.capture_launch(self._graph)
+        else:
+            self._control_step()
+        self._steps += 1
+        return self.target
+
+    # ---------------------------------------------------------------------------- internals
+    def _set_state(self, z) -> None:
+        if isinstance(z, wp.array):
+            if z.shape != self.z.shape:
+                raise ValueError(f"z must have shape {self.z.shape}, got {z.shape}")
+            wp.copy(self.z, z)
+            return
+        if hasattr(z, "detach"):
+            z = z.detach().cpu().numpy()
+        z = np.asarray(z, dtype=np.float32)
+        if z.shape != self.z.shape:
+            raise ValueError(f"z must have shape {self.z.shape}, got {z.shape}")
+        self.z.assign(z)
+
+    def _control_step(self) -> None:
+        trajectory.split_state(self.z, self.q0, self.qdot0)
+        self._dreamer_rollout()
+        cfg = self.config
+        cem.warm_start(
+            self.mu_prev,
+            self.sigma_prev,
+            self._rl_mean(),
+            self.has_prev,
+            cfg.warm_start_alpha,
+            cfg.sigma_rl,
+            self.mu,
+            self.sigma,
+        )
+        for it in range(cfg.iterations):
+            cem.sample(
+                self.seed,
+                self.mu,
+                self.sigma,
+                self._rl_mean(),
+                cfg.sigma_rl,
+                cfg.samples,
+                cfg.include_means,
+                self.samples,
+            )
+            self._evaluate()
+            cem.select_elites(
+                self.returns,
+                it,
+                cfg.temperature,
+                cfg.weighting == "mppi",
+                self.elite,
+                self.weights,
+                self.best,
+            )
+            cem.refit(
+                self.samples,
+                self.elite,
+                self.weights,
+                cfg.momentum,
+                cfg.sigma_min,
+                cfg.sigma_max,
+                self.mu,
+                self.sigma,
+            )
+        self._command()
+        cem.shift(self.mu, self.sigma, self.dim == NQ, self.mu_prev, self.sigma_prev, self.has_prev)
+
+    def _dreamer_rollout(self) -> None:
+        """Algorithm 1: ``a_k = pi(z_k)``, ``z_{k+1} = d(z_k, a_k)`` from the current state."""
+        nets, cfg = self.nets, self.config
+        wp.copy(self._rq, self.q0)
+        wp.copy(self._rqd, self.qdot0)
+        for k in range(cfg.horizon):
+            trajectory.state_inputs(self._rq, self._rqd, nets.policy.in_mean, nets.policy.in_std, self._rx)
+            mlp_forward(nets.policy, self._rx, self._ra, self._small.scratch, precision=cfg.precision)
+            trajectory.actuator_torques(self._ra, self._rq, self._rqd, self.q_default, self.torque_limit, cfg.kp,
+                                        cfg.kd, go1.ACTION_SCALE, self._ru)  # fmt: skip
+            forward_step(self._small, self._rq, self._rqd, self._ru, self.dt, self._rq, self._rqd, cfg.precision)
+            trajectory.record_rollout(self._rq, self._ra, k, self.q_rl, self.a_rl)
+
+    def _rl_mean(self) -> wp.array3d[float]:
+        """The RL rollout in the decision variables (q_{1:H} or a_{0:H-1})."""
+        return self.q_rl if self.dim == NQ else self.a_rl
+
+    def _evaluate(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _command(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError

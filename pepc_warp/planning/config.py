@@ -1,0 +1,90 @@
+"""Planner configuration (defaults: the paper's Table III)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from pepc_warp.kernels.mlp import PRECISIONS
+from pepc_warp.kernels.trajectory import PENALTIES
+from pepc_warp.robots import go1
+
+WEIGHTINGS = ("elite", "mppi")
+COMMANDS = ("pd_inversion", "joint_position")
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """Sampling-based MPC over learned dynamics (Algorithm 2 of the paper; forward baseline eq. 4)."""
+
+    horizon: int = 8
+    """H, planned steps of ``dt`` each."""
+    iterations: int = 6
+    """N, refinement iterations per control step."""
+    samples: int = 500
+    """M, trajectories sampled around the current mean each iteration."""
+    policy_samples: int = 30
+    """M_pi, trajectories sampled around the Dreamer (RL) rollout each iteration."""
+    elites: int = 60
+    """M_elite, top trajectories the Gaussian is refitted to."""
+    gamma: float = 0.99
+    """Discount of the rewards; the terminal value is weighted by gamma^H."""
+    momentum: float = 0.95
+    """beta: ``mu_i = beta mu_elite + (1 - beta) mu_{i-1}`` (same for sigma)."""
+    warm_start_alpha: float = 0.5
+    """alpha: ``mu_0 = alpha mu_prev + (1 - alpha) mu_RL`` (same for sigma)."""
+    root_force_weight: float = 1.0
+    """lambda, weight of the root-force penalty (inverse planner) [return per N]."""
+    root_force_penalty: str = "norm"
+    """Per-step penalty of the root force f = tau[:6]: ``"norm"`` (||f||) or ``"squared"`` (||f||^2)."""
+    root_force_limit: float | None = None
+    """Discard trajectories whose root force exceeds this at any step [N]; None keeps all."""
+    weighting: str = "elite"
+    """``"elite"``: uniform refit over the top M_elite; ``"mppi"``: weights ``exp((R - R_best) / T)``
+    over them."""
+    temperature: float = 0.1
+    """T of the MPPI weights, in units of the return."""
+    sigma_rl: float = 0.05
+    """Std of the samples around the RL rollout and of the RL part of the warm start (rad or m for the
+    inverse planner; action units for the forward planner)."""
+    sigma_min: float = 0.005
+    """Lower clip of the refitted std."""
+    sigma_max: float = 2.0
+    """Upper clip of the refitted std."""
+    include_means: bool = True
+    """Make the first sample of each group its mean itself (no noise)."""
+    command: str = "pd_inversion"
+    """Inverse planner's applied joint target: ``"pd_inversion"`` (q + (u + Kd qdot)/Kp of the planned
+    torque) or ``"joint_position"`` (the planned angles q_1)."""
+    kp: float = go1.DEFAULT_KP
+    """Joint PD stiffness [N m/rad] of the actuator model and the PD inversion."""
+    kd: float = go1.DEFAULT_KD
+    """Joint PD damping [N m s/rad]."""
+    precision: str = "float32"
+    """GEMM precision of the network layers: ``"float32"`` or ``"tf32"`` (CUDA tensor cores)."""
+    use_graph: bool = True
+    """Capture a whole control step in a CUDA graph (CUDA devices; ignored on the CPU)."""
+    seed: int = 0
+    """Seed of Warp's RNG (advanced on the device every iteration)."""
+
+    def __post_init__(self) -> None:
+        if min(self.horizon, self.iterations, self.samples, self.elites) < 1 or self.policy_samples < 0:
+            raise ValueError("horizon, iterations, samples, elites must be >= 1 and policy_samples >= 0")
+        if self.elites > self.samples + self.policy_samples:
+            raise ValueError(f"elites ({self.elites}) exceed the samples ({self.samples + self.policy_samples})")
+        if self.root_force_penalty not in PENALTIES:
+            raise ValueError(f"root_force_penalty must be one of {PENALTIES}")
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(f"weighting must be one of {WEIGHTINGS}")
+        if self.command not in COMMANDS:
+            raise ValueError(f"command must be one of {COMMANDS}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}")
+        if not 0.0 <= self.momentum <= 1.0 or not 0.0 <= self.warm_start_alpha <= 1.0:
+            raise ValueError("momentum and warm_start_alpha must lie in [0, 1]")
+        if self.temperature <= 0 or self.sigma_min <= 0 or self.sigma_max < self.sigma_min:
+            raise ValueError("need temperature > 0 and 0 < sigma_min <= sigma_max")
+
+    @property
+    def total_samples(self) -> int:
+        """S = M + M_pi."""
+        return self.samples + self.policy_samples

@@ -1,0 +1,79 @@
+"""The forward-dynamics baseline planner (paper eq. 4), all in Warp kernels.
+
+Samples action sequences ``a_{0:H-1}`` and rolls the learned forward map (paper eq. 3) out step
+by step for every sample (a Cholesky solve of the full mass matrix per point and step, or a
+division for the diagonal one), with the same reward, value, elite and refit machinery and the
+same API as :class:`~pepc_warp.planning.inverse.InverseDynamicsPlanner`.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from pepc_warp.kernels import trajectory
+from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_step
+from pepc_warp.kernels.mlp import mlp_forward
+from pepc_warp.robots import go1
+
+from ._base import PlannerBase
+from .config import PlannerConfig
+from .networks import NZ, PlannerNetworks, WarpNetworks
+
+
+class ForwardDynamicsPlanner(PlannerBase):
+    """Forward-dynamics MPC over actions; the applied target is ``q_default + ACTION_SCALE a_0``.
+
+    ``config.sigma_rl``/``sigma_min``/``sigma_max`` are in action units here."""
+
+    dim = NU
+
+    def __init__(
+        self,
+        networks: PlannerNetworks | WarpNetworks,
+        config: PlannerConfig | None = None,
+        num_robots: int = 1,
+        device=None,
+    ):
+        super().__init__(networks, config, num_robots, device)
+        b, s, h, _ = self.shape
+        bs = b * s
+        dev = self.device
+        nets = self.nets
+        depth = max(len(n.layers) for n in (nets.reward, nets.value)) - 1
+        self._ws = LagrangianWorkspace(nets.dynamics, bs, dev, hidden=nets.max_hidden, depth=depth)
+
+        def zeros(*shape):
+            return wp.zeros(shape, dtype=float, device=dev)
+
+        self._fq, self._fqd, self._fu = zeros(bs, NQ), zeros(bs, NQ), zeros(bs, NU)
+        self._x_reward, self._reward, self._root = zeros(bs, NZ + NU), zeros(h * bs, 1), zeros(h * bs)
+        self._x_value, self._value = zeros(bs, NZ), zeros(bs, 1)
+
+    @property
+    def points(self) -> int:
+        """Trajectory points evaluated per iteration, H * B * S."""
+        b, s, h, _ = self.shape
+        return h * b * s
+
+    def _evaluate(self) -> None:
+        cfg, nets = self.config, self.nets
+        b, s, h, _ = self.shape
+        bs = b * s
+        trajectory.broadcast_state(self.q0, self.qdot0, s, self._fq, self._fqd)
+        for k in range(h):
+            trajectory.sampled_actuator_torques(self.samples, k, self._fq, self._fqd, self.q_default, self.torque_limit,
+                                                cfg.kp, cfg.kd, go1.ACTION_SCALE, self._fu)  # fmt: skip
+            trajectory.reward_inputs(self._fq, self._fqd, self._fu, 0, k * bs, nets.reward.in_mean,
+                                     nets.reward.in_std, self._x_reward, self._root)  # fmt: skip
+            mlp_forward(nets.reward, self._x_reward, self._reward[k * bs : (k + 1) * bs], self._ws.scratch,
+                        precision=cfg.precision)  # fmt: skip
+            forward_step(self._ws, self._fq, self._fqd, self._fu, self.dt, self._fq, self._fqd, cfg.precision)
+        trajectory.state_inputs(self._fq, self._fqd, nets.value.in_mean, nets.value.in_std, self._x_value)
+        mlp_forward(nets.value, self._x_value, self._value, self._ws.scratch, precision=cfg.precision)
+        trajectory.discounted_returns(self._reward, self._root, self._value, h, cfg.gamma, 0.0, False,
+                                      self.root_limit, self.returns)  # fmt: skip
+
+    def _command(self) -> None:
+        cfg = self.config
+        trajectory.forward_command(self.mu, self.q0, self.qdot0, self.q_default, self.torque_limit, cfg.kp, cfg.kd,
+                                   go1.ACTION_SCALE, self.target, self.u_cmd)  # fmt: skip

@@ -1,0 +1,76 @@
+"""The inverse-dynamics planner (paper Algorithm 2), all in Warp kernels."""
+
+from __future__ import annotations
+
+import warp as wp
+
+from pepc_warp.kernels import trajectory
+from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, inverse_dynamics
+from pepc_warp.kernels.mlp import mlp_forward, standardize
+
+from ._base import PlannerBase
+from .config import PlannerConfig
+from .networks import NZ, PlannerNetworks, WarpNetworks
+
+
+class InverseDynamicsPlanner(PlannerBase):
+    """Samples joint-space trajectories ``q_{1:H}``, gets ``qdot``/``qddot`` by finite differences
+    and the torques by the learned inverse dynamics, scores them with the learned reward and value
+    (minus the root-force penalty) and refits a Gaussian to the elites.
+
+    Every control step (:meth:`plan`) is one CUDA graph on CUDA devices after the first call.
+    """
+
+    dim = NQ
+
+    def __init__(
+        self,
+        networks: PlannerNetworks | WarpNetworks,
+        config: PlannerConfig | None = None,
+        num_robots: int = 1,
+        device=None,
+    ):
+        super().__init__(networks, config, num_robots, device)
+        b, s, h, _ = self.shape
+        rows = h * b * s
+        dev = self.device
+        nets = self.nets
+        depth = max(len(n.layers) for n in (nets.reward, nets.value)) - 1
+        self._ws = LagrangianWorkspace(nets.dynamics, rows, dev, hidden=nets.max_hidden, depth=depth)
+
+        def zeros(*shape):
+            return wp.zeros(shape, dtype=float, device=dev)
+
+        self._q, self._qd, self._qdd = zeros(rows, NQ), zeros(rows, NQ), zeros(rows, NQ)
+        self._z_last, self._x_value, self._value = zeros(b * s, NZ), zeros(b * s, NZ), zeros(b * s, 1)
+        self._x_reward, self._reward, self._root = zeros(rows, NZ + NU), zeros(rows, 1), zeros(rows)
+        self._cq, self._cqd, self._cqdd = zeros(b, NQ), zeros(b, NQ), zeros(b, NQ)
+        self.root_cmd = zeros(b, NQ - NU)
+        """Root force of the first planned step [N], (B, 6)."""
+
+    @property
+    def points(self) -> int:
+        """Trajectory points evaluated per iteration, H * B * S."""
+        b, s, h, _ = self.shape
+        return h * b * s
+
+    def _evaluate(self) -> None:
+        cfg, nets = self.config, self.nets
+        h = cfg.horizon
+        trajectory.finite_differences(self.samples, self.q0, self.qdot0, self.dt, self._q, self._qd, self._qdd,
+                                      self._z_last)  # fmt: skip
+        tau = inverse_dynamics(self._ws, self._q, self._qd, self._qdd, cfg.precision)
+        trajectory.reward_inputs(self._q, self._qd, tau, NQ - NU, 0, nets.reward.in_mean, nets.reward.in_std,
+                                 self._x_reward, self._root)  # fmt: skip
+        mlp_forward(nets.reward, self._x_reward, self._reward, self._ws.scratch, precision=cfg.precision)
+        standardize(nets.value, self._z_last, self._x_value)
+        mlp_forward(nets.value, self._x_value, self._value, self._ws.scratch, precision=cfg.precision)
+        trajectory.discounted_returns(self._reward, self._root, self._value, h, cfg.gamma, cfg.root_force_weight,
+                                      cfg.root_force_penalty == "squared", self.root_limit, self.returns)  # fmt: skip
+
+    def _command(self) -> None:
+        cfg = self.config
+        trajectory.first_point(self.mu, self.q0, self.qdot0, self.dt, self._cq, self._cqd, self._cqdd)
+        tau = inverse_dynamics(self._small, self._cq, self._cqd, self._cqdd, cfg.precision)
+        trajectory.inverse_command(self.mu, self.q0, self.qdot0, tau, cfg.kp, cfg.kd, cfg.command == "pd_inversion",
+                                   self.target, self.u_cmd, self.root_cmd)  # fmt: skip

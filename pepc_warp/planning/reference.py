@@ -1,0 +1,212 @@
+"""Plain PyTorch versions: Lagrangian dynamics by autodiff, and the inverse-dynamics planner.
+
+This is the independent reference the Warp kernels are tested against (it runs in float64 as
+well as float32) and the "obvious" batched PyTorch implementation the benchmark compares with:
+``C qdot`` by ``torch.func.jvp`` (Mdot qdot) and ``torch.autograd.grad`` (d/dq of
+1/2 qdot^T M qdot), ``G`` by ``torch.autograd.grad`` of V, top-k elites by ``torch.topk``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from pepc_warp.robots import go1
+
+from .config import PlannerConfig
+from .networks import PlannerNetworks
+
+NQ, NU = 18, 12
+NROOT = NQ - NU
+
+
+def mass_matrix(nets: PlannerNetworks, q: torch.Tensor) -> torch.Tensor:
+    """``M(q)``, (N, 18, 18)."""
+    out = nets.mass_net(q)
+    if nets.mass_kind == "diagonal":
+        return torch.diag_embed(nn.functional.softplus(out) + nets.eps)
+    n = q.shape[0]
+    L = q.new_zeros(n, NQ, NQ)
+    idx = torch.arange(NQ, device=q.device)
+    L[:, idx, idx] = nn.functional.softplus(out[:, :NQ])
+    rows, cols = torch.tril_indices(NQ, NQ, offset=-1, device=q.device)
+    L[:, rows, cols] = out[:, NQ:]
+    return L @ L.transpose(1, 2) + nets.eps * torch.eye(NQ, dtype=q.dtype, device=q.device)
+
+
+def dynamics_terms(nets: PlannerNetworks, q: torch.Tensor, qdot: torch.Tensor):
+    """``(M, c, G, H)`` with ``c = Mdot qdot - d/dq (1/2 qdot^T M qdot)`` and ``G = dV/dq``."""
+    with torch.enable_grad():
+        qd = qdot.detach()
+
+        def m_times_v(x):
+            return (mass_matrix(nets, x) @ qd[:, :, None])[:, :, 0]
+
+        _, mdot_v = torch.func.jvp(m_times_v, (q.detach(),), (qd,))
+        x = q.detach().requires_grad_(True)
+        M = mass_matrix(nets, x)
+        kinetic = 0.5 * torch.einsum("ni,nij,nj->", qd, M, qd)
+        dk_dq = torch.autograd.grad(kinetic, x)[0]
+        x2 = q.detach().requires_grad_(True)
+        G = torch.autograd.grad(nets.potential_net(x2).sum(), x2)[0]
+    H = nets.force_net(torch.cat([q, qdot], dim=-1))
+    return M.detach(), mdot_v - dk_dq, G, H
+
+
+def inverse_dynamics(nets: PlannerNetworks, q, qdot, qddot) -> torch.Tensor:
+    """``tau = M qddot + c + G - H``, (N, 18)."""
+    M, c, G, H = dynamics_terms(nets, q, qdot)
+    return (M @ qddot[:, :, None])[:, :, 0] + c + G - H
+
+
+def forward_accel(nets: PlannerNetworks, q, qdot, u) -> torch.Tensor:
+    """``qddot = M^-1 (B u + H - c - G)`` by a Cholesky solve."""
+    M, c, G, H = dynamics_terms(nets, q, qdot)
+    rhs = nn.functional.pad(u, (NROOT, 0)) + H - c - G
+    return torch.cholesky_solve(rhs[:, :, None], torch.linalg.cholesky(M))[:, :, 0]
+
+
+def forward_step(nets: PlannerNetworks, q, qdot, u):
+    """Paper eq. 3: ``q + qdot dt + qddot dt^2``, ``qdot + qddot dt``."""
+    qdd = forward_accel(nets, q, qdot, u)
+    dt = nets.dt
+    return q + qdot * dt + qdd * dt * dt, qdot + qdd * dt
+
+
+def actuator(a, q, qdot, kp: float = go1.DEFAULT_KP, kd: float = go1.DEFAULT_KD):
+    """``u = clip(Kp (q_default + 0.25 a - q_j) - Kd qdot_j, +-limit)`` on joint slices."""
+    qd = torch.as_tensor(go1.DEFAULT_JOINT_POS, dtype=a.dtype, device=a.device)
+    lim = torch.as_tensor(go1.TORQUE_LIMIT, dtype=a.dtype, device=a.device)
+    u = kp * (qd + go1.ACTION_SCALE * a - q[:, NROOT:]) - kd * qdot[:, NROOT:]
+    return torch.maximum(torch.minimum(u, lim), -lim)
+
+
+def dreamer_rollout(nets: PlannerNetworks, q, qdot, horizon: int, kp=go1.DEFAULT_KP, kd=go1.DEFAULT_KD):
+    """Algorithm 1: the policy's joint-space trajectory (B, H, 18) and its actions (B, H, 12)."""
+    qs, acts = [], []
+    for _ in range(horizon):
+        a = nets.policy_net(torch.cat([q, qdot], dim=-1))
+        q, qdot = forward_step(nets, q, qdot, actuator(a, q, qdot, kp, kd))
+        qs.append(q)
+        acts.append(a)
+    return torch.stack(qs, 1), torch.stack(acts, 1)
+
+
+def inverse_returns(nets: PlannerNetworks, cfg: PlannerConfig, traj, q0, qdot0):
+    """Returns (B, S) of joint-space trajectories ``traj`` (B, S, H, 18) from (q0, qdot0) (B, 18)."""
+    b, s, h, _ = traj.shape
+    dt = nets.dt
+    q0e = q0[:, None, None, :].expand(b, s, 1, NQ)
+    qm1 = (q0 - dt * qdot0)[:, None, None, :].expand(b, s, 1, NQ)
+    full = torch.cat([qm1, q0e, traj], dim=2)  # q_{-1}, q_0, ..., q_H
+    q = full[:, :, 1:-1]
+    qdot = (full[:, :, 1:-1] - full[:, :, :-2]) / dt
+    qddot = (full[:, :, 2:] - 2.0 * full[:, :, 1:-1] + full[:, :, :-2]) / (dt * dt)
+    flat = (-1, NQ)
+    tau = inverse_dynamics(nets, q.reshape(flat), qdot.reshape(flat), qddot.reshape(flat)).reshape(b, s, h, NQ)
+    r = nets.reward_net(torch.cat([q, qdot, tau[..., NROOT:]], dim=-1))[..., 0]
+    root = tau[..., :NROOT].norm(dim=-1)
+    pen = root * root if cfg.root_force_penalty == "squared" else root
+    disc = cfg.gamma ** torch.arange(h, dtype=traj.dtype, device=traj.device)
+    z_h = torch.cat([full[:, :, -1], (full[:, :, -1] - full[:, :, -2]) / dt], dim=-1)
+    ret = (r * disc).sum(-1) - cfg.root_force_weight * pen.sum(-1) + cfg.gamma**h * nets.value_net(z_h)[..., 0]
+    if cfg.root_force_limit is not None:
+        ret = torch.where(root.amax(-1) > cfg.root_force_limit, torch.full_like(ret, -1e30), ret)
+    return ret, tau
+
+
+class TorchInversePlanner:
+    """Algorithm 2 written plainly in batched PyTorch (the benchmark's comparison point)."""
+
+    def __init__(self, nets: PlannerNetworks, config: PlannerConfig | None = None, num_robots: int = 1):
+        self.nets, self.config, self.num_robots = nets, config or PlannerConfig(), num_robots
+        self.mu_prev = None
+        self.sigma_prev = None
+        self.generator = None
+
+    def reset(self) -> None:
+        self.mu_prev = self.sigma_prev = None
+
+    @torch.no_grad()
+    def plan(self, z: torch.Tensor) -> torch.Tensor:
+        """Joint targets (B, 12) for states z (B, 36)."""
+        cfg, nets = self.config, self.nets
+        q0, qdot0 = z[:, :NQ], z[:, NQ:]
+        b, h = z.shape[0], cfg.horizon
+        mu_rl, _ = dreamer_rollout(nets, q0, qdot0, h, cfg.kp, cfg.kd)
+        sig_rl = torch.full_like(mu_rl, cfg.sigma_rl)
+        if self.mu_prev is None:
+            mu, sigma = mu_rl, sig_rl
+        else:
+            a = cfg.warm_start_alpha
+            mu, sigma = a * self.mu_prev + (1 - a) * mu_rl, a * self.sigma_prev + (1 - a) * sig_rl
+        for _ in range(cfg.iterations):
+            main = mu[:, None] + sigma[:, None] * torch.randn(b, cfg.samples, h, NQ, dtype=z.dtype, device=z.device)
+            pol = mu_rl[:, None] + cfg.sigma_rl * torch.randn(
+                b, cfg.policy_samples, h, NQ, dtype=z.dtype, device=z.device
+            )
+            if cfg.include_means:
+                main[:, 0] = mu
+                if cfg.policy_samples:
+                    pol[:, 0] = mu_rl
+            traj = torch.cat([main, pol], dim=1)
+            ret, _ = inverse_returns(nets, cfg, traj, q0, qdot0)
+            top_r, top_i = ret.topk(cfg.elites, dim=1)
+            elites = torch.gather(traj, 1, top_i[:, :, None, None].expand(-1, -1, h, NQ))
+            if cfg.weighting == "mppi":
+                w = torch.softmax((top_r - top_r[:, :1]) / cfg.temperature, dim=1)[:, :, None, None]
+            else:
+                w = torch.full_like(top_r, 1.0 / cfg.elites)[:, :, None, None]
+            m = (w * elites).sum(1)
+            std = (w * (elites - m[:, None]) ** 2).sum(1).sqrt()
+            beta = cfg.momentum
+            mu = beta * m + (1 - beta) * mu
+            sigma = (beta * std + (1 - beta) * sigma).clamp(cfg.sigma_min, cfg.sigma_max)
+        # command from the first planned step
+        qdd0 = (mu[:, 0] - q0 - nets.dt * qdot0) / nets.dt**2
+        tau0 = inverse_dynamics(nets, q0, qdot0, qdd0)
+        u0 = tau0[:, NROOT:]
+        if cfg.command == "pd_inversion":
+            target = q0[:, NROOT:] + (u0 + cfg.kd * qdot0[:, NROOT:]) / cfg.kp
+        else:
+            target = mu[:, 0, NROOT:]
+        last = 2 * mu[:, -1:] - mu[:, -2:-1] if h > 1 else mu[:, -1:]
+        self.mu_prev = torch.cat([mu[:, 1:], last], dim=1)
+        self.sigma_prev = torch.cat([sigma[:, 1:], sigma[:, -1:]], dim=1)
+        self.mu, self.sigma = mu, sigma
+        return target
+
+
+def mlp_flops(dims) -> int:
+    """Multiply-adds x 2 of one MLP forward pass."""
+    return 2 * sum(a * b for a, b in zip(dims[:-1], dims[1:], strict=True))
+
+
+def inverse_point_flops(nets: PlannerNetworks) -> int:
+    """FLOPs per trajectory point of the inverse evaluation: mass net x3 (primal, tangent,
+    adjoint), potential x2 (primal, adjoint), force and reward forward."""
+
+    def dims(m):
+        return [m.layers[0].in_features] + [lin.out_features for lin in m.layers]
+
+    return (
+        3 * mlp_flops(dims(nets.mass_net))
+        + 2 * mlp_flops(dims(nets.potential_net))
+        + mlp_flops(dims(nets.force_net))
+        + mlp_flops(dims(nets.reward_net))
+    )
+
+
+__all__ = [
+    "TorchInversePlanner",
+    "actuator",
+    "dreamer_rollout",
+    "dynamics_terms",
+    "forward_accel",
+    "forward_step",
+    "inverse_dynamics",
+    "inverse_point_flops",
+    "inverse_returns",
+    "mass_matrix",
+    "mlp_flops",
+]

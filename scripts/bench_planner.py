@@ -1,0 +1,463 @@
+"""Latency per control step of the planners vs horizon and robot count (paper Fig. latency-vs-H).
+
+Methods:
+  inverse_warp         InverseDynamicsPlanner (Warp kernels, one CUDA graph per control step)
+  inverse_torch        the same algorithm in plain batched PyTorch (autograd for C qdot and G)
+  forward_delan        ForwardDynamicsPlanner, diagonal mass matrix (DeLaN)
+  forward_lnn_forward  ForwardDynamicsPlanner, full mass matrix, Cholesky solves (LNN-Forward)
+
+Timing: median over --repeats (default 50) control steps after --warmup steps, fewer (at least 5)
+where one step is slow enough that 50 would exceed --budget-s; CUDA events on CUDA, perf_counter on
+the CPU. The CSV column ``repeats`` says how many. The inverse planner uses a full mass matrix unless
+--inverse-mass diagonal. Large configurations keep H * B * S <= --max-points trajectory points per
+iteration by shrinking M, M_pi and M_elite proportionally (printed and in the CSV column
+``samples``). Networks are random with the paper's sizes ([256, 256] tanh) unless --hidden.
+
+Writes <out>/latency.csv, <out>/latency.png, <out>/tracking.csv and prints a short table last.
+
+  python scripts/bench_planner.py --out bench_out            # full run (H100: a few minutes)
+  python scripts/bench_planner.py --out /tmp/b --quick       # CPU smoke test
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp_cache"))
+try:  # a plain source checkout (no `pip install -e .`), e.g. on a bare GPU machine
+    import pepc_warp.kernels  # noqa: F401
+except ImportError:
+    sys.path.insert(0, str(ROOT))
+    import pepc_warp
+
+    pepc_warp.__path__.append(str(ROOT))  # kernels/ installs as pepc_warp.kernels
+
+import torch  # noqa: E402
+import warp as wp  # noqa: E402
+from pepc_warp.kernels import cem  # noqa: E402
+from pepc_warp.kernels.mlp import TileConfig, set_tile_config, tile_config  # noqa: E402
+
+from pepc_warp.planning import (  # noqa: E402
+    ForwardDynamicsPlanner,
+    InverseDynamicsPlanner,
+    PlannerConfig,
+    TorchInversePlanner,
+    random_networks,
+    warp_networks,
+)
+from pepc_warp.planning import reference as ref  # noqa: E402
+from pepc_warp.robots import go1  # noqa: E402
+
+METHODS = ("inverse_warp", "inverse_torch", "forward_delan", "forward_lnn_forward")
+FP32_PEAK = {"H100": 67e12, "H200": 67e12, "A100": 19.5e12, "L40": 90e12, "4090": 82e12}
+TF32_PEAK = {"H100": 495e12, "H200": 495e12, "A100": 156e12, "L40": 181e12, "4090": 82e12}
+HBM = {"H100": 3.35e12, "H200": 4.8e12, "A100": 2.0e12}
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True, type=Path, help="folder for latency.csv / latency.png / tracking.csv")
+    p.add_argument("--horizons", type=int, nargs="+", default=[4, 8, 12, 16, 20])
+    p.add_argument("--robots", type=int, nargs="+", default=[1, 64, 1024, 4096])
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    p.add_argument("--repeats", type=int, default=50, help="timed steps where cheap (fewer where slow)")
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--budget-s", type=float, default=2.0, help="timed seconds per configuration at most")
+    p.add_argument("--max-points", type=int, default=1 << 19, help="H*B*S cap per iteration")
+    p.add_argument("--torch-max-robots", type=int, default=64, help="skip inverse_torch above this B")
+    p.add_argument("--precision", default="float32", choices=["float32", "tf32"])
+    p.add_argument("--also-tf32", action="store_true", help="also time inverse_warp with TF32 GEMMs")
+    p.add_argument("--inverse-mass", default="full", choices=["full", "diagonal"])
+    p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
+    p.add_argument("--no-graph", action="store_true", help="disable CUDA graph capture")
+    p.add_argument("--no-mathdx", action="store_true", help="scalar tile GEMMs instead of cuBLASDx")
+    p.add_argument(
+        "--tiles",
+        type=int,
+        nargs=4,
+        default=None,
+        metavar=("M", "N", "K", "BLOCK"),
+        help="tile shape of the dense-layer GEMMs (default 32 64 32 128)",
+    )
+    p.add_argument("--quick", action="store_true", help="tiny nets and sizes (CPU smoke test)")
+    return p.parse_args(argv)
+
+
+def sized_config(base: PlannerConfig, horizon: int, robots: int, max_points: int) -> PlannerConfig:
+    """Paper defaults at horizon H, shrunk so that H * B * S <= max_points."""
+    cfg = dataclasses.replace(base, horizon=horizon)
+    s = cfg.total_samples
+    if horizon * robots * s <= max_points:
+        return cfg
+    f = max_points / (horizon * robots * s)
+    m = max(4, int(cfg.samples * f))
+    m_pi = max(1, int(cfg.policy_samples * f)) if cfg.policy_samples else 0
+    e = max(2, min(m + m_pi, int(round(cfg.elites * f))))
+    return dataclasses.replace(cfg, samples=m, policy_samples=m_pi, elites=e)
+
+
+def initial_states(robots: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    z = np.zeros((robots, 36), dtype=np.float32)
+    z[:, 2] = go1.NOMINAL_BASE_HEIGHT
+    z[:, 6:18] = go1.DEFAULT_JOINT_POS + 0.05 * rng.standard_normal((robots, 12))
+    z[:, 18:] = 0.1 * rng.standard_normal((robots, 18))
+    return z
+
+
+class Timer:
+    """Device-event timer (CUDA) or wall clock (CPU) around one call."""
+
+    def __init__(self, kind: str, device):
+        self.kind, self.device = kind, device
+
+    def __call__(self, fn) -> float:
+        if self.kind == "warp_cuda":
+            e0, e1 = wp.Event(self.device, enable_timing=True), wp.Event(self.device, enable_timing=True)
+            wp.record_event(e0)
+            fn()
+            wp.record_event(e1)
+            wp.synchronize_event(e1)
+            return wp.get_event_elapsed_time(e0, e1)
+        if self.kind == "torch_cuda":
+            e0, e1 = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+            e0.record()
+            fn()
+            e1.record()
+            e1.synchronize()
+            return e0.elapsed_time(e1)
+        t0 = time.perf_counter()
+        fn()
+        if self.kind == "warp_cpu":
+            wp.synchronize()
+        return 1e3 * (time.perf_counter() - t0)
+
+
+def measure(fn, timer: Timer, warmup: int, repeats: int, budget_s: float) -> tuple[float, int]:
+    for _ in range(warmup):
+        timer(fn)
+    times = [timer(fn)]
+    n = max(5, min(repeats, int(budget_s * 1e3 / max(times[0], 1e-3))))
+    while len(times) < n:
+        times.append(timer(fn))
+    return statistics.median(times), len(times)
+
+
+def peak_for(name: str, table: dict) -> float | None:
+    for key, val in table.items():
+        if key in name:
+            return val
+    return None
+
+
+def stage_profile(warp_nets, base: PlannerConfig, device, horizon: int, robots: int, repeats: int = 20):
+    """Median ms of the stages of one inverse control step, launched eagerly (no graph)."""
+    cfg = dataclasses.replace(base, horizon=horizon, use_graph=False)
+    planner = InverseDynamicsPlanner(warp_nets, cfg, robots, device)
+    planner.plan(initial_states(robots))
+    timer = Timer("warp_cuda" if device.is_cuda else "warp_cpu", device)
+    stages = {
+        "dreamer_rollout": planner._dreamer_rollout,
+        "evaluate (1 iter)": planner._evaluate,
+        "elites+refit (1 iter)": lambda: (
+            cem.select_elites(
+                planner.returns,
+                0,
+                cfg.temperature,
+                cfg.weighting == "mppi",
+                planner.elite,
+                planner.weights,
+                planner.best,
+            ),
+            cem.refit(
+                planner.samples,
+                planner.elite,
+                planner.weights,
+                cfg.momentum,
+                cfg.sigma_min,
+                cfg.sigma_max,
+                planner.mu,
+                planner.sigma,
+            ),
+        ),
+        "command": planner._command,
+        "whole step (eager)": planner._control_step,
+    }
+    return {name: measure(fn, timer, 2, repeats, 1.0)[0] for name, fn in stages.items()}
+
+
+def tracking_experiment(nets, base: PlannerConfig, max_points: int, device, torch_device, horizon=8, robots=64):
+    """Plan once per command mode from the same states and seed, apply the joint target through
+    the PD actuator on the learned forward model, and compare the reached joint angles with the
+    planned q_1 (RMS [rad])."""
+    rows = []
+    z = initial_states(robots, seed=3)
+    nets64 = nets.to(torch.float64).to(torch_device)
+    for mode in ("pd_inversion", "joint_position"):
+        cfg = dataclasses.replace(sized_config(base, horizon, robots, max_points), command=mode, use_graph=False)
+        planner = InverseDynamicsPlanner(warp_networks(nets, device), cfg, robots, device)
+        target = torch.as_tensor(planner.plan(z).numpy(), dtype=torch.float64, device=torch_device)
+        plan_q1 = torch.as_tensor(planner.mu.numpy()[:, 0], dtype=torch.float64, device=torch_device)
+        zt = torch.as_tensor(z, dtype=torch.float64, device=torch_device)
+        q, qd = zt[:, :18], zt[:, 18:]
+        u = cfg.kp * (target - q[:, 6:]) - cfg.kd * qd[:, 6:]
+        lim = torch.as_tensor(go1.TORQUE_LIMIT, dtype=torch.float64, device=torch_device)
+        u = torch.maximum(torch.minimum(u, lim), -lim)
+        with torch.no_grad():
+            q1, _ = ref.forward_step(nets64, q, qd, u)
+        err_j = (q1[:, 6:] - plan_q1[:, 6:]).pow(2).mean().sqrt().item()
+        err_b = (q1[:, :6] - plan_q1[:, :6]).pow(2).mean().sqrt().item()
+        u_plan = torch.as_tensor(planner.u_cmd.numpy(), dtype=torch.float64, device=torch_device)
+        err_u = (u - u_plan).pow(2).mean().sqrt().item()
+        rows.append({"command": mode, "joint_rms_rad": err_j, "base_rms": err_b, "torque_rms_Nm": err_u})
+    return rows
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.quick:
+        args.hidden = [32, 32]
+        args.horizons = [h for h in args.horizons if h <= 8] or [4]
+        args.robots = [b for b in args.robots if b <= 4] or [1]
+        args.repeats, args.warmup, args.budget_s = 3, 1, 0.5
+    wp.config.quiet = True
+    if args.no_mathdx:
+        wp.config.enable_mathdx_gemm = False
+    if args.tiles:
+        set_tile_config(TileConfig(*args.tiles))
+    wp.init()
+    device = wp.get_device(args.device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
+    torch_device = torch.device("cuda", device.ordinal) if device.is_cuda else torch.device("cpu")
+    if not device.is_cuda:
+        torch.set_num_threads(1)  # Warp's CPU kernels run on one thread too; avoids oversubscription
+    name = device.name if device.is_cuda else "cpu"
+    base = PlannerConfig(precision=args.precision, use_graph=not args.no_graph)
+    if args.quick:
+        base = dataclasses.replace(base, samples=40, policy_samples=8, elites=8, iterations=3)
+    args.out.mkdir(parents=True, exist_ok=True)
+    hidden = tuple(args.hidden)
+    nets = {
+        "full": random_networks(hidden=hidden, mass_kind="full", seed=0),
+        "diagonal": random_networks(hidden=hidden, mass_kind="diagonal", seed=0),
+    }
+    warp_nets = {k: warp_networks(v, device) for k, v in nets.items()}
+    flops_pt = {k: ref.inverse_point_flops(v) for k, v in nets.items()}
+    print(f"device: {name} ({device}); torch {torch.__version__} on {torch_device}; warp {wp.__version__}")
+    print(
+        f"networks: hidden {hidden} tanh; inverse mass {args.inverse_mass}; precision {args.precision}; "
+        f"tiles {tile_config()}"
+    )
+    print(
+        f"FLOPs per trajectory point (inverse eval): full {flops_pt['full'] / 1e6:.2f} M, "
+        f"diagonal {flops_pt['diagonal'] / 1e6:.2f} M"
+    )
+    fp32_peak, tf32_peak = peak_for(name, FP32_PEAK), peak_for(name, TF32_PEAK)
+
+    methods = list(args.methods)
+    if args.also_tf32 and "inverse_warp" in methods:
+        methods.insert(methods.index("inverse_warp") + 1, "inverse_warp_tf32")
+    results = []
+    csv_path = args.out / "latency.csv"
+    fields = [
+        "method",
+        "device",
+        "horizon",
+        "robots",
+        "samples",
+        "policy_samples",
+        "elites",
+        "iterations",
+        "points_per_iter",
+        "median_ms",
+        "repeats",
+        "gflop",
+        "floor_fp32_ms",
+        "floor_tf32_ms",
+    ]
+    t_start = time.time()
+    with open(csv_path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        for method in methods:
+            for robots in args.robots:
+                if method == "inverse_torch" and robots > args.torch_max_robots:
+                    print(f"skip {method} B={robots} (> --torch-max-robots {args.torch_max_robots})")
+                    continue
+                for horizon in args.horizons:
+                    cfg = sized_config(base, horizon, robots, args.max_points)
+                    if method == "inverse_warp_tf32":
+                        cfg = dataclasses.replace(cfg, precision="tf32")
+                    mass = (
+                        args.inverse_mass
+                        if method.startswith("inverse")
+                        else ("diagonal" if method == "forward_delan" else "full")
+                    )
+                    z = initial_states(robots)
+                    try:
+                        if method == "inverse_torch":
+                            net_t = nets[mass].to(torch_device)
+                            planner = TorchInversePlanner(net_t, cfg, robots)
+                            zt = torch.as_tensor(z, device=torch_device)
+                            timer = Timer("torch_cuda" if device.is_cuda else "cpu", device)
+
+                            def step(planner=planner, zt=zt):
+                                planner.plan(zt)
+                        else:
+                            cls = InverseDynamicsPlanner if method.startswith("inverse") else ForwardDynamicsPlanner
+                            if cls is ForwardDynamicsPlanner:
+                                cfg = dataclasses.replace(cfg, sigma_rl=0.3, sigma_min=0.01)
+                            planner = cls(warp_nets[mass], cfg, robots, device)
+                            zw = wp.array(z, dtype=float, device=device)
+                            timer = Timer("warp_cuda" if device.is_cuda else "warp_cpu", device)
+
+                            def step(planner=planner, zw=zw):
+                                planner.plan(zw)
+
+                        ms, n = measure(step, timer, args.warmup, args.repeats, args.budget_s)
+                    except Exception as exc:  # e.g. out of memory at large B: report and go on
+                        print(f"{method} H={horizon} B={robots}: failed: {str(exc).splitlines()[0][:200]}")
+                        if device.is_cuda:
+                            torch.cuda.empty_cache()
+                        continue
+                    points = horizon * robots * cfg.total_samples
+                    flops = cfg.iterations * points * flops_pt[mass]
+                    row = {
+                        "method": method,
+                        "device": name,
+                        "horizon": horizon,
+                        "robots": robots,
+                        "samples": cfg.samples,
+                        "policy_samples": cfg.policy_samples,
+                        "elites": cfg.elites,
+                        "iterations": cfg.iterations,
+                        "points_per_iter": points,
+                        "median_ms": round(ms, 4),
+                        "repeats": n,
+                        "gflop": round(flops / 1e9, 3),
+                        "floor_fp32_ms": round(1e3 * flops / fp32_peak, 4) if fp32_peak else "",
+                        "floor_tf32_ms": round(1e3 * flops / tf32_peak, 4) if tf32_peak else "",
+                    }
+                    writer.writerow(row)
+                    f.flush()
+                    results.append(row)
+                    print(
+                        f"{method:20s} H={horizon:2d} B={robots:5d} S={cfg.total_samples:4d} "
+                        f"median {ms:9.3f} ms over {n:3d} ({time.time() - t_start:6.1f} s)",
+                        flush=True,
+                    )
+                    del planner
+    prof = {}
+    if "inverse_warp" in methods:
+        h_prof = 16 if 16 in args.horizons else args.horizons[-1]
+        prof = stage_profile(
+            warp_nets[args.inverse_mass], sized_config(base, h_prof, 1, args.max_points), device, h_prof, 1
+        )
+        with open(args.out / "profile.csv", "w", newline="") as f:
+            f.write("stage,median_ms\n" + "".join(f"{k},{v:.4f}\n" for k, v in prof.items()))
+    # tracking of the two command modes
+    track = tracking_experiment(nets[args.inverse_mass], base, args.max_points, device, torch_device,
+                                robots=4 if args.quick else 64)  # fmt: skip
+    with open(args.out / "tracking.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(track[0]))
+        writer.writeheader()
+        writer.writerows(track)
+    plot(results, args.out / "latency.png", name)
+    summary(results, track, name, flops_pt[args.inverse_mass], fp32_peak, tf32_peak, device, prof)
+    return 0
+
+
+def plot(results, path: Path, device_name: str) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib missing: no plot")
+        return
+    robots = sorted({r["robots"] for r in results})
+    fig, axes = plt.subplots(1, len(robots), figsize=(max(6.0, 4.2 * len(robots)), 3.8), squeeze=False)
+    for ax, b in zip(axes[0], robots, strict=True):
+        for method in dict.fromkeys(r["method"] for r in results):
+            rows = sorted(
+                (r for r in results if r["robots"] == b and r["method"] == method), key=lambda r: r["horizon"]
+            )
+            if rows:
+                ax.plot([r["horizon"] for r in rows], [r["median_ms"] for r in rows], "o-", label=method)
+        ax.axhline(20.0, color="grey", ls=":", lw=1)
+        ax.set_yscale("log")
+        ax.set_xlabel("horizon H")
+        ax.set_title(f"B = {b}")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("latency per control step [ms]")
+    axes[0][-1].legend(fontsize=8)
+    fig.suptitle(f"MPC latency per control step vs horizon ({device_name}); dotted: 20 ms", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+
+
+def summary(results, track, device_name, flops_pt, fp32_peak, tf32_peak, device, prof) -> None:
+    def get(method, h, b):
+        for r in results:
+            if r["method"] == method and r["horizon"] == h and r["robots"] == b:
+                return r
+        return None
+
+    print()
+    print(f"=== planner latency per control step, median ms ({device_name}) ===")
+    methods = list(dict.fromkeys(r["method"] for r in results))
+    hs = sorted({r["horizon"] for r in results})
+    for b in sorted({r["robots"] for r in results}):
+        s = next((r["samples"] + r["policy_samples"] for r in results if r["robots"] == b), 0)
+        print(f"B={b} (S={s} at H={hs[0]}; see CSV for shrunk M)")
+        print("  " + "method".ljust(22) + "".join(f"H={h:<8d}" for h in hs))
+        for m in methods:
+            cells = [get(m, h, b) for h in hs]
+            print("  " + m.ljust(22) + "".join(f"{c['median_ms']:<10.3f}" if c else "-".ljust(10) for c in cells))
+    inv = get("inverse_warp", 16, 1)
+    tor = get("inverse_torch", 16, 1)
+    lnn = get("forward_lnn_forward", 16, 1)
+    big = get("inverse_warp", 8, 4096)
+    print("targets:")
+    if inv:
+        print(
+            f"  inverse_warp H=16 B=1: {inv['median_ms']:.3f} ms (target <= 2 ms); FLOP floor fp32 "
+            f"{inv['floor_fp32_ms']} ms, tf32 {inv['floor_tf32_ms']} ms"
+        )
+    if inv and tor:
+        print(f"  vs inverse_torch: {tor['median_ms'] / inv['median_ms']:.1f}x (target >= 20x)")
+    if inv and lnn:
+        print(f"  vs forward_lnn_forward: {lnn['median_ms'] / inv['median_ms']:.1f}x (target >= 4x)")
+    if big:
+        print(
+            f"  inverse_warp H=8 B=4096 (S={big['samples'] + big['policy_samples']}): "
+            f"{big['median_ms']:.3f} ms "
+            f"(target <= 20 ms); floor fp32 {big['floor_fp32_ms']} ms"
+        )
+    print(f"  FLOPs/point {flops_pt / 1e6:.2f} M; peaks assumed: fp32 {fp32_peak}, tf32 {tf32_peak} FLOP/s")
+    if prof:
+        print(
+            "inverse_warp stages at B=1 (eager launches, median ms): "
+            + ", ".join(f"{k} {v:.3f}" for k, v in prof.items())
+        )
+    print("command tracking (one step on the learned model, RMS vs planned q_1):")
+    for r in track:
+        print(
+            f"  {r['command']:15s} joints {r['joint_rms_rad']:.3e} rad, base {r['base_rms']:.3e}, "
+            f"torque vs plan {r['torque_rms_Nm']:.3e} N m"
+        )
+
+
+if __name__ == "__main__":
+    sys.exit(main())

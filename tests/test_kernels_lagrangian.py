@@ -1,0 +1,146 @@
+"""Lagrangian dynamics kernels against an autodiff float64 reference (and the models' own code)."""
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+from pepc_warp.kernels.lagrangian import LagrangianWorkspace, forward_step, inverse_dynamics, lagrangian_terms
+
+from pepc_warp.planning import random_networks, warp_networks
+from pepc_warp.planning import reference as ref
+
+DEV = "cpu"
+TOL = 1e-4
+ROWS = 29
+
+
+def rel_err(a, b) -> float:
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
+
+
+def f32(x: torch.Tensor) -> wp.array:
+    return wp.array(x.detach().float().numpy(), dtype=float, device=DEV)
+
+
+def rounded(x: torch.Tensor) -> torch.Tensor:
+    """The float32 value the kernels see, in float64."""
+    return x.float().double()
+
+
+@pytest.fixture(scope="module", params=["full", "diagonal"])
+def setup(request):
+    nets = random_networks(hidden=(24, 20), mass_kind=request.param, activation="tanh", seed=5)
+    nets64 = nets.to(torch.float64)
+    wn = warp_networks(nets, DEV)
+    ws = LagrangianWorkspace(wn.dynamics, ROWS, DEV)
+    return nets64, ws
+
+
+def random_state(seed):
+    g = torch.Generator().manual_seed(seed)
+    q = 0.5 * torch.randn(ROWS, 18, generator=g, dtype=torch.float64)
+    qd = torch.randn(ROWS, 18, generator=g, dtype=torch.float64)
+    return rounded(q), rounded(qd)
+
+
+def test_terms_match_autodiff(setup):
+    nets, ws = setup
+    q, qd = random_state(1)
+    lagrangian_terms(ws, f32(q), f32(qd))
+    M, c, G, H = ref.dynamics_terms(nets, q, qd)
+    mass_std = nets.mass_net.in_std.numpy()
+    c_w = ws.mdv.numpy() - ws.gk.numpy() / mass_std
+    G_w = ws.gv.numpy() / nets.potential_net.in_std.numpy()
+    assert rel_err(c_w, c.detach()) < TOL
+    assert rel_err(G_w, G.detach()) < TOL
+    assert rel_err(ws.h.numpy(), H.detach()) < TOL
+
+
+def test_inverse_dynamics(setup):
+    nets, ws = setup
+    q, qd = random_state(2)
+    qdd = rounded(torch.randn(ROWS, 18, dtype=torch.float64) * 3.0)
+    tau = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd)).numpy()
+    tau_ref = ref.inverse_dynamics(nets, q, qd, qdd).detach()
+    assert rel_err(tau, tau_ref) < TOL
+
+
+def test_forward_step_inverts_inverse(setup):
+    nets, ws = setup
+    q, qd = random_state(3)
+    u = rounded(torch.randn(ROWS, 12, dtype=torch.float64) * 5.0)
+    q_out, qd_out = (
+        wp.zeros((ROWS, 18), dtype=float, device=DEV),
+        wp.zeros((ROWS, 18), dtype=float, device=DEV),
+    )
+    qdd = forward_step(ws, f32(q), f32(qd), f32(u), nets.dt, q_out, qd_out).numpy()
+    qdd_ref = ref.forward_accel(nets, q, qd, u).detach()
+    assert rel_err(qdd, qdd_ref) < TOL
+    q_ref, qd_ref = ref.forward_step(nets, q, qd, u)
+    assert rel_err(q_out.numpy(), q_ref.detach()) < TOL
+    assert rel_err(qd_out.numpy(), qd_ref.detach()) < TOL
+    # the forward map's acceleration has zero root force under the inverse map
+    tau = ref.inverse_dynamics(nets, q, qd, torch.as_tensor(qdd, dtype=torch.float64)).detach()
+    assert tau[:, :6].abs().max() < 1e-3 * tau.abs().max()
+    assert rel_err(tau[:, 6:], u) < 1e-3
+
+
+def test_forward_step_in_place(setup):
+    nets, ws = setup
+    q, qd = random_state(4)
+    u = rounded(torch.randn(ROWS, 12, dtype=torch.float64))
+    qa, qda = f32(q), f32(qd)
+    forward_step(ws, qa, qda, f32(u), nets.dt, qa, qda)
+    q_ref, qd_ref = ref.forward_step(nets, q, qd, u)
+    assert rel_err(qa.numpy(), q_ref.detach()) < TOL
+    assert rel_err(qda.numpy(), qd_ref.detach()) < TOL
+
+
+@pytest.mark.parametrize("variant", ["lnn_forward", "delan"])
+def test_matches_models_lagrangian(variant):
+    """Weights loaded from ``pepc_warp.models`` reproduce its ``inverse`` and its ``step``."""
+    variants = pytest.importorskip("pepc_warp.models.variants")
+    torch.manual_seed(11)
+    dyn = variants.make_dynamics(variant, hidden=(24, 20), activation="tanh").double()
+    with torch.no_grad():  # leave the M ~ I initialisation: make the mass network vary with q
+        for lin in dyn.mass_net.layers:
+            lin.weight.mul_(3.0)
+    nets = random_networks(hidden=(8,), mass_kind=dyn.cfg.mass, seed=0)
+    from pepc_warp.planning import PlannerNetworks
+
+    nets = PlannerNetworks.from_models(dyn, nets.policy_net, nets.reward_net, nets.value_net)
+    wn = warp_networks(nets, DEV)
+    ws = LagrangianWorkspace(wn.dynamics, ROWS, DEV)
+    q, qd = random_state(6)
+    qdd = rounded(torch.randn(ROWS, 18, dtype=torch.float64))
+    with torch.no_grad():
+        tau_model = dyn.inverse(q, qd, qdd)
+    tau = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd)).numpy()
+    assert rel_err(tau, tau_model) < TOL
+    # and the independent autodiff reference agrees with the models' analytic derivatives
+    assert rel_err(ref.inverse_dynamics(nets.to(torch.float64), q, qd, qdd).detach(), tau_model) < 1e-9
+    # forward map: the scaled mass network above makes M too ill-conditioned for a float32
+    # Cholesky at 1e-4, so compare on the model as initialised (M near I)
+    torch.manual_seed(12)
+    dyn = variants.make_dynamics(variant, hidden=(24, 20), activation="tanh").double()
+    nets = PlannerNetworks.from_models(dyn, nets.policy_net, nets.reward_net, nets.value_net)
+    ws = LagrangianWorkspace(warp_networks(nets, DEV).dynamics, ROWS, DEV)
+    u = rounded(torch.randn(ROWS, 12, dtype=torch.float64))
+    q_out, qd_out = (
+        wp.zeros((ROWS, 18), dtype=float, device=DEV),
+        wp.zeros((ROWS, 18), dtype=float, device=DEV),
+    )
+    forward_step(ws, f32(q), f32(qd), f32(u), nets.dt, q_out, qd_out)
+    with torch.no_grad():
+        z_next = dyn.step(torch.cat([q, qd], -1), u)
+    assert rel_err(np.concatenate([q_out.numpy(), qd_out.numpy()], -1), z_next) < TOL
+
+
+def test_rejects_wrong_networks():
+    nets = random_networks(hidden=(8,), mass_kind="full", seed=0)
+    import dataclasses
+
+    bad = dataclasses.replace(nets, mass_kind="diagonal")
+    with pytest.raises(ValueError):
+        warp_networks(bad, DEV)

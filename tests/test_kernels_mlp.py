@@ -1,0 +1,119 @@
+"""Dense-layer tile kernels (forward, tangent, adjoint) against PyTorch float64, on Warp's CPU."""
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+from pepc_warp.kernels.mlp import (
+    Scratch,
+    dense_dual,
+    dense_forward,
+    dense_reverse,
+    mlp_forward,
+    mlp_weights_from_torch,
+    standardize,
+)
+
+from pepc_warp.models.mlp import MLP, activation_fn
+
+DEV = "cpu"
+TOL = 1e-4
+
+
+def rel_err(a, b) -> float:
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
+
+
+def f32(x: torch.Tensor) -> wp.array:
+    return wp.array(x.detach().float().numpy(), dtype=float, device=DEV)
+
+
+def layer_of(n_in, n_out, seed):
+    torch.manual_seed(seed)
+    net = MLP(n_in, n_out, (), "tanh").double()
+    return net, mlp_weights_from_torch(net, DEV)
+
+
+# widths off the tile sizes (32 x 64 x 32) on purpose
+SHAPES = [(18, 37), (37, 171), (70, 1)]
+
+
+@pytest.mark.parametrize("activation", ["tanh", "elu", "softplus", "relu", "silu", "linear"])
+def test_dense_forward_matches_torch(activation):
+    rows = 45
+    for n_in, n_out in SHAPES:
+        net, w = layer_of(n_in, n_out, seed=n_in)
+        x = torch.randn(rows, n_in, dtype=torch.float64)
+        y, s = (
+            wp.zeros((rows, n_out), dtype=float, device=DEV),
+            wp.zeros((rows, n_out), dtype=float, device=DEV),
+        )
+        dense_forward(w.layers[0], (n_in, n_out), activation, f32(x), y, s)
+        z = net.layers[0](x.float().double()).requires_grad_(True)
+        act = (lambda t: t) if activation == "linear" else activation_fn(activation)
+        ref = act(z)
+        (grad,) = torch.autograd.grad(ref.sum(), z)
+        assert rel_err(y.numpy(), ref.detach()) < TOL
+        if activation != "relu":  # relu' is a step: compare away from the kink only
+            assert rel_err(s.numpy(), grad) < TOL
+        else:
+            mask = z.detach().abs().numpy() > 1e-4
+            assert np.allclose(s.numpy()[mask], grad.numpy()[mask])
+
+
+@pytest.mark.parametrize("activation", ["tanh", "softplus"])
+def test_dense_dual_is_jvp(activation):
+    rows = 33
+    for n_in, n_out in SHAPES[:2]:
+        net, w = layer_of(n_in, n_out, seed=3 + n_in)
+        x = torch.randn(rows, n_in, dtype=torch.float64)
+        t = torch.randn(rows, n_in, dtype=torch.float64)
+        outs = [wp.zeros((rows, n_out), dtype=float, device=DEV) for _ in range(3)]
+        dense_dual(w.layers[0], (n_in, n_out), activation, f32(x), f32(t), *outs)
+        act = activation_fn(activation)
+        lin = net.layers[0]
+        y, ty = torch.func.jvp(lambda a, act=act, lin=lin: act(lin(a)), (x.float().double(),), (t.float().double(),))
+        assert rel_err(outs[0].numpy(), y.detach()) < TOL
+        assert rel_err(outs[2].numpy(), ty.detach()) < TOL
+
+
+def test_dense_reverse_is_vjp():
+    rows = 41
+    for n_in, n_out in SHAPES:
+        net, w = layer_of(n_in, n_out, seed=7 + n_in)
+        g = torch.randn(rows, n_out, dtype=torch.float64)
+        s = torch.rand(rows, n_in, dtype=torch.float64)
+        out = wp.zeros((rows, n_in), dtype=float, device=DEV)
+        dense_reverse(w.layers[0], (n_in, n_out), f32(g), out)
+        ref = g.float().double() @ net.layers[0].weight.float().double()
+        assert rel_err(out.numpy(), ref.detach()) < TOL
+        dense_reverse(w.layers[0], (n_in, n_out), f32(g), out, f32(s))
+        assert rel_err(out.numpy(), (ref * s.float().double()).detach()) < TOL
+
+
+def test_mlp_forward_with_normalization():
+    torch.manual_seed(0)
+    net = MLP(36, 12, (40, 24), "elu").double()
+    net.set_input_normalization(torch.randn(36, dtype=torch.float64), torch.rand(36, dtype=torch.float64) + 0.5)
+    w = mlp_weights_from_torch(net, DEV)
+    assert w.dims == (36, 40, 24, 12) and w.activation == "elu"
+    rows = 50
+    x = torch.randn(rows, 36, dtype=torch.float64)
+    xn = wp.zeros((rows, 36), dtype=float, device=DEV)
+    y = wp.zeros((rows, 12), dtype=float, device=DEV)
+    standardize(w, f32(x), xn)
+    mlp_forward(w, xn, y, Scratch(2, rows * 40, DEV))
+    assert rel_err(y.numpy(), net(x.float().double()).detach()) < TOL
+
+
+def test_shape_checks():
+    _, w = layer_of(18, 37, seed=1)
+    with pytest.raises(ValueError):
+        dense_forward(
+            w.layers[0],
+            (18, 37),
+            "tanh",
+            wp.zeros((4, 17), dtype=float, device=DEV),
+            wp.zeros((4, 37), dtype=float, device=DEV),
+        )

@@ -1,0 +1,101 @@
+"""Finite differences, actuator, reward inputs and discounted returns against PyTorch float64."""
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+from pepc_warp.kernels import trajectory
+from pepc_warp.kernels.cem import DISCARDED
+
+from pepc_warp.planning import reference as ref
+from pepc_warp.robots import go1
+
+DEV = "cpu"
+TOL = 1e-4
+
+
+def rel_err(a, b) -> float:
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
+
+
+def warr(x, dtype=float):
+    return wp.array(np.asarray(x), dtype=dtype, device=DEV)
+
+
+def test_finite_differences_layout():
+    rng = np.random.default_rng(0)
+    b, s, h, dt = 2, 3, 4, 0.02
+    traj = (0.1 * rng.standard_normal((b, s, h, 18))).astype(np.float32)
+    q0 = (0.1 * rng.standard_normal((b, 18))).astype(np.float32)
+    qd0 = rng.standard_normal((b, 18)).astype(np.float32)
+    p = h * b * s
+    outs = [wp.zeros((p, 18), dtype=float, device=DEV) for _ in range(3)] + [
+        wp.zeros((b * s, 36), dtype=float, device=DEV)
+    ]
+    trajectory.finite_differences(warr(traj), warr(q0), warr(qd0), dt, *outs)
+    t = torch.as_tensor(traj, dtype=torch.float64)
+    q0t, qd0t = torch.as_tensor(q0, dtype=torch.float64), torch.as_tensor(qd0, dtype=torch.float64)
+    full = torch.cat(
+        [(q0t - dt * qd0t)[:, None, None].expand(b, s, 1, 18), q0t[:, None, None].expand(b, s, 1, 18), t], 2
+    )
+    q = full[:, :, 1:-1]
+    qd = (full[:, :, 1:-1] - full[:, :, :-2]) / dt
+    qdd = (full[:, :, 2:] - 2 * full[:, :, 1:-1] + full[:, :, :-2]) / dt**2
+
+    def step_major(x):  # (B, S, H, 18) -> rows k * B * S + b * S + s
+        return x.permute(2, 0, 1, 3).reshape(p, 18)
+
+    assert rel_err(outs[0].numpy(), step_major(q)) < TOL
+    assert rel_err(outs[1].numpy(), step_major(qd)) < TOL
+    assert rel_err(outs[2].numpy(), step_major(qdd)) < TOL
+    z_h = torch.cat([full[:, :, -1], (full[:, :, -1] - full[:, :, -2]) / dt], -1).reshape(b * s, 36)
+    assert rel_err(outs[3].numpy(), z_h) < TOL
+    # consistency with paper eq. 3: q_{k+1} = q_k + qdot_k dt + qddot_k dt^2
+    np.testing.assert_allclose((q + qd * dt + qdd * dt * dt).numpy(), full[:, :, 2:].numpy(), atol=1e-6)
+
+
+def test_actuator_matches_reference():
+    rng = np.random.default_rng(1)
+    n = 40
+    a = (3 * rng.standard_normal((n, 12))).astype(np.float32)
+    q = rng.standard_normal((n, 18)).astype(np.float32)
+    qd = (5 * rng.standard_normal((n, 18))).astype(np.float32)
+    u = wp.zeros((n, 12), dtype=float, device=DEV)
+    trajectory.actuator_torques(warr(a), warr(q), warr(qd), warr(go1.DEFAULT_JOINT_POS), warr(go1.TORQUE_LIMIT),
+                                go1.DEFAULT_KP, go1.DEFAULT_KD, go1.ACTION_SCALE, u)  # fmt: skip
+    t = [torch.as_tensor(x, dtype=torch.float64) for x in (a, q, qd)]
+    u_ref = ref.actuator(*t)
+    assert rel_err(u.numpy(), u_ref) < TOL
+    assert (np.abs(u.numpy()) >= go1.TORQUE_LIMIT - 1e-4).any()  # the clip was exercised
+
+
+@pytest.mark.parametrize("penalty", ["norm", "squared"])
+def test_reward_inputs_and_returns(penalty):
+    rng = np.random.default_rng(2)
+    b, s, h = 2, 5, 3
+    p = h * b * s
+    q, qd, tau = (rng.standard_normal((p, 18)).astype(np.float32) for _ in range(3))
+    mean, std = rng.standard_normal(48).astype(np.float32), (0.5 + rng.random(48)).astype(np.float32)
+    x = wp.zeros((p, 48), dtype=float, device=DEV)
+    root = wp.zeros(p, dtype=float, device=DEV)
+    trajectory.reward_inputs(warr(q), warr(qd), warr(tau), 6, 0, warr(mean), warr(std), x, root)
+    x_ref = (np.concatenate([q, qd, tau[:, 6:]], 1).astype(np.float64) - mean) / std
+    assert rel_err(x.numpy(), x_ref) < TOL
+    root_ref = np.linalg.norm(tau[:, :6].astype(np.float64), axis=1)
+    assert rel_err(root.numpy(), root_ref) < TOL
+    reward = rng.standard_normal((p, 1)).astype(np.float32)
+    value = rng.standard_normal((b * s, 1)).astype(np.float32)
+    gamma, lam = 0.9, 0.3
+    limit = float(np.sort(root_ref.reshape(h, b * s).max(0))[b * s // 2])
+    ret = wp.zeros((b, s), dtype=float, device=DEV)
+    trajectory.discounted_returns(warr(reward), root, warr(value), h, gamma, lam, penalty == "squared", limit, ret)
+    r = reward[:, 0].astype(np.float64).reshape(h, b * s)
+    f = root_ref.reshape(h, b * s)
+    pen = (f * f if penalty == "squared" else f).sum(0)
+    ret_ref = (gamma ** np.arange(h))[:, None].__mul__(r).sum(0) - lam * pen + gamma**h * value[:, 0]
+    ret_ref = np.where(f.max(0) > limit, DISCARDED, ret_ref).reshape(b, s)
+    kept = ret_ref > DISCARDED / 2
+    assert 0 < kept.sum() < kept.size
+    np.testing.assert_array_equal(ret.numpy() <= DISCARDED / 2, ~kept)
+    assert rel_err(ret.numpy()[kept], ret_ref[kept]) < TOL

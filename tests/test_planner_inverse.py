@@ -1,0 +1,271 @@
+"""The inverse-dynamics planner end to end on Warp's CPU device."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+from pepc_warp.kernels.cem import DISCARDED
+
+from pepc_warp.models.mlp import MLP
+from pepc_warp.planning import (
+    InverseDynamicsPlanner,
+    PlannerConfig,
+    PlannerNetworks,
+    TorchInversePlanner,
+    random_networks,
+    warp_networks,
+)
+from pepc_warp.planning import reference as ref
+from pepc_warp.robots import go1
+
+DEV = "cpu"
+TOL = 1e-4
+
+
+def rel_err(a, b) -> float:
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
+
+
+def states(n, seed=0):
+    rng = np.random.default_rng(seed)
+    z = np.zeros((n, 36), dtype=np.float32)
+    z[:, 2] = 0.3
+    z[:, 6:18] = go1.DEFAULT_JOINT_POS + 0.05 * rng.standard_normal((n, 12))
+    z[:, 18:] = 0.3 * rng.standard_normal((n, 18))
+    return z
+
+
+# ------------------------------------------------------------------------------------------
+# Known quadratic problems, built from exact network weights. The bowl
+#     b(x) = -sum_i [softplus(c x_i) + softplus(-c x_i)] = -2 n ln 2 - c^2/4 |x|^2 + O(x^4)
+# is maximal at x = 0. Constant diagonal M = m I, no potential, no force, zero policy.
+
+MASS, C = 0.02, 1.0
+Q_STAR = np.concatenate([[0.1, -0.1, 0.32, 0.05, -0.05, 0.1], go1.DEFAULT_JOINT_POS + 0.15]).astype(np.float32)
+
+
+def zero_mlp(i, o, hidden=(4,), act="tanh"):
+    net = MLP(i, o, hidden, act)
+    with torch.no_grad():
+        for lin in net.layers:
+            lin.weight.zero_()
+            lin.bias.zero_()
+    return net
+
+
+def bowl(n_in, first, count, center=None):
+    """MLP n_in -> 1 equal to b(x[first:first + count] - center)."""
+    net = zero_mlp(n_in, 1, (2 * count,), "softplus")
+    center = np.zeros(count) if center is None else center
+    with torch.no_grad():
+        for i in range(count):
+            net.layers[0].weight[i, first + i] = C
+            net.layers[0].weight[count + i, first + i] = -C
+            net.layers[0].bias[i] = -C * float(center[i])
+            net.layers[0].bias[count + i] = C * float(center[i])
+        net.layers[1].weight.fill_(-1.0)
+    return net
+
+
+def quadratic_networks(problem: str) -> PlannerNetworks:
+    """``"pose"``: reward b(q_k - q*) and value b(q_H - q*): optimum q_k = q* for k >= 1.
+    ``"accel"``: reward b(u) with u = m qddot_joint, squared root-force penalty (m qddot_base)^2:
+    optimum zero acceleration, q_k = q_0 + k dt qdot_0 (an ill-conditioned problem for a sampler
+    of independent coordinates)."""
+    eps = 1e-4
+    mass = zero_mlp(18, 18)
+    with torch.no_grad():
+        mass.layers[-1].bias.fill_(math.log(math.expm1(MASS - eps)))
+    if problem == "pose":
+        reward, value = bowl(48, 0, 18, Q_STAR), bowl(36, 0, 18, Q_STAR)
+    else:
+        reward, value = bowl(48, 36, 12), zero_mlp(36, 1)
+    return PlannerNetworks(
+        mass_net=mass,
+        potential_net=zero_mlp(18, 1),
+        force_net=zero_mlp(36, 18),
+        policy_net=zero_mlp(36, 12),
+        reward_net=reward,
+        value_net=value,
+        mass_kind="diagonal",
+        eps=eps,
+        dt=0.02,
+    )
+
+
+QUAD_CFG = PlannerConfig(
+    horizon=3,
+    iterations=25,
+    samples=400,
+    policy_samples=0,
+    elites=60,
+    momentum=0.8,
+    sigma_rl=0.15,
+    sigma_min=1e-6,
+    root_force_weight=0.0,
+)
+
+
+def optimum_return(nets, cfg, traj, z):
+    zt = torch.as_tensor(z, dtype=torch.float64)
+    r, _ = ref.inverse_returns(
+        nets.to(torch.float64),
+        cfg,
+        torch.as_tensor(traj, dtype=torch.float64)[:, None],
+        zt[:, :18],
+        zt[:, 18:],
+    )
+    return r[:, 0].detach().numpy()
+
+
+@pytest.mark.parametrize("weighting", ["elite", "mppi"])
+def test_quadratic_problem_improves_and_finds_optimum(weighting):
+    nets = quadratic_networks("pose")
+    cfg = dataclasses.replace(QUAD_CFG, weighting=weighting, temperature=0.1)
+    z = states(2)
+    planner = InverseDynamicsPlanner(warp_networks(nets, DEV), cfg, num_robots=2, device=DEV)
+    planner.plan(z)
+    q_star = np.broadcast_to(Q_STAR, (2, cfg.horizon, 18))
+    err0 = np.abs(planner.q_rl.numpy() - q_star).max()
+    err = np.abs(planner.mu.numpy() - q_star).max()
+    r_star = optimum_return(nets, cfg, q_star, z)
+    best = planner.best.numpy()
+    assert err0 > 0.1  # the warm start (RL rollout) is far from the optimum ...
+    assert err < 0.05 * err0  # ... and the planner finds it
+    gap0, gap = r_star - best[:, 0], r_star - best[:, -1]
+    assert (gap >= -1e-5 * np.abs(r_star)).all()  # never better than the optimum
+    assert (gap < 2e-3 * gap0).all()
+    assert (np.diff(best, axis=1) >= -1e-4 * np.abs(best[:, 1:])).all()  # monotone improvement
+
+
+def test_dynamics_quadratic_improves():
+    """The optimum through the inverse dynamics (zero acceleration): returns climb steadily."""
+    nets = quadratic_networks("accel")
+    cfg = dataclasses.replace(
+        QUAD_CFG,
+        horizon=2,
+        iterations=20,
+        elites=40,
+        momentum=0.7,
+        sigma_rl=0.05,
+        root_force_penalty="squared",
+        root_force_weight=1.0,
+    )
+    z = states(2)
+    planner = InverseDynamicsPlanner(warp_networks(nets, DEV), cfg, num_robots=2, device=DEV)
+    planner.plan(z)
+    k = np.arange(1, cfg.horizon + 1)[None, :, None]
+    q_star = z[:, None, :18] + k * 0.02 * z[:, None, 18:]
+    r_star = optimum_return(nets, cfg, q_star, z)
+    best = planner.best.numpy()
+    gap0, gap = r_star - best[:, 0], r_star - best[:, -1]
+    assert (gap >= -1e-4 * np.abs(r_star)).all()
+    assert (gap < 0.25 * gap0).all()
+    assert np.abs(planner.mu.numpy() - q_star).max() < np.abs(planner.q_rl.numpy() - q_star).max()
+
+
+def test_torch_planner_finds_the_same_optimum():
+    nets = quadratic_networks("pose").to(torch.float64)
+    z = torch.as_tensor(states(2), dtype=torch.float64)
+    torch.manual_seed(0)
+    planner = TorchInversePlanner(nets, QUAD_CFG, num_robots=2)
+    planner.plan(z)
+    assert (planner.mu - torch.as_tensor(Q_STAR, dtype=torch.float64)).abs().max() < 0.05 * 0.17
+
+
+# ------------------------------------------------------------------------------------------
+# Random networks: the Warp evaluation matches the float64 reference on the planner's own samples.
+
+SMALL = PlannerConfig(horizon=3, iterations=2, samples=24, policy_samples=6, elites=6)
+
+
+@pytest.fixture(scope="module")
+def rand_nets():
+    nets = random_networks(hidden=(16, 16), mass_kind="full", seed=3)
+    return nets, warp_networks(nets, DEV)
+
+
+def test_returns_and_rollout_match_reference(rand_nets):
+    nets, wn = rand_nets
+    z = states(2, seed=1)
+    planner = InverseDynamicsPlanner(wn, SMALL, num_robots=2, device=DEV)
+    planner.plan(z)
+    n64 = nets.to(torch.float64)
+    zt = torch.as_tensor(z, dtype=torch.float64)
+    q0, qd0 = zt[:, :18], zt[:, 18:]
+    q_rl, a_rl = ref.dreamer_rollout(n64, q0, qd0, SMALL.horizon)
+    assert rel_err(planner.q_rl.numpy(), q_rl.detach()) < TOL
+    assert rel_err(planner.a_rl.numpy(), a_rl.detach()) < TOL
+    samples = torch.as_tensor(planner.samples.numpy(), dtype=torch.float64)
+    ret, _ = ref.inverse_returns(n64, SMALL, samples, q0, qd0)
+    assert rel_err(planner.returns.numpy(), ret.detach()) < TOL
+    # the command: planned torque of the first step of the mean, and its exact PD inversion
+    mu = torch.as_tensor(planner.mu.numpy(), dtype=torch.float64)
+    shifted = planner.mu_prev.numpy()
+    qdd0 = (mu[:, 0] - q0 - 0.02 * qd0) / 0.02**2
+    tau0 = ref.inverse_dynamics(n64, q0, qd0, qdd0).detach()
+    assert rel_err(planner.u_cmd.numpy(), tau0[:, 6:]) < TOL
+    assert rel_err(planner.root_cmd.numpy(), tau0[:, :6]) < TOL
+    target = q0[:, 6:] + (tau0[:, 6:] + SMALL.kd * qd0[:, 6:]) / SMALL.kp
+    assert rel_err(planner.target.numpy(), target) < TOL
+    # receding-horizon shift kept for the next warm start
+    np.testing.assert_array_equal(shifted[:, :-1], planner.mu.numpy()[:, 1:])
+
+
+def test_second_step_warm_starts_from_previous_solution(rand_nets):
+    _, wn = rand_nets
+    cfg = dataclasses.replace(SMALL, command="joint_position")
+    planner = InverseDynamicsPlanner(wn, cfg, num_robots=1, device=DEV)
+    z = states(1, seed=2)
+    planner.plan(z)
+    np.testing.assert_array_equal(planner.target.numpy(), planner.mu.numpy()[:, 0, 6:])
+    assert planner.has_prev.numpy()[0] == 1
+    prev = planner.mu_prev.numpy().copy()
+    planner.plan(z)
+    # the first sample of the next step is the warm-start mean alpha * prev + (1 - alpha) * rl
+    # (its first iteration), which the last iteration's refit then moved: check the blend
+    # through the sample group of the policy instead: it is the RL rollout itself
+    np.testing.assert_allclose(planner.samples.numpy()[0, cfg.samples], planner.q_rl.numpy()[0])
+    assert not np.allclose(prev, planner.mu_prev.numpy())
+    planner.reset()
+    assert planner.has_prev.numpy()[0] == 0
+
+
+def test_root_force_limit_discards(rand_nets):
+    nets, wn = rand_nets
+    z = states(1, seed=4)
+    n64 = nets.to(torch.float64)
+    zt = torch.as_tensor(z, dtype=torch.float64)
+    planner = InverseDynamicsPlanner(wn, SMALL, num_robots=1, device=DEV)
+    planner.plan(z)
+    _, tau = ref.inverse_returns(
+        n64, SMALL, torch.as_tensor(planner.samples.numpy(), dtype=torch.float64), zt[:, :18], zt[:, 18:]
+    )
+    limit = float(tau[..., :6].norm(dim=-1).amax(-1).median().detach())
+    cfg = dataclasses.replace(SMALL, root_force_limit=limit)
+    planner = InverseDynamicsPlanner(wn, cfg, num_robots=1, device=DEV)
+    planner.plan(z)
+    samples = torch.as_tensor(planner.samples.numpy(), dtype=torch.float64)
+    _, tau = ref.inverse_returns(n64, cfg, samples, zt[:, :18], zt[:, 18:])
+    worst = tau[..., :6].norm(dim=-1).amax(-1).detach().numpy()
+    over = worst > limit
+    margin = np.abs(worst - limit) > 1e-3 * limit
+    discarded = planner.returns.numpy() <= DISCARDED / 2
+    np.testing.assert_array_equal(discarded[margin], over[margin])
+    assert discarded.any()
+
+
+def test_config_validation():
+    with pytest.raises(ValueError):
+        PlannerConfig(elites=1000)
+    with pytest.raises(ValueError):
+        PlannerConfig(weighting="softmax")
+    with pytest.raises(ValueError):
+        PlannerConfig(root_force_penalty="abs")
+    with pytest.raises(ValueError):
+        InverseDynamicsPlanner(warp_networks(random_networks(hidden=(4,), seed=0), DEV), SMALL, 1, DEV).plan(
+            np.zeros((2, 36), np.float32)
+        )
