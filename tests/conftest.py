@@ -10,6 +10,7 @@ import pytest  # noqa: E402
 import warp as wp  # noqa: E402
 
 wp.config.quiet = True
+wp.init()
 
 
 @pytest.fixture(scope="session")

@@ -11,10 +11,19 @@ import torch
 import warp as wp
 from tensordict import TensorDict
 
-from pepc_warp.envs import rewards as R
 from pepc_warp.envs.actuators import JointLayout, _Buffers, make_actuator
 from pepc_warp.envs.config import Go1EnvConfig
 from pepc_warp.envs.kernels import launch_base_state, launch_contact_flags
+from pepc_warp.envs.step_kernels import (
+    CRITIC_BASE_DIM,
+    NUM_TERMS,
+    REWARD_TERMS,
+    ObsParams,
+    StepParams,
+    observations_kernel,
+    resample_commands_kernel,
+    rewards_kernel,
+)
 from pepc_warp.robots import go1
 from pepc_warp.terrains import HeightScanner, TerrainCurriculum, TerrainGrid
 
@@ -233,55 +242,82 @@ class Go1Env:
         self.joint_lower, self.joint_upper = lower, upper
         self.soft_lower, self.soft_upper = mid - soft * half, mid + soft * half
 
-        self.actions = torch.zeros(n, 12, device=dev)
-        self.last_actions = torch.zeros(n, 12, device=dev)
-        self.last_joint_vel = torch.zeros(n, 12, device=dev)
-        self.commands = torch.zeros(n, 3, device=dev)
-        self.feet_air_time_buf = torch.zeros(n, 4, device=dev)
-        self.last_foot_contact = torch.zeros(n, 4, dtype=torch.bool, device=dev)
-        self._episode_length = torch.zeros(n, dtype=torch.long, device=dev)
-        self.friction = torch.ones(n, device=dev)
-        self.added_mass = torch.zeros(n, device=dev)
-        self.push_vel = torch.zeros(n, 2, device=dev)
+        self._actions_wp, self.actions = warp_zeros((n, 12))
+        self._last_actions_wp, self.last_actions = warp_zeros((n, 12))
+        self._last_joint_vel_wp, self.last_joint_vel = warp_zeros((n, 12))
+        self._commands_wp, self.commands = warp_zeros((n, 3))
+        self._air_time_wp, self.feet_air_time_buf = warp_zeros((n, 4))
+        self._last_contact_wp, self.last_foot_contact = warp_zeros((n, 4), wp.int32)
+        self._episode_length_wp, self._episode_length = warp_zeros(n, wp.int64)
+        self._friction_wp, self.friction = warp_zeros(n)
+        self._added_mass_wp, self.added_mass = warp_zeros(n)
+        self._push_vel_wp, self.push_vel = warp_zeros((n, 2))
+        self._ground_wp, self._ground = warp_zeros(n)
+        self._episode_sums_wp, self.episode_sums = warp_zeros((n, NUM_TERMS))
+        self._terms_wp, self.reward_term_values = warp_zeros((n, NUM_TERMS))
+        self._reward_wp, self._reward = warp_zeros(n)
+        self._terminated_wp, self._terminated = warp_zeros(n, wp.bool)
+        self._time_out_wp, self._time_outs = warp_zeros(n, wp.bool)
+        self.friction.fill_(1.0)
         hist = self.cfg.history_length
-        self.obs_history = torch.zeros(n, hist, POLICY_OBS_DIM, device=dev)
-        self.reward_terms = tuple(
-            k
-            for k in (
-                "tracking_lin_vel",
-                "tracking_ang_vel",
-                "lin_vel_z",
-                "ang_vel_xy",
-                "torques",
-                "dof_acc",
-                "action_rate",
-                "feet_air_time",
-                "collision",
-                "dof_pos_limits",
-                "termination",
-            )
-            if getattr(self.cfg.rewards, k) != 0.0
-        )
-        self.episode_sums = {k: torch.zeros(n, device=dev) for k in self.reward_terms}
-        ns = self.cfg.noise
-        self.noise_vec = torch.zeros(POLICY_OBS_DIM, device=dev)
+        self._history_wp, self.obs_history = warp_zeros((n, hist, POLICY_OBS_DIM))
+        self._policy_wp, self._policy_obs = warp_zeros((n, POLICY_OBS_DIM))
+        scan_dim = 0 if self.terrain is None else self.scanner.num_points
+        self._critic_wp, self._critic_obs = warp_zeros((n, CRITIC_BASE_DIM + scan_dim))
+        self.reward_terms = tuple(k for k in REWARD_TERMS if getattr(self.cfg.rewards, k) != 0.0)
+        self._term_index = {k: REWARD_TERMS.index(k) for k in self.reward_terms}
+
+        r, tc, c = self.cfg.rewards, self.cfg.termination, self.cfg.commands
+        self._resample_steps = max(1, int(round(c.resampling_time_s / self.dt)))
+        sp = StepParams()
+        sp.dt = self.dt
+        sp.tracking_sigma = r.tracking_sigma
+        sp.air_time_target = r.feet_air_time_target
+        sp.only_positive = int(r.only_positive)
+        sp.max_episode_length = self.max_episode_length
+        sp.resample_steps = self._resample_steps
+        sp.cmd_low = wp.vec3(c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0])
+        sp.cmd_high = wp.vec3(c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1])
+        sp.cmd_min_norm = c.min_norm
+        sp.trunk_contact = int(tc.trunk_contact)
+        sp.trunk_link = self.trunk_link
+        sp.max_tilt_cos = tc.max_tilt_cos
+        sp.min_base_height = tc.min_base_height
+        sp.scales = wp.array([getattr(r, k) * self.dt for k in REWARD_TERMS], dtype=float, device=dev)
+        sp.soft_lower = wp.from_torch(self.soft_lower.contiguous())
+        sp.soft_upper = wp.from_torch(self.soft_upper.contiguous())
+        penalized = torch.zeros(nl, dtype=torch.int32, device=dev)
+        penalized[self.penalized_links] = 1
+        sp.penalized_links = wp.from_torch(penalized)
+        self._step_params = sp
+        self._penalized_mask = penalized
+
+        ns, sc = self.cfg.noise, self.cfg.obs_scales
+        noise = torch.zeros(POLICY_OBS_DIM, device=dev)
         if ns.enabled:
-            sc = self.cfg.obs_scales
-            self.noise_vec[0:3] = ns.ang_vel * sc.ang_vel
-            self.noise_vec[3:6] = ns.gravity
-            self.noise_vec[9:21] = ns.joint_pos * sc.joint_pos
-            self.noise_vec[21:33] = ns.joint_vel * sc.joint_vel
-            self.noise_vec *= ns.level
-        c = self.cfg.commands
+            noise[0:3] = ns.ang_vel * sc.ang_vel
+            noise[3:6] = ns.gravity
+            noise[9:21] = ns.joint_pos * sc.joint_pos
+            noise[21:33] = ns.joint_vel * sc.joint_vel
+            noise *= ns.level
+        self.noise_vec = noise
+        op = ObsParams()
+        op.ang_vel, op.joint_pos, op.joint_vel, op.lin_vel, op.clip = (
+            sc.ang_vel,
+            sc.joint_pos,
+            sc.joint_vel,
+            sc.lin_vel,
+            sc.clip,
+        )
+        op.noise = wp.from_torch(noise)
+        op.command_scale = wp.vec3(sc.lin_vel, sc.lin_vel, sc.ang_vel)
+        op.default_joint_pos = wp.from_torch(self.default_joint_pos)
+        self._obs_params = op
         self._cmd_low = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]], device=dev)
         self._cmd_high = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]], device=dev)
-        self._cmd_scale = torch.tensor(
-            [self.cfg.obs_scales.lin_vel, self.cfg.obs_scales.lin_vel, self.cfg.obs_scales.ang_vel],
-            device=dev,
-        )
-        self._resample_steps = max(1, int(round(c.resampling_time_s / self.dt)))
         dr = self.cfg.domain_rand
         self._push_steps = int(round(dr.push_interval_s / self.dt)) if dr.enabled and dr.push_interval_s > 0 else 0
+        self._seed_counter = 0
         self._nan_resets = torch.zeros((), dtype=torch.long, device=dev)
 
     def _uniform(self, shape, low, high) -> torch.Tensor:
@@ -385,8 +421,7 @@ class Go1Env:
         all_ids = torch.arange(self.num_envs, device=self.device)
         self._reset_envs(all_ids)
         self._update_base_state()
-        self.obs_history[:] = self._policy_obs_clean().unsqueeze(1)
-        self._obs = self._compute_observations(all_ids)
+        self._obs = self._compute_observations()  # fresh episodes fill their history
         return self._obs
 
     def _validate_actions(self, actions) -> torch.Tensor:
@@ -417,43 +452,64 @@ class Go1Env:
             self._simulate()
         return self._post_physics()
 
+    def _next_seed(self) -> int:
+        """A fresh seed for the in-kernel random streams (one per launch)."""
+        self._seed_counter += 1
+        return (self.cfg.seed * 1_000_003 + self._seed_counter) % (2**31 - 1)
+
+    def _launch(self, kernel, inputs, outputs):
+        wp.launch(kernel, dim=self.num_envs, inputs=inputs, outputs=outputs, device=self.device)
+
     def _post_physics(self):
-        self._episode_length += 1
         self.common_step_counter += 1
         self._update_base_state()
-        joint_vel = self.z[:, 24:36]
-
-        contact = self.foot_contact.bool()
-        contact_filt = contact | self.last_foot_contact
-        self.last_foot_contact = contact
-        first_contact = (self.feet_air_time_buf > 0.0) & contact_filt
-        self.feet_air_time_buf += self.dt
-
-        self._maybe_resample_commands()
+        self._update_ground_height()
+        self._launch(
+            resample_commands_kernel,
+            [self._step_params, self._next_seed(), self._episode_length_wp, 0],
+            [self._commands_wp],
+        )
         self._maybe_push()
-
-        finite = self._finite.bool()
-        tc = self.cfg.termination
-        terminated = ~finite
-        if tc.trunk_contact:
-            terminated |= self.link_contact[:, self.trunk_link].bool()
-        terminated |= -self.projected_gravity[:, 2] < tc.max_tilt_cos
-        terminated |= (self.z[:, 2] - self._ground_height()) < tc.min_base_height
-        time_outs = (self._episode_length >= self.max_episode_length) & ~terminated
-        dones = terminated | time_outs
-
-        rew = self._compute_rewards(joint_vel, first_contact, terminated)
-        self.feet_air_time_buf *= ~contact_filt
-        self.last_actions[:] = self.actions
-        self.last_joint_vel[:] = joint_vel
-
+        self._launch(
+            rewards_kernel,
+            [
+                self._step_params,
+                self._z_wp,
+                self._lin_wp,
+                self._ang_wp,
+                self._grav_wp,
+                self._finite_wp,
+                self._ground_wp,
+                self._commands_wp,
+                self._actions_wp,
+                self._torque_wp,
+                self._link_contact_wp,
+                self._foot_contact_wp,
+            ],
+            [
+                self._episode_length_wp,
+                self._last_actions_wp,
+                self._last_joint_vel_wp,
+                self._air_time_wp,
+                self._last_contact_wp,
+                self._episode_sums_wp,
+                self._terms_wp,
+                self._reward_wp,
+                self._terminated_wp,
+                self._time_out_wp,
+            ],
+        )
+        rew = self._reward.clone()
+        time_outs = self._time_outs.clone()
+        dones = self._terminated | time_outs
         extras = {
             "time_outs": time_outs,
             "torques": self.torques.clone(),
             "terminal_state": torch.nan_to_num(self.z, nan=0.0, posinf=0.0, neginf=0.0),
         }
-        n_nan = (~finite).sum()
+        n_nan = (self._finite == 0).sum()
         self._nan_resets += n_nan
+        extras["nan_resets"] = n_nan
         reset_ids = torch.nonzero(dones).flatten()
         if reset_ids.numel() > 0:
             extras["episode"] = self._episode_stats(reset_ids)
@@ -462,20 +518,17 @@ class Go1Env:
                 extras["episode"]["terrain_level"] = self.curriculum.levels.float().mean()
             self._reset_envs(reset_ids)
             self._update_base_state()
-        extras["nan_resets"] = n_nan
-        policy_clean = self._policy_obs_clean()
-        self.obs_history[:, :-1] = self.obs_history[:, 1:].clone()
-        self.obs_history[:, -1] = policy_clean
-        if reset_ids.numel() > 0:
-            self.obs_history[reset_ids] = policy_clean[reset_ids].unsqueeze(1)
-        self._obs = self._compute_observations(None, policy_clean)
+        self._obs = self._compute_observations()
         return self._obs, rew, dones, extras
+
+    def _update_ground_height(self) -> None:
+        if self.scanner is not None:
+            self.scanner.terrain_height(self.z[:, 0:2], out=self._ground)
 
     def _ground_height(self) -> torch.Tensor:
         """Terrain height under each base [m]."""
-        if self.scanner is None:
-            return torch.zeros(self.num_envs, device=self.device)
-        return self.scanner.terrain_height(self.z[:, 0:2].contiguous())
+        self._update_ground_height()
+        return self._ground
 
     def _height_scan(self) -> torch.Tensor:
         """legged_gym's privileged height scan, (N, 187)."""
@@ -483,37 +536,11 @@ class Go1Env:
         return torch.clamp(scan - self.cfg.height_scan_offset, -1.0, 1.0) * self.cfg.height_scan_scale
 
     # ------------------------------------------------------------------ rewards, commands, resets
-    def _compute_rewards(self, joint_vel, first_contact, terminated) -> torch.Tensor:
-        s = self.cfg.rewards
-        terms = {
-            "tracking_lin_vel": lambda: R.tracking_lin_vel(self.commands, self.base_lin_vel_b, s.tracking_sigma),
-            "tracking_ang_vel": lambda: R.tracking_ang_vel(self.commands, self.base_ang_vel_b, s.tracking_sigma),
-            "lin_vel_z": lambda: R.lin_vel_z(self.base_lin_vel_b),
-            "ang_vel_xy": lambda: R.ang_vel_xy(self.base_ang_vel_b),
-            "torques": lambda: R.torques(self.torques),
-            "dof_acc": lambda: R.dof_acc(joint_vel, self.last_joint_vel, self.dt),
-            "action_rate": lambda: R.action_rate(self.actions, self.last_actions),
-            "feet_air_time": lambda: R.feet_air_time(
-                first_contact, self.feet_air_time_buf, self.commands, s.feet_air_time_target
-            ),
-            "collision": lambda: R.collision(self.link_contact, self.penalized_links),
-            "dof_pos_limits": lambda: R.dof_pos_limits(self.z[:, 6:18], self.soft_lower, self.soft_upper),
-            "termination": lambda: terminated.float(),
-        }
-        total = torch.zeros(self.num_envs, device=self.device)
-        for name in self.reward_terms:
-            value = torch.nan_to_num(terms[name](), nan=0.0, posinf=0.0, neginf=0.0) * (getattr(s, name) * self.dt)
-            self.episode_sums[name] += value
-            total += value
-        if s.only_positive:
-            total.clamp_(min=0.0)
-        return total
-
     def _episode_stats(self, ids: torch.Tensor) -> dict[str, torch.Tensor]:
-        stats = {}
-        for name, buf in self.episode_sums.items():
-            stats[f"rew_{name}"] = buf[ids].mean() / self.cfg.sim.episode_length_s
-            buf[ids] = 0.0
+        """Per-term episode rewards of the envs being reset, per second of episode (legged_gym)."""
+        means = self.episode_sums[ids].mean(dim=0) / self.cfg.sim.episode_length_s
+        self.episode_sums[ids] = 0.0
+        stats = {f"rew_{name}": means[i] for name, i in self._term_index.items()}
         stats["episode_length_s"] = self._episode_length[ids].float().mean() * self.dt
         return stats
 
@@ -526,11 +553,6 @@ class Go1Env:
     def _resample_commands(self, ids: torch.Tensor) -> None:
         if ids.numel() > 0:
             self.commands[ids] = self._sample_commands(ids.numel())
-
-    def _maybe_resample_commands(self) -> None:
-        """Resample the commands of envs whose episode time hit a multiple of the period (no host sync)."""
-        due = (self._episode_length % self._resample_steps == 0).unsqueeze(1)
-        self.commands[:] = torch.where(due, self._sample_commands(self.num_envs), self.commands)
 
     def _maybe_push(self) -> None:
         if self._push_steps and self.common_step_counter % self._push_steps == 0:
@@ -571,48 +593,50 @@ class Go1Env:
         self.last_actions[ids] = 0.0
         self.last_joint_vel[ids] = 0.0
         self.feet_air_time_buf[ids] = 0.0
-        self.last_foot_contact[ids] = False
+        self.last_foot_contact[ids] = 0
         self._episode_length[ids] = 0
         self.push_vel[ids] = 0.0
         self._resample_commands(ids)
 
     # ------------------------------------------------------------------ observations
     def _policy_obs_clean(self) -> torch.Tensor:
-        sc = self.cfg.obs_scales
-        return torch.cat(
-            [
-                self.base_ang_vel_b * sc.ang_vel,
-                self.projected_gravity,
-                self.commands * self._cmd_scale,
-                (self.z[:, 6:18] - self.default_joint_pos) * sc.joint_pos,
-                self.z[:, 24:36] * sc.joint_vel,
-                self.actions,
-            ],
-            dim=1,
-        )
+        """The noise-free policy observation (the critic's first 45 columns)."""
+        return self._critic_obs[:, :POLICY_OBS_DIM]
 
-    def _compute_observations(self, _ids, policy_clean: torch.Tensor | None = None) -> TensorDict:
-        sc = self.cfg.obs_scales
-        if policy_clean is None:
-            policy_clean = self._policy_obs_clean()
-        noise = (2.0 * torch.rand(policy_clean.shape, generator=self._gen, device=self.device) - 1.0) * self.noise_vec
-        policy = (policy_clean + noise).clamp(-sc.clip, sc.clip)
-        terms = [
-            policy_clean,
-            self.base_lin_vel_b * sc.lin_vel,
-            self.friction.unsqueeze(1),
-            self.added_mass.unsqueeze(1),
-            self.push_vel,
-            self.foot_contact.float(),
-            self.motor_strength,
-        ]
+    def _height_scan(self) -> torch.Tensor:
+        """legged_gym's privileged height scan, written into the critic's last columns."""
+        scan = self._critic_obs[:, CRITIC_BASE_DIM:]
+        self.scanner(self.z[:, 0:3], base_yaw=self.z[:, 5], out=scan)
+        scan.sub_(self.cfg.height_scan_offset).clamp_(-1.0, 1.0).mul_(self.cfg.height_scan_scale)
+        return scan
+
+    def _compute_observations(self) -> TensorDict:
+        self._launch(
+            observations_kernel,
+            [
+                self._obs_params,
+                self._next_seed(),
+                self._z_wp,
+                self._lin_wp,
+                self._ang_wp,
+                self._grav_wp,
+                self._commands_wp,
+                self._actions_wp,
+                self._friction_wp,
+                self._added_mass_wp,
+                self._push_vel_wp,
+                self._foot_contact_wp,
+                self._strength_wp,
+                self._episode_length_wp,
+            ],
+            [self._history_wp, self._policy_wp, self._critic_wp],
+        )
         if self.scanner is not None:
-            terms.append(self._height_scan())
-        critic = torch.cat(terms, dim=1).clamp(-sc.clip, sc.clip)
+            self._height_scan()
         return TensorDict(
             {
-                "policy": policy,
-                "critic": critic,
+                "policy": self._policy_obs.clone(),
+                "critic": self._critic_obs.clone(),
                 "state": self.z.clone(),
                 "history": self.obs_history.flatten(1).clone(),
             },

@@ -43,7 +43,7 @@ def base_state_kernel(
     rpy = wp.vec3(rpy[0], rpy[1], yaw)
     rates = omega_to_rpy_rates(rpy, omega)
 
-    ok = int(1)  # noqa: UP018 - a dynamic Warp variable, mutated in the loop below
+    ok = int(1)  # a dynamic Warp variable (mutated in the loop below), not a constant
     for k in range(3):
         z_out[env, k] = pos[k]
         z_out[env, 3 + k] = rpy[k]

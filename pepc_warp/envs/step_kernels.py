@@ -1,0 +1,269 @@
+"""Fused per-step Warp kernels of :class:`~pepc_warp.envs.Go1Env`: commands, rewards, terminations
+and observations, one thread per env (instead of ~150 small torch ops per step).
+
+The torch functions in :mod:`pepc_warp.envs.rewards` are the reference of :func:`launch_rewards`
+(``tests/test_step_kernels.py`` compares them on random inputs).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+REWARD_TERMS = (
+    "tracking_lin_vel",
+    "tracking_ang_vel",
+    "lin_vel_z",
+    "ang_vel_xy",
+    "torques",
+    "dof_acc",
+    "action_rate",
+    "feet_air_time",
+    "collision",
+    "dof_pos_limits",
+    "termination",
+)
+"""Reward terms, in the column order of the per-term arrays."""
+NUM_TERMS = len(REWARD_TERMS)
+
+
+@wp.struct
+class StepParams:
+    """Scalars of the per-step logic (built once by the env from its config)."""
+
+    dt: float
+    """Control step [s]."""
+    tracking_sigma: float
+    air_time_target: float
+    only_positive: int
+    max_episode_length: int
+    resample_steps: int
+    cmd_low: wp.vec3
+    cmd_high: wp.vec3
+    cmd_min_norm: float
+    trunk_contact: int
+    trunk_link: int
+    max_tilt_cos: float
+    min_base_height: float
+    scales: wp.array[float]
+    """Reward scale x dt per term, shape (NUM_TERMS,)."""
+    soft_lower: wp.array[float]
+    soft_upper: wp.array[float]
+    penalized_links: wp.array[int]
+    """1 for links whose ground contact is a collision penalty, shape (links,)."""
+
+
+@wp.func
+def finite_or_zero(x: float) -> float:
+    if wp.isfinite(x):
+        return x
+    return 0.0
+
+
+@wp.kernel(enable_backward=False)
+def resample_commands_kernel(
+    p: StepParams,
+    seed: int,
+    episode_length_in: wp.array[wp.int64],
+    force: int,
+    # outputs
+    commands_out: wp.array2d[float],
+):
+    """New commands for envs whose episode time reaches a multiple of the period this step (the
+    length is incremented by :func:`rewards_kernel` right after), or for every env (``force``)."""
+    env = wp.tid()
+    if force == 0 and (episode_length_in[env] + wp.int64(1)) % wp.int64(p.resample_steps) != wp.int64(0):
+        return
+    rng = wp.rand_init(seed, env)
+    cx = p.cmd_low[0] + (p.cmd_high[0] - p.cmd_low[0]) * wp.randf(rng)
+    cy = p.cmd_low[1] + (p.cmd_high[1] - p.cmd_low[1]) * wp.randf(rng)
+    cw = p.cmd_low[2] + (p.cmd_high[2] - p.cmd_low[2]) * wp.randf(rng)
+    if wp.sqrt(cx * cx + cy * cy) < p.cmd_min_norm:
+        cx = 0.0
+        cy = 0.0
+    commands_out[env, 0] = cx
+    commands_out[env, 1] = cy
+    commands_out[env, 2] = cw
+
+
+@wp.kernel(enable_backward=False)
+def rewards_kernel(
+    p: StepParams,
+    z_in: wp.array2d[float],
+    lin_vel_b_in: wp.array2d[float],
+    ang_vel_b_in: wp.array2d[float],
+    gravity_b_in: wp.array2d[float],
+    finite_in: wp.array[wp.int32],
+    ground_height_in: wp.array[float],
+    commands_in: wp.array2d[float],
+    actions_in: wp.array2d[float],
+    torques_in: wp.array2d[float],
+    link_contact_in: wp.array2d[wp.int32],
+    foot_contact_in: wp.array2d[wp.int32],
+    # outputs
+    episode_length_io: wp.array[wp.int64],
+    last_actions_io: wp.array2d[float],
+    last_joint_vel_io: wp.array2d[float],
+    air_time_io: wp.array2d[float],
+    last_foot_contact_io: wp.array2d[wp.int32],
+    episode_sums_io: wp.array2d[float],
+    terms_out: wp.array2d[float],
+    reward_out: wp.array[float],
+    terminated_out: wp.array[wp.bool],
+    time_out_out: wp.array[wp.bool],
+):
+    env = wp.tid()
+    ep_len = episode_length_io[env] + wp.int64(1)
+    episode_length_io[env] = ep_len
+
+    # terminations
+    term = finite_in[env] == 0
+    if p.trunk_contact != 0 and link_contact_in[env, p.trunk_link] != 0:
+        term = True
+    if -gravity_b_in[env, 2] < p.max_tilt_cos:
+        term = True
+    if z_in[env, 2] - ground_height_in[env] < p.min_base_height:
+        term = True
+    time_out = ep_len >= wp.int64(p.max_episode_length) and not term
+    terminated_out[env] = term
+    time_out_out[env] = time_out
+
+    # feet air time (legged_gym: contact filtered over two steps, reward on touch-down)
+    cmd_norm = wp.sqrt(commands_in[env, 0] * commands_in[env, 0] + commands_in[env, 1] * commands_in[env, 1])
+    air = float(0.0)
+    for f in range(4):
+        contact = foot_contact_in[env, f] != 0
+        filt = contact or last_foot_contact_io[env, f] != 0
+        last_foot_contact_io[env, f] = wp.where(contact, 1, 0)
+        t_air = air_time_io[env, f]
+        if t_air > 0.0 and filt:
+            air += t_air + p.dt - p.air_time_target
+        air_time_io[env, f] = wp.where(filt, 0.0, t_air + p.dt)
+    if cmd_norm <= 0.1:
+        air = 0.0
+
+    ex = commands_in[env, 0] - lin_vel_b_in[env, 0]
+    ey = commands_in[env, 1] - lin_vel_b_in[env, 1]
+    ew = commands_in[env, 2] - ang_vel_b_in[env, 2]
+    torque_sq = float(0.0)
+    acc_sq = float(0.0)
+    rate_sq = float(0.0)
+    limits = float(0.0)
+    for j in range(12):
+        torque_sq += torques_in[env, j] * torques_in[env, j]
+        qd = z_in[env, 24 + j]
+        acc = (last_joint_vel_io[env, j] - qd) / p.dt
+        acc_sq += acc * acc
+        da = last_actions_io[env, j] - actions_in[env, j]
+        rate_sq += da * da
+        q = z_in[env, 6 + j]
+        limits += wp.max(p.soft_lower[j] - q, 0.0) + wp.max(q - p.soft_upper[j], 0.0)
+        last_actions_io[env, j] = actions_in[env, j]
+        last_joint_vel_io[env, j] = qd
+    collisions = float(0.0)
+    for link in range(link_contact_in.shape[1]):
+        if p.penalized_links[link] != 0 and link_contact_in[env, link] != 0:
+            collisions += 1.0
+
+    values = wp.vector(dtype=float, length=NUM_TERMS)
+    values[0] = wp.exp(-(ex * ex + ey * ey) / p.tracking_sigma)
+    values[1] = wp.exp(-(ew * ew) / p.tracking_sigma)
+    values[2] = lin_vel_b_in[env, 2] * lin_vel_b_in[env, 2]
+    values[3] = ang_vel_b_in[env, 0] * ang_vel_b_in[env, 0] + ang_vel_b_in[env, 1] * ang_vel_b_in[env, 1]
+    values[4] = torque_sq
+    values[5] = acc_sq
+    values[6] = rate_sq
+    values[7] = air
+    values[8] = collisions
+    values[9] = limits
+    values[10] = wp.where(term, 1.0, 0.0)
+    total = float(0.0)
+    for k in range(NUM_TERMS):
+        v = finite_or_zero(values[k]) * p.scales[k]
+        terms_out[env, k] = v
+        episode_sums_io[env, k] = episode_sums_io[env, k] + v
+        total += v
+    if p.only_positive != 0:
+        total = wp.max(total, 0.0)
+    reward_out[env] = total
+
+
+@wp.struct
+class ObsParams:
+    """Observation scales and noise."""
+
+    ang_vel: float
+    joint_pos: float
+    joint_vel: float
+    lin_vel: float
+    clip: float
+    noise: wp.array[float]
+    """Uniform noise half-width per policy term, shape (45,)."""
+    command_scale: wp.vec3
+    default_joint_pos: wp.array[float]
+
+
+@wp.func
+def clip_obs(x: float, c: float) -> float:
+    return wp.clamp(x, -c, c)
+
+
+@wp.kernel(enable_backward=False)
+def observations_kernel(
+    p: ObsParams,
+    seed: int,
+    z_in: wp.array2d[float],
+    lin_vel_b_in: wp.array2d[float],
+    ang_vel_b_in: wp.array2d[float],
+    gravity_b_in: wp.array2d[float],
+    commands_in: wp.array2d[float],
+    actions_in: wp.array2d[float],
+    friction_in: wp.array[float],
+    added_mass_in: wp.array[float],
+    push_vel_in: wp.array2d[float],
+    foot_contact_in: wp.array2d[wp.int32],
+    strength_in: wp.array2d[float],
+    episode_length_in: wp.array[wp.int64],
+    # outputs
+    history_io: wp.array3d[float],
+    policy_out: wp.array2d[float],
+    critic_out: wp.array2d[float],
+):
+    """Policy (noisy), critic (clean + privileged) and the history roll (filled on a fresh episode)."""
+    env = wp.tid()
+    fresh = episode_length_in[env] == wp.int64(0)
+    clean = wp.vector(dtype=float, length=45)
+    for k in range(3):
+        clean[k] = ang_vel_b_in[env, k] * p.ang_vel
+        clean[3 + k] = gravity_b_in[env, k]
+        clean[6 + k] = commands_in[env, k] * p.command_scale[k]
+    for j in range(12):
+        clean[9 + j] = (z_in[env, 6 + j] - p.default_joint_pos[j]) * p.joint_pos
+        clean[21 + j] = z_in[env, 24 + j] * p.joint_vel
+        clean[33 + j] = actions_in[env, j]
+    rng = wp.rand_init(seed, env)
+    m = history_io.shape[1]
+    for k in range(45):
+        noisy = clean[k] + (2.0 * wp.randf(rng) - 1.0) * p.noise[k]
+        policy_out[env, k] = clip_obs(noisy, p.clip)
+        critic_out[env, k] = clip_obs(clean[k], p.clip)
+        if fresh:
+            for h in range(m):
+                history_io[env, h, k] = clean[k]
+        else:
+            for h in range(m - 1):
+                history_io[env, h, k] = history_io[env, h + 1, k]
+            history_io[env, m - 1, k] = clean[k]
+    for k in range(3):
+        critic_out[env, 45 + k] = clip_obs(lin_vel_b_in[env, k] * p.lin_vel, p.clip)
+    critic_out[env, 48] = friction_in[env]
+    critic_out[env, 49] = added_mass_in[env]
+    critic_out[env, 50] = push_vel_in[env, 0]
+    critic_out[env, 51] = push_vel_in[env, 1]
+    for f in range(4):
+        critic_out[env, 52 + f] = float(foot_contact_in[env, f])
+    for j in range(12):
+        critic_out[env, 56 + j] = strength_in[env, j]
+
+
+CRITIC_BASE_DIM = 68
+"""Critic columns written by :func:`observations_kernel` (a height scan may follow)."""

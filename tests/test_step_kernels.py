@@ -1,0 +1,220 @@
+"""Fused per-step kernels against their torch references (pepc_warp.envs.rewards), random inputs."""
+
+import numpy as np
+import torch
+import warp as wp
+
+from pepc_warp.envs import rewards as R
+from pepc_warp.envs.step_kernels import (
+    NUM_TERMS,
+    REWARD_TERMS,
+    ObsParams,
+    StepParams,
+    observations_kernel,
+    resample_commands_kernel,
+    rewards_kernel,
+)
+
+N, L = 257, 13
+
+
+def _wp(t, dtype=wp.float32):
+    return wp.from_torch(t.contiguous(), dtype=dtype)
+
+
+def _params(g, scales):
+    p = StepParams()
+    p.dt, p.tracking_sigma, p.air_time_target, p.only_positive = 0.02, 0.25, 0.5, 0
+    p.max_episode_length, p.resample_steps = 50, 7
+    p.cmd_low, p.cmd_high, p.cmd_min_norm = wp.vec3(-1.0, -0.5, -1.0), wp.vec3(1.0, 0.5, 1.0), 0.2
+    p.trunk_contact, p.trunk_link, p.max_tilt_cos, p.min_base_height = 1, 0, 0.5, 0.12
+    p.scales = _wp(scales)
+    lower = -torch.rand(12, generator=g)
+    p.soft_lower, p.soft_upper = _wp(lower), _wp(lower + 1.0)
+    penalized = (torch.rand(L, generator=g) < 0.5).int()
+    p.penalized_links = _wp(penalized, wp.int32)
+    return p, lower, lower + 1.0, penalized
+
+
+def test_rewards_kernel_matches_torch_reference():
+    g = torch.Generator().manual_seed(int(np.random.default_rng().integers(1 << 30)))
+    scales = torch.randn(NUM_TERMS, generator=g)
+    p, lower, upper, penalized = _params(g, scales)
+    z = torch.randn(N, 36, generator=g)
+    z[:, 2] = 0.1 + 0.3 * torch.rand(N, generator=g)
+    lin, ang = torch.randn(N, 3, generator=g), torch.randn(N, 3, generator=g)
+    grav = torch.nn.functional.normalize(torch.randn(N, 3, generator=g), dim=1)
+    finite = (torch.rand(N, generator=g) > 0.05).int()
+    ground = 0.05 * torch.rand(N, generator=g)
+    cmd, act, tau = (
+        torch.randn(N, 3, generator=g),
+        torch.randn(N, 12, generator=g),
+        10 * torch.randn(N, 12, generator=g),
+    )
+    link = (torch.rand(N, L, generator=g) < 0.2).int()
+    foot = (torch.rand(N, 4, generator=g) < 0.5).int()
+    ep_len = torch.randint(0, 60, (N,), generator=g)
+    last_act, last_qd = torch.randn(N, 12, generator=g), torch.randn(N, 12, generator=g)
+    air = torch.rand(N, 4, generator=g) * (torch.rand(N, 4, generator=g) < 0.7)
+    last_foot = (torch.rand(N, 4, generator=g) < 0.5).int()
+    sums = torch.randn(N, NUM_TERMS, generator=g)
+    io = [t.clone() for t in (ep_len, last_act, last_qd, air, last_foot, sums)]
+    terms, rew = torch.zeros(N, NUM_TERMS), torch.zeros(N)
+    term_o, to_o = torch.zeros(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool)
+    wp.launch(
+        rewards_kernel,
+        dim=N,
+        device="cpu",
+        inputs=[
+            p,
+            _wp(z),
+            _wp(lin),
+            _wp(ang),
+            _wp(grav),
+            _wp(finite, wp.int32),
+            _wp(ground),
+            _wp(cmd),
+            _wp(act),
+            _wp(tau),
+            _wp(link, wp.int32),
+            _wp(foot, wp.int32),
+        ],
+        outputs=[
+            _wp(io[0], wp.int64),
+            _wp(io[1]),
+            _wp(io[2]),
+            _wp(io[3]),
+            _wp(io[4], wp.int32),
+            _wp(io[5]),
+            _wp(terms),
+            _wp(rew),
+            _wp(term_o, wp.bool),
+            _wp(to_o, wp.bool),
+        ],
+    )
+    # reference (float64, legged_gym formulas)
+    d = lambda t: t.double()  # noqa: E731
+    terminated = (finite == 0) | (link[:, 0] != 0) | (-grav[:, 2] < 0.5) | (z[:, 2] - ground < 0.12)
+    ep_new = ep_len + 1
+    contact = foot.bool()
+    filt = contact | last_foot.bool()
+    first = (air > 0) & filt
+    air_new = air + 0.02
+    ref = {
+        "tracking_lin_vel": R.tracking_lin_vel(d(cmd), d(lin), 0.25),
+        "tracking_ang_vel": R.tracking_ang_vel(d(cmd), d(ang), 0.25),
+        "lin_vel_z": R.lin_vel_z(d(lin)),
+        "ang_vel_xy": R.ang_vel_xy(d(ang)),
+        "torques": R.torques(d(tau)),
+        "dof_acc": R.dof_acc(d(z[:, 24:36]), d(last_qd), 0.02),
+        "action_rate": R.action_rate(d(act), d(last_act)),
+        "feet_air_time": R.feet_air_time(first, d(air_new), d(cmd), 0.5),
+        "collision": R.collision(link, torch.nonzero(penalized).flatten()).double(),
+        "dof_pos_limits": R.dof_pos_limits(d(z[:, 6:18]), d(lower), d(upper)),
+        "termination": terminated.double(),
+    }
+    ref_terms = torch.stack([ref[k] for k in REWARD_TERMS], dim=1) * d(scales)
+    rel = (terms.double() - ref_terms).abs() / (ref_terms.abs() + 1e-3)
+    assert rel.max() < 1e-4, (rel.max(0).values, REWARD_TERMS)
+    torch.testing.assert_close(rew.double(), ref_terms.sum(1), rtol=1e-4, atol=1e-3)
+    torch.testing.assert_close(io[5].double(), d(sums) + ref_terms, rtol=1e-4, atol=1e-3)
+    assert torch.equal(term_o, terminated)
+    assert torch.equal(to_o, (ep_new >= 50) & ~terminated)
+    assert torch.equal(io[0], ep_new)
+    torch.testing.assert_close(io[3], air_new * ~filt)
+    assert torch.equal(io[4], foot)
+    assert torch.equal(io[1], act) and torch.equal(io[2], z[:, 24:36])
+
+
+def test_resample_commands_kernel():
+    g = torch.Generator().manual_seed(1)
+    p, *_ = _params(g, torch.ones(NUM_TERMS))
+    ep_len = torch.arange(N)
+    cmd = torch.full((N, 3), 9.0)
+    wp.launch(
+        resample_commands_kernel, dim=N, inputs=[p, 123, _wp(ep_len, wp.int64), 0], outputs=[_wp(cmd)], device="cpu"
+    )
+    due = (ep_len + 1) % 7 == 0
+    assert (cmd[~due] == 9.0).all()
+    new = cmd[due]
+    assert (new[:, 0].abs() <= 1).all() and (new[:, 1].abs() <= 0.5).all() and (new[:, 2].abs() <= 1).all()
+    norm = torch.norm(new[:, :2], dim=1)
+    assert ((norm == 0) | (norm >= 0.2)).all() and new[:, 2].std() > 0.2
+
+
+def test_observations_kernel_matches_torch():
+    g = torch.Generator().manual_seed(int(np.random.default_rng().integers(1 << 30)))
+    m = 3
+    op = ObsParams()
+    op.ang_vel, op.joint_pos, op.joint_vel, op.lin_vel, op.clip = 0.25, 1.0, 0.05, 2.0, 100.0
+    noise = torch.zeros(45)
+    op.noise = _wp(noise)
+    op.command_scale = wp.vec3(2.0, 2.0, 0.25)
+    default = torch.randn(12, generator=g)
+    op.default_joint_pos = _wp(default)
+    z, lin, ang, grav = (torch.randn(N, k, generator=g) for k in (36, 3, 3, 3))
+    cmd, act = torch.randn(N, 3, generator=g), torch.randn(N, 12, generator=g)
+    fr, am, push = torch.rand(N, generator=g), torch.randn(N, generator=g), torch.randn(N, 2, generator=g)
+    foot, strength = (torch.rand(N, 4, generator=g) < 0.5).int(), torch.rand(N, 12, generator=g)
+    ep_len = torch.randint(0, 3, (N,), generator=g)
+    hist = torch.randn(N, m, 45, generator=g)
+    hist0 = hist.clone()
+    policy, critic = torch.zeros(N, 45), torch.zeros(N, 68)
+    wp.launch(
+        observations_kernel,
+        dim=N,
+        device="cpu",
+        inputs=[
+            op,
+            7,
+            _wp(z),
+            _wp(lin),
+            _wp(ang),
+            _wp(grav),
+            _wp(cmd),
+            _wp(act),
+            _wp(fr),
+            _wp(am),
+            _wp(push),
+            _wp(foot, wp.int32),
+            _wp(strength),
+            _wp(ep_len, wp.int64),
+        ],
+        outputs=[_wp(hist), _wp(policy), _wp(critic)],
+    )
+    clean = torch.cat(
+        [ang * 0.25, grav, cmd * torch.tensor([2.0, 2.0, 0.25]), z[:, 6:18] - default, z[:, 24:36] * 0.05, act], dim=1
+    )
+    torch.testing.assert_close(policy, clean)  # no noise configured
+    ref_critic = torch.cat([clean, lin * 2.0, fr[:, None], am[:, None], push, foot.float(), strength], dim=1)
+    torch.testing.assert_close(critic, ref_critic)
+    fresh = ep_len == 0
+    torch.testing.assert_close(hist[fresh], clean[fresh].unsqueeze(1).expand(-1, m, -1))
+    torch.testing.assert_close(hist[~fresh, :-1], hist0[~fresh, 1:])
+    torch.testing.assert_close(hist[~fresh, -1], clean[~fresh])
+    # noise: uniform within the configured half-width, zero-mean
+    op.noise = _wp(torch.full((45,), 0.1))
+    wp.launch(
+        observations_kernel,
+        dim=N,
+        device="cpu",
+        inputs=[
+            op,
+            8,
+            _wp(z),
+            _wp(lin),
+            _wp(ang),
+            _wp(grav),
+            _wp(cmd),
+            _wp(act),
+            _wp(fr),
+            _wp(am),
+            _wp(push),
+            _wp(foot, wp.int32),
+            _wp(strength),
+            _wp(ep_len, wp.int64),
+        ],
+        outputs=[_wp(hist), _wp(policy), _wp(critic)],
+    )
+    err = policy - clean
+    assert err.abs().max() <= 0.1 + 1e-6 and err.abs().mean() > 0.03 and err.mean().abs() < 0.01
