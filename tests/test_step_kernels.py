@@ -160,28 +160,15 @@ def test_observations_kernel_matches_torch():
     hist = torch.randn(N, m, 45, generator=g)
     hist0 = hist.clone()
     policy, critic = torch.zeros(N, 45), torch.zeros(N, 68)
-    wp.launch(
-        observations_kernel,
-        dim=N,
-        device="cpu",
-        inputs=[
-            op,
-            7,
-            _wp(z),
-            _wp(lin),
-            _wp(ang),
-            _wp(grav),
-            _wp(cmd),
-            _wp(act),
-            _wp(fr),
-            _wp(am),
-            _wp(push),
-            _wp(foot, wp.int32),
-            _wp(strength),
-            _wp(ep_len, wp.int64),
-        ],
-        outputs=[_wp(hist), _wp(policy), _wp(critic)],
-    )
+
+    def run(seed):
+        inputs = [op, seed, z, lin, ang, grav, cmd, act, fr, am, push, foot, strength, ep_len]
+        dtypes = {foot.data_ptr(): wp.int32, ep_len.data_ptr(): wp.int64}
+        inputs = inputs[:2] + [_wp(t, dtypes.get(t.data_ptr(), wp.float32)) for t in inputs[2:]]
+        outputs = [_wp(hist), _wp(policy), _wp(critic)]
+        wp.launch(observations_kernel, dim=N, device="cpu", inputs=inputs, outputs=outputs)
+
+    run(7)
     clean = torch.cat(
         [ang * 0.25, grav, cmd * torch.tensor([2.0, 2.0, 0.25]), z[:, 6:18] - default, z[:, 24:36] * 0.05, act], dim=1
     )
@@ -194,27 +181,6 @@ def test_observations_kernel_matches_torch():
     torch.testing.assert_close(hist[~fresh, -1], clean[~fresh])
     # noise: uniform within the configured half-width, zero-mean
     op.noise = _wp(torch.full((45,), 0.1))
-    wp.launch(
-        observations_kernel,
-        dim=N,
-        device="cpu",
-        inputs=[
-            op,
-            8,
-            _wp(z),
-            _wp(lin),
-            _wp(ang),
-            _wp(grav),
-            _wp(cmd),
-            _wp(act),
-            _wp(fr),
-            _wp(am),
-            _wp(push),
-            _wp(foot, wp.int32),
-            _wp(strength),
-            _wp(ep_len, wp.int64),
-        ],
-        outputs=[_wp(hist), _wp(policy), _wp(critic)],
-    )
+    run(8)
     err = policy - clean
     assert err.abs().max() <= 0.1 + 1e-6 and err.abs().mean() > 0.03 and err.mean().abs() < 0.01
