@@ -1,6 +1,7 @@
 """Benchmark: Go1Env control steps per second vs Newton's bare physics on the same model.
 
     python scripts/bench_env.py --num-envs 1024 4096 8192 --out bench_out
+    python scripts/bench_env.py --terrain curriculum --num-envs 4096
 
 For each N: our env (random actions, full step: actuator kernels + physics graph + state,
 rewards, resets, observations) and Newton's bare physics on the same Go1 model and contact
@@ -28,6 +29,7 @@ def parse_args(argv=None):
     p.add_argument("--warmup", type=int, default=30)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--out", default="bench_out", help="folder for bench_env.csv")
+    p.add_argument("--terrain", default="flat", help="flat, curriculum or an evaluation terrain (e.g. stairs_14)")
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE", help="Go1EnvConfig override")
     return p.parse_args(argv)
 
@@ -84,7 +86,8 @@ def bench_bare(cfg, args) -> float:
     import warp as wp
 
     from pepc_warp.envs import build_robot
-    from pepc_warp.envs.go1_env import resolve_device
+    from pepc_warp.envs.go1_env import add_ground, resolve_device
+    from pepc_warp.terrains import TerrainCurriculum
 
     device = resolve_device(cfg.device)
     robot = build_robot(cfg.robot_path)
@@ -96,9 +99,15 @@ def bench_bare(cfg, args) -> float:
     scene = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
     scene.rigid_gap = cfg.sim.rigid_gap
-    scene.replicate(robot, cfg.num_envs, spacing=(cfg.init.spacing, cfg.init.spacing, 0.0))
-    scene.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=1.0))
+    spacing = cfg.init.spacing if cfg.terrain is None else 0.0
+    scene.replicate(robot, cfg.num_envs, spacing=(spacing, spacing, 0.0))
+    grid = add_ground(scene, cfg)
     model = scene.finalize(device=device)
+    if grid is not None:  # the env's spawn points: tile centres at the curriculum's start levels
+        spawn = TerrainCurriculum(grid.tile_origins, cfg.num_envs, tile_size=grid.tile_size).spawn_origins()
+        q = wp.to_torch(model.joint_q).view(cfg.num_envs, -1)
+        q[:, 0:3] = spawn.to(q.device)
+        q[:, 2] += cfg.init.base_height
     solver = newton.solvers.SolverMuJoCo(
         model,
         use_mujoco_contacts=True,
@@ -156,7 +165,10 @@ def main(argv=None) -> int:
     )
     rows = []
     for n in args.num_envs:
-        cfg = apply_overrides(Go1EnvConfig(num_envs=n, device=args.device), args.env)
+        from pepc_warp.envs.go1_env import terrain_from_name
+
+        cfg = Go1EnvConfig(num_envs=n, device=args.device, terrain=terrain_from_name(args.terrain))
+        cfg = apply_overrides(cfg, args.env)
         bare = bench_bare(cfg, args)
         env_rate, n_nan = bench_env(cfg, args)
         rows.append(
@@ -167,6 +179,7 @@ def main(argv=None) -> int:
                 "ratio": env_rate / bare,
                 "nan_resets": n_nan,
                 "device": device_name,
+                "terrain": args.terrain,
             }
         )
         print(
@@ -178,7 +191,8 @@ def main(argv=None) -> int:
         writer.writeheader()
         writer.writerows(rows)
     print(
-        f"\nGo1Env vs bare Newton physics on {device_name} (control steps/s, median of {args.repeats} x {args.steps})"
+        f"\nGo1Env vs bare Newton physics ({args.terrain}) on {device_name} "
+        f"(control steps/s, median of {args.repeats} x {args.steps})"
     )
     print(f"{'N':>6} {'env':>12} {'bare':>12} {'env/bare':>9}")
     for r in rows:

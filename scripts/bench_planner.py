@@ -44,9 +44,9 @@ except ImportError:
 
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
+
 from pepc_warp.kernels import cem  # noqa: E402
 from pepc_warp.kernels.mlp import TileConfig, set_tile_config, tile_config  # noqa: E402
-
 from pepc_warp.planning import (  # noqa: E402
     ForwardDynamicsPlanner,
     InverseDynamicsPlanner,

@@ -2,10 +2,10 @@
 
 import pytest
 import torch
-from pepc_warp.terrains import TerrainGridConfig
 
 from pepc_warp.envs import POLICY_OBS_DIM, Go1Env, Go1EnvConfig
 from pepc_warp.envs.config import DomainRandConfig
+from pepc_warp.terrains import TerrainGridConfig
 
 
 @pytest.fixture(scope="module")
@@ -56,3 +56,13 @@ def test_curriculum_in_checkpoint_state(terrain_env):
     assert extras["time_outs"].all()
     assert (env.curriculum.levels == 1).all(), "standing still on a time-out must not demote"
     assert "terrain_level" in extras["episode"]
+
+
+def test_terrain_names():
+    from pepc_warp.envs.go1_env import terrain_from_name
+
+    assert terrain_from_name("flat") is None
+    assert terrain_from_name("curriculum").num_rows == 10
+    assert terrain_from_name("stairs_14").tiles[0].step_height == pytest.approx(0.14)
+    with pytest.raises(ValueError, match="unknown terrain"):
+        terrain_from_name("lava")

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+
 from pepc_warp.kernels import cem
 
 DEV = "cpu"

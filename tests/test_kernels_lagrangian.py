@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
-from pepc_warp.kernels.lagrangian import LagrangianWorkspace, forward_step, inverse_dynamics, lagrangian_terms
 
+from pepc_warp.kernels.lagrangian import LagrangianWorkspace, forward_step, inverse_dynamics, lagrangian_terms
 from pepc_warp.planning import random_networks, warp_networks
 from pepc_warp.planning import reference as ref
 

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+
 from pepc_warp.kernels.mlp import (
     Scratch,
     dense_dual,
@@ -13,7 +14,6 @@ from pepc_warp.kernels.mlp import (
     mlp_weights_from_torch,
     standardize,
 )
-
 from pepc_warp.models.mlp import MLP, activation_fn
 
 DEV = "cpu"

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+
 from pepc_warp.kernels import trajectory
 from pepc_warp.kernels.cem import DISCARDED
-
 from pepc_warp.planning import reference as ref
 from pepc_warp.robots import go1
 

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 import torch
-from pepc_warp.kernels.cem import DISCARDED
 
+from pepc_warp.kernels.cem import DISCARDED
 from pepc_warp.models.mlp import MLP
 from pepc_warp.planning import (
     InverseDynamicsPlanner,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+
 from pepc_warp.terrains import TerrainCurriculum
 
 ROWS, COLS = 10, 4

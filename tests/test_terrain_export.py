@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from pepc_warp.terrains import TerrainGrid, TerrainGridConfig
 
 Usd = pytest.importorskip("pxr.Usd")

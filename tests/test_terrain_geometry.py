@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+
 from pepc_warp.terrains import (
     EVAL_TERRAINS,
     TERRAIN_TYPES,

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+
 from pepc_warp.terrains import (
     HeightScanner,
     TerrainConfig,

@@ -15,9 +15,9 @@ import newton
 import numpy as np
 import pytest
 import warp as wp
-from pepc_warp.terrains import TerrainConfig, TerrainGrid, TerrainGridConfig
 
 from pepc_warp.robots import go1
+from pepc_warp.terrains import TerrainConfig, TerrainGrid, TerrainGridConfig
 
 pytestmark = pytest.mark.slow
 

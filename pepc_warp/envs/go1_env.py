@@ -67,6 +67,32 @@ def build_robot(robot_path: str) -> newton.ModelBuilder:
     return builder
 
 
+def add_ground(scene: newton.ModelBuilder, cfg: Go1EnvConfig) -> TerrainGrid | None:
+    """Add a flat plane, or the configured terrain grid as one heightfield shared by all worlds."""
+    import dataclasses
+
+    if cfg.terrain is None:
+        scene.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=cfg.sim.ground_friction))
+        return None
+    grid = TerrainGrid.from_config(cfg.terrain)
+    shape_cfg = dataclasses.replace(scene.default_shape_cfg, gap=0.0, mu=cfg.sim.ground_friction)
+    grid.add_to_builder(scene, shape_cfg)
+    return grid
+
+
+def terrain_from_name(name: str):
+    """``"flat"`` (None), ``"curriculum"`` (the full legged_gym grid) or an evaluation terrain name."""
+    from pepc_warp.terrains import EVAL_TERRAINS, TerrainGridConfig, eval_grid_config
+
+    if name == "flat":
+        return None
+    if name == "curriculum":
+        return TerrainGridConfig()
+    if name in EVAL_TERRAINS:
+        return eval_grid_config(name, num_rows=4, num_cols=4)
+    raise ValueError(f"unknown terrain {name!r}; expected 'flat', 'curriculum' or one of {sorted(EVAL_TERRAINS)}")
+
+
 class Go1Env:
     """N Go1s in separate Newton worlds on one device, stepping at 50 Hz.
 
@@ -161,16 +187,7 @@ class Go1Env:
         self._map_contact_geoms()
 
     def _add_terrain(self, scene: newton.ModelBuilder) -> TerrainGrid | None:
-        """A flat plane, or the configured terrain grid as one heightfield shared by all worlds."""
-        import dataclasses
-
-        if self.cfg.terrain is None:
-            scene.add_ground_plane(cfg=newton.ModelBuilder.ShapeConfig(mu=self.cfg.sim.ground_friction))
-            return None
-        grid = TerrainGrid.from_config(self.cfg.terrain)
-        shape_cfg = dataclasses.replace(scene.default_shape_cfg, gap=0.0, mu=self.cfg.sim.ground_friction)
-        grid.add_to_builder(scene, shape_cfg)
-        return grid
+        return add_ground(scene, self.cfg)
 
     def _map_contact_geoms(self) -> None:
         """Per MuJoCo geom: the robot link it belongs to (-1: ground) and its foot index (-1: none)."""
