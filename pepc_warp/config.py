@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import types
 import typing
 from typing import Any, TypeVar
 
@@ -19,6 +20,31 @@ def _is_dataclass_type(tp) -> bool:
     return isinstance(tp, type) and dataclasses.is_dataclass(tp)
 
 
+def _convert(tp, value, path: str):
+    """Turn a JSON-like ``value`` into type ``tp``: nested dataclasses, optional and tuple types."""
+    if value is None:
+        return None
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in typing.get_args(tp) if a is not type(None)]
+        for option in options:
+            if _is_dataclass_type(option) and isinstance(value, dict):
+                return from_dict(option, value, path)
+        return _convert(options[0], value, path) if len(options) == 1 else value
+    if _is_dataclass_type(tp) and isinstance(value, dict):
+        return from_dict(tp, value, path)
+    if origin is tuple and isinstance(value, list | tuple):
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{path}[{i}]") for i, v in enumerate(value))
+        if args and len(args) == len(value):
+            return tuple(_convert(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+        return tuple(value)
+    if isinstance(value, list):
+        return tuple(value)
+    return value
+
+
 def from_dict(cls: type[T], data: dict[str, Any], path: str = "") -> T:
     """Build the dataclass ``cls`` from a (nested) dict; unknown keys raise ``KeyError``.
 
@@ -26,18 +52,11 @@ def from_dict(cls: type[T], data: dict[str, Any], path: str = "") -> T:
     """
     if not isinstance(data, dict):
         raise TypeError(f"config {path or cls.__name__} must be a dict, got {type(data).__name__}")
-    types = _field_types(cls)
-    unknown = sorted(set(data) - set(types))
+    fields = _field_types(cls)
+    unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise KeyError(f"unknown config key(s) {unknown} in {path or cls.__name__}; valid keys: {sorted(types)}")
-    kwargs = {}
-    for key, value in data.items():
-        tp = types[key]
-        if _is_dataclass_type(tp) and isinstance(value, dict):
-            value = from_dict(tp, value, f"{path}.{key}" if path else key)
-        elif isinstance(value, list):
-            value = tuple(value)
-        kwargs[key] = value
+        raise KeyError(f"unknown config key(s) {unknown} in {path or cls.__name__}; valid keys: {sorted(fields)}")
+    kwargs = {key: _convert(fields[key], value, f"{path}.{key}" if path else key) for key, value in data.items()}
     return cls(**kwargs)
 
 

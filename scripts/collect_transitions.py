@@ -45,7 +45,7 @@ def main(argv=None) -> int:
         load_checkpoint_file(args.checkpoint)
         saved = json.loads((args.checkpoint.parent / "config.json").read_text())
         runner = Go1Runner(env, to_rsl_rl_dict(from_dict(TrainConfig, saved["train"])), device=env.device)
-        runner.load(str(args.checkpoint))
+        runner.load(str(args.checkpoint), load_env_state=False)
         policy = runner.get_inference_policy(env.device)
     gen = torch.Generator(device=env.device).manual_seed(args.seed)
     a = torch.zeros(env.num_envs, 12, device=env.device)

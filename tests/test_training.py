@@ -55,3 +55,17 @@ def test_bad_checkpoints(env4, tmp_path):
         runner.load(str(tmp_path / "missing.pt"))
     with pytest.raises(ValueError, match="could not be loaded"):
         runner.load(str(corrupt))
+
+
+def test_env_config_round_trips_through_json():
+    """play.py rebuilds the env from the run's config.json, terrain grid included."""
+    import json
+
+    from pepc_warp.config import from_dict, to_dict
+    from pepc_warp.envs import Go1EnvConfig
+    from pepc_warp.envs.go1_env import terrain_from_name
+
+    for name in ("flat", "stairs_14", "curriculum"):
+        cfg = Go1EnvConfig(num_envs=8, device="cpu", terrain=terrain_from_name(name))
+        back = from_dict(Go1EnvConfig, json.loads(json.dumps(to_dict(cfg))))
+        assert back == cfg, name

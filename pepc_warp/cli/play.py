@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     train_cfg = from_dict(TrainConfig, saved["train"])
     env = Go1Env(env_cfg)
     runner = Go1Runner(env, to_rsl_rl_dict(train_cfg), log_dir=None, device=env.device)
-    runner.load(str(args.checkpoint))
+    runner.load(str(args.checkpoint), load_env_state=False)
     policy = runner.get_inference_policy(env.device)
 
     viewer = None
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
         viewer.close()
         print(f"recorded {args.record}")
     print(
-        f"{env.num_envs} envs x {args.seconds:.0f} s: mean |v_cmd - v| = {float(lin_err) / steps:.3f} m/s, "
+        f"{env.num_envs} envs x {args.seconds:g} s: mean |v_cmd - v| = {float(lin_err) / steps:.3f} m/s, "
         f"mean |yaw_cmd - yaw rate| = {float(yaw_err) / steps:.3f} rad/s, falls = {falls}"
     )
     return 0

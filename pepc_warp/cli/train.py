@@ -35,6 +35,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--run-name", default="", help="suffix of the run folder")
     p.add_argument("--resume", default=None, help="checkpoint (model_<it>.pt) to continue from")
     p.add_argument(
+        "--terrain",
+        default="flat",
+        help="flat, curriculum (legged_gym grid with curriculum) or an evaluation terrain, e.g. stairs_14",
+    )
+    p.add_argument(
         "--env",
         action="append",
         default=[],
@@ -73,7 +78,10 @@ def main(argv=None) -> int:
             flush=True,
         )
 
-    env_cfg = apply_overrides(Go1EnvConfig(num_envs=num_envs, device=device, seed=args.seed), args.env)
+    from pepc_warp.envs.go1_env import terrain_from_name
+
+    env_cfg = Go1EnvConfig(num_envs=num_envs, device=device, seed=args.seed, terrain=terrain_from_name(args.terrain))
+    env_cfg = apply_overrides(env_cfg, args.env)
     train_cfg = TrainConfig(max_iterations=5 if on_cpu else 1500, run_name=args.run_name)
     if args.max_iterations is not None:
         train_cfg = dataclasses.replace(train_cfg, max_iterations=args.max_iterations)

@@ -17,7 +17,15 @@ class Go1Runner(OnPolicyRunner):
             infos["env_state"] = self.env.state_dict()
         super().save(path, infos)
 
-    def load(self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None):
+    def load(
+        self,
+        path: str,
+        load_cfg: dict | None = None,
+        strict: bool = True,
+        map_location: str | None = None,
+        load_env_state: bool = True,
+    ):
+        """Load a checkpoint; ``load_env_state=False`` keeps the env's own state (e.g. for play)."""
         file = Path(path)
         if not file.is_file():
             raise FileNotFoundError(f"checkpoint {file} does not exist")
@@ -25,7 +33,7 @@ class Go1Runner(OnPolicyRunner):
             infos = super().load(str(file), load_cfg, strict, map_location or self.device)
         except Exception as err:  # noqa: BLE001 - unpickling raises many types for a bad file
             raise ValueError(f"checkpoint {file} could not be loaded (corrupt or from another model): {err}") from err
-        if isinstance(infos, dict) and "env_state" in infos and hasattr(self.env, "load_state_dict"):
+        if load_env_state and isinstance(infos, dict) and "env_state" in infos and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(infos["env_state"])
         return infos
 
