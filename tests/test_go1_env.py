@@ -160,3 +160,27 @@ def test_commands_in_range(env4):
     small = torch.norm(cmd[:, :2], dim=1)
     assert ((small == 0) | (small >= c.min_norm)).all()
     assert env4.max_episode_length == math.ceil(20.0 / 0.02)
+
+
+def test_reset_distribution(env4):
+    """The masked reset kernel draws legged_gym's distribution and clears the per-env buffers."""
+    env4.reset()
+    q, qd = env4.joint_q, env4.joint_qd
+    init = env4.cfg.init
+    torch.testing.assert_close(torch.norm(q[:, 3:7], dim=1), torch.ones(4))
+    assert (q[:, 3:5] == 0).all(), "reset orientation is a pure yaw"
+    default = env4.default_joint_pos
+    low = torch.minimum(default * init.joint_pos_scale[0], default * init.joint_pos_scale[1]).clamp(
+        min=env4.joint_lower
+    )
+    high = torch.maximum(default * init.joint_pos_scale[0], default * init.joint_pos_scale[1]).clamp(
+        max=env4.joint_upper
+    )
+    assert ((q[:, 7:] >= low - 1e-6) & (q[:, 7:] <= high + 1e-6)).all()
+    assert (qd[:, :6].abs() <= init.base_vel).all() and (qd[:, 6:] == 0).all()
+    assert (env4.episode_length_buf == 0).all() and (env4.episode_sums == 0).all()
+    assert (env4.actions == 0).all() and (env4.last_actions == 0).all()
+    # two resets draw different states
+    first = q.clone()
+    env4.reset()
+    assert not torch.equal(first, env4.joint_q)

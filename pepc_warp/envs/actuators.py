@@ -179,6 +179,9 @@ class PDActuator:
     def reset(self, env_ids: torch.Tensor | None = None) -> None:
         """PD has no internal state."""
 
+    def reset_masked(self, mask: torch.Tensor) -> None:
+        """Forget the state of the envs where ``mask`` (N,) is true (no host sync)."""
+
     def compute(self, buf: _Buffers) -> None:
         wp.launch(
             pd_torque_kernel,
@@ -264,6 +267,9 @@ class ActuatorNet(PDActuator):
             self._history_t.zero_()
         else:
             self._history_t[env_ids] = 0.0
+
+    def reset_masked(self, mask: torch.Tensor) -> None:
+        self._history_t.mul_((~mask).view(-1, 1, 1).to(self._history_t.dtype))
 
     def compute(self, buf: _Buffers) -> None:
         wp.launch(

@@ -19,9 +19,11 @@ from pepc_warp.envs.step_kernels import (
     NUM_TERMS,
     REWARD_TERMS,
     ObsParams,
+    ResetParams,
     StepParams,
     observations_kernel,
     resample_commands_kernel,
+    reset_kernel,
     rewards_kernel,
 )
 from pepc_warp.robots import go1
@@ -330,8 +332,19 @@ class Go1Env:
         op.command_scale = wp.vec3(sc.lin_vel, sc.lin_vel, sc.ang_vel)
         op.default_joint_pos = wp.from_torch(self.default_joint_pos)
         self._obs_params = op
-        self._cmd_low = torch.tensor([c.lin_vel_x[0], c.lin_vel_y[0], c.ang_vel_yaw[0]], device=dev)
-        self._cmd_high = torch.tensor([c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1]], device=dev)
+        init = self.cfg.init
+        rp = ResetParams()
+        rp.coords_per_world = self.layout.coords_per_world
+        rp.dofs_per_world = self.layout.dofs_per_world
+        rp.base_height = init.base_height
+        rp.jitter = self.cfg.spawn_jitter if self.terrain is not None else 0.0
+        rp.joint_scale_low, rp.joint_scale_high = init.joint_pos_scale
+        rp.base_vel = init.base_vel
+        rp.default_joint_pos = op.default_joint_pos
+        rp.joint_lower = wp.from_torch(self.joint_lower)
+        rp.joint_upper = wp.from_torch(self.joint_upper)
+        self._reset_params = rp
+        self._done_wp, self._done = warp_zeros(n, wp.bool)
         dr = self.cfg.domain_rand
         self._push_steps = int(round(dr.push_interval_s / self.dt)) if dr.enabled and dr.push_interval_s > 0 else 0
         self._seed_counter = 0
@@ -527,13 +540,14 @@ class Go1Env:
         n_nan = (self._finite == 0).sum()
         self._nan_resets += n_nan
         extras["nan_resets"] = n_nan
-        reset_ids = torch.nonzero(dones).flatten()
-        if reset_ids.numel() > 0:
-            extras["episode"] = self._episode_stats(reset_ids)
+        self._done.copy_(dones)
+        n_done = int(dones.sum())  # the step's one host sync: episode statistics exist only on resets
+        if n_done > 0:
+            extras["episode"] = self._episode_stats(dones, n_done)
             if self.curriculum is not None:
-                self._update_curriculum(reset_ids, time_outs)
+                self._update_curriculum(torch.nonzero(dones).flatten(), time_outs)
                 extras["episode"]["terrain_level"] = self.curriculum.levels.float().mean()
-            self._reset_envs(reset_ids)
+            self._reset_masked()
             self._update_base_state()
         self._obs = self._compute_observations()
         return self._obs, rew, dones, extras
@@ -553,23 +567,13 @@ class Go1Env:
         return torch.clamp(scan - self.cfg.height_scan_offset, -1.0, 1.0) * self.cfg.height_scan_scale
 
     # ------------------------------------------------------------------ rewards, commands, resets
-    def _episode_stats(self, ids: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _episode_stats(self, done: torch.Tensor, n_done: int) -> dict[str, torch.Tensor]:
         """Per-term episode rewards of the envs being reset, per second of episode (legged_gym)."""
-        means = self.episode_sums[ids].mean(dim=0) / self.cfg.sim.episode_length_s
-        self.episode_sums[ids] = 0.0
+        w = done.float()
+        means = (w @ self.episode_sums) / (n_done * self.cfg.sim.episode_length_s)
         stats = {f"rew_{name}": means[i] for name, i in self._term_index.items()}
-        stats["episode_length_s"] = self._episode_length[ids].float().mean() * self.dt
+        stats["episode_length_s"] = (w @ self._episode_length.float()) * (self.dt / n_done)
         return stats
-
-    def _sample_commands(self, n: int) -> torch.Tensor:
-        cmd = self._uniform((n, 3), self._cmd_low, self._cmd_high)
-        small = torch.norm(cmd[:, :2], dim=1) < self.cfg.commands.min_norm
-        cmd[:, :2] *= (~small).unsqueeze(1)
-        return cmd
-
-    def _resample_commands(self, ids: torch.Tensor) -> None:
-        if ids.numel() > 0:
-            self.commands[ids] = self._sample_commands(ids.numel())
 
     def _maybe_push(self) -> None:
         if self._push_steps and self.common_step_counter % self._push_steps == 0:
@@ -585,35 +589,35 @@ class Go1Env:
         self.env_origins[ids] = self.curriculum.spawn_origins(ids)
 
     def _reset_envs(self, ids: torch.Tensor) -> None:
-        n, init = ids.numel(), self.cfg.init
-        yaw = self._uniform(n, -math.pi, math.pi)
-        q = torch.zeros(n, self.layout.coords_per_world, device=self.device)
-        q[:, 0:3] = self.env_origins[ids]
-        if self.terrain is not None:
-            q[:, 0:2] += self._uniform((n, 2), -self.cfg.spawn_jitter, self.cfg.spawn_jitter)
-        q[:, 2] += init.base_height
-        q[:, 5] = torch.sin(0.5 * yaw)
-        q[:, 6] = torch.cos(0.5 * yaw)
-        scale = self._uniform((n, 12), *init.joint_pos_scale)
-        q[:, 7:] = torch.clamp(self.default_joint_pos * scale, self.joint_lower, self.joint_upper)
-        qd = torch.zeros(n, self.layout.dofs_per_world, device=self.device)
-        qd[:, 0:6] = self._uniform((n, 6), -init.base_vel, init.base_vel)
-        self.joint_q[ids] = q
-        self.joint_qd[ids] = qd
-        self._yaw[ids] = yaw
-        self._reset_mask.zero_()
-        self._reset_mask[ids] = True
-        # clear MuJoCo's warm start and applied forces in those worlds (they may hold NaN)
+        """Reset the envs ``ids`` (see :meth:`_reset_masked`)."""
+        self._done.zero_()
+        self._done[ids] = True
+        self._reset_masked()
+
+    def _reset_masked(self) -> None:
+        """Reset every env flagged in ``self._done`` with one Warp launch (no host sync), then clear
+        MuJoCo's warm start and applied forces in those worlds (they may hold NaN)."""
+        self._launch(
+            reset_kernel,
+            [self._reset_params, self._step_params, self._next_seed(), self._done_wp, wp.from_torch(self.env_origins)],
+            [
+                self.state_0.joint_q,
+                self.state_0.joint_qd,
+                self._yaw_wp,
+                self._reset_mask_wp,
+                self._commands_wp,
+                self._actions_wp,
+                self._last_actions_wp,
+                self._last_joint_vel_wp,
+                self._air_time_wp,
+                self._last_contact_wp,
+                self._push_vel_wp,
+                self._episode_length_wp,
+                self._episode_sums_wp,
+            ],
+        )
         self.solver.reset(self.state_0, world_mask=self._reset_mask_wp, flags=newton.StateFlags.NONE)
-        self.actuator.reset(ids)
-        self.actions[ids] = 0.0
-        self.last_actions[ids] = 0.0
-        self.last_joint_vel[ids] = 0.0
-        self.feet_air_time_buf[ids] = 0.0
-        self.last_foot_contact[ids] = 0
-        self._episode_length[ids] = 0
-        self.push_vel[ids] = 0.0
-        self._resample_commands(ids)
+        self.actuator.reset_masked(self._done)
 
     # ------------------------------------------------------------------ observations
     def _policy_obs_clean(self) -> torch.Tensor:

@@ -267,3 +267,88 @@ def observations_kernel(
 
 CRITIC_BASE_DIM = 68
 """Critic columns written by :func:`observations_kernel` (a height scan may follow)."""
+
+
+@wp.struct
+class ResetParams:
+    """Reset distribution (``InitConfig``) and the joint layout."""
+
+    coords_per_world: int
+    dofs_per_world: int
+    base_height: float
+    jitter: float
+    """Random xy offset [m] around the env origin (terrain spawn points)."""
+    joint_scale_low: float
+    joint_scale_high: float
+    base_vel: float
+    default_joint_pos: wp.array[float]
+    joint_lower: wp.array[float]
+    joint_upper: wp.array[float]
+
+
+@wp.kernel(enable_backward=False)
+def reset_kernel(
+    r: ResetParams,
+    p: StepParams,
+    seed: int,
+    done_in: wp.array[wp.bool],
+    origins_in: wp.array2d[float],
+    # outputs
+    joint_q_out: wp.array[float],
+    joint_qd_out: wp.array[float],
+    yaw_out: wp.array[float],
+    world_mask_out: wp.array[wp.bool],
+    commands_out: wp.array2d[float],
+    actions_out: wp.array2d[float],
+    last_actions_out: wp.array2d[float],
+    last_joint_vel_out: wp.array2d[float],
+    air_time_out: wp.array2d[float],
+    last_foot_contact_out: wp.array2d[wp.int32],
+    push_vel_out: wp.array2d[float],
+    episode_length_out: wp.array[wp.int64],
+    episode_sums_out: wp.array2d[float],
+):
+    """Re-initialize the envs flagged in ``done_in`` (legged_gym's reset distribution)."""
+    env = wp.tid()
+    world_mask_out[env] = done_in[env]
+    if not done_in[env]:
+        return
+    rng = wp.rand_init(seed, env)
+    qs = env * r.coords_per_world
+    ds = env * r.dofs_per_world
+    yaw = wp.pi * (2.0 * wp.randf(rng) - 1.0)
+    joint_q_out[qs + 0] = origins_in[env, 0] + r.jitter * (2.0 * wp.randf(rng) - 1.0)
+    joint_q_out[qs + 1] = origins_in[env, 1] + r.jitter * (2.0 * wp.randf(rng) - 1.0)
+    joint_q_out[qs + 2] = origins_in[env, 2] + r.base_height
+    joint_q_out[qs + 3] = 0.0
+    joint_q_out[qs + 4] = 0.0
+    joint_q_out[qs + 5] = wp.sin(0.5 * yaw)
+    joint_q_out[qs + 6] = wp.cos(0.5 * yaw)
+    yaw_out[env] = yaw
+    for k in range(6):
+        joint_qd_out[ds + k] = r.base_vel * (2.0 * wp.randf(rng) - 1.0)
+    for j in range(12):
+        scale = r.joint_scale_low + (r.joint_scale_high - r.joint_scale_low) * wp.randf(rng)
+        q = wp.clamp(r.default_joint_pos[j] * scale, r.joint_lower[j], r.joint_upper[j])
+        joint_q_out[qs + 7 + j] = q
+        joint_qd_out[ds + 6 + j] = 0.0
+        actions_out[env, j] = 0.0
+        last_actions_out[env, j] = 0.0
+        last_joint_vel_out[env, j] = 0.0
+    for f in range(4):
+        air_time_out[env, f] = 0.0
+        last_foot_contact_out[env, f] = 0
+    push_vel_out[env, 0] = 0.0
+    push_vel_out[env, 1] = 0.0
+    episode_length_out[env] = wp.int64(0)
+    for k in range(NUM_TERMS):
+        episode_sums_out[env, k] = 0.0
+    cx = p.cmd_low[0] + (p.cmd_high[0] - p.cmd_low[0]) * wp.randf(rng)
+    cy = p.cmd_low[1] + (p.cmd_high[1] - p.cmd_low[1]) * wp.randf(rng)
+    cw = p.cmd_low[2] + (p.cmd_high[2] - p.cmd_low[2]) * wp.randf(rng)
+    if wp.sqrt(cx * cx + cy * cy) < p.cmd_min_norm:
+        cx = 0.0
+        cy = 0.0
+    commands_out[env, 0] = cx
+    commands_out[env, 1] = cy
+    commands_out[env, 2] = cw
