@@ -309,7 +309,7 @@ class Go1Env:
         penalized[self.penalized_links] = 1
         sp.penalized_links = wp.from_torch(penalized)
         self._step_params = sp
-        self._penalized_mask = penalized
+        self._penalized_mask = penalized  # kept alive: sp.penalized_links aliases its memory
 
         ns, sc = self.cfg.noise, self.cfg.obs_scales
         noise = torch.zeros(POLICY_OBS_DIM, device=dev)
@@ -541,7 +541,7 @@ class Go1Env:
         self._nan_resets += n_nan
         extras["nan_resets"] = n_nan
         self._done.copy_(dones)
-        n_done = int(dones.sum())  # the step's one host sync: episode statistics exist only on resets
+        n_done = int(dones.sum())  # host sync: episode statistics are reported only on reset steps
         if n_done > 0:
             extras["episode"] = self._episode_stats(dones, n_done)
             if self.curriculum is not None:
@@ -560,11 +560,6 @@ class Go1Env:
         """Terrain height under each base [m]."""
         self._update_ground_height()
         return self._ground
-
-    def _height_scan(self) -> torch.Tensor:
-        """legged_gym's privileged height scan, (N, 187)."""
-        scan = self.scanner(self.z[:, 0:3].contiguous(), base_yaw=self.z[:, 5].contiguous())
-        return torch.clamp(scan - self.cfg.height_scan_offset, -1.0, 1.0) * self.cfg.height_scan_scale
 
     # ------------------------------------------------------------------ rewards, commands, resets
     def _episode_stats(self, done: torch.Tensor, n_done: int) -> dict[str, torch.Tensor]:
