@@ -140,6 +140,13 @@ def test_resample_commands_kernel():
     assert (new[:, 0].abs() <= 1).all() and (new[:, 1].abs() <= 0.5).all() and (new[:, 2].abs() <= 1).all()
     norm = torch.norm(new[:, :2], dim=1)
     assert ((norm == 0) | (norm >= 0.2)).all() and new[:, 2].std() > 0.2
+    # force=1 resamples every env, and the three components are independent draws
+    wp.launch(
+        resample_commands_kernel, dim=N, inputs=[p, 321, _wp(ep_len, wp.int64), 1], outputs=[_wp(cmd)], device="cpu"
+    )
+    assert (cmd != 9.0).all()
+    corr = torch.corrcoef(cmd.T)
+    assert (corr - torch.eye(3)).abs().max() < 0.3, corr
 
 
 def test_observations_kernel_matches_torch():

@@ -59,6 +59,20 @@ def finite_or_zero(x: float) -> float:
     return 0.0
 
 
+@wp.func
+def write_command(p: StepParams, rng: wp.uint32, env: int, commands_out: wp.array2d[float]):
+    """Draw a uniform velocity command; planar commands below ``cmd_min_norm`` become zero."""
+    cx = p.cmd_low[0] + (p.cmd_high[0] - p.cmd_low[0]) * wp.randf(rng)
+    cy = p.cmd_low[1] + (p.cmd_high[1] - p.cmd_low[1]) * wp.randf(rng)
+    cw = p.cmd_low[2] + (p.cmd_high[2] - p.cmd_low[2]) * wp.randf(rng)
+    if wp.sqrt(cx * cx + cy * cy) < p.cmd_min_norm:
+        cx = 0.0
+        cy = 0.0
+    commands_out[env, 0] = cx
+    commands_out[env, 1] = cy
+    commands_out[env, 2] = cw
+
+
 @wp.kernel(enable_backward=False)
 def resample_commands_kernel(
     p: StepParams,
@@ -74,15 +88,7 @@ def resample_commands_kernel(
     if force == 0 and (episode_length_in[env] + wp.int64(1)) % wp.int64(p.resample_steps) != wp.int64(0):
         return
     rng = wp.rand_init(seed, env)
-    cx = p.cmd_low[0] + (p.cmd_high[0] - p.cmd_low[0]) * wp.randf(rng)
-    cy = p.cmd_low[1] + (p.cmd_high[1] - p.cmd_low[1]) * wp.randf(rng)
-    cw = p.cmd_low[2] + (p.cmd_high[2] - p.cmd_low[2]) * wp.randf(rng)
-    if wp.sqrt(cx * cx + cy * cy) < p.cmd_min_norm:
-        cx = 0.0
-        cy = 0.0
-    commands_out[env, 0] = cx
-    commands_out[env, 1] = cy
-    commands_out[env, 2] = cw
+    write_command(p, rng, env, commands_out)
 
 
 @wp.kernel(enable_backward=False)
@@ -343,12 +349,4 @@ def reset_kernel(
     episode_length_out[env] = wp.int64(0)
     for k in range(NUM_TERMS):
         episode_sums_out[env, k] = 0.0
-    cx = p.cmd_low[0] + (p.cmd_high[0] - p.cmd_low[0]) * wp.randf(rng)
-    cy = p.cmd_low[1] + (p.cmd_high[1] - p.cmd_low[1]) * wp.randf(rng)
-    cw = p.cmd_low[2] + (p.cmd_high[2] - p.cmd_low[2]) * wp.randf(rng)
-    if wp.sqrt(cx * cx + cy * cy) < p.cmd_min_norm:
-        cx = 0.0
-        cy = 0.0
-    commands_out[env, 0] = cx
-    commands_out[env, 1] = cy
-    commands_out[env, 2] = cw
+    write_command(p, rng, env, commands_out)
