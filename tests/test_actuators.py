@@ -113,3 +113,32 @@ def test_bad_training_data():
         fit_actuator_net(torch.full((10, 6), float("nan")), torch.zeros(10))
     with pytest.raises(ValueError, match="rows"):
         fit_actuator_net(torch.zeros(10, 6), torch.zeros(9))
+
+
+def test_env_stands_on_an_actuator_net_trained_from_a_pd_log(tmp_path):
+    """scripts/train_actuator_net.py on a synthetic PD log -> Go1Env(actuator.kind='net') holds the pose."""
+    import importlib.util
+    from pathlib import Path
+
+    from pepc_warp.envs import Go1Env, Go1EnvConfig
+    from pepc_warp.envs.config import DomainRandConfig
+    from pepc_warp.robots import go1
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "train_actuator_net.py"
+    spec = importlib.util.spec_from_file_location("train_actuator_net", script)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    ckpt = tmp_path / "net.pt"
+    assert mod.main(["--synthetic-pd", "40,1", "--out", str(ckpt), "--epochs", "60"]) == 0
+    cfg = Go1EnvConfig(
+        num_envs=2,
+        device="cpu",
+        actuator=ActuatorConfig(kind="net", net_checkpoint=str(ckpt)),
+        domain_rand=DomainRandConfig(enabled=False),
+    )
+    env = Go1Env(cfg)
+    for _ in range(50):
+        _, _, dones, extras = env.step(torch.zeros(2, 12))
+        assert not dones.any()
+    assert (env.z[:, 2] > go1.NOMINAL_BASE_HEIGHT - 0.05).all() and (env.z[:, 2] < go1.NOMINAL_BASE_HEIGHT + 0.05).all()
+    assert extras["torques"].abs().max() > 0.5
