@@ -20,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -80,13 +82,18 @@ def bench_env(cfg, args) -> tuple[float, int]:
     return cfg.num_envs * args.steps / statistics.median(times), n_nan
 
 
-def bench_bare(cfg, args) -> float:
-    """Newton alone: same robot, contacts and solver settings; Newton's PD drive; CUDA graph."""
+def bench_bare(cfg, args) -> tuple[float, dict]:
+    """Newton alone: same robot, contacts and solver settings; Newton's PD drive; CUDA graph.
+
+    Returns control steps/s and the state after the timed runs: robots whose base is below the
+    terrain surface under it (fell through), non-finite states and the contacts per world.
+    """
     import newton
     import warp as wp
 
     from pepc_warp.envs import build_robot
     from pepc_warp.envs.go1_env import add_ground, resolve_device
+    from pepc_warp.envs.physics import Physics
     from pepc_warp.terrains import TerrainCurriculum
 
     device = resolve_device(cfg.device)
@@ -108,22 +115,13 @@ def bench_bare(cfg, args) -> float:
         q = wp.to_torch(model.joint_q).view(cfg.num_envs, -1)
         q[:, 0:3] = spawn.to(q.device)
         q[:, 2] += cfg.init.base_height
-    solver = newton.solvers.SolverMuJoCo(
-        model,
-        use_mujoco_contacts=True,
-        nconmax=cfg.sim.contacts_per_world,
-        njmax=cfg.sim.constraints_per_world,
-        cone="pyramidal",
-        impratio=1.0,
-        iterations=cfg.sim.solver_iterations,
-        ls_iterations=cfg.sim.ls_iterations,
-    )
+    physics = Physics(model, cfg.sim, cfg.num_envs)
     s0, s1, control = model.state(), model.state(), model.control()
     control.joint_target_q.assign(model.joint_q)
 
     def substeps():
         for _ in range(cfg.sim.decimation):
-            solver.step(s0, s1, control, None, cfg.sim.dt)
+            physics.step(s0, s1, control, cfg.sim.dt)
             s0.assign(s1)
 
     graph = None
@@ -146,7 +144,18 @@ def bench_bare(cfg, args) -> float:
     timer = _timer(device)
     timer(step, args.warmup)
     times = [timer(step, args.steps) for _ in range(args.repeats)]
-    return cfg.num_envs * args.steps / statistics.median(times)
+    rate = cfg.num_envs * args.steps / statistics.median(times)
+    q = s0.joint_q.numpy().reshape(cfg.num_envs, -1)
+    finite = np.isfinite(q).all(axis=1)
+    ground = grid.height_at(q[:, 0:2]) if grid is not None else np.zeros(cfg.num_envs)
+    data = physics.mjw_data
+    info = {
+        "below_surface": int((finite & (q[:, 2] < ground)).sum()),
+        "non_finite": int((~finite).sum()),
+        "contacts_per_world": float(data.nacon.numpy()[0]) / cfg.num_envs,
+        "contact_pool": int(data.contact.dist.shape[0]),
+    }
+    return rate, info
 
 
 def main(argv=None) -> int:
@@ -169,7 +178,7 @@ def main(argv=None) -> int:
 
         cfg = Go1EnvConfig(num_envs=n, device=args.device, terrain=terrain_from_name(args.terrain))
         cfg = apply_overrides(cfg, args.env)
-        bare = bench_bare(cfg, args)
+        bare, _ = bench_bare(cfg, args)
         env_rate, n_nan = bench_env(cfg, args)
         rows.append(
             {

@@ -27,6 +27,7 @@ from .generators import generate_tile, stair_tread_cells
 if TYPE_CHECKING:
     import newton
     import trimesh
+    import warp as wp
 
 __all__ = ["TerrainGrid", "interpolate_heights"]
 
@@ -254,15 +255,53 @@ class TerrainGrid:
         xmin, xmax, ymin, ymax = self.extent
         return wp.transform(wp.vec3(0.5 * (xmin + xmax), 0.5 * (ymin + ymax), 0.0), wp.quat_identity())
 
+    def heightfield_chunks(self, chunks: int) -> list[tuple[wp.transform, newton.Heightfield]]:
+        """The grid as ``chunks`` x ``chunks`` heightfields (world transform, field) that share
+        their edge rows and columns, so together they are the same surface as :meth:`heightfield`."""
+        import newton  # noqa: PLC0415
+        import warp as wp  # noqa: PLC0415
+
+        ny, nx = self.heights.shape
+        if not 1 <= chunks <= min(nx, ny) - 1:
+            raise ValueError(f"chunks must be in [1, {min(nx, ny) - 1}] for a {ny} x {nx} grid, got {chunks}")
+        if chunks == 1:
+            return [(self.heightfield_xform(), self.heightfield())]
+        xmin, _, ymin, _ = self.extent
+        rows = np.linspace(0, ny - 1, chunks + 1).round().astype(int)
+        cols = np.linspace(0, nx - 1, chunks + 1).round().astype(int)
+        out = []
+        for r0, r1 in zip(rows[:-1], rows[1:], strict=True):
+            for c0, c1 in zip(cols[:-1], cols[1:], strict=True):
+                h = np.ascontiguousarray(self.heights[r0 : r1 + 1, c0 : c1 + 1])
+                lo, hi = float(h.min()), float(h.max())
+                if hi <= lo:
+                    hi = lo + 1e-3
+                field = newton.Heightfield(
+                    data=h,
+                    nrow=h.shape[0],
+                    ncol=h.shape[1],
+                    hx=0.5 * (c1 - c0) * self.cell_size,
+                    hy=0.5 * (r1 - r0) * self.cell_size,
+                    min_z=lo,
+                    max_z=hi,
+                )
+                centre = wp.vec3(
+                    xmin + 0.5 * (c0 + c1) * self.cell_size, ymin + 0.5 * (r0 + r1) * self.cell_size, 0.0
+                )
+                out.append((wp.transform(centre, wp.quat_identity()), field))
+        return out
+
     def add_to_builder(
         self,
         builder: newton.ModelBuilder,
         cfg: newton.ModelBuilder.ShapeConfig | None = None,
         *,
         label: str = "terrain",
-    ) -> int:
-        """Add the terrain to ``builder`` as one static heightfield shape; returns its shape index.
+        chunks: int = 1,
+    ) -> list[int]:
+        """Add the terrain to ``builder`` as static heightfield shapes; returns their shape indices.
 
+        One shape by default, or ``chunks`` x ``chunks`` shapes (:meth:`heightfield_chunks`).
         Call it on the scene builder after ``scene.replicate(...)``: a static shape added then is
         shared by all worlds. ``cfg`` defaults to a copy of ``builder.default_shape_cfg`` with
         ``gap=0`` (the robot shapes' own gap, ``builder.rigid_gap`` of about 0.01, is enough;
@@ -275,9 +314,13 @@ class TerrainGrid:
         """
         if cfg is None:
             cfg = dataclasses.replace(builder.default_shape_cfg, gap=0.0)
-        return builder.add_shape_heightfield(
-            xform=self.heightfield_xform(), heightfield=self.heightfield(), cfg=cfg, label=label
-        )
+        parts = self.heightfield_chunks(chunks)
+        return [
+            builder.add_shape_heightfield(
+                xform=xform, heightfield=field, cfg=cfg, label=label if len(parts) == 1 else f"{label}_{k}"
+            )
+            for k, (xform, field) in enumerate(parts)
+        ]
 
     # ------------------------------------------------------------------ exports
     def to_trimesh(self, *, thickness: float = 1.0) -> trimesh.Trimesh:

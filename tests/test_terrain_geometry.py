@@ -240,8 +240,38 @@ def test_heightfield_view_matches_grid():
     np.testing.assert_allclose(centre[0] + np.linspace(-hf.hx, hf.hx, nx), xs, atol=1e-5)
     np.testing.assert_allclose(centre[1] + np.linspace(-hf.hy, hf.hy, ny), ys, atol=1e-5)
     builder = newton.ModelBuilder()
-    shape = grid.add_to_builder(builder)
+    (shape,) = grid.add_to_builder(builder)
     assert builder.shape_type[shape] == newton.GeoType.HFIELD and builder.shape_body[shape] == -1
     assert builder.shape_gap[shape] == 0.0
     flat = TerrainGrid.from_tile(TerrainConfig("flat"), tile_size=2.0).heightfield()
     assert flat.min_z == 0.0 and np.all(flat.data == 0.0)  # a flat field sits at its height
+
+
+def test_heightfield_chunks_tile_the_same_surface():
+    """3 x 3 chunks: every chunk vertex lands on a grid vertex with the grid's height, the chunks
+    share their edges, and together they cover every grid vertex."""
+    import newton  # noqa: PLC0415
+
+    grid = TerrainGrid.from_config(TerrainGridConfig(num_rows=2, num_cols=3, tile_size=2.0, border=0.5, seed=4))
+    xs, ys = grid.vertex_xy()
+    ny, nx = grid.heights.shape
+    covered = np.zeros((ny, nx), dtype=int)
+    parts = grid.heightfield_chunks(3)
+    assert len(parts) == 9
+    for xform, hf in parts:
+        centre = np.array(xform.p)
+        cx = centre[0] + np.linspace(-hf.hx, hf.hx, hf.ncol)
+        cy = centre[1] + np.linspace(-hf.hy, hf.hy, hf.nrow)
+        c = np.rint((cx - xs[0]) / grid.cell_size).astype(int)
+        r = np.rint((cy - ys[0]) / grid.cell_size).astype(int)
+        np.testing.assert_allclose(xs[c], cx, atol=1e-5)
+        np.testing.assert_allclose(ys[r], cy, atol=1e-5)
+        z = hf.min_z + np.asarray(hf.data).reshape(hf.nrow, hf.ncol) * (hf.max_z - hf.min_z)
+        np.testing.assert_allclose(z, grid.heights[np.ix_(r, c)], atol=1e-6)
+        covered[np.ix_(r, c)] += 1
+    assert covered.min() >= 1 and covered.max() == 4  # shared edges, shared corners
+    builder = newton.ModelBuilder()
+    shapes = grid.add_to_builder(builder, chunks=3)
+    assert len(shapes) == 9 and all(builder.shape_type[s] == newton.GeoType.HFIELD for s in shapes)
+    with pytest.raises(ValueError, match="chunks"):
+        grid.heightfield_chunks(0)

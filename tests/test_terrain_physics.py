@@ -1,7 +1,10 @@
 """Physics on the terrain heightfield: a PD-held Go1 on flat ground, across a 16 cm stair riser
-and on a 0.3 slope stays on the surface for 1 s under SolverMuJoCo (Warp CPU device).
+and on a 0.3 slope stays on the surface for 1 s under SolverMuJoCo (Warp CPU device), with the
+env's solver settings (:class:`pepc_warp.envs.physics.Physics`) and each collision setup the
+terrain benchmark compares: MuJoCo-Warp contacts on one heightfield, on 3 x 3 heightfield chunks,
+and Newton's collision pipeline.
 
-One module-scoped simulation (3 worlds, 200 steps of 5 ms) feeds all the checks. Cold Warp
+One module-scoped simulation per setup (3 worlds, 200 steps of 5 ms) feeds all the checks. Cold Warp
 compile on CPU adds about 2 minutes the first time (heightfield collision kernels ~20 s of
 it); warm runs take ~10 s.
 """
@@ -16,6 +19,8 @@ import numpy as np
 import pytest
 import warp as wp
 
+from pepc_warp.envs import SimConfig
+from pepc_warp.envs.physics import Physics
 from pepc_warp.robots import go1
 from pepc_warp.terrains import TerrainConfig, TerrainGrid, TerrainGridConfig
 
@@ -122,8 +127,16 @@ def _root_pose(grid: TerrainGrid, feet: np.ndarray, feet_mid_xy: np.ndarray, pit
     return np.concatenate([[xy[0], xy[1], CLEARANCE - gap.min()], _pitch_rotation(pitch)])
 
 
-@pytest.fixture(scope="module")
-def rollout():
+SETUPS = {  # name: (collision pipeline, heightfield chunks)
+    "mujoco": ("mujoco", 1),
+    "mujoco-chunks": ("mujoco", 3),
+    "newton": ("newton", 1),
+}
+
+
+@pytest.fixture(scope="module", params=list(SETUPS))
+def rollout(request):
+    pipeline, chunks = SETUPS[request.param]
     wp.config.quiet = True
     tiles = (
         TerrainConfig("flat"),
@@ -163,11 +176,12 @@ def rollout():
         mid, pitch = placements[name]
         scene.joint_q[w * coords : w * coords + 7] = _root_pose(grid, stance.feet(pitch), mid, pitch).tolist()
         scene.joint_q[w * coords + 7 : (w + 1) * coords] = _joint_pose(pitch).tolist()
-    grid.add_to_builder(scene)
+    grid.add_to_builder(scene, chunks=chunks)
     model = scene.finalize(device="cpu")
+    sim = SimConfig(collision_pipeline=pipeline, contacts_per_world=128, constraints_per_world=512)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "margin zeroed for native CCD"
-        solver = newton.solvers.SolverMuJoCo(model, nconmax=96, njmax=400)
+        physics = Physics(model, sim, len(WORLDS))
 
     state_0, state_1 = model.state(), model.state()
     control = model.control()
@@ -175,7 +189,7 @@ def rollout():
     newton.eval_fk(model, model.joint_q, model.joint_qd, state_0)
     history = []  # (step, world, feet (4, 3), base (3,))
     for step in range(STEPS):
-        solver.step(state_0, state_1, control, None, SIM_DT)
+        physics.step(state_0, state_1, control, SIM_DT)
         state_0, state_1 = state_1, state_0
         if step % 10 == 9:
             body_q = state_0.body_q.numpy()

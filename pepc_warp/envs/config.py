@@ -11,6 +11,11 @@ from dataclasses import dataclass, field
 from pepc_warp.robots import go1
 from pepc_warp.terrains import TerrainGridConfig
 
+COLLISION_PIPELINES = ("mujoco", "newton")
+"""Values of :attr:`SimConfig.collision_pipeline`."""
+NEWTON_BROAD_PHASES = ("explicit", "nxn", "sap")
+"""Values of :attr:`SimConfig.newton_broad_phase`."""
+
 
 @dataclass(frozen=True)
 class SimConfig:
@@ -40,6 +45,33 @@ class SimConfig:
     """Friction of the ground plane. MuJoCo combines friction by the maximum of the two geoms, so
     the ground carries a value below the randomization range and the robot's coefficient decides
     (MuJoCo warns that exactly 0 may give NaN)."""
+    collision_pipeline: str = "mujoco"
+    """Who finds contacts: ``"mujoco"`` (MuJoCo-Warp's collision detection inside the solver step)
+    or ``"newton"`` (Newton's :class:`newton.CollisionPipeline` each substep, its contacts handed to
+    the solver)."""
+    newton_broad_phase: str = "explicit"
+    """Broad phase of Newton's pipeline: ``"explicit"`` (precomputed shape pairs), ``"nxn"`` or
+    ``"sap"``; unused with MuJoCo's collision detection."""
+    terrain_chunks: int = 1
+    """Split the terrain heightfield into ``terrain_chunks`` x ``terrain_chunks`` heightfield
+    shapes (sharing their edge rows) instead of one; a collision-cost knob, same surface."""
+
+    def __post_init__(self):
+        if self.collision_pipeline not in COLLISION_PIPELINES:
+            raise ValueError(
+                f"sim.collision_pipeline must be one of {COLLISION_PIPELINES}, got {self.collision_pipeline!r}"
+            )
+        if self.newton_broad_phase not in NEWTON_BROAD_PHASES:
+            raise ValueError(
+                f"sim.newton_broad_phase must be one of {NEWTON_BROAD_PHASES}, got {self.newton_broad_phase!r}"
+            )
+        if not 1 <= self.terrain_chunks <= 64:
+            raise ValueError(f"sim.terrain_chunks must be in [1, 64], got {self.terrain_chunks}")
+        if self.contacts_per_world <= 0 or self.constraints_per_world <= 0:
+            raise ValueError(
+                "sim.contacts_per_world and sim.constraints_per_world must be positive, got "
+                f"{self.contacts_per_world}, {self.constraints_per_world}"
+            )
 
 
 @dataclass(frozen=True)

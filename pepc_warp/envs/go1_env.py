@@ -14,6 +14,7 @@ from tensordict import TensorDict
 from pepc_warp.envs.actuators import JointLayout, _Buffers, make_actuator
 from pepc_warp.envs.config import Go1EnvConfig
 from pepc_warp.envs.kernels import launch_base_state, launch_contact_flags
+from pepc_warp.envs.physics import Physics
 from pepc_warp.envs.step_kernels import (
     CRITIC_BASE_DIM,
     NUM_TERMS,
@@ -70,7 +71,8 @@ def build_robot(robot_path: str) -> newton.ModelBuilder:
 
 
 def add_ground(scene: newton.ModelBuilder, cfg: Go1EnvConfig) -> TerrainGrid | None:
-    """Add a flat plane, or the configured terrain grid as one heightfield shared by all worlds."""
+    """Add a flat plane, or the configured terrain grid as heightfields shared by all worlds
+    (one, or ``sim.terrain_chunks`` squared)."""
     import dataclasses
 
     if cfg.terrain is None:
@@ -78,7 +80,7 @@ def add_ground(scene: newton.ModelBuilder, cfg: Go1EnvConfig) -> TerrainGrid | N
         return None
     grid = TerrainGrid.from_config(cfg.terrain)
     shape_cfg = dataclasses.replace(scene.default_shape_cfg, gap=0.0, mu=cfg.sim.ground_friction)
-    grid.add_to_builder(scene, shape_cfg)
+    grid.add_to_builder(scene, shape_cfg, chunks=cfg.sim.terrain_chunks)
     return grid
 
 
@@ -145,16 +147,8 @@ class Go1Env:
         self.terrain = self._add_terrain(scene)
         with wp.ScopedDevice(self.device):
             self.model = scene.finalize(device=self.device)
-        self.solver = newton.solvers.SolverMuJoCo(
-            self.model,
-            use_mujoco_contacts=True,
-            nconmax=cfg.sim.contacts_per_world,
-            njmax=cfg.sim.constraints_per_world,
-            cone="pyramidal",
-            impratio=1.0,
-            iterations=cfg.sim.solver_iterations,
-            ls_iterations=cfg.sim.ls_iterations,
-        )
+        self.physics = Physics(self.model, cfg.sim, n)
+        self.solver = self.physics.solver
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
         self.control = self.model.control()
@@ -389,7 +383,7 @@ class Go1Env:
         self._foot_contact_wp.zero_()
         for _ in range(self.cfg.sim.decimation):
             self.actuator.compute(self._act_buf)
-            self.solver.step(self.state_0, self.state_1, self.control, None, self.cfg.sim.dt)
+            self.physics.step(self.state_0, self.state_1, self.control, self.cfg.sim.dt)
             self.state_0.assign(self.state_1)
             launch_contact_flags(
                 self.solver.mjw_data,

@@ -1,0 +1,133 @@
+"""Benchmark: what makes terrain contact cheaper (bare Newton physics, the env's model and solver).
+
+    python scripts/bench_terrain.py --num-envs 4096 --out bench_out
+    python scripts/bench_terrain.py --variant "coarse:terrain.cell_size=0.1" --variant "plane:terrain=flat"
+
+Each variant is the env config (default: the full legged_gym curriculum grid, MuJoCo-Warp
+contacts) with ``KEY=VALUE`` overrides, given as ``NAME:KEY=VALUE;KEY=VALUE``; ``terrain=NAME``
+picks another terrain (``flat``, ``curriculum`` or an evaluation terrain). For each: control
+steps/s of the standing Go1s (Newton's PD drive holding the default pose, CUDA graph of the
+substeps; median of ``--repeats``), the speed relative to the first variant, and what the physics
+did: robots whose base ended below the surface (fell through), non-finite states, and contacts
+per world at the end. Writes ``bench_terrain.csv`` and prints a short table last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+DEFAULT_VARIANTS = (
+    "curriculum:",
+    "plane:terrain=flat",
+    "cell_10cm:terrain.cell_size=0.1",
+    "chunks_4x4:sim.terrain_chunks=4",
+    "contacts_32:sim.contacts_per_world=32;sim.constraints_per_world=128",
+    "contacts_64:sim.contacts_per_world=64;sim.constraints_per_world=256",
+    "newton_pipeline:sim.collision_pipeline=newton;sim.contacts_per_world=128;sim.constraints_per_world=512",
+)
+"""Name and overrides of the default sweep; the first is the reference."""
+
+
+def parse_variant(text: str) -> tuple[str, list[str]]:
+    """``"name:a.b=1;c=2"`` -> ``("name", ["a.b=1", "c=2"])``."""
+    if ":" not in text:
+        raise ValueError(f"variant {text!r} must look like NAME:KEY=VALUE;KEY=VALUE (overrides may be empty)")
+    name, rest = text.split(":", 1)
+    if not name:
+        raise ValueError(f"variant {text!r} has no name")
+    return name, [item.strip() for item in rest.split(";") if item.strip()]
+
+
+def variant_config(num_envs: int, device: str, overrides: list[str]):
+    """The env config of one variant (``terrain=NAME`` first, then the dotted overrides)."""
+    from pepc_warp.config import apply_overrides
+    from pepc_warp.envs import Go1EnvConfig
+    from pepc_warp.envs.go1_env import terrain_from_name
+
+    terrain = "curriculum"
+    rest = []
+    for item in overrides:
+        key, _, value = item.partition("=")
+        if key.strip() == "terrain":
+            terrain = value.strip()
+        else:
+            rest.append(item)
+    cfg = Go1EnvConfig(num_envs=num_envs, device=device, terrain=terrain_from_name(terrain))
+    return apply_overrides(cfg, rest)
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--num-envs", type=int, default=4096)
+    p.add_argument("--device", default="cuda")
+    p.add_argument("--steps", type=int, default=100, help="control steps per timed run")
+    p.add_argument("--warmup", type=int, default=20)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--out", default="bench_out", help="folder for bench_terrain.csv")
+    p.add_argument(
+        "--variant", action="append", default=None, metavar="NAME:KEY=VALUE;...", help="repeatable; default: a sweep"
+    )
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import torch
+    import warp as wp
+    from bench_env import bench_bare
+
+    wp.config.quiet = True
+    variants = [parse_variant(v) for v in (args.variant or DEFAULT_VARIANTS)]
+    configs = [(name, variant_config(args.num_envs, args.device, ov), ov) for name, ov in variants]  # fail early
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    device_name = (
+        torch.cuda.get_device_name() if args.device.startswith("cuda") and torch.cuda.is_available() else "cpu"
+    )
+    rows = []
+    for name, cfg, overrides in configs:
+        try:
+            rate, info = bench_bare(cfg, args)
+        except Exception as exc:  # one variant failing (e.g. out of memory) must not lose the others
+            print(f"{name}: failed: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}", flush=True)
+            continue
+        rows.append({"variant": name, "overrides": ";".join(overrides), "steps_per_s": rate, **info})
+        print(
+            f"{name}: {rate:,.0f} control steps/s; below surface {info['below_surface']}, "
+            f"non-finite {info['non_finite']}, contacts/world {info['contacts_per_world']:.1f}",
+            flush=True,
+        )
+        if torch.cuda.is_available():
+            torch.cuda.empty_cache()
+    if not rows:
+        print("no variant ran")
+        return 1
+    ref = rows[0]["steps_per_s"]
+    for r in rows:
+        r["vs_first"] = r["steps_per_s"] / ref
+        r["device"] = device_name
+        r["num_envs"] = args.num_envs
+    with open(out / "bench_terrain.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    print(
+        f"\nBare Newton physics, {args.num_envs} standing Go1s on {device_name} "
+        f"(median of {args.repeats} x {args.steps})"
+    )
+    print(f"{'variant':18} {'steps/s':>11} {'vs ' + rows[0]['variant'][:10]:>14} {'below':>6} {'nan':>4} {'con/w':>6}")
+    for r in rows:
+        print(
+            f"{r['variant']:18} {r['steps_per_s']:>11,.0f} {r['vs_first']:>14.2f} {r['below_surface']:>6} "
+            f"{r['non_finite']:>4} {r['contacts_per_world']:>6.1f}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
