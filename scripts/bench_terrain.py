@@ -28,7 +28,9 @@ DEFAULT_VARIANTS = (
     "chunks_4x4:sim.terrain_chunks=4",
     "contacts_32:sim.contacts_per_world=32;sim.constraints_per_world=128",
     "contacts_64:sim.contacts_per_world=64;sim.constraints_per_world=256",
+    "gap_5mm:sim.rigid_gap=0.005",
     "newton_pipeline:sim.collision_pipeline=newton;sim.contacts_per_world=128;sim.constraints_per_world=512",
+    "cell_10cm+contacts_32:terrain.cell_size=0.1;sim.contacts_per_world=32;sim.constraints_per_world=128",
 )
 """Name and overrides of the default sweep; the first is the reference."""
 
