@@ -3,10 +3,13 @@
     python scripts/bench_env.py --num-envs 1024 4096 8192 --out bench_out
     python scripts/bench_env.py --terrain curriculum --num-envs 4096
 
-For each N: our env (random actions, full step: actuator kernels + physics graph + state,
-rewards, resets, observations) and Newton's bare physics on the same Go1 model and contact
-settings (Newton's own PD drive holding the default pose, ``decimation`` substeps of
-``SolverMuJoCo.step`` captured in one CUDA graph). Median of ``--repeats`` timed runs, each
+For each N: our env (full step: actuator kernels + physics graph + state, rewards, resets,
+observations) and Newton's bare physics on the same Go1 model and contact settings (Newton's own
+PD drive, ``decimation`` substeps of ``SolverMuJoCo.step`` captured in one CUDA graph). With
+``--actions random`` (default) the env gets N(0, 1) actions and the bare PD targets the same
+``default + action_scale * clip(N(0, 1))`` joint angles, so both simulate the same kind of motion;
+``--actions zero`` holds the default pose in both. ``--bare-targets hold`` keeps the bare robots
+standing whatever the env does (the comparison the foundation issue quotes). Median of ``--repeats`` timed runs, each
 ``--steps`` control steps after a warm-up; CUDA events time the GPU. Writes a CSV and prints a
 short table last.
 """
@@ -33,6 +36,10 @@ def parse_args(argv=None):
     p.add_argument("--out", default="bench_out", help="folder for bench_env.csv")
     p.add_argument("--terrain", default="flat", help="flat, curriculum or an evaluation terrain (e.g. stairs_14)")
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE", help="Go1EnvConfig override")
+    p.add_argument("--actions", choices=["random", "zero"], default="random", help="env actions / bare PD targets")
+    p.add_argument(
+        "--bare-targets", choices=["same", "hold"], default="same", help="bare PD targets: as --actions, or hold"
+    )
     return p.parse_args(argv)
 
 
@@ -68,10 +75,12 @@ def bench_env(cfg, args) -> tuple[float, int]:
 
     env = Go1Env(cfg)
     gen = torch.Generator(device=env.device).manual_seed(0)
-    actions = torch.empty(env.num_envs, 12, device=env.device)
+    actions = torch.zeros(env.num_envs, 12, device=env.device)
+    random = args.actions == "random"
 
     def step():
-        actions.normal_(generator=gen)
+        if random:
+            actions.normal_(generator=gen)
         env.step(actions)
 
     timer = _timer(env.device)
@@ -118,6 +127,14 @@ def bench_bare(cfg, args) -> tuple[float, dict]:
     physics = Physics(model, cfg.sim, cfg.num_envs)
     s0, s1, control = model.state(), model.state(), model.control()
     control.joint_target_q.assign(model.joint_q)
+    random = args.actions == "random" and args.bare_targets == "same"
+    if random:  # the env's joint targets for N(0, 1) actions, drawn on Warp's stream each control step
+        import torch
+
+        targets = wp.to_torch(control.joint_target_q).view(cfg.num_envs, -1)[:, 7:]
+        default = targets[0].clone()
+        noise = torch.empty_like(targets)
+        gen = torch.Generator(device=targets.device).manual_seed(0)
 
     def substeps():
         for _ in range(cfg.sim.decimation):
@@ -132,6 +149,9 @@ def bench_bare(cfg, args) -> tuple[float, dict]:
         graph = cap.graph
 
     def step():
+        if random:
+            noise.normal_(generator=gen).clamp_(-cfg.action_clip, cfg.action_clip)
+            torch.add(default, noise, alpha=cfg.action_scale, out=targets)
         if graph is not None:
             wp.capture_launch(graph)
         else:
@@ -147,7 +167,9 @@ def bench_bare(cfg, args) -> tuple[float, dict]:
     rate = cfg.num_envs * args.steps / statistics.median(times)
     q = s0.joint_q.numpy().reshape(cfg.num_envs, -1)
     finite = np.isfinite(q).all(axis=1)
-    ground = grid.height_at(q[:, 0:2]) if grid is not None else np.zeros(cfg.num_envs)
+    ground = np.zeros(cfg.num_envs)
+    if grid is not None:
+        ground[finite] = grid.height_at(q[finite, 0:2])
     data = physics.mjw_data
     info = {
         "below_surface": int((finite & (q[:, 2] < ground)).sum()),
@@ -189,6 +211,8 @@ def main(argv=None) -> int:
                 "nan_resets": n_nan,
                 "device": device_name,
                 "terrain": args.terrain,
+                "actions": args.actions,
+                "bare_targets": args.bare_targets,
             }
         )
         print(
@@ -200,8 +224,8 @@ def main(argv=None) -> int:
         writer.writeheader()
         writer.writerows(rows)
     print(
-        f"\nGo1Env vs bare Newton physics ({args.terrain}) on {device_name} "
-        f"(control steps/s, median of {args.repeats} x {args.steps})"
+        f"\nGo1Env vs bare Newton physics ({args.terrain}; actions {args.actions}, bare targets "
+        f"{args.bare_targets}) on {device_name} (control steps/s, median of {args.repeats} x {args.steps})"
     )
     print(f"{'N':>6} {'env':>12} {'bare':>12} {'env/bare':>9}")
     for r in rows:

@@ -91,6 +91,11 @@ def parse_args(argv=None):
         help="tile shape of the dense-layer GEMMs (default 32 64 32 128)",
     )
     p.add_argument("--quick", action="store_true", help="tiny nets and sizes (CPU smoke test)")
+    p.add_argument(
+        "--kernel-profile",
+        action="store_true",
+        help="CUDA: per-kernel GPU time of one eager inverse step at (H=16, B=1) and (H=8, B=max --robots)",
+    )
     return p.parse_args(argv)
 
 
@@ -195,6 +200,24 @@ def stage_profile(warp_nets, base: PlannerConfig, device, horizon: int, robots: 
         "whole step (eager)": planner._control_step,
     }
     return {name: measure(fn, timer, 2, repeats, 1.0)[0] for name, fn in stages.items()}
+
+
+def kernel_profile(warp_nets, cfg: PlannerConfig, device, robots: int, repeats: int = 3) -> list[tuple]:
+    """(kernel, GPU ms per control step, launches per step) of one eager inverse control step,
+    from Warp's CUDA activity timer, largest first."""
+    planner = InverseDynamicsPlanner(warp_nets, dataclasses.replace(cfg, use_graph=False), robots, device)
+    z = initial_states(robots)
+    planner.plan(z)  # warm-up: compile and allocate outside the timed steps
+    totals: dict[str, list[float]] = {}
+    flags = wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET
+    for _ in range(repeats):
+        with wp.ScopedTimer("plan", print=False, synchronize=True, cuda_filter=flags) as timer:
+            planner.plan(z)
+        for r in timer.timing_results:
+            entry = totals.setdefault(r.name, [0.0, 0.0])
+            entry[0] += r.elapsed / repeats
+            entry[1] += 1.0 / repeats
+    return sorted(((k, v[0], round(v[1])) for k, v in totals.items()), key=lambda row: -row[1])
 
 
 def tracking_experiment(nets, base: PlannerConfig, max_points: int, device, torch_device, horizon=8, robots=64):
@@ -365,6 +388,20 @@ def main(argv=None) -> int:
         )
         with open(args.out / "profile.csv", "w", newline="") as f:
             f.write("stage,median_ms\n" + "".join(f"{k},{v:.4f}\n" for k, v in prof.items()))
+    if args.kernel_profile and device.is_cuda:
+        rows = []
+        for h_k, b_k in ((16, 1), (8, max(args.robots))):
+            cfg_k = sized_config(base, h_k, b_k, args.max_points)
+            prof_k = kernel_profile(warp_nets[args.inverse_mass], cfg_k, device, b_k)
+            total = sum(ms for _, ms, _ in prof_k)
+            print(f"kernels of one eager inverse step, H={h_k} B={b_k} S={cfg_k.total_samples}: {total:.3f} ms GPU")
+            for name_k, ms, n in prof_k[:12]:
+                print(f"  {ms:9.3f} ms {100 * ms / total:5.1f}% x{n:<4d} {name_k[:90]}")
+            rows += [{"horizon": h_k, "robots": b_k, "kernel": k, "ms": ms, "launches": n} for k, ms, n in prof_k]
+        with open(args.out / "kernel_profile.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=["horizon", "robots", "kernel", "ms", "launches"])
+            writer.writeheader()
+            writer.writerows(rows)
     # tracking of the two command modes
     track = tracking_experiment(nets[args.inverse_mass], base, args.max_points, device, torch_device,
                                 robots=4 if args.quick else 64)  # fmt: skip

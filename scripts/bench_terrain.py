@@ -1,14 +1,15 @@
 """Benchmark: what makes terrain contact cheaper (bare Newton physics, the env's model and solver).
 
     python scripts/bench_terrain.py --num-envs 4096 --out bench_out
-    python scripts/bench_terrain.py --variant "coarse:terrain.cell_size=0.1" --variant "plane:terrain=flat"
+    python scripts/bench_terrain.py --variant "fine:terrain.cell_size=0.05" --variant "plane:terrain=flat"
 
 Each variant is the env config (default: the full legged_gym curriculum grid, MuJoCo-Warp
 contacts) with ``KEY=VALUE`` overrides, given as ``NAME:KEY=VALUE;KEY=VALUE``; ``terrain=NAME``
 picks another terrain (``flat``, ``curriculum`` or an evaluation terrain). For each: control
-steps/s of the standing Go1s (Newton's PD drive holding the default pose, CUDA graph of the
-substeps; median of ``--repeats``), the speed relative to the first variant, and what the physics
-did: robots whose base ended below the surface (fell through), non-finite states, and contacts
+steps/s of the Go1s (Newton's PD drive holding the default pose, or with ``--actions random``
+tracking the env's targets for random actions; CUDA graph of the substeps; median of
+``--repeats``), the speed relative to the first variant, and what the physics did: robots
+whose base ended below the surface (fell through), non-finite states, and contacts
 per world at the end. Writes ``bench_terrain.csv`` and prints a short table last.
 """
 
@@ -24,13 +25,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 DEFAULT_VARIANTS = (
     "curriculum:",
     "plane:terrain=flat",
-    "cell_10cm:terrain.cell_size=0.1",
+    "cell_5cm:terrain.cell_size=0.05",
     "chunks_4x4:sim.terrain_chunks=4",
-    "contacts_32:sim.contacts_per_world=32;sim.constraints_per_world=128",
-    "contacts_64:sim.contacts_per_world=64;sim.constraints_per_world=256",
+    "contacts_32:sim.contacts_per_world=32;sim.constraints_per_world=144",
+    "contacts_64:sim.contacts_per_world=64;sim.constraints_per_world=272",
     "gap_5mm:sim.rigid_gap=0.005",
     "newton_pipeline:sim.collision_pipeline=newton;sim.contacts_per_world=128;sim.constraints_per_world=512",
-    "cell_10cm+contacts_32:terrain.cell_size=0.1;sim.contacts_per_world=32;sim.constraints_per_world=128",
+    "njmax_160:sim.constraints_per_world=160",
 )
 """Name and overrides of the default sweep; the first is the reference."""
 
@@ -72,6 +73,12 @@ def parse_args(argv=None):
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--out", default="bench_out", help="folder for bench_terrain.csv")
     p.add_argument(
+        "--actions",
+        choices=["zero", "random"],
+        default="zero",
+        help="PD targets: hold the default pose, or the env's targets for N(0, 1) actions",
+    )
+    p.add_argument(
         "--variant", action="append", default=None, metavar="NAME:KEY=VALUE;...", help="repeatable; default: a sweep"
     )
     return p.parse_args(argv)
@@ -79,6 +86,7 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    args.bare_targets = "same"  # bench_env.bench_bare: targets follow --actions
     import torch
     import warp as wp
     from bench_env import bench_bare
@@ -119,7 +127,7 @@ def main(argv=None) -> int:
         writer.writeheader()
         writer.writerows(rows)
     print(
-        f"\nBare Newton physics, {args.num_envs} standing Go1s on {device_name} "
+        f"\nBare Newton physics, {args.num_envs} Go1s (actions {args.actions}) on {device_name} "
         f"(median of {args.repeats} x {args.steps})"
     )
     print(f"{'variant':18} {'steps/s':>11} {'vs ' + rows[0]['variant'][:10]:>14} {'below':>6} {'nan':>4} {'con/w':>6}")

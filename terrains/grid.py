@@ -158,7 +158,7 @@ class TerrainGrid:
         *,
         tile_size: float = 8.0,
         border: float = 1.0,
-        cell_size: float = 0.05,
+        cell_size: float = 0.1,
         seed: int = 0,
         origin: tuple[float, float] | None = None,
     ) -> TerrainGrid:

@@ -21,10 +21,10 @@ def _script():
 
 def test_variant_overrides_reach_the_config():
     bench = _script()
-    name, overrides = bench.parse_variant("coarse:terrain.cell_size=0.1; sim.terrain_chunks=4")
-    assert name == "coarse" and overrides == ["terrain.cell_size=0.1", "sim.terrain_chunks=4"]
+    name, overrides = bench.parse_variant("coarse:terrain.cell_size=0.2; sim.terrain_chunks=4")
+    assert name == "coarse" and overrides == ["terrain.cell_size=0.2", "sim.terrain_chunks=4"]
     cfg = bench.variant_config(8, "cpu", overrides)
-    assert cfg.terrain.cell_size == 0.1 and cfg.sim.terrain_chunks == 4 and cfg.num_envs == 8
+    assert cfg.terrain.cell_size == 0.2 and cfg.sim.terrain_chunks == 4 and cfg.num_envs == 8
     assert bench.variant_config(8, "cpu", ["terrain=flat"]).terrain is None
     stairs = bench.variant_config(8, "cpu", ["terrain=stairs_14", "sim.collision_pipeline=newton"])
     assert stairs.terrain.tiles[0].step_height == pytest.approx(0.14)

@@ -23,6 +23,7 @@ CELL = 0.05
 
 
 def _tile(cfg: TerrainConfig, **kwargs) -> TerrainGrid:
+    kwargs.setdefault("cell_size", CELL)  # the exact-geometry checks below are written for 5 cm cells
     return TerrainGrid.from_tile(cfg, border=0.5, **kwargs)
 
 

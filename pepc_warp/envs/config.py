@@ -32,8 +32,10 @@ class SimConfig:
     the contact buffers (robots fall through the floor); 0.01 gives ~16 per robot on flat ground."""
     contacts_per_world: int = 48
     """``nconmax``: contacts per world (Newton sizes MuJoCo-Warp's pool ``num_envs`` times this)."""
-    constraints_per_world: int = 160
-    """``njmax`` per world (constraint rows: 4 per pyramidal contact plus joint limits)."""
+    constraints_per_world: int = 208
+    """``njmax`` per world: constraint rows, 4 per pyramidal contact (``4 * contacts_per_world``)
+    plus 16 for joint limits. Fewer rows than that drops contacts on rough terrain (MuJoCo-Warp's
+    "nefc overflow")."""
     solver_iterations: int = 10
     """MuJoCo Newton-solver iterations per step (MuJoCo's default 100 is far more than a legged
     robot on ground needs; mjlab uses 10)."""
