@@ -91,6 +91,7 @@ def parse_args(argv=None):
         help="tile shape of the dense-layer GEMMs (default 32 64 32 128)",
     )
     p.add_argument("--quick", action="store_true", help="tiny nets and sizes (CPU smoke test)")
+    p.add_argument("--replot", action="store_true", help="only redraw <out>/latency.png from <out>/latency.csv")
     p.add_argument(
         "--kernel-profile",
         action="store_true",
@@ -247,8 +248,21 @@ def tracking_experiment(nets, base: PlannerConfig, max_points: int, device, torc
     return rows
 
 
+def read_results(path: Path) -> list[dict]:
+    """Rows of a ``latency.csv`` written by this script, numbers parsed."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        r["horizon"], r["robots"], r["median_ms"] = int(r["horizon"]), int(r["robots"]), float(r["median_ms"])
+    return rows
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.replot:
+        results = read_results(args.out / "latency.csv")
+        plot(results, args.out / "latency.png", results[0]["device"] if results else "")
+        return 0
     if args.quick:
         args.hidden = [32, 32]
         args.horizons = [h for h in args.horizons if h <= 8] or [4]
@@ -424,21 +438,30 @@ def plot(results, path: Path, device_name: str) -> None:
         print("matplotlib missing: no plot")
         return
     robots = sorted({r["robots"] for r in results})
+    methods = list(dict.fromkeys(r["method"] for r in results))
+    colors = {m: f"C{i}" for i, m in enumerate(methods)}  # one colour per method in every panel
     fig, axes = plt.subplots(1, len(robots), figsize=(max(6.0, 4.2 * len(robots)), 3.8), squeeze=False)
     for ax, b in zip(axes[0], robots, strict=True):
-        for method in dict.fromkeys(r["method"] for r in results):
+        for method in methods:
             rows = sorted(
                 (r for r in results if r["robots"] == b and r["method"] == method), key=lambda r: r["horizon"]
             )
             if rows:
-                ax.plot([r["horizon"] for r in rows], [r["median_ms"] for r in rows], "o-", label=method)
+                ax.plot(
+                    [r["horizon"] for r in rows],
+                    [r["median_ms"] for r in rows],
+                    "o-",
+                    color=colors[method],
+                    label=method,
+                )
         ax.axhline(20.0, color="grey", ls=":", lw=1)
         ax.set_yscale("log")
         ax.set_xlabel("horizon H")
         ax.set_title(f"B = {b}")
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("latency per control step [ms]")
-    axes[0][-1].legend(fontsize=8)
+    handles = [plt.Line2D([], [], color=colors[m], marker="o", label=m) for m in methods]
+    axes[0][-1].legend(handles=handles, fontsize=8)
     fig.suptitle(f"MPC latency per control step vs horizon ({device_name}); dotted: 20 ms", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
