@@ -57,3 +57,32 @@ def test_bad_variants_name_the_problem():
 def test_sim_config_rejects_bad_collision_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
         SimConfig(**kwargs)
+
+
+def _load(name: str):
+    path = SCRIPT.parent / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_benchmarks_run_on_cpu(tmp_path, monkeypatch):
+    """Both benchmarks run end to end on Warp's CPU device and write their tables."""
+    import csv
+
+    monkeypatch.syspath_prepend(str(SCRIPT.parent))  # bench_terrain imports bench_env
+    small = ["--device", "cpu", "--num-envs", "2", "--steps", "2", "--warmup", "1", "--repeats", "1"]
+    bench_env = _load("bench_env")
+    for actions in ("random", "zero"):
+        assert bench_env.main([*small, "--out", str(tmp_path / actions), "--actions", actions]) == 0
+        (row,) = list(csv.DictReader(open(tmp_path / actions / "bench_env.csv")))
+        assert row["actions"] == actions and float(row["env_steps_per_s"]) > 0 and float(row["bare_steps_per_s"]) > 0
+    out = tmp_path / "terrain"
+    variants = ["--variant", "stairs:terrain=stairs_14", "--variant", "chunks:terrain=stairs_14;sim.terrain_chunks=2"]
+    assert _script().main([*small, "--out", str(out), *variants]) == 0
+    rows = list(csv.DictReader(open(out / "bench_terrain.csv")))
+    assert [r["variant"] for r in rows] == ["stairs", "chunks"]
+    assert all(int(r["below_surface"]) == 0 and int(r["non_finite"]) == 0 for r in rows)
+    assert float(rows[0]["vs_first"]) == 1.0
