@@ -25,6 +25,9 @@ import functools
 import numpy as np
 import warp as wp
 
+from . import dense_cublas, dense_simt
+from .activations import _ACT_FUNCS, ACTIVATIONS, sigmoid, softplus  # noqa: F401 (re-exported)
+
 
 @dataclasses.dataclass(frozen=True)
 class TileConfig:
@@ -34,8 +37,8 @@ class TileConfig:
     """Rows (points) per output tile."""
     n: int = 64
     """Output features per output tile."""
-    k: int = 32
-    """Reduction chunk."""
+    k: int = 64
+    """Reduction chunk (64 measured fastest for the 256-wide layers on an H100: 1.1x over 32)."""
     block_dim: int = 128
     """Threads per block (CUDA; the CPU runs each block serially)."""
 
@@ -57,11 +60,11 @@ def tile_config() -> TileConfig:
     return _TILES[0]
 
 
-ACTIVATIONS = ("tanh", "elu", "softplus", "relu", "silu", "linear")
-"""Activations the kernels implement (``linear`` is the output layer of every MLP)."""
-
-PRECISIONS = ("float32", "tf32")
-"""GEMM input precisions: exact float32 FMA, or TF32 tensor cores (CUDA, sm_80+) with float32 sums."""
+PRECISIONS = ("float32", "tf32", "float16")
+"""GEMM input precisions, all with float32 sums, bias and activations: exact float32 FMA; TF32
+tensor cores (CUDA, sm_80+); or float16 operands (activations rounded to half on load, weights
+stored in half) on tensor cores. With the ``cublas`` backend the float16 product is also rounded to
+half before the float32 epilogue. Small batches (:data:`SMALL_BATCH_ROWS`) always run float32."""
 
 
 @wp.struct
@@ -74,6 +77,10 @@ class DenseLayer:
     """Transposed weight, shape (in, out), float32 (the forward passes multiply by it)."""
     bias: wp.array[float]
     """Bias, shape (out,), float32."""
+    weight_h: wp.array2d[wp.float16]
+    """``weight`` rounded to float16 (the ``float16`` precision's adjoint pass)."""
+    weight_t_h: wp.array2d[wp.float16]
+    """``weight_t`` rounded to float16 (the ``float16`` precision's forward passes)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,6 +123,8 @@ def mlp_weights_from_torch(mlp, device=None) -> MLPWeights:
         layer.weight = wp.array(np.ascontiguousarray(w), dtype=float, device=device)
         layer.weight_t = wp.array(np.ascontiguousarray(w.T), dtype=float, device=device)
         layer.bias = wp.array(b, dtype=float, device=device)
+        layer.weight_h = wp.array(np.ascontiguousarray(w).astype(np.float16), dtype=wp.float16, device=device)
+        layer.weight_t_h = wp.array(np.ascontiguousarray(w.T).astype(np.float16), dtype=wp.float16, device=device)
         layers.append(layer)
         if not dims:
             dims.append(w.shape[1])
@@ -136,102 +145,6 @@ def mlp_weights_from_torch(mlp, device=None) -> MLPWeights:
 
 
 # --------------------------------------------------------------------------------------------
-# Activations: value and derivative as functions of the pre-activation z (torch's definitions).
-
-
-@wp.func
-def _tanh(z: float):
-    return wp.tanh(z)
-
-
-@wp.func
-def _tanh_grad(z: float):
-    t = wp.tanh(z)
-    return 1.0 - t * t
-
-
-@wp.func
-def _elu(z: float):
-    if z > 0.0:
-        return 1.0 * z
-    return wp.exp(z) - 1.0
-
-
-@wp.func
-def _elu_grad(z: float):
-    if z > 0.0:
-        return 1.0
-    return wp.exp(z)
-
-
-@wp.func
-def softplus(z: float):
-    """torch.nn.functional.softplus (beta 1, threshold 20)."""
-    if z > 20.0:
-        return 1.0 * z
-    return wp.max(z, 0.0) + wp.log(1.0 + wp.exp(-wp.abs(z)))
-
-
-@wp.func
-def sigmoid(z: float):
-    """The logistic function, evaluated without overflow."""
-    if z >= 0.0:
-        return 1.0 / (1.0 + wp.exp(-z))
-    e = wp.exp(z)
-    return e / (1.0 + e)
-
-
-@wp.func
-def _softplus_grad(z: float):
-    if z > 20.0:
-        return 1.0
-    return sigmoid(z)
-
-
-@wp.func
-def _relu(z: float):
-    return wp.max(z, 0.0)
-
-
-@wp.func
-def _relu_grad(z: float):
-    if z > 0.0:
-        return 1.0
-    return 0.0
-
-
-@wp.func
-def _silu(z: float):
-    return z * sigmoid(z)
-
-
-@wp.func
-def _silu_grad(z: float):
-    g = sigmoid(z)
-    return g * (1.0 + z * (1.0 - g))
-
-
-@wp.func
-def _linear(z: float):
-    return 1.0 * z
-
-
-@wp.func
-def _linear_grad(z: float):
-    return 1.0
-
-
-_ACT_FUNCS = {
-    "tanh": (_tanh, _tanh_grad),
-    "elu": (_elu, _elu_grad),
-    "softplus": (softplus, _softplus_grad),
-    "relu": (_relu, _relu_grad),
-    "silu": (_silu, _silu_grad),
-    "linear": (_linear, _linear_grad),
-}
-
-
-# --------------------------------------------------------------------------------------------
 # Kernel factories (one compiled module per activation / pass / precision, built on first use).
 # Each variant needs its own ``name``: the module hash does not see the closure's activation.
 
@@ -242,6 +155,7 @@ def _forward_kernel(activation: str, store_grad: bool, precision: str, tiles: Ti
     act, act_grad = _ACT_FUNCS[activation]
     is_linear = activation == "linear"
     tf32 = precision == "tf32"
+    half = precision == "float16"
 
     @wp.kernel(
         enable_backward=False,
@@ -260,11 +174,15 @@ def _forward_kernel(activation: str, store_grad: bool, precision: str, tiles: Ti
         nk = (layer.weight_t.shape[0] + TK - 1) // TK
         for kk in range(nk):
             a = wp.tile_load(x_in, shape=(TM, TK), offset=(i * TM, kk * TK))
-            b = wp.tile_load(layer.weight_t, shape=(TK, TN), offset=(kk * TK, j * TN))
-            if wp.static(tf32):
-                wp.tile_matmul(a, b, acc, precision="tf32")
+            if wp.static(half):
+                b = wp.tile_load(layer.weight_t_h, shape=(TK, TN), offset=(kk * TK, j * TN))
+                wp.tile_matmul(wp.tile_astype(a, wp.float16), b, acc)
             else:
-                wp.tile_matmul(a, b, acc)
+                b = wp.tile_load(layer.weight_t, shape=(TK, TN), offset=(kk * TK, j * TN))
+                if wp.static(tf32):
+                    wp.tile_matmul(a, b, acc, precision="tf32")
+                else:
+                    wp.tile_matmul(a, b, acc)
         bias = wp.tile_load(layer.bias, shape=(TN,), offset=(j * TN,))
         z = wp.tile_map(wp.add, acc, wp.tile_broadcast(bias, shape=(TM, TN)))
         if wp.static(is_linear):
@@ -283,6 +201,7 @@ def _dual_kernel(activation: str, precision: str, tiles: TileConfig):
     act, act_grad = _ACT_FUNCS[activation]
     is_linear = activation == "linear"
     tf32 = precision == "tf32"
+    half = precision == "float16"
 
     @wp.kernel(
         enable_backward=False,
@@ -303,17 +222,20 @@ def _dual_kernel(activation: str, precision: str, tiles: TileConfig):
         acc_t = wp.tile_zeros(shape=(TM, TN), dtype=float)
         nk = (layer.weight_t.shape[0] + TK - 1) // TK
         for kk in range(nk):
-            b = wp.tile_load(layer.weight_t, shape=(TK, TN), offset=(kk * TK, j * TN))
             a = wp.tile_load(x_in, shape=(TM, TK), offset=(i * TM, kk * TK))
-            if wp.static(tf32):
-                wp.tile_matmul(a, b, acc, precision="tf32")
-            else:
-                wp.tile_matmul(a, b, acc)
             at = wp.tile_load(t_in, shape=(TM, TK), offset=(i * TM, kk * TK))
-            if wp.static(tf32):
-                wp.tile_matmul(at, b, acc_t, precision="tf32")
+            if wp.static(half):
+                b = wp.tile_load(layer.weight_t_h, shape=(TK, TN), offset=(kk * TK, j * TN))
+                wp.tile_matmul(wp.tile_astype(a, wp.float16), b, acc)
+                wp.tile_matmul(wp.tile_astype(at, wp.float16), b, acc_t)
             else:
-                wp.tile_matmul(at, b, acc_t)
+                b = wp.tile_load(layer.weight_t, shape=(TK, TN), offset=(kk * TK, j * TN))
+                if wp.static(tf32):
+                    wp.tile_matmul(a, b, acc, precision="tf32")
+                    wp.tile_matmul(at, b, acc_t, precision="tf32")
+                else:
+                    wp.tile_matmul(a, b, acc)
+                    wp.tile_matmul(at, b, acc_t)
         bias = wp.tile_load(layer.bias, shape=(TN,), offset=(j * TN,))
         z = wp.tile_map(wp.add, acc, wp.tile_broadcast(bias, shape=(TM, TN)))
         if wp.static(is_linear):
@@ -332,6 +254,7 @@ def _dual_kernel(activation: str, precision: str, tiles: TileConfig):
 def _reverse_kernel(scale_by_s: bool, precision: str, tiles: TileConfig):
     TM, TN, TK = tiles.m, tiles.n, tiles.k
     tf32 = precision == "tf32"
+    half = precision == "float16"
 
     @wp.kernel(
         enable_backward=False,
@@ -350,11 +273,15 @@ def _reverse_kernel(scale_by_s: bool, precision: str, tiles: TileConfig):
         nk = (layer.weight.shape[0] + TK - 1) // TK
         for kk in range(nk):
             a = wp.tile_load(g_in, shape=(TM, TK), offset=(i * TM, kk * TK))
-            b = wp.tile_load(layer.weight, shape=(TK, TN), offset=(kk * TK, j * TN))
-            if wp.static(tf32):
-                wp.tile_matmul(a, b, acc, precision="tf32")
+            if wp.static(half):
+                b = wp.tile_load(layer.weight_h, shape=(TK, TN), offset=(kk * TK, j * TN))
+                wp.tile_matmul(wp.tile_astype(a, wp.float16), b, acc)
             else:
-                wp.tile_matmul(a, b, acc)
+                b = wp.tile_load(layer.weight, shape=(TK, TN), offset=(kk * TK, j * TN))
+                if wp.static(tf32):
+                    wp.tile_matmul(a, b, acc, precision="tf32")
+                else:
+                    wp.tile_matmul(a, b, acc)
         if wp.static(scale_by_s):
             s = wp.tile_load(s_in, shape=(TM, TN), offset=(i * TM, j * TN))
             wp.tile_store(g_out, wp.tile_map(wp.mul, acc, s), offset=(i * TM, j * TN))
@@ -367,6 +294,31 @@ def _reverse_kernel(scale_by_s: bool, precision: str, tiles: TileConfig):
 def _grid(rows: int, cols: int) -> tuple[int, int]:
     t = tile_config()
     return ((rows + t.m - 1) // t.m, (cols + t.n - 1) // t.n)
+
+
+GEMM_BACKENDS = ("tile", "cublas")
+"""Who multiplies the large batches: Warp tile GEMMs (:class:`TileConfig`), or cuBLAS through
+PyTorch on Warp's stream with Warp epilogues (:mod:`.dense_cublas`)."""
+
+SMALL_BATCH_ROWS = 64
+"""Default of :func:`set_small_batch_rows`: launches over at most this many rows run the SIMT
+kernels of :mod:`.dense_simt` (float32 sums, any backend or precision); the Dreamer rollout and the
+command of a few robots are latency-bound."""
+
+_SIMT_ROWS = [SMALL_BATCH_ROWS]
+
+
+def set_small_batch_rows(rows: int) -> None:
+    """Launches over at most ``rows`` rows run the SIMT kernels from now on (0: never)."""
+    if rows < 0:
+        raise ValueError(f"rows must be >= 0, got {rows}")
+    _SIMT_ROWS[0] = int(rows)
+
+
+def _path(rows: int, backend: str) -> str:
+    if backend not in GEMM_BACKENDS:
+        raise ValueError(f"backend must be one of {GEMM_BACKENDS}, got {backend!r}")
+    return "simt" if rows <= _SIMT_ROWS[0] else backend
 
 
 def _check(arr, rows: int, cols: int, name: str) -> None:
@@ -386,6 +338,8 @@ def dense_forward(
     y: wp.array2d[float],
     s: wp.array2d[float] | None = None,
     precision: str = "float32",
+    backend: str = "tile",
+    temps: Scratch | None = None,
 ) -> None:
     """``y = act(x W^T + b)``; with ``s`` also ``s = act'(x W^T + b)``.
 
@@ -397,12 +351,22 @@ def dense_forward(
         y: Outputs, shape (P, out).
         s: Optional activation derivatives, shape (P, out).
         precision: One of :data:`PRECISIONS`.
+        backend: One of :data:`GEMM_BACKENDS` (batches of up to :func:`set_small_batch_rows` rows
+            run the SIMT kernels either way).
+        temps: Owner of the cuBLAS path's temporaries (default: a process-wide cache).
     """
     rows = x.shape[0]
     _check(x, rows, dims[0], "x")
     _check(y, rows, dims[1], "y")
     if s is not None:
         _check(s, rows, dims[1], "s")
+    path = _path(rows, backend)
+    if path == "simt":
+        dense_simt.forward(layer, activation, x, y, s)
+        return
+    if path == "cublas":
+        dense_cublas.forward(layer, activation, x, y, s, precision, temps)
+        return
     kernel = _forward_kernel(activation, s is not None, precision, tile_config())
     wp.launch_tiled(
         kernel,
@@ -424,6 +388,8 @@ def dense_dual(
     s: wp.array2d[float],
     t_out: wp.array2d[float],
     precision: str = "float32",
+    backend: str = "tile",
+    temps: Scratch | None = None,
 ) -> None:
     """Primal and tangent: ``y = act(z)``, ``s = act'(z)``, ``t_out = (t W^T) * s`` with
     ``z = x W^T + b``. Shapes: x, t (P, in); y, s, t_out (P, out)."""
@@ -432,6 +398,13 @@ def dense_dual(
     _check(t, rows, dims[0], "t")
     for name, arr in (("y", y), ("s", s), ("t_out", t_out)):
         _check(arr, rows, dims[1], name)
+    path = _path(rows, backend)
+    if path == "simt":
+        dense_simt.dual(layer, activation, x, t, y, s, t_out)
+        return
+    if path == "cublas":
+        dense_cublas.dual(layer, activation, x, t, y, s, t_out, precision, temps)
+        return
     wp.launch_tiled(
         _dual_kernel(activation, precision, tile_config()),
         dim=_grid(rows, dims[1]),
@@ -449,6 +422,8 @@ def dense_reverse(
     g_out: wp.array2d[float],
     s: wp.array2d[float] | None = None,
     precision: str = "float32",
+    backend: str = "tile",
+    temps: Scratch | None = None,
 ) -> None:
     """Adjoint of one layer: ``g_out = (g W) * s`` (``* s`` only when ``s`` is given).
 
@@ -458,6 +433,13 @@ def dense_reverse(
     _check(g_out, rows, dims[0], "g_out")
     if s is not None:
         _check(s, rows, dims[0], "s")
+    path = _path(rows, backend)
+    if path == "simt":
+        dense_simt.reverse(layer, g, g_out, s)
+        return
+    if path == "cublas":
+        dense_cublas.reverse(layer, g, g_out, s, precision, temps)
+        return
     wp.launch_tiled(
         _reverse_kernel(s is not None, precision, tile_config()),
         dim=_grid(rows, dims[0]),
@@ -479,7 +461,27 @@ class Scratch:
 
     def __init__(self, count: int, size: int, device=None):
         self.size = int(size)
+        self.device = wp.get_device(device)
         self.buffers = [wp.zeros(self.size, dtype=float, device=device) for _ in range(count)]
+        self._torch = {}  # role -> flat torch buffer of the cuBLAS path (dense_cublas)
+
+    def torch_buffer(self, role: str, shape: tuple[int, ...], dtype):
+        """A torch tensor of ``shape``/``dtype`` for temporary ``role`` of the cuBLAS path, owned by
+        this scratch (so freed with it); it grows on demand, which must happen before a graph is
+        captured (the first, eager step does it)."""
+        import math
+
+        numel = math.prod(shape)
+        buf = self._torch.get((role, dtype))
+        if buf is None or buf.numel() < numel:
+            if self.device.is_cuda and wp.get_stream(self.device).is_capturing:
+                raise RuntimeError(
+                    f"cuBLAS temporary {role} {shape} first needed during graph capture; step eagerly first"
+                )
+            import torch
+
+            buf = self._torch[(role, dtype)] = torch.empty(numel, dtype=dtype, device=wp.device_to_torch(self.device))
+        return buf[:numel].view(shape)
 
     def view(self, index: int, rows: int, cols: int) -> wp.array2d[float]:
         """Buffer ``index`` as a (rows, cols) array."""
@@ -495,6 +497,7 @@ def mlp_forward(
     scratch: Scratch,
     slots: tuple[int, int] = (0, 1),
     precision: str = "float32",
+    backend: str = "tile",
 ) -> None:
     """Evaluate a whole MLP on already standardised inputs ``x`` (P, in) into ``y`` (P, out).
 
@@ -505,10 +508,10 @@ def mlp_forward(
     for li, layer in enumerate(net.layers):
         dims = (net.dims[li], net.dims[li + 1])
         if li == n - 1:
-            dense_forward(layer, dims, "linear", h, y, precision=precision)
+            dense_forward(layer, dims, "linear", h, y, precision=precision, backend=backend, temps=scratch)
         else:
             out = scratch.view(slots[li % 2], rows, dims[1])
-            dense_forward(layer, dims, net.activation, h, out, precision=precision)
+            dense_forward(layer, dims, net.activation, h, out, precision=precision, backend=backend, temps=scratch)
             h = out
 
 

@@ -6,6 +6,7 @@ import torch
 import warp as wp
 
 from pepc_warp.kernels.mlp import (
+    SMALL_BATCH_ROWS,
     Scratch,
     dense_dual,
     dense_forward,
@@ -38,10 +39,17 @@ def layer_of(n_in, n_out, seed):
 # widths off the tile sizes (32 x 64 x 32) on purpose
 SHAPES = [(18, 37), (37, 171), (70, 1)]
 
+# (rows, backend): a small batch runs the SIMT kernels; larger ones the tile GEMMs or cuBLAS (torch)
+PATHS = [
+    pytest.param(45, "tile", id="simt"),
+    pytest.param(SMALL_BATCH_ROWS + 33, "tile", id="tile"),
+    pytest.param(SMALL_BATCH_ROWS + 33, "cublas", id="cublas"),
+]
 
+
+@pytest.mark.parametrize("rows, backend", PATHS)
 @pytest.mark.parametrize("activation", ["tanh", "elu", "softplus", "relu", "silu", "linear"])
-def test_dense_forward_matches_torch(activation):
-    rows = 45
+def test_dense_forward_matches_torch(activation, rows, backend):
     for n_in, n_out in SHAPES:
         net, w = layer_of(n_in, n_out, seed=n_in)
         x = torch.randn(rows, n_in, dtype=torch.float64)
@@ -49,7 +57,7 @@ def test_dense_forward_matches_torch(activation):
             wp.zeros((rows, n_out), dtype=float, device=DEV),
             wp.zeros((rows, n_out), dtype=float, device=DEV),
         )
-        dense_forward(w.layers[0], (n_in, n_out), activation, f32(x), y, s)
+        dense_forward(w.layers[0], (n_in, n_out), activation, f32(x), y, s, backend=backend)
         z = net.layers[0](x.float().double()).requires_grad_(True)
         act = (lambda t: t) if activation == "linear" else activation_fn(activation)
         ref = act(z)
@@ -62,33 +70,33 @@ def test_dense_forward_matches_torch(activation):
             assert np.allclose(s.numpy()[mask], grad.numpy()[mask])
 
 
-@pytest.mark.parametrize("activation", ["tanh", "softplus"])
-def test_dense_dual_is_jvp(activation):
-    rows = 33
+@pytest.mark.parametrize("rows, backend", PATHS)
+@pytest.mark.parametrize("activation", ["tanh", "softplus", "linear"])
+def test_dense_dual_is_jvp(activation, rows, backend):
     for n_in, n_out in SHAPES[:2]:
         net, w = layer_of(n_in, n_out, seed=3 + n_in)
         x = torch.randn(rows, n_in, dtype=torch.float64)
         t = torch.randn(rows, n_in, dtype=torch.float64)
         outs = [wp.zeros((rows, n_out), dtype=float, device=DEV) for _ in range(3)]
-        dense_dual(w.layers[0], (n_in, n_out), activation, f32(x), f32(t), *outs)
-        act = activation_fn(activation)
+        dense_dual(w.layers[0], (n_in, n_out), activation, f32(x), f32(t), *outs, backend=backend)
+        act = (lambda a: a) if activation == "linear" else activation_fn(activation)
         lin = net.layers[0]
         y, ty = torch.func.jvp(lambda a, act=act, lin=lin: act(lin(a)), (x.float().double(),), (t.float().double(),))
         assert rel_err(outs[0].numpy(), y.detach()) < TOL
         assert rel_err(outs[2].numpy(), ty.detach()) < TOL
 
 
-def test_dense_reverse_is_vjp():
-    rows = 41
+@pytest.mark.parametrize("rows, backend", PATHS)
+def test_dense_reverse_is_vjp(rows, backend):
     for n_in, n_out in SHAPES:
         net, w = layer_of(n_in, n_out, seed=7 + n_in)
         g = torch.randn(rows, n_out, dtype=torch.float64)
         s = torch.rand(rows, n_in, dtype=torch.float64)
         out = wp.zeros((rows, n_in), dtype=float, device=DEV)
-        dense_reverse(w.layers[0], (n_in, n_out), f32(g), out)
+        dense_reverse(w.layers[0], (n_in, n_out), f32(g), out, backend=backend)
         ref = g.float().double() @ net.layers[0].weight.float().double()
         assert rel_err(out.numpy(), ref.detach()) < TOL
-        dense_reverse(w.layers[0], (n_in, n_out), f32(g), out, f32(s))
+        dense_reverse(w.layers[0], (n_in, n_out), f32(g), out, f32(s), backend=backend)
         assert rel_err(out.numpy(), (ref * s.float().double()).detach()) < TOL
 
 
@@ -117,3 +125,47 @@ def test_shape_checks():
             wp.zeros((4, 17), dtype=float, device=DEV),
             wp.zeros((4, 37), dtype=float, device=DEV),
         )
+
+
+def half(x: torch.Tensor) -> torch.Tensor:
+    """The float16 value the ``float16`` GEMMs multiply, in float64."""
+    return x.half().double()
+
+
+@pytest.mark.parametrize("backend", ["tile", "cublas"])
+def test_float16_passes_round_operands_and_sum_in_float32(backend):
+    """``precision="float16"``: operands rounded to half, products summed in float32 (cuBLAS also
+    rounds the product to half); exact to float32 (half) against the rounded operands, and within
+    half precision of the float64 layer."""
+    rows = SMALL_BATCH_ROWS + 5
+    tol = TOL if backend == "tile" else 2e-3
+    n_in, n_out = 37, 171
+    net, w = layer_of(n_in, n_out, seed=11)
+    lin = net.layers[0]
+    wt, b = half(lin.weight.detach()), lin.bias.detach().float().double()
+    x = torch.randn(rows, n_in, dtype=torch.float64)
+    t = torch.randn(rows, n_in, dtype=torch.float64)
+    g = torch.randn(rows, n_out, dtype=torch.float64)
+    s_in = torch.rand(rows, n_in, dtype=torch.float64)
+    outs = [wp.zeros((rows, n_out), dtype=float, device=DEV) for _ in range(3)]
+    dense_dual(w.layers[0], (n_in, n_out), "tanh", f32(x), f32(t), *outs, precision="float16", backend=backend)
+    z = half(x.float()) @ wt.T + b
+    y_ref, s_ref = torch.tanh(z), 1.0 - torch.tanh(z) ** 2
+    t_ref = (half(t.float()) @ wt.T) * s_ref
+    assert rel_err(outs[0].numpy(), y_ref) < tol
+    assert rel_err(outs[2].numpy(), t_ref) < tol
+    exact = torch.tanh(lin(x.float().double()))
+    assert 1e-6 < rel_err(outs[0].numpy(), exact.detach()) < 5e-3  # rounded, but only to half precision
+    y = wp.zeros((rows, n_out), dtype=float, device=DEV)
+    dense_forward(w.layers[0], (n_in, n_out), "tanh", f32(x), y, precision="float16", backend=backend)
+    assert rel_err(y.numpy(), y_ref) < tol
+    g_out = wp.zeros((rows, n_in), dtype=float, device=DEV)
+    dense_reverse(w.layers[0], (n_in, n_out), f32(g), g_out, f32(s_in), precision="float16", backend=backend)
+    assert rel_err(g_out.numpy(), (half(g.float()) @ wt) * s_in.float().double()) < tol
+
+
+def test_unknown_backend_names_the_problem():
+    _, w = layer_of(18, 37, seed=1)
+    x, y = wp.zeros((4, 18), dtype=float, device=DEV), wp.zeros((4, 37), dtype=float, device=DEV)
+    with pytest.raises(ValueError, match="backend must be one of"):
+        dense_forward(w.layers[0], (18, 37), "tanh", x, y, backend="cutlass")
