@@ -134,46 +134,36 @@ def _lower(i: int, j: int) -> int:
 
 
 @wp.func
-def _load18(a: wp.array2d[float], p: int) -> vec18:
-    v = vec18()
-    for i in range(NQ):
-        v[i] = a[p, i]
-    return v
+def _l_entry(o: wp.array2d[float], p: int, i: int, k: int) -> float:
+    """``L[i, k]`` (k <= i) of the full factor: softplus on the diagonal, raw output below."""
+    if k == i:
+        return softplus(o[p, i])
+    return o[p, _lower(i, k)]
 
 
-@wp.func
-def _lt_times(o: wp.array2d[float], p: int, x: vec18) -> vec18:
-    """``L^T x`` of the full factor."""
-    y = vec18()
-    for j in range(NQ):
-        acc = softplus(o[p, j]) * x[j]
-        for i in range(j + 1, NQ):
-            acc += o[p, _lower(i, j)] * x[i]
-        y[j] = acc
-    return y
-
-
-@wp.func
-def _l_times(o: wp.array2d[float], p: int, x: vec18) -> vec18:
-    """``L x`` of the full factor."""
-    y = vec18()
-    for i in range(NQ):
-        acc = softplus(o[p, i]) * x[i]
-        for j in range(i):
-            acc += o[p, _lower(i, j)] * x[j]
-        y[i] = acc
-    return y
-
-
-@wp.func
-def mass_times(o: wp.array2d[float], p: int, full: int, eps: float, x: vec18) -> vec18:
-    """``M(q_p) x`` from the mass network output row ``p``."""
-    if full != 0:
-        return _l_times(o, p, _lt_times(o, p, x)) + eps * x
-    y = vec18()
-    for i in range(NQ):
-        y[i] = (softplus(o[p, i]) + eps) * x[i]
-    return y
+@wp.kernel(enable_backward=False)
+def mass_tangent_w_kernel(
+    o_in: wp.array2d[float],
+    do_in: wp.array2d[float],
+    qdot_in: wp.array2d[float],
+    # outputs
+    w_out: wp.array2d[float],
+    wd_out: wp.array2d[float],
+):
+    """Full mass, first half: ``w = L^T v`` and ``wdot = Ldot^T v`` (one thread per (point, j), so
+    that neighbouring threads read neighbouring entries of the point's L row)."""
+    p, j = wp.tid()
+    oj = o_in[p, j]
+    vj = qdot_in[p, j]
+    sw = softplus(oj) * vj
+    swd = sigmoid(oj) * do_in[p, j] * vj
+    for i in range(j + 1, NQ):
+        m = _lower(i, j)
+        vi = qdot_in[p, i]
+        sw += o_in[p, m] * vi
+        swd += do_in[p, m] * vi
+    w_out[p, j] = sw
+    wd_out[p, j] = swd
 
 
 @wp.kernel(enable_backward=False)
@@ -181,36 +171,28 @@ def mass_tangent_full_kernel(
     o_in: wp.array2d[float],
     do_in: wp.array2d[float],
     qdot_in: wp.array2d[float],
+    w_in: wp.array2d[float],
+    wd_in: wp.array2d[float],
     # outputs
     mdv_out: wp.array2d[float],
     seed_out: wp.array2d[float],
 ):
-    """``Mdot qdot = Ldot w + L wdot`` (w = L^T v, wdot = Ldot^T v) and the adjoint seed
-    ``dK/dL_ij = v_i w_j`` of ``K = 1/2 v^T M v`` on the network outputs."""
-    p = wp.tid()
-    v = _load18(qdot_in, p)
-    w = vec18()
-    wd = vec18()
-    for j in range(NQ):
-        oj = o_in[p, j]
-        sw = softplus(oj) * v[j]
-        swd = sigmoid(oj) * do_in[p, j] * v[j]
-        for i in range(j + 1, NQ):
-            m = _lower(i, j)
-            sw += o_in[p, m] * v[i]
-            swd += do_in[p, m] * v[i]
-        w[j] = sw
-        wd[j] = swd
-    for i in range(NQ):
-        oi = o_in[p, i]
-        gi = sigmoid(oi)
-        acc = gi * do_in[p, i] * w[i] + softplus(oi) * wd[i]
-        seed_out[p, i] = v[i] * w[i] * gi
-        for j in range(i):
-            m = _lower(i, j)
-            acc += do_in[p, m] * w[j] + o_in[p, m] * wd[j]
-            seed_out[p, m] = v[i] * w[j]
-        mdv_out[p, i] = acc
+    """Full mass, second half: ``Mdot qdot = Ldot w + L wdot`` and the adjoint seed
+    ``dK/dL_ij = v_i w_j`` of ``K = 1/2 v^T M v`` on the network outputs (one thread per
+    (point, i))."""
+    p, i = wp.tid()
+    oi = o_in[p, i]
+    gi = sigmoid(oi)
+    vi = qdot_in[p, i]
+    wi = w_in[p, i]
+    acc = gi * do_in[p, i] * wi + softplus(oi) * wd_in[p, i]
+    seed_out[p, i] = vi * wi * gi
+    for j in range(i):
+        m = _lower(i, j)
+        wj = w_in[p, j]
+        acc += do_in[p, m] * wj + o_in[p, m] * wd_in[p, j]
+        seed_out[p, m] = vi * wj
+    mdv_out[p, i] = acc
 
 
 @wp.kernel(enable_backward=False)
@@ -231,9 +213,25 @@ def mass_tangent_diagonal_kernel(
 
 
 @wp.kernel(enable_backward=False)
+def lt_times_kernel(
+    o_in: wp.array2d[float],
+    x_in: wp.array2d[float],
+    # outputs
+    y_out: wp.array2d[float],
+):
+    """``y = L^T x`` of the full mass factor, one thread per (point, j)."""
+    p, j = wp.tid()
+    acc = softplus(o_in[p, j]) * x_in[p, j]
+    for i in range(j + 1, NQ):
+        acc += o_in[p, _lower(i, j)] * x_in[p, i]
+    y_out[p, j] = acc
+
+
+@wp.kernel(enable_backward=False)
 def inverse_head_kernel(
     o_in: wp.array2d[float],
     qddot_in: wp.array2d[float],
+    lt_qddot_in: wp.array2d[float],
     mdv_in: wp.array2d[float],
     gk_in: wp.array2d[float],
     gv_in: wp.array2d[float],
@@ -245,12 +243,19 @@ def inverse_head_kernel(
     # outputs
     tau_out: wp.array2d[float],
 ):
-    """``tau = M qddot + (Mdot qdot - dK/dq) + dV/dq - H``."""
-    p = wp.tid()
-    mq = mass_times(o_in, p, full, eps, _load18(qddot_in, p))
-    for i in range(NQ):
-        c = mdv_in[p, i] - gk_in[p, i] / mass_std_in[i]
-        tau_out[p, i] = mq[i] + c + gv_in[p, i] / pot_std_in[i] - h_in[p, i]
+    """``tau = M qddot + (Mdot qdot - dK/dq) + dV/dq - H``, one thread per (point, i); for the full
+    mass ``M qddot = L (L^T qddot) + eps qddot`` with ``lt_qddot_in = L^T qddot``."""
+    p, i = wp.tid()
+    x = qddot_in[p, i]
+    mq = wp.float32(0.0)
+    if full != 0:
+        mq = softplus(o_in[p, i]) * lt_qddot_in[p, i] + eps * x
+        for j in range(i):
+            mq += o_in[p, _lower(i, j)] * lt_qddot_in[p, j]
+    else:
+        mq = (softplus(o_in[p, i]) + eps) * x
+    c = mdv_in[p, i] - gk_in[p, i] / mass_std_in[i]
+    tau_out[p, i] = mq + c + gv_in[p, i] / pot_std_in[i] - h_in[p, i]
 
 
 @wp.func
@@ -322,17 +327,7 @@ def forward_head_kernel(
                 # (L L^T)_ij = sum_k<=j L_ik L_jk
                 acc = wp.float32(0.0)
                 for k in range(j + 1):
-                    lik = wp.float32(0.0)
-                    ljk = wp.float32(0.0)
-                    if k == i:
-                        lik = softplus(o_in[p, i])
-                    else:
-                        lik = o_in[p, _lower(i, k)]
-                    if k == j:
-                        ljk = softplus(o_in[p, j])
-                    else:
-                        ljk = o_in[p, _lower(j, k)]
-                    acc += lik * ljk
+                    acc += _l_entry(o_in, p, i, k) * _l_entry(o_in, p, j, k)
                 m[i, j] = acc
                 m[j, i] = acc
             m[i, i] = m[i, i] + eps
@@ -348,8 +343,91 @@ def forward_head_kernel(
         qdot_out[p, i] = v + qdd[i] * dt
 
 
+@wp.kernel(enable_backward=False)
+def forward_system_kernel(
+    o_in: wp.array2d[float],
+    u_in: wp.array2d[float],
+    mdv_in: wp.array2d[float],
+    gk_in: wp.array2d[float],
+    gv_in: wp.array2d[float],
+    h_in: wp.array2d[float],
+    mass_std_in: wp.array[float],
+    pot_std_in: wp.array[float],
+    eps: float,
+    # outputs
+    m_out: wp.array3d[float],
+    rhs_out: wp.array2d[float],
+):
+    """The linear system of the forward dynamics for the block solve: ``M = L L^T + eps I`` and
+    ``B u + H - c - G``, one thread per (point, i, j)."""
+    p, i, j = wp.tid()
+    acc = wp.float32(0.0)
+    for k in range(wp.min(i, j) + 1):
+        acc += _l_entry(o_in, p, i, k) * _l_entry(o_in, p, j, k)
+    if i == j:
+        acc += eps
+    m_out[p, i, j] = acc
+    if j == 0:
+        bu = wp.float32(0.0)
+        if i >= NROOT:
+            bu = u_in[p, i - NROOT]
+        c = mdv_in[p, i] - gk_in[p, i] / mass_std_in[i]
+        rhs_out[p, i] = bu + h_in[p, i] - c - gv_in[p, i] / pot_std_in[i]
+
+
+@wp.kernel(enable_backward=False, module="unique")
+def forward_block_solve_kernel(
+    m_in: wp.array3d[float],
+    rhs_in: wp.array2d[float],
+    q_in: wp.array2d[float],
+    qdot_in: wp.array2d[float],
+    dt: float,
+    # outputs
+    qddot_out: wp.array2d[float],
+    q_out: wp.array2d[float],
+    qdot_out: wp.array2d[float],
+):
+    """One block per point: cooperative Cholesky solve ``qddot = M^-1 rhs`` and the step of paper
+    eq. 3 (``q_out``/``qdot_out`` may alias ``q_in``/``qdot_in``)."""
+    p = wp.tid()
+    m = wp.tile_load(m_in[p], shape=(NQ, NQ))
+    rhs = wp.tile_load(rhs_in[p], shape=(NQ,))
+    qdd = wp.tile_cholesky_solve(wp.tile_cholesky(m), rhs)
+    q = wp.tile_load(q_in[p], shape=(NQ,))
+    v = wp.tile_load(qdot_in[p], shape=(NQ,))
+    wp.tile_store(qddot_out[p], qdd)
+    wp.tile_store(q_out[p], q + v * dt + qdd * (dt * dt))
+    wp.tile_store(qdot_out[p], v + qdd * dt)
+
+
+SOLVES = ("auto", "thread", "block")
+"""Forward-dynamics solves: one thread per point, one block per point, or by batch size."""
+BLOCK_SOLVE_MAX_ROWS = 2048
+"""``"auto"`` solves with one block per point up to this many points (latency-bound batches,
+e.g. the Dreamer rollout of a few robots) and with one thread per point above it."""
+BLOCK_SOLVE_DIM = 32
+"""Threads per point of the block solve."""
+
+
 # --------------------------------------------------------------------------------------------
 # Workspace and launchers
+
+
+class _Slots:
+    """Views into one :class:`Scratch`: ``s`` of hidden layer l -> buffer l; the ``h`` ping-pong ->
+    ``depth``, ``depth + 1``; the ``t`` (tangent) ping-pong -> ``depth + 2``, ``depth + 3``."""
+
+    def __init__(self, scratch: Scratch, depth: int):
+        self.scratch, self.depth = scratch, depth
+
+    def s(self, layer: int, rows: int, cols: int):
+        return self.scratch.view(layer, rows, cols)
+
+    def h(self, layer: int, rows: int, cols: int):
+        return self.scratch.view(self.depth + layer % 2, rows, cols)
+
+    def t(self, layer: int, rows: int, cols: int):
+        return self.scratch.view(self.depth + 2 + layer % 2, rows, cols)
 
 
 class LagrangianWorkspace:
@@ -358,19 +436,43 @@ class LagrangianWorkspace:
     ``hidden``/``depth`` enlarge the scratch so that other networks (reward, value, policy) can
     be evaluated in it between uses.
 
+    On CUDA devices (unless ``concurrent`` is False) the potential and force networks get their
+    own scratch and streams, so that :func:`lagrangian_terms` runs the three networks as
+    concurrent branches (of the CUDA graph when captured); on the CPU they share one scratch and
+    run in turn.
+
     Attributes (shape (rows, ...), float32): ``o``/``do`` mass network output and tangent,
     ``seed`` adjoint seed on the mass outputs, ``mdv`` = Mdot qdot, ``gk`` = dK/dx (standardised
     mass input), ``gv`` = dV/dx (standardised potential input), ``h`` = H(q, qdot), ``tau``
     inverse-dynamics result, ``qddot`` forward-dynamics result.
     """
 
-    def __init__(self, weights: LagrangianWeights, rows: int, device=None, hidden: int = 0, depth: int = 0):
+    def __init__(
+        self,
+        weights: LagrangianWeights,
+        rows: int,
+        device=None,
+        hidden: int = 0,
+        depth: int = 0,
+        concurrent: bool = True,
+    ):
         self.rows = int(rows)
         self.weights = weights
+        self._device = wp.get_device(device)
         n_out = weights.mass.out_dim
         depth = max(weights.max_depth, int(depth))
         self.scratch = Scratch(depth + 4, self.rows * max(weights.max_hidden, int(hidden)), device)
         self.depth = depth
+        self.mass_slots = _Slots(self.scratch, depth)
+        self.streams = ()
+        if self._device.is_cuda and concurrent:
+            own = self.rows * weights.max_hidden
+            self.pot_slots = _Slots(Scratch(weights.max_depth + 2, own, device), weights.max_depth)
+            self.force_scratch = Scratch(2, own, device)
+            self.streams = (wp.Stream(self._device), wp.Stream(self._device))
+        else:
+            self.pot_slots = self.mass_slots
+            self.force_scratch = self.scratch
 
         def z(cols):
             return wp.zeros((self.rows, cols), dtype=float, device=device)
@@ -379,22 +481,42 @@ class LagrangianWorkspace:
         self.x_force = z(2 * NQ)
         self.o, self.do, self.seed = z(n_out), z(n_out), z(n_out)
         self.mdv, self.gk, self.gv, self.h = z(NQ), z(NQ), z(NQ), z(NQ)
+        self.w, self.wd, self.y = z(NQ), z(NQ), z(NQ)
         self.tau, self.qddot = z(NQ), z(NQ)
         self.ones = wp.ones((self.rows, 1), dtype=float, device=device)
+        self._system = None  # (M, rhs) of the block solve, allocated on first use
 
-    # slots: s of hidden layer l -> l; h ping-pong -> depth, depth + 1; t ping-pong -> depth + 2, + 3
-    def _s(self, layer: int, rows: int, cols: int):
-        return self.scratch.view(layer, rows, cols)
+    def system(self, rows: int):
+        """``(M, rhs)`` buffers of the block solve, views of (rows, 18, 18) and (rows, 18)."""
+        if self._system is None:
+            self._system = (
+                wp.zeros((self.rows, NQ, NQ), dtype=float, device=self._device),
+                wp.zeros((self.rows, NQ), dtype=float, device=self._device),
+            )
+        return self._system[0][:rows], self._system[1][:rows]
 
-    def _h(self, layer: int, rows: int, cols: int):
-        return self.scratch.view(self.depth + layer % 2, rows, cols)
 
-    def _t(self, layer: int, rows: int, cols: int):
-        return self.scratch.view(self.depth + 2 + layer % 2, rows, cols)
+class _Branch:
+    """Launches inside run on ``stream`` (forked from the current stream) when one is given."""
+
+    def __init__(self, stream):
+        self.scope = wp.ScopedStream(stream, sync_enter=True) if stream is not None else None
+
+    def __enter__(self):
+        if self.scope is not None:
+            self.scope.__enter__()
+
+    def __exit__(self, *exc):
+        if self.scope is not None:
+            self.scope.__exit__(*exc)
 
 
 def lagrangian_terms(
-    ws: LagrangianWorkspace, q: wp.array2d[float], qdot: wp.array2d[float], precision: str = "float32"
+    ws: LagrangianWorkspace,
+    q: wp.array2d[float],
+    qdot: wp.array2d[float],
+    precision: str = "float32",
+    backend: str = "tile",
 ) -> None:
     """Fill ``ws.o``, ``ws.mdv``, ``ws.gk``, ``ws.gv`` and ``ws.h`` for points (q, qdot) of shape (P, 18)."""
     w = ws.weights
@@ -412,51 +534,57 @@ def lagrangian_terms(
         outputs=[x_mass, t_mass, x_pot, x_force],
         device=q.device,
     )
-    # mass network: primal + tangent along qdot
-    net = w.mass
+    pot_stream, force_stream = ws.streams if ws.streams else (None, None)
+    # potential network (own branch): hidden forward storing act', then the adjoint of V from a unit seed
+    with _Branch(pot_stream):
+        net, slots = w.potential, ws.pot_slots
+        h = x_pot
+        for li, layer in enumerate(net.layers[:-1]):
+            dims = (net.dims[li], net.dims[li + 1])
+            hn, sn = slots.h(li, rows, dims[1]), slots.s(li, rows, dims[1])
+            dense_forward(layer, dims, net.activation, h, hn, sn, precision, backend, slots.scratch)
+            h = hn
+        _reverse(net, slots, ws.ones[:rows], ws.gv[:rows], precision, backend)
+    # force network (own branch)
+    with _Branch(force_stream):
+        mlp_forward(w.force, x_force, ws.h[:rows], ws.force_scratch, slots=(0, 1), precision=precision, backend=backend)
+    # mass network on the current stream: primal + tangent along qdot, Mdot qdot, adjoint of K
+    net, slots = w.mass, ws.mass_slots
     n = len(net.layers)
     h, t = x_mass, t_mass
     for li, layer in enumerate(net.layers):
         dims = (net.dims[li], net.dims[li + 1])
         if li == n - 1:
-            dense_dual(layer, dims, "linear", h, t, o, seed, do, precision=precision)
+            dense_dual(layer, dims, "linear", h, t, o, seed, do, precision, backend, slots.scratch)
         else:
-            hn, sn, tn = ws._h(li, rows, dims[1]), ws._s(li, rows, dims[1]), ws._t(li, rows, dims[1])
-            dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision=precision)
+            hn, sn, tn = slots.h(li, rows, dims[1]), slots.s(li, rows, dims[1]), slots.t(li, rows, dims[1])
+            dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision, backend, slots.scratch)
             h, t = hn, tn
-    kernel = mass_tangent_full_kernel if w.mass_kind == "full" else mass_tangent_diagonal_kernel
-    wp.launch(
-        kernel,
-        dim=rows if w.mass_kind == "full" else (rows, NQ),
-        inputs=[o, do, qdot],
-        outputs=[ws.mdv[:rows], seed],
-        device=q.device,
-    )
-    _reverse(net, ws, seed, ws.gk[:rows], precision)
-    # potential network: hidden forward storing act', then the adjoint of V from a unit seed
-    net = w.potential
-    h = x_pot
-    for li, layer in enumerate(net.layers[:-1]):
-        dims = (net.dims[li], net.dims[li + 1])
-        hn, sn = ws._h(li, rows, dims[1]), ws._s(li, rows, dims[1])
-        dense_forward(layer, dims, net.activation, h, hn, sn, precision=precision)
-        h = hn
-    _reverse(net, ws, ws.ones[:rows], ws.gv[:rows], precision)
-    # force network
-    mlp_forward(w.force, x_force, ws.h[:rows], ws.scratch, slots=(ws.depth, ws.depth + 1), precision=precision)
+    if w.mass_kind == "full":
+        wv, wdv = ws.w[:rows], ws.wd[:rows]
+        wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[wv, wdv], device=q.device)
+        wp.launch(mass_tangent_full_kernel, dim=(rows, NQ), inputs=[o, do, qdot, wv, wdv],
+                  outputs=[ws.mdv[:rows], seed], device=q.device)  # fmt: skip
+    else:
+        wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[ws.mdv[:rows], seed],
+                  device=q.device)  # fmt: skip
+    _reverse(net, slots, seed, ws.gk[:rows], precision, backend)
+    for stream in ws.streams:  # join the branches
+        wp.get_stream(ws._device).wait_stream(stream)
 
 
-def _reverse(net: MLPWeights, ws: LagrangianWorkspace, seed, g_x, precision: str) -> None:
+def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, backend: str) -> None:
     """Adjoint from the network output seed (P, out) to its standardised input (P, in)."""
     rows = seed.shape[0]
     g = seed
     for li in range(len(net.layers) - 1, -1, -1):
         dims = (net.dims[li], net.dims[li + 1])
         if li == 0:
-            dense_reverse(net.layers[li], dims, g, g_x, precision=precision)
+            dense_reverse(net.layers[li], dims, g, g_x, None, precision, backend, slots.scratch)
         else:
-            gn = ws._h(li, rows, dims[0])
-            dense_reverse(net.layers[li], dims, g, gn, ws._s(li - 1, rows, dims[0]), precision=precision)
+            gn = slots.h(li, rows, dims[0])
+            s_prev = slots.s(li - 1, rows, dims[0])
+            dense_reverse(net.layers[li], dims, g, gn, s_prev, precision, backend, slots.scratch)
             g = gn
 
 
@@ -466,17 +594,21 @@ def inverse_dynamics(
     qdot: wp.array2d[float],
     qddot: wp.array2d[float],
     precision: str = "float32",
+    backend: str = "tile",
 ) -> wp.array2d[float]:
     """``tau = M qddot + C qdot + G - H`` for (P, 18) points; returns the view ``ws.tau[:P]``."""
-    lagrangian_terms(ws, q, qdot, precision)
+    lagrangian_terms(ws, q, qdot, precision, backend)
     rows = q.shape[0]
     w = ws.weights
     tau = ws.tau[:rows]
+    full = w.mass_kind == "full"
+    if full:
+        wp.launch(lt_times_kernel, dim=(rows, NQ), inputs=[ws.o[:rows], qddot], outputs=[ws.y[:rows]], device=q.device)
     wp.launch(
         inverse_head_kernel,
-        dim=rows,
-        inputs=[ws.o[:rows], qddot, ws.mdv[:rows], ws.gk[:rows], ws.gv[:rows], ws.h[:rows]]
-        + [w.mass.in_std, w.potential.in_std, int(w.mass_kind == "full"), w.eps],
+        dim=(rows, NQ),
+        inputs=[ws.o[:rows], qddot, ws.y[:rows], ws.mdv[:rows], ws.gk[:rows], ws.gv[:rows], ws.h[:rows]]
+        + [w.mass.in_std, w.potential.in_std, int(full), w.eps],
         outputs=[tau],
         device=q.device,
     )
@@ -492,17 +624,45 @@ def forward_step(
     q_out: wp.array2d[float],
     qdot_out: wp.array2d[float],
     precision: str = "float32",
+    solve: str = "auto",
+    backend: str = "tile",
 ) -> wp.array2d[float]:
     """One step of paper eq. 3 from (q, qdot) (P, 18) under joint torques u (P, 12).
 
     Writes the next state into ``q_out``/``qdot_out`` (which may be ``q``/``qdot``) and returns
-    the view ``ws.qddot[:P]``."""
+    the view ``ws.qddot[:P]``. ``solve`` (one of :data:`SOLVES`) picks how the full mass matrix
+    is solved: ``"thread"`` (one thread factors a point's matrix in registers; throughput for
+    large batches), ``"block"`` (a block of :data:`BLOCK_SOLVE_DIM` threads per point, Warp's
+    cooperative tile Cholesky; latency for small batches) or ``"auto"`` (block up to
+    :data:`BLOCK_SOLVE_MAX_ROWS` points)."""
     if u.shape != (q.shape[0], NU):
         raise ValueError(f"u must have shape {(q.shape[0], NU)}, got {u.shape}")
-    lagrangian_terms(ws, q, qdot, precision)
+    if solve not in SOLVES:
+        raise ValueError(f"solve must be one of {SOLVES}, got {solve!r}")
+    lagrangian_terms(ws, q, qdot, precision, backend)
     rows = q.shape[0]
     w = ws.weights
     qddot = ws.qddot[:rows]
+    block = solve == "block" or (solve == "auto" and rows <= BLOCK_SOLVE_MAX_ROWS)
+    if w.mass_kind == "full" and block:
+        m, rhs = ws.system(rows)
+        wp.launch(
+            forward_system_kernel,
+            dim=(rows, NQ, NQ),
+            inputs=[ws.o[:rows], u, ws.mdv[:rows], ws.gk[:rows], ws.gv[:rows], ws.h[:rows]]
+            + [w.mass.in_std, w.potential.in_std, w.eps],
+            outputs=[m, rhs],
+            device=q.device,
+        )
+        wp.launch_tiled(
+            forward_block_solve_kernel,
+            dim=rows,
+            inputs=[m, rhs, q, qdot, float(dt)],
+            outputs=[qddot, q_out, qdot_out],
+            block_dim=BLOCK_SOLVE_DIM,
+            device=q.device,
+        )
+        return qddot
     wp.launch(
         forward_head_kernel,
         dim=rows,

@@ -66,7 +66,8 @@ def test_inverse_dynamics(setup):
     assert rel_err(tau, tau_ref) < TOL
 
 
-def test_forward_step_inverts_inverse(setup):
+@pytest.mark.parametrize("solve", ["thread", "block"])
+def test_forward_step_inverts_inverse(setup, solve):
     nets, ws = setup
     q, qd = random_state(3)
     u = rounded(torch.randn(ROWS, 12, dtype=torch.float64) * 5.0)
@@ -74,7 +75,7 @@ def test_forward_step_inverts_inverse(setup):
         wp.zeros((ROWS, 18), dtype=float, device=DEV),
         wp.zeros((ROWS, 18), dtype=float, device=DEV),
     )
-    qdd = forward_step(ws, f32(q), f32(qd), f32(u), nets.dt, q_out, qd_out).numpy()
+    qdd = forward_step(ws, f32(q), f32(qd), f32(u), nets.dt, q_out, qd_out, solve=solve).numpy()
     qdd_ref = ref.forward_accel(nets, q, qd, u).detach()
     assert rel_err(qdd, qdd_ref) < TOL
     q_ref, qd_ref = ref.forward_step(nets, q, qd, u)
@@ -86,12 +87,13 @@ def test_forward_step_inverts_inverse(setup):
     assert rel_err(tau[:, 6:], u) < 1e-3
 
 
-def test_forward_step_in_place(setup):
+@pytest.mark.parametrize("solve", ["thread", "block"])
+def test_forward_step_in_place(setup, solve):
     nets, ws = setup
     q, qd = random_state(4)
     u = rounded(torch.randn(ROWS, 12, dtype=torch.float64))
     qa, qda = f32(q), f32(qd)
-    forward_step(ws, qa, qda, f32(u), nets.dt, qa, qda)
+    forward_step(ws, qa, qda, f32(u), nets.dt, qa, qda, solve=solve)
     q_ref, qd_ref = ref.forward_step(nets, q, qd, u)
     assert rel_err(qa.numpy(), q_ref.detach()) < TOL
     assert rel_err(qda.numpy(), qd_ref.detach()) < TOL
@@ -137,6 +139,13 @@ def test_matches_models_lagrangian(variant):
     assert rel_err(np.concatenate([q_out.numpy(), qd_out.numpy()], -1), z_next) < TOL
 
 
+def test_forward_step_rejects_unknown_solve(setup):
+    nets, ws = setup
+    q, qd = random_state(6)
+    with pytest.raises(ValueError, match="solve must be one of"):
+        forward_step(ws, f32(q), f32(qd), f32(torch.zeros(ROWS, 12)), nets.dt, f32(q), f32(qd), solve="lu")
+
+
 def test_rejects_wrong_networks():
     nets = random_networks(hidden=(8,), mass_kind="full", seed=0)
     import dataclasses
@@ -144,3 +153,27 @@ def test_rejects_wrong_networks():
     bad = dataclasses.replace(nets, mass_kind="diagonal")
     with pytest.raises(ValueError):
         warp_networks(bad, DEV)
+
+
+@pytest.mark.parametrize("backend", ["tile", "cublas"])
+@pytest.mark.parametrize("mass_kind", ["full", "diagonal"])
+def test_large_batches_on_each_gemm_backend(mass_kind, backend):
+    """Batches above the SIMT size run the tile GEMMs or cuBLAS; both match the reference."""
+    from pepc_warp.kernels.mlp import SMALL_BATCH_ROWS
+
+    rows = SMALL_BATCH_ROWS + 31
+    nets = random_networks(hidden=(24, 20), mass_kind=mass_kind, activation="tanh", seed=9)
+    n64 = nets.to(torch.float64)
+    ws = LagrangianWorkspace(warp_networks(nets, DEV).dynamics, rows, DEV)
+    g = torch.Generator().manual_seed(21)
+    q = rounded(0.5 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
+    qd = rounded(torch.randn(rows, 18, generator=g, dtype=torch.float64))
+    qdd = rounded(3.0 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
+    tau = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), backend=backend).numpy()
+    assert rel_err(tau, ref.inverse_dynamics(n64, q, qd, qdd).detach()) < TOL
+    u = rounded(torch.randn(rows, 12, generator=g, dtype=torch.float64))
+    q_out, qd_out = wp.zeros((rows, 18), dtype=float, device=DEV), wp.zeros((rows, 18), dtype=float, device=DEV)
+    forward_step(ws, f32(q), f32(qd), f32(u), nets.dt, q_out, qd_out, backend=backend)
+    q_ref, qd_ref = ref.forward_step(n64, q, qd, u)
+    assert rel_err(q_out.numpy(), q_ref.detach()) < TOL
+    assert rel_err(qd_out.numpy(), qd_ref.detach()) < TOL
