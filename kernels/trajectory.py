@@ -31,32 +31,32 @@ def inverse_points_kernel(
 ):
     """Operator F on sampled ``q_{1:H}`` with ``q_0`` and ``q_{-1} = q_0 - dt qdot_0``: points
     k = 0..H-1 get ``(q_k, (q_k - q_{k-1})/dt, (q_{k+1} - 2 q_k + q_{k-1})/dt^2)``; the terminal
-    state ``z_H = (q_H, (q_H - q_{H-1})/dt)`` goes to ``z_last_out`` (B*S, 36)."""
-    b, s, k = wp.tid()
+    state ``z_H = (q_H, (q_H - q_{H-1})/dt)`` goes to ``z_last_out`` (B*S, 36). One thread per
+    (robot, sample, step, coordinate), so that neighbouring threads touch neighbouring floats."""
+    b, s, k, d = wp.tid()
     n_s = samples_in.shape[1]
     n_h = samples_in.shape[2]
     j = b * n_s + s
     p = k * (samples_in.shape[0] * n_s) + j
     inv_dt = 1.0 / dt
-    for d in range(NQ):
-        q0 = q0_in[b, d]
-        qk = q0
-        qm = q0 - dt * qdot0_in[b, d]
-        if k >= 1:
-            qk = samples_in[b, s, k - 1, d]
-            qm = q0
-        if k >= 2:
-            qm = samples_in[b, s, k - 2, d]
-        qn = samples_in[b, s, k, d]
-        q_out[p, d] = qk
-        if k == 0:
-            qdot_out[p, d] = qdot0_in[b, d]
-        else:
-            qdot_out[p, d] = (qk - qm) * inv_dt
-        qddot_out[p, d] = (qn - 2.0 * qk + qm) * inv_dt * inv_dt
-        if k == n_h - 1:
-            z_last_out[j, d] = qn
-            z_last_out[j, NQ + d] = (qn - qk) * inv_dt
+    q0 = q0_in[b, d]
+    qk = q0
+    qm = q0 - dt * qdot0_in[b, d]
+    if k >= 1:
+        qk = samples_in[b, s, k - 1, d]
+        qm = q0
+    if k >= 2:
+        qm = samples_in[b, s, k - 2, d]
+    qn = samples_in[b, s, k, d]
+    q_out[p, d] = qk
+    if k == 0:
+        qdot_out[p, d] = qdot0_in[b, d]
+    else:
+        qdot_out[p, d] = (qk - qm) * inv_dt
+    qddot_out[p, d] = (qn - 2.0 * qk + qm) * inv_dt * inv_dt
+    if k == n_h - 1:
+        z_last_out[j, d] = qn
+        z_last_out[j, NQ + d] = (qn - qk) * inv_dt
 
 
 @wp.func
@@ -123,18 +123,17 @@ def reward_inputs_kernel(
 ):
     """Standardised reward input ``cat([q, qdot, u])`` with ``u = u_in[:, u_offset:]`` into row
     ``p``; ``root_out[row_offset + p] = ||u_in[p, :u_offset]||`` (the root force when ``u_in``
-    is tau, zero otherwise)."""
-    p = wp.tid()
-    r = row_offset + p
-    for i in range(NQ):
-        x_out[p, i] = (q_in[p, i] - mean_in[i]) / std_in[i]
-        x_out[p, NQ + i] = (qdot_in[p, i] - mean_in[NQ + i]) / std_in[NQ + i]
-    for i in range(NU):
+    is tau, zero otherwise). One thread per (row, coordinate)."""
+    p, i = wp.tid()
+    x_out[p, i] = (q_in[p, i] - mean_in[i]) / std_in[i]
+    x_out[p, NQ + i] = (qdot_in[p, i] - mean_in[NQ + i]) / std_in[NQ + i]
+    if i < NU:
         x_out[p, 2 * NQ + i] = (u_in[p, u_offset + i] - mean_in[2 * NQ + i]) / std_in[2 * NQ + i]
-    acc = wp.float32(0.0)
-    for i in range(u_offset):
-        acc += u_in[p, i] * u_in[p, i]
-    root_out[r] = wp.sqrt(acc)
+    if i == 0:
+        acc = wp.float32(0.0)
+        for c in range(u_offset):
+            acc += u_in[p, c] * u_in[p, c]
+        root_out[row_offset + p] = wp.sqrt(acc)
 
 
 @wp.kernel(enable_backward=False)
@@ -320,7 +319,7 @@ def finite_differences(
     """Operator F on samples (B, S, H, 18) from (q0, qdot0) (B, 18): points (H*B*S, 18) and the
     terminal states (B*S, 36)."""
     b, s, h, _ = samples.shape
-    wp.launch(inverse_points_kernel, dim=(b, s, h), inputs=[samples, q0, qdot0, float(dt)],
+    wp.launch(inverse_points_kernel, dim=(b, s, h, NQ), inputs=[samples, q0, qdot0, float(dt)],
               outputs=[q, qdot, qddot, z_last], device=samples.device)  # fmt: skip
 
 
@@ -371,8 +370,9 @@ def reward_inputs(
     root: wp.array[float],
 ) -> None:
     """Standardised reward-network inputs (P, 48) and root-force norms (into ``root[row_offset:]``)."""
-    wp.launch(reward_inputs_kernel, dim=q.shape[0], inputs=[q, qdot, u, int(u_offset), int(row_offset), mean, std],
-              outputs=[x, root], device=q.device)  # fmt: skip
+    wp.launch(reward_inputs_kernel, dim=(q.shape[0], NQ),
+              inputs=[q, qdot, u, int(u_offset), int(row_offset), mean, std], outputs=[x, root],
+              device=q.device)  # fmt: skip
 
 
 def state_inputs(
