@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 import torch
+import warp as wp
 
 from pepc_warp.kernels.cem import DISCARDED
 from pepc_warp.models.mlp import MLP
@@ -188,10 +189,11 @@ def rand_nets():
     return nets, warp_networks(nets, DEV)
 
 
-def test_returns_and_rollout_match_reference(rand_nets):
+@pytest.mark.parametrize("gemm", ["tile", "cublas"])
+def test_returns_and_rollout_match_reference(rand_nets, gemm):
     nets, wn = rand_nets
     z = states(2, seed=1)
-    planner = InverseDynamicsPlanner(wn, SMALL, num_robots=2, device=DEV)
+    planner = InverseDynamicsPlanner(wn, dataclasses.replace(SMALL, gemm=gemm), num_robots=2, device=DEV)
     planner.plan(z)
     n64 = nets.to(torch.float64)
     zt = torch.as_tensor(z, dtype=torch.float64)
@@ -269,3 +271,22 @@ def test_config_validation():
         InverseDynamicsPlanner(warp_networks(random_networks(hidden=(4,), seed=0), DEV), SMALL, 1, DEV).plan(
             np.zeros((2, 36), np.float32)
         )
+
+
+def test_float16_gemms_rank_like_float32(rand_nets):
+    """Half-precision GEMM operands change the returns by far less than their spread, so the
+    same trajectories become elites."""
+    _, wn = rand_nets
+    z = states(2, seed=4)
+    exact = InverseDynamicsPlanner(wn, SMALL, num_robots=2, device=DEV)
+    half = InverseDynamicsPlanner(wn, dataclasses.replace(SMALL, precision="float16"), num_robots=2, device=DEV)
+    exact.plan(z)
+    half.plan(z)
+    wp.copy(half.samples, exact.samples)
+    exact._evaluate()
+    half._evaluate()
+    r32, r16 = exact.returns.numpy(), half.returns.numpy()
+    assert 0.0 < np.abs(r16 - r32).max() < 1e-2 * r32.std()
+    k = SMALL.elites
+    for a, b in zip(np.argsort(-r32, axis=1)[:, :k], np.argsort(-r16, axis=1)[:, :k], strict=True):
+        assert len(set(a) & set(b)) >= 0.8 * k

@@ -79,7 +79,8 @@ class PlannerBase:
         self._rx = zeros(b, NZ)
         hidden = max(networks.max_hidden, 1)
         depth = max(len(n.layers) for n in (networks.policy, networks.reward, networks.value)) - 1
-        self._small = LagrangianWorkspace(networks.dynamics, b, dev, hidden=hidden, depth=depth)
+        self._small = LagrangianWorkspace(networks.dynamics, b, dev, hidden=hidden, depth=depth,
+                                         concurrent=config.concurrent)  # fmt: skip
         self.q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=dev)
         self.torque_limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=dev)
         self.root_limit = ROOT_LIMIT_NONE if cfg.root_force_limit is None else float(cfg.root_force_limit)
@@ -182,10 +183,11 @@ class PlannerBase:
         wp.copy(self._rqd, self.qdot0)
         for k in range(cfg.horizon):
             trajectory.state_inputs(self._rq, self._rqd, nets.policy.in_mean, nets.policy.in_std, self._rx)
-            mlp_forward(nets.policy, self._rx, self._ra, self._small.scratch, precision=cfg.precision)
+            mlp_forward(nets.policy, self._rx, self._ra, self._small.scratch, precision=cfg.precision, backend=cfg.gemm)
             trajectory.actuator_torques(self._ra, self._rq, self._rqd, self.q_default, self.torque_limit, cfg.kp,
                                         cfg.kd, go1.ACTION_SCALE, self._ru)  # fmt: skip
-            forward_step(self._small, self._rq, self._rqd, self._ru, self.dt, self._rq, self._rqd, cfg.precision)
+            forward_step(self._small, self._rq, self._rqd, self._ru, self.dt, self._rq, self._rqd, cfg.precision,
+                         backend=cfg.gemm)  # fmt: skip
             trajectory.record_rollout(self._rq, self._ra, k, self.q_rl, self.a_rl)
 
     def _rl_mean(self) -> wp.array3d[float]:

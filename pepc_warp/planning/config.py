@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from pepc_warp.kernels.mlp import PRECISIONS
+from pepc_warp.kernels.mlp import GEMM_BACKENDS, PRECISIONS
 from pepc_warp.kernels.trajectory import PENALTIES
 from pepc_warp.robots import go1
 
@@ -59,8 +59,20 @@ class PlannerConfig:
     """Joint PD stiffness [N m/rad] of the actuator model and the PD inversion."""
     kd: float = go1.DEFAULT_KD
     """Joint PD damping [N m s/rad]."""
-    precision: str = "float32"
-    """GEMM precision of the network layers: ``"float32"`` or ``"tf32"`` (CUDA tensor cores)."""
+    precision: str = "tf32"
+    """GEMM precision of the network layers: ``"float32"``, ``"tf32"`` (CUDA tensor cores; the
+    default: on an H100 its returns differ from float32 by 2e-5 of their spread with the same
+    elites, and the step is 1.2x faster) or ``"float16"`` (half operands on tensor cores, float32
+    sums and activations). The CPU computes float32 for all three."""
+    gemm: str = "cublas"
+    """Who multiplies the network layers over the sampled points: ``"cublas"`` (cuBLAS through
+    PyTorch on Warp's stream, Warp epilogues, in the same CUDA graph; the default: 1.5x faster per
+    control step than the best tile shape at H=16, B=1 and 2x at B=4096 on an H100) or ``"tile"``
+    (Warp tile GEMMs, :class:`~pepc_warp.kernels.TileConfig`). Small batches (the Dreamer rollout
+    of a few robots) run Warp SIMT kernels either way."""
+    concurrent: bool = True
+    """CUDA: evaluate the mass, potential and force networks on three streams (concurrent branches
+    of the graph); False runs them in turn on one stream."""
     use_graph: bool = True
     """Capture a whole control step in a CUDA graph (CUDA devices; ignored on the CPU)."""
     seed: int = 0
@@ -79,6 +91,8 @@ class PlannerConfig:
             raise ValueError(f"command must be one of {COMMANDS}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}")
+        if self.gemm not in GEMM_BACKENDS:
+            raise ValueError(f"gemm must be one of {GEMM_BACKENDS}")
         if not 0.0 <= self.momentum <= 1.0 or not 0.0 <= self.warm_start_alpha <= 1.0:
             raise ValueError("momentum and warm_start_alpha must lie in [0, 1]")
         if self.temperature <= 0 or self.sigma_min <= 0 or self.sigma_max < self.sigma_min:

@@ -40,7 +40,8 @@ class ForwardDynamicsPlanner(PlannerBase):
         dev = self.device
         nets = self.nets
         depth = max(len(n.layers) for n in (nets.reward, nets.value)) - 1
-        self._ws = LagrangianWorkspace(nets.dynamics, bs, dev, hidden=nets.max_hidden, depth=depth)
+        self._ws = LagrangianWorkspace(nets.dynamics, bs, dev, hidden=nets.max_hidden, depth=depth,
+                                      concurrent=self.config.concurrent)  # fmt: skip
 
         def zeros(*shape):
             return wp.zeros(shape, dtype=float, device=dev)
@@ -66,10 +67,11 @@ class ForwardDynamicsPlanner(PlannerBase):
             trajectory.reward_inputs(self._fq, self._fqd, self._fu, 0, k * bs, nets.reward.in_mean,
                                      nets.reward.in_std, self._x_reward, self._root)  # fmt: skip
             mlp_forward(nets.reward, self._x_reward, self._reward[k * bs : (k + 1) * bs], self._ws.scratch,
-                        precision=cfg.precision)  # fmt: skip
-            forward_step(self._ws, self._fq, self._fqd, self._fu, self.dt, self._fq, self._fqd, cfg.precision)
+                        precision=cfg.precision, backend=cfg.gemm)  # fmt: skip
+            forward_step(self._ws, self._fq, self._fqd, self._fu, self.dt, self._fq, self._fqd, cfg.precision,
+                         backend=cfg.gemm)  # fmt: skip
         trajectory.state_inputs(self._fq, self._fqd, nets.value.in_mean, nets.value.in_std, self._x_value)
-        mlp_forward(nets.value, self._x_value, self._value, self._ws.scratch, precision=cfg.precision)
+        mlp_forward(nets.value, self._x_value, self._value, self._ws.scratch, precision=cfg.precision, backend=cfg.gemm)
         trajectory.discounted_returns(self._reward, self._root, self._value, h, cfg.gamma, 0.0, False,
                                       self.root_limit, self.returns)  # fmt: skip
 
