@@ -46,7 +46,15 @@ import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
 from pepc_warp.kernels import cem  # noqa: E402
-from pepc_warp.kernels.mlp import TileConfig, set_tile_config, tile_config  # noqa: E402
+from pepc_warp.kernels.mlp import (  # noqa: E402
+    GEMM_BACKENDS,
+    PRECISIONS,
+    SMALL_BATCH_ROWS,
+    TileConfig,
+    set_small_batch_rows,
+    set_tile_config,
+    tile_config,
+)
 from pepc_warp.planning import (  # noqa: E402
     ForwardDynamicsPlanner,
     InverseDynamicsPlanner,
@@ -61,6 +69,8 @@ from pepc_warp.robots import go1  # noqa: E402
 METHODS = ("inverse_warp", "inverse_torch", "forward_delan", "forward_lnn_forward")
 FP32_PEAK = {"H100": 67e12, "H200": 67e12, "A100": 19.5e12, "L40": 90e12, "4090": 82e12}
 TF32_PEAK = {"H100": 495e12, "H200": 495e12, "A100": 156e12, "L40": 181e12, "4090": 82e12}
+FP16_PEAK = {"H100": 989e12, "H200": 989e12, "A100": 312e12, "L40": 362e12, "4090": 165e12}
+"""Dense tensor-core peaks (SXM parts) [FLOP/s] for the FLOP floors of the latency table."""
 HBM = {"H100": 3.35e12, "H200": 4.8e12, "A100": 2.0e12}
 
 
@@ -76,11 +86,22 @@ def parse_args(argv=None):
     p.add_argument("--budget-s", type=float, default=2.0, help="timed seconds per configuration at most")
     p.add_argument("--max-points", type=int, default=1 << 19, help="H*B*S cap per iteration")
     p.add_argument("--torch-max-robots", type=int, default=64, help="skip inverse_torch above this B")
-    p.add_argument("--precision", default="float32", choices=["float32", "tf32"])
-    p.add_argument("--also-tf32", action="store_true", help="also time inverse_warp with TF32 GEMMs")
+    p.add_argument("--precision", default=PlannerConfig.precision, choices=PRECISIONS)
+    p.add_argument(
+        "--also-precisions",
+        nargs="+",
+        default=[],
+        choices=PRECISIONS,
+        help="also time inverse_warp with these GEMM precisions (methods inverse_warp_<precision>) and "
+        "compare their returns and elites with --precision's on the same samples",
+    )
     p.add_argument("--inverse-mass", default="full", choices=["full", "diagonal"])
     p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
     p.add_argument("--no-graph", action="store_true", help="disable CUDA graph capture")
+    p.add_argument("--sequential", action="store_true", help="CUDA: run the three dynamics networks on one stream")
+    p.add_argument(
+        "--also-sequential", action="store_true", help="also time inverse_warp on one stream (inverse_warp_one_stream)"
+    )
     p.add_argument("--no-mathdx", action="store_true", help="scalar tile GEMMs instead of cuBLASDx")
     p.add_argument(
         "--tiles",
@@ -88,7 +109,22 @@ def parse_args(argv=None):
         nargs=4,
         default=None,
         metavar=("M", "N", "K", "BLOCK"),
-        help="tile shape of the dense-layer GEMMs (default 32 64 32 128)",
+        help="tile shape of the dense-layer GEMMs (default 32 64 64 128)",
+    )
+    p.add_argument("--gemm", default=PlannerConfig.gemm, choices=GEMM_BACKENDS, help="GEMM backend of the planners")
+    p.add_argument(
+        "--simt-rows",
+        type=int,
+        default=SMALL_BATCH_ROWS,
+        help="dense layers over at most this many rows run the SIMT kernels (0: never)",
+    )
+    p.add_argument(
+        "--also-gemm",
+        nargs="+",
+        default=[],
+        choices=GEMM_BACKENDS,
+        help="also time inverse_warp (at --precision and each --also-precisions) and forward_lnn_forward "
+        "with these GEMM backends (methods <method>_<backend>[_<precision>])",
     )
     p.add_argument("--quick", action="store_true", help="tiny nets and sizes (CPU smoke test)")
     p.add_argument("--replot", action="store_true", help="only redraw <out>/latency.png from <out>/latency.csv")
@@ -248,6 +284,59 @@ def tracking_experiment(nets, base: PlannerConfig, max_points: int, device, torc
     return rows
 
 
+def variant_overrides(args, extra_precisions) -> dict[str, dict]:
+    """Extra timed methods and their PlannerConfig overrides."""
+    variants = {f"inverse_warp_{p}": {"precision": p} for p in extra_precisions}
+    if args.also_sequential:
+        variants["inverse_warp_one_stream"] = {"concurrent": False}
+    for gemm in dict.fromkeys(g for g in args.also_gemm if g != args.gemm):
+        for p in [args.precision, *extra_precisions]:
+            suffix = "" if p == args.precision else f"_{p}"
+            variants[f"inverse_warp_{gemm}{suffix}"] = {"gemm": gemm, "precision": p}
+        variants[f"forward_lnn_forward_{gemm}"] = {"gemm": gemm}
+    return variants
+
+
+def precision_fidelity(warp_nets, base: PlannerConfig, variants: dict, device, max_points: int, horizon=16, robots=1):
+    """Score the same sampled trajectories with ``base`` and each of ``variants`` (name ->
+    PlannerConfig overrides; on CUDA also one-stream evaluation): the return error relative to
+    the returns' spread, and how many of the reference's elites (top M_elite) each variant also
+    ranks as elites."""
+    cfg = dataclasses.replace(sized_config(base, horizon, robots, max_points), use_graph=False)
+    z = initial_states(robots, seed=5)
+    reference = InverseDynamicsPlanner(warp_nets, cfg, robots, device)
+    reference.plan(z)
+    reference._evaluate()
+    r_ref = reference.returns.numpy().astype(np.float64)
+    k = cfg.elites
+    top_ref = np.argsort(-r_ref, axis=1)[:, :k]
+    rows = []
+    others = [(name, dataclasses.replace(cfg, **over)) for name, over in variants.items()]
+    if device.is_cuda and cfg.concurrent:  # the concurrent branches must give the sequential result
+        others.append(("inverse_warp_one_stream", dataclasses.replace(cfg, concurrent=False)))
+    for precision, cfg_other in others:
+        other = InverseDynamicsPlanner(warp_nets, cfg_other, robots, device)
+        other.plan(z)  # same state: same q0, qdot0
+        wp.copy(other.samples, reference.samples)
+        other._evaluate()
+        r = other.returns.numpy().astype(np.float64)
+        top = np.argsort(-r, axis=1)[:, :k]
+        overlap = np.mean([len(set(a) & set(b)) / k for a, b in zip(top_ref, top, strict=True)])
+        spread = max(float(r_ref.std()), 1e-12)
+        rows.append({
+            "precision": precision,
+            "reference": f"inverse_warp ({cfg.precision}, {cfg.gemm})",
+            "horizon": horizon,
+            "robots": robots,
+            "samples": cfg.total_samples,
+            "return_err_median_over_std": float(np.median(np.abs(r - r_ref)) / spread),
+            "return_err_max_over_std": float(np.abs(r - r_ref).max() / spread),
+            "elite_overlap": float(overlap),
+            "same_best": float(np.mean(top[:, 0] == top_ref[:, 0])),
+        })  # fmt: skip
+    return rows
+
+
 def read_results(path: Path) -> list[dict]:
     """Rows of a ``latency.csv`` written by this script, numbers parsed."""
     with open(path, newline="") as f:
@@ -273,13 +362,16 @@ def main(argv=None) -> int:
         wp.config.enable_mathdx_gemm = False
     if args.tiles:
         set_tile_config(TileConfig(*args.tiles))
+    set_small_batch_rows(args.simt_rows)
     wp.init()
     device = wp.get_device(args.device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
     torch_device = torch.device("cuda", device.ordinal) if device.is_cuda else torch.device("cpu")
     if not device.is_cuda:
         torch.set_num_threads(1)  # Warp's CPU kernels run on one thread too; avoids oversubscription
     name = device.name if device.is_cuda else "cpu"
-    base = PlannerConfig(precision=args.precision, use_graph=not args.no_graph)
+    base = PlannerConfig(
+        precision=args.precision, use_graph=not args.no_graph, concurrent=not args.sequential, gemm=args.gemm
+    )
     if args.quick:
         base = dataclasses.replace(base, samples=40, policy_samples=8, elites=8, iterations=3)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -293,17 +385,22 @@ def main(argv=None) -> int:
     print(f"device: {name} ({device}); torch {torch.__version__} on {torch_device}; warp {wp.__version__}")
     print(
         f"networks: hidden {hidden} tanh; inverse mass {args.inverse_mass}; precision {args.precision}; "
-        f"tiles {tile_config()}"
+        f"gemm {args.gemm}; tiles {tile_config()}; batches of <= {args.simt_rows} rows on SIMT kernels"
     )
     print(
         f"FLOPs per trajectory point (inverse eval): full {flops_pt['full'] / 1e6:.2f} M, "
         f"diagonal {flops_pt['diagonal'] / 1e6:.2f} M"
     )
     fp32_peak, tf32_peak = peak_for(name, FP32_PEAK), peak_for(name, TF32_PEAK)
+    fp16_peak = peak_for(name, FP16_PEAK)
 
     methods = list(args.methods)
-    if args.also_tf32 and "inverse_warp" in methods:
-        methods.insert(methods.index("inverse_warp") + 1, "inverse_warp_tf32")
+    extra = [p for p in dict.fromkeys(args.also_precisions) if p != args.precision]
+    variants = variant_overrides(args, extra)
+    for base_method in ("inverse_warp", "forward_lnn_forward"):
+        if base_method in methods:
+            at = methods.index(base_method) + 1
+            methods[at:at] = [m for m in variants if m.startswith(base_method + "_")]
     results = []
     csv_path = args.out / "latency.csv"
     fields = [
@@ -321,6 +418,7 @@ def main(argv=None) -> int:
         "gflop",
         "floor_fp32_ms",
         "floor_tf32_ms",
+        "floor_fp16_ms",
     ]
     t_start = time.time()
     with open(csv_path, "w", newline="") as f:
@@ -333,12 +431,11 @@ def main(argv=None) -> int:
                     continue
                 for horizon in args.horizons:
                     cfg = sized_config(base, horizon, robots, args.max_points)
-                    if method == "inverse_warp_tf32":
-                        cfg = dataclasses.replace(cfg, precision="tf32")
+                    cfg = dataclasses.replace(cfg, **variants.get(method, {}))
                     mass = (
                         args.inverse_mass
                         if method.startswith("inverse")
-                        else ("diagonal" if method == "forward_delan" else "full")
+                        else ("diagonal" if method.startswith("forward_delan") else "full")
                     )
                     z = initial_states(robots)
                     try:
@@ -362,6 +459,7 @@ def main(argv=None) -> int:
                                 planner.plan(zw)
 
                         ms, n = measure(step, timer, args.warmup, args.repeats, args.budget_s)
+                        graph = getattr(planner, "_graph", None) is not None
                     except Exception as exc:  # e.g. out of memory at large B: report and go on
                         print(f"{method} H={horizon} B={robots}: failed: {str(exc).splitlines()[0][:200]}")
                         if device.is_cuda:
@@ -384,13 +482,15 @@ def main(argv=None) -> int:
                         "gflop": round(flops / 1e9, 3),
                         "floor_fp32_ms": round(1e3 * flops / fp32_peak, 4) if fp32_peak else "",
                         "floor_tf32_ms": round(1e3 * flops / tf32_peak, 4) if tf32_peak else "",
+                        "floor_fp16_ms": round(1e3 * flops / fp16_peak, 4) if fp16_peak else "",
                     }
                     writer.writerow(row)
                     f.flush()
                     results.append(row)
                     print(
-                        f"{method:20s} H={horizon:2d} B={robots:5d} S={cfg.total_samples:4d} "
-                        f"median {ms:9.3f} ms over {n:3d} ({time.time() - t_start:6.1f} s)",
+                        f"{method:28s} H={horizon:2d} B={robots:5d} S={cfg.total_samples:4d} "
+                        f"median {ms:9.3f} ms over {n:3d} ({time.time() - t_start:6.1f} s)"
+                        + ("" if graph or not device.is_cuda or method == "inverse_torch" else " NO GRAPH"),
                         flush=True,
                     )
                     del planner
@@ -423,8 +523,18 @@ def main(argv=None) -> int:
         writer = csv.DictWriter(f, fieldnames=list(track[0]))
         writer.writeheader()
         writer.writerows(track)
+    fidelity = []
+    if len(variants) > 0 or device.is_cuda:
+        compared = {m: v for m, v in variants.items() if m.startswith("inverse_warp_") and "concurrent" not in v}
+        fidelity = precision_fidelity(warp_nets[args.inverse_mass], base, compared, device, args.max_points,
+                                      horizon=8 if args.quick else 16)  # fmt: skip
+        if fidelity:
+            with open(args.out / "precision.csv", "w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=list(fidelity[0]))
+                writer.writeheader()
+                writer.writerows(fidelity)
     plot(results, args.out / "latency.png", name)
-    summary(results, track, name, flops_pt[args.inverse_mass], fp32_peak, tf32_peak, device, prof)
+    summary(results, track, name, flops_pt[args.inverse_mass], fp32_peak, tf32_peak, device, prof, fidelity)
     return 0
 
 
@@ -467,7 +577,7 @@ def plot(results, path: Path, device_name: str) -> None:
     fig.savefig(path, dpi=130)
 
 
-def summary(results, track, device_name, flops_pt, fp32_peak, tf32_peak, device, prof) -> None:
+def summary(results, track, device_name, flops_pt, fp32_peak, tf32_peak, device, prof, fidelity=()) -> None:
     def get(method, h, b):
         for r in results:
             if r["method"] == method and r["horizon"] == h and r["robots"] == b:
@@ -481,35 +591,41 @@ def summary(results, track, device_name, flops_pt, fp32_peak, tf32_peak, device,
     for b in sorted({r["robots"] for r in results}):
         s = next((r["samples"] + r["policy_samples"] for r in results if r["robots"] == b), 0)
         print(f"B={b} (S={s} at H={hs[0]}; see CSV for shrunk M)")
-        print("  " + "method".ljust(22) + "".join(f"H={h:<8d}" for h in hs))
+        print("  " + "method".ljust(30) + "".join(f"H={h:<8d}" for h in hs))
         for m in methods:
             cells = [get(m, h, b) for h in hs]
-            print("  " + m.ljust(22) + "".join(f"{c['median_ms']:<10.3f}" if c else "-".ljust(10) for c in cells))
-    inv = get("inverse_warp", 16, 1)
+            print("  " + m.ljust(30) + "".join(f"{c['median_ms']:<10.3f}" if c else "-".ljust(10) for c in cells))
     tor = get("inverse_torch", 16, 1)
-    lnn = get("forward_lnn_forward", 16, 1)
-    big = get("inverse_warp", 8, 4096)
+    lnns = [c for c in (get(m, 16, 1) for m in methods if m.startswith("forward_lnn_forward")) if c]
+    lnn = min(lnns, key=lambda r: r["median_ms"]) if lnns else None  # the fastest forward baseline
     print("targets:")
-    if inv:
-        print(
-            f"  inverse_warp H=16 B=1: {inv['median_ms']:.3f} ms (target <= 2 ms); FLOP floor fp32 "
-            f"{inv['floor_fp32_ms']} ms, tf32 {inv['floor_tf32_ms']} ms"
-        )
-    if inv and tor:
-        print(f"  vs inverse_torch: {tor['median_ms'] / inv['median_ms']:.1f}x (target >= 20x)")
-    if inv and lnn:
-        print(f"  vs forward_lnn_forward: {lnn['median_ms'] / inv['median_ms']:.1f}x (target >= 4x)")
-    if big:
-        print(
-            f"  inverse_warp H=8 B=4096 (S={big['samples'] + big['policy_samples']}): "
-            f"{big['median_ms']:.3f} ms "
-            f"(target <= 20 ms); floor fp32 {big['floor_fp32_ms']} ms"
-        )
+    for method in (m for m in methods if m.startswith("inverse_warp")):
+        inv, big = get(method, 16, 1), get(method, 8, 4096)
+        if inv:
+            print(
+                f"  {method} H=16 B=1: {inv['median_ms']:.3f} ms (target <= 2 ms); FLOP floor fp32 "
+                f"{inv['floor_fp32_ms']} ms, tf32 {inv['floor_tf32_ms']} ms, fp16 {inv.get('floor_fp16_ms', '')} ms"
+            )
+        if inv and tor:
+            print(f"    vs inverse_torch: {tor['median_ms'] / inv['median_ms']:.1f}x (target >= 20x)")
+        if inv and lnn:
+            print(f"    vs {lnn['method']}: {lnn['median_ms'] / inv['median_ms']:.1f}x (target >= 4x)")
+        if big:
+            print(
+                f"  {method} H=8 B=4096 (S={big['samples'] + big['policy_samples']}): {big['median_ms']:.3f} ms "
+                f"(target <= 20 ms); floor fp32 {big['floor_fp32_ms']} ms, tf32 {big['floor_tf32_ms']} ms"
+            )
     print(f"  FLOPs/point {flops_pt / 1e6:.2f} M; peaks assumed: fp32 {fp32_peak}, tf32 {tf32_peak} FLOP/s")
     if prof:
         print(
             "inverse_warp stages at B=1 (eager launches, median ms): "
             + ", ".join(f"{k} {v:.3f}" for k, v in prof.items())
+        )
+    for r in fidelity:
+        print(
+            f"precision {r['precision']} vs {r['reference']} (H={r['horizon']}, same samples): return error "
+            f"median {r['return_err_median_over_std']:.2e} / max {r['return_err_max_over_std']:.2e} of the returns' "
+            f"std; elites shared {100 * r['elite_overlap']:.0f}%; same best {100 * r['same_best']:.0f}%"
         )
     print("command tracking (one step on the learned model, RMS vs planned q_1):")
     for r in track:
