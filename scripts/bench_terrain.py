@@ -32,6 +32,9 @@ DEFAULT_VARIANTS = (
     "gap_5mm:sim.rigid_gap=0.005",
     "newton_pipeline:sim.collision_pipeline=newton;sim.contacts_per_world=128;sim.constraints_per_world=512",
     "njmax_160:sim.constraints_per_world=160",
+    "tol_1e-6:sim.solver_tolerance=1e-6",
+    "iters_6:sim.solver_iterations=6",
+    "ls_10:sim.ls_iterations=10",
 )
 """Name and overrides of the default sweep; the first is the reference."""
 

@@ -52,6 +52,9 @@ def test_bad_variants_name_the_problem():
         ({"newton_broad_phase": "bvh"}, "newton_broad_phase"),
         ({"terrain_chunks": 0}, "terrain_chunks"),
         ({"contacts_per_world": 0}, "contacts_per_world"),
+        ({"solver_iterations": 0}, "solver_iterations"),
+        ({"solver_tolerance": -1.0}, "solver_tolerance"),
+        ({"ls_tolerance": float("nan")}, "ls_tolerance"),
     ],
 )
 def test_sim_config_rejects_bad_collision_settings(kwargs, match):

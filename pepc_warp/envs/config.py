@@ -41,6 +41,11 @@ class SimConfig:
     robot on ground needs; mjlab uses 10)."""
     ls_iterations: int = 20
     """Line-search iterations per solver iteration."""
+    solver_tolerance: float = 1.0e-8
+    """Newton-solver tolerance (MuJoCo's default): a world stops iterating once its cost improves
+    by less than this; the step ends when every world has stopped or hit ``solver_iterations``."""
+    ls_tolerance: float = 0.01
+    """Line-search tolerance (MuJoCo's default)."""
     use_cuda_graph: bool = True
     """Capture the ``decimation`` physics substeps (actuator + solver) in one CUDA graph on GPU."""
     ground_friction: float = 0.05
@@ -69,6 +74,16 @@ class SimConfig:
             )
         if not 1 <= self.terrain_chunks <= 64:
             raise ValueError(f"sim.terrain_chunks must be in [1, 64], got {self.terrain_chunks}")
+        if self.solver_iterations < 1 or self.ls_iterations < 1:
+            raise ValueError(
+                f"sim.solver_iterations and sim.ls_iterations must be >= 1, got {self.solver_iterations}, "
+                f"{self.ls_iterations}"
+            )
+        if not (self.solver_tolerance >= 0.0 and self.ls_tolerance >= 0.0):
+            raise ValueError(
+                f"sim.solver_tolerance and sim.ls_tolerance must be >= 0, got {self.solver_tolerance}, "
+                f"{self.ls_tolerance}"
+            )
         if self.contacts_per_world <= 0 or self.constraints_per_world <= 0:
             raise ValueError(
                 "sim.contacts_per_world and sim.constraints_per_world must be positive, got "

@@ -39,6 +39,8 @@ class Physics:
             impratio=1.0,
             iterations=sim.solver_iterations,
             ls_iterations=sim.ls_iterations,
+            tolerance=sim.solver_tolerance,
+            ls_tolerance=sim.ls_tolerance,
         )
 
     @property
@@ -51,4 +53,3 @@ class Physics:
         if self.pipeline is not None:
             self.pipeline.collide(state_in, self.contacts)
         self.solver.step(state_in, state_out, control, self.contacts, dt)
-
