@@ -2,7 +2,7 @@
 pre-activation ``z``, with torch's definitions.
 
 The tile kernels of :mod:`.mlp` pick theirs at compile time (:data:`_ACT_FUNCS`); the small-batch
-and epilogue kernels of :mod:`.dense_simt` dispatch on an integer id at run time
+and epilogue kernels of :mod:`.dense_simt` and :mod:`.dense_epilogue` dispatch on an integer id at run time
 (:func:`activate`, :func:`activate_grad`, :data:`ACTIVATION_IDS`).
 """
 

@@ -5,7 +5,7 @@ operands and 20 us with TF32, against 62 us for the best Warp tile GEMM (float32
 float16/TF32 tiles are no faster), measured side by side by ``scripts/bench_dense.py``. This
 module runs ``x @ W^T`` (or ``g @ W``) with ``torch.mm`` on Warp's current stream, so that the
 products land in the same CUDA graph as the Warp kernels around them, and leaves bias, activation
-and tangent scaling to the epilogue kernels of :mod:`.dense_simt`.
+and tangent scaling to the epilogue kernels of :mod:`.dense_epilogue`.
 
 Nothing is allocated while a graph is captured: the operand copies and products live in buffers
 of the caller's :class:`~.mlp.Scratch` (the planner's workspaces, freed with them), created on the
@@ -20,7 +20,7 @@ import contextlib
 
 import warp as wp
 
-from . import dense_simt
+from . import dense_epilogue
 
 _TEMPS: dict = {}
 _STREAMS: dict = {}
@@ -98,7 +98,7 @@ def forward(layer, activation: str, x, y, s, precision: str, temps=None) -> None
             return
         z = _temp(x.device, "z", tuple(y.shape), torch.float32, temps)
         _product(x, layer.weight_t, layer.weight_t_h, z, precision, "x", temps)
-        dense_simt.forward_epilogue(wp.from_torch(z), layer.bias, activation, y, s)
+        dense_epilogue.forward_epilogue(wp.from_torch(z), layer.bias, activation, y, s)
 
 
 def dual(layer, activation: str, x, t, y, s, t_out, precision: str, temps=None) -> None:
@@ -110,10 +110,10 @@ def dual(layer, activation: str, x, t, y, s, t_out, precision: str, temps=None) 
         _product(x, layer.weight_t, layer.weight_t_h, z, precision, "x", temps)
         _product(t, layer.weight_t, layer.weight_t_h, zt, precision, "t", temps)
         if activation == "linear":  # s = 1: y = z + b, t_out = zt
-            dense_simt.forward_epilogue(wp.from_torch(z), layer.bias, activation, y, None)
+            dense_epilogue.forward_epilogue(wp.from_torch(z), layer.bias, activation, y, None)
             wp.copy(t_out, wp.from_torch(zt))
             return
-        dense_simt.dual_epilogue(wp.from_torch(z), wp.from_torch(zt), layer.bias, activation, y, s, t_out)
+        dense_epilogue.dual_epilogue(wp.from_torch(z), wp.from_torch(zt), layer.bias, activation, y, s, t_out)
 
 
 def reverse(layer, g, g_out, s, precision: str, temps=None) -> None:
@@ -125,4 +125,4 @@ def reverse(layer, g, g_out, s, precision: str, temps=None) -> None:
             return
         z = _temp(g.device, "zg", tuple(g_out.shape), torch.float32, temps)
         _product(g, layer.weight, layer.weight_h, z, precision, "g", temps)
-        dense_simt.scale_epilogue(wp.from_torch(z), s, g_out)
+        dense_epilogue.scale_epilogue(wp.from_torch(z), s, g_out)

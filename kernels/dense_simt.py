@@ -1,5 +1,4 @@
-"""Dense layers for small batches as plain SIMT kernels, and the elementwise epilogues of the
-cuBLAS GEMMs (:mod:`.dense_cublas`).
+"""Dense layers for small batches as plain SIMT kernels.
 
 A layer over a few rows (the Dreamer rollout and the command for a handful of robots) is
 latency-bound: a tile GEMM spends it in K-chunk loads and block barriers of tiles that are almost
@@ -106,56 +105,6 @@ def dense_reverse_simt_kernel(
         g_out[p, k] = acc
 
 
-@wp.kernel(enable_backward=False)
-def forward_epilogue_kernel(
-    z_in: wp.array2d[float],
-    bias_in: wp.array[float],
-    act: int,
-    store_grad: int,
-    # outputs
-    y_out: wp.array2d[float],
-    s_out: wp.array2d[float],
-):
-    """``y = act(z + b)`` (and ``s``) from the GEMM result ``z = x W^T``."""
-    p, j = wp.tid()
-    z = z_in[p, j] + bias_in[j]
-    y_out[p, j] = activate(act, z)
-    if store_grad != 0:
-        s_out[p, j] = activate_grad(act, z)
-
-
-@wp.kernel(enable_backward=False)
-def dual_epilogue_kernel(
-    z_in: wp.array2d[float],
-    zt_in: wp.array2d[float],
-    bias_in: wp.array[float],
-    act: int,
-    # outputs
-    y_out: wp.array2d[float],
-    s_out: wp.array2d[float],
-    t_out: wp.array2d[float],
-):
-    """``y = act(z + b)``, ``s = act'(z + b)``, ``t_out = zt * s`` from ``z = x W^T``, ``zt = t W^T``."""
-    p, j = wp.tid()
-    z = z_in[p, j] + bias_in[j]
-    s = activate_grad(act, z)
-    y_out[p, j] = activate(act, z)
-    s_out[p, j] = s
-    t_out[p, j] = zt_in[p, j] * s
-
-
-@wp.kernel(enable_backward=False)
-def scale_epilogue_kernel(
-    z_in: wp.array2d[float],
-    s_in: wp.array2d[float],
-    # outputs
-    g_out: wp.array2d[float],
-):
-    """``g_out = z * s``."""
-    p, k = wp.tid()
-    g_out[p, k] = z_in[p, k] * s_in[p, k]
-
-
 # --------------------------------------------------------------------------------------------
 # Launchers (arguments already checked by the callers in :mod:`.mlp`)
 
@@ -201,27 +150,3 @@ def reverse(layer, g, g_out, s) -> None:
         block_dim=lanes,
         device=g.device,
     )
-
-
-def forward_epilogue(z, bias, activation: str, y, s) -> None:
-    wp.launch(
-        forward_epilogue_kernel,
-        dim=y.shape,
-        inputs=[z, bias, ACTIVATION_IDS[activation], int(s is not None)],
-        outputs=[y, s if s is not None else y],
-        device=y.device,
-    )
-
-
-def dual_epilogue(z, zt, bias, activation: str, y, s, t_out) -> None:
-    wp.launch(
-        dual_epilogue_kernel,
-        dim=y.shape,
-        inputs=[z, zt, bias, ACTIVATION_IDS[activation]],
-        outputs=[y, s, t_out],
-        device=y.device,
-    )
-
-
-def scale_epilogue(z, s, g_out) -> None:
-    wp.launch(scale_epilogue_kernel, dim=g_out.shape, inputs=[z, s], outputs=[g_out], device=g_out.device)

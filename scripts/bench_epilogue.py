@@ -1,0 +1,175 @@
+"""Bandwidth of the cuBLAS-path epilogues (:mod:`pepc_warp.kernels.dense_epilogue`) by operand
+layout, against PyTorch's own elementwise kernels on the same operands.
+
+Each epilogue (``forward``: y, s from z; ``dual``: y, s, t from z, zt; ``scale``: g from z, s) is
+timed in every layout (``vec4``, ``flat``, ``2d``) over (rows, width) float32 operands: one CUDA
+graph of ``--launches`` launches, CUDA events, the median of ``--repeats`` graphs. The table gives
+microseconds per launch, the achieved GB/s (every operand read or written once) and the speed-up
+over the ``2d`` layout; ``torch`` is the same arithmetic in PyTorch eager ops (tanh only), as a
+bandwidth reference. Values of every layout are checked against ``2d`` (the largest difference is
+printed).
+
+  python scripts/bench_epilogue.py --out bench_epilogue            # CUDA, prints a table last
+  python scripts/bench_epilogue.py --out /tmp/e --device cpu --rows 64 --launches 1 --repeats 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp_cache"))
+try:  # a plain source checkout (no `pip install -e .`), e.g. on a bare GPU machine
+    import pepc_warp.kernels  # noqa: F401
+except ImportError:
+    sys.path.insert(0, str(ROOT))
+    import pepc_warp
+
+    pepc_warp.__path__.append(str(ROOT))  # kernels/ installs as pepc_warp.kernels
+
+import warp as wp  # noqa: E402
+
+from pepc_warp.kernels import dense_epilogue as ep  # noqa: E402
+
+PASSES = ("forward", "dual", "scale")
+OPERANDS = {"forward": 3, "dual": 5, "scale": 3}
+"""Float32 operand streams of each pass (forward: reads z, writes y and s; the bias is left out)."""
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True, type=Path, help="folder for epilogue.csv")
+    p.add_argument("--rows", type=int, nargs="+", default=[8480, 524288], help="points per launch")
+    p.add_argument("--widths", type=int, nargs="+", default=[256, 171])
+    p.add_argument("--activation", default="tanh", choices=["tanh", "softplus", "elu", "relu", "silu"])
+    p.add_argument("--launches", type=int, default=20, help="launches per timed graph")
+    p.add_argument("--repeats", type=int, default=15)
+    p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
+    args = p.parse_args(argv)
+    if min(args.rows) < 1 or min(args.widths) < 1 or args.launches < 1 or args.repeats < 1:
+        p.error("--rows, --widths, --launches and --repeats must be positive")
+    return args
+
+
+def _time(fn, device, launches: int, repeats: int) -> float:
+    """Median seconds per call of ``fn`` (a graph of ``launches`` calls on CUDA)."""
+    fn()
+    if device.is_cuda:
+        with wp.ScopedCapture(device=device) as cap:
+            for _ in range(launches):
+                fn()
+        wp.capture_launch(cap.graph)
+        times = []
+        for _ in range(repeats):
+            start, end = wp.Event(device, enable_timing=True), wp.Event(device, enable_timing=True)
+            wp.record_event(start)
+            wp.capture_launch(cap.graph)
+            wp.record_event(end)
+            wp.synchronize_device(device)
+            times.append(wp.get_event_elapsed_time(start, end) * 1e-3 / launches)
+        return statistics.median(times)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(launches):
+            fn()
+        wp.synchronize_device(device)
+        times.append((time.perf_counter() - t0) / launches)
+    return statistics.median(times)
+
+
+def _torch_fn(pass_: str, t):
+    """The pass in PyTorch eager ops on the same tensors (tanh)."""
+    import torch
+
+    z, zt, bias, y, s, t_out = t
+
+    def forward():
+        torch.add(z, bias, out=y)
+        torch.tanh_(y)
+        torch.mul(y, y, out=s)
+        torch.neg_(s).add_(1.0)
+
+    def dual():
+        forward()
+        torch.mul(zt, s, out=t_out)
+
+    def scale():
+        torch.mul(z, zt, out=t_out)
+
+    return {"forward": forward, "dual": dual, "scale": scale}[pass_]
+
+
+def _bench_shape(rows: int, cols: int, args, device, rng) -> list[dict]:
+    """Every pass in every layout the width allows (and torch) for one (rows, width)."""
+
+    def arr(scale=1.0):
+        return wp.array((rng.standard_normal((rows, cols)) * scale).astype(np.float32), dtype=float, device=device)
+
+    z, zt = arr(2.0), arr()
+    bias = wp.array(rng.standard_normal(cols).astype(np.float32), dtype=float, device=device)
+    y, s, t_out = (wp.zeros((rows, cols), dtype=float, device=device) for _ in range(3))
+    calls = {
+        "forward": lambda: ep.forward_epilogue(z, bias, args.activation, y, s),
+        "dual": lambda: ep.dual_epilogue(z, zt, bias, args.activation, y, s, t_out),
+        "scale": lambda: ep.scale_epilogue(z, zt, t_out),
+    }
+    outputs = {"forward": (y, s), "dual": (y, s, t_out), "scale": (t_out,)}
+    results = []
+    for pass_ in PASSES:
+        nbytes = 4 * rows * cols * OPERANDS[pass_]
+        row = dict(pass_=pass_, rows=rows, width=cols)
+        reference, base = None, None
+        for layout in reversed(ep.LAYOUTS):  # 2d first: the reference values and time
+            if layout == "vec4" and cols % ep.VEC:
+                continue
+            ep.force_layout(layout)
+            try:
+                sec = _time(calls[pass_], device, args.launches, args.repeats)
+                got = [o.numpy().copy() for o in outputs[pass_]]
+            finally:
+                ep.force_layout(None)
+            if reference is None:
+                reference, base = got, sec
+            diff = max(float(np.abs(a - b).max()) for a, b in zip(got, reference, strict=True))
+            results.append(dict(row, layout=layout, us=sec * 1e6, gbps=nbytes / sec * 1e-9, speedup=base / sec,
+                                max_diff=diff))  # fmt: skip
+        if device.is_cuda and args.activation == "tanh":
+            t = tuple(wp.to_torch(a) for a in (z, zt, bias, y, s, t_out))
+            sec = _time(_torch_fn(pass_, t), device, args.launches, args.repeats)
+            results.append(dict(row, layout="torch", us=sec * 1e6, gbps=nbytes / sec * 1e-9, speedup=base / sec,
+                                max_diff=float("nan")))  # fmt: skip
+    return results
+
+
+def main(argv=None) -> list[dict]:
+    args = parse_args(argv)
+    wp.init()
+    device = wp.get_device(args.device) if args.device else wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
+    rng = np.random.default_rng(0)
+    results = [r for rows in args.rows for cols in args.widths for r in _bench_shape(rows, cols, args, device, rng)]
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / "epilogue.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["pass", "rows", "width", "layout", "us", "gbps", "speedup", "max_diff"])
+        w.writeheader()
+        for r in results:
+            w.writerow({"pass": r["pass_"], **{k: v for k, v in r.items() if k != "pass_"}})
+    print(f"=== epilogues, {args.activation}, float32 ({device.name if device.is_cuda else 'cpu'}) ===")
+    head = ("pass", "rows", "width", "layout", "us", "GB/s", "vs 2d", "max diff")
+    print("{:8s} {:>7s} {:>5s} {:6s} {:>9s} {:>7s} {:>6s} {:>9s}".format(*head))
+    for r in results:
+        print(f"{r['pass_']:8s} {r['rows']:7d} {r['width']:5d} {r['layout']:6s} {r['us']:9.2f} {r['gbps']:7.0f} "
+              f"{r['speedup']:5.2f}x {r['max_diff']:9.2e}")  # fmt: skip
+    return results
+
+
+if __name__ == "__main__":
+    main()

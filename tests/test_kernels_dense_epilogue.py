@@ -1,0 +1,87 @@
+"""cuBLAS-path epilogues in every operand layout against PyTorch float64, on Warp's CPU."""
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from pepc_warp.kernels import dense_epilogue as ep
+from pepc_warp.models.mlp import activation_fn
+
+DEV = "cpu"
+TOL = 1e-5
+
+
+def rel_err(a, b) -> float:
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
+
+
+def arr(x: np.ndarray) -> wp.array:
+    return wp.array(x.astype(np.float32), dtype=float, device=DEV)
+
+
+def grad_of(activation, z: torch.Tensor) -> torch.Tensor:
+    z = z.clone().requires_grad_(True)
+    activation_fn(activation)(z).sum().backward()
+    return z.grad
+
+
+@pytest.fixture
+def forced():
+    yield ep.force_layout
+    ep.force_layout(None)
+
+
+def test_layout_picks_the_fastest_allowed():
+    a = wp.zeros((10, 256), dtype=float, device=DEV)
+    b = wp.zeros((10, 171), dtype=float, device=DEV)
+    assert ep.layout(a, a) == "vec4"
+    assert ep.layout(b, b) == "flat"  # width not a multiple of 4
+    wide = wp.zeros((10, 512), dtype=float, device=DEV)
+    assert ep.layout(wide[:, :256], wide[:, :256]) == "2d"  # strided rows
+    assert ep.layout(a[1:], a[1:]) == "vec4"  # offset by a whole 1 KB row: still aligned
+    with pytest.raises(ValueError, match="layout"):
+        ep.force_layout("simd")
+
+
+@pytest.mark.parametrize("layout", ep.LAYOUTS)
+@pytest.mark.parametrize("cols", [256, 171])
+@pytest.mark.parametrize("activation", ["tanh", "softplus", "elu"])
+def test_epilogues_match_torch(forced, layout, cols, activation):
+    forced(layout)
+    rng = np.random.default_rng()
+    rows = int(rng.integers(3, 40))
+    z, zt, s_in = (rng.standard_normal((rows, cols)) * 2.0 for _ in range(3))
+    bias = rng.standard_normal(cols)
+    zb = torch.from_numpy(z.astype(np.float32).astype(np.float64) + bias.astype(np.float32))
+    y_ref = activation_fn(activation)(zb).numpy()
+    s_ref = grad_of(activation, zb).numpy()
+
+    y, s = (wp.zeros((rows, cols), dtype=float, device=DEV) for _ in range(2))
+    ep.forward_epilogue(arr(z), arr(bias), activation, y, s)
+    assert rel_err(y.numpy(), y_ref) < TOL and rel_err(s.numpy(), s_ref) < TOL
+    y2 = wp.zeros((rows, cols), dtype=float, device=DEV)
+    ep.forward_epilogue(arr(z), arr(bias), activation, y2, None)
+    assert rel_err(y2.numpy(), y_ref) < TOL
+
+    y, s, t = (wp.zeros((rows, cols), dtype=float, device=DEV) for _ in range(3))
+    ep.dual_epilogue(arr(z), arr(zt), arr(bias), activation, y, s, t)
+    t_ref = zt.astype(np.float32) * s_ref
+    assert rel_err(y.numpy(), y_ref) < TOL and rel_err(s.numpy(), s_ref) < TOL and rel_err(t.numpy(), t_ref) < TOL
+
+    g = wp.zeros((rows, cols), dtype=float, device=DEV)
+    ep.scale_epilogue(arr(z), arr(s_in), g)
+    assert rel_err(g.numpy(), z.astype(np.float32) * s_in.astype(np.float32)) < TOL
+
+
+def test_strided_operands_take_the_2d_kernels():
+    rng = np.random.default_rng()
+    rows, cols = 7, 64
+    big = wp.zeros((rows, 2 * cols), dtype=float, device=DEV)
+    y = big[:, cols:]  # a column block: not contiguous
+    z, bias = rng.standard_normal((rows, cols)), rng.standard_normal(cols)
+    ep.forward_epilogue(arr(z), arr(bias), "tanh", y, None)
+    ref = np.tanh(z.astype(np.float32) + bias.astype(np.float32))
+    assert rel_err(big.numpy()[:, cols:], ref) < TOL
+    assert np.all(big.numpy()[:, :cols] == 0.0)  # nothing written beside the view
