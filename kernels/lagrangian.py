@@ -465,7 +465,10 @@ class LagrangianWorkspace:
         self.depth = depth
         self.mass_slots = _Slots(self.scratch, depth)
         self.streams = ()
+        self.side_stream = None
+        """Stream of the work beside a :func:`forward_step` (its ``beside``), on CUDA when concurrent."""
         if self._device.is_cuda and concurrent:
+            self.side_stream = wp.Stream(self._device)
             own = self.rows * weights.max_hidden
             self.pot_slots = _Slots(Scratch(weights.max_depth + 2, own, device), weights.max_depth)
             self.force_scratch = Scratch(2, own, device)
@@ -626,6 +629,7 @@ def forward_step(
     precision: str = "float32",
     solve: str = "auto",
     backend: str = "tile",
+    beside=None,
 ) -> wp.array2d[float]:
     """One step of paper eq. 3 from (q, qdot) (P, 18) under joint torques u (P, 12).
 
@@ -634,12 +638,22 @@ def forward_step(
     is solved: ``"thread"`` (one thread factors a point's matrix in registers; throughput for
     large batches), ``"block"`` (a block of :data:`BLOCK_SOLVE_DIM` threads per point, Warp's
     cooperative tile Cholesky; latency for small batches) or ``"auto"`` (block up to
-    :data:`BLOCK_SOLVE_MAX_ROWS` points)."""
+    :data:`BLOCK_SOLVE_MAX_ROWS` points).
+
+    ``beside`` (optional, no arguments) launches work that only the solve needs, such as what
+    fills ``u``: on CUDA workspaces with streams it runs on a stream of its own, concurrently with
+    the networks (which read only q and qdot), and the solve waits for it; elsewhere it runs
+    first. It must not write ``q``, ``qdot`` or the workspace."""
     if u.shape != (q.shape[0], NU):
         raise ValueError(f"u must have shape {(q.shape[0], NU)}, got {u.shape}")
     if solve not in SOLVES:
         raise ValueError(f"solve must be one of {SOLVES}, got {solve!r}")
+    if beside is not None:
+        with _Branch(ws.side_stream):
+            beside()
     lagrangian_terms(ws, q, qdot, precision, backend)
+    if ws.side_stream is not None and beside is not None:
+        wp.get_stream(ws._device).wait_stream(ws.side_stream)
     rows = q.shape[0]
     w = ws.weights
     qddot = ws.qddot[:rows]

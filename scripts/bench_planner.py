@@ -204,7 +204,8 @@ def peak_for(name: str, table: dict) -> float | None:
 
 
 def stage_profile(warp_nets, base: PlannerConfig, device, horizon: int, robots: int, repeats: int = 20):
-    """Median ms of the stages of one inverse control step, launched eagerly (no graph)."""
+    """Median ms of the stages of one inverse control step, launched eagerly and (CUDA) each
+    captured in its own graph (``[graph]``)."""
     cfg = dataclasses.replace(base, horizon=horizon, use_graph=False)
     planner = InverseDynamicsPlanner(warp_nets, cfg, robots, device)
     planner.plan(initial_states(robots))
@@ -236,7 +237,15 @@ def stage_profile(warp_nets, base: PlannerConfig, device, horizon: int, robots: 
         "command": planner._command,
         "whole step (eager)": planner._control_step,
     }
-    return {name: measure(fn, timer, 2, repeats, 1.0)[0] for name, fn in stages.items()}
+    out = {name: measure(fn, timer, 2, repeats, 1.0)[0] for name, fn in stages.items()}
+    if device.is_cuda:  # the same stages each captured in a CUDA graph: their share of the real step
+        for name, fn in stages.items():
+            with wp.ScopedCapture(device=device) as capture:
+                fn()
+            graph = capture.graph
+            out[name.replace(" (eager)", "") + " [graph]"] = measure(lambda g=graph: wp.capture_launch(g), timer, 2,
+                                                                     repeats, 1.0)[0]  # fmt: skip
+    return out
 
 
 def kernel_profile(warp_nets, cfg: PlannerConfig, device, robots: int, repeats: int = 3) -> list[tuple]:
@@ -382,6 +391,7 @@ def main(argv=None) -> int:
     }
     warp_nets = {k: warp_networks(v, device) for k, v in nets.items()}
     flops_pt = {k: ref.inverse_point_flops(v) for k, v in nets.items()}
+    bytes_pt = ref.inverse_point_bytes(nets[args.inverse_mass])
     print(f"device: {name} ({device}); torch {torch.__version__} on {torch_device}; warp {wp.__version__}")
     print(
         f"networks: hidden {hidden} tanh; inverse mass {args.inverse_mass}; precision {args.precision}; "
@@ -393,6 +403,7 @@ def main(argv=None) -> int:
     )
     fp32_peak, tf32_peak = peak_for(name, FP32_PEAK), peak_for(name, TF32_PEAK)
     fp16_peak = peak_for(name, FP16_PEAK)
+    hbm = peak_for(name, HBM)
 
     methods = list(args.methods)
     extra = [p for p in dict.fromkeys(args.also_precisions) if p != args.precision]
@@ -419,6 +430,7 @@ def main(argv=None) -> int:
         "floor_fp32_ms",
         "floor_tf32_ms",
         "floor_fp16_ms",
+        "floor_hbm_ms",
     ]
     t_start = time.time()
     with open(csv_path, "w", newline="") as f:
@@ -483,6 +495,9 @@ def main(argv=None) -> int:
                         "floor_fp32_ms": round(1e3 * flops / fp32_peak, 4) if fp32_peak else "",
                         "floor_tf32_ms": round(1e3 * flops / tf32_peak, 4) if tf32_peak else "",
                         "floor_fp16_ms": round(1e3 * flops / fp16_peak, 4) if fp16_peak else "",
+                        "floor_hbm_ms": round(1e3 * cfg.iterations * points * bytes_pt / hbm, 4)
+                        if hbm and method.startswith("inverse")
+                        else "",
                     }
                     writer.writerow(row)
                     f.flush()
@@ -534,7 +549,8 @@ def main(argv=None) -> int:
                 writer.writeheader()
                 writer.writerows(fidelity)
     plot(results, args.out / "latency.png", name)
-    summary(results, track, name, flops_pt[args.inverse_mass], fp32_peak, tf32_peak, device, prof, fidelity)
+    summary(results, track, name, flops_pt[args.inverse_mass], fp32_peak, tf32_peak, device, prof, fidelity,
+            bytes_pt=bytes_pt, hbm=hbm)  # fmt: skip
     return 0
 
 
@@ -577,7 +593,9 @@ def plot(results, path: Path, device_name: str) -> None:
     fig.savefig(path, dpi=130)
 
 
-def summary(results, track, device_name, flops_pt, fp32_peak, tf32_peak, device, prof, fidelity=()) -> None:
+def summary(
+    results, track, device_name, flops_pt, fp32_peak, tf32_peak, device, prof, fidelity=(), bytes_pt=0, hbm=None
+) -> None:
     def get(method, h, b):
         for r in results:
             if r["method"] == method and r["horizon"] == h and r["robots"] == b:
@@ -604,7 +622,8 @@ def summary(results, track, device_name, flops_pt, fp32_peak, tf32_peak, device,
         if inv:
             print(
                 f"  {method} H=16 B=1: {inv['median_ms']:.3f} ms (target <= 2 ms); FLOP floor fp32 "
-                f"{inv['floor_fp32_ms']} ms, tf32 {inv['floor_tf32_ms']} ms, fp16 {inv.get('floor_fp16_ms', '')} ms"
+                f"{inv['floor_fp32_ms']} ms, tf32 {inv['floor_tf32_ms']} ms, fp16 {inv.get('floor_fp16_ms', '')} ms; "
+                f"byte floor of the layer-by-layer dense passes {inv.get('floor_hbm_ms', '')} ms"
             )
         if inv and tor:
             print(f"    vs inverse_torch: {tor['median_ms'] / inv['median_ms']:.1f}x (target >= 20x)")
@@ -613,12 +632,14 @@ def summary(results, track, device_name, flops_pt, fp32_peak, tf32_peak, device,
         if big:
             print(
                 f"  {method} H=8 B=4096 (S={big['samples'] + big['policy_samples']}): {big['median_ms']:.3f} ms "
-                f"(target <= 20 ms); floor fp32 {big['floor_fp32_ms']} ms, tf32 {big['floor_tf32_ms']} ms"
+                f"(target <= 20 ms); floor fp32 {big['floor_fp32_ms']} ms, tf32 {big['floor_tf32_ms']} ms, "
+                f"bytes {big.get('floor_hbm_ms', '')} ms"
             )
     print(f"  FLOPs/point {flops_pt / 1e6:.2f} M; peaks assumed: fp32 {fp32_peak}, tf32 {tf32_peak} FLOP/s")
+    print(f"  dense-layer bytes/point {bytes_pt / 1e3:.1f} kB (float32, as implemented); HBM assumed {hbm} B/s")
     if prof:
         print(
-            "inverse_warp stages at B=1 (eager launches, median ms): "
+            "inverse_warp stages at B=1 (median ms; eager launches, [graph] = one CUDA graph each): "
             + ", ".join(f"{k} {v:.3f}" for k, v in prof.items())
         )
     for r in fidelity:

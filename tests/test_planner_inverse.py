@@ -290,3 +290,15 @@ def test_float16_gemms_rank_like_float32(rand_nets):
     k = SMALL.elites
     for a, b in zip(np.argsort(-r32, axis=1)[:, :k], np.argsort(-r16, axis=1)[:, :k], strict=True):
         assert len(set(a) & set(b)) >= 0.8 * k
+
+
+def test_dense_pass_byte_count_by_hand():
+    """The byte floor's model on a one-hidden-layer net, counted pass by pass (float32 = 4 B)."""
+    from pepc_warp.planning import reference as ref
+
+    nets = random_networks(hidden=(8,), mass_kind="full", seed=0)  # mass 18-8-171, V 18-8-1, H 36-8-18, r 48-8-1
+    mass_dual = (2 * 18 + 7 * 8) + (2 * 8 + 6 * 171)  # two GEMMs + z,zt -> y,s,t; linear out + copy of zt
+    mass_reverse = (171 + 4 * 8) + (8 + 18)  # GEMM + z*s; input layer GEMM only
+    potential = (18 + 4 * 8) + (1 + 4 * 8) + (8 + 18)  # hidden forward with s; adjoint from the unit seed
+    force, reward = (36 + 3 * 8) + (8 + 18), (48 + 3 * 8) + (8 + 1)
+    assert ref.inverse_point_bytes(nets) == 4 * (mass_dual + mass_reverse + potential + force + reward)

@@ -10,7 +10,7 @@ import warp as wp
 
 from pepc_warp.kernels import cem, trajectory
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_step
-from pepc_warp.kernels.mlp import mlp_forward
+from pepc_warp.kernels.mlp import Scratch, mlp_forward
 from pepc_warp.robots import go1
 
 from .config import PlannerConfig
@@ -81,6 +81,7 @@ class PlannerBase:
         depth = max(len(n.layers) for n in (networks.policy, networks.reward, networks.value)) - 1
         self._small = LagrangianWorkspace(networks.dynamics, b, dev, hidden=hidden, depth=depth,
                                          concurrent=config.concurrent)  # fmt: skip
+        self._policy_scratch = Scratch(2, b * max(networks.policy.max_hidden, 1), dev)
         self.q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=dev)
         self.torque_limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=dev)
         self.root_limit = ROOT_LIMIT_NONE if cfg.root_force_limit is None else float(cfg.root_force_limit)
@@ -181,13 +182,16 @@ class PlannerBase:
         nets, cfg = self.nets, self.config
         wp.copy(self._rq, self.q0)
         wp.copy(self._rqd, self.qdot0)
-        for k in range(cfg.horizon):
+        def policy():  # a_k and its torques; beside the dynamics networks, which need only z_k
             trajectory.state_inputs(self._rq, self._rqd, nets.policy.in_mean, nets.policy.in_std, self._rx)
-            mlp_forward(nets.policy, self._rx, self._ra, self._small.scratch, precision=cfg.precision, backend=cfg.gemm)
+            mlp_forward(nets.policy, self._rx, self._ra, self._policy_scratch, precision=cfg.precision,
+                        backend=cfg.gemm)  # fmt: skip
             trajectory.actuator_torques(self._ra, self._rq, self._rqd, self.q_default, self.torque_limit, cfg.kp,
                                         cfg.kd, go1.ACTION_SCALE, self._ru)  # fmt: skip
+
+        for k in range(cfg.horizon):
             forward_step(self._small, self._rq, self._rqd, self._ru, self.dt, self._rq, self._rqd, cfg.precision,
-                         backend=cfg.gemm)  # fmt: skip
+                         backend=cfg.gemm, beside=policy)  # fmt: skip
             trajectory.record_rollout(self._rq, self._ra, k, self.q_rl, self.a_rl)
 
     def _rl_mean(self) -> wp.array3d[float]:

@@ -12,7 +12,7 @@ import warp as wp
 
 from pepc_warp.kernels import trajectory
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_step
-from pepc_warp.kernels.mlp import mlp_forward
+from pepc_warp.kernels.mlp import Scratch, mlp_forward
 from pepc_warp.robots import go1
 
 from ._base import PlannerBase
@@ -49,6 +49,9 @@ class ForwardDynamicsPlanner(PlannerBase):
         self._fq, self._fqd, self._fu = zeros(bs, NQ), zeros(bs, NQ), zeros(bs, NU)
         self._x_reward, self._reward, self._root = zeros(bs, NZ + NU), zeros(h * bs, 1), zeros(h * bs)
         self._x_value, self._value = zeros(bs, NZ), zeros(bs, 1)
+        # the reward of a step runs beside that step's dynamics networks, in a scratch of its own
+        own = self._ws.side_stream is not None
+        self._reward_scratch = Scratch(2, bs * max(nets.reward.max_hidden, 1), dev) if own else self._ws.scratch
 
     @property
     def points(self) -> int:
@@ -64,12 +67,15 @@ class ForwardDynamicsPlanner(PlannerBase):
         for k in range(h):
             trajectory.sampled_actuator_torques(self.samples, k, self._fq, self._fqd, self.q_default, self.torque_limit,
                                                 cfg.kp, cfg.kd, go1.ACTION_SCALE, self._fu)  # fmt: skip
-            trajectory.reward_inputs(self._fq, self._fqd, self._fu, 0, k * bs, nets.reward.in_mean,
-                                     nets.reward.in_std, self._x_reward, self._root)  # fmt: skip
-            mlp_forward(nets.reward, self._x_reward, self._reward[k * bs : (k + 1) * bs], self._ws.scratch,
-                        precision=cfg.precision, backend=cfg.gemm)  # fmt: skip
+
+            def reward(k=k):  # r(z_k, u_k), beside the dynamics networks of the same step
+                trajectory.reward_inputs(self._fq, self._fqd, self._fu, 0, k * bs, nets.reward.in_mean,
+                                         nets.reward.in_std, self._x_reward, self._root)  # fmt: skip
+                mlp_forward(nets.reward, self._x_reward, self._reward[k * bs : (k + 1) * bs], self._reward_scratch,
+                            precision=cfg.precision, backend=cfg.gemm)  # fmt: skip
+
             forward_step(self._ws, self._fq, self._fqd, self._fu, self.dt, self._fq, self._fqd, cfg.precision,
-                         backend=cfg.gemm)  # fmt: skip
+                         backend=cfg.gemm, beside=reward)  # fmt: skip
         trajectory.state_inputs(self._fq, self._fqd, nets.value.in_mean, nets.value.in_std, self._x_value)
         mlp_forward(nets.value, self._x_value, self._value, self._ws.scratch, precision=cfg.precision, backend=cfg.gemm)
         trajectory.discounted_returns(self._reward, self._root, self._value, h, cfg.gamma, 0.0, False,

@@ -197,6 +197,39 @@ def inverse_point_flops(nets: PlannerNetworks) -> int:
     )
 
 
+def inverse_point_bytes(nets: PlannerNetworks) -> int:
+    """Float32 bytes per trajectory point that the inverse evaluation's dense layers move through
+    memory as implemented on the cuBLAS path (:mod:`pepc_warp.kernels.dense_cublas`): every GEMM
+    reads its input and writes its product, every epilogue reads and writes its operands once
+    (weights, L2-resident, and the small Lagrangian kernels left out: a lower bound of this
+    layer-by-layer design, not of the problem)."""
+
+    def dims(m):
+        return [m.layers[0].in_features] + [lin.out_features for lin in m.layers]
+
+    def forward(d, store_grad=False, output=True):  # GEMM in + out, epilogue out + out (+ s)
+        hidden = sum(a + (4 if store_grad else 3) * b for a, b in zip(d[:-2], d[1:-1], strict=True))
+        return hidden + (d[-2] + d[-1] if output else 0)  # linear output layer: one addmm
+
+    def dual(d):  # two GEMMs; epilogue z, zt -> y, s, t; linear output: epilogue + copy of zt
+        hidden = sum(2 * a + 7 * b for a, b in zip(d[:-2], d[1:-1], strict=True))
+        return hidden + 2 * d[-2] + 6 * d[-1]
+
+    def reverse(d):  # GEMM g -> z; then z * s -> g for all but the input layer
+        return sum(d[i] + (4 if i > 1 else 1) * d[i - 1] for i in range(len(d) - 1, 0, -1))
+
+    mass, pot = dims(nets.mass_net), dims(nets.potential_net)
+    floats = (
+        dual(mass)
+        + reverse(mass)
+        + forward(pot, store_grad=True, output=False)
+        + reverse(pot)
+        + forward(dims(nets.force_net))
+        + forward(dims(nets.reward_net))
+    )
+    return 4 * floats
+
+
 __all__ = [
     "TorchInversePlanner",
     "actuator",
@@ -205,6 +238,7 @@ __all__ = [
     "forward_accel",
     "forward_step",
     "inverse_dynamics",
+    "inverse_point_bytes",
     "inverse_point_flops",
     "inverse_returns",
     "mass_matrix",
