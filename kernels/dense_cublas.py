@@ -101,14 +101,33 @@ def forward(layer, activation: str, x, y, s, precision: str, temps=None) -> None
         dense_epilogue.forward_epilogue(wp.from_torch(z), layer.bias, activation, y, s)
 
 
+def _stacked(x: wp.array, t: wp.array):
+    """``[x; t]`` as one (2P, in) array when ``t`` directly follows ``x`` in memory, else None."""
+    if not (x.is_contiguous and t.is_contiguous and x.shape == t.shape and x.ptr):
+        return None
+    if t.ptr != x.ptr + x.size * 4:
+        return None
+    both = wp.array(ptr=x.ptr, dtype=float, shape=(2 * x.shape[0], x.shape[1]), device=x.device, copy=False)
+    both._ref = (x, t)  # keep the owners alive
+    return both
+
+
 def dual(layer, activation: str, x, t, y, s, t_out, precision: str, temps=None) -> None:
-    """Primal and tangent with both products on cuBLAS."""
+    """Primal and tangent with both products on cuBLAS (one GEMM over ``[x; t]`` when the two
+    are adjacent in memory, as the Lagrangian workspaces lay them out)."""
     torch = _torch()
     with _stream_scope(x.device):
-        z = _temp(x.device, "z", tuple(y.shape), torch.float32, temps)
-        zt = _temp(x.device, "zt", tuple(y.shape), torch.float32, temps)
-        _product(x, layer.weight_t, layer.weight_t_h, z, precision, "x", temps)
-        _product(t, layer.weight_t, layer.weight_t_h, zt, precision, "t", temps)
+        both = _stacked(x, t)
+        if both is not None:
+            rows = x.shape[0]
+            zz = _temp(x.device, "zz", (2 * rows, y.shape[1]), torch.float32, temps)
+            _product(both, layer.weight_t, layer.weight_t_h, zz, precision, "xt", temps)
+            z, zt = zz[:rows], zz[rows:]
+        else:
+            z = _temp(x.device, "z", tuple(y.shape), torch.float32, temps)
+            zt = _temp(x.device, "zt", tuple(y.shape), torch.float32, temps)
+            _product(x, layer.weight_t, layer.weight_t_h, z, precision, "x", temps)
+            _product(t, layer.weight_t, layer.weight_t_h, zt, precision, "t", temps)
         if activation == "linear":  # s = 1: y = z + b, t_out = zt
             dense_epilogue.forward_epilogue(wp.from_torch(z), layer.bias, activation, y, None)
             wp.copy(t_out, wp.from_torch(zt))

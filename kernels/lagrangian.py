@@ -414,20 +414,27 @@ BLOCK_SOLVE_DIM = 32
 
 
 class _Slots:
-    """Views into one :class:`Scratch`: ``s`` of hidden layer l -> buffer l; the ``h`` ping-pong ->
-    ``depth``, ``depth + 1``; the ``t`` (tangent) ping-pong -> ``depth + 2``, ``depth + 3``."""
+    """Views for one network's passes: ``s`` of hidden layer l -> buffer l of ``scratch``; the
+    ``h`` ping-pong -> buffers ``depth``, ``depth + 1``, or with ``pairs`` (a :class:`Scratch` of
+    two double-size buffers, for a network with a tangent) the first halves of pair 0, 1 and the
+    ``t`` (tangent) ping-pong the second halves, so that each layer's primal and tangent inputs
+    are one contiguous block."""
 
-    def __init__(self, scratch: Scratch, depth: int):
-        self.scratch, self.depth = scratch, depth
+    def __init__(self, scratch: Scratch, depth: int, pairs: Scratch | None = None):
+        self.scratch, self.depth, self.pairs = scratch, depth, pairs
 
     def s(self, layer: int, rows: int, cols: int):
         return self.scratch.view(layer, rows, cols)
 
     def h(self, layer: int, rows: int, cols: int):
+        if self.pairs is not None:
+            return self.pairs.pair(layer % 2, rows, cols)[0]
         return self.scratch.view(self.depth + layer % 2, rows, cols)
 
     def t(self, layer: int, rows: int, cols: int):
-        return self.scratch.view(self.depth + 2 + layer % 2, rows, cols)
+        if self.pairs is None:
+            raise RuntimeError("these slots have no tangent buffers")
+        return self.pairs.pair(layer % 2, rows, cols)[1]
 
 
 class LagrangianWorkspace:
@@ -461,9 +468,10 @@ class LagrangianWorkspace:
         self._device = wp.get_device(device)
         n_out = weights.mass.out_dim
         depth = max(weights.max_depth, int(depth))
-        self.scratch = Scratch(depth + 4, self.rows * max(weights.max_hidden, int(hidden)), device)
+        size = self.rows * max(weights.max_hidden, int(hidden))
+        self.scratch = Scratch(max(depth, 2), size, device)  # s of each layer; slots (0, 1) of mlp_forward
         self.depth = depth
-        self.mass_slots = _Slots(self.scratch, depth)
+        self.mass_slots = _Slots(self.scratch, depth, pairs=Scratch(2, 2 * self.rows * weights.max_hidden, device))
         self.streams = ()
         self.side_stream = None
         """Stream of the work beside a :func:`forward_step` (its ``beside``), on CUDA when concurrent."""
@@ -480,7 +488,8 @@ class LagrangianWorkspace:
         def z(cols):
             return wp.zeros((self.rows, cols), dtype=float, device=device)
 
-        self.x_mass, self.t_mass, self.x_pot = z(NQ), z(NQ), z(NQ)
+        self._mass_inputs = Scratch(1, 2 * self.rows * NQ, device)  # x and its tangent, adjacent
+        self.x_pot = z(NQ)
         self.x_force = z(2 * NQ)
         self.o, self.do, self.seed = z(n_out), z(n_out), z(n_out)
         self.mdv, self.gk, self.gv, self.h = z(NQ), z(NQ), z(NQ), z(NQ)
@@ -526,7 +535,7 @@ def lagrangian_terms(
     rows = q.shape[0]
     if rows > ws.rows or q.shape[1] != NQ or qdot.shape != q.shape:
         raise ValueError(f"q, qdot must be (P <= {ws.rows}, {NQ}); got {q.shape}, {qdot.shape}")
-    x_mass, t_mass, x_pot = ws.x_mass[:rows], ws.t_mass[:rows], ws.x_pot[:rows]
+    (x_mass, t_mass), x_pot = ws._mass_inputs.pair(0, rows, NQ), ws.x_pot[:rows]
     x_force = ws.x_force[:rows]
     o, do, seed = ws.o[:rows], ws.do[:rows], ws.seed[:rows]
     wp.launch(

@@ -489,6 +489,15 @@ class Scratch:
             raise ValueError(f"scratch buffer of {self.size} floats cannot hold ({rows}, {cols})")
         return self.buffers[index][: rows * cols].reshape((rows, cols))
 
+    def pair(self, index: int, rows: int, cols: int) -> tuple[wp.array2d[float], wp.array2d[float]]:
+        """Buffer ``index`` as two (rows, cols) arrays, the second right after the first in memory
+        (a dual pass over them multiplies both by the weight in one GEMM)."""
+        n = rows * cols
+        if 2 * n > self.size:
+            raise ValueError(f"scratch buffer of {self.size} floats cannot hold two ({rows}, {cols})")
+        buf = self.buffers[index]
+        return buf[:n].reshape((rows, cols)), buf[n : 2 * n].reshape((rows, cols))
+
 
 def mlp_forward(
     net: MLPWeights,

@@ -95,7 +95,8 @@ def bench_bare(cfg, args) -> tuple[float, dict]:
     """Newton alone: same robot, contacts and solver settings; Newton's PD drive; CUDA graph.
 
     Returns control steps/s and the state after the timed runs: robots whose base is below the
-    terrain surface under it (fell through), non-finite states and the contacts per world.
+    terrain surface under it (fell through), non-finite states, the contacts per world, the
+    worlds whose contact or constraint pools overflowed and the most constraint rows of a world.
     """
     import newton
     import warp as wp
@@ -176,6 +177,10 @@ def bench_bare(cfg, args) -> tuple[float, dict]:
         "non_finite": int((~finite).sum()),
         "contacts_per_world": float(data.nacon.numpy()[0]) / cfg.num_envs,
         "contact_pool": int(data.contact.dist.shape[0]),
+        # MuJoCo-Warp ORs a per-world flag whenever a pool overflowed (constraint rows beyond
+        # njmax, contacts beyond nconmax, ...): those worlds lost contacts at some substep
+        "overflow_worlds": int((data.overflow.numpy() != 0).sum()),
+        "max_constraints": int(data.nefc.numpy().max()),
     }
     return rate, info
 

@@ -9,8 +9,10 @@ picks another terrain (``flat``, ``curriculum`` or an evaluation terrain). For e
 steps/s of the Go1s (Newton's PD drive holding the default pose, or with ``--actions random``
 tracking the env's targets for random actions; CUDA graph of the substeps; median of
 ``--repeats``), the speed relative to the first variant, and what the physics did: robots
-whose base ended below the surface (fell through), non-finite states, and contacts
-per world at the end. Writes ``bench_terrain.csv`` and prints a short table last.
+whose base ended below the surface (fell through), non-finite states, contacts per world at
+the end, worlds whose contact/constraint pools overflowed during the run (``ovf``; MuJoCo-Warp
+then drops contacts) and the most constraint rows of a world (``rows``, against njmax).
+Writes ``bench_terrain.csv`` and prints a short table last.
 """
 
 from __future__ import annotations
@@ -112,7 +114,8 @@ def main(argv=None) -> int:
         rows.append({"variant": name, "overrides": ";".join(overrides), "steps_per_s": rate, **info})
         print(
             f"{name}: {rate:,.0f} control steps/s; below surface {info['below_surface']}, "
-            f"non-finite {info['non_finite']}, contacts/world {info['contacts_per_world']:.1f}",
+            f"non-finite {info['non_finite']}, contacts/world {info['contacts_per_world']:.1f}, "
+            f"pool overflows {info['overflow_worlds']} worlds, most constraint rows {info['max_constraints']}",
             flush=True,
         )
         if torch.cuda.is_available():
@@ -133,11 +136,12 @@ def main(argv=None) -> int:
         f"\nBare Newton physics, {args.num_envs} Go1s (actions {args.actions}) on {device_name} "
         f"(median of {args.repeats} x {args.steps})"
     )
-    print(f"{'variant':18} {'steps/s':>11} {'vs ' + rows[0]['variant'][:10]:>14} {'below':>6} {'nan':>4} {'con/w':>6}")
+    head = f"{'variant':18} {'steps/s':>11} {'vs ' + rows[0]['variant'][:10]:>14} {'below':>6} {'nan':>4} {'con/w':>6}"
+    print(head + f" {'ovf':>5} {'rows':>5}")
     for r in rows:
         print(
             f"{r['variant']:18} {r['steps_per_s']:>11,.0f} {r['vs_first']:>14.2f} {r['below_surface']:>6} "
-            f"{r['non_finite']:>4} {r['contacts_per_world']:>6.1f}"
+            f"{r['non_finite']:>4} {r['contacts_per_world']:>6.1f} {r['overflow_worlds']:>5} {r['max_constraints']:>5}"
         )
     return 0
 

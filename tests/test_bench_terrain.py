@@ -88,4 +88,5 @@ def test_benchmarks_run_on_cpu(tmp_path, monkeypatch):
     rows = list(csv.DictReader(open(out / "bench_terrain.csv")))
     assert [r["variant"] for r in rows] == ["stairs", "chunks"]
     assert all(int(r["below_surface"]) == 0 and int(r["non_finite"]) == 0 for r in rows)
+    assert all(int(r["overflow_worlds"]) == 0 and 0 < int(r["max_constraints"]) <= 208 for r in rows)
     assert float(rows[0]["vs_first"]) == 1.0

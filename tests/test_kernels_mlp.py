@@ -86,6 +86,36 @@ def test_dense_dual_is_jvp(activation, rows, backend):
         assert rel_err(outs[2].numpy(), ty.detach()) < TOL
 
 
+@pytest.mark.parametrize("activation", ["tanh", "linear"])
+def test_dense_dual_on_adjacent_inputs_is_one_product(activation, monkeypatch):
+    """cuBLAS path: x and t laid out back to back (Scratch.pair) go through one GEMM of 2P rows,
+    with the same values as two separate products."""
+    from pepc_warp.kernels import dense_cublas
+
+    rows, (n_in, n_out) = SMALL_BATCH_ROWS + 9, SHAPES[1]
+    net, w = layer_of(n_in, n_out, seed=11)
+    x = torch.randn(rows, n_in, dtype=torch.float64)
+    t = torch.randn(rows, n_in, dtype=torch.float64)
+    xs, ts = Scratch(1, 2 * rows * n_in, DEV).pair(0, rows, n_in)
+    xs.assign(x.float().numpy())
+    ts.assign(t.float().numpy())
+    products = []
+    real = dense_cublas._product
+    monkeypatch.setattr(dense_cublas, "_product", lambda a, *rest: (products.append(a.shape), real(a, *rest)))
+    outs = [wp.zeros((rows, n_out), dtype=float, device=DEV) for _ in range(3)]
+    dense_dual(w.layers[0], (n_in, n_out), activation, xs, ts, *outs, backend="cublas")
+    assert products == [(2 * rows, n_in)]
+    split = [wp.zeros((rows, n_out), dtype=float, device=DEV) for _ in range(3)]
+    dense_dual(w.layers[0], (n_in, n_out), activation, f32(x), f32(t), *split, backend="cublas")
+    assert products[1:] == [(rows, n_in), (rows, n_in)]
+    for a, b in zip(outs, split, strict=True):
+        if activation != "linear" or a is not outs[1]:  # linear: s is not written
+            assert rel_err(a.numpy(), b.numpy()) < 1e-6
+    act = (lambda a: a) if activation == "linear" else activation_fn(activation)
+    y, ty = torch.func.jvp(lambda a: act(net.layers[0](a)), (x.float().double(),), (t.float().double(),))
+    assert rel_err(outs[0].numpy(), y.detach()) < TOL and rel_err(outs[2].numpy(), ty.detach()) < TOL
+
+
 @pytest.mark.parametrize("rows, backend", PATHS)
 def test_dense_reverse_is_vjp(rows, backend):
     for n_in, n_out in SHAPES:
