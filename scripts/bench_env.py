@@ -68,7 +68,8 @@ def _timer(device: str):
     return run_cpu
 
 
-def bench_env(cfg, args) -> tuple[float, int]:
+def bench_env(cfg, args) -> tuple[float, int, int]:
+    """Our env: control steps/s, NaN resets and worlds whose contact/constraint pools overflowed."""
     import torch
 
     from pepc_warp.envs import Go1Env
@@ -87,8 +88,9 @@ def bench_env(cfg, args) -> tuple[float, int]:
     timer(step, args.warmup)
     times = [timer(step, args.steps) for _ in range(args.repeats)]
     n_nan = env.nan_reset_count
+    overflow = int((env.physics.mjw_data.overflow.numpy() != 0).sum())
     del step
-    return cfg.num_envs * args.steps / statistics.median(times), n_nan
+    return cfg.num_envs * args.steps / statistics.median(times), n_nan, overflow
 
 
 def bench_bare(cfg, args) -> tuple[float, dict]:
@@ -205,8 +207,8 @@ def main(argv=None) -> int:
 
         cfg = Go1EnvConfig(num_envs=n, device=args.device, terrain=terrain_from_name(args.terrain))
         cfg = apply_overrides(cfg, args.env)
-        bare, _ = bench_bare(cfg, args)
-        env_rate, n_nan = bench_env(cfg, args)
+        bare, info = bench_bare(cfg, args)
+        env_rate, n_nan, overflow = bench_env(cfg, args)
         rows.append(
             {
                 "num_envs": n,
@@ -214,6 +216,8 @@ def main(argv=None) -> int:
                 "bare_steps_per_s": bare,
                 "ratio": env_rate / bare,
                 "nan_resets": n_nan,
+                "env_overflow_worlds": overflow,
+                "bare_overflow_worlds": info["overflow_worlds"],
                 "device": device_name,
                 "terrain": args.terrain,
                 "actions": args.actions,
@@ -221,7 +225,8 @@ def main(argv=None) -> int:
             }
         )
         print(
-            f"N={n}: env {env_rate:,.0f} control steps/s, bare {bare:,.0f} ({env_rate / bare:.0%})",
+            f"N={n}: env {env_rate:,.0f} control steps/s, bare {bare:,.0f} ({env_rate / bare:.0%}); NaN resets "
+            f"{n_nan}, worlds with pool overflows: env {overflow}, bare {info['overflow_worlds']}",
             flush=True,
         )
     with open(out / "bench_env.csv", "w", newline="") as f:
