@@ -75,28 +75,45 @@ def elite_rank_kernel(
         best_out[b, iteration] = r
 
 
+ELITE_LANES = 32
+"""Threads sharing one robot's elite weights on CUDA (each weighs a strided slice of the elites,
+then the block sums them); 1 on the CPU. A single thread per robot walking its 60 elites twice
+took ~50 us per iteration on an H200 (``bench_planner.py --kernel-profile``, B = 1)."""
+
+
+@wp.func
+def _elite_weight(returns_in: wp.array2d[float], elite_in: wp.array2d[int], b: int, e: int, best: float,
+                  temperature: float, mppi: int):  # fmt: skip
+    if mppi != 0:
+        return wp.exp((returns_in[b, elite_in[b, e]] - best) / temperature)
+    return 1.0
+
+
 @wp.kernel(enable_backward=False)
 def elite_weights_kernel(
     returns_in: wp.array2d[float],
     elite_in: wp.array2d[int],
     temperature: float,
     mppi: int,
+    lanes: int,
     # outputs
     weights_out: wp.array2d[float],
 ):
-    """Uniform weights over the elites, or MPPI weights ``exp((R - R_best) / temperature)``."""
-    b = wp.tid()
+    """Uniform weights over the elites, or MPPI weights ``exp((R - R_best) / temperature)``,
+    normalised; one block of ``lanes`` threads per robot."""
+    b, lane = wp.tid()
     n_e = elite_in.shape[1]
     best = returns_in[b, elite_in[b, 0]]
-    total = wp.float32(0.0)
-    for e in range(n_e):
-        w = wp.float32(1.0)
-        if mppi != 0:
-            w = wp.exp((returns_in[b, elite_in[b, e]] - best) / temperature)
-        weights_out[b, e] = w
-        total += w
-    for e in range(n_e):
-        weights_out[b, e] = weights_out[b, e] / total
+    part = wp.float32(0.0)
+    e = lane
+    while e < n_e:
+        part += _elite_weight(returns_in, elite_in, b, e, best, temperature, mppi)
+        e += lanes
+    total = wp.tile_extract(wp.tile_sum(wp.tile(part)), 0)
+    e = lane
+    while e < n_e:
+        weights_out[b, e] = _elite_weight(returns_in, elite_in, b, e, best, temperature, mppi) / total
+        e += lanes
 
 
 @wp.kernel(enable_backward=False)
@@ -226,11 +243,13 @@ def select_elites(
         outputs=[elite, best],
         device=returns.device,
     )
+    lanes = ELITE_LANES if returns.device.is_cuda else 1
     wp.launch(
         elite_weights_kernel,
-        dim=b,
-        inputs=[returns, elite, float(temperature), int(mppi)],
+        dim=(b, lanes),
+        inputs=[returns, elite, float(temperature), int(mppi), lanes],
         outputs=[weights],
+        block_dim=lanes,
         device=returns.device,
     )
 
