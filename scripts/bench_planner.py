@@ -346,6 +346,31 @@ def precision_fidelity(warp_nets, base: PlannerConfig, variants: dict, device, m
     return rows
 
 
+def stream_agreement(warp_nets: dict, base: PlannerConfig, device, max_points: int, steps: int = 3) -> list[dict]:
+    """Whole control steps (CUDA graphs) with the concurrent branches against one stream, for both
+    planners from the same state: the largest differences of the Dreamer rollout, the final
+    returns and the joint targets after ``steps`` steps (zero when the branches are race-free and
+    every kernel is deterministic)."""
+    rows = []
+    for cls, mass in ((InverseDynamicsPlanner, "full"), (ForwardDynamicsPlanner, "full")):
+        for robots in (1, 64):
+            cfg = sized_config(base, 8, robots, max_points)
+            if cls is ForwardDynamicsPlanner:
+                cfg = dataclasses.replace(cfg, sigma_rl=0.3, sigma_min=0.01)
+            z = wp.array(initial_states(robots, seed=9), dtype=float, device=device)
+            out = []
+            for concurrent in (True, False):
+                planner = cls(warp_nets[mass], dataclasses.replace(cfg, concurrent=concurrent), robots, device)
+                for _ in range(steps):
+                    planner.plan(z)
+                wp.synchronize_device(device)
+                out.append([a.numpy().astype(np.float64) for a in (planner.q_rl, planner.returns, planner.target)])
+            diffs = [float(np.abs(a - b).max()) for a, b in zip(*out, strict=True)]
+            rows.append({"planner": cls.__name__, "robots": robots, "steps": steps, "rollout_max_diff": diffs[0],
+                         "returns_max_diff": diffs[1], "target_max_diff": diffs[2]})  # fmt: skip
+    return rows
+
+
 def read_results(path: Path) -> list[dict]:
     """Rows of a ``latency.csv`` written by this script, numbers parsed."""
     with open(path, newline="") as f:
@@ -548,7 +573,18 @@ def main(argv=None) -> int:
                 writer = csv.DictWriter(f, fieldnames=list(fidelity[0]))
                 writer.writeheader()
                 writer.writerows(fidelity)
+    streams = []
+    if args.also_sequential and device.is_cuda and base.concurrent:
+        streams = stream_agreement(warp_nets, base, device, args.max_points)
+        with open(args.out / "streams.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(streams[0]))
+            writer.writeheader()
+            writer.writerows(streams)
     plot(results, args.out / "latency.png", name)
+    for r in streams:
+        print(f"streams: {r['planner']} B={r['robots']}, {r['steps']} graph steps, concurrent vs one stream: max diff "
+              f"rollout {r['rollout_max_diff']:.2e}, returns {r['returns_max_diff']:.2e}, "
+              f"targets {r['target_max_diff']:.2e}")  # fmt: skip
     summary(results, track, name, flops_pt[args.inverse_mass], fp32_peak, tf32_peak, device, prof, fidelity,
             bytes_pt=bytes_pt, hbm=hbm)  # fmt: skip
     return 0
