@@ -210,16 +210,19 @@ def broadcast_state_kernel(
 def record_rollout_kernel(
     q_in: wp.array2d[float],
     a_in: wp.array2d[float],
-    step: int,
+    q_step: int,
+    a_step: int,
     # outputs
     q_traj_out: wp.array3d[float],
     a_traj_out: wp.array3d[float],
 ):
-    """Store the state after step ``step`` and the action taken in it (Dreamer rollout)."""
+    """Store a state at ``q_step`` and an action at ``a_step`` of the Dreamer rollout (a negative
+    step stores nothing)."""
     b, i = wp.tid()
-    q_traj_out[b, step, i] = q_in[b, i]
-    if i < NU:
-        a_traj_out[b, step, i] = a_in[b, i]
+    if q_step >= 0:
+        q_traj_out[b, q_step, i] = q_in[b, i]
+    if a_step >= 0 and i < NU:
+        a_traj_out[b, a_step, i] = a_in[b, i]
 
 
 @wp.kernel(enable_backward=False)
@@ -409,11 +412,20 @@ def broadcast_state(
 
 
 def record_rollout(
-    q: wp.array2d[float], a: wp.array2d[float], step: int, q_traj: wp.array3d[float], a_traj: wp.array3d[float]
+    q: wp.array2d[float],
+    a: wp.array2d[float],
+    q_step: int,
+    a_step: int,
+    q_traj: wp.array3d[float],
+    a_traj: wp.array3d[float],
 ) -> None:
-    """``q_traj[:, step] = q`` (B, 18), ``a_traj[:, step] = a`` (B, 12)."""
-    wp.launch(record_rollout_kernel, dim=(q.shape[0], NQ), inputs=[q, a, int(step)], outputs=[q_traj, a_traj],
-              device=q.device)  # fmt: skip
+    """``q_traj[:, q_step] = q`` (B, 18) and ``a_traj[:, a_step] = a`` (B, 12); a negative step
+    skips that one. Steps past the horizon are an error."""
+    h = q_traj.shape[1]
+    if q_step >= h or a_step >= a_traj.shape[1]:
+        raise ValueError(f"rollout steps ({q_step}, {a_step}) out of range for horizon {h}")
+    wp.launch(record_rollout_kernel, dim=(q.shape[0], NQ), inputs=[q, a, int(q_step), int(a_step)],
+              outputs=[q_traj, a_traj], device=q.device)  # fmt: skip
 
 
 def first_point(

@@ -182,17 +182,18 @@ class PlannerBase:
         nets, cfg = self.nets, self.config
         wp.copy(self._rq, self.q0)
         wp.copy(self._rqd, self.qdot0)
-        def policy():  # a_k and its torques; beside the dynamics networks, which need only z_k
+        def policy(k):  # a_k, its torques and the record of (q_k, a_k): beside the dynamics networks
             trajectory.state_inputs(self._rq, self._rqd, nets.policy.in_mean, nets.policy.in_std, self._rx)
             mlp_forward(nets.policy, self._rx, self._ra, self._policy_scratch, precision=cfg.precision,
                         backend=cfg.gemm)  # fmt: skip
             trajectory.actuator_torques(self._ra, self._rq, self._rqd, self.q_default, self.torque_limit, cfg.kp,
                                         cfg.kd, go1.ACTION_SCALE, self._ru)  # fmt: skip
+            trajectory.record_rollout(self._rq, self._ra, k - 1, k, self.q_rl, self.a_rl)  # q_rl[k-1] = q_k
 
         for k in range(cfg.horizon):
             forward_step(self._small, self._rq, self._rqd, self._ru, self.dt, self._rq, self._rqd, cfg.precision,
-                         backend=cfg.gemm, beside=policy)  # fmt: skip
-            trajectory.record_rollout(self._rq, self._ra, k, self.q_rl, self.a_rl)
+                         backend=cfg.gemm, beside=lambda k=k: policy(k))  # fmt: skip
+        trajectory.record_rollout(self._rq, self._ra, cfg.horizon - 1, -1, self.q_rl, self.a_rl)  # q_H
 
     def _rl_mean(self) -> wp.array3d[float]:
         """The RL rollout in the decision variables (q_{1:H} or a_{0:H-1})."""
