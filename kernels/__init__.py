@@ -2,7 +2,10 @@
 
 Flat modules by pipeline stage, each kernel beside its typed launcher:
 
-- :mod:`.mlp`: dense layers as tile GEMMs (forward, tangent, adjoint), weight import;
+- :mod:`.mlp`: dense layers (forward, tangent, adjoint), weight import, and the dispatch to
+  - :mod:`.dense_simt` (small batches: a warp per output), the tile GEMMs of :mod:`.mlp`, or
+  - :mod:`.dense_cublas` (cuBLAS products on Warp's stream) with the epilogues of :mod:`.dense_epilogue`;
+- :mod:`.activations`: the activations and their derivatives as Warp functions;
 - :mod:`.lagrangian`: Lagrangian dynamics terms, inverse dynamics, forward step (Cholesky);
 - :mod:`.cem`: sampling, top-k elites, MPPI weights, refit with momentum, warm start, shift;
 - :mod:`.trajectory`: finite differences, actuator, reward/value inputs, returns, commands.
