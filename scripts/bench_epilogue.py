@@ -143,8 +143,11 @@ def _bench_shape(rows: int, cols: int, args, device, rng) -> list[dict]:
             results.append(dict(row, layout=layout, us=sec * 1e6, gbps=nbytes / sec * 1e-9, speedup=base / sec,
                                 max_diff=diff))  # fmt: skip
         if device.is_cuda and args.activation == "tanh":
+            import torch
+
             t = tuple(wp.to_torch(a) for a in (z, zt, bias, y, s, t_out))
-            sec = _time(_torch_fn(pass_, t), device, args.launches, args.repeats)
+            with torch.cuda.stream(wp.stream_to_torch(wp.get_stream(device))):  # the stream Warp captures
+                sec = _time(_torch_fn(pass_, t), device, args.launches, args.repeats)
             results.append(dict(row, layout="torch", us=sec * 1e6, gbps=nbytes / sec * 1e-9, speedup=base / sec,
                                 max_diff=float("nan")))  # fmt: skip
     return results
