@@ -139,3 +139,16 @@ def activate_grad(act: int, z: float):
     if act == 4:
         return _silu_grad(z)
     return _linear_grad(z)
+
+
+@wp.func
+def activate_grad_from(act: int, z: float, y: float):
+    """Derivative of activation ``act`` at ``z`` given its value ``y = activate(act, z)``: tanh and
+    elu reuse ``y`` (``1 - y^2``, ``y + 1`` below zero) instead of a second transcendental."""
+    if act == 0:
+        return 1.0 - y * y
+    if act == 1:
+        if z > 0.0:
+            return 1.0
+        return y + 1.0
+    return activate_grad(act, z)

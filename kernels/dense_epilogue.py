@@ -10,13 +10,19 @@ the width is a multiple of 4 and every operand is contiguous and 16-byte aligned
 float32 elements; the column of an element (its bias) is ``index % width`` in 32-bit integers.
 Strided operands (or more than 2^31 elements) take the 2D kernels. The choice is made per call
 on the host (:func:`layout`); every layout computes the same values.
+
+Measured on an H200 (kernel profile of one B = 4096 planner step): the forward, dual and scale
+epilogues took 79, 28 and 30 ms in the 2D layout and 40, 15 and 18 ms in vec4, i.e. still only
+~1.1 TB/s of the 4.8. Warp's ``vec4`` is 4-byte aligned, so a thread's group is four 32-bit
+accesses rather than one 128-bit one; closing the rest of the gap is open. Derivatives reuse the
+activation's value where they can (:func:`~.activations.activate_grad_from`).
 """
 
 from __future__ import annotations
 
 import warp as wp
 
-from .activations import ACTIVATION_IDS, activate, activate_grad
+from .activations import ACTIVATION_IDS, activate, activate_grad_from
 
 VEC = 4
 """Floats per vectorised element (one 128-bit load)."""
@@ -30,9 +36,12 @@ def _act4(act: int, z: wp.vec4):
 
 
 @wp.func
-def _grad4(act: int, z: wp.vec4):
+def _grad4(act: int, z: wp.vec4, y: wp.vec4):
     return wp.vec4(
-        activate_grad(act, z[0]), activate_grad(act, z[1]), activate_grad(act, z[2]), activate_grad(act, z[3])
+        activate_grad_from(act, z[0], y[0]),
+        activate_grad_from(act, z[1], y[1]),
+        activate_grad_from(act, z[2], y[2]),
+        activate_grad_from(act, z[3], y[3]),
     )
 
 
@@ -53,9 +62,10 @@ def forward_epilogue_vec4_kernel(
     """``y = act(z + b)`` (and ``s = act'(z + b)``), four features per thread."""
     i = wp.tid()
     z = z_in[i] + bias_in[i % bias_in.shape[0]]
-    y_out[i] = _act4(act, z)
+    y = _act4(act, z)
+    y_out[i] = y
     if store_grad != 0:
-        s_out[i] = _grad4(act, z)
+        s_out[i] = _grad4(act, z, y)
 
 
 @wp.kernel(enable_backward=False)
@@ -72,8 +82,9 @@ def dual_epilogue_vec4_kernel(
     """``y = act(z + b)``, ``s = act'(z + b)``, ``t_out = zt * s``, four features per thread."""
     i = wp.tid()
     z = z_in[i] + bias_in[i % bias_in.shape[0]]
-    s = _grad4(act, z)
-    y_out[i] = _act4(act, z)
+    y = _act4(act, z)
+    s = _grad4(act, z, y)
+    y_out[i] = y
     s_out[i] = s
     t_out[i] = wp.cw_mul(zt_in[i], s)
 
@@ -106,9 +117,10 @@ def forward_epilogue_flat_kernel(
 ):
     i = wp.tid()
     z = z_in[i] + bias_in[i % bias_in.shape[0]]
-    y_out[i] = activate(act, z)
+    y = activate(act, z)
+    y_out[i] = y
     if store_grad != 0:
-        s_out[i] = activate_grad(act, z)
+        s_out[i] = activate_grad_from(act, z, y)
 
 
 @wp.kernel(enable_backward=False)
@@ -124,8 +136,9 @@ def dual_epilogue_flat_kernel(
 ):
     i = wp.tid()
     z = z_in[i] + bias_in[i % bias_in.shape[0]]
-    s = activate_grad(act, z)
-    y_out[i] = activate(act, z)
+    y = activate(act, z)
+    s = activate_grad_from(act, z, y)
+    y_out[i] = y
     s_out[i] = s
     t_out[i] = zt_in[i] * s
 
@@ -157,9 +170,10 @@ def forward_epilogue_2d_kernel(
 ):
     p, j = wp.tid()
     z = z_in[p, j] + bias_in[j]
-    y_out[p, j] = activate(act, z)
+    y = activate(act, z)
+    y_out[p, j] = y
     if store_grad != 0:
-        s_out[p, j] = activate_grad(act, z)
+        s_out[p, j] = activate_grad_from(act, z, y)
 
 
 @wp.kernel(enable_backward=False)
@@ -175,8 +189,9 @@ def dual_epilogue_2d_kernel(
 ):
     p, j = wp.tid()
     z = z_in[p, j] + bias_in[j]
-    s = activate_grad(act, z)
-    y_out[p, j] = activate(act, z)
+    y = activate(act, z)
+    s = activate_grad_from(act, z, y)
+    y_out[p, j] = y
     s_out[p, j] = s
     t_out[p, j] = zt_in[p, j] * s
 
