@@ -13,8 +13,9 @@ on the host (:func:`layout`); every layout computes the same values.
 
 Measured on an H200 (kernel profile of one B = 4096 planner step): the forward, dual and scale
 epilogues took 79, 28 and 30 ms in the 2D layout and 40, 15 and 18 ms in vec4, i.e. still only
-~1.1 TB/s of the 4.8. Warp's ``vec4`` is 4-byte aligned, so a thread's group is four 32-bit
-accesses rather than one 128-bit one; closing the rest of the gap is open. Derivatives reuse the
+~1.1 TB/s of the 4.8. Warp declares ``vec4`` without 16-byte alignment (``native/vec.h``), so
+the compiler cannot turn a group into one 128-bit access (a likely cause, not yet measured);
+closing the rest of the gap is open. Derivatives reuse the
 activation's value where they can (:func:`~.activations.activate_grad_from`).
 """
 
