@@ -3,11 +3,12 @@
 The planner's evaluation is a chain of 256-wide dense layers over H * B * S trajectory points
 (8480 rows per iteration at H=16, B=1; 524288 at H=8, B=4096 under the point cap); this sweep
 times one layer of each pass for every tile shape (``M,N,K,BLOCK``) and GEMM precision, the
-``cublas`` backend (cuBLAS products + Warp epilogues) and bare ``torch.mm`` + tanh, so that the
-planner's GEMM path is chosen by measurement. Rows up to ``SMALL_BATCH_ROWS`` run the SIMT kernels
-whatever the tile shape (``impl`` = simt). Each configuration is one CUDA graph of ``--launches``
-launches, timed with CUDA events; the table gives the median over ``--repeats`` graphs in
-microseconds per launch and the achieved TFLOP/s (2 * rows * in * out per product; the dual pass does two products).
+``cublas`` backend (cuBLAS products + Warp epilogues), bare ``torch.mm`` + tanh and (``--warp-nn``)
+warp-nn's ``Linear`` + ``Tanh`` modules, so that the planner's GEMM path is chosen by measurement.
+Rows up to ``SMALL_BATCH_ROWS`` run the SIMT kernels whatever the tile shape (``impl`` = simt).
+Each configuration is one CUDA graph of ``--launches`` launches, timed with CUDA events; the table
+gives the median over ``--repeats`` graphs in microseconds per launch and the achieved TFLOP/s
+(2 * rows * in * out per product; the dual pass does two products).
 
   python scripts/bench_dense.py --out bench_dense                 # CUDA sweep, prints a table last
   python scripts/bench_dense.py --out /tmp/d --device cpu --rows 64 --launches 1 --repeats 1
@@ -74,6 +75,11 @@ def parse_args(argv=None):
     p.add_argument("--repeats", type=int, default=15)
     p.add_argument("--no-torch", action="store_true", help="skip the bare torch.mm reference")
     p.add_argument("--no-cublas", action="store_true", help="skip the cublas backend (products + Warp epilogues)")
+    p.add_argument(
+        "--warp-nn",
+        action="store_true",
+        help="also time warp-nn's Linear + Tanh modules on the same layer (forward only; float32; needs warp-nn)",
+    )
     p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
     args = p.parse_args(argv)
     if min(args.rows) < 1 or args.launches < 1 or args.repeats < 1:
@@ -176,6 +182,21 @@ def _torch_time(rows: int, n_in: int, n_out: int, precision: str, launches: int,
     return statistics.median(times)
 
 
+def _warp_nn_forward(layer, n_in: int, n_out: int, device):
+    """``y = tanh(x W^T + b)`` through warp-nn's modules (NVIDIA's Warp-native NN library: a tile
+    GEMM per Linear, the activation a kernel of its own), with this layer's weights."""
+    try:
+        from warp_nn import nn as wnn
+    except ImportError as exc:
+        raise SystemExit("--warp-nn needs the warp-nn package: pip install warp-nn") from exc
+    with wp.ScopedDevice(device):
+        lin = wnn.Linear(n_in, n_out, initialize_parameters=False, requires_grad=False)
+        act = wnn.Tanh(requires_grad=False)
+    wp.copy(lin.weight.data, layer.weight)
+    wp.copy(lin.bias.data, layer.bias.reshape((n_out, 1)))
+    return lambda x: act(lin(x))
+
+
 def main(argv=None) -> list[dict]:
     args = parse_args(argv)
     device = wp.get_device(args.device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
@@ -233,6 +254,22 @@ def main(argv=None) -> list[dict]:
                     rows_out.append(row)
                     print(f"{row['tiles']:>14} {precision:8} {pass_:8} rows={rows:7d} {row['us']:9.2f} us "
                           f"{row['tflops']:7.2f} TFLOP/s  rel err {err:.1e}", flush=True)  # fmt: skip
+    if args.warp_nn and "forward" in args.passes:
+        forward_nn = _warp_nn_forward(layer, n_in, n_out, device)
+        for rows in args.rows:
+            xr = x[:rows]
+            out = {}
+
+            def fn(xr=xr, out=out):
+                out["y"] = forward_nn(xr)
+
+            sec = _time(fn, device, args.launches, args.repeats)
+            err = _error("forward", rows, layer, (x, t, g, s_in), (out["y"], s, t_out, g_out))
+            row = {"impl": "warp_nn", "tiles": "Linear+Tanh", "precision": "float32", "pass": "forward", "rows": rows,
+                   "us": sec * 1e6, "tflops": 2.0 * rows * n_in * n_out / sec / 1e12, "rel_err": err}  # fmt: skip
+            rows_out.append(row)
+            print(f"{row['tiles']:>14} float32  forward  rows={rows:7d} {row['us']:9.2f} us {row['tflops']:7.2f} "
+                  f"TFLOP/s  rel err {err:.1e}", flush=True)  # fmt: skip
     if not args.no_torch and device.is_cuda:
         for precision in args.precisions:
             for rows in args.rows:

@@ -36,6 +36,17 @@ def test_sweep_writes_one_row_per_configuration(tmp_path):
     assert all(float(r["us"]) > 0 and float(r["tflops"]) > 0 for r in table)
 
 
+def test_warp_nn_modules_are_timed_on_the_same_layer(tmp_path):
+    """warp-nn's Linear + Tanh get the layer's weights: same values as float64 torch."""
+    pytest.importorskip("warp_nn")
+    rows = _script().main(["--out", str(tmp_path), "--device", "cpu", "--rows", "3", "70", "--width", "20", "24",
+                           "--tiles", "16,32,16,64", "--precisions", "float32", "--passes", "forward",
+                           "--launches", "1", "--repeats", "1", "--warp-nn"])  # fmt: skip
+    nn_rows = [r for r in rows if r["impl"] == "warp_nn"]
+    assert [r["rows"] for r in nn_rows] == [3, 70]
+    assert all(r["us"] > 0 and r["rel_err"] < 1e-5 for r in nn_rows)
+
+
 def test_bad_tile_shapes_name_the_problem():
     bench = _script()
     with pytest.raises(SystemExit):
