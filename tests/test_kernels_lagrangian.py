@@ -139,6 +139,26 @@ def test_matches_models_lagrangian(variant):
     assert rel_err(np.concatenate([q_out.numpy(), qd_out.numpy()], -1), z_next) < TOL
 
 
+def test_forward_step_runs_beside_before_the_solve(setup):
+    """``beside`` fills the torques the solve uses (here: copies them in); same step as given u."""
+    nets, ws = setup
+    q, qd = random_state(6)
+    u = rounded(torch.randn(ROWS, 12, dtype=torch.float64) * 2.0)
+    u_src, u_buf = f32(u), wp.zeros((ROWS, 12), dtype=float, device=DEV)
+    calls = []
+
+    def beside():
+        calls.append(1)
+        wp.copy(u_buf, u_src)
+
+    qa, qda = f32(q), f32(qd)
+    forward_step(ws, qa, qda, u_buf, nets.dt, qa, qda, beside=beside)
+    assert calls == [1]
+    q_ref, qd_ref = ref.forward_step(nets, q, qd, u)
+    assert rel_err(qa.numpy(), q_ref.detach()) < TOL
+    assert rel_err(qda.numpy(), qd_ref.detach()) < TOL
+
+
 def test_forward_step_rejects_unknown_solve(setup):
     nets, ws = setup
     q, qd = random_state(6)

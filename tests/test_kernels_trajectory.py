@@ -99,3 +99,22 @@ def test_reward_inputs_and_returns(penalty):
     assert 0 < kept.sum() < kept.size
     np.testing.assert_array_equal(ret.numpy() <= DISCARDED / 2, ~kept)
     assert rel_err(ret.numpy()[kept], ret_ref[kept]) < TOL
+
+
+def test_record_rollout_writes_only_the_steps_given():
+    rng = np.random.default_rng()
+    b, h = 3, 4
+    q = rng.standard_normal((b, 18)).astype(np.float32)
+    a = rng.standard_normal((b, 12)).astype(np.float32)
+    q_traj = wp.zeros((b, h, 18), dtype=float, device=DEV)
+    a_traj = wp.zeros((b, h, 12), dtype=float, device=DEV)
+    qw, aw = wp.array(q, dtype=float, device=DEV), wp.array(a, dtype=float, device=DEV)
+    trajectory.record_rollout(qw, aw, 1, 2, q_traj, a_traj)  # q at step 1, a at step 2
+    trajectory.record_rollout(qw, aw, -1, 0, q_traj, a_traj)  # only a at step 0
+    qt, at = q_traj.numpy(), a_traj.numpy()
+    np.testing.assert_array_equal(qt[:, 1], q)
+    np.testing.assert_array_equal(at[:, 2], a)
+    np.testing.assert_array_equal(at[:, 0], a)
+    assert not qt[:, [0, 2, 3]].any() and not at[:, [1, 3]].any()
+    with pytest.raises(ValueError, match="out of range"):
+        trajectory.record_rollout(qw, aw, h, -1, q_traj, a_traj)
