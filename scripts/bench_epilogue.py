@@ -1,8 +1,9 @@
 """Bandwidth of the cuBLAS-path epilogues (:mod:`pepc_warp.kernels.dense_epilogue`) by operand
 layout, against PyTorch's own elementwise kernels on the same operands.
 
-Each epilogue (``forward``: y, s from z; ``dual``: y, s, t from z, zt; ``scale``: g from z, s) is
-timed in every layout (``vec4``, ``flat``, ``2d``) over (rows, width) float32 operands: one CUDA
+Each epilogue (``forward``: y, s from z; ``dual``: y, s, t from z, zt; ``scale``: g from z, s), and
+a plain ``copy`` of z (the bandwidth each layout's launch reaches without arithmetic), is timed in
+every layout (``vec4``, ``flat``, ``2d``) over (rows, width) float32 operands: one CUDA
 graph of ``--launches`` launches, CUDA events, the median of ``--repeats`` graphs. The table gives
 microseconds per launch, the achieved GB/s (every operand read or written once) and the speed-up
 over the ``2d`` layout; ``torch`` is the same arithmetic in PyTorch eager ops (tanh only), as a
@@ -39,8 +40,8 @@ import warp as wp  # noqa: E402
 
 from pepc_warp.kernels import dense_epilogue as ep  # noqa: E402
 
-PASSES = ("forward", "dual", "scale")
-OPERANDS = {"forward": 3, "dual": 5, "scale": 3}
+PASSES = ("forward", "dual", "scale", "copy")
+OPERANDS = {"forward": 3, "dual": 5, "scale": 3, "copy": 2}
 """Float32 operand streams of each pass (forward: reads z, writes y and s; the bias is left out)."""
 
 
@@ -57,6 +58,34 @@ def parse_args(argv=None):
     if min(args.rows) < 1 or min(args.widths) < 1 or args.launches < 1 or args.repeats < 1:
         p.error("--rows, --widths, --launches and --repeats must be positive")
     return args
+
+
+@wp.kernel(enable_backward=False)
+def copy_vec4_kernel(x_in: wp.array[wp.vec4], y_out: wp.array[wp.vec4]):
+    i = wp.tid()
+    y_out[i] = x_in[i]
+
+
+@wp.kernel(enable_backward=False)
+def copy_flat_kernel(x_in: wp.array[float], y_out: wp.array[float]):
+    i = wp.tid()
+    y_out[i] = x_in[i]
+
+
+@wp.kernel(enable_backward=False)
+def copy_2d_kernel(x_in: wp.array2d[float], y_out: wp.array2d[float]):
+    p, j = wp.tid()
+    y_out[p, j] = x_in[p, j]
+
+
+def _copy(layout: str, x: wp.array, y: wp.array) -> None:
+    """``copy`` pass: the bandwidth this layout's launch shape reaches with no arithmetic."""
+    if layout == "2d":
+        wp.launch(copy_2d_kernel, dim=x.shape, inputs=[x], outputs=[y], device=x.device)
+        return
+    kernel = copy_vec4_kernel if layout == "vec4" else copy_flat_kernel
+    xv, yv = ep._views(layout, x, y)
+    wp.launch(kernel, dim=xv.shape, inputs=[xv], outputs=[yv], device=x.device)
 
 
 def _time(fn, device, launches: int, repeats: int) -> float:
@@ -105,7 +134,10 @@ def _torch_fn(pass_: str, t):
     def scale():
         torch.mul(z, zt, out=t_out)
 
-    return {"forward": forward, "dual": dual, "scale": scale}[pass_]
+    def copy():
+        t_out.copy_(z)
+
+    return {"forward": forward, "dual": dual, "scale": scale, "copy": copy}[pass_]
 
 
 def _bench_shape(rows: int, cols: int, args, device, rng) -> list[dict]:
@@ -118,11 +150,12 @@ def _bench_shape(rows: int, cols: int, args, device, rng) -> list[dict]:
     bias = wp.array(rng.standard_normal(cols).astype(np.float32), dtype=float, device=device)
     y, s, t_out = (wp.zeros((rows, cols), dtype=float, device=device) for _ in range(3))
     calls = {
-        "forward": lambda: ep.forward_epilogue(z, bias, args.activation, y, s),
-        "dual": lambda: ep.dual_epilogue(z, zt, bias, args.activation, y, s, t_out),
-        "scale": lambda: ep.scale_epilogue(z, zt, t_out),
+        "forward": lambda layout: ep.forward_epilogue(z, bias, args.activation, y, s),
+        "dual": lambda layout: ep.dual_epilogue(z, zt, bias, args.activation, y, s, t_out),
+        "scale": lambda layout: ep.scale_epilogue(z, zt, t_out),
+        "copy": lambda layout: _copy(layout, z, t_out),
     }
-    outputs = {"forward": (y, s), "dual": (y, s, t_out), "scale": (t_out,)}
+    outputs = {"forward": (y, s), "dual": (y, s, t_out), "scale": (t_out,), "copy": (t_out,)}
     results = []
     for pass_ in PASSES:
         nbytes = 4 * rows * cols * OPERANDS[pass_]
@@ -133,7 +166,7 @@ def _bench_shape(rows: int, cols: int, args, device, rng) -> list[dict]:
                 continue
             ep.force_layout(layout)
             try:
-                sec = _time(calls[pass_], device, args.launches, args.repeats)
+                sec = _time(lambda c=calls[pass_], lay=layout: c(lay), device, args.launches, args.repeats)
                 got = [o.numpy().copy() for o in outputs[pass_]]
             finally:
                 ep.force_layout(None)

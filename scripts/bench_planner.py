@@ -45,7 +45,7 @@ except ImportError:
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
-from pepc_warp.kernels import cem  # noqa: E402
+from pepc_warp.kernels import cem, dense_epilogue  # noqa: E402
 from pepc_warp.kernels.mlp import (  # noqa: E402
     GEMM_BACKENDS,
     PRECISIONS,
@@ -125,6 +125,12 @@ def parse_args(argv=None):
         choices=GEMM_BACKENDS,
         help="also time inverse_warp (at --precision and each --also-precisions) and forward_lnn_forward "
         "with these GEMM backends (methods <method>_<backend>[_<precision>])",
+    )
+    p.add_argument(
+        "--epilogue-layout",
+        default="auto",
+        choices=["auto", "vec4", "flat", "2d"],
+        help="operand layout of the cuBLAS path's epilogues (auto: the fastest each call allows)",
     )
     p.add_argument("--quick", action="store_true", help="tiny nets and sizes (CPU smoke test)")
     p.add_argument("--replot", action="store_true", help="only redraw <out>/latency.png from <out>/latency.csv")
@@ -397,6 +403,7 @@ def main(argv=None) -> int:
     if args.tiles:
         set_tile_config(TileConfig(*args.tiles))
     set_small_batch_rows(args.simt_rows)
+    dense_epilogue.force_layout(None if args.epilogue_layout == "auto" else args.epilogue_layout)
     wp.init()
     device = wp.get_device(args.device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
     torch_device = torch.device("cuda", device.ordinal) if device.is_cuda else torch.device("cpu")
@@ -420,7 +427,8 @@ def main(argv=None) -> int:
     print(f"device: {name} ({device}); torch {torch.__version__} on {torch_device}; warp {wp.__version__}")
     print(
         f"networks: hidden {hidden} tanh; inverse mass {args.inverse_mass}; precision {args.precision}; "
-        f"gemm {args.gemm}; tiles {tile_config()}; batches of <= {args.simt_rows} rows on SIMT kernels"
+        f"gemm {args.gemm}; epilogues {args.epilogue_layout}; tiles {tile_config()}; "
+        f"batches of <= {args.simt_rows} rows on SIMT kernels"
     )
     print(
         f"FLOPs per trajectory point (inverse eval): full {flops_pt['full'] / 1e6:.2f} M, "

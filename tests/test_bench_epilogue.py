@@ -21,8 +21,8 @@ def _script():
 def test_every_layout_is_timed_and_agrees(tmp_path):
     rows = _script().main(["--out", str(tmp_path), "--device", "cpu", "--rows", "5", "--widths", "12", "7",
                            "--launches", "1", "--repeats", "1"])  # fmt: skip
-    # width 12: vec4, flat, 2d; width 7: flat, 2d; three passes each
-    assert len(rows) == 3 * (3 + 2)
+    # width 12: vec4, flat, 2d; width 7: flat, 2d; three epilogues and the copy each
+    assert len(rows) == 4 * (3 + 2)
     with open(tmp_path / "epilogue.csv") as f:
         table = list(csv.DictReader(f))
     assert {(r["width"], r["layout"]) for r in table} == {
