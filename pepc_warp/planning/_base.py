@@ -182,6 +182,7 @@ class PlannerBase:
         nets, cfg = self.nets, self.config
         wp.copy(self._rq, self.q0)
         wp.copy(self._rqd, self.qdot0)
+
         def policy(k):  # a_k, its torques and the record of (q_k, a_k): beside the dynamics networks
             trajectory.state_inputs(self._rq, self._rqd, nets.policy.in_mean, nets.policy.in_std, self._rx)
             mlp_forward(nets.policy, self._rx, self._ra, self._policy_scratch, precision=cfg.precision,
