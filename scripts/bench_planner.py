@@ -254,22 +254,53 @@ def stage_profile(warp_nets, base: PlannerConfig, device, horizon: int, robots: 
     return out
 
 
-def kernel_profile(warp_nets, cfg: PlannerConfig, device, robots: int, repeats: int = 3) -> list[tuple]:
-    """(kernel, GPU ms per control step, launches per step) of one eager inverse control step,
-    from Warp's CUDA activity timer, largest first."""
-    planner = InverseDynamicsPlanner(warp_nets, dataclasses.replace(cfg, use_graph=False), robots, device)
+def kernel_profile(warp_nets, cfg: PlannerConfig, device, robots: int, repeats: int = 3) -> tuple[str, list[tuple]]:
+    """(source, rows) for one eager inverse control step on one stream: rows of (kernel, GPU ms per
+    control step, launches per step), largest first.
+
+    Kernels come from CUPTI through ``torch.profiler``, which sees every kernel of the process,
+    Warp's and cuBLAS's alike; where that fails, from Warp's activity timer, which sees only Warp's
+    launches (source says which). One stream, so that no kernel's duration is stretched by a
+    concurrent branch sharing the GPU."""
+    planner = InverseDynamicsPlanner(
+        warp_nets, dataclasses.replace(cfg, use_graph=False, concurrent=False), robots, device
+    )
     z = initial_states(robots)
     planner.plan(z)  # warm-up: compile and allocate outside the timed steps
+    wp.synchronize_device(device)
     totals: dict[str, list[float]] = {}
-    flags = wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET
-    for _ in range(repeats):
-        with wp.ScopedTimer("plan", print=False, synchronize=True, cuda_filter=flags) as timer:
-            planner.plan(z)
-        for r in timer.timing_results:
-            entry = totals.setdefault(r.name, [0.0, 0.0])
-            entry[0] += r.elapsed / repeats
-            entry[1] += 1.0 / repeats
-    return sorted(((k, v[0], round(v[1])) for k, v in totals.items()), key=lambda row: -row[1])
+
+    def add(name: str, ms: float) -> None:
+        entry = totals.setdefault(name, [0.0, 0.0])
+        entry[0] += ms / repeats
+        entry[1] += 1.0 / repeats
+
+    source = "cupti"
+    try:
+        from torch.profiler import ProfilerActivity, profile
+
+        with profile(activities=[ProfilerActivity.CUDA]) as prof:
+            for _ in range(repeats):
+                planner.plan(z)
+            wp.synchronize_device(device)
+        for event in prof.events():
+            if event.device_type == torch.autograd.DeviceType.CUDA:
+                name = event.name
+                if name.endswith("_cuda_kernel_forward"):
+                    name = "warp " + name.removesuffix("_cuda_kernel_forward")
+                add(name, event.time_range.elapsed_us() / 1000.0)
+        if not totals:
+            raise RuntimeError("the profiler recorded no CUDA kernels")
+    except Exception as exc:  # noqa: BLE001 (report and fall back to Warp's timer)
+        print(f"kernel profile: CUPTI unavailable ({exc}); Warp's activity timer (Warp kernels only)", flush=True)
+        source, totals = "warp_timer", {}
+        flags = wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET
+        for _ in range(repeats):
+            with wp.ScopedTimer("plan", print=False, synchronize=True, cuda_filter=flags) as timer:
+                planner.plan(z)
+            for r in timer.timing_results:
+                add(r.name, r.elapsed)
+    return source, sorted(((k, v[0], round(v[1])) for k, v in totals.items()), key=lambda row: -row[1])
 
 
 def tracking_experiment(nets, base: PlannerConfig, max_points: int, device, torch_device, horizon=8, robots=64):
@@ -554,14 +585,18 @@ def main(argv=None) -> int:
         rows = []
         for h_k, b_k in ((16, 1), (8, max(args.robots))):
             cfg_k = sized_config(base, h_k, b_k, args.max_points)
-            prof_k = kernel_profile(warp_nets[args.inverse_mass], cfg_k, device, b_k)
+            source, prof_k = kernel_profile(warp_nets[args.inverse_mass], cfg_k, device, b_k)
             total = sum(ms for _, ms, _ in prof_k)
-            print(f"kernels of one eager inverse step, H={h_k} B={b_k} S={cfg_k.total_samples}: {total:.3f} ms GPU")
-            for name_k, ms, n in prof_k[:12]:
+            print(f"kernels of one eager inverse step on one stream ({source}), H={h_k} B={b_k} "
+                  f"S={cfg_k.total_samples}: {total:.3f} ms GPU")  # fmt: skip
+            for name_k, ms, n in prof_k[:16]:
                 print(f"  {ms:9.3f} ms {100 * ms / total:5.1f}% x{n:<4d} {name_k[:90]}")
-            rows += [{"horizon": h_k, "robots": b_k, "kernel": k, "ms": ms, "launches": n} for k, ms, n in prof_k]
+            rows += [
+                {"horizon": h_k, "robots": b_k, "source": source, "kernel": k, "ms": ms, "launches": n}
+                for k, ms, n in prof_k
+            ]
         with open(args.out / "kernel_profile.csv", "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=["horizon", "robots", "kernel", "ms", "launches"])
+            writer = csv.DictWriter(f, fieldnames=["horizon", "robots", "source", "kernel", "ms", "launches"])
             writer.writeheader()
             writer.writerows(rows)
     # tracking of the two command modes
