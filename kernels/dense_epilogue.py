@@ -1,25 +1,30 @@
 """Elementwise epilogues of the cuBLAS dense layers (:mod:`.dense_cublas`): bias, activation,
 activation derivative, tangent and adjoint scaling, over (rows, width) products.
 
-At the planner's large batches these passes, not the GEMMs, set the time: at B = 4096 robots
-(524k trajectory points of 256 features) one epilogue moves 1-2.7 GB. Launched over a 2D grid,
+At the planner's large batches these passes set much of the time: at B = 4096 robots (524k
+trajectory points of 256 features) one float32 epilogue moves 1-2.7 GB. Launched over a 2D grid,
 every thread unravels its index with 64-bit divisions and a 2D address, which kept them at
 0.6-1.3 TB/s on an H200 (``scripts/bench_planner.py`` kernel profile). Here the operands are
-viewed as flat arrays: 16-byte ``vec4`` groups (one 128-bit load per operand and thread) when
-the width is a multiple of 4 and every operand is contiguous and 16-byte aligned, else flat
-float32 elements; the column of an element (its bias) is ``index % width`` in 32-bit integers.
-Strided operands (or more than 2^31 elements) take the 2D kernels. The choice is made per call
-on the host (:func:`layout`); every layout computes the same values.
+viewed as flat arrays: 16-byte vectors (``vec`` layout: ``vec4`` of float32 or ``vec8h`` of
+float16, one vector per operand and thread) when every operand has one dtype, the width is a
+whole number of vectors and every operand is contiguous and 16-byte aligned; else flat elements;
+the column of an element (its bias) is ``index % width`` in 32-bit integers. Strided operands (or
+more than 2^31 elements) take the 2D kernels. The choice is made per call on the host
+(:func:`layout`); every layout computes the same values.
 
-Measured on an H200 (kernel profile of one B = 4096 planner step): the forward, dual and scale
-epilogues took 79, 28 and 30 ms in the 2D layout and 40, 15 and 18 ms in vec4, i.e. still only
-~1.1 TB/s of the 4.8. Warp declares ``vec4`` without 16-byte alignment (``native/vec.h``), so
-the compiler cannot turn a group into one 128-bit access (a likely cause, not yet measured);
-closing the rest of the gap is open. Derivatives reuse the
-activation's value where they can (:func:`~.activations.activate_grad_from`).
+Operands are float32 or float16 (the hidden activations, tangents and adjoints of float16 layers,
+:func:`~.mlp.hidden_dtype`), in any mix in the flat and 2D layouts; the arithmetic is float32 and
+each result is rounded once to its array's dtype. The bias is float32.
+
+Measured on an H200 (kernel profile of one B = 4096 planner step, Warp's activity timer): the
+forward, dual and scale epilogues took 79, 28 and 30 ms in the 2D layout and 40, 15 and 18 ms with
+float32 vectors. Derivatives reuse the activation's value where they can
+(:func:`~.activations.activate_grad_from`).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import warp as wp
 
@@ -103,118 +108,227 @@ def scale_epilogue_vec4_kernel(
 
 
 # --------------------------------------------------------------------------------------------
-# flat layout: contiguous operands as (rows * width,) float32 arrays
+# vec layout, half storage: every operand float16 as (rows * width / 8,) arrays of vec8h, bias
+# float32 as (width / 8,) vec8f; arithmetic in float32
+
+vec8h = wp.types.vector(length=8, dtype=wp.float16)
+vec8f = wp.types.vector(length=8, dtype=float)
+
+
+@wp.kernel(enable_backward=False)
+def forward_epilogue_vec8h_kernel(
+    z_in: wp.array[vec8h],
+    bias_in: wp.array[vec8f],
+    act: int,
+    store_grad: int,
+    # outputs
+    y_out: wp.array[vec8h],
+    s_out: wp.array[vec8h],
+):
+    """``y = act(z + b)`` (and ``s = act'(z + b)``), eight half features per thread."""
+    i = wp.tid()
+    zh = z_in[i]
+    b = bias_in[i % bias_in.shape[0]]
+    y = vec8h()
+    s = vec8h()
+    for k in range(8):
+        z = wp.float32(zh[k]) + b[k]
+        a = activate(act, z)
+        y[k] = wp.float16(a)
+        s[k] = wp.float16(activate_grad_from(act, z, a))
+    y_out[i] = y
+    if store_grad != 0:
+        s_out[i] = s
+
+
+@wp.kernel(enable_backward=False)
+def dual_epilogue_vec8h_kernel(
+    z_in: wp.array[vec8h],
+    zt_in: wp.array[vec8h],
+    bias_in: wp.array[vec8f],
+    act: int,
+    # outputs
+    y_out: wp.array[vec8h],
+    s_out: wp.array[vec8h],
+    t_out: wp.array[vec8h],
+):
+    """``y = act(z + b)``, ``s = act'(z + b)``, ``t_out = zt * s``, eight half features per thread."""
+    i = wp.tid()
+    zh = z_in[i]
+    zth = zt_in[i]
+    b = bias_in[i % bias_in.shape[0]]
+    y = vec8h()
+    s = vec8h()
+    t = vec8h()
+    for k in range(8):
+        z = wp.float32(zh[k]) + b[k]
+        a = activate(act, z)
+        d = activate_grad_from(act, z, a)
+        y[k] = wp.float16(a)
+        s[k] = wp.float16(d)
+        t[k] = wp.float16(wp.float32(zth[k]) * d)
+    y_out[i] = y
+    s_out[i] = s
+    t_out[i] = t
+
+
+@wp.kernel(enable_backward=False)
+def scale_epilogue_vec8h_kernel(
+    z_in: wp.array[vec8h],
+    s_in: wp.array[vec8h],
+    # outputs
+    g_out: wp.array[vec8h],
+):
+    """``g_out = z * s``, eight half features per thread (float32 products)."""
+    i = wp.tid()
+    zh = z_in[i]
+    sh = s_in[i]
+    g = vec8h()
+    for k in range(8):
+        g[k] = wp.float16(wp.float32(zh[k]) * wp.float32(sh[k]))
+    g_out[i] = g
+
+
+# --------------------------------------------------------------------------------------------
+# flat layout: contiguous operands as (rows * width,) arrays, float32 or float16 each (generic:
+# one overload per combination); arithmetic in float32
 
 
 @wp.kernel(enable_backward=False)
 def forward_epilogue_flat_kernel(
-    z_in: wp.array[float],
+    z_in: wp.array(dtype=Any),
     bias_in: wp.array[float],
     act: int,
     store_grad: int,
     # outputs
-    y_out: wp.array[float],
-    s_out: wp.array[float],
+    y_out: wp.array(dtype=Any),
+    s_out: wp.array(dtype=Any),
 ):
     i = wp.tid()
-    z = z_in[i] + bias_in[i % bias_in.shape[0]]
+    z = wp.float32(z_in[i]) + bias_in[i % bias_in.shape[0]]
     y = activate(act, z)
-    y_out[i] = y
+    y_out[i] = y_out.dtype(y)
     if store_grad != 0:
-        s_out[i] = activate_grad_from(act, z, y)
+        s_out[i] = s_out.dtype(activate_grad_from(act, z, y))
 
 
 @wp.kernel(enable_backward=False)
 def dual_epilogue_flat_kernel(
-    z_in: wp.array[float],
-    zt_in: wp.array[float],
+    z_in: wp.array(dtype=Any),
+    zt_in: wp.array(dtype=Any),
     bias_in: wp.array[float],
     act: int,
     # outputs
-    y_out: wp.array[float],
-    s_out: wp.array[float],
-    t_out: wp.array[float],
+    y_out: wp.array(dtype=Any),
+    s_out: wp.array(dtype=Any),
+    t_out: wp.array(dtype=Any),
 ):
     i = wp.tid()
-    z = z_in[i] + bias_in[i % bias_in.shape[0]]
+    z = wp.float32(z_in[i]) + bias_in[i % bias_in.shape[0]]
     y = activate(act, z)
     s = activate_grad_from(act, z, y)
-    y_out[i] = y
-    s_out[i] = s
-    t_out[i] = zt_in[i] * s
+    y_out[i] = y_out.dtype(y)
+    s_out[i] = s_out.dtype(s)
+    t_out[i] = t_out.dtype(wp.float32(zt_in[i]) * s)
 
 
 @wp.kernel(enable_backward=False)
 def scale_epilogue_flat_kernel(
-    z_in: wp.array[float],
-    s_in: wp.array[float],
+    z_in: wp.array(dtype=Any),
+    s_in: wp.array(dtype=Any),
     # outputs
-    g_out: wp.array[float],
+    g_out: wp.array(dtype=Any),
 ):
     i = wp.tid()
-    g_out[i] = z_in[i] * s_in[i]
+    g_out[i] = g_out.dtype(wp.float32(z_in[i]) * wp.float32(s_in[i]))
+
+
+@wp.kernel(enable_backward=False)
+def cast_flat_kernel(
+    x_in: wp.array(dtype=Any),
+    # outputs
+    y_out: wp.array(dtype=Any),
+):
+    i = wp.tid()
+    y_out[i] = y_out.dtype(x_in[i])
 
 
 # --------------------------------------------------------------------------------------------
-# 2D layout: any strides
+# 2D layout: any strides, float32 or float16 operands
 
 
 @wp.kernel(enable_backward=False)
 def forward_epilogue_2d_kernel(
-    z_in: wp.array2d[float],
+    z_in: wp.array2d(dtype=Any),
     bias_in: wp.array[float],
     act: int,
     store_grad: int,
     # outputs
-    y_out: wp.array2d[float],
-    s_out: wp.array2d[float],
+    y_out: wp.array2d(dtype=Any),
+    s_out: wp.array2d(dtype=Any),
 ):
     p, j = wp.tid()
-    z = z_in[p, j] + bias_in[j]
+    z = wp.float32(z_in[p, j]) + bias_in[j]
     y = activate(act, z)
-    y_out[p, j] = y
+    y_out[p, j] = y_out.dtype(y)
     if store_grad != 0:
-        s_out[p, j] = activate_grad_from(act, z, y)
+        s_out[p, j] = s_out.dtype(activate_grad_from(act, z, y))
 
 
 @wp.kernel(enable_backward=False)
 def dual_epilogue_2d_kernel(
-    z_in: wp.array2d[float],
-    zt_in: wp.array2d[float],
+    z_in: wp.array2d(dtype=Any),
+    zt_in: wp.array2d(dtype=Any),
     bias_in: wp.array[float],
     act: int,
     # outputs
-    y_out: wp.array2d[float],
-    s_out: wp.array2d[float],
-    t_out: wp.array2d[float],
+    y_out: wp.array2d(dtype=Any),
+    s_out: wp.array2d(dtype=Any),
+    t_out: wp.array2d(dtype=Any),
 ):
     p, j = wp.tid()
-    z = z_in[p, j] + bias_in[j]
+    z = wp.float32(z_in[p, j]) + bias_in[j]
     y = activate(act, z)
     s = activate_grad_from(act, z, y)
-    y_out[p, j] = y
-    s_out[p, j] = s
-    t_out[p, j] = zt_in[p, j] * s
+    y_out[p, j] = y_out.dtype(y)
+    s_out[p, j] = s_out.dtype(s)
+    t_out[p, j] = t_out.dtype(wp.float32(zt_in[p, j]) * s)
 
 
 @wp.kernel(enable_backward=False)
 def scale_epilogue_2d_kernel(
-    z_in: wp.array2d[float],
-    s_in: wp.array2d[float],
+    z_in: wp.array2d(dtype=Any),
+    s_in: wp.array2d(dtype=Any),
     # outputs
-    g_out: wp.array2d[float],
+    g_out: wp.array2d(dtype=Any),
 ):
     p, k = wp.tid()
-    g_out[p, k] = z_in[p, k] * s_in[p, k]
+    g_out[p, k] = g_out.dtype(wp.float32(z_in[p, k]) * wp.float32(s_in[p, k]))
+
+
+@wp.kernel(enable_backward=False)
+def cast_2d_kernel(
+    x_in: wp.array2d(dtype=Any),
+    # outputs
+    y_out: wp.array2d(dtype=Any),
+):
+    p, k = wp.tid()
+    y_out[p, k] = y_out.dtype(x_in[p, k])
 
 
 # --------------------------------------------------------------------------------------------
 # Launchers
 
-LAYOUTS = ("vec4", "flat", "2d")
-"""Operand layouts of the epilogues, fastest first."""
+LAYOUTS = ("vec", "flat", "2d")
+"""Operand layouts of the epilogues, fastest first: 16-byte vectors (``vec4`` of float32 or
+``vec8h`` of float16; every operand of one dtype), flat elements, or 2D indexing."""
 
 _FORCED = [None]
+
+_VEC_KERNELS = {
+    wp.float32: (forward_epilogue_vec4_kernel, dual_epilogue_vec4_kernel, scale_epilogue_vec4_kernel, wp.vec4),
+    wp.float16: (forward_epilogue_vec8h_kernel, dual_epilogue_vec8h_kernel, scale_epilogue_vec8h_kernel, vec8h),
+}
 
 
 def force_layout(name: str | None) -> None:
@@ -225,54 +339,74 @@ def force_layout(name: str | None) -> None:
     _FORCED[0] = name
 
 
+def _check_dtypes(*arrays: wp.array) -> None:
+    for a in arrays:
+        if a.dtype not in _VEC_KERNELS:
+            raise TypeError(f"epilogue operands must be float32 or float16 arrays, got {a.dtype.__name__}")
+
+
 def layout(*arrays: wp.array) -> str:
     """The fastest layout all of ``arrays`` (the (rows, width) operands) allow."""
+    _check_dtypes(*arrays)
     rows, cols = arrays[0].shape
+    dtype = arrays[0].dtype
     contiguous = all(a.is_contiguous for a in arrays) and rows * cols <= _INT32_MAX
-    aligned = contiguous and cols % VEC == 0 and all(a.ptr % (4 * VEC) == 0 for a in arrays if a.ptr)
-    best = "vec4" if aligned else "flat" if contiguous else "2d"
+    per_vec = 16 // wp.types.type_size_in_bytes(dtype)
+    aligned = (
+        contiguous
+        and all(a.dtype == dtype for a in arrays)
+        and cols % per_vec == 0
+        and all(a.ptr % 16 == 0 for a in arrays if a.ptr)
+    )
+    best = "vec" if aligned else "flat" if contiguous else "2d"
     forced = _FORCED[0]
     if forced is not None and LAYOUTS.index(forced) > LAYOUTS.index(best):
         return forced
     return best
 
 
+def _vec_view(a: wp.array, vec_type) -> wp.array:
+    n = a.size // vec_type._length_
+    return wp.array(ptr=a.ptr, dtype=vec_type, shape=(n,), device=a.device, copy=False)
+
+
 def _views(kind: str, *arrays: wp.array):
-    if kind == "vec4":
-        return [a.flatten().reshape((a.size // VEC, VEC)).view(wp.vec4) for a in arrays]
+    if kind == "vec":
+        vec_type = _VEC_KERNELS[arrays[0].dtype][3]
+        return [_vec_view(a, vec_type) for a in arrays]
     return [a.flatten() for a in arrays]
 
 
-def _bias(kind: str, bias: wp.array) -> wp.array:
-    if kind == "vec4":
-        return bias.reshape((bias.shape[0] // VEC, VEC)).view(wp.vec4)
+def _bias(kind: str, bias: wp.array, dtype) -> wp.array:
+    if kind == "vec":
+        return _vec_view(bias, wp.vec4 if dtype == wp.float32 else vec8f)
     return bias
 
 
 def forward_epilogue(z, bias, activation: str, y, s) -> None:
     """``y = act(z + b)`` (and ``s = act'(z + b)`` when given) from the product ``z``; shapes
-    (rows, width), bias (width,)."""
+    (rows, width), bias (width,) float32; ``z``, ``y`` and ``s`` float32 or float16 each."""
     ops = [z, y] + ([s] if s is not None else [])
-    kind = layout(*ops, bias.reshape((1, bias.shape[0])))
+    kind = layout(*ops)
     args = (ACTIVATION_IDS[activation], int(s is not None))
     if kind == "2d":
         kernel, (zv, yv), bv = forward_epilogue_2d_kernel, (z, y), bias
     else:
-        kernel = forward_epilogue_vec4_kernel if kind == "vec4" else forward_epilogue_flat_kernel
+        kernel = _VEC_KERNELS[z.dtype][0] if kind == "vec" else forward_epilogue_flat_kernel
         zv, yv = _views(kind, z, y)
-        bv = _bias(kind, bias)
+        bv = _bias(kind, bias, z.dtype)
     sv = yv if s is None else (s if kind == "2d" else _views(kind, s)[0])
     wp.launch(kernel, dim=zv.shape, inputs=[zv, bv, *args], outputs=[yv, sv], device=y.device)
 
 
 def dual_epilogue(z, zt, bias, activation: str, y, s, t_out) -> None:
     """``y = act(z + b)``, ``s = act'(z + b)``, ``t_out = zt * s``; shapes (rows, width)."""
-    kind = layout(z, zt, y, s, t_out, bias.reshape((1, bias.shape[0])))
+    kind = layout(z, zt, y, s, t_out)
     if kind == "2d":
         kernel, ops, bv = dual_epilogue_2d_kernel, (z, zt, y, s, t_out), bias
     else:
-        kernel = dual_epilogue_vec4_kernel if kind == "vec4" else dual_epilogue_flat_kernel
-        ops, bv = _views(kind, z, zt, y, s, t_out), _bias(kind, bias)
+        kernel = _VEC_KERNELS[z.dtype][1] if kind == "vec" else dual_epilogue_flat_kernel
+        ops, bv = _views(kind, z, zt, y, s, t_out), _bias(kind, bias, z.dtype)
     wp.launch(kernel, dim=ops[0].shape, inputs=[ops[0], ops[1], bv, ACTIVATION_IDS[activation]],
               outputs=list(ops[2:]), device=y.device)  # fmt: skip
 
@@ -283,6 +417,21 @@ def scale_epilogue(z, s, g_out) -> None:
     if kind == "2d":
         kernel, ops = scale_epilogue_2d_kernel, (z, s, g_out)
     else:
-        kernel = scale_epilogue_vec4_kernel if kind == "vec4" else scale_epilogue_flat_kernel
+        kernel = _VEC_KERNELS[z.dtype][2] if kind == "vec" else scale_epilogue_flat_kernel
         ops = _views(kind, z, s, g_out)
     wp.launch(kernel, dim=ops[0].shape, inputs=[ops[0], ops[1]], outputs=[ops[2]], device=g_out.device)
+
+
+def cast(x, y) -> None:
+    """``y = x`` between float32 and float16 arrays of one shape (``wp.copy`` when the dtypes match)."""
+    _check_dtypes(x, y)
+    if x.shape != y.shape:
+        raise ValueError(f"cast needs equal shapes, got {x.shape} and {y.shape}")
+    if x.dtype == y.dtype:
+        wp.copy(y, x)
+        return
+    if layout(x, y) == "2d":
+        wp.launch(cast_2d_kernel, dim=x.shape, inputs=[x], outputs=[y], device=y.device)
+        return
+    xv, yv = x.flatten(), y.flatten()
+    wp.launch(cast_flat_kernel, dim=xv.shape, inputs=[xv], outputs=[yv], device=y.device)

@@ -32,6 +32,7 @@ from .mlp import (
     dense_dual,
     dense_forward,
     dense_reverse,
+    hidden_dtype,
     mlp_forward,
     mlp_weights_from_torch,
     sigmoid,
@@ -423,18 +424,18 @@ class _Slots:
     def __init__(self, scratch: Scratch, depth: int, pairs: Scratch | None = None):
         self.scratch, self.depth, self.pairs = scratch, depth, pairs
 
-    def s(self, layer: int, rows: int, cols: int):
-        return self.scratch.view(layer, rows, cols)
+    def s(self, layer: int, rows: int, cols: int, dtype=wp.float32):
+        return self.scratch.view(layer, rows, cols, dtype)
 
-    def h(self, layer: int, rows: int, cols: int):
+    def h(self, layer: int, rows: int, cols: int, dtype=wp.float32):
         if self.pairs is not None:
-            return self.pairs.pair(layer % 2, rows, cols)[0]
-        return self.scratch.view(self.depth + layer % 2, rows, cols)
+            return self.pairs.pair(layer % 2, rows, cols, dtype)[0]
+        return self.scratch.view(self.depth + layer % 2, rows, cols, dtype)
 
-    def t(self, layer: int, rows: int, cols: int):
+    def t(self, layer: int, rows: int, cols: int, dtype=wp.float32):
         if self.pairs is None:
             raise RuntimeError("these slots have no tangent buffers")
-        return self.pairs.pair(layer % 2, rows, cols)[1]
+        return self.pairs.pair(layer % 2, rows, cols, dtype)[1]
 
 
 class LagrangianWorkspace:
@@ -546,6 +547,7 @@ def lagrangian_terms(
         outputs=[x_mass, t_mass, x_pot, x_force],
         device=q.device,
     )
+    hd = hidden_dtype(precision, backend, rows)  # hidden activations, tangents and adjoints
     pot_stream, force_stream = ws.streams if ws.streams else (None, None)
     # potential network (own branch): hidden forward storing act', then the adjoint of V from a unit seed
     with _Branch(pot_stream):
@@ -553,10 +555,10 @@ def lagrangian_terms(
         h = x_pot
         for li, layer in enumerate(net.layers[:-1]):
             dims = (net.dims[li], net.dims[li + 1])
-            hn, sn = slots.h(li, rows, dims[1]), slots.s(li, rows, dims[1])
+            hn, sn = slots.h(li, rows, dims[1], hd), slots.s(li, rows, dims[1], hd)
             dense_forward(layer, dims, net.activation, h, hn, sn, precision, backend, slots.scratch)
             h = hn
-        _reverse(net, slots, ws.ones[:rows], ws.gv[:rows], precision, backend)
+        _reverse(net, slots, ws.ones[:rows], ws.gv[:rows], precision, backend, hd)
     # force network (own branch)
     with _Branch(force_stream):
         mlp_forward(w.force, x_force, ws.h[:rows], ws.force_scratch, slots=(0, 1), precision=precision, backend=backend)
@@ -569,7 +571,7 @@ def lagrangian_terms(
         if li == n - 1:
             dense_dual(layer, dims, "linear", h, t, o, seed, do, precision, backend, slots.scratch)
         else:
-            hn, sn, tn = slots.h(li, rows, dims[1]), slots.s(li, rows, dims[1]), slots.t(li, rows, dims[1])
+            hn, sn, tn = (v(li, rows, dims[1], hd) for v in (slots.h, slots.s, slots.t))
             dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision, backend, slots.scratch)
             h, t = hn, tn
     if w.mass_kind == "full":
@@ -580,13 +582,14 @@ def lagrangian_terms(
     else:
         wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[ws.mdv[:rows], seed],
                   device=q.device)  # fmt: skip
-    _reverse(net, slots, seed, ws.gk[:rows], precision, backend)
+    _reverse(net, slots, seed, ws.gk[:rows], precision, backend, hd)
     for stream in ws.streams:  # join the branches
         wp.get_stream(ws._device).wait_stream(stream)
 
 
-def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, backend: str) -> None:
-    """Adjoint from the network output seed (P, out) to its standardised input (P, in)."""
+def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, backend: str, dtype) -> None:
+    """Adjoint from the network output seed (P, out) to its standardised input (P, in), the
+    hidden adjoints stored as ``dtype``."""
     rows = seed.shape[0]
     g = seed
     for li in range(len(net.layers) - 1, -1, -1):
@@ -594,8 +597,8 @@ def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, backend:
         if li == 0:
             dense_reverse(net.layers[li], dims, g, g_x, None, precision, backend, slots.scratch)
         else:
-            gn = slots.h(li, rows, dims[0])
-            s_prev = slots.s(li - 1, rows, dims[0])
+            gn = slots.h(li, rows, dims[0], dtype)
+            s_prev = slots.s(li - 1, rows, dims[0], dtype)
             dense_reverse(net.layers[li], dims, g, gn, s_prev, precision, backend, slots.scratch)
             g = gn
 

@@ -64,7 +64,9 @@ PRECISIONS = ("float32", "tf32", "float16")
 """GEMM input precisions, all with float32 sums, bias and activations: exact float32 FMA; TF32
 tensor cores (CUDA, sm_80+); or float16 operands (activations rounded to half on load, weights
 stored in half) on tensor cores. With the ``cublas`` backend the float16 product is also rounded to
-half before the float32 epilogue. Small batches (:data:`SMALL_BATCH_ROWS`) always run float32."""
+half before the float32 epilogue, and the hidden activations, tangents and adjoints are stored in
+half (:func:`hidden_dtype`): the values its GEMMs multiply, at half the bytes. Small batches
+(:data:`SMALL_BATCH_ROWS`) always run float32."""
 
 
 @wp.struct
@@ -326,6 +328,24 @@ def _check(arr, rows: int, cols: int, name: str) -> None:
         raise ValueError(f"{name} must have shape {(rows, cols)}, got {arr.shape}")
 
 
+def hidden_dtype(precision: str, backend: str, rows: int):
+    """dtype of the hidden activations, tangents and adjoints of a layer over ``rows`` points:
+    float16 where ``float16`` GEMMs run on cuBLAS (they round their operands to half anyway, so
+    storing them in half halves the bytes moved at no further cost in accuracy), else float32."""
+    if precision == "float16" and _path(rows, backend) == "cublas":
+        return wp.float16
+    return wp.float32
+
+
+def _check_float32(path: str, *arrays) -> None:
+    for a in arrays:
+        if a is not None and a.dtype != wp.float32:
+            raise TypeError(
+                f"the {path} dense kernels need float32 operands, got {a.dtype.__name__} "
+                "(float16 storage is for cuBLAS float16 layers; see hidden_dtype)"
+            )
+
+
 # --------------------------------------------------------------------------------------------
 # Typed launchers: each launch is written once, here.
 
@@ -361,6 +381,8 @@ def dense_forward(
     if s is not None:
         _check(s, rows, dims[1], "s")
     path = _path(rows, backend)
+    if path != "cublas":
+        _check_float32(path, x, y, s)
     if path == "simt":
         dense_simt.forward(layer, activation, x, y, s)
         return
@@ -399,6 +421,8 @@ def dense_dual(
     for name, arr in (("y", y), ("s", s), ("t_out", t_out)):
         _check(arr, rows, dims[1], name)
     path = _path(rows, backend)
+    if path != "cublas":
+        _check_float32(path, x, t, y, s, t_out)
     if path == "simt":
         dense_simt.dual(layer, activation, x, t, y, s, t_out)
         return
@@ -434,6 +458,8 @@ def dense_reverse(
     if s is not None:
         _check(s, rows, dims[0], "s")
     path = _path(rows, backend)
+    if path != "cublas":
+        _check_float32(path, g, g_out, s)
     if path == "simt":
         dense_simt.reverse(layer, g, g_out, s)
         return
@@ -483,20 +509,34 @@ class Scratch:
             buf = self._torch[(role, dtype)] = torch.empty(numel, dtype=dtype, device=wp.device_to_torch(self.device))
         return buf[:numel].view(shape)
 
-    def view(self, index: int, rows: int, cols: int) -> wp.array2d[float]:
-        """Buffer ``index`` as a (rows, cols) array."""
+    def view(self, index: int, rows: int, cols: int, dtype=wp.float32) -> wp.array2d:
+        """Buffer ``index`` as a (rows, cols) array of ``dtype`` (float32, or float16 in the
+        buffer's first half of bytes)."""
         if rows * cols > self.size:
             raise ValueError(f"scratch buffer of {self.size} floats cannot hold ({rows}, {cols})")
-        return self.buffers[index][: rows * cols].reshape((rows, cols))
+        if dtype == wp.float32:
+            return self.buffers[index][: rows * cols].reshape((rows, cols))
+        return self._typed(index, 0, rows, cols, dtype)
 
-    def pair(self, index: int, rows: int, cols: int) -> tuple[wp.array2d[float], wp.array2d[float]]:
-        """Buffer ``index`` as two (rows, cols) arrays, the second right after the first in memory
-        (a dual pass over them multiplies both by the weight in one GEMM)."""
+    def pair(self, index: int, rows: int, cols: int, dtype=wp.float32) -> tuple[wp.array2d, wp.array2d]:
+        """Buffer ``index`` as two (rows, cols) arrays of ``dtype``, the second right after the
+        first in memory (a dual pass over them multiplies both by the weight in one GEMM)."""
         n = rows * cols
         if 2 * n > self.size:
             raise ValueError(f"scratch buffer of {self.size} floats cannot hold two ({rows}, {cols})")
+        if dtype == wp.float32:
+            buf = self.buffers[index]
+            return buf[:n].reshape((rows, cols)), buf[n : 2 * n].reshape((rows, cols))
+        return self._typed(index, 0, rows, cols, dtype), self._typed(index, n, rows, cols, dtype)
+
+    def _typed(self, index: int, offset: int, rows: int, cols: int, dtype) -> wp.array2d:
+        """(rows, cols) elements of ``dtype`` from element ``offset`` of buffer ``index``."""
+        if dtype != wp.float16:
+            raise TypeError(f"scratch views are float32 or float16, got {dtype.__name__}")
         buf = self.buffers[index]
-        return buf[:n].reshape((rows, cols)), buf[n : 2 * n].reshape((rows, cols))
+        view = wp.array(ptr=buf.ptr + 2 * offset, dtype=dtype, shape=(rows, cols), device=self.device, copy=False)
+        view._ref = buf  # keep the owner alive
+        return view
 
 
 def mlp_forward(
@@ -510,16 +550,18 @@ def mlp_forward(
 ) -> None:
     """Evaluate a whole MLP on already standardised inputs ``x`` (P, in) into ``y`` (P, out).
 
-    Hidden activations ping-pong between the two scratch buffers ``slots``."""
+    Hidden activations ping-pong between the two scratch buffers ``slots``, stored as
+    :func:`hidden_dtype` says."""
     rows = x.shape[0]
     h = x
     n = len(net.layers)
+    dtype = hidden_dtype(precision, backend, rows)
     for li, layer in enumerate(net.layers):
         dims = (net.dims[li], net.dims[li + 1])
         if li == n - 1:
             dense_forward(layer, dims, "linear", h, y, precision=precision, backend=backend, temps=scratch)
         else:
-            out = scratch.view(slots[li % 2], rows, dims[1])
+            out = scratch.view(slots[li % 2], rows, dims[1], dtype)
             dense_forward(layer, dims, net.activation, h, out, precision=precision, backend=backend, temps=scratch)
             h = out
 

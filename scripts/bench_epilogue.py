@@ -3,7 +3,8 @@ layout, against PyTorch's own elementwise kernels on the same operands.
 
 Each epilogue (``forward``: y, s from z; ``dual``: y, s, t from z, zt; ``scale``: g from z, s), and
 a plain ``copy`` of z (the bandwidth each layout's launch reaches without arithmetic), is timed in
-every layout (``vec4``, ``flat``, ``2d``) over (rows, width) float32 operands: one CUDA
+every layout (``vec``: 16-byte vectors, ``flat``, ``2d``) over (rows, width) operands of each
+``--dtypes`` (float32; float16 is the storage of the planner's float16 layers): one CUDA
 graph of ``--launches`` launches, CUDA events, the median of ``--repeats`` graphs. The table gives
 microseconds per launch, the achieved GB/s (every operand read or written once) and the speed-up
 over the ``2d`` layout; ``torch`` is the same arithmetic in PyTorch eager ops (tanh only), as a
@@ -23,6 +24,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -40,9 +42,11 @@ import warp as wp  # noqa: E402
 
 from pepc_warp.kernels import dense_epilogue as ep  # noqa: E402
 
+DTYPES = {"float32": (wp.float32, np.float32), "float16": (wp.float16, np.float16)}
+
 PASSES = ("forward", "dual", "scale", "copy")
 OPERANDS = {"forward": 3, "dual": 5, "scale": 3, "copy": 2}
-"""Float32 operand streams of each pass (forward: reads z, writes y and s; the bias is left out)."""
+"""Operand streams of each pass (forward: reads z, writes y and s; the bias is left out)."""
 
 
 def parse_args(argv=None):
@@ -50,6 +54,7 @@ def parse_args(argv=None):
     p.add_argument("--out", required=True, type=Path, help="folder for epilogue.csv")
     p.add_argument("--rows", type=int, nargs="+", default=[8480, 524288], help="points per launch")
     p.add_argument("--widths", type=int, nargs="+", default=[256, 171])
+    p.add_argument("--dtypes", nargs="+", default=list(DTYPES), choices=list(DTYPES), help="operand storage")
     p.add_argument("--activation", default="tanh", choices=["tanh", "softplus", "elu", "relu", "silu"])
     p.add_argument("--launches", type=int, default=20, help="launches per timed graph")
     p.add_argument("--repeats", type=int, default=15)
@@ -61,19 +66,14 @@ def parse_args(argv=None):
 
 
 @wp.kernel(enable_backward=False)
-def copy_vec4_kernel(x_in: wp.array[wp.vec4], y_out: wp.array[wp.vec4]):
+def copy_flat_kernel(x_in: wp.array(dtype=Any), y_out: wp.array(dtype=Any)):
+    """One element (a float or a 16-byte vector of the ``vec`` layout) per thread."""
     i = wp.tid()
     y_out[i] = x_in[i]
 
 
 @wp.kernel(enable_backward=False)
-def copy_flat_kernel(x_in: wp.array[float], y_out: wp.array[float]):
-    i = wp.tid()
-    y_out[i] = x_in[i]
-
-
-@wp.kernel(enable_backward=False)
-def copy_2d_kernel(x_in: wp.array2d[float], y_out: wp.array2d[float]):
+def copy_2d_kernel(x_in: wp.array2d(dtype=Any), y_out: wp.array2d(dtype=Any)):
     p, j = wp.tid()
     y_out[p, j] = x_in[p, j]
 
@@ -83,9 +83,8 @@ def _copy(layout: str, x: wp.array, y: wp.array) -> None:
     if layout == "2d":
         wp.launch(copy_2d_kernel, dim=x.shape, inputs=[x], outputs=[y], device=x.device)
         return
-    kernel = copy_vec4_kernel if layout == "vec4" else copy_flat_kernel
     xv, yv = ep._views(layout, x, y)
-    wp.launch(kernel, dim=xv.shape, inputs=[xv], outputs=[yv], device=x.device)
+    wp.launch(copy_flat_kernel, dim=xv.shape, inputs=[xv], outputs=[yv], device=x.device)
 
 
 def _time(fn, device, launches: int, repeats: int) -> float:
@@ -140,15 +139,17 @@ def _torch_fn(pass_: str, t):
     return {"forward": forward, "dual": dual, "scale": scale, "copy": copy}[pass_]
 
 
-def _bench_shape(rows: int, cols: int, args, device, rng) -> list[dict]:
-    """Every pass in every layout the width allows (and torch) for one (rows, width)."""
+def _bench_shape(rows: int, cols: int, dtype_name: str, args, device, rng) -> list[dict]:
+    """Every pass in every layout the width allows (and torch) for one (rows, width, dtype)."""
+    wdtype, ndtype = DTYPES[dtype_name]
 
     def arr(scale=1.0):
-        return wp.array((rng.standard_normal((rows, cols)) * scale).astype(np.float32), dtype=float, device=device)
+        return wp.array((rng.standard_normal((rows, cols)) * scale).astype(ndtype), dtype=wdtype, device=device)
 
     z, zt = arr(2.0), arr()
     bias = wp.array(rng.standard_normal(cols).astype(np.float32), dtype=float, device=device)
-    y, s, t_out = (wp.zeros((rows, cols), dtype=float, device=device) for _ in range(3))
+    y, s, t_out = (wp.zeros((rows, cols), dtype=wdtype, device=device) for _ in range(3))
+    per_vec = 16 // wp.types.type_size_in_bytes(wdtype)
     calls = {
         "forward": lambda layout: ep.forward_epilogue(z, bias, args.activation, y, s),
         "dual": lambda layout: ep.dual_epilogue(z, zt, bias, args.activation, y, s, t_out),
@@ -158,11 +159,11 @@ def _bench_shape(rows: int, cols: int, args, device, rng) -> list[dict]:
     outputs = {"forward": (y, s), "dual": (y, s, t_out), "scale": (t_out,), "copy": (t_out,)}
     results = []
     for pass_ in PASSES:
-        nbytes = 4 * rows * cols * OPERANDS[pass_]
-        row = dict(pass_=pass_, rows=rows, width=cols)
+        nbytes = wp.types.type_size_in_bytes(wdtype) * rows * cols * OPERANDS[pass_]
+        row = dict(pass_=pass_, rows=rows, width=cols, dtype=dtype_name)
         reference, base = None, None
         for layout in reversed(ep.LAYOUTS):  # 2d first: the reference values and time
-            if layout == "vec4" and cols % ep.VEC:
+            if layout == "vec" and cols % per_vec:
                 continue
             ep.force_layout(layout)
             try:
@@ -178,7 +179,8 @@ def _bench_shape(rows: int, cols: int, args, device, rng) -> list[dict]:
         if device.is_cuda and args.activation == "tanh":
             import torch
 
-            t = tuple(wp.to_torch(a) for a in (z, zt, bias, y, s, t_out))
+            t = [wp.to_torch(a) for a in (z, zt, bias, y, s, t_out)]
+            t[2] = t[2].to(t[0].dtype)
             with torch.cuda.stream(wp.stream_to_torch(wp.get_stream(device))):  # the stream Warp captures
                 sec = _time(_torch_fn(pass_, t), device, args.launches, args.repeats)
             results.append(dict(row, layout="torch", us=sec * 1e6, gbps=nbytes / sec * 1e-9, speedup=base / sec,
@@ -191,18 +193,26 @@ def main(argv=None) -> list[dict]:
     wp.init()
     device = wp.get_device(args.device) if args.device else wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
     rng = np.random.default_rng(0)
-    results = [r for rows in args.rows for cols in args.widths for r in _bench_shape(rows, cols, args, device, rng)]
+    results = [
+        r
+        for dtype in args.dtypes
+        for rows in args.rows
+        for cols in args.widths
+        for r in _bench_shape(rows, cols, dtype, args, device, rng)
+    ]
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "epilogue.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["pass", "rows", "width", "layout", "us", "gbps", "speedup", "max_diff"])
+        fields = ["pass", "dtype", "rows", "width", "layout", "us", "gbps", "speedup", "max_diff"]
+        w = csv.DictWriter(f, fieldnames=fields)
         w.writeheader()
         for r in results:
             w.writerow({"pass": r["pass_"], **{k: v for k, v in r.items() if k != "pass_"}})
-    print(f"=== epilogues, {args.activation}, float32 ({device.name if device.is_cuda else 'cpu'}) ===")
-    head = ("pass", "rows", "width", "layout", "us", "GB/s", "vs 2d", "max diff")
-    print("{:8s} {:>7s} {:>5s} {:6s} {:>9s} {:>7s} {:>6s} {:>9s}".format(*head))
+    print(f"=== epilogues, {args.activation} ({device.name if device.is_cuda else 'cpu'}) ===")
+    head = ("pass", "dtype", "rows", "width", "layout", "us", "GB/s", "vs 2d", "max diff")
+    print("{:8s} {:7s} {:>7s} {:>5s} {:6s} {:>9s} {:>7s} {:>6s} {:>9s}".format(*head))
     for r in results:
-        print(f"{r['pass_']:8s} {r['rows']:7d} {r['width']:5d} {r['layout']:6s} {r['us']:9.2f} {r['gbps']:7.0f} "
+        print(f"{r['pass_']:8s} {r['dtype']:7s} {r['rows']:7d} {r['width']:5d} {r['layout']:6s} {r['us']:9.2f} "
+              f"{r['gbps']:7.0f} "
               f"{r['speedup']:5.2f}x {r['max_diff']:9.2e}")  # fmt: skip
     return results
 

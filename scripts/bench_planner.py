@@ -129,7 +129,7 @@ def parse_args(argv=None):
     p.add_argument(
         "--epilogue-layout",
         default="auto",
-        choices=["auto", "vec4", "flat", "2d"],
+        choices=["auto", *dense_epilogue.LAYOUTS],
         help="operand layout of the cuBLAS path's epilogues (auto: the fastest each call allows)",
     )
     p.add_argument("--quick", action="store_true", help="tiny nets and sizes (CPU smoke test)")

@@ -19,15 +19,16 @@ def _script():
 
 
 def test_every_layout_is_timed_and_agrees(tmp_path):
-    rows = _script().main(["--out", str(tmp_path), "--device", "cpu", "--rows", "5", "--widths", "12", "7",
-                           "--launches", "1", "--repeats", "1"])  # fmt: skip
-    # width 12: vec4, flat, 2d; width 7: flat, 2d; three epilogues and the copy each
-    assert len(rows) == 4 * (3 + 2)
+    rows = _script().main(["--out", str(tmp_path), "--device", "cpu", "--rows", "5", "--widths", "16", "12",
+                           "--dtypes", "float32", "float16", "--launches", "1", "--repeats", "1"])  # fmt: skip
+    # width 16: vec, flat, 2d in both dtypes; width 12: vec (4 floats), flat, 2d in float32 and flat,
+    # 2d in float16 (12 halves are not 16-byte groups); three epilogues and the copy each
+    assert len(rows) == 4 * (3 + 3 + 3 + 2)
     with open(tmp_path / "epilogue.csv") as f:
         table = list(csv.DictReader(f))
-    assert {(r["width"], r["layout"]) for r in table} == {
-        ("12", "vec4"), ("12", "flat"), ("12", "2d"), ("7", "flat"), ("7", "2d")
-    }
+    assert {(r["dtype"], r["width"], r["layout"]) for r in table} == {
+        (d, w, lay) for d in ("float32", "float16") for w in ("16", "12") for lay in ("vec", "flat", "2d")
+    } - {("float16", "12", "vec")}
     assert all(float(r["us"]) > 0 and float(r["max_diff"]) == 0.0 for r in table)
 
 

@@ -36,11 +36,11 @@ def forced():
 def test_layout_picks_the_fastest_allowed():
     a = wp.zeros((10, 256), dtype=float, device=DEV)
     b = wp.zeros((10, 171), dtype=float, device=DEV)
-    assert ep.layout(a, a) == "vec4"
+    assert ep.layout(a, a) == "vec"
     assert ep.layout(b, b) == "flat"  # width not a multiple of 4
     wide = wp.zeros((10, 512), dtype=float, device=DEV)
     assert ep.layout(wide[:, :256], wide[:, :256]) == "2d"  # strided rows
-    assert ep.layout(a[1:], a[1:]) == "vec4"  # offset by a whole 1 KB row: still aligned
+    assert ep.layout(a[1:], a[1:]) == "vec"  # offset by a whole 1 KB row: still aligned
     with pytest.raises(ValueError, match="layout"):
         ep.force_layout("simd")
 
@@ -85,3 +85,50 @@ def test_strided_operands_take_the_2d_kernels():
     ref = np.tanh(z.astype(np.float32) + bias.astype(np.float32))
     assert rel_err(big.numpy()[:, cols:], ref) < TOL
     assert np.all(big.numpy()[:, :cols] == 0.0)  # nothing written beside the view
+
+
+def harr(x: np.ndarray) -> wp.array:
+    return wp.array(x.astype(np.float16), dtype=wp.float16, device=DEV)
+
+
+@pytest.mark.parametrize("layout", ep.LAYOUTS)
+@pytest.mark.parametrize("cols", [256, 171])
+def test_half_storage_epilogues_match_torch(forced, layout, cols):
+    """float16 operands (the hidden activations of float16 layers): float32 arithmetic on the
+    half inputs, results rounded once to half (relative error within half's 2^-11)."""
+    forced(layout)
+    rng = np.random.default_rng()
+    rows = int(rng.integers(3, 40))
+    z, zt, s_in = (rng.standard_normal((rows, cols)) * 2.0 for _ in range(3))
+    bias = rng.standard_normal(cols)
+    zh, zth, sh = (torch.from_numpy(a.astype(np.float16).astype(np.float64)) for a in (z, zt, s_in))
+    zb = zh + torch.from_numpy(bias.astype(np.float32).astype(np.float64))
+    y_ref, s_ref = torch.tanh(zb).numpy(), grad_of("tanh", zb).numpy()
+    half_tol = 2.0**-10
+
+    y, s, t = (wp.zeros((rows, cols), dtype=wp.float16, device=DEV) for _ in range(3))
+    ep.forward_epilogue(harr(z), arr(bias), "tanh", y, s)
+    assert rel_err(y.numpy(), y_ref) < half_tol and rel_err(s.numpy(), s_ref) < half_tol
+    ep.dual_epilogue(harr(z), harr(zt), arr(bias), "tanh", y, s, t)
+    assert rel_err(y.numpy(), y_ref) < half_tol and rel_err(t.numpy(), zth.numpy() * s_ref) < half_tol
+    g = wp.zeros((rows, cols), dtype=wp.float16, device=DEV)
+    ep.scale_epilogue(harr(z), harr(s_in), g)
+    assert rel_err(g.numpy(), (zh * sh).numpy()) < half_tol
+    # the output layer: half product in, float32 out (no rounding of the result)
+    y32 = wp.zeros((rows, cols), dtype=float, device=DEV)
+    ep.forward_epilogue(harr(z), arr(bias), "linear", y32, None)
+    assert rel_err(y32.numpy(), zb.numpy()) < TOL
+    ep.cast(harr(zt), y32)
+    assert np.array_equal(y32.numpy(), zth.numpy().astype(np.float32))
+
+
+def test_half_layout_needs_one_dtype_and_16_byte_groups():
+    h = wp.zeros((10, 256), dtype=wp.float16, device=DEV)
+    f = wp.zeros((10, 256), dtype=float, device=DEV)
+    assert ep.layout(h, h) == "vec"
+    assert ep.layout(h, f) == "flat"  # mixed dtypes: element by element
+    assert ep.layout(wp.zeros((10, 260), dtype=wp.float16, device=DEV)) == "flat"  # 260 halves: not 16-byte groups
+    with pytest.raises(TypeError, match="float32 or float16"):
+        ep.layout(wp.zeros((4, 8), dtype=wp.float64, device=DEV))
+    with pytest.raises(ValueError, match="equal shapes"):
+        ep.cast(h, wp.zeros((10, 128), dtype=float, device=DEV))

@@ -197,3 +197,24 @@ def test_large_batches_on_each_gemm_backend(mass_kind, backend):
     q_ref, qd_ref = ref.forward_step(n64, q, qd, u)
     assert rel_err(q_out.numpy(), q_ref.detach()) < TOL
     assert rel_err(qd_out.numpy(), qd_ref.detach()) < TOL
+
+
+@pytest.mark.parametrize("mass_kind", ["full", "diagonal"])
+def test_float16_cublas_terms_within_half_precision(mass_kind):
+    """float16 on cuBLAS (hidden activations, tangents and adjoints stored in half) gives the
+    inverse dynamics within half precision of float64, and differs from float32."""
+    from pepc_warp.kernels.mlp import SMALL_BATCH_ROWS
+
+    rows = SMALL_BATCH_ROWS + 9
+    nets = random_networks(hidden=(32, 24), mass_kind=mass_kind, activation="tanh", seed=12)
+    n64 = nets.to(torch.float64)
+    ws = LagrangianWorkspace(warp_networks(nets, DEV).dynamics, rows, DEV)
+    g = torch.Generator().manual_seed(8)
+    q = rounded(0.5 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
+    qd = rounded(torch.randn(rows, 18, generator=g, dtype=torch.float64))
+    qdd = rounded(3.0 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
+    tau_ref = ref.inverse_dynamics(n64, q, qd, qdd).detach()
+    tau32 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), backend="cublas").numpy().copy()
+    tau16 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), precision="float16", backend="cublas").numpy()
+    assert rel_err(tau32, tau_ref) < TOL
+    assert 1e-5 < rel_err(tau16, tau_ref) < 1e-2

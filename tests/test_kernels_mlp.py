@@ -199,3 +199,35 @@ def test_unknown_backend_names_the_problem():
     x, y = wp.zeros((4, 18), dtype=float, device=DEV), wp.zeros((4, 37), dtype=float, device=DEV)
     with pytest.raises(ValueError, match="backend must be one of"):
         dense_forward(w.layers[0], (18, 37), "tanh", x, y, backend="cutlass")
+
+
+def test_float16_cublas_layers_store_hidden_activations_in_half():
+    """float16 on cuBLAS keeps the hidden activations in half (the values its GEMMs multiply);
+    the network output stays float32 and within half precision of float64; the other paths
+    keep float32 and reject half operands by name."""
+    from pepc_warp.kernels.mlp import hidden_dtype
+
+    rows = SMALL_BATCH_ROWS + 7
+    assert hidden_dtype("float16", "cublas", rows) == wp.float16
+    assert hidden_dtype("float16", "cublas", SMALL_BATCH_ROWS) == wp.float32  # SIMT kernels
+    assert hidden_dtype("float16", "tile", rows) == wp.float32
+    assert hidden_dtype("tf32", "cublas", rows) == wp.float32
+    torch.manual_seed(4)
+    net = MLP(36, 12, (64, 48), "tanh").double()
+    w = mlp_weights_from_torch(net, DEV)
+    x = torch.randn(rows, 36, dtype=torch.float64)
+    y16, y32 = (wp.zeros((rows, 12), dtype=float, device=DEV) for _ in range(2))
+    scratch = Scratch(2, rows * 64, DEV)
+    mlp_forward(w, f32(x), y32, scratch, backend="cublas")
+    mlp_forward(w, f32(x), y16, scratch, precision="float16", backend="cublas")
+    exact = net(x.float().double()).detach()
+    assert rel_err(y32.numpy(), exact) < TOL
+    assert 1e-5 < rel_err(y16.numpy(), exact) < 5e-3
+    h = scratch.view(0, rows, 64, wp.float16)
+    assert h.dtype == wp.float16 and h.ptr == scratch.buffers[0].ptr
+    hidden = torch.tanh(net.layers[0](x.float().double())).detach().numpy()
+    assert rel_err(h.numpy(), hidden) < 5e-3  # the first hidden layer, as stored
+    with pytest.raises(TypeError, match="float32 operands"):
+        dense_forward(w.layers[0], (36, 64), "tanh", f32(x), h, backend="tile")
+    with pytest.raises(TypeError, match="float32 or float16"):
+        scratch.view(0, 2, 2, wp.float64)
