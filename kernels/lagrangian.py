@@ -26,6 +26,7 @@ import dataclasses
 
 import warp as wp
 
+from . import dense_input
 from .mlp import (
     MLPWeights,
     Scratch,
@@ -33,7 +34,6 @@ from .mlp import (
     dense_forward,
     dense_reverse,
     hidden_dtype,
-    mlp_forward,
     mlp_weights_from_torch,
     sigmoid,
     softplus,
@@ -100,32 +100,6 @@ def lagrangian_weights_from_torch(mass_net, potential_net, force_net, mass_kind:
 
 # --------------------------------------------------------------------------------------------
 # Kernels
-
-
-@wp.kernel(enable_backward=False)
-def lagrangian_inputs_kernel(
-    q_in: wp.array2d[float],
-    qdot_in: wp.array2d[float],
-    mass_mean_in: wp.array[float],
-    mass_std_in: wp.array[float],
-    pot_mean_in: wp.array[float],
-    pot_std_in: wp.array[float],
-    force_mean_in: wp.array[float],
-    force_std_in: wp.array[float],
-    # outputs
-    x_mass_out: wp.array2d[float],
-    t_mass_out: wp.array2d[float],
-    x_pot_out: wp.array2d[float],
-    x_force_out: wp.array2d[float],
-):
-    p, i = wp.tid()
-    q = q_in[p, i]
-    v = qdot_in[p, i]
-    x_mass_out[p, i] = (q - mass_mean_in[i]) / mass_std_in[i]
-    t_mass_out[p, i] = v / mass_std_in[i]
-    x_pot_out[p, i] = (q - pot_mean_in[i]) / pot_std_in[i]
-    x_force_out[p, i] = (q - force_mean_in[i]) / force_std_in[i]
-    x_force_out[p, NQ + i] = (v - force_mean_in[NQ + i]) / force_std_in[NQ + i]
 
 
 @wp.func
@@ -470,7 +444,7 @@ class LagrangianWorkspace:
         n_out = weights.mass.out_dim
         depth = max(weights.max_depth, int(depth))
         size = self.rows * max(weights.max_hidden, int(hidden))
-        self.scratch = Scratch(max(depth, 2), size, device)  # s of each layer; slots (0, 1) of mlp_forward
+        self.scratch = Scratch(max(depth, 2), size, device)  # s of each layer; slots (0, 1) of the force net
         self.depth = depth
         self.mass_slots = _Slots(self.scratch, depth, pairs=Scratch(2, 2 * self.rows * weights.max_hidden, device))
         self.streams = ()
@@ -489,9 +463,6 @@ class LagrangianWorkspace:
         def z(cols):
             return wp.zeros((self.rows, cols), dtype=float, device=device)
 
-        self._mass_inputs = Scratch(1, 2 * self.rows * NQ, device)  # x and its tangent, adjacent
-        self.x_pot = z(NQ)
-        self.x_force = z(2 * NQ)
         self.o, self.do, self.seed = z(n_out), z(n_out), z(n_out)
         self.mdv, self.gk, self.gv, self.h = z(NQ), z(NQ), z(NQ), z(NQ)
         self.w, self.wd, self.y = z(NQ), z(NQ), z(NQ)
@@ -536,43 +507,53 @@ def lagrangian_terms(
     rows = q.shape[0]
     if rows > ws.rows or q.shape[1] != NQ or qdot.shape != q.shape:
         raise ValueError(f"q, qdot must be (P <= {ws.rows}, {NQ}); got {q.shape}, {qdot.shape}")
-    (x_mass, t_mass), x_pot = ws._mass_inputs.pair(0, rows, NQ), ws.x_pot[:rows]
-    x_force = ws.x_force[:rows]
     o, do, seed = ws.o[:rows], ws.do[:rows], ws.seed[:rows]
-    wp.launch(
-        lagrangian_inputs_kernel,
-        dim=(rows, NQ),
-        inputs=[q, qdot, w.mass.in_mean, w.mass.in_std, w.potential.in_mean, w.potential.in_std]
-        + [w.force.in_mean, w.force.in_std],
-        outputs=[x_mass, t_mass, x_pot, x_force],
-        device=q.device,
-    )
     hd = hidden_dtype(precision, backend, rows)  # hidden activations, tangents and adjoints
     pot_stream, force_stream = ws.streams if ws.streams else (None, None)
+    # Each network's input layer standardises (q, qdot) itself (dense_input); the later layers are
+    # dense passes over the hidden buffers.
     # potential network (own branch): hidden forward storing act', then the adjoint of V from a unit seed
     with _Branch(pot_stream):
         net, slots = w.potential, ws.pot_slots
-        h = x_pot
+        h = None
         for li, layer in enumerate(net.layers[:-1]):
             dims = (net.dims[li], net.dims[li + 1])
             hn, sn = slots.h(li, rows, dims[1], hd), slots.s(li, rows, dims[1], hd)
-            dense_forward(layer, dims, net.activation, h, hn, sn, precision, backend, slots.scratch)
+            if li == 0:
+                dense_input.input_forward(net, q, qdot, hn, sn)
+            else:
+                dense_forward(layer, dims, net.activation, h, hn, sn, precision, backend, slots.scratch)
             h = hn
         _reverse(net, slots, ws.ones[:rows], ws.gv[:rows], precision, backend, hd)
-    # force network (own branch)
+    # force network (own branch) on [q, qdot]
     with _Branch(force_stream):
-        mlp_forward(w.force, x_force, ws.h[:rows], ws.force_scratch, slots=(0, 1), precision=precision, backend=backend)
+        net, scratch = w.force, ws.force_scratch
+        n = len(net.layers)
+        h = None
+        for li, layer in enumerate(net.layers):
+            dims = (net.dims[li], net.dims[li + 1])
+            last = li == n - 1
+            out = ws.h[:rows] if last else scratch.view(li % 2, rows, dims[1], hd)
+            if li == 0:
+                dense_input.input_forward(net, q, qdot, out, None, "linear" if last else None)
+            else:
+                dense_forward(layer, dims, "linear" if last else net.activation, h, out, None, precision, backend,
+                              scratch)  # fmt: skip
+            h = out
     # mass network on the current stream: primal + tangent along qdot, Mdot qdot, adjoint of K
     net, slots = w.mass, ws.mass_slots
     n = len(net.layers)
-    h, t = x_mass, t_mass
+    h, t = None, None
     for li, layer in enumerate(net.layers):
         dims = (net.dims[li], net.dims[li + 1])
         if li == n - 1:
             dense_dual(layer, dims, "linear", h, t, o, seed, do, precision, backend, slots.scratch)
         else:
             hn, sn, tn = (v(li, rows, dims[1], hd) for v in (slots.h, slots.s, slots.t))
-            dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision, backend, slots.scratch)
+            if li == 0:
+                dense_input.input_dual(net, q, qdot, hn, sn, tn)
+            else:
+                dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision, backend, slots.scratch)
             h, t = hn, tn
     if w.mass_kind == "full":
         wv, wdv = ws.w[:rows], ws.wd[:rows]

@@ -455,6 +455,7 @@ def main(argv=None) -> int:
     warp_nets = {k: warp_networks(v, device) for k, v in nets.items()}
     flops_pt = {k: ref.inverse_point_flops(v) for k, v in nets.items()}
     bytes_pt = ref.inverse_point_bytes(nets[args.inverse_mass])
+    bytes_pt_half = ref.inverse_point_bytes(nets[args.inverse_mass], hidden_bytes=2)  # float16 storage
     print(f"device: {name} ({device}); torch {torch.__version__} on {torch_device}; warp {wp.__version__}")
     print(
         f"networks: hidden {hidden} tanh; inverse mass {args.inverse_mass}; precision {args.precision}; "
@@ -559,7 +560,9 @@ def main(argv=None) -> int:
                         "floor_fp32_ms": round(1e3 * flops / fp32_peak, 4) if fp32_peak else "",
                         "floor_tf32_ms": round(1e3 * flops / tf32_peak, 4) if tf32_peak else "",
                         "floor_fp16_ms": round(1e3 * flops / fp16_peak, 4) if fp16_peak else "",
-                        "floor_hbm_ms": round(1e3 * cfg.iterations * points * bytes_pt / hbm, 4)
+                        "floor_hbm_ms": round(
+                            1e3 * cfg.iterations * points * (bytes_pt_half if cfg.precision == "float16" else bytes_pt)
+                            / hbm, 4)  # fmt: skip
                         if hbm and method.startswith("inverse")
                         else "",
                     }
@@ -629,7 +632,7 @@ def main(argv=None) -> int:
               f"rollout {r['rollout_max_diff']:.2e}, returns {r['returns_max_diff']:.2e}, "
               f"targets {r['target_max_diff']:.2e}")  # fmt: skip
     summary(results, track, name, flops_pt[args.inverse_mass], fp32_peak, tf32_peak, device, prof, fidelity,
-            bytes_pt=bytes_pt, hbm=hbm)  # fmt: skip
+            bytes_pt=(bytes_pt, bytes_pt_half), hbm=hbm)  # fmt: skip
     return 0
 
 
@@ -673,7 +676,7 @@ def plot(results, path: Path, device_name: str) -> None:
 
 
 def summary(
-    results, track, device_name, flops_pt, fp32_peak, tf32_peak, device, prof, fidelity=(), bytes_pt=0, hbm=None
+    results, track, device_name, flops_pt, fp32_peak, tf32_peak, device, prof, fidelity=(), bytes_pt=(0, 0), hbm=None
 ) -> None:
     def get(method, h, b):
         for r in results:
@@ -715,7 +718,8 @@ def summary(
                 f"bytes {big.get('floor_hbm_ms', '')} ms"
             )
     print(f"  FLOPs/point {flops_pt / 1e6:.2f} M; peaks assumed: fp32 {fp32_peak}, tf32 {tf32_peak} FLOP/s")
-    print(f"  dense-layer bytes/point {bytes_pt / 1e3:.1f} kB (float32, as implemented); HBM assumed {hbm} B/s")
+    print(f"  dense-layer bytes/point {bytes_pt[0] / 1e3:.1f} kB (float32, as implemented; float16 storage "
+          f"{bytes_pt[1] / 1e3:.1f} kB); HBM assumed {hbm} B/s")  # fmt: skip
     if prof:
         print(
             "inverse_warp stages at B=1 (median ms; eager launches, [graph] = one CUDA graph each): "

@@ -197,37 +197,62 @@ def inverse_point_flops(nets: PlannerNetworks) -> int:
     )
 
 
-def inverse_point_bytes(nets: PlannerNetworks) -> int:
-    """Float32 bytes per trajectory point that the inverse evaluation's dense layers move through
-    memory as implemented on the cuBLAS path (:mod:`pepc_warp.kernels.dense_cublas`): every GEMM
-    reads its input and writes its product, every epilogue reads and writes its operands once
-    (weights, L2-resident, and the small Lagrangian kernels left out: a lower bound of this
-    layer-by-layer design, not of the problem)."""
+def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
+    """Bytes per trajectory point that the inverse evaluation's dense layers move through memory as
+    implemented on the cuBLAS path (:mod:`pepc_warp.kernels.dense_cublas`): every GEMM reads its
+    input and writes its product, every epilogue reads and writes its operands once, and each
+    Lagrangian network's input layer (:mod:`pepc_warp.kernels.dense_input`) reads the state and
+    writes only its outputs (weights, L2-resident, and the small Lagrangian kernels left out: a
+    lower bound of this layer-by-layer design, not of the problem).
+
+    ``hidden_bytes`` is the storage of hidden activations, tangents, adjoints and products: 4
+    (float32, tf32) or 2 (float16, whose network inputs, seeds and outputs stay float32 and are
+    converted on the way in and out)."""
+    hb, fb = int(hidden_bytes), 4
+    if hb not in (2, 4):
+        raise ValueError(f"hidden_bytes must be 4 (float32) or 2 (float16), got {hidden_bytes}")
 
     def dims(m):
         return [m.layers[0].in_features] + [lin.out_features for lin in m.layers]
 
-    def forward(d, store_grad=False, output=True):  # GEMM in + out, epilogue out + out (+ s)
-        hidden = sum(a + (4 if store_grad else 3) * b for a, b in zip(d[:-2], d[1:-1], strict=True))
-        return hidden + (d[-2] + d[-1] if output else 0)  # linear output layer: one addmm
+    def into_gemm(n):  # a float32 input or seed of width n read by a GEMM (rounded to half first)
+        return fb * n if hb == fb else fb * n + 2 * hb * n
 
-    def dual(d):  # two GEMMs; epilogue z, zt -> y, s, t; linear output: epilogue + copy of zt
-        hidden = sum(2 * a + 7 * b for a, b in zip(d[:-2], d[1:-1], strict=True))
-        return hidden + 2 * d[-2] + 6 * d[-1]
+    def out_of_gemm(n):  # a float32 output of width n written from a GEMM product
+        return fb * n if hb == fb else 2 * hb * n + fb * n
 
-    def reverse(d):  # GEMM g -> z; then z * s -> g for all but the input layer
-        return sum(d[i] + (4 if i > 1 else 1) * d[i - 1] for i in range(len(d) - 1, 0, -1))
+    def hidden_forward(d, first, store_grad):  # first hidden layer: input kernel or GEMM on float32 x
+        per_out = 4 if store_grad else 3  # z out, z in, y out (, s out)
+        total = (fb * d[0] + (per_out - 2) * hb * d[1]) if first == "input" else into_gemm(d[0]) + per_out * hb * d[1]
+        return total + sum(hb * (a + per_out * b) for a, b in zip(d[1:-2], d[2:-1], strict=True))
 
-    mass, pot = dims(nets.mass_net), dims(nets.potential_net)
-    floats = (
-        dual(mass)
+    def output(d):  # linear output layer: GEMM + epilogue (one addmm in float32)
+        return hb * d[-2] + (fb * d[-1] if hb == fb else 2 * hb * d[-1] + fb * d[-1])
+
+    def mass_dual(d):  # input kernel y,s,t; hidden: GEMM [x;t] -> zz, epilogue zz -> y,s,t; output + cast of zt
+        hidden = (
+            fb * 2 * d[0] + 3 * hb * d[1] + sum(hb * (2 * a + 7 * b) for a, b in zip(d[1:-2], d[2:-1], strict=True))
+        )
+        return hidden + 2 * hb * d[-2] + 4 * hb * d[-1] + 2 * fb * d[-1]
+
+    def reverse(d):  # seed into the top GEMM; GEMM g -> z, then z * s -> g; the input layer's GEMM only
+        if len(d) < 3:
+            raise ValueError("the adjoint passes need a hidden layer")
+        total = into_gemm(d[-1]) + 4 * hb * d[-2]
+        total += sum(hb * (d[i] + 4 * d[i - 1]) for i in range(len(d) - 2, 1, -1))
+        return total + hb * d[1] + out_of_gemm(d[0])
+
+    mass, pot, force, reward = (dims(m) for m in (nets.mass_net, nets.potential_net, nets.force_net, nets.reward_net))
+    return (
+        mass_dual(mass)
         + reverse(mass)
-        + forward(pot, store_grad=True, output=False)
+        + hidden_forward(pot, "input", store_grad=True)
         + reverse(pot)
-        + forward(dims(nets.force_net))
-        + forward(dims(nets.reward_net))
+        + hidden_forward(force, "input", store_grad=False)
+        + output(force)
+        + hidden_forward(reward, "gemm", store_grad=False)
+        + output(reward)
     )
-    return 4 * floats
 
 
 __all__ = [
