@@ -165,8 +165,7 @@ def dual(layer, activation: str, x, t, y, s, t_out, precision: str, temps=None) 
             _product(x, layer.weight_t, layer.weight_t_h, z, precision, "x", temps)
             _product(t, layer.weight_t, layer.weight_t_h, zt, precision, "t", temps)
         if activation == "linear":  # s = 1: y = z + b, t_out = zt
-            dense_epilogue.forward_epilogue(wp.from_torch(z), layer.bias, activation, y, None)
-            dense_epilogue.cast(wp.from_torch(zt), t_out)
+            dense_epilogue.dual_linear_epilogue(wp.from_torch(z), wp.from_torch(zt), layer.bias, y, t_out)
             return
         dense_epilogue.dual_epilogue(wp.from_torch(z), wp.from_torch(zt), layer.bias, activation, y, s, t_out)
 

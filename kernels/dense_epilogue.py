@@ -244,6 +244,20 @@ def scale_epilogue_flat_kernel(
 
 
 @wp.kernel(enable_backward=False)
+def dual_linear_flat_kernel(
+    z_in: wp.array(dtype=Any),
+    zt_in: wp.array(dtype=Any),
+    bias_in: wp.array[float],
+    # outputs
+    y_out: wp.array(dtype=Any),
+    t_out: wp.array(dtype=Any),
+):
+    i = wp.tid()
+    y_out[i] = y_out.dtype(wp.float32(z_in[i]) + bias_in[i % bias_in.shape[0]])
+    t_out[i] = t_out.dtype(zt_in[i])
+
+
+@wp.kernel(enable_backward=False)
 def cast_flat_kernel(
     x_in: wp.array(dtype=Any),
     # outputs
@@ -304,6 +318,20 @@ def scale_epilogue_2d_kernel(
 ):
     p, k = wp.tid()
     g_out[p, k] = g_out.dtype(wp.float32(z_in[p, k]) * wp.float32(s_in[p, k]))
+
+
+@wp.kernel(enable_backward=False)
+def dual_linear_2d_kernel(
+    z_in: wp.array2d(dtype=Any),
+    zt_in: wp.array2d(dtype=Any),
+    bias_in: wp.array[float],
+    # outputs
+    y_out: wp.array2d(dtype=Any),
+    t_out: wp.array2d(dtype=Any),
+):
+    p, j = wp.tid()
+    y_out[p, j] = y_out.dtype(wp.float32(z_in[p, j]) + bias_in[j])
+    t_out[p, j] = t_out.dtype(zt_in[p, j])
 
 
 @wp.kernel(enable_backward=False)
@@ -409,6 +437,18 @@ def dual_epilogue(z, zt, bias, activation: str, y, s, t_out) -> None:
         ops, bv = _views(kind, z, zt, y, s, t_out), _bias(kind, bias, z.dtype)
     wp.launch(kernel, dim=ops[0].shape, inputs=[ops[0], ops[1], bv, ACTIVATION_IDS[activation]],
               outputs=list(ops[2:]), device=y.device)  # fmt: skip
+
+
+def dual_linear_epilogue(z, zt, bias, y, t_out) -> None:
+    """The linear output layer's dual pass in one launch: ``y = z + b`` and ``t_out = zt``;
+    shapes (rows, width), any mix of float32 and float16 (flat or 2D elements)."""
+    _check_dtypes(z, zt, y, t_out)
+    if layout(z, zt, y, t_out) == "2d":
+        wp.launch(dual_linear_2d_kernel, dim=z.shape, inputs=[z, zt, bias], outputs=[y, t_out], device=y.device)
+        return
+    ops = _views("flat", z, zt, y, t_out)
+    wp.launch(dual_linear_flat_kernel, dim=ops[0].shape, inputs=[ops[0], ops[1], bias], outputs=ops[2:],
+              device=y.device)  # fmt: skip
 
 
 def scale_epilogue(z, s, g_out) -> None:

@@ -132,3 +132,16 @@ def test_half_layout_needs_one_dtype_and_16_byte_groups():
         ep.layout(wp.zeros((4, 8), dtype=wp.float64, device=DEV))
     with pytest.raises(ValueError, match="equal shapes"):
         ep.cast(h, wp.zeros((10, 128), dtype=float, device=DEV))
+
+
+@pytest.mark.parametrize("layout", ["flat", "2d"])
+def test_dual_linear_epilogue_adds_the_bias_and_copies_the_tangent(forced, layout):
+    forced(layout)
+    rng = np.random.default_rng()
+    rows, cols = int(rng.integers(3, 30)), 171
+    z, zt, bias = rng.standard_normal((rows, cols)), rng.standard_normal((rows, cols)), rng.standard_normal(cols)
+    y, t = (wp.zeros((rows, cols), dtype=float, device=DEV) for _ in range(2))
+    ep.dual_linear_epilogue(harr(z), harr(zt), arr(bias), y, t)  # half products, float32 outputs
+    zh, zth = z.astype(np.float16).astype(np.float32), zt.astype(np.float16).astype(np.float32)
+    assert rel_err(y.numpy(), zh + bias.astype(np.float32)) < TOL
+    assert np.array_equal(t.numpy(), zth)
