@@ -23,6 +23,7 @@ as the strictly lower entries of ``L`` in ``torch.tril_indices(18, 18, -1)`` ord
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import warp as wp
 
@@ -117,56 +118,40 @@ def _l_entry(o: wp.array2d[float], p: int, i: int, k: int) -> float:
 
 
 @wp.kernel(enable_backward=False)
-def mass_tangent_w_kernel(
-    o_in: wp.array2d[float],
-    do_in: wp.array2d[float],
-    qdot_in: wp.array2d[float],
-    # outputs
-    w_out: wp.array2d[float],
-    wd_out: wp.array2d[float],
-):
-    """Full mass, first half: ``w = L^T v`` and ``wdot = Ldot^T v`` (one thread per (point, j), so
-    that neighbouring threads read neighbouring entries of the point's L row)."""
-    p, j = wp.tid()
-    oj = o_in[p, j]
-    vj = qdot_in[p, j]
-    sw = softplus(oj) * vj
-    swd = sigmoid(oj) * do_in[p, j] * vj
-    for i in range(j + 1, NQ):
-        m = _lower(i, j)
-        vi = qdot_in[p, i]
-        sw += o_in[p, m] * vi
-        swd += do_in[p, m] * vi
-    w_out[p, j] = sw
-    wd_out[p, j] = swd
-
-
-@wp.kernel(enable_backward=False)
 def mass_tangent_full_kernel(
     o_in: wp.array2d[float],
     do_in: wp.array2d[float],
     qdot_in: wp.array2d[float],
-    w_in: wp.array2d[float],
-    wd_in: wp.array2d[float],
     # outputs
     mdv_out: wp.array2d[float],
-    seed_out: wp.array2d[float],
+    seed_out: wp.array2d(dtype=Any),
 ):
-    """Full mass, second half: ``Mdot qdot = Ldot w + L wdot`` and the adjoint seed
-    ``dK/dL_ij = v_i w_j`` of ``K = 1/2 v^T M v`` on the network outputs (one thread per
-    (point, i))."""
+    """Full mass: ``Mdot qdot = Ldot w + L wdot`` with ``w = L^T v``, ``wdot = Ldot^T v``, and the
+    adjoint seed ``dK/dL_ij = v_i w_j`` of ``K = 1/2 v^T M v`` on the network outputs (stored as
+    ``seed_out``'s dtype: the reverse pass's first GEMM operand). One thread per (point, i); the
+    thread forms the ``w_j``, ``wdot_j`` (j <= i) it needs itself, so that one launch does it all
+    with no exchange between threads (neighbouring threads read the same L1-resident row)."""
     p, i = wp.tid()
-    oi = o_in[p, i]
-    gi = sigmoid(oi)
     vi = qdot_in[p, i]
-    wi = w_in[p, i]
-    acc = gi * do_in[p, i] * wi + softplus(oi) * wd_in[p, i]
-    seed_out[p, i] = vi * wi * gi
-    for j in range(i):
-        m = _lower(i, j)
-        wj = w_in[p, j]
-        acc += do_in[p, m] * wj + o_in[p, m] * wd_in[p, j]
-        seed_out[p, m] = vi * wj
+    acc = wp.float32(0.0)
+    for j in range(i + 1):
+        oj = o_in[p, j]
+        vj = qdot_in[p, j]
+        wj = softplus(oj) * vj
+        wdj = sigmoid(oj) * do_in[p, j] * vj
+        for k in range(j + 1, NQ):
+            m = _lower(k, j)
+            vk = qdot_in[p, k]
+            wj += o_in[p, m] * vk
+            wdj += do_in[p, m] * vk
+        if j == i:
+            gi = sigmoid(oj)
+            acc += gi * do_in[p, i] * wj + softplus(oj) * wdj
+            seed_out[p, i] = seed_out.dtype(vi * wj * gi)
+        else:
+            m = _lower(i, j)
+            acc += do_in[p, m] * wj + o_in[p, m] * wdj
+            seed_out[p, m] = seed_out.dtype(vi * wj)
     mdv_out[p, i] = acc
 
 
@@ -177,14 +162,14 @@ def mass_tangent_diagonal_kernel(
     qdot_in: wp.array2d[float],
     # outputs
     mdv_out: wp.array2d[float],
-    seed_out: wp.array2d[float],
+    seed_out: wp.array2d(dtype=Any),
 ):
     """Diagonal mass: ``(Mdot v)_i = sigmoid(o_i) do_i v_i``, seed ``1/2 v_i^2 sigmoid(o_i)``."""
     p, i = wp.tid()
     v = qdot_in[p, i]
     g = sigmoid(o_in[p, i])
     mdv_out[p, i] = g * do_in[p, i] * v
-    seed_out[p, i] = 0.5 * v * v * g
+    seed_out[p, i] = seed_out.dtype(0.5 * v * v * g)
 
 
 @wp.kernel(enable_backward=False)
@@ -465,10 +450,19 @@ class LagrangianWorkspace:
 
         self.o, self.do, self.seed = z(n_out), z(n_out), z(n_out)
         self.mdv, self.gk, self.gv, self.h = z(NQ), z(NQ), z(NQ), z(NQ)
-        self.w, self.wd, self.y = z(NQ), z(NQ), z(NQ)
+        self.y = z(NQ)
         self.tau, self.qddot = z(NQ), z(NQ)
         self.ones = wp.ones((self.rows, 1), dtype=float, device=device)
         self._system = None  # (M, rhs) of the block solve, allocated on first use
+
+    def seed_view(self, rows: int, dtype):
+        """``seed[:rows]`` as ``dtype`` (float16: the first half of the buffer's bytes)."""
+        if dtype == wp.float32:
+            return self.seed[:rows]
+        view = wp.array(ptr=self.seed.ptr, dtype=dtype, shape=(rows, self.seed.shape[1]), device=self._device,
+                        copy=False)  # fmt: skip
+        view._ref = self.seed
+        return view
 
     def system(self, rows: int):
         """``(M, rhs)`` buffers of the block solve, views of (rows, 18, 18) and (rows, 18)."""
@@ -555,15 +549,14 @@ def lagrangian_terms(
             else:
                 dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision, backend, slots.scratch)
             h, t = hn, tn
+    seed_h = ws.seed_view(rows, hd)  # the seed in the hidden dtype: the reverse GEMM reads it as is
     if w.mass_kind == "full":
-        wv, wdv = ws.w[:rows], ws.wd[:rows]
-        wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[wv, wdv], device=q.device)
-        wp.launch(mass_tangent_full_kernel, dim=(rows, NQ), inputs=[o, do, qdot, wv, wdv],
-                  outputs=[ws.mdv[:rows], seed], device=q.device)  # fmt: skip
-    else:
-        wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[ws.mdv[:rows], seed],
+        wp.launch(mass_tangent_full_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[ws.mdv[:rows], seed_h],
                   device=q.device)  # fmt: skip
-    _reverse(net, slots, seed, ws.gk[:rows], precision, backend, hd)
+    else:
+        wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[ws.mdv[:rows], seed_h],
+                  device=q.device)  # fmt: skip
+    _reverse(net, slots, seed_h, ws.gk[:rows], precision, backend, hd)
     for stream in ws.streams:  # join the branches
         wp.get_stream(ws._device).wait_stream(stream)
 

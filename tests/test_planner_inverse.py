@@ -306,7 +306,7 @@ def test_dense_pass_byte_count_by_hand():
     # float16: [bytes] hidden streams 2 B; float32 in/out 4 B; a float32 GEMM operand is read, written
     # and read again in half; a float32 output is written in half, read and written in float32
     mass_dual16 = (4 * 36 + 2 * 3 * 8) + (2 * 2 * 8 + 2 * 4 * 171 + 4 * 2 * 171)
-    mass_reverse16 = (4 * 171 + 2 * 2 * 171 + 2 * 4 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
+    mass_reverse16 = (2 * 171 + 2 * 4 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)  # seed written in half
     potential16 = (4 * 18 + 2 * 2 * 8) + (4 * 1 + 2 * 2 * 1 + 2 * 4 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
     force16 = (4 * 36 + 2 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
     reward16 = (4 * 48 + 2 * 2 * 48 + 2 * 3 * 8) + (2 * 8 + 2 * 2 * 1 + 4 * 1)

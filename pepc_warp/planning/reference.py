@@ -235,19 +235,19 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
         )
         return hidden + 2 * hb * d[-2] + 4 * hb * d[-1] + 2 * fb * d[-1]
 
-    def reverse(d):  # seed into the top GEMM; GEMM g -> z, then z * s -> g; the input layer's GEMM only
+    def reverse(d, seed_stored_hidden):  # seed into the top GEMM; GEMM g -> z, z * s -> g; input layer GEMM only
         if len(d) < 3:
             raise ValueError("the adjoint passes need a hidden layer")
-        total = into_gemm(d[-1]) + 4 * hb * d[-2]
+        total = (hb * d[-1] if seed_stored_hidden else into_gemm(d[-1])) + 4 * hb * d[-2]
         total += sum(hb * (d[i] + 4 * d[i - 1]) for i in range(len(d) - 2, 1, -1))
         return total + hb * d[1] + out_of_gemm(d[0])
 
     mass, pot, force, reward = (dims(m) for m in (nets.mass_net, nets.potential_net, nets.force_net, nets.reward_net))
     return (
         mass_dual(mass)
-        + reverse(mass)
+        + reverse(mass, seed_stored_hidden=True)  # the mass tangent kernel writes the seed as stored
         + hidden_forward(pot, "input", store_grad=True)
-        + reverse(pot)
+        + reverse(pot, seed_stored_hidden=False)  # a float32 unit seed
         + hidden_forward(force, "input", store_grad=False)
         + output(force)
         + hidden_forward(reward, "gemm", store_grad=False)
