@@ -92,6 +92,43 @@ def input_dual_kernel(
     t_out[p, j] = t_out.dtype(zt * s)
 
 
+@wp.kernel(enable_backward=False)
+def reward_input_kernel(
+    q_in: wp.array2d[float],
+    qdot_in: wp.array2d[float],
+    u_in: wp.array2d[float],
+    u_offset: int,
+    mean_in: wp.array[float],
+    std_in: wp.array[float],
+    weight_t_in: wp.array2d[float],
+    bias_in: wp.array[float],
+    act: int,
+    # outputs
+    y_out: wp.array2d(dtype=Any),
+    root_out: wp.array[float],
+):
+    """The reward network's first layer on ``x = ([q, qdot, u[:, u_offset:]] - mean) / std``, one
+    thread per (point, output); the thread of output 0 also writes the point's root-force norm
+    ``||u[:, :u_offset]||`` (the rest of the reward's input row, used by the return)."""
+    p, j = wp.tid()
+    z = bias_in[j]
+    for k in range(weight_t_in.shape[0]):
+        v = wp.float32(0.0)
+        if k < NQ:
+            v = q_in[p, k]
+        elif k < 2 * NQ:
+            v = qdot_in[p, k - NQ]
+        else:
+            v = u_in[p, u_offset + k - 2 * NQ]
+        z += weight_t_in[k, j] * ((v - mean_in[k]) / std_in[k])
+    y_out[p, j] = y_out.dtype(activate(act, z))
+    if j == 0:
+        acc = wp.float32(0.0)
+        for c in range(u_offset):
+            acc += u_in[p, c] * u_in[p, c]
+        root_out[p] = wp.sqrt(acc)
+
+
 # --------------------------------------------------------------------------------------------
 # Launchers
 
@@ -133,5 +170,28 @@ def input_dual(net, q, qdot, y, s, t) -> None:
         dim=y.shape,
         inputs=[q, qdot, net.in_mean, net.in_std, layer.weight_t, layer.bias, ACTIVATION_IDS[net.activation]],
         outputs=[y, s, t],
+        device=q.device,
+    )
+
+
+def reward_input(net, q, qdot, u, u_offset: int, y, root) -> None:
+    """First layer of the reward network ``net`` on ``[q, qdot, u[:, u_offset:]]`` (standardised
+    here) into ``y`` (P, hidden), and ``root[p] = ||u[p, :u_offset]||`` (P,)."""
+    rows = q.shape[0]
+    if q.shape != (rows, NQ) or qdot.shape != (rows, NQ) or u.shape[0] != rows:
+        raise ValueError(f"q, qdot must be (P, {NQ}) and u (P, .), got {q.shape}, {qdot.shape}, {u.shape}")
+    if net.in_dim != 2 * NQ + u.shape[1] - u_offset:
+        raise ValueError(f"the reward network takes {net.in_dim} inputs, [q, qdot, u[:, {u_offset}:]] has "
+                         f"{2 * NQ + u.shape[1] - u_offset}")  # fmt: skip
+    if y.shape != (rows, net.dims[1]) or root.shape != (rows,):
+        raise ValueError(f"y must be {(rows, net.dims[1])} and root ({rows},), got {y.shape} and {root.shape}")
+    layer = net.layers[0]
+    activation = net.activation if len(net.layers) > 1 else "linear"
+    wp.launch(
+        reward_input_kernel,
+        dim=y.shape,
+        inputs=[q, qdot, u, int(u_offset), net.in_mean, net.in_std, layer.weight_t, layer.bias]
+        + [ACTIVATION_IDS[activation]],
+        outputs=[y, root],
         device=q.device,
     )

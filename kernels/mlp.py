@@ -547,16 +547,20 @@ def mlp_forward(
     slots: tuple[int, int] = (0, 1),
     precision: str = "float32",
     backend: str = "tile",
+    start: int = 0,
 ) -> None:
     """Evaluate a whole MLP on already standardised inputs ``x`` (P, in) into ``y`` (P, out).
 
     Hidden activations ping-pong between the two scratch buffers ``slots``, stored as
-    :func:`hidden_dtype` says."""
+    :func:`hidden_dtype` says. With ``start`` > 0 the first layers were evaluated elsewhere
+    (e.g. a fused input layer) and ``x`` is the input of layer ``start``."""
     rows = x.shape[0]
     h = x
     n = len(net.layers)
+    if not 0 <= start < n:
+        raise ValueError(f"start must be a layer index in [0, {n}), got {start}")
     dtype = hidden_dtype(precision, backend, rows)
-    for li, layer in enumerate(net.layers):
+    for li, layer in list(enumerate(net.layers))[start:]:
         dims = (net.dims[li], net.dims[li + 1])
         if li == n - 1:
             dense_forward(layer, dims, "linear", h, y, precision=precision, backend=backend, temps=scratch)

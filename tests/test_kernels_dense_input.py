@@ -95,3 +95,24 @@ def test_bad_shapes_name_the_problem():
         input_forward(w, q, q, wp.zeros((4, 39), dtype=float, device=DEV))
     with pytest.raises(ValueError, match="reads"):
         input_dual(w, q, q, y, y, y)  # the dual input layer is the mass network's, on q only
+
+
+def test_reward_input_layer_and_root_norm():
+    """The reward's first layer on [q, qdot, tau[:, 6:]] (standardised in the kernel) and the root
+    force norm ||tau[:, :6]||, against float64."""
+    from pepc_warp.kernels.dense_input import reward_input
+
+    seed = int(np.random.default_rng().integers(1 << 30))
+    net = net_of(48, "elu", seed)
+    w = mlp_weights_from_torch(net, DEV)
+    rows = 13
+    q, qd = state(rows, seed + 3)
+    tau = torch.randn(rows, 18, generator=torch.Generator().manual_seed(seed), dtype=torch.float64).float().double()
+    y_ref, _, _, _ = first_layer(net, torch.cat([q, qd, tau[:, 6:]], dim=1))
+    y = wp.zeros((rows, 40), dtype=float, device=DEV)
+    root = wp.zeros(rows, dtype=float, device=DEV)
+    reward_input(w, f32(q), f32(qd), f32(tau), 6, y, root)
+    assert rel_err(y.numpy(), y_ref) < TOL
+    assert rel_err(root.numpy(), tau[:, :6].norm(dim=1)) < TOL
+    with pytest.raises(ValueError, match="takes 48 inputs"):
+        reward_input(w, f32(q), f32(qd), f32(tau), 0, y, root)

@@ -201,7 +201,7 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
     """Bytes per trajectory point that the inverse evaluation's dense layers move through memory as
     implemented on the cuBLAS path (:mod:`pepc_warp.kernels.dense_cublas`): every GEMM reads its
     input and writes its product, every epilogue reads and writes its operands once, and each
-    Lagrangian network's input layer (:mod:`pepc_warp.kernels.dense_input`) reads the state and
+    Lagrangian and reward network's input layer (:mod:`pepc_warp.kernels.dense_input`) reads the state and
     writes only its outputs (weights, L2-resident, and the small Lagrangian kernels left out: a
     lower bound of this layer-by-layer design, not of the problem).
 
@@ -250,7 +250,7 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
         + reverse(pot, seed_stored_hidden=False)  # a float32 unit seed
         + hidden_forward(force, "input", store_grad=False)
         + output(force)
-        + hidden_forward(reward, "gemm", store_grad=False)
+        + hidden_forward(reward, "input", store_grad=False)
         + output(reward)
     )
 
