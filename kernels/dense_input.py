@@ -129,6 +129,23 @@ def reward_input_kernel(
         root_out[p] = wp.sqrt(acc)
 
 
+@wp.kernel(enable_backward=False)
+def input_reverse_kernel(
+    g_in: wp.array2d(dtype=Any),
+    weight_in: wp.array2d[float],
+    # outputs
+    g_out: wp.array2d[float],
+):
+    """Adjoint of an input layer, ``g_out = g W`` (to the standardised inputs), one thread per
+    (point, input): the threads of a point read the same row of ``g`` and neighbouring entries of
+    each row of ``W``."""
+    p, i = wp.tid()
+    acc = wp.float32(0.0)
+    for j in range(weight_in.shape[0]):
+        acc += wp.float32(g_in[p, j]) * weight_in[j, i]
+    g_out[p, i] = acc
+
+
 # --------------------------------------------------------------------------------------------
 # Launchers
 
@@ -195,3 +212,13 @@ def reward_input(net, q, qdot, u, u_offset: int, y, root) -> None:
         outputs=[y, root],
         device=q.device,
     )
+
+
+def input_reverse(net, g, g_x) -> None:
+    """Adjoint of ``net``'s input layer: ``g_x = g W`` (P, in) from the adjoint ``g`` (P, hidden) of
+    its output (float32 or float16), in float32. A K = hidden, N = 18 product: one launch, where a
+    GEMM would write a product to convert or copy."""
+    rows = g.shape[0]
+    if g.shape != (rows, net.dims[1]) or g_x.shape != (rows, net.in_dim):
+        raise ValueError(f"g must be {(rows, net.dims[1])} and g_x {(rows, net.in_dim)}, got {g.shape}, {g_x.shape}")
+    wp.launch(input_reverse_kernel, dim=g_x.shape, inputs=[g, net.layers[0].weight], outputs=[g_x], device=g.device)

@@ -35,6 +35,7 @@ from .mlp import (
     dense_forward,
     dense_reverse,
     hidden_dtype,
+    kernel_path,
     mlp_weights_from_torch,
     sigmoid,
     softplus,
@@ -173,25 +174,9 @@ def mass_tangent_diagonal_kernel(
 
 
 @wp.kernel(enable_backward=False)
-def lt_times_kernel(
-    o_in: wp.array2d[float],
-    x_in: wp.array2d[float],
-    # outputs
-    y_out: wp.array2d[float],
-):
-    """``y = L^T x`` of the full mass factor, one thread per (point, j)."""
-    p, j = wp.tid()
-    acc = softplus(o_in[p, j]) * x_in[p, j]
-    for i in range(j + 1, NQ):
-        acc += o_in[p, _lower(i, j)] * x_in[p, i]
-    y_out[p, j] = acc
-
-
-@wp.kernel(enable_backward=False)
 def inverse_head_kernel(
     o_in: wp.array2d[float],
     qddot_in: wp.array2d[float],
-    lt_qddot_in: wp.array2d[float],
     mdv_in: wp.array2d[float],
     gk_in: wp.array2d[float],
     gv_in: wp.array2d[float],
@@ -204,14 +189,21 @@ def inverse_head_kernel(
     tau_out: wp.array2d[float],
 ):
     """``tau = M qddot + (Mdot qdot - dK/dq) + dV/dq - H``, one thread per (point, i); for the full
-    mass ``M qddot = L (L^T qddot) + eps qddot`` with ``lt_qddot_in = L^T qddot``."""
+    mass ``(M qddot)_i = sum_{j <= i} L_ij y_j + eps qddot_i`` with ``y = L^T qddot``, whose entries
+    ``y_j`` (j <= i) the thread forms itself (one launch, no exchange between threads)."""
     p, i = wp.tid()
     x = qddot_in[p, i]
     mq = wp.float32(0.0)
     if full != 0:
-        mq = softplus(o_in[p, i]) * lt_qddot_in[p, i] + eps * x
-        for j in range(i):
-            mq += o_in[p, _lower(i, j)] * lt_qddot_in[p, j]
+        mq = eps * x
+        for j in range(i + 1):
+            yj = softplus(o_in[p, j]) * qddot_in[p, j]
+            for k in range(j + 1, NQ):
+                yj += o_in[p, _lower(k, j)] * qddot_in[p, k]
+            if j == i:
+                mq += softplus(o_in[p, i]) * yj
+            else:
+                mq += o_in[p, _lower(i, j)] * yj
     else:
         mq = (softplus(o_in[p, i]) + eps) * x
     c = mdv_in[p, i] - gk_in[p, i] / mass_std_in[i]
@@ -450,7 +442,6 @@ class LagrangianWorkspace:
 
         self.o, self.do, self.seed = z(n_out), z(n_out), z(n_out)
         self.mdv, self.gk, self.gv, self.h = z(NQ), z(NQ), z(NQ), z(NQ)
-        self.y = z(NQ)
         self.tau, self.qddot = z(NQ), z(NQ)
         self.ones = wp.ones((self.rows, 1), dtype=float, device=device)
         self._system = None  # (M, rhs) of the block solve, allocated on first use
@@ -568,7 +559,9 @@ def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, backend:
     g = seed
     for li in range(len(net.layers) - 1, -1, -1):
         dims = (net.dims[li], net.dims[li + 1])
-        if li == 0:
+        if li == 0 and kernel_path(rows, backend) != "simt":  # skinny K = hidden, N = in product: one kernel
+            dense_input.input_reverse(net, g, g_x)
+        elif li == 0:
             dense_reverse(net.layers[li], dims, g, g_x, None, precision, backend, slots.scratch)
         else:
             gn = slots.h(li, rows, dims[0], dtype)
@@ -591,12 +584,10 @@ def inverse_dynamics(
     w = ws.weights
     tau = ws.tau[:rows]
     full = w.mass_kind == "full"
-    if full:
-        wp.launch(lt_times_kernel, dim=(rows, NQ), inputs=[ws.o[:rows], qddot], outputs=[ws.y[:rows]], device=q.device)
     wp.launch(
         inverse_head_kernel,
         dim=(rows, NQ),
-        inputs=[ws.o[:rows], qddot, ws.y[:rows], ws.mdv[:rows], ws.gk[:rows], ws.gv[:rows], ws.h[:rows]]
+        inputs=[ws.o[:rows], qddot, ws.mdv[:rows], ws.gk[:rows], ws.gv[:rows], ws.h[:rows]]
         + [w.mass.in_std, w.potential.in_std, int(full), w.eps],
         outputs=[tau],
         device=q.device,

@@ -317,7 +317,9 @@ def set_small_batch_rows(rows: int) -> None:
     _SIMT_ROWS[0] = int(rows)
 
 
-def _path(rows: int, backend: str) -> str:
+def kernel_path(rows: int, backend: str) -> str:
+    """Which kernels run a dense layer over ``rows`` points: ``"simt"`` (small batches) or the
+    GEMM ``backend`` (one of :data:`GEMM_BACKENDS`)."""
     if backend not in GEMM_BACKENDS:
         raise ValueError(f"backend must be one of {GEMM_BACKENDS}, got {backend!r}")
     return "simt" if rows <= _SIMT_ROWS[0] else backend
@@ -332,7 +334,7 @@ def hidden_dtype(precision: str, backend: str, rows: int):
     """dtype of the hidden activations, tangents and adjoints of a layer over ``rows`` points:
     float16 where ``float16`` GEMMs run on cuBLAS (they round their operands to half anyway, so
     storing them in half halves the bytes moved at no further cost in accuracy), else float32."""
-    if precision == "float16" and _path(rows, backend) == "cublas":
+    if precision == "float16" and kernel_path(rows, backend) == "cublas":
         return wp.float16
     return wp.float32
 
@@ -380,7 +382,7 @@ def dense_forward(
     _check(y, rows, dims[1], "y")
     if s is not None:
         _check(s, rows, dims[1], "s")
-    path = _path(rows, backend)
+    path = kernel_path(rows, backend)
     if path != "cublas":
         _check_float32(path, x, y, s)
     if path == "simt":
@@ -420,7 +422,7 @@ def dense_dual(
     _check(t, rows, dims[0], "t")
     for name, arr in (("y", y), ("s", s), ("t_out", t_out)):
         _check(arr, rows, dims[1], name)
-    path = _path(rows, backend)
+    path = kernel_path(rows, backend)
     if path != "cublas":
         _check_float32(path, x, t, y, s, t_out)
     if path == "simt":
@@ -457,7 +459,7 @@ def dense_reverse(
     _check(g_out, rows, dims[0], "g_out")
     if s is not None:
         _check(s, rows, dims[0], "s")
-    path = _path(rows, backend)
+    path = kernel_path(rows, backend)
     if path != "cublas":
         _check_float32(path, g, g_out, s)
     if path == "simt":

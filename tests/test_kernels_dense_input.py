@@ -116,3 +116,21 @@ def test_reward_input_layer_and_root_norm():
     assert rel_err(root.numpy(), tau[:, :6].norm(dim=1)) < TOL
     with pytest.raises(ValueError, match="takes 48 inputs"):
         reward_input(w, f32(q), f32(qd), f32(tau), 0, y, root)
+
+
+@pytest.mark.parametrize("dtype", [wp.float32, wp.float16])
+def test_input_reverse_is_the_vjp(dtype):
+    from pepc_warp.kernels.dense_input import input_reverse
+
+    seed = int(np.random.default_rng().integers(1 << 30))
+    net = net_of(18, "tanh", seed)
+    w = mlp_weights_from_torch(net, DEV)
+    rows = 11
+    g = torch.randn(rows, 40, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    g_stored = g.half().double() if dtype == wp.float16 else g.float().double()
+    ref = g_stored @ net.layers[0].weight.detach().float().double()  # d(g . W x)/dx
+    g_x = wp.zeros((rows, 18), dtype=float, device=DEV)
+    input_reverse(w, wp.array(g_stored.numpy(), dtype=dtype, device=DEV), g_x)
+    assert rel_err(g_x.numpy(), ref) < TOL
+    with pytest.raises(ValueError, match="g_x"):
+        input_reverse(w, wp.zeros((rows, 40), dtype=dtype, device=DEV), wp.zeros((rows, 17), dtype=float, device=DEV))

@@ -304,10 +304,11 @@ def test_dense_pass_byte_count_by_hand():
     force, reward = (36 + 8) + (8 + 18), (48 + 8) + (8 + 1)
     assert ref.inverse_point_bytes(nets) == 4 * (mass_dual + mass_reverse + potential + force + reward)
     # float16: [bytes] hidden streams 2 B; float32 in/out 4 B; a float32 GEMM operand is read, written
-    # and read again in half; a float32 output is written in half, read and written in float32
+    # and read again in half; a float32 output is written in half, read and written in float32;
+    # the input layers' adjoints read half and write float32
     mass_dual16 = (4 * 36 + 2 * 3 * 8) + (2 * 2 * 8 + 2 * 4 * 171 + 4 * 2 * 171)
-    mass_reverse16 = (2 * 171 + 2 * 4 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)  # seed written in half
-    potential16 = (4 * 18 + 2 * 2 * 8) + (4 * 1 + 2 * 2 * 1 + 2 * 4 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
+    mass_reverse16 = (2 * 171 + 2 * 4 * 8) + (2 * 8 + 4 * 18)  # seed written in half; input kernel
+    potential16 = (4 * 18 + 2 * 2 * 8) + (4 * 1 + 2 * 2 * 1 + 2 * 4 * 8) + (2 * 8 + 4 * 18)
     force16 = (4 * 36 + 2 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
     reward16 = (4 * 48 + 2 * 8) + (2 * 8 + 2 * 2 * 1 + 4 * 1)
     total16 = mass_dual16 + mass_reverse16 + potential16 + force16 + reward16

@@ -218,9 +218,6 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
     def into_gemm(n):  # a float32 input or seed of width n read by a GEMM (rounded to half first)
         return fb * n if hb == fb else fb * n + 2 * hb * n
 
-    def out_of_gemm(n):  # a float32 output of width n written from a GEMM product
-        return fb * n if hb == fb else 2 * hb * n + fb * n
-
     def hidden_forward(d, first, store_grad):  # first hidden layer: input kernel or GEMM on float32 x
         per_out = 4 if store_grad else 3  # z out, z in, y out (, s out)
         total = (fb * d[0] + (per_out - 2) * hb * d[1]) if first == "input" else into_gemm(d[0]) + per_out * hb * d[1]
@@ -240,7 +237,7 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
             raise ValueError("the adjoint passes need a hidden layer")
         total = (hb * d[-1] if seed_stored_hidden else into_gemm(d[-1])) + 4 * hb * d[-2]
         total += sum(hb * (d[i] + 4 * d[i - 1]) for i in range(len(d) - 2, 1, -1))
-        return total + hb * d[1] + out_of_gemm(d[0])
+        return total + hb * d[1] + fb * d[0]  # input layer: one kernel reads g, writes float32 g_x
 
     mass, pot, force, reward = (dims(m) for m in (nets.mass_net, nets.potential_net, nets.force_net, nets.reward_net))
     return (
