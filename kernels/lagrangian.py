@@ -27,7 +27,6 @@ from typing import Any
 
 import warp as wp
 
-from . import dense_input
 from .mlp import (
     MLPWeights,
     Scratch,
@@ -35,7 +34,7 @@ from .mlp import (
     dense_forward,
     dense_reverse,
     hidden_dtype,
-    kernel_path,
+    mlp_forward,
     mlp_weights_from_torch,
     sigmoid,
     softplus,
@@ -104,6 +103,32 @@ def lagrangian_weights_from_torch(mass_net, potential_net, force_net, mass_kind:
 # Kernels
 
 
+@wp.kernel(enable_backward=False)
+def lagrangian_inputs_kernel(
+    q_in: wp.array2d[float],
+    qdot_in: wp.array2d[float],
+    mass_mean_in: wp.array[float],
+    mass_std_in: wp.array[float],
+    pot_mean_in: wp.array[float],
+    pot_std_in: wp.array[float],
+    force_mean_in: wp.array[float],
+    force_std_in: wp.array[float],
+    # outputs
+    x_mass_out: wp.array2d[float],
+    t_mass_out: wp.array2d[float],
+    x_pot_out: wp.array2d[float],
+    x_force_out: wp.array2d[float],
+):
+    p, i = wp.tid()
+    q = q_in[p, i]
+    v = qdot_in[p, i]
+    x_mass_out[p, i] = (q - mass_mean_in[i]) / mass_std_in[i]
+    t_mass_out[p, i] = v / mass_std_in[i]
+    x_pot_out[p, i] = (q - pot_mean_in[i]) / pot_std_in[i]
+    x_force_out[p, i] = (q - force_mean_in[i]) / force_std_in[i]
+    x_force_out[p, NQ + i] = (v - force_mean_in[NQ + i]) / force_std_in[NQ + i]
+
+
 @wp.func
 def _lower(i: int, j: int) -> int:
     """Column of L[i, j] (i > j) in the mass network output."""
@@ -119,40 +144,56 @@ def _l_entry(o: wp.array2d[float], p: int, i: int, k: int) -> float:
 
 
 @wp.kernel(enable_backward=False)
-def mass_tangent_full_kernel(
+def mass_tangent_w_kernel(
     o_in: wp.array2d[float],
     do_in: wp.array2d[float],
     qdot_in: wp.array2d[float],
     # outputs
+    w_out: wp.array2d[float],
+    wd_out: wp.array2d[float],
+):
+    """Full mass, first half: ``w = L^T v`` and ``wdot = Ldot^T v`` (one thread per (point, j), so
+    that neighbouring threads read neighbouring entries of the point's L row)."""
+    p, j = wp.tid()
+    oj = o_in[p, j]
+    vj = qdot_in[p, j]
+    sw = softplus(oj) * vj
+    swd = sigmoid(oj) * do_in[p, j] * vj
+    for i in range(j + 1, NQ):
+        m = _lower(i, j)
+        vi = qdot_in[p, i]
+        sw += o_in[p, m] * vi
+        swd += do_in[p, m] * vi
+    w_out[p, j] = sw
+    wd_out[p, j] = swd
+
+
+@wp.kernel(enable_backward=False)
+def mass_tangent_full_kernel(
+    o_in: wp.array2d[float],
+    do_in: wp.array2d[float],
+    qdot_in: wp.array2d[float],
+    w_in: wp.array2d[float],
+    wd_in: wp.array2d[float],
+    # outputs
     mdv_out: wp.array2d[float],
     seed_out: wp.array2d(dtype=Any),
 ):
-    """Full mass: ``Mdot qdot = Ldot w + L wdot`` with ``w = L^T v``, ``wdot = Ldot^T v``, and the
-    adjoint seed ``dK/dL_ij = v_i w_j`` of ``K = 1/2 v^T M v`` on the network outputs (stored as
-    ``seed_out``'s dtype: the reverse pass's first GEMM operand). One thread per (point, i); the
-    thread forms the ``w_j``, ``wdot_j`` (j <= i) it needs itself, so that one launch does it all
-    with no exchange between threads (neighbouring threads read the same L1-resident row)."""
+    """Full mass, second half: ``Mdot qdot = Ldot w + L wdot`` and the adjoint seed
+    ``dK/dL_ij = v_i w_j`` of ``K = 1/2 v^T M v`` on the network outputs (one thread per
+    (point, i))."""
     p, i = wp.tid()
+    oi = o_in[p, i]
+    gi = sigmoid(oi)
     vi = qdot_in[p, i]
-    acc = wp.float32(0.0)
-    for j in range(i + 1):
-        oj = o_in[p, j]
-        vj = qdot_in[p, j]
-        wj = softplus(oj) * vj
-        wdj = sigmoid(oj) * do_in[p, j] * vj
-        for k in range(j + 1, NQ):
-            m = _lower(k, j)
-            vk = qdot_in[p, k]
-            wj += o_in[p, m] * vk
-            wdj += do_in[p, m] * vk
-        if j == i:
-            gi = sigmoid(oj)
-            acc += gi * do_in[p, i] * wj + softplus(oj) * wdj
-            seed_out[p, i] = seed_out.dtype(vi * wj * gi)
-        else:
-            m = _lower(i, j)
-            acc += do_in[p, m] * wj + o_in[p, m] * wdj
-            seed_out[p, m] = seed_out.dtype(vi * wj)
+    wi = w_in[p, i]
+    acc = gi * do_in[p, i] * wi + softplus(oi) * wd_in[p, i]
+    seed_out[p, i] = seed_out.dtype(vi * wi * gi)
+    for j in range(i):
+        m = _lower(i, j)
+        wj = w_in[p, j]
+        acc += do_in[p, m] * wj + o_in[p, m] * wd_in[p, j]
+        seed_out[p, m] = seed_out.dtype(vi * wj)
     mdv_out[p, i] = acc
 
 
@@ -174,9 +215,25 @@ def mass_tangent_diagonal_kernel(
 
 
 @wp.kernel(enable_backward=False)
+def lt_times_kernel(
+    o_in: wp.array2d[float],
+    x_in: wp.array2d[float],
+    # outputs
+    y_out: wp.array2d[float],
+):
+    """``y = L^T x`` of the full mass factor, one thread per (point, j)."""
+    p, j = wp.tid()
+    acc = softplus(o_in[p, j]) * x_in[p, j]
+    for i in range(j + 1, NQ):
+        acc += o_in[p, _lower(i, j)] * x_in[p, i]
+    y_out[p, j] = acc
+
+
+@wp.kernel(enable_backward=False)
 def inverse_head_kernel(
     o_in: wp.array2d[float],
     qddot_in: wp.array2d[float],
+    lt_qddot_in: wp.array2d[float],
     mdv_in: wp.array2d[float],
     gk_in: wp.array2d[float],
     gv_in: wp.array2d[float],
@@ -189,21 +246,14 @@ def inverse_head_kernel(
     tau_out: wp.array2d[float],
 ):
     """``tau = M qddot + (Mdot qdot - dK/dq) + dV/dq - H``, one thread per (point, i); for the full
-    mass ``(M qddot)_i = sum_{j <= i} L_ij y_j + eps qddot_i`` with ``y = L^T qddot``, whose entries
-    ``y_j`` (j <= i) the thread forms itself (one launch, no exchange between threads)."""
+    mass ``M qddot = L (L^T qddot) + eps qddot`` with ``lt_qddot_in = L^T qddot``."""
     p, i = wp.tid()
     x = qddot_in[p, i]
     mq = wp.float32(0.0)
     if full != 0:
-        mq = eps * x
-        for j in range(i + 1):
-            yj = softplus(o_in[p, j]) * qddot_in[p, j]
-            for k in range(j + 1, NQ):
-                yj += o_in[p, _lower(k, j)] * qddot_in[p, k]
-            if j == i:
-                mq += softplus(o_in[p, i]) * yj
-            else:
-                mq += o_in[p, _lower(i, j)] * yj
+        mq = softplus(o_in[p, i]) * lt_qddot_in[p, i] + eps * x
+        for j in range(i):
+            mq += o_in[p, _lower(i, j)] * lt_qddot_in[p, j]
     else:
         mq = (softplus(o_in[p, i]) + eps) * x
     c = mdv_in[p, i] - gk_in[p, i] / mass_std_in[i]
@@ -421,7 +471,7 @@ class LagrangianWorkspace:
         n_out = weights.mass.out_dim
         depth = max(weights.max_depth, int(depth))
         size = self.rows * max(weights.max_hidden, int(hidden))
-        self.scratch = Scratch(max(depth, 2), size, device)  # s of each layer; slots (0, 1) of the force net
+        self.scratch = Scratch(max(depth, 2), size, device)  # s of each layer; slots (0, 1) of mlp_forward
         self.depth = depth
         self.mass_slots = _Slots(self.scratch, depth, pairs=Scratch(2, 2 * self.rows * weights.max_hidden, device))
         self.streams = ()
@@ -440,8 +490,12 @@ class LagrangianWorkspace:
         def z(cols):
             return wp.zeros((self.rows, cols), dtype=float, device=device)
 
+        self._mass_inputs = Scratch(1, 2 * self.rows * NQ, device)  # x and its tangent, adjacent
+        self.x_pot = z(NQ)
+        self.x_force = z(2 * NQ)
         self.o, self.do, self.seed = z(n_out), z(n_out), z(n_out)
         self.mdv, self.gk, self.gv, self.h = z(NQ), z(NQ), z(NQ), z(NQ)
+        self.w, self.wd, self.y = z(NQ), z(NQ), z(NQ)
         self.tau, self.qddot = z(NQ), z(NQ)
         self.ones = wp.ones((self.rows, 1), dtype=float, device=device)
         self._system = None  # (M, rhs) of the block solve, allocated on first use
@@ -492,58 +546,50 @@ def lagrangian_terms(
     rows = q.shape[0]
     if rows > ws.rows or q.shape[1] != NQ or qdot.shape != q.shape:
         raise ValueError(f"q, qdot must be (P <= {ws.rows}, {NQ}); got {q.shape}, {qdot.shape}")
+    (x_mass, t_mass), x_pot = ws._mass_inputs.pair(0, rows, NQ), ws.x_pot[:rows]
+    x_force = ws.x_force[:rows]
     o, do, seed = ws.o[:rows], ws.do[:rows], ws.seed[:rows]
+    wp.launch(
+        lagrangian_inputs_kernel,
+        dim=(rows, NQ),
+        inputs=[q, qdot, w.mass.in_mean, w.mass.in_std, w.potential.in_mean, w.potential.in_std]
+        + [w.force.in_mean, w.force.in_std],
+        outputs=[x_mass, t_mass, x_pot, x_force],
+        device=q.device,
+    )
     hd = hidden_dtype(precision, backend, rows)  # hidden activations, tangents and adjoints
     pot_stream, force_stream = ws.streams if ws.streams else (None, None)
-    # Each network's input layer standardises (q, qdot) itself (dense_input); the later layers are
-    # dense passes over the hidden buffers.
     # potential network (own branch): hidden forward storing act', then the adjoint of V from a unit seed
     with _Branch(pot_stream):
         net, slots = w.potential, ws.pot_slots
-        h = None
+        h = x_pot
         for li, layer in enumerate(net.layers[:-1]):
             dims = (net.dims[li], net.dims[li + 1])
             hn, sn = slots.h(li, rows, dims[1], hd), slots.s(li, rows, dims[1], hd)
-            if li == 0:
-                dense_input.input_forward(net, q, qdot, hn, sn)
-            else:
-                dense_forward(layer, dims, net.activation, h, hn, sn, precision, backend, slots.scratch)
+            dense_forward(layer, dims, net.activation, h, hn, sn, precision, backend, slots.scratch)
             h = hn
         _reverse(net, slots, ws.ones[:rows], ws.gv[:rows], precision, backend, hd)
-    # force network (own branch) on [q, qdot]
+    # force network (own branch)
     with _Branch(force_stream):
-        net, scratch = w.force, ws.force_scratch
-        n = len(net.layers)
-        h = None
-        for li, layer in enumerate(net.layers):
-            dims = (net.dims[li], net.dims[li + 1])
-            last = li == n - 1
-            out = ws.h[:rows] if last else scratch.view(li % 2, rows, dims[1], hd)
-            if li == 0:
-                dense_input.input_forward(net, q, qdot, out, None, "linear" if last else None)
-            else:
-                dense_forward(layer, dims, "linear" if last else net.activation, h, out, None, precision, backend,
-                              scratch)  # fmt: skip
-            h = out
+        mlp_forward(w.force, x_force, ws.h[:rows], ws.force_scratch, slots=(0, 1), precision=precision, backend=backend)
     # mass network on the current stream: primal + tangent along qdot, Mdot qdot, adjoint of K
     net, slots = w.mass, ws.mass_slots
     n = len(net.layers)
-    h, t = None, None
+    h, t = x_mass, t_mass
     for li, layer in enumerate(net.layers):
         dims = (net.dims[li], net.dims[li + 1])
         if li == n - 1:
             dense_dual(layer, dims, "linear", h, t, o, seed, do, precision, backend, slots.scratch)
         else:
             hn, sn, tn = (v(li, rows, dims[1], hd) for v in (slots.h, slots.s, slots.t))
-            if li == 0:
-                dense_input.input_dual(net, q, qdot, hn, sn, tn)
-            else:
-                dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision, backend, slots.scratch)
+            dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision, backend, slots.scratch)
             h, t = hn, tn
-    seed_h = ws.seed_view(rows, hd)  # the seed in the hidden dtype: the reverse GEMM reads it as is
+    seed_h = ws.seed_view(rows, hd)  # the seed in the hidden dtype: the adjoint's first GEMM reads it as is
     if w.mass_kind == "full":
-        wp.launch(mass_tangent_full_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[ws.mdv[:rows], seed_h],
-                  device=q.device)  # fmt: skip
+        wv, wdv = ws.w[:rows], ws.wd[:rows]
+        wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[wv, wdv], device=q.device)
+        wp.launch(mass_tangent_full_kernel, dim=(rows, NQ), inputs=[o, do, qdot, wv, wdv],
+                  outputs=[ws.mdv[:rows], seed_h], device=q.device)  # fmt: skip
     else:
         wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[ws.mdv[:rows], seed_h],
                   device=q.device)  # fmt: skip
@@ -559,9 +605,7 @@ def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, backend:
     g = seed
     for li in range(len(net.layers) - 1, -1, -1):
         dims = (net.dims[li], net.dims[li + 1])
-        if li == 0 and kernel_path(rows, backend) != "simt":  # skinny K = hidden, N = in product: one kernel
-            dense_input.input_reverse(net, g, g_x)
-        elif li == 0:
+        if li == 0:
             dense_reverse(net.layers[li], dims, g, g_x, None, precision, backend, slots.scratch)
         else:
             gn = slots.h(li, rows, dims[0], dtype)
@@ -584,10 +628,12 @@ def inverse_dynamics(
     w = ws.weights
     tau = ws.tau[:rows]
     full = w.mass_kind == "full"
+    if full:
+        wp.launch(lt_times_kernel, dim=(rows, NQ), inputs=[ws.o[:rows], qddot], outputs=[ws.y[:rows]], device=q.device)
     wp.launch(
         inverse_head_kernel,
         dim=(rows, NQ),
-        inputs=[ws.o[:rows], qddot, ws.mdv[:rows], ws.gk[:rows], ws.gv[:rows], ws.h[:rows]]
+        inputs=[ws.o[:rows], qddot, ws.y[:rows], ws.mdv[:rows], ws.gk[:rows], ws.gv[:rows], ws.h[:rows]]
         + [w.mass.in_std, w.potential.in_std, int(full), w.eps],
         outputs=[tau],
         device=q.device,

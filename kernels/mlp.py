@@ -317,9 +317,7 @@ def set_small_batch_rows(rows: int) -> None:
     _SIMT_ROWS[0] = int(rows)
 
 
-def kernel_path(rows: int, backend: str) -> str:
-    """Which kernels run a dense layer over ``rows`` points: ``"simt"`` (small batches) or the
-    GEMM ``backend`` (one of :data:`GEMM_BACKENDS`)."""
+def _path(rows: int, backend: str) -> str:
     if backend not in GEMM_BACKENDS:
         raise ValueError(f"backend must be one of {GEMM_BACKENDS}, got {backend!r}")
     return "simt" if rows <= _SIMT_ROWS[0] else backend
@@ -334,7 +332,7 @@ def hidden_dtype(precision: str, backend: str, rows: int):
     """dtype of the hidden activations, tangents and adjoints of a layer over ``rows`` points:
     float16 where ``float16`` GEMMs run on cuBLAS (they round their operands to half anyway, so
     storing them in half halves the bytes moved at no further cost in accuracy), else float32."""
-    if precision == "float16" and kernel_path(rows, backend) == "cublas":
+    if precision == "float16" and _path(rows, backend) == "cublas":
         return wp.float16
     return wp.float32
 
@@ -382,7 +380,7 @@ def dense_forward(
     _check(y, rows, dims[1], "y")
     if s is not None:
         _check(s, rows, dims[1], "s")
-    path = kernel_path(rows, backend)
+    path = _path(rows, backend)
     if path != "cublas":
         _check_float32(path, x, y, s)
     if path == "simt":
@@ -422,7 +420,7 @@ def dense_dual(
     _check(t, rows, dims[0], "t")
     for name, arr in (("y", y), ("s", s), ("t_out", t_out)):
         _check(arr, rows, dims[1], name)
-    path = kernel_path(rows, backend)
+    path = _path(rows, backend)
     if path != "cublas":
         _check_float32(path, x, t, y, s, t_out)
     if path == "simt":
@@ -459,7 +457,7 @@ def dense_reverse(
     _check(g_out, rows, dims[0], "g_out")
     if s is not None:
         _check(s, rows, dims[0], "s")
-    path = kernel_path(rows, backend)
+    path = _path(rows, backend)
     if path != "cublas":
         _check_float32(path, g, g_out, s)
     if path == "simt":
@@ -549,20 +547,16 @@ def mlp_forward(
     slots: tuple[int, int] = (0, 1),
     precision: str = "float32",
     backend: str = "tile",
-    start: int = 0,
 ) -> None:
     """Evaluate a whole MLP on already standardised inputs ``x`` (P, in) into ``y`` (P, out).
 
     Hidden activations ping-pong between the two scratch buffers ``slots``, stored as
-    :func:`hidden_dtype` says. With ``start`` > 0 the first layers were evaluated elsewhere
-    (e.g. a fused input layer) and ``x`` is the input of layer ``start``."""
+    :func:`hidden_dtype` says."""
     rows = x.shape[0]
     h = x
     n = len(net.layers)
-    if not 0 <= start < n:
-        raise ValueError(f"start must be a layer index in [0, {n}), got {start}")
     dtype = hidden_dtype(precision, backend, rows)
-    for li, layer in list(enumerate(net.layers))[start:]:
+    for li, layer in enumerate(net.layers):
         dims = (net.dims[li], net.dims[li + 1])
         if li == n - 1:
             dense_forward(layer, dims, "linear", h, y, precision=precision, backend=backend, temps=scratch)

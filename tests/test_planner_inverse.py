@@ -298,25 +298,24 @@ def test_dense_pass_byte_count_by_hand():
     from pepc_warp.planning import reference as ref
 
     nets = random_networks(hidden=(8,), mass_kind="full", seed=0)  # mass 18-8-171, V 18-8-1, H 36-8-18, r 48-8-1
-    mass_dual = (2 * 18 + 3 * 8) + (2 * 8 + 6 * 171)  # input kernel -> y,s,t; GEMM + epilogue + copy of zt
+    mass_dual = (2 * 18 + 7 * 8) + (2 * 8 + 6 * 171)  # two GEMMs + z,zt -> y,s,t; linear out + copy of zt
     mass_reverse = (171 + 4 * 8) + (8 + 18)  # GEMM + z*s; input layer GEMM only
-    potential = (18 + 2 * 8) + (1 + 4 * 8) + (8 + 18)  # input kernel -> y, s; adjoint from the unit seed
-    force, reward = (36 + 8) + (8 + 18), (48 + 8) + (8 + 1)
+    potential = (18 + 4 * 8) + (1 + 4 * 8) + (8 + 18)  # hidden forward with s; adjoint from the unit seed
+    force, reward = (36 + 3 * 8) + (8 + 18), (48 + 3 * 8) + (8 + 1)
     assert ref.inverse_point_bytes(nets) == 4 * (mass_dual + mass_reverse + potential + force + reward)
-    # float16: [bytes] hidden streams 2 B; float32 in/out 4 B; a float32 GEMM operand is read, written
-    # and read again in half; a float32 output is written in half, read and written in float32;
-    # the input layers' adjoints read half and write float32
-    mass_dual16 = (4 * 36 + 2 * 3 * 8) + (2 * 2 * 8 + 2 * 4 * 171 + 4 * 2 * 171)
-    mass_reverse16 = (2 * 171 + 2 * 4 * 8) + (2 * 8 + 4 * 18)  # seed written in half; input kernel
-    potential16 = (4 * 18 + 2 * 2 * 8) + (4 * 1 + 2 * 2 * 1 + 2 * 4 * 8) + (2 * 8 + 4 * 18)
-    force16 = (4 * 36 + 2 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
-    reward16 = (4 * 48 + 2 * 8) + (2 * 8 + 2 * 2 * 1 + 4 * 1)
+    # float16, in bytes: hidden streams 2 B, float32 inputs and outputs 4 B; a float32 GEMM operand is
+    # read, written and read again in half; a float32 output is written in half, read and written
+    mass_dual16 = (4 * 36 + 2 * 2 * 36 + 2 * 7 * 8) + (2 * 2 * 8 + 2 * 4 * 171 + 4 * 2 * 171)
+    mass_reverse16 = (2 * 171 + 2 * 4 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)  # the seed is written in half
+    potential16 = (4 * 18 + 2 * 2 * 18 + 2 * 4 * 8) + (4 * 1 + 2 * 2 * 1 + 2 * 4 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
+    force16 = (4 * 36 + 2 * 2 * 36 + 2 * 3 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
+    reward16 = (4 * 48 + 2 * 2 * 48 + 2 * 3 * 8) + (2 * 8 + 2 * 2 * 1 + 4 * 1)
     total16 = mass_dual16 + mass_reverse16 + potential16 + force16 + reward16
     assert ref.inverse_point_bytes(nets, hidden_bytes=2) == total16
     deep = random_networks(hidden=(8, 6), mass_kind="diagonal", seed=0)  # a middle layer in every pass
-    m = (2 * 18 + 3 * 8) + (2 * 8 + 7 * 6) + (2 * 6 + 6 * 18) + (18 + 4 * 6) + (6 + 4 * 8) + (8 + 18)
-    v = (18 + 2 * 8) + (8 + 4 * 6) + (1 + 4 * 6) + (6 + 4 * 8) + (8 + 18)
-    f, r = (36 + 8) + (8 + 3 * 6) + (6 + 18), (48 + 8) + (8 + 3 * 6) + (6 + 1)
+    m = (2 * 18 + 7 * 8) + (2 * 8 + 7 * 6) + (2 * 6 + 6 * 18) + (18 + 4 * 6) + (6 + 4 * 8) + (8 + 18)
+    v = (18 + 4 * 8) + (8 + 4 * 6) + (1 + 4 * 6) + (6 + 4 * 8) + (8 + 18)
+    f, r = (36 + 3 * 8) + (8 + 3 * 6) + (6 + 18), (48 + 3 * 8) + (8 + 3 * 6) + (6 + 1)
     assert ref.inverse_point_bytes(deep) == 4 * (m + v + f + r)
     with pytest.raises(ValueError, match="hidden_bytes"):
         ref.inverse_point_bytes(nets, hidden_bytes=1)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import warp as wp
 
-from pepc_warp.kernels import dense_input, trajectory
+from pepc_warp.kernels import trajectory
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, inverse_dynamics
-from pepc_warp.kernels.mlp import Scratch, hidden_dtype, mlp_forward, standardize
+from pepc_warp.kernels.mlp import Scratch, mlp_forward, standardize
 
 from ._base import PlannerBase
 from .config import PlannerConfig
@@ -44,7 +44,7 @@ class InverseDynamicsPlanner(PlannerBase):
 
         self._q, self._qd, self._qdd = zeros(rows, NQ), zeros(rows, NQ), zeros(rows, NQ)
         self._z_last, self._x_value, self._value = zeros(b * s, NZ), zeros(b * s, NZ), zeros(b * s, 1)
-        self._reward, self._root = zeros(rows, 1), zeros(rows)
+        self._x_reward, self._reward, self._root = zeros(rows, NZ + NU), zeros(rows, 1), zeros(rows)
         self._cq, self._cqd, self._cqdd = zeros(b, NQ), zeros(b, NQ), zeros(b, NQ)
         self.root_cmd = zeros(b, NQ - NU)
         """Root force of the first planned step [N], (B, 6)."""
@@ -61,7 +61,7 @@ class InverseDynamicsPlanner(PlannerBase):
         return h * b * s
 
     def _evaluate(self) -> None:
-        cfg = self.config
+        cfg, nets = self.config, self.nets
         h = cfg.horizon
         trajectory.finite_differences(self.samples, self.q0, self.qdot0, self.dt, self._q, self._qd, self._qdd,
                                       self._z_last)  # fmt: skip
@@ -69,24 +69,17 @@ class InverseDynamicsPlanner(PlannerBase):
             with wp.ScopedStream(self._value_stream, sync_enter=True):
                 self._value_of_last_state()
         tau = inverse_dynamics(self._ws, self._q, self._qd, self._qdd, cfg.precision, cfg.gemm)
-        self._reward_of(tau)
+        trajectory.reward_inputs(self._q, self._qd, tau, NQ - NU, 0, nets.reward.in_mean, nets.reward.in_std,
+                                 self._x_reward, self._root)  # fmt: skip
+        mlp_forward(
+            nets.reward, self._x_reward, self._reward, self._ws.scratch, precision=cfg.precision, backend=cfg.gemm
+        )
         if self._value_stream is None:
             self._value_of_last_state()
         else:
             wp.get_stream(self.device).wait_stream(self._value_stream)
         trajectory.discounted_returns(self._reward, self._root, self._value, h, cfg.gamma, cfg.root_force_weight,
                                       cfg.root_force_penalty == "squared", self.root_limit, self.returns)  # fmt: skip
-
-    def _reward_of(self, tau: wp.array2d[float]) -> None:
-        """``r(q, qdot, tau_joints)`` per point and the root-force norms; the input layer standardises
-        its inputs itself (one launch), the later layers run on the workspace's scratch."""
-        cfg, net, scratch = self.config, self.nets.reward, self._ws.scratch
-        if len(net.layers) == 1:
-            raise ValueError("the reward network needs a hidden layer")
-        rows = self._q.shape[0]
-        h1 = scratch.view(0, rows, net.dims[1], hidden_dtype(cfg.precision, cfg.gemm, rows))
-        dense_input.reward_input(net, self._q, self._qd, tau, NQ - NU, h1, self._root)
-        mlp_forward(net, h1, self._reward, scratch, precision=cfg.precision, backend=cfg.gemm, start=1)
 
     def _value_of_last_state(self) -> None:
         nets = self.nets

@@ -200,14 +200,13 @@ def inverse_point_flops(nets: PlannerNetworks) -> int:
 def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
     """Bytes per trajectory point that the inverse evaluation's dense layers move through memory as
     implemented on the cuBLAS path (:mod:`pepc_warp.kernels.dense_cublas`): every GEMM reads its
-    input and writes its product, every epilogue reads and writes its operands once, and each
-    Lagrangian and reward network's input layer (:mod:`pepc_warp.kernels.dense_input`) reads the state and
-    writes only its outputs (weights, L2-resident, and the small Lagrangian kernels left out: a
-    lower bound of this layer-by-layer design, not of the problem).
+    input and writes its product, every epilogue reads and writes its operands once (weights,
+    L2-resident, and the small Lagrangian kernels left out: a lower bound of this layer-by-layer
+    design, not of the problem).
 
     ``hidden_bytes`` is the storage of hidden activations, tangents, adjoints and products: 4
-    (float32, tf32) or 2 (float16, whose network inputs, seeds and outputs stay float32 and are
-    converted on the way in and out)."""
+    (float32, tf32) or 2 (float16, whose float32 network inputs are rounded to half by a copy and
+    whose float32 outputs are written from half products)."""
     hb, fb = int(hidden_bytes), 4
     if hb not in (2, 4):
         raise ValueError(f"hidden_bytes must be 4 (float32) or 2 (float16), got {hidden_bytes}")
@@ -215,21 +214,23 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
     def dims(m):
         return [m.layers[0].in_features] + [lin.out_features for lin in m.layers]
 
-    def into_gemm(n):  # a float32 input or seed of width n read by a GEMM (rounded to half first)
+    def into_gemm(n):  # n float32 values read by a GEMM (float16: read, written and read again in half)
         return fb * n if hb == fb else fb * n + 2 * hb * n
 
-    def hidden_forward(d, first, store_grad):  # first hidden layer: input kernel or GEMM on float32 x
-        per_out = 4 if store_grad else 3  # z out, z in, y out (, s out)
-        total = (fb * d[0] + (per_out - 2) * hb * d[1]) if first == "input" else into_gemm(d[0]) + per_out * hb * d[1]
+    def out_of_gemm(n):  # n float32 values written from a GEMM (float16: half product, then a copy)
+        return fb * n if hb == fb else 2 * hb * n + fb * n
+
+    def hidden_forward(d, store_grad):  # GEMM in + z out; epilogue z in, y out (, s out)
+        per_out = 4 if store_grad else 3
+        total = into_gemm(d[0]) + per_out * hb * d[1]
         return total + sum(hb * (a + per_out * b) for a, b in zip(d[1:-2], d[2:-1], strict=True))
 
-    def output(d):  # linear output layer: GEMM + epilogue (one addmm in float32)
+    def output(d):  # linear output layer: one addmm in float32; GEMM + epilogue in float16
         return hb * d[-2] + (fb * d[-1] if hb == fb else 2 * hb * d[-1] + fb * d[-1])
 
-    def mass_dual(d):  # input kernel y,s,t; hidden: GEMM [x;t] -> zz, epilogue zz -> y,s,t; output + cast of zt
-        hidden = (
-            fb * 2 * d[0] + 3 * hb * d[1] + sum(hb * (2 * a + 7 * b) for a, b in zip(d[1:-2], d[2:-1], strict=True))
-        )
+    def mass_dual(d):  # GEMM [x; t] -> zz, epilogue zz -> y, s, t; linear output: y = z + b, copy of zt
+        hidden = into_gemm(2 * d[0]) + 7 * hb * d[1]
+        hidden += sum(hb * (2 * a + 7 * b) for a, b in zip(d[1:-2], d[2:-1], strict=True))
         return hidden + 2 * hb * d[-2] + 4 * hb * d[-1] + 2 * fb * d[-1]
 
     def reverse(d, seed_stored_hidden):  # seed into the top GEMM; GEMM g -> z, z * s -> g; input layer GEMM only
@@ -237,17 +238,17 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
             raise ValueError("the adjoint passes need a hidden layer")
         total = (hb * d[-1] if seed_stored_hidden else into_gemm(d[-1])) + 4 * hb * d[-2]
         total += sum(hb * (d[i] + 4 * d[i - 1]) for i in range(len(d) - 2, 1, -1))
-        return total + hb * d[1] + fb * d[0]  # input layer: one kernel reads g, writes float32 g_x
+        return total + hb * d[1] + out_of_gemm(d[0])
 
     mass, pot, force, reward = (dims(m) for m in (nets.mass_net, nets.potential_net, nets.force_net, nets.reward_net))
     return (
         mass_dual(mass)
         + reverse(mass, seed_stored_hidden=True)  # the mass tangent kernel writes the seed as stored
-        + hidden_forward(pot, "input", store_grad=True)
+        + hidden_forward(pot, store_grad=True)
         + reverse(pot, seed_stored_hidden=False)  # a float32 unit seed
-        + hidden_forward(force, "input", store_grad=False)
+        + hidden_forward(force, store_grad=False)
         + output(force)
-        + hidden_forward(reward, "input", store_grad=False)
+        + hidden_forward(reward, store_grad=False)
         + output(reward)
     )
 
