@@ -16,6 +16,10 @@ Operands are float32 or float16 (the hidden activations, tangents and adjoints o
 :func:`~.mlp.hidden_dtype`), in any mix in the flat and 2D layouts; the arithmetic is float32 and
 each result is rounded once to its array's dtype. The bias is float32.
 
+Each vector is one 128-bit access (:func:`load_f4`, :func:`load_h8` and their stores): Warp
+aligns a vector type like its scalar, so a plain ``vec8h`` access compiles to eight 16-bit loads
+(PTX ``ld.global.u16``), which left the float16 epilogues no faster than float32 ones on an H100.
+
 Measured on an H200 (kernel profile of one B = 4096 planner step, Warp's activity timer): the
 forward, dual and scale epilogues took 79, 28 and 30 ms in the 2D layout and 40, 15 and 18 ms with
 float32 vectors. Derivatives reuse the activation's value where they can
@@ -34,6 +38,88 @@ VEC = 4
 """Floats per vectorised element (one 128-bit load)."""
 
 _INT32_MAX = 2**31 - 1
+
+
+vec8h = wp.types.vector(length=8, dtype=wp.float16)
+vec8f = wp.types.vector(length=8, dtype=float)
+
+# 16-byte loads and stores. Warp's vector types are aligned like their scalars, so the compiler
+# splits a vec4 access into four 32-bit ones and a vec8h access into eight 16-bit ones (seen in the
+# PTX); these helpers issue one 128-bit access on CUDA (operands are checked 16-byte aligned by
+# :func:`layout`) and a plain copy on the CPU.
+
+_LOAD_F4 = """
+#if defined(__CUDA_ARCH__)
+const float4 raw = reinterpret_cast<const float4*>(a.data)[i];
+return wp::vec_t<4, float>(raw.x, raw.y, raw.z, raw.w);
+#else
+return a.data[i];
+#endif
+"""
+
+_STORE_F4 = """
+#if defined(__CUDA_ARCH__)
+reinterpret_cast<float4*>(a.data)[i] = make_float4(v.c[0], v.c[1], v.c[2], v.c[3]);
+#else
+a.data[i] = v;
+#endif
+"""
+
+_LOAD_H8 = """
+wp::vec_t<8, wp::half> h;
+#if defined(__CUDA_ARCH__)
+const uint4 raw = reinterpret_cast<const uint4*>(a.data)[i];
+const unsigned int w[4] = {raw.x, raw.y, raw.z, raw.w};
+for (int k = 0; k < 4; ++k) {
+    h.c[2 * k].u = (unsigned short)(w[k] & 0xffffu);
+    h.c[2 * k + 1].u = (unsigned short)(w[k] >> 16);
+}
+#else
+h = a.data[i];
+#endif
+wp::vec_t<8, float> r;
+for (int k = 0; k < 8; ++k) r.c[k] = wp::half_to_float(h.c[k]);
+return r;
+"""
+
+_STORE_H8 = """
+wp::vec_t<8, wp::half> h;
+for (int k = 0; k < 8; ++k) h.c[k] = wp::float_to_half(v.c[k]);
+#if defined(__CUDA_ARCH__)
+uint4 raw;
+raw.x = (unsigned int)h.c[0].u | ((unsigned int)h.c[1].u << 16);
+raw.y = (unsigned int)h.c[2].u | ((unsigned int)h.c[3].u << 16);
+raw.z = (unsigned int)h.c[4].u | ((unsigned int)h.c[5].u << 16);
+raw.w = (unsigned int)h.c[6].u | ((unsigned int)h.c[7].u << 16);
+reinterpret_cast<uint4*>(a.data)[i] = raw;
+#else
+a.data[i] = h;
+#endif
+"""
+
+
+@wp.func_native(_LOAD_F4)
+def load_f4(a: wp.array(dtype=wp.vec4), i: int) -> wp.vec4:
+    """``a[i]`` in one 128-bit load."""
+    ...
+
+
+@wp.func_native(_STORE_F4)
+def store_f4(a: wp.array(dtype=wp.vec4), i: int, v: wp.vec4):
+    """``a[i] = v`` in one 128-bit store."""
+    ...
+
+
+@wp.func_native(_LOAD_H8)
+def load_h8(a: wp.array(dtype=vec8h), i: int) -> vec8f:
+    """``a[i]`` (eight halves) in one 128-bit load, as float32."""
+    ...
+
+
+@wp.func_native(_STORE_H8)
+def store_h8(a: wp.array(dtype=vec8h), i: int, v: vec8f):
+    """``a[i] = v`` rounded to eight halves, in one 128-bit store."""
+    ...
 
 
 @wp.func
@@ -67,11 +153,11 @@ def forward_epilogue_vec4_kernel(
 ):
     """``y = act(z + b)`` (and ``s = act'(z + b)``), four features per thread."""
     i = wp.tid()
-    z = z_in[i] + bias_in[i % bias_in.shape[0]]
+    z = load_f4(z_in, i) + bias_in[i % bias_in.shape[0]]
     y = _act4(act, z)
-    y_out[i] = y
+    store_f4(y_out, i, y)
     if store_grad != 0:
-        s_out[i] = _grad4(act, z, y)
+        store_f4(s_out, i, _grad4(act, z, y))
 
 
 @wp.kernel(enable_backward=False)
@@ -87,12 +173,12 @@ def dual_epilogue_vec4_kernel(
 ):
     """``y = act(z + b)``, ``s = act'(z + b)``, ``t_out = zt * s``, four features per thread."""
     i = wp.tid()
-    z = z_in[i] + bias_in[i % bias_in.shape[0]]
+    z = load_f4(z_in, i) + bias_in[i % bias_in.shape[0]]
     y = _act4(act, z)
     s = _grad4(act, z, y)
-    y_out[i] = y
-    s_out[i] = s
-    t_out[i] = wp.cw_mul(zt_in[i], s)
+    store_f4(y_out, i, y)
+    store_f4(s_out, i, s)
+    store_f4(t_out, i, wp.cw_mul(load_f4(zt_in, i), s))
 
 
 @wp.kernel(enable_backward=False)
@@ -104,15 +190,12 @@ def scale_epilogue_vec4_kernel(
 ):
     """``g_out = z * s``, four features per thread."""
     i = wp.tid()
-    g_out[i] = wp.cw_mul(z_in[i], s_in[i])
+    store_f4(g_out, i, wp.cw_mul(load_f4(z_in, i), load_f4(s_in, i)))
 
 
 # --------------------------------------------------------------------------------------------
 # vec layout, half storage: every operand float16 as (rows * width / 8,) arrays of vec8h, bias
 # float32 as (width / 8,) vec8f; arithmetic in float32
-
-vec8h = wp.types.vector(length=8, dtype=wp.float16)
-vec8f = wp.types.vector(length=8, dtype=float)
 
 
 @wp.kernel(enable_backward=False)
@@ -127,18 +210,16 @@ def forward_epilogue_vec8h_kernel(
 ):
     """``y = act(z + b)`` (and ``s = act'(z + b)``), eight half features per thread."""
     i = wp.tid()
-    zh = z_in[i]
-    b = bias_in[i % bias_in.shape[0]]
-    y = vec8h()
-    s = vec8h()
+    z = load_h8(z_in, i) + bias_in[i % bias_in.shape[0]]
+    y = vec8f()
+    s = vec8f()
     for k in range(8):
-        z = wp.float32(zh[k]) + b[k]
-        a = activate(act, z)
-        y[k] = wp.float16(a)
-        s[k] = wp.float16(activate_grad_from(act, z, a))
-    y_out[i] = y
+        a = activate(act, z[k])
+        y[k] = a
+        s[k] = activate_grad_from(act, z[k], a)
+    store_h8(y_out, i, y)
     if store_grad != 0:
-        s_out[i] = s
+        store_h8(s_out, i, s)
 
 
 @wp.kernel(enable_backward=False)
@@ -154,22 +235,17 @@ def dual_epilogue_vec8h_kernel(
 ):
     """``y = act(z + b)``, ``s = act'(z + b)``, ``t_out = zt * s``, eight half features per thread."""
     i = wp.tid()
-    zh = z_in[i]
-    zth = zt_in[i]
-    b = bias_in[i % bias_in.shape[0]]
-    y = vec8h()
-    s = vec8h()
-    t = vec8h()
+    z = load_h8(z_in, i) + bias_in[i % bias_in.shape[0]]
+    zt = load_h8(zt_in, i)
+    y = vec8f()
+    s = vec8f()
     for k in range(8):
-        z = wp.float32(zh[k]) + b[k]
-        a = activate(act, z)
-        d = activate_grad_from(act, z, a)
-        y[k] = wp.float16(a)
-        s[k] = wp.float16(d)
-        t[k] = wp.float16(wp.float32(zth[k]) * d)
-    y_out[i] = y
-    s_out[i] = s
-    t_out[i] = t
+        a = activate(act, z[k])
+        y[k] = a
+        s[k] = activate_grad_from(act, z[k], a)
+    store_h8(y_out, i, y)
+    store_h8(s_out, i, s)
+    store_h8(t_out, i, wp.cw_mul(zt, s))
 
 
 @wp.kernel(enable_backward=False)
@@ -181,12 +257,7 @@ def scale_epilogue_vec8h_kernel(
 ):
     """``g_out = z * s``, eight half features per thread (float32 products)."""
     i = wp.tid()
-    zh = z_in[i]
-    sh = s_in[i]
-    g = vec8h()
-    for k in range(8):
-        g[k] = wp.float16(wp.float32(zh[k]) * wp.float32(sh[k]))
-    g_out[i] = g
+    store_h8(g_out, i, wp.cw_mul(load_h8(z_in, i), load_h8(s_in, i)))
 
 
 # --------------------------------------------------------------------------------------------
