@@ -415,6 +415,30 @@ def cast_2d_kernel(
     y_out[p, k] = y_out.dtype(x_in[p, k])
 
 
+# The dtype combinations the dense layers launch, declared up front so that the module compiles
+# once with all of them (a generic kernel's first launch with new dtypes would rebuild the module)
+# and so that ahead-of-time compilation sees them; other combinations still work, built on first use.
+_F32, _F16 = wp.float32, wp.float16
+
+
+def _declare(kernel, names, combos, dims: int) -> None:
+    for combo in combos:
+        wp.overload(kernel, {n: wp.array(dtype=t, ndim=dims) for n, t in zip(names, combo, strict=True)})
+
+
+for _dims, _fwd, _dual, _scale, _lin, _cast in (
+    (1, forward_epilogue_flat_kernel, dual_epilogue_flat_kernel, scale_epilogue_flat_kernel,
+     dual_linear_flat_kernel, cast_flat_kernel),
+    (2, forward_epilogue_2d_kernel, dual_epilogue_2d_kernel, scale_epilogue_2d_kernel,
+     dual_linear_2d_kernel, cast_2d_kernel),
+):  # fmt: skip
+    _declare(_fwd, ("z_in", "y_out", "s_out"), ((_F32,) * 3, (_F16,) * 3, (_F16, _F32, _F32)), _dims)
+    _declare(_dual, ("z_in", "zt_in", "y_out", "s_out", "t_out"), ((_F32,) * 5, (_F16,) * 5), _dims)
+    _declare(_scale, ("z_in", "s_in", "g_out"), ((_F32,) * 3, (_F16,) * 3), _dims)
+    _declare(_lin, ("z_in", "zt_in", "y_out", "t_out"), ((_F32,) * 4, (_F16, _F16, _F32, _F32)), _dims)
+    _declare(_cast, ("x_in", "y_out"), ((_F16, _F32), (_F32, _F16)), _dims)
+
+
 # --------------------------------------------------------------------------------------------
 # Launchers
 
