@@ -63,7 +63,12 @@ class PlannerConfig:
     """GEMM precision of the network layers: ``"float32"``, ``"tf32"`` (CUDA tensor cores; the
     default: on an H100 its returns differ from float32 by 2e-5 of their spread with the same
     elites, and the step is 1.2x faster) or ``"float16"`` (half operands on tensor cores, float32
-    sums and activations). The CPU computes float32 for all three."""
+    sums and activations; with ``gemm="cublas"`` the hidden activations, tangents and adjoints are
+    stored in half between layers. On an H100 that step is 1.19x faster than TF32 at H=16, B=1 and
+    1.46x at H=8, B=4096, with returns within 1e-4 of TF32's spread and the same elites, on random
+    networks of the paper's size; TF32 stays the default because half's range, 65504, is not yet
+    guarded for trained networks). On the CPU, TF32 computes float32; float16 on the cuBLAS path
+    rounds as on CUDA, the tile and SIMT kernels compute float32."""
     gemm: str = "cublas"
     """Who multiplies the network layers over the sampled points: ``"cublas"`` (cuBLAS through
     PyTorch on Warp's stream, Warp epilogues, in the same CUDA graph; the default: 1.5x faster per
