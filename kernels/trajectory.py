@@ -165,7 +165,9 @@ def returns_kernel(
     returns_out: wp.array2d[float],
 ):
     """``R = sum_k gamma^k r_k - lambda sum_k pen(||f_root,k||) + gamma^H V(z_H)``; trajectories
-    with any ``||f_root,k|| > root_limit`` get :data:`~pepc_warp.kernels.cem.DISCARDED`."""
+    with any ``||f_root,k|| > root_limit``, or whose return is not finite (a blown-up model, or
+    a value past float16's range in half storage), get :data:`~pepc_warp.kernels.cem.DISCARDED`,
+    so that they never become elites."""
     b, s = wp.tid()
     n_s = returns_out.shape[1]
     n_bs = returns_out.shape[0] * n_s
@@ -185,7 +187,7 @@ def returns_kernel(
             pen += f
         disc *= gamma
     ret += disc * value_in[j, 0] - root_weight * pen
-    if worst > root_limit:
+    if worst > root_limit or not wp.isfinite(ret) or not wp.isfinite(worst):
         ret = DISCARDED
     returns_out[b, s] = ret
 

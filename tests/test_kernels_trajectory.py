@@ -99,6 +99,17 @@ def test_reward_inputs_and_returns(penalty):
     assert 0 < kept.sum() < kept.size
     np.testing.assert_array_equal(ret.numpy() <= DISCARDED / 2, ~kept)
     assert rel_err(ret.numpy()[kept], ret_ref[kept]) < TOL
+    # a non-finite reward, value or root force (an overflow) discards its trajectory, not its robot
+    reward[1 * b * s + 0, 0], value[3, 0] = np.nan, np.inf
+    root_bad = root.numpy().copy()
+    root_bad[2 * b * s + 4] = np.nan
+    trajectory.discounted_returns(warr(reward), warr(root_bad), warr(value), h, gamma, lam, penalty == "squared",
+                                  np.inf, ret)  # fmt: skip
+    bad = np.zeros(b * s, bool)
+    bad[[0, 3, 4]] = True
+    got = ret.numpy().reshape(-1)
+    np.testing.assert_array_equal(got <= DISCARDED / 2, bad)
+    assert np.all(np.isfinite(got))
 
 
 def test_record_rollout_writes_only_the_steps_given():
