@@ -143,6 +143,22 @@ def _l_entry(o: wp.array2d[float], p: int, i: int, k: int) -> float:
     return o[p, _lower(i, k)]
 
 
+@wp.func
+def seed_scale(qdot_in: wp.array2d[float], p: int) -> float:
+    """The power of two at or above ``1 + |qdot|^2`` that the adjoint seed of ``K = 1/2 v^T M v``
+    (quadratic in ``v``) is divided by, and ``dK/dx`` multiplied by afterwards: the reverse pass is
+    linear, so its half-precision storage sees O(|M|) values instead of O(|M| |v|^2) ones (which
+    overflow float16 at the planner's finite-difference velocities). A power of two, so float32
+    results are unchanged bit for bit."""
+    c = wp.float32(1.0)
+    for i in range(NQ):
+        c += qdot_in[p, i] * qdot_in[p, i]
+    s = wp.float32(1.0)
+    while s < c and s < 1.0e30:
+        s *= 2.0
+    return s
+
+
 @wp.kernel(enable_backward=False)
 def mass_tangent_w_kernel(
     o_in: wp.array2d[float],
@@ -178,23 +194,27 @@ def mass_tangent_full_kernel(
     # outputs
     mdv_out: wp.array2d[float],
     seed_out: wp.array2d(dtype=Any),
+    scale_out: wp.array[float],
 ):
     """Full mass, second half: ``Mdot qdot = Ldot w + L wdot`` and the adjoint seed
-    ``dK/dL_ij = v_i w_j`` of ``K = 1/2 v^T M v`` on the network outputs (one thread per
-    (point, i))."""
+    ``dK/dL_ij = v_i w_j`` of ``K = 1/2 v^T M v`` on the network outputs, divided by
+    :func:`seed_scale` (written to ``scale_out``); one thread per (point, i)."""
     p, i = wp.tid()
+    inv = 1.0 / seed_scale(qdot_in, p)
     oi = o_in[p, i]
     gi = sigmoid(oi)
     vi = qdot_in[p, i]
     wi = w_in[p, i]
     acc = gi * do_in[p, i] * wi + softplus(oi) * wd_in[p, i]
-    seed_out[p, i] = seed_out.dtype(vi * wi * gi)
+    seed_out[p, i] = seed_out.dtype(vi * wi * gi * inv)
     for j in range(i):
         m = _lower(i, j)
         wj = w_in[p, j]
         acc += do_in[p, m] * wj + o_in[p, m] * wd_in[p, j]
-        seed_out[p, m] = seed_out.dtype(vi * wj)
+        seed_out[p, m] = seed_out.dtype(vi * wj * inv)
     mdv_out[p, i] = acc
+    if i == 0:
+        scale_out[p] = 1.0 / inv
 
 
 @wp.kernel(enable_backward=False)
@@ -205,13 +225,18 @@ def mass_tangent_diagonal_kernel(
     # outputs
     mdv_out: wp.array2d[float],
     seed_out: wp.array2d(dtype=Any),
+    scale_out: wp.array[float],
 ):
-    """Diagonal mass: ``(Mdot v)_i = sigmoid(o_i) do_i v_i``, seed ``1/2 v_i^2 sigmoid(o_i)``."""
+    """Diagonal mass: ``(Mdot v)_i = sigmoid(o_i) do_i v_i``, seed ``1/2 v_i^2 sigmoid(o_i)``
+    divided by :func:`seed_scale` (written to ``scale_out``)."""
     p, i = wp.tid()
+    scale = seed_scale(qdot_in, p)
     v = qdot_in[p, i]
     g = sigmoid(o_in[p, i])
     mdv_out[p, i] = g * do_in[p, i] * v
-    seed_out[p, i] = seed_out.dtype(0.5 * v * v * g)
+    seed_out[p, i] = seed_out.dtype(0.5 * v * v * g / scale)
+    if i == 0:
+        scale_out[p] = scale
 
 
 @wp.kernel(enable_backward=False)
@@ -236,6 +261,7 @@ def inverse_head_kernel(
     lt_qddot_in: wp.array2d[float],
     mdv_in: wp.array2d[float],
     gk_in: wp.array2d[float],
+    gk_scale_in: wp.array[float],
     gv_in: wp.array2d[float],
     h_in: wp.array2d[float],
     mass_std_in: wp.array[float],
@@ -256,7 +282,7 @@ def inverse_head_kernel(
             mq += o_in[p, _lower(i, j)] * lt_qddot_in[p, j]
     else:
         mq = (softplus(o_in[p, i]) + eps) * x
-    c = mdv_in[p, i] - gk_in[p, i] / mass_std_in[i]
+    c = mdv_in[p, i] - gk_in[p, i] * gk_scale_in[p] / mass_std_in[i]
     tau_out[p, i] = mq + c + gv_in[p, i] / pot_std_in[i] - h_in[p, i]
 
 
@@ -298,6 +324,7 @@ def forward_head_kernel(
     u_in: wp.array2d[float],
     mdv_in: wp.array2d[float],
     gk_in: wp.array2d[float],
+    gk_scale_in: wp.array[float],
     gv_in: wp.array2d[float],
     h_in: wp.array2d[float],
     mass_std_in: wp.array[float],
@@ -319,7 +346,7 @@ def forward_head_kernel(
         bu = wp.float32(0.0)
         if i >= NROOT:
             bu = u_in[p, i - NROOT]
-        c = mdv_in[p, i] - gk_in[p, i] / mass_std_in[i]
+        c = mdv_in[p, i] - gk_in[p, i] * gk_scale_in[p] / mass_std_in[i]
         rhs[i] = bu + h_in[p, i] - c - gv_in[p, i] / pot_std_in[i]
     qdd = vec18()
     if full != 0:
@@ -351,6 +378,7 @@ def forward_system_kernel(
     u_in: wp.array2d[float],
     mdv_in: wp.array2d[float],
     gk_in: wp.array2d[float],
+    gk_scale_in: wp.array[float],
     gv_in: wp.array2d[float],
     h_in: wp.array2d[float],
     mass_std_in: wp.array[float],
@@ -373,7 +401,7 @@ def forward_system_kernel(
         bu = wp.float32(0.0)
         if i >= NROOT:
             bu = u_in[p, i - NROOT]
-        c = mdv_in[p, i] - gk_in[p, i] / mass_std_in[i]
+        c = mdv_in[p, i] - gk_in[p, i] * gk_scale_in[p] / mass_std_in[i]
         rhs_out[p, i] = bu + h_in[p, i] - c - gv_in[p, i] / pot_std_in[i]
 
 
@@ -451,8 +479,9 @@ class LagrangianWorkspace:
     run in turn.
 
     Attributes (shape (rows, ...), float32): ``o``/``do`` mass network output and tangent,
-    ``seed`` adjoint seed on the mass outputs, ``mdv`` = Mdot qdot, ``gk`` = dK/dx (standardised
-    mass input), ``gv`` = dV/dx (standardised potential input), ``h`` = H(q, qdot), ``tau``
+    ``seed`` adjoint seed on the mass outputs (divided by :func:`seed_scale`), ``mdv`` = Mdot qdot,
+    ``gk`` = dK/dx / ``gk_scale`` (``gk * gk_scale[:, None]`` is dK/dx of the standardised mass
+    input; ``gk_scale`` (P,) per point), ``gv`` = dV/dx (standardised potential input), ``h`` = H(q, qdot), ``tau``
     inverse-dynamics result, ``qddot`` forward-dynamics result.
     """
 
@@ -495,6 +524,7 @@ class LagrangianWorkspace:
         self.x_force = z(2 * NQ)
         self.o, self.do, self.seed = z(n_out), z(n_out), z(n_out)
         self.mdv, self.gk, self.gv, self.h = z(NQ), z(NQ), z(NQ), z(NQ)
+        self.gk_scale = wp.ones(self.rows, dtype=float, device=device)
         self.w, self.wd, self.y = z(NQ), z(NQ), z(NQ)
         self.tau, self.qddot = z(NQ), z(NQ)
         self.ones = wp.ones((self.rows, 1), dtype=float, device=device)
@@ -589,10 +619,10 @@ def lagrangian_terms(
         wv, wdv = ws.w[:rows], ws.wd[:rows]
         wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[wv, wdv], device=q.device)
         wp.launch(mass_tangent_full_kernel, dim=(rows, NQ), inputs=[o, do, qdot, wv, wdv],
-                  outputs=[ws.mdv[:rows], seed_h], device=q.device)  # fmt: skip
+                  outputs=[ws.mdv[:rows], seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
     else:
-        wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[ws.mdv[:rows], seed_h],
-                  device=q.device)  # fmt: skip
+        wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot],
+                  outputs=[ws.mdv[:rows], seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
     _reverse(net, slots, seed_h, ws.gk[:rows], precision, backend, hd)
     for stream in ws.streams:  # join the branches
         wp.get_stream(ws._device).wait_stream(stream)
@@ -633,7 +663,16 @@ def inverse_dynamics(
     wp.launch(
         inverse_head_kernel,
         dim=(rows, NQ),
-        inputs=[ws.o[:rows], qddot, ws.y[:rows], ws.mdv[:rows], ws.gk[:rows], ws.gv[:rows], ws.h[:rows]]
+        inputs=[
+            ws.o[:rows],
+            qddot,
+            ws.y[:rows],
+            ws.mdv[:rows],
+            ws.gk[:rows],
+            ws.gk_scale[:rows],
+            ws.gv[:rows],
+            ws.h[:rows],
+        ]
         + [w.mass.in_std, w.potential.in_std, int(full), w.eps],
         outputs=[tau],
         device=q.device,
@@ -686,7 +725,7 @@ def forward_step(
         wp.launch(
             forward_system_kernel,
             dim=(rows, NQ, NQ),
-            inputs=[ws.o[:rows], u, ws.mdv[:rows], ws.gk[:rows], ws.gv[:rows], ws.h[:rows]]
+            inputs=[ws.o[:rows], u, ws.mdv[:rows], ws.gk[:rows], ws.gk_scale[:rows], ws.gv[:rows], ws.h[:rows]]
             + [w.mass.in_std, w.potential.in_std, w.eps],
             outputs=[m, rhs],
             device=q.device,
@@ -703,7 +742,7 @@ def forward_step(
     wp.launch(
         forward_head_kernel,
         dim=rows,
-        inputs=[ws.o[:rows], q, qdot, u, ws.mdv[:rows], ws.gk[:rows], ws.gv[:rows], ws.h[:rows]]
+        inputs=[ws.o[:rows], q, qdot, u, ws.mdv[:rows], ws.gk[:rows], ws.gk_scale[:rows], ws.gv[:rows], ws.h[:rows]]
         + [w.mass.in_std, w.potential.in_std, int(w.mass_kind == "full"), w.eps, float(dt)],
         outputs=[qddot, q_out, qdot_out],
         device=q.device,

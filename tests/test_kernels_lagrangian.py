@@ -50,7 +50,7 @@ def test_terms_match_autodiff(setup):
     lagrangian_terms(ws, f32(q), f32(qd))
     M, c, G, H = ref.dynamics_terms(nets, q, qd)
     mass_std = nets.mass_net.in_std.numpy()
-    c_w = ws.mdv.numpy() - ws.gk.numpy() / mass_std
+    c_w = ws.mdv.numpy() - ws.gk.numpy() * ws.gk_scale.numpy()[:, None] / mass_std
     G_w = ws.gv.numpy() / nets.potential_net.in_std.numpy()
     assert rel_err(c_w, c.detach()) < TOL
     assert rel_err(G_w, G.detach()) < TOL
@@ -218,3 +218,26 @@ def test_float16_cublas_terms_within_half_precision(mass_kind):
     tau16 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), precision="float16", backend="cublas").numpy()
     assert rel_err(tau32, tau_ref) < TOL
     assert 1e-5 < rel_err(tau16, tau_ref) < 1e-2
+
+
+def test_float16_survives_fast_joints():
+    """The adjoint seed of K grows with |qdot|^2; scaled by a power of two per point (exact in
+    float32), the float16 reverse pass stays finite and within half precision at 300 rad/s
+    (unscaled, the seed overflows half there)."""
+    from pepc_warp.kernels.mlp import SMALL_BATCH_ROWS
+
+    rows = SMALL_BATCH_ROWS + 5
+    nets = random_networks(hidden=(32, 24), mass_kind="full", activation="tanh", seed=4)
+    n64 = nets.to(torch.float64)
+    ws = LagrangianWorkspace(warp_networks(nets, DEV).dynamics, rows, DEV)
+    g = torch.Generator().manual_seed(6)
+    q = rounded(0.5 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
+    qd = rounded(300.0 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
+    qdd = rounded(100.0 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
+    tau_ref = ref.inverse_dynamics(n64, q, qd, qdd).detach()
+    tau32 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), backend="cublas").numpy().copy()
+    scale = ws.gk_scale.numpy().copy()
+    tau16 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), precision="float16", backend="cublas").numpy()
+    assert rel_err(tau32, tau_ref) < TOL
+    assert np.isfinite(tau16).all() and rel_err(tau16, tau_ref) < 1e-2
+    assert np.all(scale >= 1.0 + (qd.numpy() ** 2).sum(1) - 1e-3) and np.all(np.log2(scale) % 1 == 0)
