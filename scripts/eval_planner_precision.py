@@ -8,9 +8,10 @@ Warp kernels and, per precision (cuBLAS path, the planner's default GEMM backend
 
 - inverse-dynamics torques on held-out transitions (qddot by finite differences) against the
   float64 PyTorch model: relative error, median and max over points (max |error| / max |tau|);
-- the inverse planner's returns on the same sampled trajectories from held-out states, against
-  float32: error relative to the returns' spread, the share of float32's elites also ranked as
-  elites, and whether the best trajectory is the same.
+- the inverse planner's returns on the same sampled trajectories from held-out states (around
+  each state's constant-velocity path, ``--sample-std`` noise), against float32: error relative
+  to the returns' spread, the share of float32's elites also ranked as elites, whether the best
+  trajectory is the same, and the share discarded (non-finite or over the root-force limit).
 
 The Dreamer networks (policy, reward, value) are random ones of the same size; the dynamics are
 what half storage could break. On the CPU, ``tf32`` computes float32 and ``float16`` rounds as on
@@ -85,6 +86,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--robots", type=int, default=4, help="held-out states the planner starts from")
     p.add_argument("--horizon", type=int, default=8)
     p.add_argument("--samples", type=int, default=128, help="sampled trajectories per robot (elites: 1/8)")
+    p.add_argument("--sample-std", type=float, default=0.05, help="joint-space noise of the samples [rad]")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
     p.add_argument("--out", type=Path, default=None, help="write the rows as JSON")
@@ -139,6 +141,14 @@ def planner_agreement(nets: PlannerNetworks, z: np.ndarray, precision: str, args
                          elites=max(2, (args.samples + m_pi) // 8), iterations=1, use_graph=False)  # fmt: skip
     reference = InverseDynamicsPlanner(wn, dataclasses.replace(base, precision="float32"), z.shape[0], device)
     reference.plan(z)
+    # Samples around the constant-velocity path from each state (the planner's own samples centre on
+    # the random Dreamer policy's rollout, which diverges through a learned model, e.g. lnn_inverse's).
+    b, n_s, h, dim = reference.samples.shape
+    rng = np.random.default_rng(args.seed)
+    steps = (np.arange(1, h + 1) * nets.dt)[None, None, :, None]
+    path = z[:, None, None, :NQ] + steps * z[:, None, None, NQ:]
+    samples = (path + args.sample_std * rng.standard_normal((b, n_s, h, dim))).astype(np.float32)
+    wp.copy(reference.samples, wp.array(samples, dtype=float, device=device))
     reference._evaluate()
     other = InverseDynamicsPlanner(wn, dataclasses.replace(base, precision=precision), z.shape[0], device)
     other.plan(z)
