@@ -66,8 +66,10 @@ class PlannerConfig:
     sums and activations; with ``gemm="cublas"`` the hidden activations, tangents and adjoints are
     stored in half between layers. On an H100 that step is 1.19x faster than TF32 at H=16, B=1 and
     1.46x at H=8, B=4096, with returns within 1e-4 of TF32's spread and the same elites, on random
-    networks of the paper's size; TF32 stays the default because half's range, 65504, is not yet
-    guarded for trained networks). On the CPU, TF32 computes float32; float16 on the cuBLAS path
+    networks of the paper's size; on trained dynamics within 7e-3 with the same elites,
+    ``scripts/eval_planner_precision.py``). TF32 stays the default: states far outside the data (a
+    diverging Dreamer rollout) overflow half's range, 65504, where float32 stays finite; those
+    trajectories are discarded. On the CPU, TF32 computes float32; float16 on the cuBLAS path
     rounds as on CUDA, the tile and SIMT kernels compute float32."""
     gemm: str = "cublas"
     """Who multiplies the network layers over the sampled points: ``"cublas"`` (cuBLAS through
