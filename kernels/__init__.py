@@ -7,17 +7,21 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
   - :mod:`.dense_cublas` (cuBLAS products on Warp's stream) with the epilogues of :mod:`.dense_epilogue`;
 - :mod:`.activations`: the activations and their derivatives as Warp functions;
 - :mod:`.lagrangian`: Lagrangian dynamics terms, inverse dynamics, forward step (Cholesky);
+- :mod:`.block_mlp`: whole MLPs inside one thread block (forward, tangent, adjoint), and
+  :mod:`.dreamer_step`: the Dreamer rollout's four networks in one launch per step;
 - :mod:`.cem`: sampling, top-k elites, MPPI weights, refit with momentum, warm start, shift;
 - :mod:`.trajectory`: finite differences, actuator, reward/value inputs, returns, commands.
 """
 
 from .cem import refit, sample, select_elites, shift, warm_start
+from .dreamer_step import DreamerStep, dreamer_terms
 from .lagrangian import (
     MASS_KINDS,
     NQ,
     NU,
     LagrangianWeights,
     LagrangianWorkspace,
+    forward_solve,
     forward_step,
     inverse_dynamics,
     lagrangian_terms,
@@ -61,6 +65,7 @@ __all__ = [
     "NU",
     "PRECISIONS",
     "DenseLayer",
+    "DreamerStep",
     "LagrangianWeights",
     "LagrangianWorkspace",
     "MLPWeights",
@@ -72,9 +77,11 @@ __all__ = [
     "dense_forward",
     "dense_reverse",
     "discounted_returns",
+    "dreamer_terms",
     "finite_differences",
     "first_point",
     "forward_command",
+    "forward_solve",
     "forward_step",
     "hidden_dtype",
     "inverse_command",

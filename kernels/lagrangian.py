@@ -716,6 +716,24 @@ def forward_step(
     lagrangian_terms(ws, q, qdot, precision, backend)
     if ws.side_stream is not None and beside is not None:
         wp.get_stream(ws._device).wait_stream(ws.side_stream)
+    return forward_solve(ws, q, qdot, u, dt, q_out, qdot_out, solve)
+
+
+def forward_solve(
+    ws: LagrangianWorkspace,
+    q: wp.array2d[float],
+    qdot: wp.array2d[float],
+    u: wp.array2d[float],
+    dt: float,
+    q_out: wp.array2d[float],
+    qdot_out: wp.array2d[float],
+    solve: str = "auto",
+) -> wp.array2d[float]:
+    """The second half of :func:`forward_step`: from the terms already in ``ws`` (of
+    :func:`lagrangian_terms`), ``qddot = M^-1 (B u + H - c - G)`` and the step; returns
+    ``ws.qddot[:P]``."""
+    if solve not in SOLVES:
+        raise ValueError(f"solve must be one of {SOLVES}, got {solve!r}")
     rows = q.shape[0]
     w = ws.weights
     qddot = ws.qddot[:rows]

@@ -64,6 +64,7 @@ from pepc_warp.planning import (  # noqa: E402
     warp_networks,
 )
 from pepc_warp.planning import reference as ref  # noqa: E402
+from pepc_warp.planning.config import DREAMER_STEPS  # noqa: E402
 from pepc_warp.robots import go1  # noqa: E402
 
 METHODS = ("inverse_warp", "inverse_torch", "forward_delan", "forward_lnn_forward")
@@ -112,6 +113,16 @@ def parse_args(argv=None):
         help="tile shape of the dense-layer GEMMs (default 32 64 64 128)",
     )
     p.add_argument("--gemm", default=PlannerConfig.gemm, choices=GEMM_BACKENDS, help="GEMM backend of the planners")
+    p.add_argument("--dreamer-step", default=PlannerConfig.dreamer_step, choices=DREAMER_STEPS,
+                   help="how the planners' Dreamer rollout advances a step")  # fmt: skip
+    p.add_argument(
+        "--also-dreamer-step",
+        nargs="+",
+        default=[],
+        choices=DREAMER_STEPS,
+        help="also time inverse_warp and forward_lnn_forward with these Dreamer steps "
+        "(methods <method>_dreamer_<step>)",
+    )
     p.add_argument(
         "--simt-rows",
         type=int,
@@ -340,6 +351,9 @@ def variant_overrides(args, extra_precisions) -> dict[str, dict]:
             suffix = "" if p == args.precision else f"_{p}"
             variants[f"inverse_warp_{gemm}{suffix}"] = {"gemm": gemm, "precision": p}
         variants[f"forward_lnn_forward_{gemm}"] = {"gemm": gemm}
+    for mode in dict.fromkeys(m for m in args.also_dreamer_step if m != args.dreamer_step):
+        variants[f"inverse_warp_dreamer_{mode}"] = {"dreamer_step": mode}
+        variants[f"forward_lnn_forward_dreamer_{mode}"] = {"dreamer_step": mode}
     return variants
 
 
@@ -442,7 +456,11 @@ def main(argv=None) -> int:
         torch.set_num_threads(1)  # Warp's CPU kernels run on one thread too; avoids oversubscription
     name = device.name if device.is_cuda else "cpu"
     base = PlannerConfig(
-        precision=args.precision, use_graph=not args.no_graph, concurrent=not args.sequential, gemm=args.gemm
+        precision=args.precision,
+        use_graph=not args.no_graph,
+        concurrent=not args.sequential,
+        gemm=args.gemm,
+        dreamer_step=args.dreamer_step,
     )
     if args.quick:
         base = dataclasses.replace(base, samples=40, policy_samples=8, elites=8, iterations=3)
@@ -691,10 +709,10 @@ def summary(
     for b in sorted({r["robots"] for r in results}):
         s = next((r["samples"] + r["policy_samples"] for r in results if r["robots"] == b), 0)
         print(f"B={b} (S={s} at H={hs[0]}; see CSV for shrunk M)")
-        print("  " + "method".ljust(30) + "".join(f"H={h:<8d}" for h in hs))
+        print("  " + "method".ljust(36) + "".join(f"H={h:<8d}" for h in hs))
         for m in methods:
             cells = [get(m, h, b) for h in hs]
-            print("  " + m.ljust(30) + "".join(f"{c['median_ms']:<10.3f}" if c else "-".ljust(10) for c in cells))
+            print("  " + m.ljust(36) + "".join(f"{c['median_ms']:<10.3f}" if c else "-".ljust(10) for c in cells))
     tor = get("inverse_torch", 16, 1)
     lnns = [c for c in (get(m, 16, 1) for m in methods if m.startswith("forward_lnn_forward")) if c]
     lnn = min(lnns, key=lambda r: r["median_ms"]) if lnns else None  # the fastest forward baseline

@@ -8,8 +8,8 @@ import warnings
 import numpy as np
 import warp as wp
 
-from pepc_warp.kernels import cem, trajectory
-from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_step
+from pepc_warp.kernels import cem, dreamer_step, trajectory
+from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_solve, forward_step
 from pepc_warp.kernels.mlp import Scratch, mlp_forward
 from pepc_warp.robots import go1
 
@@ -84,6 +84,16 @@ class PlannerBase:
         self._policy_scratch = Scratch(2, b * max(networks.policy.max_hidden, 1), dev)
         self.q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=dev)
         self.torque_limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=dev)
+        self._fused = None
+        """The fused Dreamer step (:class:`~pepc_warp.kernels.dreamer_step.DreamerStep`), or None."""
+        supported = dreamer_step.fused_supported(networks.dynamics, networks.policy)
+        if cfg.dreamer_step == "fused" and not supported:
+            raise ValueError(f"dreamer_step='fused' takes layers up to {dreamer_step.MAX_WIDTH} wide")
+        if cfg.dreamer_step == "fused" or (
+            cfg.dreamer_step == "auto" and dreamer_step.use_fused(networks.dynamics, networks.policy, b, dev)
+        ):
+            self._fused = dreamer_step.DreamerStep(networks.dynamics, networks.policy, b, self.q_default,
+                                                   self.torque_limit, cfg.kp, cfg.kd, go1.ACTION_SCALE)  # fmt: skip
         self.root_limit = ROOT_LIMIT_NONE if cfg.root_force_limit is None else float(cfg.root_force_limit)
         self._graph = None
         self._steps = 0
@@ -182,6 +192,13 @@ class PlannerBase:
         nets, cfg = self.nets, self.config
         wp.copy(self._rq, self.q0)
         wp.copy(self._rqd, self.qdot0)
+        if self._fused is not None:  # one launch of the four networks per step, then the solve
+            for k in range(cfg.horizon):
+                dreamer_step.dreamer_terms(self._fused, self._small, self._rq, self._rqd, k, self._ru, self.q_rl,
+                                           self.a_rl)  # fmt: skip
+                forward_solve(self._small, self._rq, self._rqd, self._ru, self.dt, self._rq, self._rqd)
+            trajectory.record_rollout(self._rq, self._ra, cfg.horizon - 1, -1, self.q_rl, self.a_rl)  # q_H
+            return
 
         def policy(k):  # a_k, its torques and the record of (q_k, a_k): beside the dynamics networks
             trajectory.state_inputs(self._rq, self._rqd, nets.policy.in_mean, nets.policy.in_std, self._rx)

@@ -9,6 +9,7 @@ from pepc_warp.kernels.trajectory import PENALTIES
 from pepc_warp.robots import go1
 
 WEIGHTINGS = ("elite", "mppi")
+DREAMER_STEPS = ("auto", "fused", "layers")
 COMMANDS = ("pd_inversion", "joint_position")
 
 
@@ -77,6 +78,13 @@ class PlannerConfig:
     control step than the best tile shape at H=16, B=1 and 2x at B=4096 on an H100) or ``"tile"``
     (Warp tile GEMMs, :class:`~pepc_warp.kernels.TileConfig`). Small batches (the Dreamer rollout
     of a few robots) run Warp SIMT kernels either way."""
+    dreamer_step: str = "auto"
+    """How the Dreamer rollout advances a step: ``"fused"`` (all four networks of a step in one
+    launch, a block per robot and network, float32; :mod:`pepc_warp.kernels.dreamer_step`),
+    ``"layers"`` (a launch per layer, in the GEMM precision) or ``"auto"`` (fused where it measured
+    faster: on CUDA for 16 <= B <= 64 robots, 1.16-1.5x on an H100; on the CPU always;
+    :func:`pepc_warp.kernels.dreamer_step.use_fused`). At B = 1 on an H100 the fused rollout is
+    slower (1.25 ms against 0.93 ms at H=16): one block per network is latency-bound on one SM."""
     concurrent: bool = True
     """CUDA: evaluate the mass, potential and force networks on three streams (concurrent branches
     of the graph); False runs them in turn on one stream."""
@@ -98,6 +106,8 @@ class PlannerConfig:
             raise ValueError(f"command must be one of {COMMANDS}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}")
+        if self.dreamer_step not in DREAMER_STEPS:
+            raise ValueError(f"dreamer_step must be one of {DREAMER_STEPS}")
         if self.gemm not in GEMM_BACKENDS:
             raise ValueError(f"gemm must be one of {GEMM_BACKENDS}")
         if not 0.0 <= self.momentum <= 1.0 or not 0.0 <= self.warm_start_alpha <= 1.0:

@@ -1,0 +1,160 @@
+"""Latency of the planners' Dreamer rollout: the fused step (one launch of the four networks per
+step, :mod:`pepc_warp.kernels.dreamer_step`) against the layer-by-layer path.
+
+For each robot count B and horizon H, both paths roll out the same random networks (the paper's
+sizes, [256, 256] tanh, full mass matrix, unless --hidden) from the same states, each captured in
+one CUDA graph (CUDA) and timed with device events: median of --repeats launches after warm-up.
+The fused step is timed at every --block-dims; the rollouts' largest difference (relative to the
+states' scale) is printed beside the times. Writes <out>/dreamer.csv and prints a short table last.
+
+  python scripts/bench_dreamer.py --out bench_out                     # GPU
+  python scripts/bench_dreamer.py --out /tmp/d --quick                # CPU smoke test
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp_cache"))
+try:  # a plain source checkout (no `pip install -e .`), e.g. on a bare GPU machine
+    import pepc_warp.kernels  # noqa: F401
+except ImportError:
+    sys.path.insert(0, str(ROOT))
+    import pepc_warp
+
+    pepc_warp.__path__.append(str(ROOT))  # kernels/ installs as pepc_warp.kernels
+
+import warp as wp  # noqa: E402
+
+from pepc_warp.kernels import dreamer_step, trajectory  # noqa: E402
+from pepc_warp.kernels.mlp import PRECISIONS  # noqa: E402
+from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks  # noqa: E402
+from pepc_warp.robots import go1  # noqa: E402
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True, type=Path, help="folder for dreamer.csv")
+    p.add_argument("--robots", type=int, nargs="+", default=[1, 4, 16, 64, 256])
+    p.add_argument("--horizons", type=int, nargs="+", default=[8, 16])
+    p.add_argument("--block-dims", type=int, nargs="+", default=[128, 256, 512, 1024])
+    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    p.add_argument("--precision", default=PlannerConfig.precision, choices=PRECISIONS,
+                   help="GEMM precision of the layer-by-layer path (the fused step is float32)")  # fmt: skip
+    p.add_argument("--repeats", type=int, default=50)
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
+    p.add_argument("--quick", action="store_true", help="tiny networks and sizes (CPU smoke test)")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.robots, args.horizons, args.hidden, args.repeats = [1, 3], [4], [16, 16], 5
+        args.block_dims = args.block_dims[:1]
+    return args
+
+
+def initial_states(robots: int, seed: int = 0) -> np.ndarray:
+    """Standing states with small random perturbations, (B, 36)."""
+    rng = np.random.default_rng(seed)
+    z = np.zeros((robots, 36), dtype=np.float32)
+    z[:, 2] = go1.NOMINAL_BASE_HEIGHT
+    z[:, 6:18] = go1.DEFAULT_JOINT_POS + 0.05 * rng.standard_normal((robots, 12))
+    z[:, 18:] = 0.1 * rng.standard_normal((robots, 18))
+    return z
+
+
+def rollout_timer(planner: InverseDynamicsPlanner, device, repeats: int, warmup: int):
+    """(median ms, rollout q_rl as NumPy) of the planner's Dreamer rollout alone."""
+
+    def run():
+        trajectory.split_state(planner.z, planner.q0, planner.qdot0)
+        planner._dreamer_rollout()
+
+    run()  # compiles and loads every module before a capture
+    wp.synchronize_device(device)
+    graph = None
+    if device.is_cuda:
+        with wp.ScopedCapture(device=device) as capture:
+            run()
+        graph = capture.graph
+
+    def launch():
+        if graph is not None:
+            wp.capture_launch(graph)
+        else:
+            run()
+
+    for _ in range(warmup):
+        launch()
+    times = []
+    for _ in range(repeats):
+        if device.is_cuda:
+            e0, e1 = wp.Event(device, enable_timing=True), wp.Event(device, enable_timing=True)
+            wp.record_event(e0)
+            launch()
+            wp.record_event(e1)
+            wp.synchronize_event(e1)
+            times.append(wp.get_event_elapsed_time(e0, e1))
+        else:
+            t0 = time.perf_counter()
+            launch()
+            wp.synchronize_device(device)
+            times.append(1e3 * (time.perf_counter() - t0))
+    return statistics.median(times), planner.q_rl.numpy().copy()
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    device = wp.get_device(args.device) if args.device else wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
+    nets = warp_networks(random_networks(hidden=tuple(args.hidden), mass_kind="full", seed=0), device)
+    block_dims = args.block_dims if device.is_cuda else [1]
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for robots in args.robots:
+        for horizon in args.horizons:
+            cfg = PlannerConfig(horizon=horizon, samples=8, policy_samples=0, elites=4, precision=args.precision)
+            z = initial_states(robots)
+            layers = InverseDynamicsPlanner(nets, dataclasses.replace(cfg, dreamer_step="layers"), robots, device)
+            layers._set_state(z)
+            t_layers, q_layers = rollout_timer(layers, device, args.repeats, args.warmup)
+            scale = float(np.abs(q_layers).max())
+            row = {"device": device.name if device.is_cuda else "cpu", "robots": robots, "horizon": horizon,
+                   "layers_ms": round(t_layers, 4)}  # fmt: skip
+            for bd in block_dims:
+                fused = InverseDynamicsPlanner(nets, dataclasses.replace(cfg, dreamer_step="fused"), robots, device)
+                fused._fused = dreamer_step.DreamerStep(
+                    nets.dynamics, nets.policy, robots, fused.q_default, fused.torque_limit, cfg.kp, cfg.kd,
+                    go1.ACTION_SCALE, block_dim=bd if device.is_cuda else dreamer_step.BLOCK_DIM,
+                )  # fmt: skip
+                fused._set_state(z)
+                t_fused, q_fused = rollout_timer(fused, device, args.repeats, args.warmup)
+                row[f"fused{bd}_ms"] = round(t_fused, 4)
+                row[f"fused{bd}_rel_diff"] = float(np.abs(q_fused - q_layers).max() / max(scale, 1e-12))
+            rows.append(row)
+            print(row, flush=True)
+    with open(args.out / "dreamer.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    print(f"=== Dreamer rollout, median ms ({rows[0]['device']}; layers at {args.precision}; fused float32) ===")
+    head = f"{'B':>5} {'H':>3} {'layers':>9}" + "".join(f" {'fused' + str(b):>10}" for b in block_dims)
+    print(head + "  speedup (best)  max rel diff")
+    for r in rows:
+        fused = [r[f"fused{b}_ms"] for b in block_dims]
+        diff = max(r[f"fused{b}_rel_diff"] for b in block_dims)
+        print(f"{r['robots']:>5} {r['horizon']:>3} {r['layers_ms']:>9.3f}" + "".join(f" {t:>10.3f}" for t in fused)
+              + f"  {r['layers_ms'] / min(fused):>8.2f}x      {diff:.1e}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
