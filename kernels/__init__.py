@@ -14,7 +14,7 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
 """
 
 from .cem import refit, sample, select_elites, shift, warm_start
-from .dreamer_step import DreamerStep, dreamer_terms
+from .dreamer_step import DreamerStep, fused_dreamer_step
 from .lagrangian import (
     MASS_KINDS,
     NQ,
@@ -77,11 +77,11 @@ __all__ = [
     "dense_forward",
     "dense_reverse",
     "discounted_returns",
-    "dreamer_terms",
     "finite_differences",
     "first_point",
     "forward_command",
     "forward_solve",
+    "fused_dreamer_step",
     "forward_step",
     "hidden_dtype",
     "inverse_command",

@@ -5,7 +5,7 @@ step; layer by layer that is a chain of launches whose latency, not their work, 
 (about 25 launches per step, ``scripts/bench_planner.py --stage-profile``). Here one block of
 ``lanes`` threads runs a whole network on one point: each warp owns groups of :data:`ROWS`
 outputs, its lanes sum strided, coalesced slices of the products (unrolled by :data:`UNROLL` for
-loads in flight), a shuffle reduces them, lane 0 applies bias and activation, and a block barrier
+loads in flight), a shuffle reduces them, lane u applies bias and activation to output u, and a block barrier
 separates the layers. Activations live in a scratch row in the block's shared memory (:func:`shared_row`).
 On the CPU a block is one thread (``lanes = 1``): the same code runs serially, the barrier and
 the shuffle are no-ops.
@@ -24,8 +24,10 @@ from .mlp import MLPWeights
 
 WARP_SIZE = 32
 """Lanes of a CUDA warp: the lanes that share one output's products."""
-ROWS = 4
+ROWS = 8
 """Outputs a warp computes at once (independent loads in flight)."""
+
+vec8 = wp.types.vector(length=ROWS, dtype=float)
 UNROLL = 8
 """Products each lane loads per loop trip and output (a 256-wide input is one trip)."""
 LINEAR = ACTIVATION_IDS["linear"]
@@ -37,11 +39,11 @@ __syncthreads();
 return 0;
 """
 
-_WARP_SUM4 = """
+_WARP_SUM8 = """
 #if defined(__CUDA_ARCH__)
-wp::vec_t<4, float> r = v;
+wp::vec_t<8, float> r = v;
 for (int o = 16; o > 0; o >>= 1) {
-    for (int c = 0; c < 4; ++c) r.c[c] += __shfl_xor_sync(0xffffffffu, r.c[c], o);
+    for (int c = 0; c < 8; ++c) r.c[c] += __shfl_xor_sync(0xffffffffu, r.c[c], o);
 }
 return r;
 #else
@@ -77,8 +79,8 @@ def block_sync() -> int:
     ...
 
 
-@wp.func_native(_WARP_SUM4)
-def warp_sum4(v: wp.vec4) -> wp.vec4:
+@wp.func_native(_WARP_SUM8)
+def warp_sum8(v: vec8) -> vec8:
     """Sum of ``v`` over the 32 lanes of the warp (every lane gets it); ``v`` on the CPU."""
     ...
 
@@ -150,6 +152,11 @@ def _lane_geometry(lane: int, lanes: int):
 
 
 @wp.func
+def _row(a_off: int, j: int, n_rows: int, n_cols: int) -> int:
+    return a_off + wp.min(j, n_rows - 1) * n_cols
+
+
+@wp.func
 def _rows_dot(
     a: wp.array[float],
     a_off: int,
@@ -165,25 +172,29 @@ def _rows_dot(
     """``sum_k A[j0 + u, k] x[k]`` for u < :data:`ROWS` (and of ``t`` when ``t_off >= 0``) for
     row-major A (n_rows, n_cols) at ``a[a_off:]``; rows past the end repeat the last one. Returns
     the warp-reduced (primal, tangent) sums."""
-    r0 = a_off + j0 * n_cols
-    r1 = a_off + wp.min(j0 + 1, n_rows - 1) * n_cols
-    r2 = a_off + wp.min(j0 + 2, n_rows - 1) * n_cols
-    r3 = a_off + wp.min(j0 + 3, n_rows - 1) * n_cols
-    acc = wp.vec4()
-    acc_t = wp.vec4()
+    r0 = _row(a_off, j0, n_rows, n_cols)
+    r1 = _row(a_off, j0 + 1, n_rows, n_cols)
+    r2 = _row(a_off, j0 + 2, n_rows, n_cols)
+    r3 = _row(a_off, j0 + 3, n_rows, n_cols)
+    r4 = _row(a_off, j0 + 4, n_rows, n_cols)
+    r5 = _row(a_off, j0 + 5, n_rows, n_cols)
+    r6 = _row(a_off, j0 + 6, n_rows, n_cols)
+    r7 = _row(a_off, j0 + 7, n_rows, n_cols)
+    acc = vec8()
+    acc_t = vec8()
     k0 = wl
     while k0 < n_cols:
         for u in range(UNROLL):  # unrolled: UNROLL * ROWS independent weight loads in flight
             k = k0 + u * ws
             if k < n_cols:
-                wk = wp.vec4(a[r0 + k], a[r1 + k], a[r2 + k], a[r3 + k])
+                wk = vec8(a[r0 + k], a[r1 + k], a[r2 + k], a[r3 + k], a[r4 + k], a[r5 + k], a[r6 + k], a[r7 + k])
                 acc += buf[x_off + k] * wk
                 if t_off >= 0:
                     acc_t += buf[t_off + k] * wk
         k0 += ws * UNROLL
-    acc = warp_sum4(acc)
+    acc = warp_sum8(acc)
     if t_off >= 0:
-        acc_t = warp_sum4(acc_t)
+        acc_t = warp_sum8(acc_t)
     return acc, acc_t
 
 
@@ -212,19 +223,27 @@ def block_layer(
     ws, nw, wid, wl = _lane_geometry(lane, lanes)
     j0 = wid * ROWS
     while j0 < n_out:
+        # lane u < ROWS finishes output j0 + u (one epilogue in the code, not ROWS); on the CPU
+        # (one lane) the loop below takes every u
+        bias = float(0.0)
+        if wl < ROWS and j0 + wl < n_out:
+            bias = net.b[bo + j0 + wl]  # loaded before the products: its latency hides behind theirs
         z, zt = _rows_dot(net.w, wo, n_out, n_in, j0, buf, x_off, t_off, wl, ws)
-        if wl == 0:
-            for u in range(ROWS):
-                j = j0 + u
-                if j < n_out:
-                    zu = z[u] + net.b[bo + j]
-                    buf[y_off + j] = activate(act, zu)
-                    if s_off >= 0 or t_off >= 0:
-                        g = activate_grad(act, zu)
-                        if s_off >= 0:
-                            buf[s_off + j] = g
-                        if t_off >= 0:
-                            buf[ty_off + j] = zt[u] * g
+        u = wl
+        while u < ROWS:
+            j = j0 + u
+            if j < n_out:
+                if u != wl:
+                    bias = net.b[bo + j]
+                zu = z[u] + bias
+                buf[y_off + j] = activate(act, zu)
+                if s_off >= 0 or t_off >= 0:
+                    g = activate_grad(act, zu)
+                    if s_off >= 0:
+                        buf[s_off + j] = g
+                    if t_off >= 0:
+                        buf[ty_off + j] = zt[u] * g
+            u += ws
         j0 += nw * ROWS
     block_sync()
 
@@ -249,14 +268,15 @@ def block_layer_reverse(
     k0 = wid * ROWS
     while k0 < n_in:
         g, unused = _rows_dot(net.wt, wo, n_in, n_out, k0, buf, g_off, -1, wl, ws)
-        if wl == 0:
-            for u in range(ROWS):
-                k = k0 + u
-                if k < n_in:
-                    v = g[u]
-                    if s_off >= 0:
-                        v *= buf[s_off + k]
-                    buf[gx_off + k] = v
+        u = wl
+        while u < ROWS:
+            k = k0 + u
+            if k < n_in:
+                v = g[u]
+                if s_off >= 0:
+                    v *= buf[s_off + k]
+                buf[gx_off + k] = v
+            u += ws
         k0 += nw * ROWS
     block_sync()
 
@@ -284,7 +304,7 @@ class BlockLayout:
     """Floats of the whole row."""
 
 
-EXTRA_FLOATS = 64
+EXTRA_FLOATS = 512
 
 
 def block_layout(width: int, depth: int) -> tuple[BlockLayout, int]:
@@ -325,16 +345,20 @@ def block_mlp_forward(
     t_off = -1
     if tangent != 0:
         t_off = lay.x + w
-    n = net.n_layers
-    for li in range(n - 1):
-        ty = -1
-        if tangent != 0:
-            ty = lay.t + li * w
-        block_layer(net, li, buf, x_off, t_off, lay.h + li * w, lay.s + li * w, ty, lane, lanes)
-        x_off = lay.h + li * w
+    n = net.n_layers - hidden_only
+    for li in range(n):  # one call site for every layer: the unrolled layer code exists once
+        y = lay.h + li * w
+        s = lay.s + li * w
+        ty = lay.t + li * w
+        if li == net.n_layers - 1:
+            y = lay.out
+            s = -1
+            ty = lay.out + w
+        if tangent == 0:
+            ty = -1
+        block_layer(net, li, buf, x_off, t_off, y, s, ty, lane, lanes)
+        x_off = y
         t_off = ty
-    if hidden_only == 0:
-        block_layer(net, n - 1, buf, x_off, t_off, lay.out, -1, lay.out + w, lane, lanes)
 
 
 @wp.func
@@ -352,11 +376,12 @@ def block_mlp_reverse(
     w = lay.width
     g_off = seed_off
     n = net.n_layers
-    for i in range(n):
+    for i in range(n):  # one call site for every layer
         li = n - 1 - i
-        if li == 0:
-            block_layer_reverse(net, 0, buf, g_off, -1, gx_off, lane, lanes)
-        else:
+        out = gx_off
+        s = -1
+        if li > 0:
             out = lay.g + (li % 2) * w
-            block_layer_reverse(net, li, buf, g_off, lay.s + (li - 1) * w, out, lane, lanes)
-            g_off = out
+            s = lay.s + (li - 1) * w
+        block_layer_reverse(net, li, buf, g_off, s, out, lane, lanes)
+        g_off = out

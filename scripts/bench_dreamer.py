@@ -133,7 +133,7 @@ def main(argv=None) -> int:
                 fused = InverseDynamicsPlanner(nets, dataclasses.replace(cfg, dreamer_step="fused"), robots, device)
                 fused._fused = dreamer_step.DreamerStep(
                     nets.dynamics, nets.policy, robots, fused.q_default, fused.torque_limit, cfg.kp, cfg.kd,
-                    go1.ACTION_SCALE, block_dim=bd if device.is_cuda else dreamer_step.BLOCK_DIM,
+                    go1.ACTION_SCALE, nets.dt, block_dim=bd if device.is_cuda else dreamer_step.BLOCK_DIM,
                 )  # fmt: skip
                 fused._set_state(z)
                 t_fused, q_fused = rollout_timer(fused, device, args.repeats, args.warmup)

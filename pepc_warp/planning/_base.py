@@ -9,7 +9,7 @@ import numpy as np
 import warp as wp
 
 from pepc_warp.kernels import cem, dreamer_step, trajectory
-from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_solve, forward_step
+from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_step
 from pepc_warp.kernels.mlp import Scratch, mlp_forward
 from pepc_warp.robots import go1
 
@@ -93,7 +93,8 @@ class PlannerBase:
             cfg.dreamer_step == "auto" and dreamer_step.use_fused(networks.dynamics, networks.policy, b, dev)
         ):
             self._fused = dreamer_step.DreamerStep(networks.dynamics, networks.policy, b, self.q_default,
-                                                   self.torque_limit, cfg.kp, cfg.kd, go1.ACTION_SCALE)  # fmt: skip
+                                                   self.torque_limit, cfg.kp, cfg.kd, go1.ACTION_SCALE,
+                                                   networks.dt)  # fmt: skip
         self.root_limit = ROOT_LIMIT_NONE if cfg.root_force_limit is None else float(cfg.root_force_limit)
         self._graph = None
         self._steps = 0
@@ -192,11 +193,10 @@ class PlannerBase:
         nets, cfg = self.nets, self.config
         wp.copy(self._rq, self.q0)
         wp.copy(self._rqd, self.qdot0)
-        if self._fused is not None:  # one launch of the four networks per step, then the solve
+        if self._fused is not None:  # one launch per step: the four networks and the solve
             for k in range(cfg.horizon):
-                dreamer_step.dreamer_terms(self._fused, self._small, self._rq, self._rqd, k, self._ru, self.q_rl,
-                                           self.a_rl)  # fmt: skip
-                forward_solve(self._small, self._rq, self._rqd, self._ru, self.dt, self._rq, self._rqd)
+                dreamer_step.fused_dreamer_step(self._fused, self._small, self._rq, self._rqd, k, self._ru,
+                                                self.q_rl, self.a_rl)  # fmt: skip
             trajectory.record_rollout(self._rq, self._ra, cfg.horizon - 1, -1, self.q_rl, self.a_rl)  # q_H
             return
 
