@@ -46,7 +46,7 @@ FUSED_MIN_ROBOTS = 16
 FUSED_MAX_ROBOTS = 64
 """``dreamer_step="auto"`` on CUDA fuses the step for FUSED_MIN_ROBOTS <= B <= FUSED_MAX_ROBOTS,
 where it measured faster (H100, [256, 256] networks, ``scripts/bench_dreamer.py``: 1.16x at B=16,
-1.5x at B=64). Below, one block per network streams all of its weights through one SM and is
+1.5x at B=64; measured before the solve moved into the launch, which is not yet timed). Below, one block per network streams all of its weights through one SM and is
 latency-bound (0.75x at B=1: 1.25 ms against 0.93 ms at H=16), where the per-layer SIMT launches
 spread each layer over every SM; above, the layer path's shared GEMMs read each weight once for
 all robots (0.4x at B=128). On the CPU the fused step is always used (5.2x faster than the layer
