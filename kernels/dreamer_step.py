@@ -42,15 +42,21 @@ ROLES = 4
 BLOCK_DIM = 512
 """Threads per block on CUDA (the CPU runs each block as one thread): the fastest of 128-1024 on an
 H100 for B <= 16 (1024 was 7% faster at B = 64)."""
+MEASURED_ON_GPU = False
+"""Whether this version of the kernel has been timed on a GPU. ``dreamer_step="auto"`` fuses on
+CUDA only once it has: the previous version (the solve as two further launches per step) measured
+on an H100 ([256, 256] networks, ``scripts/bench_dreamer.py``, ``docs/results/dreamer_step_h100.*``)
+0.75x the layer path at B=1 (1.25 ms against 0.93 ms at H=16: one block per network streams all of
+its weights through one SM and is latency-bound, where the per-layer SIMT launches spread each
+layer over every SM), 1.16x at B=16, 1.5x at B=64 and 0.4x at B=128 (the layer path's shared
+GEMMs read each weight once for all robots). This version (the solve in the launch behind a
+per-robot counter, one call site per layer pass) is tested on the CPU only. On the CPU the fused
+step is always used (5.2x faster than the layer path at B=1 with [16, 16] networks and H=4,
+``bench_dreamer.py --quick``)."""
 FUSED_MIN_ROBOTS = 16
 FUSED_MAX_ROBOTS = 64
-"""``dreamer_step="auto"`` on CUDA fuses the step for FUSED_MIN_ROBOTS <= B <= FUSED_MAX_ROBOTS,
-where it measured faster (H100, [256, 256] networks, ``scripts/bench_dreamer.py``: 1.16x at B=16,
-1.5x at B=64; measured before the solve moved into the launch, which is not yet timed). Below, one block per network streams all of its weights through one SM and is
-latency-bound (0.75x at B=1: 1.25 ms against 0.93 ms at H=16), where the per-layer SIMT launches
-spread each layer over every SM; above, the layer path's shared GEMMs read each weight once for
-all robots (0.4x at B=128). On the CPU the fused step is always used (5.2x faster than the layer
-path at B=1 with [16, 16] networks and H=4, ``bench_dreamer.py --quick``)."""
+"""The robot counts where the previous version measured faster on CUDA (used once
+:data:`MEASURED_ON_GPU`)."""
 MAX_WIDTH = 512
 """Widest layer (input, hidden or output) the fused step takes; wider networks run layer by layer."""
 
@@ -110,7 +116,7 @@ def use_fused(dynamics: LagrangianWeights, policy: MLPWeights, num_robots: int, 
         return False
     if not wp.get_device(device).is_cuda:
         return True
-    return FUSED_MIN_ROBOTS <= num_robots <= FUSED_MAX_ROBOTS
+    return MEASURED_ON_GPU and FUSED_MIN_ROBOTS <= num_robots <= FUSED_MAX_ROBOTS
 
 
 def fused_supported(dynamics: LagrangianWeights, policy: MLPWeights) -> bool:
@@ -191,8 +197,9 @@ def _seed_scale(buf: wp.array[float], v: int) -> float:
 
 POTENTIAL, FORCE, POLICY, MASS = 0, 1, 2, 3
 """Roles by block (``blk % ROLES``); the mass block comes last: it waits for the other three of its
-robot (which the CPU, running blocks in order, has then finished; CUDA schedules lower blocks
-first, and at most :data:`FUSED_MAX_ROBOTS` robots' blocks are all resident at once)."""
+robot, which the CPU (running blocks in order) has then finished, and which CUDA, dispatching
+lower-numbered blocks first, has made resident or finished (the forward-progress assumption of
+single-pass scans)."""
 
 # floats after ``lay.extra`` in the block's scratch row
 X_V, X_MDV, X_SCALE, X_D, X_RHS, X_Y, X_M = 0, 32, 56, 64, 96, 128, 160

@@ -79,12 +79,12 @@ class PlannerConfig:
     (Warp tile GEMMs, :class:`~pepc_warp.kernels.TileConfig`). Small batches (the Dreamer rollout
     of a few robots) run Warp SIMT kernels either way."""
     dreamer_step: str = "auto"
-    """How the Dreamer rollout advances a step: ``"fused"`` (all four networks of a step in one
-    launch, a block per robot and network, float32; :mod:`pepc_warp.kernels.dreamer_step`),
-    ``"layers"`` (a launch per layer, in the GEMM precision) or ``"auto"`` (fused where it measured
-    faster: on CUDA for 16 <= B <= 64 robots, 1.16-1.5x on an H100; on the CPU always;
-    :func:`pepc_warp.kernels.dreamer_step.use_fused`). At B = 1 on an H100 the fused rollout is
-    slower (1.25 ms against 0.93 ms at H=16): one block per network is latency-bound on one SM."""
+    """How the Dreamer rollout advances a step: ``"fused"`` (all four networks and the solve of a
+    step in one launch, a block per robot and network, float32; :mod:`pepc_warp.kernels.dreamer_step`),
+    ``"layers"`` (a launch per layer, in the GEMM precision) or ``"auto"``: fused on the CPU, layers
+    on CUDA until the current fused kernel is timed there
+    (:data:`pepc_warp.kernels.dreamer_step.MEASURED_ON_GPU`; its previous version measured 0.75x at
+    B = 1 and 1.16-1.5x at 16 <= B <= 64 on an H100)."""
     concurrent: bool = True
     """CUDA: evaluate the mass, potential and force networks on three streams (concurrent branches
     of the graph); False runs them in turn on one stream."""
