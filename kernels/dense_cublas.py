@@ -22,6 +22,7 @@ Warp's CPU arrays (zero-copy).
 from __future__ import annotations
 
 import contextlib
+import weakref
 
 import warp as wp
 
@@ -48,20 +49,24 @@ def _stream_scope(device):
     return _torch().cuda.stream(ext)
 
 
-def _temp(device, role: str, shape: tuple[int, int], dtype, temps=None):
+def _temp(device, role: str, shape: tuple[int, int], dtype, temps=None, zeroed: bool = False):
+    """A torch buffer for ``role``; ``zeroed`` ones start at zero (see :func:`_padded_operand`)."""
     if temps is not None:
-        return temps.torch_buffer(role, shape, dtype)
+        return temps.torch_buffer(role, shape, dtype, zeroed=zeroed)
     torch = _torch()
     stream = wp.get_stream(device).cuda_stream if device.is_cuda else 0
     key = (str(device), stream, role, shape, dtype)
     buf = _TEMPS.get(key)
     if buf is None:
-        if device.is_cuda and wp.get_stream(device).is_capturing:
-            raise RuntimeError(
-                f"dense_cublas: buffer {role} {shape} first needed during graph capture; run eagerly first"
-            )
-        buf = _TEMPS[key] = torch.empty(shape, dtype=dtype, device=wp.device_to_torch(device))
+        _check_not_capturing(device, f"dense_cublas: buffer {role} {shape}")
+        make = torch.zeros if zeroed else torch.empty
+        buf = _TEMPS[key] = make(shape, dtype=dtype, device=wp.device_to_torch(device))
     return buf
+
+
+def _check_not_capturing(device, what: str) -> None:
+    if device.is_cuda and wp.get_stream(device).is_capturing:
+        raise RuntimeError(f"{what} first needed during graph capture; run eagerly first")
 
 
 @contextlib.contextmanager
@@ -77,41 +82,88 @@ def _math(precision: str):
         m.allow_tf32, m.allow_fp16_reduced_precision_reduction = saved
 
 
-def _half_operand(a: wp.array, role: str, temps):
-    """``a`` as a float16 torch tensor: itself when stored in half, else a rounded copy."""
-    torch = _torch()
+# --------------------------------------------------------------------------------------------
+# Padding to 16-byte rows
+
+ALIGN_BYTES = 16
+"""Row alignment cuBLAS's fast tensor-core kernels need: with a reduction or output width that is
+not a multiple of 16 bytes (the 18 joint coordinates, the 171 entries of the mass factor, the 1 of
+a value head) it falls back to CUTLASS ``align1``/``align2`` kernels, which the planner's kernel
+profile shows several times slower than its aligned ``nvjet`` kernels on the same rows."""
+
+_PADDING = [True]
+_PADDED_WEIGHTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def set_padding(on: bool) -> None:
+    """Pad misaligned GEMM widths to :data:`ALIGN_BYTES` (the default) or not, for the products
+    issued from now on; for benchmarks (a CUDA graph keeps the choice it was captured with)."""
+    _PADDING[0] = bool(on)
+
+
+def padding() -> bool:
+    """Whether misaligned GEMM widths are padded."""
+    return _PADDING[0]
+
+
+def aligned_width(n: int, dtype) -> int:
+    """``n`` rounded up to whole :data:`ALIGN_BYTES` rows of ``dtype`` (a torch dtype)."""
+    per = ALIGN_BYTES // _torch().empty((), dtype=dtype).element_size()
+    return -(-n // per) * per
+
+
+def _padded_weight(b: wp.array, kp: int, np_: int):
+    """``b`` (k, n) in a zero (kp, np_) torch tensor, made once per weight array. Zero rows meet the
+    operand's zero pad columns and zero columns give products that nothing reads, so the padded
+    product equals the unpadded one."""
+    w = _PADDED_WEIGHTS.get(b)
+    if w is None or tuple(w.shape) != (kp, np_):
+        _check_not_capturing(b.device, f"dense_cublas: padded weight {b.shape} -> {(kp, np_)}")
+        tb = wp.to_torch(b)
+        w = _torch().zeros((kp, np_), dtype=tb.dtype, device=tb.device)
+        w[: b.shape[0], : b.shape[1]] = tb
+        _PADDED_WEIGHTS[b] = w
+    return w
+
+
+def _operand(a: wp.array, dtype, kp: int, role: str, temps):
+    """``a`` (rows, k) as a torch tensor of ``dtype`` with ``kp >= k`` columns: itself when it
+    already is one, else a copy (rounded to half for float16) into a buffer whose pad columns are
+    zero (written once: the copies fill only the first ``k``)."""
     ta = wp.to_torch(a)
-    if ta.dtype == torch.float16:
+    rows, k = ta.shape
+    if kp == k and ta.dtype == dtype:
         return ta
-    ah = _temp(a.device, role + "_a16", tuple(a.shape), torch.float16, temps)
-    ah.copy_(ta)
-    return ah
+    name = f"{role}_a{k}to{kp}" if kp != k else f"{role}_a16"
+    buf = _temp(a.device, name, (rows, kp), dtype, temps, zeroed=kp != k)
+    (buf[:, :k] if kp != k else buf).copy_(ta)
+    return buf
 
 
-def _product(a: wp.array, b_full: wp.array, b_half: wp.array, out, precision: str, role: str, temps):
-    """``out = a @ b`` (torch tensor ``out``). float16 multiplies half operands (``a`` rounded to
-    half unless stored so) with float32 sums and a half result, copied into ``out`` when ``out``
-    is float32; otherwise ``a`` and ``out`` are float32."""
+def _product(a: wp.array, b_full: wp.array, b_half: wp.array, precision: str, role: str, temps, out=None):
+    """``a @ b``, returned as a torch tensor. float16 multiplies half operands (``a`` rounded to
+    half unless stored so) with float32 sums and a half result; otherwise ``a`` and the result
+    are float32. The result lands in ``out`` when given (converted to its dtype), else in a
+    buffer of ``role`` (returned as a view of its first ``n`` columns when the width is padded)."""
     torch = _torch()
-    device = a.device
+    b = b_half if precision == "float16" else b_full
+    k, n = b.shape
+    op_dtype = torch.float16 if precision == "float16" else torch.float32
+    kp, np_ = (aligned_width(k, op_dtype), aligned_width(n, op_dtype)) if _PADDING[0] else (k, n)
+    rows = a.shape[0]
     with _math(precision):
-        if precision == "float16":
-            ah = _half_operand(a, role, temps)
-            if out.dtype == torch.float16:
-                torch.mm(ah, wp.to_torch(b_half), out=out)
-                return
-            zh = _temp(device, role + "_z16", tuple(out.shape), torch.float16, temps)
-            torch.mm(ah, wp.to_torch(b_half), out=zh)
-            out.copy_(zh)
-        else:
-            torch.mm(wp.to_torch(a), wp.to_torch(b_full), out=out)
-
-
-def _product_dtype(precision: str):
-    """dtype of the products handed to the epilogues: half for float16 (cuBLAS rounds them to half
-    either way), else float32."""
-    torch = _torch()
-    return torch.float16 if precision == "float16" else torch.float32
+        ta = _operand(a, op_dtype, kp, role, temps)
+        tb = wp.to_torch(b) if (kp, np_) == (k, n) else _padded_weight(b, kp, np_)
+        if out is not None and np_ == n and out.dtype == op_dtype:
+            torch.mm(ta, tb, out=out)
+            return out
+        z = _temp(a.device, role + "_z", (rows, np_), op_dtype, temps)
+        torch.mm(ta, tb, out=z)
+        z = z[:, :n] if np_ != n else z
+        if out is None:
+            return z
+        out.copy_(z)
+        return out
 
 
 def _check_storage(precision: str, *arrays) -> None:
@@ -131,8 +183,7 @@ def forward(layer, activation: str, x, y, s, precision: str, temps=None) -> None
                 _torch().addmm(wp.to_torch(layer.bias), wp.to_torch(x), wp.to_torch(layer.weight_t),
                                out=wp.to_torch(y))  # fmt: skip
             return
-        z = _temp(x.device, "z", tuple(y.shape), _product_dtype(precision), temps)
-        _product(x, layer.weight_t, layer.weight_t_h, z, precision, "x", temps)
+        z = _product(x, layer.weight_t, layer.weight_t_h, precision, "x", temps)
         dense_epilogue.forward_epilogue(wp.from_torch(z), layer.bias, activation, y, s)
 
 
@@ -151,19 +202,15 @@ def dual(layer, activation: str, x, t, y, s, t_out, precision: str, temps=None) 
     """Primal and tangent with both products on cuBLAS (one GEMM over ``[x; t]`` when the two
     are adjacent in memory, as the Lagrangian workspaces lay them out)."""
     _check_storage(precision, x, t, y, s, t_out)
-    dtype = _product_dtype(precision)
     with _stream_scope(x.device):
         both = _stacked(x, t)
         if both is not None:
             rows = x.shape[0]
-            zz = _temp(x.device, "zz", (2 * rows, y.shape[1]), dtype, temps)
-            _product(both, layer.weight_t, layer.weight_t_h, zz, precision, "xt", temps)
+            zz = _product(both, layer.weight_t, layer.weight_t_h, precision, "xt", temps)
             z, zt = zz[:rows], zz[rows:]
         else:
-            z = _temp(x.device, "z", tuple(y.shape), dtype, temps)
-            zt = _temp(x.device, "zt", tuple(y.shape), dtype, temps)
-            _product(x, layer.weight_t, layer.weight_t_h, z, precision, "x", temps)
-            _product(t, layer.weight_t, layer.weight_t_h, zt, precision, "t", temps)
+            z = _product(x, layer.weight_t, layer.weight_t_h, precision, "x", temps)
+            zt = _product(t, layer.weight_t, layer.weight_t_h, precision, "t", temps)
         if activation == "linear":  # s = 1: y = z + b, t_out = zt
             dense_epilogue.dual_linear_epilogue(wp.from_torch(z), wp.from_torch(zt), layer.bias, y, t_out)
             return
@@ -175,8 +222,7 @@ def reverse(layer, g, g_out, s, precision: str, temps=None) -> None:
     _check_storage(precision, g, g_out, s)
     with _stream_scope(g.device):
         if s is None:
-            _product(g, layer.weight, layer.weight_h, wp.to_torch(g_out), precision, "g", temps)
+            _product(g, layer.weight, layer.weight_h, precision, "g", temps, out=wp.to_torch(g_out))
             return
-        z = _temp(g.device, "zg", tuple(g_out.shape), _product_dtype(precision), temps)
-        _product(g, layer.weight, layer.weight_h, z, precision, "g", temps)
+        z = _product(g, layer.weight, layer.weight_h, precision, "g", temps)
         dense_epilogue.scale_epilogue(wp.from_torch(z), s, g_out)

@@ -491,10 +491,11 @@ class Scratch:
         self.buffers = [wp.zeros(self.size, dtype=float, device=device) for _ in range(count)]
         self._torch = {}  # role -> flat torch buffer of the cuBLAS path (dense_cublas)
 
-    def torch_buffer(self, role: str, shape: tuple[int, ...], dtype):
+    def torch_buffer(self, role: str, shape: tuple[int, ...], dtype, zeroed: bool = False):
         """A torch tensor of ``shape``/``dtype`` for temporary ``role`` of the cuBLAS path, owned by
         this scratch (so freed with it); it grows on demand, which must happen before a graph is
-        captured (the first, eager step does it)."""
+        captured (the first, eager step does it). ``zeroed`` buffers start (and restart, when they
+        grow) at zero."""
         import math
 
         numel = math.prod(shape)
@@ -506,7 +507,8 @@ class Scratch:
                 )
             import torch
 
-            buf = self._torch[(role, dtype)] = torch.empty(numel, dtype=dtype, device=wp.device_to_torch(self.device))
+            make = torch.zeros if zeroed else torch.empty
+            buf = self._torch[(role, dtype)] = make(numel, dtype=dtype, device=wp.device_to_torch(self.device))
         return buf[:numel].view(shape)
 
     def view(self, index: int, rows: int, cols: int, dtype=wp.float32) -> wp.array2d:

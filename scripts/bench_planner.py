@@ -45,7 +45,7 @@ except ImportError:
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
-from pepc_warp.kernels import cem, dense_epilogue  # noqa: E402
+from pepc_warp.kernels import cem, dense_cublas, dense_epilogue  # noqa: E402
 from pepc_warp.kernels.mlp import (  # noqa: E402
     GEMM_BACKENDS,
     PRECISIONS,
@@ -73,6 +73,8 @@ TF32_PEAK = {"H100": 495e12, "H200": 495e12, "A100": 156e12, "L40": 181e12, "409
 FP16_PEAK = {"H100": 989e12, "H200": 989e12, "A100": 312e12, "L40": 362e12, "4090": 165e12}
 """Dense tensor-core peaks (SXM parts) [FLOP/s] for the FLOP floors of the latency table."""
 HBM = {"H100": 3.35e12, "H200": 4.8e12, "A100": 2.0e12}
+PADDING = "cublas_padding"
+"""Variant key (not a PlannerConfig field) for :func:`pepc_warp.kernels.dense_cublas.set_padding`."""
 
 
 def parse_args(argv=None):
@@ -136,6 +138,12 @@ def parse_args(argv=None):
         choices=GEMM_BACKENDS,
         help="also time inverse_warp (at --precision and each --also-precisions) and forward_lnn_forward "
         "with these GEMM backends (methods <method>_<backend>[_<precision>])",
+    )
+    p.add_argument(
+        "--also-unpadded",
+        action="store_true",
+        help="also time inverse_warp (at --precision and each --also-precisions) and forward_lnn_forward "
+        "without padding misaligned cuBLAS widths to 16-byte rows (methods <method>_unpadded[_<precision>])",
     )
     p.add_argument(
         "--epilogue-layout",
@@ -354,7 +362,20 @@ def variant_overrides(args, extra_precisions) -> dict[str, dict]:
     for mode in dict.fromkeys(m for m in args.also_dreamer_step if m != args.dreamer_step):
         variants[f"inverse_warp_dreamer_{mode}"] = {"dreamer_step": mode}
         variants[f"forward_lnn_forward_dreamer_{mode}"] = {"dreamer_step": mode}
+    if args.also_unpadded:
+        for p in [args.precision, *extra_precisions]:
+            suffix = "" if p == args.precision else f"_{p}"
+            variants[f"inverse_warp_unpadded{suffix}"] = {"precision": p, PADDING: False}
+        variants["forward_lnn_forward_unpadded"] = {PADDING: False}
     return variants
+
+
+def with_overrides(cfg: PlannerConfig, overrides: dict) -> PlannerConfig:
+    """``cfg`` with a variant's PlannerConfig overrides; its cuBLAS width padding (a process-wide
+    setting, :data:`PADDING`) is switched for the planners built and captured from now on."""
+    over = dict(overrides)
+    dense_cublas.set_padding(over.pop(PADDING, True))
+    return dataclasses.replace(cfg, **over)
 
 
 def precision_fidelity(warp_nets, base: PlannerConfig, variants: dict, device, max_points: int, horizon=16, robots=1):
@@ -371,14 +392,15 @@ def precision_fidelity(warp_nets, base: PlannerConfig, variants: dict, device, m
     k = cfg.elites
     top_ref = np.argsort(-r_ref, axis=1)[:, :k]
     rows = []
-    others = [(name, dataclasses.replace(cfg, **over)) for name, over in variants.items()]
+    others = list(variants.items())
     if device.is_cuda and cfg.concurrent:  # the concurrent branches must give the sequential result
-        others.append(("inverse_warp_one_stream", dataclasses.replace(cfg, concurrent=False)))
-    for precision, cfg_other in others:
-        other = InverseDynamicsPlanner(warp_nets, cfg_other, robots, device)
+        others.append(("inverse_warp_one_stream", {"concurrent": False}))
+    for precision, over in others:
+        other = InverseDynamicsPlanner(warp_nets, with_overrides(cfg, over), robots, device)
         other.plan(z)  # same state: same q0, qdot0
         wp.copy(other.samples, reference.samples)
         other._evaluate()
+        dense_cublas.set_padding(True)
         r = other.returns.numpy().astype(np.float64)
         top = np.argsort(-r, axis=1)[:, :k]
         overlap = np.mean([len(set(a) & set(b)) / k for a, b in zip(top_ref, top, strict=True)])
@@ -526,7 +548,7 @@ def main(argv=None) -> int:
                     continue
                 for horizon in args.horizons:
                     cfg = sized_config(base, horizon, robots, args.max_points)
-                    cfg = dataclasses.replace(cfg, **variants.get(method, {}))
+                    cfg = with_overrides(cfg, variants.get(method, {}))
                     mass = (
                         args.inverse_mass
                         if method.startswith("inverse")
@@ -594,6 +616,7 @@ def main(argv=None) -> int:
                         flush=True,
                     )
                     del planner
+    dense_cublas.set_padding(True)
     prof = {}
     if "inverse_warp" in methods:
         h_prof = 16 if 16 in args.horizons else args.horizons[-1]

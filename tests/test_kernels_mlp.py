@@ -101,7 +101,12 @@ def test_dense_dual_on_adjacent_inputs_is_one_product(activation, monkeypatch):
     ts.assign(t.float().numpy())
     products = []
     real = dense_cublas._product
-    monkeypatch.setattr(dense_cublas, "_product", lambda a, *rest: (products.append(a.shape), real(a, *rest)))
+
+    def spy(a, *rest, **kw):
+        products.append(a.shape)
+        return real(a, *rest, **kw)
+
+    monkeypatch.setattr(dense_cublas, "_product", spy)
     outs = [wp.zeros((rows, n_out), dtype=float, device=DEV) for _ in range(3)]
     dense_dual(w.layers[0], (n_in, n_out), activation, xs, ts, *outs, backend="cublas")
     assert products == [(2 * rows, n_in)]
