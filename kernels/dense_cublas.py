@@ -107,9 +107,26 @@ def padding() -> bool:
 
 
 def aligned_width(n: int, dtype) -> int:
-    """``n`` rounded up to whole :data:`ALIGN_BYTES` rows of ``dtype`` (a torch dtype)."""
-    per = ALIGN_BYTES // _torch().empty((), dtype=dtype).element_size()
+    """``n`` rounded up to whole :data:`ALIGN_BYTES` rows of ``dtype`` (a torch or Warp dtype)."""
+    size = _torch().empty((), dtype=dtype).element_size() if not isinstance(dtype, type) else None
+    if size is None:
+        size = wp.types.type_size_in_bytes(dtype)
+    per = ALIGN_BYTES // size
     return -(-n // per) * per
+
+
+_PAD_BASE = "zero_padded_base"
+"""Attribute of the views made by :func:`zero_padded_view`: the zero-padded buffer behind them."""
+
+
+def zero_padded_view(buffer: wp.array, rows: int, cols: int) -> wp.array:
+    """``buffer[:rows, :cols]`` of a zero buffer ``(R, aligned_width(cols))`` whose pad columns
+    nothing writes: a product reads it as its padded operand directly, without the copy."""
+    if buffer.shape[1] != aligned_width(cols, buffer.dtype) or rows > buffer.shape[0]:
+        raise ValueError(f"buffer {buffer.shape} does not hold ({rows}, {cols}) with aligned rows")
+    view = buffer[:rows, :cols]
+    setattr(view, _PAD_BASE, buffer)
+    return view
 
 
 def _padded_weight(b: wp.array, kp: int, np_: int):
@@ -134,6 +151,9 @@ def _operand(a: wp.array, dtype, kp: int, role: str, temps):
     rows, k = ta.shape
     if kp == k and ta.dtype == dtype:
         return ta
+    base = getattr(a, _PAD_BASE, None)
+    if base is not None and base.dtype == a.dtype and ta.dtype == dtype and base.shape[1] == kp:
+        return wp.to_torch(base)[:rows]  # a zero_padded_view: the product reads its pad columns
     name = f"{role}_a{k}to{kp}" if kp != k else f"{role}_a16"
     buf = _temp(a.device, name, (rows, kp), dtype, temps, zeroed=kp != k)
     (buf[:, :k] if kp != k else buf).copy_(ta)

@@ -27,6 +27,7 @@ from typing import Any
 
 import warp as wp
 
+from . import dense_cublas
 from .mlp import (
     MLPWeights,
     Scratch,
@@ -529,15 +530,20 @@ class LagrangianWorkspace:
         self.tau, self.qddot = z(NQ), z(NQ)
         self.ones = wp.ones((self.rows, 1), dtype=float, device=device)
         self._system = None  # (M, rhs) of the block solve, allocated on first use
+        self._seed_h = None  # float16 seed (rows padded to 16 bytes), allocated on first use
 
     def seed_view(self, rows: int, dtype):
-        """``seed[:rows]`` as ``dtype`` (float16: the first half of the buffer's bytes)."""
+        """``seed[:rows]`` as ``dtype``; float16 seeds (the cuBLAS path's) live in a buffer of their
+        own with rows padded to 16 bytes, which the adjoint's first GEMM reads without a copy."""
         if dtype == wp.float32:
             return self.seed[:rows]
-        view = wp.array(ptr=self.seed.ptr, dtype=dtype, shape=(rows, self.seed.shape[1]), device=self._device,
-                        copy=False)  # fmt: skip
-        view._ref = self.seed
-        return view
+        if dtype != wp.float16:
+            raise TypeError(f"seeds are float32 or float16, got {dtype.__name__}")
+        cols = self.seed.shape[1]
+        if self._seed_h is None:
+            width = dense_cublas.aligned_width(cols, wp.float16)
+            self._seed_h = wp.zeros((self.rows, width), dtype=wp.float16, device=self._device)
+        return dense_cublas.zero_padded_view(self._seed_h, rows, cols)
 
     def system(self, rows: int):
         """``(M, rhs)`` buffers of the block solve, views of (rows, 18, 18) and (rows, 18)."""

@@ -96,3 +96,30 @@ def test_padded_weight_has_zero_margin(padding):
     assert tuple(wt.shape) == (24, 176)
     assert torch.equal(wt[:18, :171], wp.to_torch(w.weight_t_h))
     assert not wt[18:].any() and not wt[:, 171:].any()
+
+
+def test_zero_padded_view_is_read_without_a_copy(padding):
+    """A float16 seed in a zero_padded_view (as the Lagrangian workspace stores it) goes into the
+    adjoint GEMM as is: same result as a plain array, and no padded copy is made."""
+    padding(True)
+    rng = np.random.default_rng()
+    rows, n_in, n_out = SMALL_BATCH_ROWS + 5, 256, 171
+    lin, w = layer(n_in, n_out, seed=int(rng.integers(1000)))
+    g = rng.standard_normal((rows, n_out)).astype(np.float16)
+    buf = wp.zeros((rows + 7, dense_cublas.aligned_width(n_out, wp.float16)), dtype=wp.float16, device=DEV)
+    view = dense_cublas.zero_padded_view(buf, rows, n_out)
+    view.assign(g)
+    assert not buf.numpy()[:, n_out:].any()
+    scratch = Scratch(1, 1, DEV)
+    out = wp.zeros((rows, n_in), dtype=float, device=DEV)
+    dense_reverse(w, (n_in, n_out), view, out, None, "float16", "cublas", scratch)
+    assert not [role for role, _ in scratch._torch if "to176" in role]
+    ref = torch.as_tensor(g, dtype=torch.float64) @ lin.weight.detach().half().double()
+    assert rel_err(out.numpy(), ref) < TOL["float16"]
+    plain = wp.array(g, dtype=wp.float16, device=DEV)
+    out2 = wp.zeros((rows, n_in), dtype=float, device=DEV)
+    dense_reverse(w, (n_in, n_out), plain, out2, None, "float16", "cublas", scratch)
+    assert [role for role, _ in scratch._torch if "to176" in role]
+    assert rel_err(out2.numpy(), out.numpy()) < 1e-6
+    with pytest.raises(ValueError, match="aligned rows"):
+        dense_cublas.zero_padded_view(wp.zeros((4, n_out), dtype=wp.float16, device=DEV), 4, n_out)
