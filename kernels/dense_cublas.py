@@ -119,13 +119,14 @@ _PAD_BASE = "zero_padded_base"
 """Attribute of the views made by :func:`zero_padded_view`: the zero-padded buffer behind them."""
 
 
-def zero_padded_view(buffer: wp.array, rows: int, cols: int) -> wp.array:
-    """``buffer[:rows, :cols]`` of a zero buffer ``(R, aligned_width(cols))`` whose pad columns
-    nothing writes: a product reads it as its padded operand directly, without the copy."""
-    if buffer.shape[1] != aligned_width(cols, buffer.dtype) or rows > buffer.shape[0]:
-        raise ValueError(f"buffer {buffer.shape} does not hold ({rows}, {cols}) with aligned rows")
-    view = buffer[:rows, :cols]
-    setattr(view, _PAD_BASE, buffer)
+def zero_padded_view(buffer: wp.array, rows: int, cols: int, start: int = 0) -> wp.array:
+    """``buffer[start:start + rows, :cols]`` of a zero buffer ``(R, aligned_width(cols))`` whose pad
+    columns nothing writes: a product reads it as its padded operand directly, without a copy."""
+    if buffer.shape[1] != aligned_width(cols, buffer.dtype) or start + rows > buffer.shape[0]:
+        raise ValueError(f"buffer {buffer.shape} does not hold ({rows}, {cols}) from row {start} with aligned rows")
+    base = buffer[start : start + rows]
+    view = base[:, :cols]
+    setattr(view, _PAD_BASE, base)
     return view
 
 
@@ -209,6 +210,14 @@ def forward(layer, activation: str, x, y, s, precision: str, temps=None) -> None
 
 def _stacked(x: wp.array, t: wp.array):
     """``[x; t]`` as one (2P, in) array when ``t`` directly follows ``x`` in memory, else None."""
+    bx, bt = getattr(x, _PAD_BASE, None), getattr(t, _PAD_BASE, None)
+    if bx is not None or bt is not None:  # zero_padded_views: adjacent bases make a padded pair
+        both = _stacked(bx, bt) if bx is not None and bt is not None and x.shape == t.shape else None
+        if both is None:
+            return None
+        view = both[:, : x.shape[1]]
+        setattr(view, _PAD_BASE, both)
+        return view
     if not (x.is_contiguous and t.is_contiguous and x.shape == t.shape and x.dtype == t.dtype and x.ptr):
         return None
     if t.ptr != x.ptr + x.size * wp.types.type_size_in_bytes(x.dtype):

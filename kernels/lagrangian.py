@@ -37,6 +37,7 @@ from .mlp import (
     hidden_dtype,
     mlp_forward,
     mlp_weights_from_torch,
+    padded_inputs,
     sigmoid,
     softplus,
 )
@@ -115,19 +116,21 @@ def lagrangian_inputs_kernel(
     force_mean_in: wp.array[float],
     force_std_in: wp.array[float],
     # outputs
-    x_mass_out: wp.array2d[float],
-    t_mass_out: wp.array2d[float],
-    x_pot_out: wp.array2d[float],
-    x_force_out: wp.array2d[float],
+    x_mass_out: wp.array2d(dtype=Any),
+    t_mass_out: wp.array2d(dtype=Any),
+    x_pot_out: wp.array2d(dtype=Any),
+    x_force_out: wp.array2d(dtype=Any),
 ):
+    """The three networks' standardised inputs, float32 or float16 (the float16 cuBLAS path's
+    first GEMMs read them as they are)."""
     p, i = wp.tid()
     q = q_in[p, i]
     v = qdot_in[p, i]
-    x_mass_out[p, i] = (q - mass_mean_in[i]) / mass_std_in[i]
-    t_mass_out[p, i] = v / mass_std_in[i]
-    x_pot_out[p, i] = (q - pot_mean_in[i]) / pot_std_in[i]
-    x_force_out[p, i] = (q - force_mean_in[i]) / force_std_in[i]
-    x_force_out[p, NQ + i] = (v - force_mean_in[NQ + i]) / force_std_in[NQ + i]
+    x_mass_out[p, i] = x_mass_out.dtype((q - mass_mean_in[i]) / mass_std_in[i])
+    t_mass_out[p, i] = t_mass_out.dtype(v / mass_std_in[i])
+    x_pot_out[p, i] = x_pot_out.dtype((q - pot_mean_in[i]) / pot_std_in[i])
+    x_force_out[p, i] = x_force_out.dtype((q - force_mean_in[i]) / force_std_in[i])
+    x_force_out[p, NQ + i] = x_force_out.dtype((v - force_mean_in[NQ + i]) / force_std_in[NQ + i])
 
 
 @wp.func
@@ -531,19 +534,52 @@ class LagrangianWorkspace:
         self.ones = wp.ones((self.rows, 1), dtype=float, device=device)
         self._system = None  # (M, rhs) of the block solve, allocated on first use
         self._seed_h = None  # float16 seed (rows padded to 16 bytes), allocated on first use
+        self._inputs_padded = {}  # dtype -> network inputs in rows padded to 16 bytes, allocated on first use
 
-    def seed_view(self, rows: int, dtype):
-        """``seed[:rows]`` as ``dtype``; float16 seeds (the cuBLAS path's) live in a buffer of their
-        own with rows padded to 16 bytes, which the adjoint's first GEMM reads without a copy."""
+    def seed_view(self, rows: int, dtype, padded: bool = False):
+        """``seed[:rows]`` as ``dtype`` (float16 unpadded: the first half of the buffer's bytes);
+        ``padded`` float16 seeds live in a zero buffer of their own with rows padded to 16 bytes
+        (:func:`~.dense_cublas.zero_padded_view`), which the adjoint's first GEMM reads as is."""
         if dtype == wp.float32:
             return self.seed[:rows]
         if dtype != wp.float16:
             raise TypeError(f"seeds are float32 or float16, got {dtype.__name__}")
         cols = self.seed.shape[1]
-        if self._seed_h is None:
-            width = dense_cublas.aligned_width(cols, wp.float16)
-            self._seed_h = wp.zeros((self.rows, width), dtype=wp.float16, device=self._device)
-        return dense_cublas.zero_padded_view(self._seed_h, rows, cols)
+        if padded:
+            if self._seed_h is None:
+                width = dense_cublas.aligned_width(cols, wp.float16)
+                self._seed_h = wp.zeros((self.rows, width), dtype=wp.float16, device=self._device)
+            return dense_cublas.zero_padded_view(self._seed_h, rows, cols)
+        view = wp.array(ptr=self.seed.ptr, dtype=dtype, shape=(rows, cols), device=self._device, copy=False)
+        view._ref = self.seed
+        return view
+
+    def inputs(self, rows: int, dtype, padded: bool = False):
+        """``(x_mass, t_mass, x_pot, x_force)`` of ``rows`` points, ``t_mass`` right after
+        ``x_mass`` in memory (one GEMM multiplies both). Unpadded: float32 arrays. ``padded``
+        (the cuBLAS path, :func:`~.mlp.padded_inputs`): :func:`~.dense_cublas.zero_padded_view` s
+        of ``dtype`` (float32 or float16), which its first GEMMs read without a copy."""
+        if not padded:
+            if dtype != wp.float32:
+                raise TypeError(f"unpadded network inputs are float32, got {dtype.__name__}")
+            x_mass, t_mass = self._mass_inputs.pair(0, rows, NQ)
+            return x_mass, t_mass, self.x_pot[:rows], self.x_force[:rows]
+        bufs = self._inputs_padded.get(dtype)
+        if bufs is None:
+
+            def zeros(n, cols):
+                width = dense_cublas.aligned_width(cols, dtype)
+                return wp.zeros((n, width), dtype=dtype, device=self._device)
+
+            bufs = (zeros(2 * self.rows, NQ), zeros(self.rows, NQ), zeros(self.rows, 2 * NQ))
+            self._inputs_padded[dtype] = bufs
+        mass, pot, force = bufs
+        return (
+            dense_cublas.zero_padded_view(mass, rows, NQ),
+            dense_cublas.zero_padded_view(mass, rows, NQ, start=rows),
+            dense_cublas.zero_padded_view(pot, rows, NQ),
+            dense_cublas.zero_padded_view(force, rows, 2 * NQ),
+        )
 
     def system(self, rows: int):
         """``(M, rhs)`` buffers of the block solve, views of (rows, 18, 18) and (rows, 18)."""
@@ -582,8 +618,9 @@ def lagrangian_terms(
     rows = q.shape[0]
     if rows > ws.rows or q.shape[1] != NQ or qdot.shape != q.shape:
         raise ValueError(f"q, qdot must be (P <= {ws.rows}, {NQ}); got {q.shape}, {qdot.shape}")
-    (x_mass, t_mass), x_pot = ws._mass_inputs.pair(0, rows, NQ), ws.x_pot[:rows]
-    x_force = ws.x_force[:rows]
+    hd = hidden_dtype(precision, backend, rows)  # hidden activations, tangents and adjoints
+    padded = padded_inputs(precision, backend, rows)
+    x_mass, t_mass, x_pot, x_force = ws.inputs(rows, hd if padded else wp.float32, padded)
     o, do, seed = ws.o[:rows], ws.do[:rows], ws.seed[:rows]
     wp.launch(
         lagrangian_inputs_kernel,
@@ -593,7 +630,6 @@ def lagrangian_terms(
         outputs=[x_mass, t_mass, x_pot, x_force],
         device=q.device,
     )
-    hd = hidden_dtype(precision, backend, rows)  # hidden activations, tangents and adjoints
     pot_stream, force_stream = ws.streams if ws.streams else (None, None)
     # potential network (own branch): hidden forward storing act', then the adjoint of V from a unit seed
     with _Branch(pot_stream):
@@ -620,7 +656,7 @@ def lagrangian_terms(
             hn, sn, tn = (v(li, rows, dims[1], hd) for v in (slots.h, slots.s, slots.t))
             dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision, backend, slots.scratch)
             h, t = hn, tn
-    seed_h = ws.seed_view(rows, hd)  # the seed in the hidden dtype: the adjoint's first GEMM reads it as is
+    seed_h = ws.seed_view(rows, hd, padded)  # the seed in the hidden dtype: the adjoint's first GEMM reads it as is
     if w.mass_kind == "full":
         wv, wdv = ws.w[:rows], ws.wd[:rows]
         wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[wv, wdv], device=q.device)

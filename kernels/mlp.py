@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import Any
 
 import numpy as np
 import warp as wp
@@ -323,6 +324,13 @@ def _path(rows: int, backend: str) -> str:
     return "simt" if rows <= _SIMT_ROWS[0] else backend
 
 
+def padded_inputs(precision: str, backend: str, rows: int) -> bool:
+    """Whether a network's inputs over ``rows`` points are stored in rows padded to 16 bytes
+    (:func:`~.dense_cublas.zero_padded_view`): on the cuBLAS path while it pads its widths
+    (:func:`~.dense_cublas.set_padding`), so its first GEMM reads them without a copy."""
+    return _path(rows, backend) == "cublas" and dense_cublas.padding()
+
+
 def _check(arr, rows: int, cols: int, name: str) -> None:
     if arr.shape != (rows, cols):
         raise ValueError(f"{name} must have shape {(rows, cols)}, got {arr.shape}")
@@ -574,10 +582,10 @@ def standardize_kernel(
     mean_in: wp.array[float],
     std_in: wp.array[float],
     # outputs
-    x_out: wp.array2d[float],
+    x_out: wp.array2d(dtype=Any),
 ):
     i, j = wp.tid()
-    x_out[i, j] = (x_in[i, j] - mean_in[j]) / std_in[j]
+    x_out[i, j] = x_out.dtype((x_in[i, j] - mean_in[j]) / std_in[j])
 
 
 def standardize(net: MLPWeights, x: wp.array2d[float], x_out: wp.array2d[float]) -> None:

@@ -8,6 +8,8 @@ rollout is a contiguous block, as the forward rollout produces them).
 
 from __future__ import annotations
 
+from typing import Any
+
 import warp as wp
 
 from .cem import DISCARDED
@@ -118,17 +120,17 @@ def reward_inputs_kernel(
     mean_in: wp.array[float],
     std_in: wp.array[float],
     # outputs
-    x_out: wp.array2d[float],
+    x_out: wp.array2d(dtype=Any),
     root_out: wp.array[float],
 ):
     """Standardised reward input ``cat([q, qdot, u])`` with ``u = u_in[:, u_offset:]`` into row
-    ``p``; ``root_out[row_offset + p] = ||u_in[p, :u_offset]||`` (the root force when ``u_in``
-    is tau, zero otherwise). One thread per (row, coordinate)."""
+    ``p`` (float32 or float16 ``x_out``); ``root_out[row_offset + p] = ||u_in[p, :u_offset]||``
+    (the root force when ``u_in`` is tau, zero otherwise). One thread per (row, coordinate)."""
     p, i = wp.tid()
-    x_out[p, i] = (q_in[p, i] - mean_in[i]) / std_in[i]
-    x_out[p, NQ + i] = (qdot_in[p, i] - mean_in[NQ + i]) / std_in[NQ + i]
+    x_out[p, i] = x_out.dtype((q_in[p, i] - mean_in[i]) / std_in[i])
+    x_out[p, NQ + i] = x_out.dtype((qdot_in[p, i] - mean_in[NQ + i]) / std_in[NQ + i])
     if i < NU:
-        x_out[p, 2 * NQ + i] = (u_in[p, u_offset + i] - mean_in[2 * NQ + i]) / std_in[2 * NQ + i]
+        x_out[p, 2 * NQ + i] = x_out.dtype((u_in[p, u_offset + i] - mean_in[2 * NQ + i]) / std_in[2 * NQ + i])
     if i == 0:
         acc = wp.float32(0.0)
         for c in range(u_offset):
@@ -143,12 +145,12 @@ def state_inputs_kernel(
     mean_in: wp.array[float],
     std_in: wp.array[float],
     # outputs
-    x_out: wp.array2d[float],
+    x_out: wp.array2d(dtype=Any),
 ):
-    """Standardised network input ``z = cat([q, qdot])``."""
+    """Standardised network input ``z = cat([q, qdot])`` (float32 or float16 ``x_out``)."""
     p, i = wp.tid()
-    x_out[p, i] = (q_in[p, i] - mean_in[i]) / std_in[i]
-    x_out[p, NQ + i] = (qdot_in[p, i] - mean_in[NQ + i]) / std_in[NQ + i]
+    x_out[p, i] = x_out.dtype((q_in[p, i] - mean_in[i]) / std_in[i])
+    x_out[p, NQ + i] = x_out.dtype((qdot_in[p, i] - mean_in[NQ + i]) / std_in[NQ + i])
 
 
 @wp.kernel(enable_backward=False)

@@ -294,7 +294,7 @@ def test_float16_gemms_rank_like_float32(rand_nets):
 
 def test_dense_pass_byte_count_by_hand():
     """The byte floor's model on small nets, counted pass by pass: float32 (4 B everywhere) and
-    float16 storage (2 B hidden, float32 network inputs, seeds and outputs converted)."""
+    float16 storage (2 B hidden and network inputs, float32 unit seed and outputs converted)."""
     from pepc_warp.planning import reference as ref
 
     nets = random_networks(hidden=(8,), mass_kind="full", seed=0)  # mass 18-8-171, V 18-8-1, H 36-8-18, r 48-8-1
@@ -303,13 +303,14 @@ def test_dense_pass_byte_count_by_hand():
     potential = (18 + 4 * 8) + (1 + 4 * 8) + (8 + 18)  # hidden forward with s; adjoint from the unit seed
     force, reward = (36 + 3 * 8) + (8 + 18), (48 + 3 * 8) + (8 + 1)
     assert ref.inverse_point_bytes(nets) == 4 * (mass_dual + mass_reverse + potential + force + reward)
-    # float16, in bytes: hidden streams 2 B, float32 inputs and outputs 4 B; a float32 GEMM operand is
-    # read, written and read again in half; a float32 output is written in half, read and written
-    mass_dual16 = (4 * 36 + 2 * 2 * 36 + 2 * 7 * 8) + (2 * 2 * 8 + 2 * 4 * 171 + 4 * 2 * 171)
+    # float16, in bytes: hidden streams and network inputs 2 B (the input kernels write half), float32
+    # outputs 4 B; the float32 unit seed is read, written and read again in half; a float32 output is
+    # written in half, read and written
+    mass_dual16 = (2 * 36 + 2 * 7 * 8) + (2 * 2 * 8 + 2 * 4 * 171 + 4 * 2 * 171)
     mass_reverse16 = (2 * 171 + 2 * 4 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)  # the seed is written in half
-    potential16 = (4 * 18 + 2 * 2 * 18 + 2 * 4 * 8) + (4 * 1 + 2 * 2 * 1 + 2 * 4 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
-    force16 = (4 * 36 + 2 * 2 * 36 + 2 * 3 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
-    reward16 = (4 * 48 + 2 * 2 * 48 + 2 * 3 * 8) + (2 * 8 + 2 * 2 * 1 + 4 * 1)
+    potential16 = (2 * 18 + 2 * 4 * 8) + (4 * 1 + 2 * 2 * 1 + 2 * 4 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
+    force16 = (2 * 36 + 2 * 3 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
+    reward16 = (2 * 48 + 2 * 3 * 8) + (2 * 8 + 2 * 2 * 1 + 4 * 1)
     total16 = mass_dual16 + mass_reverse16 + potential16 + force16 + reward16
     assert ref.inverse_point_bytes(nets, hidden_bytes=2) == total16
     deep = random_networks(hidden=(8, 6), mass_kind="diagonal", seed=0)  # a middle layer in every pass

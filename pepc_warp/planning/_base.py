@@ -8,9 +8,9 @@ import warnings
 import numpy as np
 import warp as wp
 
-from pepc_warp.kernels import cem, dreamer_step, trajectory
+from pepc_warp.kernels import cem, dense_cublas, dreamer_step, trajectory
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_step
-from pepc_warp.kernels.mlp import Scratch, mlp_forward
+from pepc_warp.kernels.mlp import Scratch, hidden_dtype, mlp_forward, padded_inputs
 from pepc_warp.robots import go1
 
 from .config import PlannerConfig
@@ -18,6 +18,17 @@ from .networks import NZ, PlannerNetworks, WarpNetworks, warp_networks
 
 ROOT_LIMIT_NONE = 3.0e38
 """Root-force limit standing for "keep every trajectory"."""
+
+
+def network_inputs(rows: int, cols: int, config: PlannerConfig, device) -> wp.array2d:
+    """Zero input buffer (rows, cols) of a network evaluated over ``rows`` points: float32, or on
+    the cuBLAS path (:func:`~pepc_warp.kernels.mlp.padded_inputs`) a zero-padded view in the
+    dtype of its hidden layers, which its first GEMM reads without a copy."""
+    if not padded_inputs(config.precision, config.gemm, rows):
+        return wp.zeros((rows, cols), dtype=float, device=device)
+    dtype = hidden_dtype(config.precision, config.gemm, rows)
+    buf = wp.zeros((rows, dense_cublas.aligned_width(cols, dtype)), dtype=dtype, device=device)
+    return dense_cublas.zero_padded_view(buf, rows, cols)
 
 
 class PlannerBase:

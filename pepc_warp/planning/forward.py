@@ -15,7 +15,7 @@ from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_st
 from pepc_warp.kernels.mlp import Scratch, mlp_forward
 from pepc_warp.robots import go1
 
-from ._base import PlannerBase
+from ._base import PlannerBase, network_inputs
 from .config import PlannerConfig
 from .networks import NZ, PlannerNetworks, WarpNetworks
 
@@ -47,8 +47,9 @@ class ForwardDynamicsPlanner(PlannerBase):
             return wp.zeros(shape, dtype=float, device=dev)
 
         self._fq, self._fqd, self._fu = zeros(bs, NQ), zeros(bs, NQ), zeros(bs, NU)
-        self._x_reward, self._reward, self._root = zeros(bs, NZ + NU), zeros(h * bs, 1), zeros(h * bs)
-        self._x_value, self._value = zeros(bs, NZ), zeros(bs, 1)
+        self._reward, self._root, self._value = zeros(h * bs, 1), zeros(h * bs), zeros(bs, 1)
+        self._x_reward = network_inputs(bs, NZ + NU, self.config, dev)
+        self._x_value = network_inputs(bs, NZ, self.config, dev)
         # the reward of a step runs beside that step's dynamics networks, in a scratch of its own
         own = self._ws.side_stream is not None
         self._reward_scratch = Scratch(2, bs * max(nets.reward.max_hidden, 1), dev) if own else self._ws.scratch

@@ -8,7 +8,7 @@ from pepc_warp.kernels import trajectory
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, inverse_dynamics
 from pepc_warp.kernels.mlp import Scratch, mlp_forward, standardize
 
-from ._base import PlannerBase
+from ._base import PlannerBase, network_inputs
 from .config import PlannerConfig
 from .networks import NZ, PlannerNetworks, WarpNetworks
 
@@ -43,8 +43,11 @@ class InverseDynamicsPlanner(PlannerBase):
             return wp.zeros(shape, dtype=float, device=dev)
 
         self._q, self._qd, self._qdd = zeros(rows, NQ), zeros(rows, NQ), zeros(rows, NQ)
-        self._z_last, self._x_value, self._value = zeros(b * s, NZ), zeros(b * s, NZ), zeros(b * s, 1)
-        self._x_reward, self._reward, self._root = zeros(rows, NZ + NU), zeros(rows, 1), zeros(rows)
+        self._z_last, self._value = zeros(b * s, NZ), zeros(b * s, 1)
+        self._reward, self._root = zeros(rows, 1), zeros(rows)
+        # reward and value inputs: as their first GEMMs read them (see network_inputs)
+        self._x_reward = network_inputs(rows, NZ + NU, self.config, dev)
+        self._x_value = network_inputs(b * s, NZ, self.config, dev)
         self._cq, self._cqd, self._cqdd = zeros(b, NQ), zeros(b, NQ), zeros(b, NQ)
         self.root_cmd = zeros(b, NQ - NU)
         """Root force of the first planned step [N], (B, 6)."""

@@ -205,8 +205,9 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
     design, not of the problem).
 
     ``hidden_bytes`` is the storage of hidden activations, tangents, adjoints and products: 4
-    (float32, tf32) or 2 (float16, whose float32 network inputs are rounded to half by a copy and
-    whose float32 outputs are written from half products)."""
+    (float32, tf32) or 2 (float16, whose network inputs their kernels write in half and whose
+    float32 outputs are written from half products). Widths are counted unpadded (the cuBLAS
+    path's rows padded to 16 bytes add at most 7 zero columns to a narrow operand)."""
     hb, fb = int(hidden_bytes), 4
     if hb not in (2, 4):
         raise ValueError(f"hidden_bytes must be 4 (float32) or 2 (float16), got {hidden_bytes}")
@@ -220,16 +221,16 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
     def out_of_gemm(n):  # n float32 values written from a GEMM (float16: half product, then a copy)
         return fb * n if hb == fb else 2 * hb * n + fb * n
 
-    def hidden_forward(d, store_grad):  # GEMM in + z out; epilogue z in, y out (, s out)
+    def hidden_forward(d, store_grad):  # GEMM in (a network input, as stored) + z out; epilogue z in, y out (, s out)
         per_out = 4 if store_grad else 3
-        total = into_gemm(d[0]) + per_out * hb * d[1]
+        total = hb * d[0] + per_out * hb * d[1]
         return total + sum(hb * (a + per_out * b) for a, b in zip(d[1:-2], d[2:-1], strict=True))
 
     def output(d):  # linear output layer: one addmm in float32; GEMM + epilogue in float16
         return hb * d[-2] + (fb * d[-1] if hb == fb else 2 * hb * d[-1] + fb * d[-1])
 
     def mass_dual(d):  # GEMM [x; t] -> zz, epilogue zz -> y, s, t; linear output: y = z + b, copy of zt
-        hidden = into_gemm(2 * d[0]) + 7 * hb * d[1]
+        hidden = hb * 2 * d[0] + 7 * hb * d[1]
         hidden += sum(hb * (2 * a + 7 * b) for a, b in zip(d[1:-2], d[2:-1], strict=True))
         return hidden + 2 * hb * d[-2] + 4 * hb * d[-1] + 2 * fb * d[-1]
 
