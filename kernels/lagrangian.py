@@ -533,26 +533,44 @@ class LagrangianWorkspace:
         self.tau, self.qddot = z(NQ), z(NQ)
         self.ones = wp.ones((self.rows, 1), dtype=float, device=device)
         self._system = None  # (M, rhs) of the block solve, allocated on first use
-        self._seed_h = None  # float16 seed (rows padded to 16 bytes), allocated on first use
-        self._inputs_padded = {}  # dtype -> network inputs in rows padded to 16 bytes, allocated on first use
+        self._padded_buffers = {}  # (name, dtype) -> zero buffer with 16-byte rows (see _padded)
 
     def seed_view(self, rows: int, dtype, padded: bool = False):
         """``seed[:rows]`` as ``dtype`` (float16 unpadded: the first half of the buffer's bytes);
-        ``padded`` float16 seeds live in a zero buffer of their own with rows padded to 16 bytes
-        (:func:`~.dense_cublas.zero_padded_view`), which the adjoint's first GEMM reads as is."""
-        if dtype == wp.float32:
-            return self.seed[:rows]
-        if dtype != wp.float16:
+        ``padded`` seeds (the cuBLAS path's) live in a zero buffer of their own with rows padded to
+        16 bytes (:func:`~.dense_cublas.zero_padded_view`), which the adjoint's first GEMM reads as
+        is."""
+        if dtype not in (wp.float32, wp.float16):
             raise TypeError(f"seeds are float32 or float16, got {dtype.__name__}")
         cols = self.seed.shape[1]
         if padded:
-            if self._seed_h is None:
-                width = dense_cublas.aligned_width(cols, wp.float16)
-                self._seed_h = wp.zeros((self.rows, width), dtype=wp.float16, device=self._device)
-            return dense_cublas.zero_padded_view(self._seed_h, rows, cols)
+            return dense_cublas.zero_padded_view(self._padded("seed", cols, dtype), rows, cols)
+        if dtype == wp.float32:
+            return self.seed[:rows]
         view = wp.array(ptr=self.seed.ptr, dtype=dtype, shape=(rows, cols), device=self._device, copy=False)
         view._ref = self.seed
         return view
+
+    def ones_view(self, rows: int, dtype, padded: bool = False):
+        """The potential's unit adjoint seed ``(rows, 1)``: ``ones[:rows]`` (float32), or with
+        ``padded`` a :func:`~.dense_cublas.zero_padded_view` of ``dtype``."""
+        if not padded:
+            return self.ones[:rows]
+        buf = self._padded("ones", 1, dtype)
+        return dense_cublas.zero_padded_view(buf, rows, 1)
+
+    def _padded(self, name: str, cols: int, dtype, rows: int | None = None) -> wp.array2d:
+        """Zero buffer ``name`` of ``rows`` (default: the workspace's) x ``cols`` padded to 16-byte
+        rows, made on first use (the ``ones`` seed gets its first column set to one)."""
+        key = (name, dtype)
+        buf = self._padded_buffers.get(key)
+        if buf is None:
+            width = dense_cublas.aligned_width(cols, dtype)
+            buf = wp.zeros((self.rows if rows is None else rows, width), dtype=dtype, device=self._device)
+            if name == "ones":
+                buf[:, :1].fill_(1.0)
+            self._padded_buffers[key] = buf
+        return buf
 
     def inputs(self, rows: int, dtype, padded: bool = False):
         """``(x_mass, t_mass, x_pot, x_force)`` of ``rows`` points, ``t_mass`` right after
@@ -564,15 +582,8 @@ class LagrangianWorkspace:
                 raise TypeError(f"unpadded network inputs are float32, got {dtype.__name__}")
             x_mass, t_mass = self._mass_inputs.pair(0, rows, NQ)
             return x_mass, t_mass, self.x_pot[:rows], self.x_force[:rows]
-        bufs = self._inputs_padded.get(dtype)
-        if bufs is None:
-
-            def zeros(n, cols):
-                width = dense_cublas.aligned_width(cols, dtype)
-                return wp.zeros((n, width), dtype=dtype, device=self._device)
-
-            bufs = (zeros(2 * self.rows, NQ), zeros(self.rows, NQ), zeros(self.rows, 2 * NQ))
-            self._inputs_padded[dtype] = bufs
+        bufs = (self._padded("x_mass", NQ, dtype, 2 * self.rows), self._padded("x_pot", NQ, dtype),
+                self._padded("x_force", 2 * NQ, dtype))  # fmt: skip
         mass, pot, force = bufs
         return (
             dense_cublas.zero_padded_view(mass, rows, NQ),
@@ -640,7 +651,7 @@ def lagrangian_terms(
             hn, sn = slots.h(li, rows, dims[1], hd), slots.s(li, rows, dims[1], hd)
             dense_forward(layer, dims, net.activation, h, hn, sn, precision, backend, slots.scratch)
             h = hn
-        _reverse(net, slots, ws.ones[:rows], ws.gv[:rows], precision, backend, hd)
+        _reverse(net, slots, ws.ones_view(rows, hd, padded), ws.gv[:rows], precision, backend, hd)
     # force network (own branch)
     with _Branch(force_stream):
         mlp_forward(w.force, x_force, ws.h[:rows], ws.force_scratch, slots=(0, 1), precision=precision, backend=backend)

@@ -320,3 +320,39 @@ def test_dense_pass_byte_count_by_hand():
     assert ref.inverse_point_bytes(deep) == 4 * (m + v + f + r)
     with pytest.raises(ValueError, match="hidden_bytes"):
         ref.inverse_point_bytes(nets, hidden_bytes=1)
+
+
+@pytest.mark.parametrize("precision", ["tf32", "float16"])
+def test_cublas_evaluation_copies_no_operand(rand_nets, precision, monkeypatch):
+    """On the cuBLAS path every GEMM operand of an evaluation is read where its kernel wrote it
+    (network inputs, seeds and hidden values in 16-byte rows of the GEMM dtype): no rounding or
+    padding copy. Without padding the misaligned float16 operands are copied, as before."""
+    from pepc_warp.kernels import dense_cublas
+
+    _, wn = rand_nets
+    copies = []
+    real = dense_cublas._operand
+
+    def spy(a, dtype, kp, role, temps):
+        out = real(a, dtype, kp, role, temps)
+        if out.data_ptr() != wp.to_torch(a).data_ptr():
+            copies.append((role, tuple(a.shape), kp))
+        return out
+
+    monkeypatch.setattr(dense_cublas, "_operand", spy)
+    cfg = dataclasses.replace(SMALL, precision=precision, gemm="cublas")
+    for pad in (True, False):
+        dense_cublas.set_padding(pad)
+        try:
+            planner = InverseDynamicsPlanner(wn, cfg, num_robots=2, device=DEV)
+            assert planner.points > 64  # the cuBLAS path, not the small-batch SIMT kernels
+            planner.plan(states(2, seed=6))
+            copies.clear()
+            planner._evaluate()
+        finally:
+            dense_cublas.set_padding(True)
+        assert np.isfinite(planner.returns.numpy()).all()
+        if pad:
+            assert copies == []
+        elif precision == "float16":
+            assert copies  # the float32 inputs rounded to half, as before padding
