@@ -171,6 +171,8 @@ def _product(a: wp.array, b_full: wp.array, b_half: wp.array, precision: str, ro
     k, n = b.shape
     op_dtype = torch.float16 if precision == "float16" else torch.float32
     kp, np_ = (aligned_width(k, op_dtype), aligned_width(n, op_dtype)) if _PADDING[0] else (k, n)
+    if out is not None and out.dtype == op_dtype:
+        np_ = n  # written in place: a padded product would need a copy into ``out``
     rows = a.shape[0]
     with _math(precision):
         ta = _operand(a, op_dtype, kp, role, temps)
