@@ -168,24 +168,37 @@ def mass_tangent_w_kernel(
     o_in: wp.array2d[float],
     do_in: wp.array2d[float],
     qdot_in: wp.array2d[float],
+    qddot_in: wp.array2d[float],
+    with_qddot: int,
     # outputs
     w_out: wp.array2d[float],
     wd_out: wp.array2d[float],
+    y_out: wp.array2d[float],
 ):
-    """Full mass, first half: ``w = L^T v`` and ``wdot = Ldot^T v`` (one thread per (point, j), so
-    that neighbouring threads read neighbouring entries of the point's L row)."""
+    """Full mass, first half: ``w = L^T v`` and ``wdot = Ldot^T v``, and with ``with_qddot`` also
+    ``y = L^T qddot`` for the inverse dynamics' ``M qddot`` (one thread per (point, j), so that
+    neighbouring threads read neighbouring entries of the point's L row)."""
     p, j = wp.tid()
     oj = o_in[p, j]
     vj = qdot_in[p, j]
-    sw = softplus(oj) * vj
+    lj = softplus(oj)
+    sw = lj * vj
     swd = sigmoid(oj) * do_in[p, j] * vj
+    sy = wp.float32(0.0)
+    if with_qddot != 0:
+        sy = lj * qddot_in[p, j]
     for i in range(j + 1, NQ):
         m = _lower(i, j)
         vi = qdot_in[p, i]
-        sw += o_in[p, m] * vi
+        lij = o_in[p, m]
+        sw += lij * vi
         swd += do_in[p, m] * vi
+        if with_qddot != 0:
+            sy += lij * qddot_in[p, i]
     w_out[p, j] = sw
     wd_out[p, j] = swd
+    if with_qddot != 0:
+        y_out[p, j] = sy
 
 
 @wp.kernel(enable_backward=False)
@@ -241,21 +254,6 @@ def mass_tangent_diagonal_kernel(
     seed_out[p, i] = seed_out.dtype(0.5 * v * v * g / scale)
     if i == 0:
         scale_out[p] = scale
-
-
-@wp.kernel(enable_backward=False)
-def lt_times_kernel(
-    o_in: wp.array2d[float],
-    x_in: wp.array2d[float],
-    # outputs
-    y_out: wp.array2d[float],
-):
-    """``y = L^T x`` of the full mass factor, one thread per (point, j)."""
-    p, j = wp.tid()
-    acc = softplus(o_in[p, j]) * x_in[p, j]
-    for i in range(j + 1, NQ):
-        acc += o_in[p, _lower(i, j)] * x_in[p, i]
-    y_out[p, j] = acc
 
 
 @wp.kernel(enable_backward=False)
@@ -623,8 +621,10 @@ def lagrangian_terms(
     qdot: wp.array2d[float],
     precision: str = "float32",
     backend: str = "tile",
+    qddot: wp.array2d[float] | None = None,
 ) -> None:
-    """Fill ``ws.o``, ``ws.mdv``, ``ws.gk``, ``ws.gv`` and ``ws.h`` for points (q, qdot) of shape (P, 18)."""
+    """Fill ``ws.o``, ``ws.mdv``, ``ws.gk``, ``ws.gv`` and ``ws.h`` for points (q, qdot) of shape (P, 18);
+    with ``qddot`` (full mass) also ``ws.y = L^T qddot``, in the kernel that computes ``L^T qdot``."""
     w = ws.weights
     rows = q.shape[0]
     if rows > ws.rows or q.shape[1] != NQ or qdot.shape != q.shape:
@@ -670,7 +670,9 @@ def lagrangian_terms(
     seed_h = ws.seed_view(rows, hd, padded)  # the seed in the hidden dtype: the adjoint's first GEMM reads it as is
     if w.mass_kind == "full":
         wv, wdv = ws.w[:rows], ws.wd[:rows]
-        wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o, do, qdot], outputs=[wv, wdv], device=q.device)
+        qdd = qdot if qddot is None else qddot  # (an unread stand-in without qddot)
+        wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o, do, qdot, qdd, int(qddot is not None)],
+                  outputs=[wv, wdv, ws.y[:rows]], device=q.device)  # fmt: skip
         wp.launch(mass_tangent_full_kernel, dim=(rows, NQ), inputs=[o, do, qdot, wv, wdv],
                   outputs=[ws.mdv[:rows], seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
     else:
@@ -706,13 +708,13 @@ def inverse_dynamics(
     backend: str = "tile",
 ) -> wp.array2d[float]:
     """``tau = M qddot + C qdot + G - H`` for (P, 18) points; returns the view ``ws.tau[:P]``."""
-    lagrangian_terms(ws, q, qdot, precision, backend)
+    if qddot.shape != q.shape:
+        raise ValueError(f"qddot must have the shape of q {q.shape}, got {qddot.shape}")
+    lagrangian_terms(ws, q, qdot, precision, backend, qddot=qddot)  # also ws.y = L^T qddot (full mass)
     rows = q.shape[0]
     w = ws.weights
     tau = ws.tau[:rows]
     full = w.mass_kind == "full"
-    if full:
-        wp.launch(lt_times_kernel, dim=(rows, NQ), inputs=[ws.o[:rows], qddot], outputs=[ws.y[:rows]], device=q.device)
     wp.launch(
         inverse_head_kernel,
         dim=(rows, NQ),
