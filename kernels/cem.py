@@ -23,15 +23,17 @@ def sample_kernel(
     sigma_rl: float,
     n_main: int,
     include_mean: int,
+    seed_offset: int,
     # outputs
     samples_out: wp.array4d[float],
 ):
-    """``samples[b, s] ~ N(mu, sigma)`` for ``s < n_main``, else ``N(mu_rl, sigma_rl)``; with
-    ``include_mean`` the first sample of each group is its mean itself."""
+    """``samples[b, s] ~ N(mu, sigma)`` for ``s < n_main``, else ``N(mu_rl, sigma_rl)``, from the
+    seed ``seed_in[0] + seed_offset``; with ``include_mean`` the first sample of each group is its
+    mean itself."""
     b, s, k = wp.tid()
     n_s = samples_out.shape[1]
     n_h = samples_out.shape[2]
-    rng = wp.rand_init(seed_in[0], ((b * n_s + s) * n_h + k))
+    rng = wp.rand_init(seed_in[0] + seed_offset, ((b * n_s + s) * n_h + k))
     for d in range(samples_out.shape[3]):
         n = wp.randn(rng)
         if s < n_main:
@@ -46,10 +48,11 @@ def sample_kernel(
 
 @wp.kernel(enable_backward=False)
 def advance_seed_kernel(
+    by: int,
     # outputs
     seed_out: wp.array[int],
 ):
-    seed_out[0] = seed_out[0] + 1
+    seed_out[0] = seed_out[0] + by
 
 
 @wp.kernel(enable_backward=False)
@@ -207,19 +210,30 @@ def sample(
     n_main: int,
     include_mean: bool,
     samples: wp.array4d[float],
+    seed_offset: int = 0,
+    advance: bool = True,
 ) -> None:
-    """Draw ``samples`` (B, S, H, D) and advance the device-side seed (graph-safe)."""
+    """Draw ``samples`` (B, S, H, D) from the device-side seed plus ``seed_offset`` and, with
+    ``advance``, add one to the seed (graph-safe). A loop of N draws may pass offsets 0..N-1
+    without advancing and :func:`advance_seed` by N once: the same distinct seeds, N launches
+    fewer."""
     b, s, h, d = samples.shape
     if mu.shape != (b, h, d) or sigma.shape != mu.shape or mu_rl.shape != mu.shape:
         raise ValueError(f"mu, sigma, mu_rl must be {(b, h, d)}; got {mu.shape}, {sigma.shape}, {mu_rl.shape}")
     wp.launch(
         sample_kernel,
         dim=(b, s, h),
-        inputs=[seed, mu, sigma, mu_rl, float(sigma_rl), int(n_main), int(include_mean)],
+        inputs=[seed, mu, sigma, mu_rl, float(sigma_rl), int(n_main), int(include_mean), int(seed_offset)],
         outputs=[samples],
         device=samples.device,
     )
-    wp.launch(advance_seed_kernel, dim=1, outputs=[seed], device=samples.device)
+    if advance:
+        advance_seed(seed, 1)
+
+
+def advance_seed(seed: wp.array[int], by: int) -> None:
+    """``seed[0] += by`` on the device (graph-safe)."""
+    wp.launch(advance_seed_kernel, dim=1, inputs=[int(by)], outputs=[seed], device=seed.device)
 
 
 def select_elites(

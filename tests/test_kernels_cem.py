@@ -44,6 +44,13 @@ def test_sample_statistics_and_groups():
     assert np.abs(x2.numpy()[:, 1:m] - main).max() > 0.1
     cem.sample(warr([7], dtype=int), warr(mu), warr(sigma), warr(mu_rl), 0.3, m, True, x2)
     np.testing.assert_array_equal(x2.numpy(), x)
+    # an offset draws as the seed that far ahead would, and leaves the seed alone without advance
+    seed5 = warr([5], dtype=int)
+    cem.sample(seed5, warr(mu), warr(sigma), warr(mu_rl), 0.3, m, True, x2, seed_offset=2, advance=False)
+    np.testing.assert_array_equal(x2.numpy(), x)
+    assert seed5.numpy()[0] == 5
+    cem.advance_seed(seed5, 6)
+    assert seed5.numpy()[0] == 11
 
 
 @pytest.mark.parametrize("mppi", [False, True])

@@ -175,6 +175,8 @@ class PlannerBase:
                 cfg.samples,
                 cfg.include_means,
                 self.samples,
+                seed_offset=it,
+                advance=False,
             )
             self._evaluate()
             cem.select_elites(
@@ -196,6 +198,7 @@ class PlannerBase:
                 self.mu,
                 self.sigma,
             )
+        cem.advance_seed(self.seed, cfg.iterations)  # iteration it drew from seed + it
         self._command()
         cem.shift(self.mu, self.sigma, self.dim == NQ, self.mu_prev, self.sigma_prev, self.has_prev)
 
