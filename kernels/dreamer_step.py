@@ -42,21 +42,17 @@ ROLES = 4
 BLOCK_DIM = 512
 """Threads per block on CUDA (the CPU runs each block as one thread): the fastest of 128-1024 on an
 H100 for B <= 16 (1024 was 7% faster at B = 64)."""
-MEASURED_ON_GPU = False
-"""Whether this version of the kernel has been timed on a GPU. ``dreamer_step="auto"`` fuses on
-CUDA only once it has: the previous version (the solve as two further launches per step) measured
-on an H100 ([256, 256] networks, ``scripts/bench_dreamer.py``, ``docs/results/dreamer_step_h100.*``)
-0.75x the layer path at B=1 (1.25 ms against 0.93 ms at H=16: one block per network streams all of
-its weights through one SM and is latency-bound, where the per-layer SIMT launches spread each
-layer over every SM), 1.16x at B=16, 1.5x at B=64 and 0.4x at B=128 (the layer path's shared
-GEMMs read each weight once for all robots). This version (the solve in the launch behind a
-per-robot counter, one call site per layer pass) is tested on the CPU only. On the CPU the fused
-step is always used (5.2x faster than the layer path at B=1 with [16, 16] networks and H=4,
+FUSED_ON_CUDA = False
+"""Whether ``dreamer_step="auto"`` fuses on CUDA: no, by measurement. On an H100 ([256, 256]
+networks, H = 16, ``scripts/bench_dreamer.py``) this version (the solve in the launch behind a
+per-robot counter, one call site per layer pass) ran at 0.54x / 0.82x / 0.61x / 0.14x the layer
+path's speed at B = 1 / 16 / 64 / 128 (``docs/results/dreamer_step_insolve_h100.*``), slower
+than its predecessor (the solve as two further launches: 0.75x / 1.16x / 1.5x / 0.4x,
+``dreamer_step_h100.*``), whose wins at 16 <= B <= 64 moved the whole planner step by ~1%. One
+block per network streams all of its weights through one SM and is latency-bound, where the
+per-layer SIMT launches spread each layer over every SM. On the CPU the fused step is always used
+(5.2x faster than the layer path at B = 1 with [16, 16] networks and H = 4,
 ``bench_dreamer.py --quick``)."""
-FUSED_MIN_ROBOTS = 16
-FUSED_MAX_ROBOTS = 64
-"""The robot counts where the previous version measured faster on CUDA (used once
-:data:`MEASURED_ON_GPU`)."""
 MAX_WIDTH = 512
 """Widest layer (input, hidden or output) the fused step takes; wider networks run layer by layer."""
 
@@ -116,7 +112,7 @@ def use_fused(dynamics: LagrangianWeights, policy: MLPWeights, num_robots: int, 
         return False
     if not wp.get_device(device).is_cuda:
         return True
-    return MEASURED_ON_GPU and FUSED_MIN_ROBOTS <= num_robots <= FUSED_MAX_ROBOTS
+    return FUSED_ON_CUDA
 
 
 def fused_supported(dynamics: LagrangianWeights, policy: MLPWeights) -> bool:

@@ -82,16 +82,16 @@ class PlannerConfig:
     """How the Dreamer rollout advances a step: ``"fused"`` (all four networks and the solve of a
     step in one launch, a block per robot and network, float32; :mod:`pepc_warp.kernels.dreamer_step`),
     ``"layers"`` (a launch per layer, in the GEMM precision) or ``"auto"``: fused on the CPU, layers
-    on CUDA until the current fused kernel is timed there
-    (:data:`pepc_warp.kernels.dreamer_step.MEASURED_ON_GPU`; its previous version measured 0.75x at
-    B = 1 and 1.16-1.5x at 16 <= B <= 64 on an H100)."""
+    on CUDA, where the fused kernel measured slower at every B timed on an H100
+    (:data:`pepc_warp.kernels.dreamer_step.FUSED_ON_CUDA`)."""
     concurrent: bool = True
     """CUDA: evaluate the mass, potential and force networks on three streams (concurrent branches
     of the graph); False runs them in turn on one stream."""
     use_graph: bool = True
     """Capture a whole control step in a CUDA graph (CUDA devices; ignored on the CPU)."""
     seed: int = 0
-    """Seed of Warp's RNG (advanced on the device every iteration)."""
+    """Seed of Warp's RNG (on the device, iteration k of a control step draws from seed + k; the
+    seed advances by the iteration count every step)."""
 
     def __post_init__(self) -> None:
         if min(self.horizon, self.iterations, self.samples, self.elites) < 1 or self.policy_samples < 0:
