@@ -78,6 +78,34 @@ def elite_rank_kernel(
         best_out[b, iteration] = r
 
 
+@wp.kernel(enable_backward=False)
+def elite_rank_split_kernel(
+    returns_in: wp.array2d[float],
+    iteration: int,
+    lanes: int,
+    # outputs
+    elite_out: wp.array2d[int],
+    best_out: wp.array2d[float],
+):
+    """:func:`elite_rank_kernel` with ``lanes`` threads (one block) per sample, each counting a
+    strided slice of the other samples."""
+    b, s, lane = wp.tid()
+    r = returns_in[b, s]
+    part = wp.int32(0)
+    j = lane
+    while j < returns_in.shape[1]:
+        rj = returns_in[b, j]
+        if rj > r or (rj == r and j < s):
+            part += 1
+        j += lanes
+    rank = wp.tile_extract(wp.tile_sum(wp.tile(part)), 0)
+    if lane == 0:
+        if rank < elite_out.shape[1]:
+            elite_out[b, rank] = s
+        if rank == 0:
+            best_out[b, iteration] = r
+
+
 ELITE_LANES = 32
 """Threads sharing one robot's elite weights on CUDA (each weighs a strided slice of the elites,
 then the block sums them); 1 on the CPU. A single thread per robot walking its 60 elites twice
@@ -145,6 +173,42 @@ def refit_kernel(
     mu_out[b, k, d] = momentum * m + (1.0 - momentum) * mu_out[b, k, d]
     sig = momentum * wp.sqrt(var) + (1.0 - momentum) * sigma_out[b, k, d]
     sigma_out[b, k, d] = wp.clamp(sig, sigma_min, sigma_max)
+
+
+@wp.kernel(enable_backward=False)
+def refit_split_kernel(
+    samples_in: wp.array4d[float],
+    elite_in: wp.array2d[int],
+    weights_in: wp.array2d[float],
+    momentum: float,
+    sigma_min: float,
+    sigma_max: float,
+    lanes: int,
+    # outputs
+    mu_out: wp.array3d[float],
+    sigma_out: wp.array3d[float],
+):
+    """:func:`refit_kernel` with ``lanes`` threads (one block) per (robot, step, coordinate), each
+    summing a strided slice of the elites."""
+    b, k, d, lane = wp.tid()
+    n_e = elite_in.shape[1]
+    part = wp.float32(0.0)
+    e = lane
+    while e < n_e:
+        part += weights_in[b, e] * samples_in[b, elite_in[b, e], k, d]
+        e += lanes
+    m = wp.tile_extract(wp.tile_sum(wp.tile(part)), 0)
+    part = wp.float32(0.0)
+    e = lane
+    while e < n_e:
+        x = samples_in[b, elite_in[b, e], k, d] - m
+        part += weights_in[b, e] * x * x
+        e += lanes
+    var = wp.tile_extract(wp.tile_sum(wp.tile(part)), 0)
+    if lane == 0:
+        mu_out[b, k, d] = momentum * m + (1.0 - momentum) * mu_out[b, k, d]
+        sig = momentum * wp.sqrt(var) + (1.0 - momentum) * sigma_out[b, k, d]
+        sigma_out[b, k, d] = wp.clamp(sig, sigma_min, sigma_max)
 
 
 @wp.kernel(enable_backward=False)
@@ -244,19 +308,21 @@ def select_elites(
     elite: wp.array2d[int],
     weights: wp.array2d[float],
     best: wp.array2d[float],
+    split: int | None = None,
 ) -> None:
     """Top-``E`` samples by return into ``elite`` (B, E) with their weights (B, E); the best
-    return of this iteration into ``best[:, iteration]``."""
+    return of this iteration into ``best[:, iteration]``. ``split``: lanes per sample of the rank
+    (0: a thread per sample; default :func:`split_lanes`)."""
     b, s = returns.shape
     if elite.shape[0] != b or elite.shape[1] > s or weights.shape != elite.shape:
         raise ValueError(f"elite/weights must be (B={b}, E<={s}); got {elite.shape}, {weights.shape}")
-    wp.launch(
-        elite_rank_kernel,
-        dim=(b, s),
-        inputs=[returns, int(iteration)],
-        outputs=[elite, best],
-        device=returns.device,
-    )
+    lanes = split_lanes(b * s, returns.device) if split is None else int(split)
+    if lanes > 0:
+        wp.launch(elite_rank_split_kernel, dim=(b, s, lanes), inputs=[returns, int(iteration), lanes],
+                  outputs=[elite, best], block_dim=lanes, device=returns.device)  # fmt: skip
+    else:
+        wp.launch(elite_rank_kernel, dim=(b, s), inputs=[returns, int(iteration)], outputs=[elite, best],
+                  device=returns.device)  # fmt: skip
     lanes = ELITE_LANES if returns.device.is_cuda else 1
     wp.launch(
         elite_weights_kernel,
@@ -277,15 +343,33 @@ def refit(
     sigma_max: float,
     mu: wp.array3d[float],
     sigma: wp.array3d[float],
+    split: int | None = None,
 ) -> None:
-    """Blend the elites' weighted Gaussian into (mu, sigma), in place."""
-    wp.launch(
-        refit_kernel,
-        dim=mu.shape,
-        inputs=[samples, elite, weights, float(momentum), float(sigma_min), float(sigma_max)],
-        outputs=[mu, sigma],
-        device=mu.device,
-    )
+    """Blend the elites' weighted Gaussian into (mu, sigma), in place. ``split``: lanes per
+    (robot, step, coordinate) (0: a thread each; default :func:`split_lanes`)."""
+    lanes = split_lanes(mu.size, mu.device) if split is None else int(split)
+    args = [samples, elite, weights, float(momentum), float(sigma_min), float(sigma_max)]
+    if lanes > 0:
+        b, h, d = mu.shape
+        wp.launch(refit_split_kernel, dim=(b, h, d, lanes), inputs=[*args, lanes], outputs=[mu, sigma],
+                  block_dim=lanes, device=mu.device)  # fmt: skip
+    else:
+        wp.launch(refit_kernel, dim=mu.shape, inputs=args, outputs=[mu, sigma], device=mu.device)
+
+
+SPLIT_BELOW = 1 << 14
+"""Items (robot x sample for the rank, robot x step x coordinate for the refit) under which each
+gets :data:`ELITE_LANES` threads on CUDA: with fewer items than about one per eight CUDA cores of an
+H100 (132 SMs x 128), a thread per item leaves the GPU idle and its serial loop (over the S samples
+or the elites, a dependent load each) is the latency. At B = 1 (530 samples, 16 x 18 means) a
+thread per item took ~10 us (rank) and ~17 us (refit) per iteration on an H100 (CUPTI,
+``bench_planner.py --kernel-profile``)."""
+
+
+def split_lanes(items: int, device) -> int:
+    """Lanes per item of the rank and refit launches: :data:`ELITE_LANES` below
+    :data:`SPLIT_BELOW` items on CUDA, else 0 (a thread per item; always on the CPU)."""
+    return ELITE_LANES if wp.get_device(device).is_cuda and items < SPLIT_BELOW else 0
 
 
 def warm_start(

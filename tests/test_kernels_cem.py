@@ -53,8 +53,9 @@ def test_sample_statistics_and_groups():
     assert seed5.numpy()[0] == 11
 
 
+@pytest.mark.parametrize("split", [0, 1], ids=["thread_per_item", "split_lanes"])
 @pytest.mark.parametrize("mppi", [False, True])
-def test_elites_and_refit_match_torch(mppi):
+def test_elites_and_refit_match_torch(mppi, split):
     rng = np.random.default_rng(1)
     b, s, h, d, e = 3, 47, 4, 6, 9
     returns = rng.standard_normal((b, s)).astype(np.float32)
@@ -66,7 +67,7 @@ def test_elites_and_refit_match_torch(mppi):
     weights = wp.zeros((b, e), dtype=float, device=DEV)
     best = wp.zeros((b, 2), dtype=float, device=DEV)
     temp = 0.7
-    cem.select_elites(warr(returns), 1, temp, mppi, elite, weights, best)
+    cem.select_elites(warr(returns), 1, temp, mppi, elite, weights, best, split=split)
     r64 = torch.as_tensor(returns, dtype=torch.float64)
     top_r, top_i = torch.sort(r64, dim=1, descending=True, stable=True)
     top_r, top_i = top_r[:, :e], top_i[:, :e]
@@ -76,7 +77,7 @@ def test_elites_and_refit_match_torch(mppi):
     assert rel_err(weights.numpy(), w) < TOL
     mu, sig = warr(mu0), warr(sig0)
     beta = 0.8
-    cem.refit(warr(samples), elite, weights, beta, 0.25, 0.9, mu, sig)
+    cem.refit(warr(samples), elite, weights, beta, 0.25, 0.9, mu, sig, split=split)
     x = torch.as_tensor(samples, dtype=torch.float64)
     el = torch.gather(x, 1, top_i[:, :, None, None].expand(-1, -1, h, d))
     wb = w[:, :, None, None]
