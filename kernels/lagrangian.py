@@ -28,7 +28,6 @@ from typing import Any
 import warp as wp
 
 from . import dense_cublas
-from .block_mlp import block_sync
 from .mlp import (
     MLPWeights,
     Scratch,
@@ -164,20 +163,22 @@ def seed_scale(qdot_in: wp.array2d[float], p: int) -> float:
     return s
 
 
-@wp.func
-def _tangent_w(
+@wp.kernel(enable_backward=False)
+def mass_tangent_w_kernel(
     o_in: wp.array2d[float],
     do_in: wp.array2d[float],
     qdot_in: wp.array2d[float],
     qddot_in: wp.array2d[float],
     with_qddot: int,
-    p: int,
-    j: int,
+    # outputs
     w_out: wp.array2d[float],
     wd_out: wp.array2d[float],
     y_out: wp.array2d[float],
 ):
-    """Column ``j`` of the first half of the full-mass tangent (see :func:`mass_tangent_w_kernel`)."""
+    """Full mass, first half: ``w = L^T v`` and ``wdot = Ldot^T v``, and with ``with_qddot`` also
+    ``y = L^T qddot`` for the inverse dynamics' ``M qddot`` (one thread per (point, j), so that
+    neighbouring threads read neighbouring entries of the point's L row)."""
+    p, j = wp.tid()
     oj = o_in[p, j]
     vj = qdot_in[p, j]
     lj = softplus(oj)
@@ -200,56 +201,6 @@ def _tangent_w(
         y_out[p, j] = sy
 
 
-@wp.func
-def _tangent_full(
-    o_in: wp.array2d[float],
-    do_in: wp.array2d[float],
-    qdot_in: wp.array2d[float],
-    w_in: wp.array2d[float],
-    wd_in: wp.array2d[float],
-    p: int,
-    i: int,
-    mdv_out: wp.array2d[float],
-    seed_out: wp.array2d(dtype=Any),
-    scale_out: wp.array[float],
-):
-    """Row ``i`` of the second half of the full-mass tangent (see :func:`mass_tangent_full_kernel`)."""
-    inv = 1.0 / seed_scale(qdot_in, p)
-    oi = o_in[p, i]
-    gi = sigmoid(oi)
-    vi = qdot_in[p, i]
-    wi = w_in[p, i]
-    acc = gi * do_in[p, i] * wi + softplus(oi) * wd_in[p, i]
-    seed_out[p, i] = seed_out.dtype(vi * wi * gi * inv)
-    for j in range(i):
-        m = _lower(i, j)
-        wj = w_in[p, j]
-        acc += do_in[p, m] * wj + o_in[p, m] * wd_in[p, j]
-        seed_out[p, m] = seed_out.dtype(vi * wj * inv)
-    mdv_out[p, i] = acc
-    if i == 0:
-        scale_out[p] = 1.0 / inv
-
-
-@wp.kernel(enable_backward=False)
-def mass_tangent_w_kernel(
-    o_in: wp.array2d[float],
-    do_in: wp.array2d[float],
-    qdot_in: wp.array2d[float],
-    qddot_in: wp.array2d[float],
-    with_qddot: int,
-    # outputs
-    w_out: wp.array2d[float],
-    wd_out: wp.array2d[float],
-    y_out: wp.array2d[float],
-):
-    """Full mass, first half: ``w = L^T v`` and ``wdot = Ldot^T v``, and with ``with_qddot`` also
-    ``y = L^T qddot`` for the inverse dynamics' ``M qddot`` (one thread per (point, j), so that
-    neighbouring threads read neighbouring entries of the point's L row)."""
-    p, j = wp.tid()
-    _tangent_w(o_in, do_in, qdot_in, qddot_in, with_qddot, p, j, w_out, wd_out, y_out)
-
-
 @wp.kernel(enable_backward=False)
 def mass_tangent_full_kernel(
     o_in: wp.array2d[float],
@@ -266,47 +217,21 @@ def mass_tangent_full_kernel(
     ``dK/dL_ij = v_i w_j`` of ``K = 1/2 v^T M v`` on the network outputs, divided by
     :func:`seed_scale` (written to ``scale_out``); one thread per (point, i)."""
     p, i = wp.tid()
-    _tangent_full(o_in, do_in, qdot_in, w_in, wd_in, p, i, mdv_out, seed_out, scale_out)
-
-
-@wp.kernel(enable_backward=False)
-def mass_tangent_block_kernel(
-    o_in: wp.array2d[float],
-    do_in: wp.array2d[float],
-    qdot_in: wp.array2d[float],
-    qddot_in: wp.array2d[float],
-    with_qddot: int,
-    lanes: int,
-    # outputs
-    w_out: wp.array2d[float],
-    wd_out: wp.array2d[float],
-    y_out: wp.array2d[float],
-    mdv_out: wp.array2d[float],
-    seed_out: wp.array2d(dtype=Any),
-    scale_out: wp.array[float],
-):
-    """Both halves of the full-mass tangent in one launch: a block of ``lanes`` threads per point
-    (one thread on the CPU) computes ``w``/``wdot`` (and ``y``), waits at the block barrier, then
-    ``Mdot qdot`` and the seed from them."""
-    p, lane = wp.tid()
-    j = lane
-    while j < NQ:
-        _tangent_w(o_in, do_in, qdot_in, qddot_in, with_qddot, p, j, w_out, wd_out, y_out)
-        j += lanes
-    block_sync()
-    i = lane
-    while i < NQ:
-        _tangent_full(o_in, do_in, qdot_in, w_out, wd_out, p, i, mdv_out, seed_out, scale_out)
-        i += lanes
-
-
-TANGENT_BLOCK_MAX_ROWS = 1 << 14
-"""Points up to which the full-mass tangent runs as one launch of a block per point
-(:func:`mass_tangent_block_kernel`, :data:`TANGENT_LANES` threads each; the latency-bound Dreamer
-steps and small planner batches) instead of two launches of a thread per (point, coordinate)
-(bandwidth-bound large batches, whose 32-thread blocks would halve occupancy)."""
-TANGENT_LANES = 32
-"""Threads per point of the one-launch tangent on CUDA (>= 18 coordinates: one warp)."""
+    inv = 1.0 / seed_scale(qdot_in, p)
+    oi = o_in[p, i]
+    gi = sigmoid(oi)
+    vi = qdot_in[p, i]
+    wi = w_in[p, i]
+    acc = gi * do_in[p, i] * wi + softplus(oi) * wd_in[p, i]
+    seed_out[p, i] = seed_out.dtype(vi * wi * gi * inv)
+    for j in range(i):
+        m = _lower(i, j)
+        wj = w_in[p, j]
+        acc += do_in[p, m] * wj + o_in[p, m] * wd_in[p, j]
+        seed_out[p, m] = seed_out.dtype(vi * wj * inv)
+    mdv_out[p, i] = acc
+    if i == 0:
+        scale_out[p] = 1.0 / inv
 
 
 @wp.kernel(enable_backward=False)
@@ -449,25 +374,8 @@ def forward_head_kernel(
         qdot_out[p, i] = v + qdd[i] * dt
 
 
-@wp.func
-def _system_entry(
-    o_in: wp.array2d[float],
-    p: int,
-    i: int,
-    j: int,
-    eps: float,
-) -> float:
-    """``M[i, j] = (L L^T)[i, j] + eps delta_ij`` of point ``p``."""
-    acc = wp.float32(0.0)
-    for k in range(wp.min(i, j) + 1):
-        acc += _l_entry(o_in, p, i, k) * _l_entry(o_in, p, j, k)
-    if i == j:
-        acc += eps
-    return acc
-
-
-@wp.kernel(enable_backward=False, module="unique")
-def forward_block_solve_kernel(
+@wp.kernel(enable_backward=False)
+def forward_system_kernel(
     o_in: wp.array2d[float],
     u_in: wp.array2d[float],
     mdv_in: wp.array2d[float],
@@ -478,37 +386,44 @@ def forward_block_solve_kernel(
     mass_std_in: wp.array[float],
     pot_std_in: wp.array[float],
     eps: float,
+    # outputs
+    m_out: wp.array3d[float],
+    rhs_out: wp.array2d[float],
+):
+    """The linear system of the forward dynamics for the block solve: ``M = L L^T + eps I`` and
+    ``B u + H - c - G``, one thread per (point, i, j)."""
+    p, i, j = wp.tid()
+    acc = wp.float32(0.0)
+    for k in range(wp.min(i, j) + 1):
+        acc += _l_entry(o_in, p, i, k) * _l_entry(o_in, p, j, k)
+    if i == j:
+        acc += eps
+    m_out[p, i, j] = acc
+    if j == 0:
+        bu = wp.float32(0.0)
+        if i >= NROOT:
+            bu = u_in[p, i - NROOT]
+        c = mdv_in[p, i] - gk_in[p, i] * gk_scale_in[p] / mass_std_in[i]
+        rhs_out[p, i] = bu + h_in[p, i] - c - gv_in[p, i] / pot_std_in[i]
+
+
+@wp.kernel(enable_backward=False, module="unique")
+def forward_block_solve_kernel(
+    m_in: wp.array3d[float],
+    rhs_in: wp.array2d[float],
     q_in: wp.array2d[float],
     qdot_in: wp.array2d[float],
     dt: float,
-    lanes: int,
-    m_tmp: wp.array3d[float],
-    rhs_tmp: wp.array2d[float],
     # outputs
     qddot_out: wp.array2d[float],
     q_out: wp.array2d[float],
     qdot_out: wp.array2d[float],
 ):
-    """One block per point: the block's ``lanes`` threads (one on the CPU) write ``M = L L^T +
-    eps I`` and ``B u + H - c - G`` to the point's scratch, meet at the block barrier, then solve
-    ``qddot = M^-1 rhs`` by Warp's cooperative tile Cholesky and step paper eq. 3 (``q_out`` /
-    ``qdot_out`` may alias ``q_in`` / ``qdot_in``)."""
-    p, lane = wp.tid()
-    e = lane
-    while e < NQ * NQ:
-        i = e // NQ
-        j = e - i * NQ
-        m_tmp[p, i, j] = _system_entry(o_in, p, i, j, eps)
-        if j == 0:
-            bu = wp.float32(0.0)
-            if i >= NROOT:
-                bu = u_in[p, i - NROOT]
-            c = mdv_in[p, i] - gk_in[p, i] * gk_scale_in[p] / mass_std_in[i]
-            rhs_tmp[p, i] = bu + h_in[p, i] - c - gv_in[p, i] / pot_std_in[i]
-        e += lanes
-    block_sync()
-    m = wp.tile_load(m_tmp[p], shape=(NQ, NQ))
-    rhs = wp.tile_load(rhs_tmp[p], shape=(NQ,))
+    """One block per point: cooperative Cholesky solve ``qddot = M^-1 rhs`` and the step of paper
+    eq. 3 (``q_out``/``qdot_out`` may alias ``q_in``/``qdot_in``)."""
+    p = wp.tid()
+    m = wp.tile_load(m_in[p], shape=(NQ, NQ))
+    rhs = wp.tile_load(rhs_in[p], shape=(NQ,))
     qdd = wp.tile_cholesky_solve(wp.tile_cholesky(m), rhs)
     q = wp.tile_load(q_in[p], shape=(NQ,))
     v = wp.tile_load(qdot_in[p], shape=(NQ,))
@@ -756,17 +671,10 @@ def lagrangian_terms(
     if w.mass_kind == "full":
         wv, wdv = ws.w[:rows], ws.wd[:rows]
         qdd = qdot if qddot is None else qddot  # (an unread stand-in without qddot)
-        first = [o, do, qdot, qdd, int(qddot is not None)]
-        if rows <= TANGENT_BLOCK_MAX_ROWS:
-            lanes = TANGENT_LANES if q.device.is_cuda else 1
-            wp.launch(mass_tangent_block_kernel, dim=(rows, lanes), inputs=[*first, lanes],
-                      outputs=[wv, wdv, ws.y[:rows], ws.mdv[:rows], seed_h, ws.gk_scale[:rows]], block_dim=lanes,
-                      device=q.device)  # fmt: skip
-        else:
-            wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=first, outputs=[wv, wdv, ws.y[:rows]],
-                      device=q.device)  # fmt: skip
-            wp.launch(mass_tangent_full_kernel, dim=(rows, NQ), inputs=[o, do, qdot, wv, wdv],
-                      outputs=[ws.mdv[:rows], seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
+        wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o, do, qdot, qdd, int(qddot is not None)],
+                  outputs=[wv, wdv, ws.y[:rows]], device=q.device)  # fmt: skip
+        wp.launch(mass_tangent_full_kernel, dim=(rows, NQ), inputs=[o, do, qdot, wv, wdv],
+                  outputs=[ws.mdv[:rows], seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
     else:
         wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot],
                   outputs=[ws.mdv[:rows], seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
@@ -887,12 +795,18 @@ def forward_solve(
     block = solve == "block" or (solve == "auto" and rows <= BLOCK_SOLVE_MAX_ROWS)
     if w.mass_kind == "full" and block:
         m, rhs = ws.system(rows)
-        lanes = BLOCK_SOLVE_DIM if q.device.is_cuda else 1
-        terms = [ws.o[:rows], u, ws.mdv[:rows], ws.gk[:rows], ws.gk_scale[:rows], ws.gv[:rows], ws.h[:rows]]
+        wp.launch(
+            forward_system_kernel,
+            dim=(rows, NQ, NQ),
+            inputs=[ws.o[:rows], u, ws.mdv[:rows], ws.gk[:rows], ws.gk_scale[:rows], ws.gv[:rows], ws.h[:rows]]
+            + [w.mass.in_std, w.potential.in_std, w.eps],
+            outputs=[m, rhs],
+            device=q.device,
+        )
         wp.launch_tiled(
             forward_block_solve_kernel,
             dim=rows,
-            inputs=[*terms, w.mass.in_std, w.potential.in_std, w.eps, q, qdot, float(dt), lanes, m, rhs],
+            inputs=[m, rhs, q, qdot, float(dt)],
             outputs=[qddot, q_out, qdot_out],
             block_dim=BLOCK_SOLVE_DIM,
             device=q.device,

@@ -66,26 +66,6 @@ def test_inverse_dynamics(setup):
     assert rel_err(tau, tau_ref) < TOL
 
 
-@pytest.mark.parametrize("tangent", ["one_launch", "two_launches"])
-def test_inverse_dynamics_tangent_paths(setup, tangent, monkeypatch):
-    """The full-mass tangent as one block-per-point launch (small batches) and as two
-    thread-per-coordinate launches (large ones) against float64, on fresh random states."""
-    from pepc_warp.kernels import lagrangian
-
-    if tangent == "two_launches":
-        monkeypatch.setattr(lagrangian, "TANGENT_BLOCK_MAX_ROWS", 0)
-    nets, ws = setup
-    seed = int(np.random.default_rng().integers(1 << 20))
-    q, qd = random_state(seed)
-    qdd = rounded(torch.randn(ROWS, 18, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)) * 3.0)
-    tau = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd)).numpy()
-    assert rel_err(tau, ref.inverse_dynamics(nets, q, qd, qdd).detach()) < TOL
-    lagrangian_terms(ws, f32(q), f32(qd))
-    _, c, _, _ = ref.dynamics_terms(nets, q, qd)
-    c_w = ws.mdv.numpy() - ws.gk.numpy() * ws.gk_scale.numpy()[:, None] / nets.mass_net.in_std.numpy()
-    assert rel_err(c_w, c.detach()) < TOL
-
-
 @pytest.mark.parametrize("solve", ["thread", "block"])
 def test_forward_step_inverts_inverse(setup, solve):
     nets, ws = setup
