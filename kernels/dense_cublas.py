@@ -9,8 +9,14 @@ and tangent scaling to the epilogue kernels of :mod:`.dense_epilogue`.
 
 With ``float16`` the products are half (cuBLAS sums in float32 and rounds the result) and hidden
 operands arrive and leave in half (:func:`~.mlp.hidden_dtype`), so no conversion pass runs between
-layers; only float32 network inputs and seeds are rounded to half on the way in, and float32
-outputs are written from the half product.
+layers; float32 outputs are written from the half product.
+
+Widths that are not whole 16-byte rows (18 joint coordinates, the 171 mass-factor entries, value
+heads of 1) are padded (:data:`ALIGN_BYTES`, :func:`set_padding`): weights once, with zeros;
+operands either arrive as :func:`zero_padded_view` s (the planner's input kernels, seeds and unit
+seeds write them so, in the GEMM dtype) or are copied into zero-padded buffers. Measured on an
+H100 (``bench_planner.py --also-unpadded``, ``docs/results/planner_padding_h100.*``): 76.6 ->
+65.5 ms per control step at B = 4096, H = 8 and 3.11 -> 2.81 ms at B = 1, H = 16 (float16).
 
 Nothing is allocated while a graph is captured: the operand copies and products live in buffers
 of the caller's :class:`~.mlp.Scratch` (the planner's workspaces, freed with them), created on the
