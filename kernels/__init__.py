@@ -9,11 +9,14 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
 - :mod:`.lagrangian`: Lagrangian dynamics terms, inverse dynamics, forward step (Cholesky);
 - :mod:`.block_mlp`: whole MLPs inside one thread block (forward, tangent, adjoint), and
   :mod:`.dreamer_step`: the Dreamer rollout's four networks in one launch per step;
+- :mod:`.dreamer_grid`: the whole Dreamer rollout of a few robots in one launch, each layer spread
+  over the grid, grid-wide barriers between the phases;
 - :mod:`.cem`: sampling, top-k elites, MPPI weights, refit with momentum, warm start, shift;
 - :mod:`.trajectory`: finite differences, actuator, reward/value inputs, returns, commands.
 """
 
 from .cem import refit, sample, select_elites, shift, warm_start
+from .dreamer_grid import GridDreamerRollout, grid_rollout
 from .dreamer_step import DreamerStep, fused_dreamer_step
 from .lagrangian import (
     MASS_KINDS,
@@ -66,6 +69,7 @@ __all__ = [
     "PRECISIONS",
     "DenseLayer",
     "DreamerStep",
+    "GridDreamerRollout",
     "LagrangianWeights",
     "LagrangianWorkspace",
     "MLPWeights",
@@ -82,6 +86,7 @@ __all__ = [
     "forward_command",
     "forward_solve",
     "fused_dreamer_step",
+    "grid_rollout",
     "forward_step",
     "hidden_dtype",
     "inverse_command",

@@ -1,11 +1,14 @@
-"""Latency of the planners' Dreamer rollout: the fused step (one launch of the four networks per
+"""Latency of the planners' Dreamer rollout: the grid rollout (the whole rollout in one launch,
+:mod:`pepc_warp.kernels.dreamer_grid`) and the fused step (one launch of the four networks per
 step, :mod:`pepc_warp.kernels.dreamer_step`) against the layer-by-layer path.
 
-For each robot count B and horizon H, both paths roll out the same random networks (the paper's
+For each robot count B and horizon H, every path rolls out the same random networks (the paper's
 sizes, [256, 256] tanh, full mass matrix, unless --hidden) from the same states, each captured in
 one CUDA graph (CUDA) and timed with device events: median of --repeats launches after warm-up.
-The fused step is timed at every --block-dims; the rollouts' largest difference (relative to the
-states' scale) is printed beside the times. Writes <out>/dreamer.csv and prints a short table last.
+The fused step is timed at every --block-dims, the grid rollout at every --grid-block-dims and
+--grids (0: its default grid); the rollouts' largest difference from the layer path (relative to
+the states' scale) is printed beside the times. Writes <out>/dreamer.csv and prints a short table
+last.
 
   python scripts/bench_dreamer.py --out bench_out                     # GPU
   python scripts/bench_dreamer.py --out /tmp/d --quick                # CPU smoke test
@@ -36,7 +39,7 @@ except ImportError:
 
 import warp as wp  # noqa: E402
 
-from pepc_warp.kernels import dreamer_step, trajectory  # noqa: E402
+from pepc_warp.kernels import dreamer_grid, dreamer_step, trajectory  # noqa: E402
 from pepc_warp.kernels.mlp import PRECISIONS  # noqa: E402
 from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks  # noqa: E402
 from pepc_warp.robots import go1  # noqa: E402
@@ -47,7 +50,10 @@ def parse_args(argv=None):
     p.add_argument("--out", required=True, type=Path, help="folder for dreamer.csv")
     p.add_argument("--robots", type=int, nargs="+", default=[1, 4, 16, 64, 256])
     p.add_argument("--horizons", type=int, nargs="+", default=[8, 16])
-    p.add_argument("--block-dims", type=int, nargs="+", default=[128, 256, 512, 1024])
+    p.add_argument("--block-dims", type=int, nargs="*", default=[512], help="fused step block sizes (none: skip)")
+    p.add_argument("--grid-block-dims", type=int, nargs="*", default=[dreamer_grid.BLOCK_DIM],
+                   help="grid rollout block sizes (none: skip)")  # fmt: skip
+    p.add_argument("--grids", type=int, nargs="+", default=[0], help="grid rollout block counts (0: its default)")
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--precision", default=PlannerConfig.precision, choices=PRECISIONS,
                    help="GEMM precision of the layer-by-layer path (the fused step is float32)")  # fmt: skip
@@ -58,7 +64,7 @@ def parse_args(argv=None):
     args = p.parse_args(argv)
     if args.quick:
         args.robots, args.horizons, args.hidden, args.repeats = [1, 3], [4], [16, 16], 5
-        args.block_dims = args.block_dims[:1]
+        args.block_dims, args.grid_block_dims, args.grids = args.block_dims[:1], args.grid_block_dims[:1], [0]
     return args
 
 
@@ -116,7 +122,8 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     device = wp.get_device(args.device) if args.device else wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
     nets = warp_networks(random_networks(hidden=tuple(args.hidden), mass_kind="full", seed=0), device)
-    block_dims = args.block_dims if device.is_cuda else [1]
+    block_dims = (args.block_dims if device.is_cuda else [1]) if args.block_dims else []
+    grid_block_dims = args.grid_block_dims if device.is_cuda else [dreamer_grid.BLOCK_DIM][: len(args.grid_block_dims)]
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
     for robots in args.robots:
@@ -139,20 +146,37 @@ def main(argv=None) -> int:
                 t_fused, q_fused = rollout_timer(fused, device, args.repeats, args.warmup)
                 row[f"fused{bd}_ms"] = round(t_fused, 4)
                 row[f"fused{bd}_rel_diff"] = float(np.abs(q_fused - q_layers).max() / max(scale, 1e-12))
+            grid_ok = dreamer_grid.supported(nets.dynamics, nets.policy, robots)
+            for bd in grid_block_dims if grid_ok else []:
+                for g in args.grids if device.is_cuda else [0]:
+                    grid = InverseDynamicsPlanner(nets, dataclasses.replace(cfg, dreamer_step="grid"), robots, device)
+                    grid._grid = dreamer_grid.GridDreamerRollout(
+                        nets.dynamics, nets.policy, robots, grid.q_default, grid.torque_limit, cfg.kp, cfg.kd,
+                        go1.ACTION_SCALE, nets.dt, block_dim=bd, grid=g or None,
+                    )  # fmt: skip
+                    grid._set_state(z)
+                    t_grid, q_grid = rollout_timer(grid, device, args.repeats, args.warmup)
+                    name = f"grid{bd}" + (f"x{g}" if g else "")
+                    row[f"{name}_blocks"] = grid._grid.grid
+                    row[f"{name}_ms"] = round(t_grid, 4)
+                    row[f"{name}_rel_diff"] = float(np.abs(q_grid - q_layers).max() / max(scale, 1e-12))
             rows.append(row)
             print(row, flush=True)
+    names = list(dict.fromkeys(k[: -len("_ms")] for r in rows for k in r if k.endswith("_ms") and k != "layers_ms"))
     with open(args.out / "dreamer.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        fields = list(dict.fromkeys(k for r in rows for k in r))
+        writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows(rows)
-    print(f"=== Dreamer rollout, median ms ({rows[0]['device']}; layers at {args.precision}; fused float32) ===")
-    head = f"{'B':>5} {'H':>3} {'layers':>9}" + "".join(f" {'fused' + str(b):>10}" for b in block_dims)
+    print(f"=== Dreamer rollout, median ms ({rows[0]['device']}; layers at {args.precision}; fused, grid float32) ===")
+    head = f"{'B':>5} {'H':>3} {'layers':>9}" + "".join(f" {n:>13}" for n in names)
     print(head + "  speedup (best)  max rel diff")
     for r in rows:
-        fused = [r[f"fused{b}_ms"] for b in block_dims]
-        diff = max(r[f"fused{b}_rel_diff"] for b in block_dims)
-        print(f"{r['robots']:>5} {r['horizon']:>3} {r['layers_ms']:>9.3f}" + "".join(f" {t:>10.3f}" for t in fused)
-              + f"  {r['layers_ms'] / min(fused):>8.2f}x      {diff:.1e}")  # fmt: skip
+        times = [r.get(f"{n}_ms", float("nan")) for n in names]
+        diffs = [r[f"{n}_rel_diff"] for n in names if f"{n}_rel_diff" in r]
+        best = min((t for t in times if t == t), default=float("nan"))
+        print(f"{r['robots']:>5} {r['horizon']:>3} {r['layers_ms']:>9.3f}" + "".join(f" {t:>13.3f}" for t in times)
+              + f"  {r['layers_ms'] / best:>8.2f}x      {max(diffs, default=0.0):.1e}")  # fmt: skip
     return 0
 
 

@@ -8,7 +8,7 @@ import warnings
 import numpy as np
 import warp as wp
 
-from pepc_warp.kernels import cem, dense_cublas, dreamer_step, trajectory
+from pepc_warp.kernels import cem, dense_cublas, dreamer_grid, dreamer_step, trajectory
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_step
 from pepc_warp.kernels.mlp import Scratch, hidden_dtype, mlp_forward, padded_inputs
 from pepc_warp.robots import go1
@@ -95,13 +95,27 @@ class PlannerBase:
         self._policy_scratch = Scratch(2, b * max(networks.policy.max_hidden, 1), dev)
         self.q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=dev)
         self.torque_limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=dev)
+        self._grid = None
+        """The grid rollout (:class:`~pepc_warp.kernels.dreamer_grid.GridDreamerRollout`), or None."""
+        grid_ok = dreamer_grid.supported(networks.dynamics, networks.policy, b)
+        if cfg.dreamer_step == "grid" and not grid_ok:
+            raise ValueError(f"dreamer_step='grid' takes 1..{dreamer_grid.MAX_ROBOTS} robots, layers up to "
+                             f"{dreamer_grid.MAX_WIDTH} wide and a scalar potential")  # fmt: skip
+        if cfg.dreamer_step == "grid" or (
+            cfg.dreamer_step == "auto" and dreamer_grid.use_grid(networks.dynamics, networks.policy, b, dev)
+        ):
+            self._grid = dreamer_grid.GridDreamerRollout(networks.dynamics, networks.policy, b, self.q_default,
+                                                         self.torque_limit, cfg.kp, cfg.kd, go1.ACTION_SCALE,
+                                                         networks.dt)  # fmt: skip
         self._fused = None
         """The fused Dreamer step (:class:`~pepc_warp.kernels.dreamer_step.DreamerStep`), or None."""
         supported = dreamer_step.fused_supported(networks.dynamics, networks.policy)
         if cfg.dreamer_step == "fused" and not supported:
             raise ValueError(f"dreamer_step='fused' takes layers up to {dreamer_step.MAX_WIDTH} wide")
         if cfg.dreamer_step == "fused" or (
-            cfg.dreamer_step == "auto" and dreamer_step.use_fused(networks.dynamics, networks.policy, b, dev)
+            cfg.dreamer_step == "auto"
+            and self._grid is None
+            and dreamer_step.use_fused(networks.dynamics, networks.policy, b, dev)
         ):
             self._fused = dreamer_step.DreamerStep(networks.dynamics, networks.policy, b, self.q_default,
                                                    self.torque_limit, cfg.kp, cfg.kd, go1.ACTION_SCALE,
@@ -205,6 +219,9 @@ class PlannerBase:
     def _dreamer_rollout(self) -> None:
         """Algorithm 1: ``a_k = pi(z_k)``, ``z_{k+1} = d(z_k, a_k)`` from the current state."""
         nets, cfg = self.nets, self.config
+        if self._grid is not None:  # the whole rollout in one launch
+            dreamer_grid.grid_rollout(self._grid, self.q0, self.qdot0, self._rq, self._rqd, self.q_rl, self.a_rl)
+            return
         wp.copy(self._rq, self.q0)
         wp.copy(self._rqd, self.qdot0)
         if self._fused is not None:  # one launch per step: the four networks and the solve

@@ -9,7 +9,7 @@ from pepc_warp.kernels.trajectory import PENALTIES
 from pepc_warp.robots import go1
 
 WEIGHTINGS = ("elite", "mppi")
-DREAMER_STEPS = ("auto", "fused", "layers")
+DREAMER_STEPS = ("auto", "grid", "fused", "layers")
 COMMANDS = ("pd_inversion", "joint_position")
 
 

@@ -1,0 +1,102 @@
+"""The grid rollout (the whole Dreamer rollout in one launch, one launch per phase on the CPU) on
+Warp's CPU device, against the float64 PyTorch rollout of Algorithm 1, the layer path and the
+fused step."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from pepc_warp.kernels import dreamer_grid, trajectory
+from pepc_warp.kernels.lagrangian import NQ, NU
+from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks
+from pepc_warp.planning import reference as ref
+from pepc_warp.robots import go1
+
+DEV = "cpu"
+TOL = 1e-4
+CFG = PlannerConfig(horizon=5, iterations=2, samples=6, policy_samples=2, elites=2)
+
+
+def rel_err(a, b) -> float:
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
+
+
+def states(n, rng):
+    z = np.zeros((n, 36), dtype=np.float32)
+    z[:, 2] = go1.NOMINAL_BASE_HEIGHT
+    z[:, 6:18] = go1.DEFAULT_JOINT_POS + 0.05 * rng.standard_normal((n, 12))
+    z[:, 18:] = 0.5 * rng.standard_normal((n, 18))
+    return z
+
+
+def rollout(planner, z):
+    planner._set_state(z)
+    trajectory.split_state(planner.z, planner.q0, planner.qdot0)
+    planner._dreamer_rollout()
+    return planner.q_rl.numpy().copy(), planner.a_rl.numpy().copy()
+
+
+@pytest.mark.parametrize(
+    ("mass_kind", "hidden", "activation", "robots"),
+    [("full", (32, 24), "tanh", 3), ("diagonal", (20, 16, 24), "elu", 2), ("full", (40,), "softplus", 1)],
+)
+def test_grid_rollout_matches_float64_reference(mass_kind, hidden, activation, robots):
+    seed = int(np.random.SeedSequence().entropy % (2**31))  # fresh inputs each run (printed on failure)
+    rng = np.random.default_rng(seed)
+    nets = random_networks(hidden=hidden, mass_kind=mass_kind, activation=activation, seed=seed % 1000)
+    planner = InverseDynamicsPlanner(warp_networks(nets, DEV), dataclasses.replace(CFG, dreamer_step="grid"), robots,
+                                     DEV)  # fmt: skip
+    assert planner._grid is not None and planner._fused is None
+    assert planner._grid.phases_per_step == 2 * (len(hidden) + 1) + 1
+    z = states(robots, rng)
+    q_rl, a_rl = rollout(planner, z)
+    zt = torch.as_tensor(z, dtype=torch.float64)
+    q_ref, a_ref = ref.dreamer_rollout(nets.to(torch.float64), zt[:, :18], zt[:, 18:], CFG.horizon)
+    assert rel_err(q_rl, q_ref.detach()) < TOL, f"seed {seed}"
+    assert rel_err(a_rl, a_ref.detach()) < TOL, f"seed {seed}"
+    q_again, a_again = rollout(planner, z)  # the buffers are reused: a second rollout is the same
+    np.testing.assert_array_equal(q_again, q_rl)
+    np.testing.assert_array_equal(a_again, a_rl)
+    np.testing.assert_allclose(planner._rq.numpy(), q_rl[:, -1], rtol=0, atol=0)  # the final state q_H
+
+
+def test_grid_plan_matches_fused_and_layers():
+    """A whole control step (two, with the warm start) plans the same targets whichever path rolls
+    the Dreamer out."""
+    rng = np.random.default_rng()
+    nets = warp_networks(random_networks(hidden=(24, 24), seed=int(rng.integers(1000))), DEV)
+    z = states(2, rng)
+    targets = {}
+    for mode in ("grid", "fused", "layers"):
+        cfg = dataclasses.replace(CFG, dreamer_step=mode, precision="float32")
+        planner = InverseDynamicsPlanner(nets, cfg, 2, DEV)
+        planner.plan(z)
+        targets[mode] = planner.plan(z).numpy().copy()
+    assert np.isfinite(targets["grid"]).all()
+    assert rel_err(targets["grid"], targets["fused"]) < TOL
+    assert rel_err(targets["grid"], targets["layers"]) < TOL
+
+
+def test_grid_bad_input():
+    nets = warp_networks(random_networks(hidden=(8, 8), seed=0), DEV)
+    assert not dreamer_grid.use_grid(nets.dynamics, nets.policy, 1, DEV)  # the CPU fuses per step
+    assert dreamer_grid.supported(nets.dynamics, nets.policy, dreamer_grid.MAX_ROBOTS)
+    assert not dreamer_grid.supported(nets.dynamics, nets.policy, dreamer_grid.MAX_ROBOTS + 1)
+    with pytest.raises(ValueError, match="robots"):
+        InverseDynamicsPlanner(nets, dataclasses.replace(CFG, dreamer_step="grid"), dreamer_grid.MAX_ROBOTS + 1, DEV)
+    wide = warp_networks(random_networks(hidden=(dreamer_grid.MAX_WIDTH + 8,), seed=0), DEV)
+    assert not dreamer_grid.supported(wide.dynamics, wide.policy, 1)
+    zeros = wp.zeros(NU, dtype=float, device=DEV)
+    with pytest.raises(ValueError, match="block_dim"):
+        dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, 1, zeros, zeros, 1.0, 1.0, 1.0, 0.02, block_dim=48)
+    roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, 2, zeros, zeros, 20.0, 0.5, 0.25, 0.02)
+    q = wp.zeros((2, NQ), dtype=float, device=DEV)
+    q_rl, a_rl = wp.zeros((2, 3, NQ), dtype=float, device=DEV), wp.zeros((2, 3, NU), dtype=float, device=DEV)
+    with pytest.raises(ValueError, match="qdot0 must have shape"):
+        dreamer_grid.grid_rollout(roll, q, wp.zeros((1, NQ), dtype=float, device=DEV), q, q, q_rl, a_rl)
+    with pytest.raises(ValueError, match="q_rl, a_rl"):
+        dreamer_grid.grid_rollout(roll, q, q, q, q, q_rl, wp.zeros((2, 4, NU), dtype=float, device=DEV))
