@@ -79,11 +79,15 @@ class PlannerConfig:
     (Warp tile GEMMs, :class:`~pepc_warp.kernels.TileConfig`). Small batches (the Dreamer rollout
     of a few robots) run Warp SIMT kernels either way."""
     dreamer_step: str = "auto"
-    """How the Dreamer rollout advances a step: ``"fused"`` (all four networks and the solve of a
-    step in one launch, a block per robot and network, float32; :mod:`pepc_warp.kernels.dreamer_step`),
-    ``"layers"`` (a launch per layer, in the GEMM precision) or ``"auto"``: fused on the CPU, layers
-    on CUDA, where the fused kernel measured slower at every B timed on an H100
-    (:data:`pepc_warp.kernels.dreamer_step.FUSED_ON_CUDA`)."""
+    """How the Dreamer rollout advances: ``"grid"`` (the whole rollout of up to
+    :data:`pepc_warp.kernels.dreamer_grid.MAX_ROBOTS` robots in one launch, each layer spread over
+    the grid, float32; :mod:`pepc_warp.kernels.dreamer_grid`), ``"fused"`` (all four networks and
+    the solve of a step in one launch, a block per robot and network, float32;
+    :mod:`pepc_warp.kernels.dreamer_step`), ``"layers"`` (a launch per layer, in the GEMM precision)
+    or ``"auto"``: fused on the CPU; on CUDA the grid rollout where
+    :data:`pepc_warp.kernels.dreamer_grid.GRID_ON_CUDA` (for up to ``AUTO_MAX_ROBOTS`` robots),
+    else layers (the fused kernel measured slower at every B timed on an H100,
+    :data:`pepc_warp.kernels.dreamer_step.FUSED_ON_CUDA`)."""
     concurrent: bool = True
     """CUDA: evaluate the mass, potential and force networks on three streams (concurrent branches
     of the graph); False runs them in turn on one stream."""
