@@ -157,7 +157,7 @@ def _row(a_off: int, j: int, n_rows: int, n_cols: int) -> int:
 
 
 @wp.func
-def _rows_dot(
+def rows_dot(
     a: wp.array[float],
     a_off: int,
     n_rows: int,
@@ -228,7 +228,7 @@ def block_layer(
         bias = float(0.0)
         if wl < ROWS and j0 + wl < n_out:
             bias = net.b[bo + j0 + wl]  # loaded before the products: its latency hides behind theirs
-        z, zt = _rows_dot(net.w, wo, n_out, n_in, j0, buf, x_off, t_off, wl, ws)
+        z, zt = rows_dot(net.w, wo, n_out, n_in, j0, buf, x_off, t_off, wl, ws)
         u = wl
         while u < ROWS:
             j = j0 + u
@@ -267,7 +267,7 @@ def block_layer_reverse(
     ws, nw, wid, wl = _lane_geometry(lane, lanes)
     k0 = wid * ROWS
     while k0 < n_in:
-        g, unused = _rows_dot(net.wt, wo, n_in, n_out, k0, buf, g_off, -1, wl, ws)
+        g, unused = rows_dot(net.wt, wo, n_in, n_out, k0, buf, g_off, -1, wl, ws)
         u = wl
         while u < ROWS:
             k = k0 + u

@@ -43,6 +43,7 @@ from .block_mlp import (
     PackedMLP,
     block_sync,
     pack_mlp,
+    rows_dot,
     shared_row,
     vec8,
     warp_sum8,
@@ -101,9 +102,16 @@ class GridModel:
     extra: int
     """Offset of the robot's :data:`EXTRA` floats."""
     lmax: int
-    """Layers of the deepest network: the forward phases of a step."""
+    """Layers of the deepest network."""
+    first_layer: int
+    """First layer run by the forward phases: 1 when the solve (and ``init``) run every network's
+    input layer for their robot (:attr:`GridDreamerRollout.fold_input`), else 0."""
+    fold_heads: int
+    """1: no heads phase; the mass's top adjoint warps build the seed they need, the solve computes
+    ``Mdot qdot``, the torques and the record (:attr:`GridDreamerRollout.fold_heads`)."""
     heads: int
-    """Phase (within a step) of the heads; the reverse phases follow."""
+    """Phase (within a step) of the heads, or of the first reverse phase when folded; the reverse
+    phases follow."""
     solve: int
     """Phase (within a step) of the solve; ``solve + 1`` phases make a step."""
 
@@ -170,6 +178,11 @@ class GridDreamerRollout:
         block_dim: Threads per block on CUDA (a multiple of 32 in [64, 1024]).
         grid: Blocks on CUDA (default: enough for one output group per warp in the widest phase,
             at most one per SM).
+        fold_input: Run every network's input layer in the solve (and ``init``) block of its robot
+            rather than in a phase of its own (networks with a hidden layer; one phase fewer a step).
+        fold_heads: Let the mass network's top adjoint warps build their seed and the solve compute
+            ``Mdot qdot`` and the torques, rather than a heads phase (a mass network with a hidden
+            layer, blocks of at most 512 threads; one phase fewer a step).
     """
 
     def __init__(
@@ -185,6 +198,8 @@ class GridDreamerRollout:
         dt: float,
         block_dim: int = BLOCK_DIM,
         grid: int | None = None,
+        fold_input: bool = True,
+        fold_heads: bool = True,
     ):
         if block_dim < 64 or block_dim % 32 != 0 or block_dim > 1024:
             raise ValueError(f"block_dim must be a multiple of 32 in [64, 1024], got {block_dim}")
@@ -208,9 +223,14 @@ class GridDreamerRollout:
         m.net_size = (2 + 3 * m.depth + 5) * w
         m.extra = NETS * m.net_size
         m.lmax = max(layers)
-        m.heads = m.lmax
-        m.solve = m.heads + max(layers[MASS] - 1, layers[POTENTIAL] - 2, 0) + 1
-        if 2 * w + 4 * 32 + NQ * NQ > SHARED_FLOATS:
+        self.fold_input = bool(fold_input) and min(layers) >= 2
+        self.fold_heads = bool(fold_heads) and layers[MASS] >= 2 and (not self.device.is_cuda or block_dim <= 512)
+        m.first_layer = int(self.fold_input)
+        m.fold_heads = int(self.fold_heads)
+        lag = 1 - m.fold_heads
+        m.heads = m.lmax - m.first_layer
+        m.solve = m.heads + max(layers[MASS] - 2 + lag, layers[POTENTIAL] - 2, 0) + 1
+        if 2 * w + 4 * 32 > SHARED_FLOATS or _S_END > SHARED_FLOATS:
             raise ValueError(f"width {w} exceeds the block items' shared memory")
         self.model = m
         self.num_robots = int(num_robots)
@@ -218,7 +238,7 @@ class GridDreamerRollout:
         self.phases_per_step = m.solve + 1
         if self.device.is_cuda:
             sms = wp.get_device(self.device).sm_count
-            widest = max(self._groups(nets, p) for p in range(m.lmax))
+            widest = max(self._groups(nets, p) for p in range(m.first_layer, m.lmax))
             need = math.ceil(self.num_robots * widest / (self.block_dim // WARP_SIZE))
             self.grid = int(grid) if grid is not None else max(1, min(sms, need))
             if not 1 <= self.grid <= sms:
@@ -263,6 +283,13 @@ __syncthreads();
 return 0;
 """
 
+_FENCE = """
+#if defined(__CUDA_ARCH__)
+__threadfence();
+#endif
+return 0;
+"""
+
 _SYNC_WARP = """
 #if defined(__CUDA_ARCH__)
 __syncwarp();
@@ -284,6 +311,12 @@ def _grid_barrier(counter: wp.array[int], target: int) -> int:
     """Every block of the grid waits here until ``target`` blocks have arrived (the launch's
     barriers count on from zero); orders all their earlier writes before everyone's later reads.
     A no-op on the CPU (one launch per phase)."""
+    ...
+
+
+@wp.func_native(_FENCE)
+def _fence() -> int:
+    """Order this thread's writes before its later accesses for the whole device (``__threadfence``)."""
     ...
 
 
@@ -370,7 +403,8 @@ def _rows_dot_cg(
 
 @wp.func
 def _forward_groups(m: GridModel, n: int, p: int) -> int:
-    """Output groups of network ``n`` in forward phase ``p`` (0 when it has no layer ``p``)."""
+    """Output groups of layer ``p`` of network ``n`` (0 when it has no layer ``p``, and for the
+    potential's unused scalar output)."""
     net = _net(m, n)
     last = net.n_layers - 1
     if p > last or (n == POTENTIAL and p == last):
@@ -380,11 +414,12 @@ def _forward_groups(m: GridModel, n: int, p: int) -> int:
 
 @wp.func
 def _reverse_layer(m: GridModel, n: int, r: int) -> int:
-    """The adjoint layer of network ``n`` in reverse phase ``r`` (0 = heads), or -1 (layers >= 1
-    only: the input layer's adjoint runs in the solve)."""
+    """The adjoint layer of network ``n`` in reverse phase ``r`` (0 = heads, or the first reverse
+    phase when folded), or -1 (layers >= 1 only: the input layer's adjoint runs in the solve)."""
     if n == MASS:
-        li = m.mass.n_layers - r
-        if r >= 1 and li >= 1:
+        lag = 1 - m.fold_heads
+        li = m.mass.n_layers - 1 - (r - lag)
+        if r >= lag and li >= 1:
             return li
     elif n == POTENTIAL:
         li = m.potential.n_layers - 1 - r
@@ -440,19 +475,79 @@ def _forward_item(m: GridModel, s: GridState, n: int, p: int, b: int, j0: int, w
         u += ws
 
 
+# a warp's shared floats when it builds the mass seed itself (fold_heads): o, v, w, seed
+WARP_FLOATS = 512
+_W_O, _W_V, _W_W, _W_SEED = 0, 176, 208, 240
+
+
 @wp.func
-def _reverse_item(m: GridModel, s: GridState, n: int, li: int, b: int, k0: int, wl: int, ws: int):
+def _warp_seed(m: GridModel, s: GridState, b: int, buf: wp.array[float], base: int, wl: int, ws: int):
+    """The scaled adjoint seed of K for robot ``b`` at ``buf[base + _W_SEED:]``, built by one warp
+    from the mass outputs and qdot (as :func:`_heads`)."""
+    n_o = m.mass.dims[m.mass.n_layers]
+    o_off = _off(m, MASS, 0)
+    i = wl
+    while i < n_o:
+        buf[base + _W_O + i] = _ldcg(s.act, b, o_off + i)
+        i += ws
+    i = wl
+    while i < NQ:
+        buf[base + _W_V + i] = _ldcg(s.qdot, b, i)
+        i += ws
+    _sync_warp()
+    o = base + _W_O
+    v = base + _W_V
+    sw = base + _W_W
+    seed = base + _W_SEED
+    inv = 1.0 / _seed_scale(buf, v)
+    if m.full != 0:
+        j = wl
+        while j < NQ:
+            aw = softplus(buf[o + j]) * buf[v + j]
+            for ii in range(j + 1, NQ):
+                aw += buf[o + _lower(ii, j)] * buf[v + ii]
+            buf[sw + j] = aw
+            j += ws
+        _sync_warp()
+        i = wl
+        while i < NQ:
+            vi = buf[v + i]
+            buf[seed + i] = vi * buf[sw + i] * sigmoid(buf[o + i]) * inv
+            for jj in range(i):
+                buf[seed + _lower(i, jj)] = vi * buf[sw + jj] * inv
+            i += ws
+    else:
+        i = wl
+        while i < NQ:
+            vi = buf[v + i]
+            buf[seed + i] = 0.5 * vi * vi * sigmoid(buf[o + i]) * inv
+            i += ws
+    _sync_warp()
+
+
+@wp.func
+def _reverse_item(
+    m: GridModel, s: GridState, n: int, li: int, b: int, k0: int, buf: wp.array[float], wid: int, wl: int, ws: int
+):  # fmt: skip
     """Inputs ``k0 .. k0 + ROWS`` of the adjoint of layer ``li >= 1`` of network ``n``:
     ``g_in = (g W) * s_in`` (one warp)."""
     net = _net(m, n)
     n_in = net.dims[li]
     n_out = net.dims[li + 1]
     g_off = _off(m, n, 2 + (li + 1) % 2)
-    if li == net.n_layers - 1:
+    top = li == net.n_layers - 1
+    if top:
         g_off = _off(m, n, 4)
     out_off = _off(m, n, 2 + li % 2)
     s_off = _off_h(m, n, 1, li - 1)
-    g, unused = _rows_dot_cg(net.wt, net.w_off[li], n_in, n_out, k0, s.act, b, g_off, -1, wl, ws)
+    g = vec8()
+    if top and n == MASS and m.fold_heads != 0:
+        base = wid * WARP_FLOATS
+        _warp_seed(m, s, b, buf, base, wl, ws)
+        g, unused = rows_dot(net.wt, net.w_off[li], n_in, n_out, k0, buf, base + _W_SEED, -1, wl, ws)
+        _sync_warp()  # the warp's next item rewrites its shared floats
+    else:
+        g, unused = _rows_dot_cg(net.wt, net.w_off[li], n_in, n_out, k0, s.act, b, g_off, -1, wl, ws)
     u = wl
     while u < ROWS:
         k = k0 + u
@@ -629,17 +724,58 @@ def _warp_cholesky_solve(buf: wp.array[float], mm: int, d: int, rhs: int, y: int
         _sync_warp()
 
 
+# the solve's shared floats: o, do, v, w, wdot, dK/dx, dV/dx, rhs, y, pivots, Mdot qdot, u, M
+_S_O, _S_DO, _S_V, _S_W, _S_WD, _S_GK, _S_GV = 0, 192, 384, 416, 448, 480, 512
+_S_RHS, _S_Y, _S_D, _S_MDV, _S_U, _S_M = 544, 576, 608, 640, 672, 704
+_S_END = _S_M + NQ * NQ
+
+
+@wp.func
+def _layer_groups(m: GridModel, p: int) -> int:
+    """Output groups of layer ``p`` over the four networks, for one robot."""
+    total = int(0)
+    for n in range(NETS):
+        total += _forward_groups(m, n, p)
+    return total
+
+
+@wp.func
+def _group_net(m: GridModel, p: int, r: int):
+    """(network, group within it) of group ``r`` of layer ``p`` over the four networks."""
+    n = int(-1)
+    for nn in range(NETS):
+        c = _forward_groups(m, nn, p)
+        if n < 0:
+            if r < c:
+                n = nn
+            else:
+                r -= c
+    return n, r
+
+
+@wp.func
+def _block_input_layer(m: GridModel, s: GridState, b: int, lane: int, lanes: int):
+    """Layer 0 of every network for robot ``b`` by the warps of one block (after its inputs were
+    written by this block: a fence and a barrier first)."""
+    _fence()
+    block_sync()
+    ws = wp.min(lanes, WARP_SIZE)
+    nw = lanes // ws
+    wid = lane // ws
+    wl = lane - wid * ws
+    gi = wid
+    total = _layer_groups(m, 0)
+    while gi < total:
+        n, r = _group_net(m, 0, gi)
+        _forward_item(m, s, n, 0, b, r * ROWS, wl, ws)
+        gi += nw
+
+
 @wp.func
 def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lane: int, lanes: int):
-    """Block item of robot ``b``: dK/dx and dV/dx (the input layers' adjoints), the forward
-    dynamics solve, the step, the record ``q_{k+1}`` and the next inputs."""
-    w = m.width
-    so = 0
-    sg = w  # dK/dx at sg, dV/dx at sg + 32
-    rhs = w + 64
-    y = rhs + 32
-    d = y + 32
-    mm = d + 32
+    """Block item of robot ``b``: dK/dx and dV/dx (the input layers' adjoints), with ``fold_heads``
+    also ``Mdot qdot``, the torques and the record ``a_k``; the forward dynamics solve, the step,
+    the record ``q_{k+1}``, the next inputs and with ``first_layer = 1`` the next input layers."""
     ws = wp.min(lanes, WARP_SIZE)
     nw = lanes // ws
     wid = lane // ws
@@ -658,26 +794,80 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
         u = wl
         while u < ROWS:
             if k0 + u < NQ:
-                buf[sg + (gi // 3) * 32 + k0 + u] = g[u]
+                buf[_S_GK + (gi // 3) * 32 + k0 + u] = g[u]
             u += ws
         gi += nw
     n_o = m.mass.dims[m.mass.n_layers]
-    o_off = _off(m, MASS, 0)
     i = lane
     while i < n_o:
-        buf[so + i] = _ldcg(s.act, b, o_off + i)
+        buf[_S_O + i] = _ldcg(s.act, b, _off(m, MASS, 0) + i)
+        if m.fold_heads != 0:
+            buf[_S_DO + i] = _ldcg(s.act, b, _off(m, MASS, 1) + i)
+        i += lanes
+    i = lane
+    while i < NQ:
+        buf[_S_V + i] = _ldcg(s.qdot, b, i)
         i += lanes
     block_sync()
     e = m.extra
-    scale = _ldcg(s.act, b, e + E_SCALE)
+    scale = float(0.0)
+    if m.fold_heads != 0:
+        scale = _seed_scale(buf, _S_V)
+        if m.full != 0:
+            j = lane
+            while j < NQ:
+                oj = buf[_S_O + j]
+                vj = buf[_S_V + j]
+                aw = softplus(oj) * vj
+                awd = sigmoid(oj) * buf[_S_DO + j] * vj
+                for ii in range(j + 1, NQ):
+                    c = _lower(ii, j)
+                    vi = buf[_S_V + ii]
+                    aw += buf[_S_O + c] * vi
+                    awd += buf[_S_DO + c] * vi
+                buf[_S_W + j] = aw
+                buf[_S_WD + j] = awd
+                j += lanes
+            block_sync()
+            i = lane
+            while i < NQ:
+                oi = buf[_S_O + i]
+                acc = sigmoid(oi) * buf[_S_DO + i] * buf[_S_W + i] + softplus(oi) * buf[_S_WD + i]
+                for jj in range(i):
+                    c = _lower(i, jj)
+                    acc += buf[_S_DO + c] * buf[_S_W + jj] + buf[_S_O + c] * buf[_S_WD + jj]
+                buf[_S_MDV + i] = acc
+                i += lanes
+        else:
+            i = lane
+            while i < NQ:
+                buf[_S_MDV + i] = sigmoid(buf[_S_O + i]) * buf[_S_DO + i] * buf[_S_V + i]
+                i += lanes
+        i = lane
+        while i < NU:
+            a = _ldcg(s.act, b, _off(m, POLICY, 0) + i)
+            jq = NROOT + i
+            buf[_S_U + i] = actuator(a, _ldcg(s.q, b, jq), buf[_S_V + jq], m.q_default[i], m.kp, m.kd,
+                                     m.action_scale, m.torque_limit[i])  # fmt: skip
+            s.a_rl[b, k, i] = a
+            i += lanes
+    else:
+        scale = _ldcg(s.act, b, e + E_SCALE)
+        i = lane
+        while i < NQ:
+            buf[_S_MDV + i] = _ldcg(s.act, b, e + E_MDV + i)
+            if i < NU:
+                buf[_S_U + i] = _ldcg(s.act, b, e + E_U + i)
+            i += lanes
+    block_sync()
     h_off = _off(m, FORCE, 0)
     i = lane
     while i < NQ:
         bu = float(0.0)
         if i >= NROOT:
-            bu = _ldcg(s.act, b, e + E_U + i - NROOT)
-        c = _ldcg(s.act, b, e + E_MDV + i) - buf[sg + i] * scale / m.mass.in_std[i]
-        buf[rhs + i] = bu + _ldcg(s.act, b, h_off + i) - c - buf[sg + 32 + i] / m.potential.in_std[i]
+            bu = buf[_S_U + i - NROOT]
+        cor = buf[_S_MDV + i] - buf[_S_GK + i] * scale / m.mass.in_std[i]  # Coriolis c = Mdot qdot - dK/dq
+        buf[_S_RHS + i] = bu + _ldcg(s.act, b, h_off + i) - cor - buf[_S_GV + i] / m.potential.in_std[i]
         i += lanes
     if m.full != 0:
         p = lane
@@ -686,34 +876,35 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
             j = p - i * NQ
             acc = float(0.0)
             for kk in range(wp.min(i, j) + 1):
-                acc += _l_at(buf, so, i, kk) * _l_at(buf, so, j, kk)
+                acc += _l_at(buf, _S_O, i, kk) * _l_at(buf, _S_O, j, kk)
             if i == j:
                 acc += m.eps
-            buf[mm + p] = acc
+            buf[_S_M + p] = acc
             p += lanes
         block_sync()
         if wid == 0:
-            _warp_cholesky_solve(buf, mm, d, rhs, y, wl, ws)
+            _warp_cholesky_solve(buf, _S_M, _S_D, _S_RHS, _S_Y, wl, ws)
     else:
         i = lane
         while i < NQ:
-            buf[rhs + i] = buf[rhs + i] / (softplus(buf[so + i]) + m.eps)
+            buf[_S_RHS + i] = buf[_S_RHS + i] / (softplus(buf[_S_O + i]) + m.eps)
             i += lanes
     block_sync()
     dt = m.dt
     i = lane
     while i < NQ:
-        qdd = buf[rhs + i]
+        qdd = buf[_S_RHS + i]
         q = _ldcg(s.q, b, i)
-        v = _ldcg(s.qdot, b, i)
-        v1 = v + qdd * dt
+        v = buf[_S_V + i]
         q1 = q + v * dt + qdd * dt * dt
         s.q[b, i] = q1
-        s.qdot[b, i] = v1
+        s.qdot[b, i] = v + qdd * dt
         s.q_rl[b, k, i] = q1
         i += lanes
     block_sync()
     _write_inputs(m, s, b, lane, lanes)
+    if m.first_layer != 0:
+        _block_input_layer(m, s, b, lane, lanes)
 
 
 @wp.func
@@ -734,26 +925,30 @@ def _phase(m: GridModel, s: GridState, g: int, blk: int, lane: int, lanes: int, 
                 i += lanes
             block_sync()
             _write_inputs(m, s, b, lane, lanes)
+            if m.first_layer != 0:
+                _block_input_layer(m, s, b, lane, lanes)
+            block_sync()
             b += grid
         return
     k = (g - 1) // (m.solve + 1)
     p = g - 1 - k * (m.solve + 1)
-    if p == m.heads or p == m.solve:  # block items first (block-uniform)
+    if p == m.solve or (p == m.heads and m.fold_heads == 0):  # block items first (block-uniform)
         b = blk
         while b < nb:
-            if p == m.heads:
-                _heads(m, s, k, b, buf, lane, lanes)
-            else:
+            if p == m.solve:
                 _solve(m, s, k, b, buf, lane, lanes)
+            else:
+                _heads(m, s, k, b, buf, lane, lanes)
+            block_sync()
             b += grid
     if p == m.solve:
         return
     # warp items: groups of ROWS outputs of any (robot, network); blocks past the block items first
     per_robot = int(0)
-    for n in range(NETS):
-        if p < m.heads:
-            per_robot += _forward_groups(m, n, p)
-        else:
+    if p < m.heads:
+        per_robot = _layer_groups(m, p + m.first_layer)
+    else:
+        for n in range(NETS):
             per_robot += _reverse_groups(m, n, p - m.heads)
     total = per_robot * nb
     first = (blk + grid - nb % grid) % grid
@@ -761,23 +956,19 @@ def _phase(m: GridModel, s: GridState, g: int, blk: int, lane: int, lanes: int, 
     while item < total:
         b = item // per_robot
         r = item - b * per_robot
-        n = int(-1)
-        for nn in range(NETS):  # the network of this group, r its group within it
-            c = int(0)
-            if p < m.heads:
-                c = _forward_groups(m, nn, p)
-            else:
-                c = _reverse_groups(m, nn, p - m.heads)
-            if n < 0:
-                if r < c:
-                    n = nn
-                else:
-                    r -= c
-        j0 = r * ROWS
         if p < m.heads:
-            _forward_item(m, s, n, p, b, j0, wl, ws)
+            n, j = _group_net(m, p + m.first_layer, r)
+            _forward_item(m, s, n, p + m.first_layer, b, j * ROWS, wl, ws)
         else:
-            _reverse_item(m, s, n, _reverse_layer(m, n, p - m.heads), b, j0, wl, ws)
+            n = int(-1)
+            for nn in range(NETS):  # the network of this group, r its group within it
+                c = _reverse_groups(m, nn, p - m.heads)
+                if n < 0:
+                    if r < c:
+                        n = nn
+                    else:
+                        r -= c
+            _reverse_item(m, s, n, _reverse_layer(m, n, p - m.heads), b, r * ROWS, buf, wid, wl, ws)
         item += grid * nw
 
 

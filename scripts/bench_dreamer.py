@@ -44,6 +44,9 @@ from pepc_warp.kernels.mlp import PRECISIONS  # noqa: E402
 from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks  # noqa: E402
 from pepc_warp.robots import go1  # noqa: E402
 
+FOLDS = {"both": (True, True), "input": (True, False), "heads": (False, True), "none": (False, False)}
+"""``--grid-folds``: (fold_input, fold_heads) of :class:`~pepc_warp.kernels.dreamer_grid.GridDreamerRollout`."""
+
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -54,6 +57,8 @@ def parse_args(argv=None):
     p.add_argument("--grid-block-dims", type=int, nargs="*", default=[dreamer_grid.BLOCK_DIM],
                    help="grid rollout block sizes (none: skip)")  # fmt: skip
     p.add_argument("--grids", type=int, nargs="+", default=[0], help="grid rollout block counts (0: its default)")
+    p.add_argument("--grid-folds", nargs="+", default=["both"], choices=list(FOLDS),
+                   help="grid rollout phase folds (GridDreamerRollout fold_input / fold_heads)")  # fmt: skip
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--precision", default=PlannerConfig.precision, choices=PRECISIONS,
                    help="GEMM precision of the layer-by-layer path (the fused step is float32)")  # fmt: skip
@@ -149,17 +154,21 @@ def main(argv=None) -> int:
             grid_ok = dreamer_grid.supported(nets.dynamics, nets.policy, robots)
             for bd in grid_block_dims if grid_ok else []:
                 for g in args.grids if device.is_cuda else [0]:
-                    grid = InverseDynamicsPlanner(nets, dataclasses.replace(cfg, dreamer_step="grid"), robots, device)
-                    grid._grid = dreamer_grid.GridDreamerRollout(
-                        nets.dynamics, nets.policy, robots, grid.q_default, grid.torque_limit, cfg.kp, cfg.kd,
-                        go1.ACTION_SCALE, nets.dt, block_dim=bd, grid=g or None,
-                    )  # fmt: skip
-                    grid._set_state(z)
-                    t_grid, q_grid = rollout_timer(grid, device, args.repeats, args.warmup)
-                    name = f"grid{bd}" + (f"x{g}" if g else "")
-                    row[f"{name}_blocks"] = grid._grid.grid
-                    row[f"{name}_ms"] = round(t_grid, 4)
-                    row[f"{name}_rel_diff"] = float(np.abs(q_grid - q_layers).max() / max(scale, 1e-12))
+                    for fold in args.grid_folds:
+                        gcfg = dataclasses.replace(cfg, dreamer_step="grid")
+                        grid = InverseDynamicsPlanner(nets, gcfg, robots, device)
+                        fold_input, fold_heads = FOLDS[fold]
+                        grid._grid = dreamer_grid.GridDreamerRollout(
+                            nets.dynamics, nets.policy, robots, grid.q_default, grid.torque_limit, cfg.kp, cfg.kd,
+                            go1.ACTION_SCALE, nets.dt, block_dim=bd, grid=g or None, fold_input=fold_input,
+                            fold_heads=fold_heads,
+                        )  # fmt: skip
+                        grid._set_state(z)
+                        t_grid, q_grid = rollout_timer(grid, device, args.repeats, args.warmup)
+                        name = f"grid{bd}" + (f"x{g}" if g else "") + ("" if fold == "both" else f"-{fold}")
+                        row[f"{name}_blocks"] = grid._grid.grid
+                        row[f"{name}_ms"] = round(t_grid, 4)
+                        row[f"{name}_rel_diff"] = float(np.abs(q_grid - q_layers).max() / max(scale, 1e-12))
             rows.append(row)
             print(row, flush=True)
     names = list(dict.fromkeys(k[: -len("_ms")] for r in rows for k in r if k.endswith("_ms") and k != "layers_ms"))

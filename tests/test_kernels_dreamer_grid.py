@@ -44,14 +44,21 @@ def rollout(planner, z):
     ("mass_kind", "hidden", "activation", "robots"),
     [("full", (32, 24), "tanh", 3), ("diagonal", (20, 16, 24), "elu", 2), ("full", (40,), "softplus", 1)],
 )
-def test_grid_rollout_matches_float64_reference(mass_kind, hidden, activation, robots):
+@pytest.mark.parametrize(("fold_input", "fold_heads"), [(True, True), (False, False), (True, False), (False, True)])
+def test_grid_rollout_matches_float64_reference(mass_kind, hidden, activation, robots, fold_input, fold_heads):
     seed = int(np.random.SeedSequence().entropy % (2**31))  # fresh inputs each run (printed on failure)
     rng = np.random.default_rng(seed)
     nets = random_networks(hidden=hidden, mass_kind=mass_kind, activation=activation, seed=seed % 1000)
-    planner = InverseDynamicsPlanner(warp_networks(nets, DEV), dataclasses.replace(CFG, dreamer_step="grid"), robots,
-                                     DEV)  # fmt: skip
+    wn = warp_networks(nets, DEV)
+    planner = InverseDynamicsPlanner(wn, dataclasses.replace(CFG, dreamer_step="grid"), robots, DEV)
     assert planner._grid is not None and planner._fused is None
-    assert planner._grid.phases_per_step == 2 * (len(hidden) + 1) + 1
+    assert planner._grid.fold_input and planner._grid.fold_heads  # the defaults
+    planner._grid = dreamer_grid.GridDreamerRollout(
+        wn.dynamics, wn.policy, robots, planner.q_default, planner.torque_limit, CFG.kp, CFG.kd, go1.ACTION_SCALE,
+        wn.dt, fold_input=fold_input, fold_heads=fold_heads,
+    )  # fmt: skip
+    # a step is 2 L + 1 phases (L layers), one fewer for each fold
+    assert planner._grid.phases_per_step == 2 * (len(hidden) + 1) + 1 - int(fold_input) - int(fold_heads)
     z = states(robots, rng)
     q_rl, a_rl = rollout(planner, z)
     zt = torch.as_tensor(z, dtype=torch.float64)
