@@ -57,6 +57,10 @@ MASS, POTENTIAL, FORCE, POLICY = 0, 1, 2, 3
 NETS = 4
 BLOCK_DIM = 256
 """Threads per block on CUDA (the CPU runs a block as one thread)."""
+FOLD_INPUT = True
+"""Default of :attr:`GridDreamerRollout.fold_input`."""
+FOLD_HEADS = True
+"""Default of :attr:`GridDreamerRollout.fold_heads`."""
 MAX_ROBOTS = 64
 """Most robots the grid rollout takes (a phase's groups are spread over at most one block per SM;
 larger batches have the rows to fill the GPU layer by layer)."""
@@ -175,12 +179,12 @@ class GridDreamerRollout:
         torque_limit: Torque limits, Warp array (12,).
         kp, kd, action_scale: PD actuator of the policy's actions.
         dt: Step of the forward map [s].
-        block_dim: Threads per block on CUDA (a multiple of 32 in [64, 1024]).
+        block_dim: Threads per block on CUDA (a multiple of 32 in [64, 1024]; default :data:`BLOCK_DIM`).
         grid: Blocks on CUDA (default: enough for one output group per warp in the widest phase,
             at most one per SM).
-        fold_input: Run every network's input layer in the solve (and ``init``) block of its robot
+        fold_input: (Default :data:`FOLD_INPUT`.) Run every network's input layer in the solve (and ``init``) block of its robot
             rather than in a phase of its own (networks with a hidden layer; one phase fewer a step).
-        fold_heads: Let the mass network's top adjoint warps build their seed and the solve compute
+        fold_heads: (Default :data:`FOLD_HEADS`.) Let the mass network's top adjoint warps build their seed and the solve compute
             ``Mdot qdot`` and the torques, rather than a heads phase (a mass network with a hidden
             layer, blocks of at most 512 threads; one phase fewer a step).
     """
@@ -196,11 +200,14 @@ class GridDreamerRollout:
         kd: float,
         action_scale: float,
         dt: float,
-        block_dim: int = BLOCK_DIM,
+        block_dim: int | None = None,
         grid: int | None = None,
-        fold_input: bool = True,
-        fold_heads: bool = True,
+        fold_input: bool | None = None,
+        fold_heads: bool | None = None,
     ):
+        block_dim = BLOCK_DIM if block_dim is None else block_dim
+        fold_input = FOLD_INPUT if fold_input is None else fold_input
+        fold_heads = FOLD_HEADS if fold_heads is None else fold_heads
         if block_dim < 64 or block_dim % 32 != 0 or block_dim > 1024:
             raise ValueError(f"block_dim must be a multiple of 32 in [64, 1024], got {block_dim}")
         if not supported(dynamics, policy, num_robots):
