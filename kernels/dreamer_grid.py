@@ -182,11 +182,13 @@ class GridDreamerRollout:
         block_dim: Threads per block on CUDA (a multiple of 32 in [64, 1024]; default :data:`BLOCK_DIM`).
         grid: Blocks on CUDA (default: enough for one output group per warp in the widest phase,
             at most one per SM).
-        fold_input: (Default :data:`FOLD_INPUT`.) Run every network's input layer in the solve (and ``init``) block of its robot
-            rather than in a phase of its own (networks with a hidden layer; one phase fewer a step).
-        fold_heads: (Default :data:`FOLD_HEADS`.) Let the mass network's top adjoint warps build their seed and the solve compute
+        fold_input: Run every network's input layer in the solve (and ``init``) block of its robot
+            rather than in a phase of its own (networks with a hidden layer; one phase fewer a
+            step; default :data:`FOLD_INPUT`).
+        fold_heads: Let the mass network's top adjoint warps build their seed and the solve compute
             ``Mdot qdot`` and the torques, rather than a heads phase (a mass network with a hidden
-            layer, blocks of at most 512 threads; one phase fewer a step).
+            layer, blocks of at most 512 threads; one phase fewer a step; default
+            :data:`FOLD_HEADS`).
     """
 
     def __init__(
