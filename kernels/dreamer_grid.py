@@ -61,6 +61,8 @@ FOLD_INPUT = True
 """Default of :attr:`GridDreamerRollout.fold_input`."""
 FOLD_HEADS = True
 """Default of :attr:`GridDreamerRollout.fold_heads`."""
+TILE_SOLVE = False
+"""Default of :attr:`GridDreamerRollout.tile_solve`."""
 MAX_ROBOTS = 64
 """Most robots the grid rollout takes (a phase's groups are spread over at most one block per SM;
 larger batches have the rows to fill the GPU layer by layer)."""
@@ -110,6 +112,9 @@ class GridModel:
     first_layer: int
     """First layer run by the forward phases: 1 when the solve (and ``init``) run every network's
     input layer for their robot (:attr:`GridDreamerRollout.fold_input`), else 0."""
+    tile_solve: int
+    """1: the solve factors with the block's tile Cholesky (:attr:`GridDreamerRollout.tile_solve`);
+    0: one warp in shared memory."""
     fold_heads: int
     """1: no heads phase; the mass's top adjoint warps build the seed they need, the solve computes
     ``Mdot qdot``, the torques and the record (:attr:`GridDreamerRollout.fold_heads`)."""
@@ -138,6 +143,10 @@ class GridState:
     """Rollout actions, (B, H, 12): ``a_rl[:, k] = a_k``."""
     counter: wp.array[int]
     """Barrier count of the launch (zeroed before it)."""
+    m_sys: wp.array3d[float]
+    """Per robot: the mass matrix of the tile solve, (B, 18, 18)."""
+    rhs_sys: wp.array2d[float]
+    """Per robot: the right-hand side, then the solution, of the tile solve, (B, 18)."""
     num_robots: int
     horizon: int
 
@@ -189,6 +198,8 @@ class GridDreamerRollout:
             ``Mdot qdot`` and the torques, rather than a heads phase (a mass network with a hidden
             layer, blocks of at most 512 threads; one phase fewer a step; default
             :data:`FOLD_HEADS`).
+        tile_solve: Factor the full mass matrix with the block's tile Cholesky (``wp.tile_cholesky``,
+            cuSolverDx on CUDA) rather than one warp in shared memory (default :data:`TILE_SOLVE`).
     """
 
     def __init__(
@@ -206,10 +217,12 @@ class GridDreamerRollout:
         grid: int | None = None,
         fold_input: bool | None = None,
         fold_heads: bool | None = None,
+        tile_solve: bool | None = None,
     ):
         block_dim = BLOCK_DIM if block_dim is None else block_dim
         fold_input = FOLD_INPUT if fold_input is None else fold_input
         fold_heads = FOLD_HEADS if fold_heads is None else fold_heads
+        self.tile_solve = bool(TILE_SOLVE if tile_solve is None else tile_solve)
         if block_dim < 64 or block_dim % 32 != 0 or block_dim > 1024:
             raise ValueError(f"block_dim must be a multiple of 32 in [64, 1024], got {block_dim}")
         if not supported(dynamics, policy, num_robots):
@@ -236,6 +249,7 @@ class GridDreamerRollout:
         self.fold_heads = bool(fold_heads) and layers[MASS] >= 2 and (not self.device.is_cuda or block_dim <= 512)
         m.first_layer = int(self.fold_input)
         m.fold_heads = int(self.fold_heads)
+        m.tile_solve = int(self.tile_solve)
         lag = 1 - m.fold_heads
         m.heads = m.lmax - m.first_layer
         m.solve = m.heads + max(layers[MASS] - 2 + lag, layers[POTENTIAL] - 2, 0) + 1
@@ -256,6 +270,8 @@ class GridDreamerRollout:
             self.grid = self.num_robots
         self.act = wp.zeros((self.num_robots, m.extra + EXTRA), dtype=float, device=self.device)
         self.counter = wp.zeros(1, dtype=int, device=self.device)
+        self.m_sys = wp.zeros((self.num_robots, NQ, NQ), dtype=float, device=self.device)
+        self.rhs_sys = wp.zeros((self.num_robots, NQ), dtype=float, device=self.device)
         self.scratch = wp.zeros((self.grid if not self.device.is_cuda else 1, SHARED_FLOATS), dtype=float,
                                 device=self.device)  # fmt: skip
 
@@ -888,11 +904,31 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
                 acc += _l_at(buf, _S_O, i, kk) * _l_at(buf, _S_O, j, kk)
             if i == j:
                 acc += m.eps
-            buf[_S_M + p] = acc
+            if m.tile_solve != 0:
+                s.m_sys[b, i, j] = acc
+            else:
+                buf[_S_M + p] = acc
             p += lanes
-        block_sync()
-        if wid == 0:
-            _warp_cholesky_solve(buf, _S_M, _S_D, _S_RHS, _S_Y, wl, ws)
+        if m.tile_solve != 0:  # the block's tile Cholesky (cuSolverDx on CUDA), through global scratch
+            i = lane
+            while i < NQ:
+                s.rhs_sys[b, i] = buf[_S_RHS + i]
+                i += lanes
+            _fence()
+            block_sync()
+            x = wp.tile_cholesky_solve(wp.tile_cholesky(wp.tile_load(s.m_sys[b], shape=(NQ, NQ))),
+                                       wp.tile_load(s.rhs_sys[b], shape=(NQ,)))  # fmt: skip
+            wp.tile_store(s.rhs_sys[b], x)
+            _fence()
+            block_sync()
+            i = lane
+            while i < NQ:
+                buf[_S_RHS + i] = _ldcg(s.rhs_sys, b, i)
+                i += lanes
+        else:
+            block_sync()
+            if wid == 0:
+                _warp_cholesky_solve(buf, _S_M, _S_D, _S_RHS, _S_Y, wl, ws)
     else:
         i = lane
         while i < NQ:
@@ -1027,6 +1063,7 @@ def grid_rollout(
     s = GridState()
     s.q0, s.qdot0, s.q, s.qdot, s.act = q0, qdot0, q, qdot, roll.act
     s.q_rl, s.a_rl, s.counter = q_rl, a_rl, roll.counter
+    s.m_sys, s.rhs_sys = roll.m_sys, roll.rhs_sys
     s.num_robots, s.horizon = rows, horizon
     lanes = roll.block_dim
     kernel = _rollout_kernel(lanes)

@@ -59,6 +59,8 @@ def parse_args(argv=None):
     p.add_argument("--grids", type=int, nargs="+", default=[0], help="grid rollout block counts (0: its default)")
     p.add_argument("--grid-folds", nargs="+", default=["both"], choices=list(FOLDS),
                    help="grid rollout phase folds (GridDreamerRollout fold_input / fold_heads)")  # fmt: skip
+    p.add_argument("--grid-solves", nargs="+", default=["warp"], choices=["warp", "tile"],
+                   help="grid rollout Cholesky: one warp in shared memory or the block's tile Cholesky")  # fmt: skip
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--precision", default=PlannerConfig.precision, choices=PRECISIONS,
                    help="GEMM precision of the layer-by-layer path (the fused step is float32)")  # fmt: skip
@@ -154,18 +156,19 @@ def main(argv=None) -> int:
             grid_ok = dreamer_grid.supported(nets.dynamics, nets.policy, robots)
             for bd in grid_block_dims if grid_ok else []:
                 for g in args.grids if device.is_cuda else [0]:
-                    for fold in args.grid_folds:
+                    for fold, solve in ((f, sv) for f in args.grid_folds for sv in args.grid_solves):
                         gcfg = dataclasses.replace(cfg, dreamer_step="grid")
                         grid = InverseDynamicsPlanner(nets, gcfg, robots, device)
                         fold_input, fold_heads = FOLDS[fold]
                         grid._grid = dreamer_grid.GridDreamerRollout(
                             nets.dynamics, nets.policy, robots, grid.q_default, grid.torque_limit, cfg.kp, cfg.kd,
                             go1.ACTION_SCALE, nets.dt, block_dim=bd, grid=g or None, fold_input=fold_input,
-                            fold_heads=fold_heads,
+                            fold_heads=fold_heads, tile_solve=solve == "tile",
                         )  # fmt: skip
                         grid._set_state(z)
                         t_grid, q_grid = rollout_timer(grid, device, args.repeats, args.warmup)
                         name = f"grid{bd}" + (f"x{g}" if g else "") + ("" if fold == "both" else f"-{fold}")
+                        name += "-tile" if solve == "tile" else ""
                         row[f"{name}_blocks"] = grid._grid.grid
                         row[f"{name}_ms"] = round(t_grid, 4)
                         row[f"{name}_rel_diff"] = float(np.abs(q_grid - q_layers).max() / max(scale, 1e-12))

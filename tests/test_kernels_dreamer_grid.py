@@ -44,8 +44,12 @@ def rollout(planner, z):
     ("mass_kind", "hidden", "activation", "robots"),
     [("full", (32, 24), "tanh", 3), ("diagonal", (20, 16, 24), "elu", 2), ("full", (40,), "softplus", 1)],
 )
-@pytest.mark.parametrize(("fold_input", "fold_heads"), [(True, True), (False, False), (True, False), (False, True)])
-def test_grid_rollout_matches_float64_reference(mass_kind, hidden, activation, robots, fold_input, fold_heads):
+@pytest.mark.parametrize(
+    ("fold_input", "fold_heads", "tile_solve"),
+    [(True, True, False), (False, False, False), (True, False, True), (False, True, True)],
+)
+def test_grid_rollout_matches_float64_reference(mass_kind, hidden, activation, robots, fold_input, fold_heads,
+                                                tile_solve):  # fmt: skip
     seed = int(np.random.SeedSequence().entropy % (2**31))  # fresh inputs each run (printed on failure)
     rng = np.random.default_rng(seed)
     nets = random_networks(hidden=hidden, mass_kind=mass_kind, activation=activation, seed=seed % 1000)
@@ -55,7 +59,7 @@ def test_grid_rollout_matches_float64_reference(mass_kind, hidden, activation, r
     assert planner._grid.fold_input and planner._grid.fold_heads  # the defaults
     planner._grid = dreamer_grid.GridDreamerRollout(
         wn.dynamics, wn.policy, robots, planner.q_default, planner.torque_limit, CFG.kp, CFG.kd, go1.ACTION_SCALE,
-        wn.dt, fold_input=fold_input, fold_heads=fold_heads,
+        wn.dt, fold_input=fold_input, fold_heads=fold_heads, tile_solve=tile_solve,
     )  # fmt: skip
     # a step is 2 L + 1 phases (L layers), one fewer for each fold
     assert planner._grid.phases_per_step == 2 * (len(hidden) + 1) + 1 - int(fold_input) - int(fold_heads)
