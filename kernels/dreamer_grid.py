@@ -1,11 +1,12 @@
 """The whole Dreamer rollout of a few robots in one launch: every layer spread over the grid.
 
 Layer by layer, one step of Algorithm 1 (``a_k = pi(z_k)``, ``z_{k+1} = d(z_k, a_k)``) is about
-25 launches of a handful of rows each; their latency, not their work, sets its time (~57 us per
-step at B = 1 on an H100). :mod:`.dreamer_step` ran a step in one block per (robot, network), which
-streams each network's weights through one SM and was slower still. Here all ``H`` steps run in
-one launch of ``grid`` blocks that meet at a grid-wide barrier between *phases*; inside a phase
-every warp of the grid takes groups of :data:`~.block_mlp.ROWS` outputs of any (robot, network):
+25 launches of a handful of rows each, on three streams; their latency, not their work, sets its
+time (~57 us per step at B = 1 on an H100). :mod:`.dreamer_step` ran a step in one block per
+(robot, network), which streams each network's weights through one SM and was slower still. Here
+all ``H`` steps run in one launch of ``grid`` blocks that meet at a grid-wide barrier between
+*phases*; inside a phase every warp of the grid takes groups of :data:`~.block_mlp.ROWS` outputs of
+any (robot, network):
 
 - ``init``: the state and every network's standardised inputs;
 - forward phase ``l``: layer ``l`` of the mass (with the tangent along ``qdot``), potential, force
@@ -15,15 +16,22 @@ every warp of the grid takes groups of :data:`~.block_mlp.ROWS` outputs of any (
   the warps of the other blocks run the potential's top adjoint layer;
 - reverse phases: the adjoint layers of the mass and potential networks down to the first hidden
   layer;
-- ``solve`` (a block per robot): the input layer's adjoints (``dK/dx``, ``dV/dx``), ``M = L L^T +
-  eps I``, a one-warp Cholesky solve of ``M qddot = B u + H - c - G``, the step of paper eq. 3, the
-  record ``q_{k+1}`` and the next step's network inputs.
+- ``solve`` (a block per robot): the input layers' adjoints (``dK/dx``, ``dV/dx``), ``M = L L^T +
+  eps I``, the block's tile Cholesky solve of ``M qddot = B u + H - c - G``, the step of paper
+  eq. 3, the record ``q_{k+1}`` and the next step's network inputs.
 
 With ``L``-layer networks a step is ``2 L + 1`` phases (7 for [256, 256]): a barrier (an atomic
-counter, about a microsecond) instead of a launch per layer and network. Values another block
-wrote are read from L2 (``ld.global.cg``), never from a possibly stale L1 line. The grid must be
-resident at once (at most one block per SM is launched). On the CPU a block is one thread and the
-kernel is launched once per phase, so the same code runs without a barrier. Float32 throughout.
+counter, 0.4 us on an H100) instead of a launch per layer and network. Values another block wrote
+are read from L2 (``ld.global.cg``), never from a possibly stale L1 line. The grid must be resident
+at once (at most one block per SM is launched). On the CPU a block is one thread and the kernel is
+launched once per phase, so the same code runs without a barrier. Float32 throughout.
+
+Measured on an H100 ([256, 256] networks, H = 16, ``scripts/bench_dreamer.py``,
+``docs/results/dreamer_grid_h100.*``): 0.98x the layer path at B = 1, 1.30x at B = 16, 1.22x at
+B = 64. A forward or adjoint phase costs 5.6-7.7 us at B = 1 and the solve 31 us (then with a
+one-warp Cholesky; the tile Cholesky took 0.17 ms off the H = 16 rollout), against 0.4 us for a
+barrier (``dreamer_grid_h100.txt``), so the launches saved are spent again inside the phases;
+:data:`GRID_ON_CUDA` and :data:`AUTO_MIN_ROBOTS` pick it only where it won.
 """
 
 from __future__ import annotations
@@ -43,7 +51,6 @@ from .block_mlp import (
     PackedMLP,
     block_sync,
     pack_mlp,
-    rows_dot,
     shared_row,
     vec8,
     warp_sum8,
@@ -56,26 +63,29 @@ MASS, POTENTIAL, FORCE, POLICY = 0, 1, 2, 3
 """Network ids (their order in a robot's activation row)."""
 NETS = 4
 BLOCK_DIM = 256
-"""Threads per block on CUDA (the CPU runs a block as one thread)."""
-FOLD_INPUT = True
-"""Default of :attr:`GridDreamerRollout.fold_input`."""
-FOLD_HEADS = True
-"""Default of :attr:`GridDreamerRollout.fold_heads`."""
-TILE_SOLVE = False
-"""Default of :attr:`GridDreamerRollout.tile_solve`."""
+"""Threads per block on CUDA (the CPU runs a block as one thread): the fastest of 128 / 256 / 512 on
+an H100 at B = 1, 16 and 64."""
 MAX_ROBOTS = 64
 """Most robots the grid rollout takes (a phase's groups are spread over at most one block per SM;
 larger batches have the rows to fill the GPU layer by layer)."""
 MAX_WIDTH = 512
-"""Widest layer the grid rollout takes (the block items stage two layers' widths in shared
-memory)."""
+"""Widest layer the grid rollout takes."""
+GRID_ON_CUDA = True
+"""Whether ``dreamer_step="auto"`` uses the grid rollout on CUDA (for :data:`AUTO_MIN_ROBOTS` to
+:data:`MAX_ROBOTS` robots): by measurement, 1.30x / 1.22x the layer path at B = 16 / 64 (0.98x at
+B = 1) on an H100."""
+AUTO_MIN_ROBOTS = 16
+"""Fewest robots for which ``"auto"`` picks the grid rollout on CUDA (the smallest B where it was
+measured faster; B = 1 runs layer by layer)."""
 EXTRA = 64
 """Floats per robot after the four networks' regions: ``Mdot qdot``, seed scale, torques."""
 E_MDV, E_SCALE, E_U = 0, 24, 32
 
-# net region offsets (in units of the width W): x, its tangent, hidden h / act' s / tangent t
-# (depth slots each), output and its tangent, the adjoint ping-pong, the output seed
-_R_X, _R_TX, _R_H = 0, 1, 2
+# a network's region of a robot's row, in units of the width W: x, its tangent, then hidden
+# h / act' s / tangent t (depth slots each), then output, its tangent, the adjoint ping-pong and
+# the output seed (_off slots 0..4)
+_R_H = 2
+_SLOTS_AFTER_HIDDEN = 5
 
 
 @wp.struct
@@ -107,19 +117,8 @@ class GridModel:
     """Floats of one network's region of a robot's row."""
     extra: int
     """Offset of the robot's :data:`EXTRA` floats."""
-    lmax: int
-    """Layers of the deepest network."""
-    first_layer: int
-    """First layer run by the forward phases: 1 when the solve (and ``init``) run every network's
-    input layer for their robot (:attr:`GridDreamerRollout.fold_input`), else 0."""
-    tile_solve: int
-    """1: the solve factors with the block's tile Cholesky (:attr:`GridDreamerRollout.tile_solve`);
-    0: one warp in shared memory."""
-    fold_heads: int
-    """1: no heads phase; the mass's top adjoint warps build the seed they need, the solve computes
-    ``Mdot qdot``, the torques and the record (:attr:`GridDreamerRollout.fold_heads`)."""
     heads: int
-    """Phase (within a step) of the heads, or of the first reverse phase when folded; the reverse
+    """Phase (within a step) of the heads: after the deepest network's forward phases; the reverse
     phases follow."""
     solve: int
     """Phase (within a step) of the solve; ``solve + 1`` phases make a step."""
@@ -144,11 +143,10 @@ class GridState:
     counter: wp.array[int]
     """Barrier count of the launch (zeroed before it)."""
     m_sys: wp.array3d[float]
-    """Per robot: the mass matrix of the tile solve, (B, 18, 18)."""
+    """Per robot: the mass matrix of the solve, (B, 18, 18)."""
     rhs_sys: wp.array2d[float]
-    """Per robot: the right-hand side, then the solution, of the tile solve, (B, 18)."""
+    """Per robot: the right-hand side, then the solution, of the solve, (B, 18)."""
     num_robots: int
-    horizon: int
 
 
 def supported(dynamics: LagrangianWeights, policy: MLPWeights, num_robots: int) -> bool:
@@ -162,19 +160,12 @@ def supported(dynamics: LagrangianWeights, policy: MLPWeights, num_robots: int) 
     )
 
 
-GRID_ON_CUDA = False
-"""Whether ``dreamer_step="auto"`` uses the grid rollout on CUDA (for up to :data:`AUTO_MAX_ROBOTS`
-robots); set by measurement."""
-AUTO_MAX_ROBOTS = 16
-"""Most robots for which ``"auto"`` picks the grid rollout on CUDA."""
-
-
 def use_grid(dynamics: LagrangianWeights, policy: MLPWeights, num_robots: int, device) -> bool:
     """The ``dreamer_step="auto"`` choice of the grid rollout (CUDA only: on the CPU the fused step
     of :mod:`.dreamer_step` is faster)."""
-    if not wp.get_device(device).is_cuda or not GRID_ON_CUDA:
+    if not wp.get_device(device).is_cuda or not GRID_ON_CUDA or num_robots < AUTO_MIN_ROBOTS:
         return False
-    return num_robots <= AUTO_MAX_ROBOTS and supported(dynamics, policy, num_robots)
+    return supported(dynamics, policy, num_robots)
 
 
 class GridDreamerRollout:
@@ -188,18 +179,9 @@ class GridDreamerRollout:
         torque_limit: Torque limits, Warp array (12,).
         kp, kd, action_scale: PD actuator of the policy's actions.
         dt: Step of the forward map [s].
-        block_dim: Threads per block on CUDA (a multiple of 32 in [64, 1024]; default :data:`BLOCK_DIM`).
+        block_dim: Threads per block on CUDA (a multiple of 32 in [64, 1024]).
         grid: Blocks on CUDA (default: enough for one output group per warp in the widest phase,
             at most one per SM).
-        fold_input: Run every network's input layer in the solve (and ``init``) block of its robot
-            rather than in a phase of its own (networks with a hidden layer; one phase fewer a
-            step; default :data:`FOLD_INPUT`).
-        fold_heads: Let the mass network's top adjoint warps build their seed and the solve compute
-            ``Mdot qdot`` and the torques, rather than a heads phase (a mass network with a hidden
-            layer, blocks of at most 512 threads; one phase fewer a step; default
-            :data:`FOLD_HEADS`).
-        tile_solve: Factor the full mass matrix with the block's tile Cholesky (``wp.tile_cholesky``,
-            cuSolverDx on CUDA) rather than one warp in shared memory (default :data:`TILE_SOLVE`).
     """
 
     def __init__(
@@ -213,16 +195,9 @@ class GridDreamerRollout:
         kd: float,
         action_scale: float,
         dt: float,
-        block_dim: int | None = None,
+        block_dim: int = BLOCK_DIM,
         grid: int | None = None,
-        fold_input: bool | None = None,
-        fold_heads: bool | None = None,
-        tile_solve: bool | None = None,
     ):
-        block_dim = BLOCK_DIM if block_dim is None else block_dim
-        fold_input = FOLD_INPUT if fold_input is None else fold_input
-        fold_heads = FOLD_HEADS if fold_heads is None else fold_heads
-        self.tile_solve = bool(TILE_SOLVE if tile_solve is None else tile_solve)
         if block_dim < 64 or block_dim % 32 != 0 or block_dim > 1024:
             raise ValueError(f"block_dim must be a multiple of 32 in [64, 1024], got {block_dim}")
         if not supported(dynamics, policy, num_robots):
@@ -242,18 +217,11 @@ class GridDreamerRollout:
         layers = [len(n.layers) for n in nets]
         m.width = w
         m.depth = max(max(layers) - 1, 1)
-        m.net_size = (2 + 3 * m.depth + 5) * w
+        m.net_size = (_R_H + 3 * m.depth + _SLOTS_AFTER_HIDDEN) * w
         m.extra = NETS * m.net_size
-        m.lmax = max(layers)
-        self.fold_input = bool(fold_input) and min(layers) >= 2
-        self.fold_heads = bool(fold_heads) and layers[MASS] >= 2 and (not self.device.is_cuda or block_dim <= 512)
-        m.first_layer = int(self.fold_input)
-        m.fold_heads = int(self.fold_heads)
-        m.tile_solve = int(self.tile_solve)
-        lag = 1 - m.fold_heads
-        m.heads = m.lmax - m.first_layer
-        m.solve = m.heads + max(layers[MASS] - 2 + lag, layers[POTENTIAL] - 2, 0) + 1
-        if 2 * w + 4 * 32 > SHARED_FLOATS or _S_END > SHARED_FLOATS:
+        m.heads = max(layers)
+        m.solve = m.heads + max(layers[MASS] - 1, layers[POTENTIAL] - 2, 0) + 1
+        if 2 * w + 4 * 32 > SHARED_FLOATS:
             raise ValueError(f"width {w} exceeds the block items' shared memory")
         self.model = m
         self.num_robots = int(num_robots)
@@ -261,19 +229,19 @@ class GridDreamerRollout:
         self.phases_per_step = m.solve + 1
         if self.device.is_cuda:
             sms = wp.get_device(self.device).sm_count
-            widest = max(self._groups(nets, p) for p in range(m.first_layer, m.lmax))
+            widest = max(self._groups(nets, p) for p in range(m.heads))
             need = math.ceil(self.num_robots * widest / (self.block_dim // WARP_SIZE))
             self.grid = int(grid) if grid is not None else max(1, min(sms, need))
             if not 1 <= self.grid <= sms:
                 raise ValueError(f"grid must be in [1, {sms}] (one resident block per SM), got {self.grid}")
         else:
             self.grid = self.num_robots
-        self.act = wp.zeros((self.num_robots, m.extra + EXTRA), dtype=float, device=self.device)
-        self.counter = wp.zeros(1, dtype=int, device=self.device)
-        self.m_sys = wp.zeros((self.num_robots, NQ, NQ), dtype=float, device=self.device)
-        self.rhs_sys = wp.zeros((self.num_robots, NQ), dtype=float, device=self.device)
-        self.scratch = wp.zeros((self.grid if not self.device.is_cuda else 1, SHARED_FLOATS), dtype=float,
-                                device=self.device)  # fmt: skip
+        dev = self.device
+        self.act = wp.zeros((self.num_robots, m.extra + EXTRA), dtype=float, device=dev)
+        self.counter = wp.zeros(1, dtype=int, device=dev)
+        self.m_sys = wp.zeros((self.num_robots, NQ, NQ), dtype=float, device=dev)
+        self.rhs_sys = wp.zeros((self.num_robots, NQ), dtype=float, device=dev)
+        self.scratch = wp.zeros((1 if dev.is_cuda else self.grid, SHARED_FLOATS), dtype=float, device=dev)
 
     @staticmethod
     def _groups(nets, p: int) -> int:
@@ -315,13 +283,6 @@ __threadfence();
 return 0;
 """
 
-_SYNC_WARP = """
-#if defined(__CUDA_ARCH__)
-__syncwarp();
-#endif
-return 0;
-"""
-
 _LOAD_CG = """
 #if defined(__CUDA_ARCH__)
 return __ldcg(&a.data[i * a.shape[1] + j]);
@@ -345,12 +306,6 @@ def _fence() -> int:
     ...
 
 
-@wp.func_native(_SYNC_WARP)
-def _sync_warp() -> int:
-    """Barrier (and memory order) of the warp's lanes; a no-op on the CPU."""
-    ...
-
-
 @wp.func_native(_LOAD_CG)
 def _ldcg(a: wp.array2d[float], i: int, j: int) -> float:
     """``a[i, j]`` from L2 (what another block wrote in this launch)."""
@@ -368,7 +323,6 @@ def _net(m: GridModel, n: int) -> PackedMLP:
     return m.policy
 
 
-# a network's region: x, tx, h[depth], s[depth], t[depth], out, tout, g0, g1, seed (W floats each)
 @wp.func
 def _off_h(m: GridModel, n: int, slot: int, l: int) -> int:
     """Offset of hidden slot ``slot`` (0: h, 1: s, 2: t) of layer ``l`` of network ``n``."""
@@ -439,12 +393,11 @@ def _forward_groups(m: GridModel, n: int, p: int) -> int:
 
 @wp.func
 def _reverse_layer(m: GridModel, n: int, r: int) -> int:
-    """The adjoint layer of network ``n`` in reverse phase ``r`` (0 = heads, or the first reverse
-    phase when folded), or -1 (layers >= 1 only: the input layer's adjoint runs in the solve)."""
+    """The adjoint layer of network ``n`` in reverse phase ``r`` (0 = heads), or -1 (layers >= 1
+    only: the input layer's adjoint runs in the solve)."""
     if n == MASS:
-        lag = 1 - m.fold_heads
-        li = m.mass.n_layers - 1 - (r - lag)
-        if r >= lag and li >= 1:
+        li = m.mass.n_layers - r
+        if r >= 1 and li >= 1:
             return li
     elif n == POTENTIAL:
         li = m.potential.n_layers - 1 - r
@@ -454,130 +407,67 @@ def _reverse_layer(m: GridModel, n: int, r: int) -> int:
 
 
 @wp.func
-def _reverse_groups(m: GridModel, n: int, r: int) -> int:
-    li = _reverse_layer(m, n, r)
+def _phase_groups(m: GridModel, n: int, p: int) -> int:
+    """Output groups of network ``n`` in phase ``p`` (< solve) of a step, for one robot."""
+    if p < m.heads:
+        return _forward_groups(m, n, p)
+    li = _reverse_layer(m, n, p - m.heads)
     if li < 0:
         return 0
     return (_net(m, n).dims[li] + ROWS - 1) // ROWS
 
 
 @wp.func
-def _forward_item(m: GridModel, s: GridState, n: int, p: int, b: int, j0: int, wl: int, ws: int):
-    """Outputs ``j0 .. j0 + ROWS`` of layer ``p`` of network ``n`` for robot ``b`` (one warp)."""
+def _dense_item(m: GridModel, s: GridState, n: int, li: int, reverse: int, b: int, j0: int, wl: int, ws: int):
+    """One warp: outputs ``j0 .. j0 + ROWS`` of layer ``li`` of network ``n`` for robot ``b``, forward
+    (``y = act(x W^T + b)``, its act' and for the mass its tangent) or ``reverse`` (the adjoint
+    ``g_in = (g W) * s_in``; at ``li = 0`` without ``s_in``, into adjoint slot 0). One call site of
+    the products for every pass."""
     net = _net(m, n)
-    n_in = net.dims[p]
-    n_out = net.dims[p + 1]
-    last = p == net.n_layers - 1
-    act = net.act
-    if last:
-        act = LINEAR
+    last = li == net.n_layers - 1
+    a = net.w
+    n_rows = net.dims[li + 1]
+    n_cols = net.dims[li]
     x_off = _off(m, n, -2)
     t_off = -1
-    if n == MASS:
-        t_off = _off(m, n, -1)
-    if p > 0:
-        x_off = _off_h(m, n, 0, p - 1)
+    if reverse != 0:
+        a = net.wt
+        n_rows = net.dims[li]
+        n_cols = net.dims[li + 1]
+        x_off = _off(m, n, 2 + (li + 1) % 2)
+        if last:
+            x_off = _off(m, n, 4)
+    elif li > 0:
+        x_off = _off_h(m, n, 0, li - 1)
         if n == MASS:
-            t_off = _off_h(m, n, 2, p - 1)
-    y_off = _off_h(m, n, 0, p)
-    s_off = _off_h(m, n, 1, p)
-    ty_off = _off_h(m, n, 2, p)
-    if last:
-        y_off = _off(m, n, 0)
-        ty_off = _off(m, n, 1)
-    z, zt = _rows_dot_cg(net.w, net.w_off[p], n_out, n_in, j0, s.act, b, x_off, t_off, wl, ws)
+            t_off = _off_h(m, n, 2, li - 1)
+    elif n == MASS:
+        t_off = _off(m, n, -1)
+    z, zt = _rows_dot_cg(a, net.w_off[li], n_rows, n_cols, j0, s.act, b, x_off, t_off, wl, ws)
     u = wl
     while u < ROWS:
         j = j0 + u
-        if j < n_out:
-            zu = z[u] + net.b[net.b_off[p] + j]
-            s.act[b, y_off + j] = activate(act, zu)
-            g = activate_grad(act, zu)
-            if not last:
-                s.act[b, s_off + j] = g
-            if t_off >= 0:
-                s.act[b, ty_off + j] = zt[u] * g
-        u += ws
-
-
-# a warp's shared floats when it builds the mass seed itself (fold_heads): o, v, w, seed
-WARP_FLOATS = 512
-_W_O, _W_V, _W_W, _W_SEED = 0, 176, 208, 240
-
-
-@wp.func
-def _warp_seed(m: GridModel, s: GridState, b: int, buf: wp.array[float], base: int, wl: int, ws: int):
-    """The scaled adjoint seed of K for robot ``b`` at ``buf[base + _W_SEED:]``, built by one warp
-    from the mass outputs and qdot (as :func:`_heads`)."""
-    n_o = m.mass.dims[m.mass.n_layers]
-    o_off = _off(m, MASS, 0)
-    i = wl
-    while i < n_o:
-        buf[base + _W_O + i] = _ldcg(s.act, b, o_off + i)
-        i += ws
-    i = wl
-    while i < NQ:
-        buf[base + _W_V + i] = _ldcg(s.qdot, b, i)
-        i += ws
-    _sync_warp()
-    o = base + _W_O
-    v = base + _W_V
-    sw = base + _W_W
-    seed = base + _W_SEED
-    inv = 1.0 / _seed_scale(buf, v)
-    if m.full != 0:
-        j = wl
-        while j < NQ:
-            aw = softplus(buf[o + j]) * buf[v + j]
-            for ii in range(j + 1, NQ):
-                aw += buf[o + _lower(ii, j)] * buf[v + ii]
-            buf[sw + j] = aw
-            j += ws
-        _sync_warp()
-        i = wl
-        while i < NQ:
-            vi = buf[v + i]
-            buf[seed + i] = vi * buf[sw + i] * sigmoid(buf[o + i]) * inv
-            for jj in range(i):
-                buf[seed + _lower(i, jj)] = vi * buf[sw + jj] * inv
-            i += ws
-    else:
-        i = wl
-        while i < NQ:
-            vi = buf[v + i]
-            buf[seed + i] = 0.5 * vi * vi * sigmoid(buf[o + i]) * inv
-            i += ws
-    _sync_warp()
-
-
-@wp.func
-def _reverse_item(
-    m: GridModel, s: GridState, n: int, li: int, b: int, k0: int, buf: wp.array[float], wid: int, wl: int, ws: int
-):  # fmt: skip
-    """Inputs ``k0 .. k0 + ROWS`` of the adjoint of layer ``li >= 1`` of network ``n``:
-    ``g_in = (g W) * s_in`` (one warp)."""
-    net = _net(m, n)
-    n_in = net.dims[li]
-    n_out = net.dims[li + 1]
-    g_off = _off(m, n, 2 + (li + 1) % 2)
-    top = li == net.n_layers - 1
-    if top:
-        g_off = _off(m, n, 4)
-    out_off = _off(m, n, 2 + li % 2)
-    s_off = _off_h(m, n, 1, li - 1)
-    g = vec8()
-    if top and n == MASS and m.fold_heads != 0:
-        base = wid * WARP_FLOATS
-        _warp_seed(m, s, b, buf, base, wl, ws)
-        g, unused = rows_dot(net.wt, net.w_off[li], n_in, n_out, k0, buf, base + _W_SEED, -1, wl, ws)
-        _sync_warp()  # the warp's next item rewrites its shared floats
-    else:
-        g, unused = _rows_dot_cg(net.wt, net.w_off[li], n_in, n_out, k0, s.act, b, g_off, -1, wl, ws)
-    u = wl
-    while u < ROWS:
-        k = k0 + u
-        if k < n_in:
-            s.act[b, out_off + k] = g[u] * _ldcg(s.act, b, s_off + k)
+        if j < n_rows:
+            if reverse != 0:
+                g = z[u]
+                if li > 0:
+                    g *= _ldcg(s.act, b, _off_h(m, n, 1, li - 1) + j)
+                s.act[b, _off(m, n, 2 + li % 2) + j] = g
+            else:
+                act = net.act
+                y_off = _off_h(m, n, 0, li)
+                ty_off = _off_h(m, n, 2, li)
+                if last:
+                    act = LINEAR
+                    y_off = _off(m, n, 0)
+                    ty_off = _off(m, n, 1)
+                zu = z[u] + net.b[net.b_off[li] + j]
+                s.act[b, y_off + j] = activate(act, zu)
+                d = activate_grad(act, zu)
+                if not last:
+                    s.act[b, _off_h(m, n, 1, li) + j] = d
+                if t_off >= 0:
+                    s.act[b, ty_off + j] = zt[u] * d
         u += ws
 
 
@@ -613,16 +503,16 @@ def _seed_scale(buf: wp.array[float], v: int) -> float:
     return sc
 
 
-# heads' shared floats: o, do (W each), then v, w, wdot
 @wp.func
 def _heads(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lane: int, lanes: int):
     """Block item of robot ``b``: ``Mdot qdot``, the adjoint seed of K (scaled), the policy's
     torques and the record ``a_k``."""
     w = m.width
-    so = 0
+    so = 0  # shared floats: o, do (W each), v, w = L^T v, wdot = Ldot^T v
     sdo = w
     sv = 2 * w
-    sw = sv + 32  # w = L^T v, then wdot = Ldot^T v at sw + 32
+    sw = sv + 32
+    swd = sw + 32
     n_o = m.mass.dims[m.mass.n_layers]
     o_off = _off(m, MASS, 0)
     do_off = _off(m, MASS, 1)
@@ -653,7 +543,7 @@ def _heads(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
                 aw += buf[so + c] * vi
                 awd += buf[sdo + c] * vi
             buf[sw + j] = aw
-            buf[sw + 32 + j] = awd
+            buf[swd + j] = awd
             j += lanes
         block_sync()
         i = lane
@@ -662,12 +552,12 @@ def _heads(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
             gi = sigmoid(oi)
             vi = buf[sv + i]
             wi = buf[sw + i]
-            acc = gi * buf[sdo + i] * wi + softplus(oi) * buf[sw + 32 + i]
+            acc = gi * buf[sdo + i] * wi + softplus(oi) * buf[swd + i]
             s.act[b, seed + i] = vi * wi * gi * inv
             for jj in range(i):
                 c = _lower(i, jj)
                 wj = buf[sw + jj]
-                acc += buf[sdo + c] * wj + buf[so + c] * buf[sw + 32 + jj]
+                acc += buf[sdo + c] * wj + buf[so + c] * buf[swd + jj]
                 s.act[b, seed + c] = vi * wj * inv
             s.act[b, e + E_MDV + i] = acc
             i += lanes
@@ -690,7 +580,6 @@ def _heads(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
         i += lanes
     if lane == 0:
         s.act[b, e + E_SCALE] = scale
-    block_sync()
 
 
 @wp.func
@@ -702,105 +591,11 @@ def _l_at(buf: wp.array[float], o: int, i: int, k: int) -> float:
 
 
 @wp.func
-def _warp_cholesky_solve(buf: wp.array[float], mm: int, d: int, rhs: int, y: int, wl: int, ws: int):
-    """One warp: ``M x = rhs`` for the SPD ``M`` (18 x 18, row-major at ``buf[mm:]``), by a
-    right-looking Cholesky (pivots to ``d``, the factor over M's lower triangle); x replaces rhs."""
-    for j in range(NQ):
-        dj = wp.sqrt(wp.max(buf[mm + j * NQ + j], 1.0e-20))
-        _sync_warp()
-        if wl == 0:
-            buf[d + j] = dj
-        i = j + 1 + wl
-        while i < NQ:
-            buf[mm + i * NQ + j] = buf[mm + i * NQ + j] / dj
-            i += ws
-        _sync_warp()
-        n = NQ - 1 - j
-        p = wl
-        while p < n * n:
-            ii = p // n
-            kk = p - ii * n
-            if kk <= ii:
-                r = j + 1 + ii
-                c = j + 1 + kk
-                buf[mm + r * NQ + c] = buf[mm + r * NQ + c] - buf[mm + r * NQ + j] * buf[mm + c * NQ + j]
-            p += ws
-        _sync_warp()
-    for i in range(NQ):  # L y = rhs
-        yi = buf[rhs + i] / buf[d + i]
-        _sync_warp()
-        k = i + 1 + wl
-        while k < NQ:
-            buf[rhs + k] = buf[rhs + k] - buf[mm + k * NQ + i] * yi
-            k += ws
-        if wl == 0:
-            buf[y + i] = yi
-        _sync_warp()
-    for ii in range(NQ):  # L^T x = y
-        i = NQ - 1 - ii
-        xi = buf[y + i] / buf[d + i]
-        _sync_warp()
-        k = wl
-        while k < i:
-            buf[y + k] = buf[y + k] - buf[mm + i * NQ + k] * xi
-            k += ws
-        if wl == 0:
-            buf[rhs + i] = xi
-        _sync_warp()
-
-
-# the solve's shared floats: o, do, v, w, wdot, dK/dx, dV/dx, rhs, y, pivots, Mdot qdot, u, M
-_S_O, _S_DO, _S_V, _S_W, _S_WD, _S_GK, _S_GV = 0, 192, 384, 416, 448, 480, 512
-_S_RHS, _S_Y, _S_D, _S_MDV, _S_U, _S_M = 544, 576, 608, 640, 672, 704
-_S_END = _S_M + NQ * NQ
-
-
-@wp.func
-def _layer_groups(m: GridModel, p: int) -> int:
-    """Output groups of layer ``p`` over the four networks, for one robot."""
-    total = int(0)
-    for n in range(NETS):
-        total += _forward_groups(m, n, p)
-    return total
-
-
-@wp.func
-def _group_net(m: GridModel, p: int, r: int):
-    """(network, group within it) of group ``r`` of layer ``p`` over the four networks."""
-    n = int(-1)
-    for nn in range(NETS):
-        c = _forward_groups(m, nn, p)
-        if n < 0:
-            if r < c:
-                n = nn
-            else:
-                r -= c
-    return n, r
-
-
-@wp.func
-def _block_input_layer(m: GridModel, s: GridState, b: int, lane: int, lanes: int):
-    """Layer 0 of every network for robot ``b`` by the warps of one block (after its inputs were
-    written by this block: a fence and a barrier first)."""
-    _fence()
-    block_sync()
-    ws = wp.min(lanes, WARP_SIZE)
-    nw = lanes // ws
-    wid = lane // ws
-    wl = lane - wid * ws
-    gi = wid
-    total = _layer_groups(m, 0)
-    while gi < total:
-        n, r = _group_net(m, 0, gi)
-        _forward_item(m, s, n, 0, b, r * ROWS, wl, ws)
-        gi += nw
-
-
-@wp.func
 def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lane: int, lanes: int):
-    """Block item of robot ``b``: dK/dx and dV/dx (the input layers' adjoints), with ``fold_heads``
-    also ``Mdot qdot``, the torques and the record ``a_k``; the forward dynamics solve, the step,
-    the record ``q_{k+1}``, the next inputs and with ``first_layer = 1`` the next input layers."""
+    """Block item of robot ``b``: dK/dx and dV/dx (the input layers' adjoints, by the block's
+    warps), the forward dynamics solve, the step, the record ``q_{k+1}`` and the next inputs."""
+    so = 0  # shared floats: o (W), rhs
+    srhs = m.width
     ws = wp.min(lanes, WARP_SIZE)
     nw = lanes // ws
     wid = lane // ws
@@ -810,137 +605,67 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
         n = MASS
         if gi >= 3:
             n = POTENTIAL
-        net = _net(m, n)
-        k0 = (gi % 3) * ROWS
-        g_off = _off(m, n, 3)  # layer 1's adjoint (li % 2 = 1)
-        if net.n_layers == 1:
-            g_off = _off(m, n, 4)
-        g, unused = _rows_dot_cg(net.wt, net.w_off[0], NQ, net.dims[1], k0, s.act, b, g_off, -1, wl, ws)
-        u = wl
-        while u < ROWS:
-            if k0 + u < NQ:
-                buf[_S_GK + (gi // 3) * 32 + k0 + u] = g[u]
-            u += ws
+        _dense_item(m, s, n, 0, 1, b, (gi % 3) * ROWS, wl, ws)
         gi += nw
     n_o = m.mass.dims[m.mass.n_layers]
     i = lane
     while i < n_o:
-        buf[_S_O + i] = _ldcg(s.act, b, _off(m, MASS, 0) + i)
-        if m.fold_heads != 0:
-            buf[_S_DO + i] = _ldcg(s.act, b, _off(m, MASS, 1) + i)
+        buf[so + i] = _ldcg(s.act, b, _off(m, MASS, 0) + i)
         i += lanes
-    i = lane
-    while i < NQ:
-        buf[_S_V + i] = _ldcg(s.qdot, b, i)
-        i += lanes
+    _fence()
     block_sync()
     e = m.extra
-    scale = float(0.0)
-    if m.fold_heads != 0:
-        scale = _seed_scale(buf, _S_V)
-        if m.full != 0:
-            j = lane
-            while j < NQ:
-                oj = buf[_S_O + j]
-                vj = buf[_S_V + j]
-                aw = softplus(oj) * vj
-                awd = sigmoid(oj) * buf[_S_DO + j] * vj
-                for ii in range(j + 1, NQ):
-                    c = _lower(ii, j)
-                    vi = buf[_S_V + ii]
-                    aw += buf[_S_O + c] * vi
-                    awd += buf[_S_DO + c] * vi
-                buf[_S_W + j] = aw
-                buf[_S_WD + j] = awd
-                j += lanes
-            block_sync()
-            i = lane
-            while i < NQ:
-                oi = buf[_S_O + i]
-                acc = sigmoid(oi) * buf[_S_DO + i] * buf[_S_W + i] + softplus(oi) * buf[_S_WD + i]
-                for jj in range(i):
-                    c = _lower(i, jj)
-                    acc += buf[_S_DO + c] * buf[_S_W + jj] + buf[_S_O + c] * buf[_S_WD + jj]
-                buf[_S_MDV + i] = acc
-                i += lanes
-        else:
-            i = lane
-            while i < NQ:
-                buf[_S_MDV + i] = sigmoid(buf[_S_O + i]) * buf[_S_DO + i] * buf[_S_V + i]
-                i += lanes
-        i = lane
-        while i < NU:
-            a = _ldcg(s.act, b, _off(m, POLICY, 0) + i)
-            jq = NROOT + i
-            buf[_S_U + i] = actuator(a, _ldcg(s.q, b, jq), buf[_S_V + jq], m.q_default[i], m.kp, m.kd,
-                                     m.action_scale, m.torque_limit[i])  # fmt: skip
-            s.a_rl[b, k, i] = a
-            i += lanes
-    else:
-        scale = _ldcg(s.act, b, e + E_SCALE)
-        i = lane
-        while i < NQ:
-            buf[_S_MDV + i] = _ldcg(s.act, b, e + E_MDV + i)
-            if i < NU:
-                buf[_S_U + i] = _ldcg(s.act, b, e + E_U + i)
-            i += lanes
-    block_sync()
-    h_off = _off(m, FORCE, 0)
+    scale = _ldcg(s.act, b, e + E_SCALE)
+    gk = _off(m, MASS, 2)
+    gv = _off(m, POTENTIAL, 2)
     i = lane
     while i < NQ:
         bu = float(0.0)
         if i >= NROOT:
-            bu = buf[_S_U + i - NROOT]
-        cor = buf[_S_MDV + i] - buf[_S_GK + i] * scale / m.mass.in_std[i]  # Coriolis c = Mdot qdot - dK/dq
-        buf[_S_RHS + i] = bu + _ldcg(s.act, b, h_off + i) - cor - buf[_S_GV + i] / m.potential.in_std[i]
+            bu = _ldcg(s.act, b, e + E_U + i - NROOT)
+        cor = _ldcg(s.act, b, e + E_MDV + i) - _ldcg(s.act, b, gk + i) * scale / m.mass.in_std[i]  # c = Mdot v - dK/dq
+        g = _ldcg(s.act, b, gv + i) / m.potential.in_std[i]
+        buf[srhs + i] = bu + _ldcg(s.act, b, _off(m, FORCE, 0) + i) - cor - g
         i += lanes
-    if m.full != 0:
+    if m.full != 0:  # M = L L^T + eps I and the block's tile Cholesky, through global scratch
         p = lane
         while p < NQ * NQ:
             i = p // NQ
             j = p - i * NQ
             acc = float(0.0)
             for kk in range(wp.min(i, j) + 1):
-                acc += _l_at(buf, _S_O, i, kk) * _l_at(buf, _S_O, j, kk)
+                acc += _l_at(buf, so, i, kk) * _l_at(buf, so, j, kk)
             if i == j:
                 acc += m.eps
-            if m.tile_solve != 0:
-                s.m_sys[b, i, j] = acc
-            else:
-                buf[_S_M + p] = acc
+            s.m_sys[b, i, j] = acc
             p += lanes
-        if m.tile_solve != 0:  # the block's tile Cholesky (cuSolverDx on CUDA), through global scratch
-            i = lane
-            while i < NQ:
-                s.rhs_sys[b, i] = buf[_S_RHS + i]
-                i += lanes
-            _fence()
-            block_sync()
-            x = wp.tile_cholesky_solve(wp.tile_cholesky(wp.tile_load(s.m_sys[b], shape=(NQ, NQ))),
-                                       wp.tile_load(s.rhs_sys[b], shape=(NQ,)))  # fmt: skip
-            wp.tile_store(s.rhs_sys[b], x)
-            _fence()
-            block_sync()
-            i = lane
-            while i < NQ:
-                buf[_S_RHS + i] = _ldcg(s.rhs_sys, b, i)
-                i += lanes
-        else:
-            block_sync()
-            if wid == 0:
-                _warp_cholesky_solve(buf, _S_M, _S_D, _S_RHS, _S_Y, wl, ws)
+        i = lane
+        while i < NQ:
+            s.rhs_sys[b, i] = buf[srhs + i]
+            i += lanes
+        _fence()
+        block_sync()
+        x = wp.tile_cholesky_solve(wp.tile_cholesky(wp.tile_load(s.m_sys[b], shape=(NQ, NQ))),
+                                   wp.tile_load(s.rhs_sys[b], shape=(NQ,)))  # fmt: skip
+        wp.tile_store(s.rhs_sys[b], x)
+        _fence()
+        block_sync()
+        i = lane
+        while i < NQ:
+            buf[srhs + i] = _ldcg(s.rhs_sys, b, i)
+            i += lanes
     else:
         i = lane
         while i < NQ:
-            buf[_S_RHS + i] = buf[_S_RHS + i] / (softplus(buf[_S_O + i]) + m.eps)
+            buf[srhs + i] = buf[srhs + i] / (softplus(buf[so + i]) + m.eps)
             i += lanes
     block_sync()
     dt = m.dt
     i = lane
     while i < NQ:
-        qdd = buf[_S_RHS + i]
+        qdd = buf[srhs + i]
         q = _ldcg(s.q, b, i)
-        v = buf[_S_V + i]
+        v = _ldcg(s.qdot, b, i)
         q1 = q + v * dt + qdd * dt * dt
         s.q[b, i] = q1
         s.qdot[b, i] = v + qdd * dt
@@ -948,17 +673,11 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
         i += lanes
     block_sync()
     _write_inputs(m, s, b, lane, lanes)
-    if m.first_layer != 0:
-        _block_input_layer(m, s, b, lane, lanes)
 
 
 @wp.func
 def _phase(m: GridModel, s: GridState, g: int, blk: int, lane: int, lanes: int, grid: int, buf: wp.array[float]):
     """Global phase ``g`` (0: init; then ``solve + 1`` per step) for block ``blk``."""
-    ws = wp.min(lanes, WARP_SIZE)
-    nw = lanes // ws
-    wid = lane // ws
-    wl = lane - wid * ws
     nb = s.num_robots
     if g == 0:
         b = blk
@@ -970,50 +689,47 @@ def _phase(m: GridModel, s: GridState, g: int, blk: int, lane: int, lanes: int, 
                 i += lanes
             block_sync()
             _write_inputs(m, s, b, lane, lanes)
-            if m.first_layer != 0:
-                _block_input_layer(m, s, b, lane, lanes)
-            block_sync()
             b += grid
         return
     k = (g - 1) // (m.solve + 1)
     p = g - 1 - k * (m.solve + 1)
-    if p == m.solve or (p == m.heads and m.fold_heads == 0):  # block items first (block-uniform)
+    if p == m.heads or p == m.solve:  # block items first (block-uniform)
         b = blk
         while b < nb:
-            if p == m.solve:
-                _solve(m, s, k, b, buf, lane, lanes)
-            else:
+            if p == m.heads:
                 _heads(m, s, k, b, buf, lane, lanes)
+            else:
+                _solve(m, s, k, b, buf, lane, lanes)
             block_sync()
             b += grid
     if p == m.solve:
         return
     # warp items: groups of ROWS outputs of any (robot, network); blocks past the block items first
+    ws = wp.min(lanes, WARP_SIZE)
+    nw = lanes // ws
+    wid = lane // ws
+    wl = lane - wid * ws
     per_robot = int(0)
-    if p < m.heads:
-        per_robot = _layer_groups(m, p + m.first_layer)
-    else:
-        for n in range(NETS):
-            per_robot += _reverse_groups(m, n, p - m.heads)
-    total = per_robot * nb
+    for n in range(NETS):
+        per_robot += _phase_groups(m, n, p)
+    reverse = int(p >= m.heads)
     first = (blk + grid - nb % grid) % grid
     item = first * nw + wid
-    while item < total:
+    while item < per_robot * nb:
         b = item // per_robot
         r = item - b * per_robot
-        if p < m.heads:
-            n, j = _group_net(m, p + m.first_layer, r)
-            _forward_item(m, s, n, p + m.first_layer, b, j * ROWS, wl, ws)
-        else:
-            n = int(-1)
-            for nn in range(NETS):  # the network of this group, r its group within it
-                c = _reverse_groups(m, nn, p - m.heads)
-                if n < 0:
-                    if r < c:
-                        n = nn
-                    else:
-                        r -= c
-            _reverse_item(m, s, n, _reverse_layer(m, n, p - m.heads), b, r * ROWS, buf, wid, wl, ws)
+        n = int(-1)
+        for nn in range(NETS):  # the network of this group, r its group within it
+            c = _phase_groups(m, nn, p)
+            if n < 0:
+                if r < c:
+                    n = nn
+                else:
+                    r -= c
+        li = p
+        if reverse != 0:
+            li = _reverse_layer(m, n, p - m.heads)
+        _dense_item(m, s, n, li, reverse, b, r * ROWS, wl, ws)
         item += grid * nw
 
 
@@ -1064,7 +780,7 @@ def grid_rollout(
     s.q0, s.qdot0, s.q, s.qdot, s.act = q0, qdot0, q, qdot, roll.act
     s.q_rl, s.a_rl, s.counter = q_rl, a_rl, roll.counter
     s.m_sys, s.rhs_sys = roll.m_sys, roll.rhs_sys
-    s.num_robots, s.horizon = rows, horizon
+    s.num_robots = rows
     lanes = roll.block_dim
     kernel = _rollout_kernel(lanes)
     total = roll.phases(horizon)

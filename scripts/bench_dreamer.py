@@ -44,9 +44,6 @@ from pepc_warp.kernels.mlp import PRECISIONS  # noqa: E402
 from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks  # noqa: E402
 from pepc_warp.robots import go1  # noqa: E402
 
-FOLDS = {"both": (True, True), "input": (True, False), "heads": (False, True), "none": (False, False)}
-"""``--grid-folds``: (fold_input, fold_heads) of :class:`~pepc_warp.kernels.dreamer_grid.GridDreamerRollout`."""
-
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -57,13 +54,11 @@ def parse_args(argv=None):
     p.add_argument("--grid-block-dims", type=int, nargs="*", default=[dreamer_grid.BLOCK_DIM],
                    help="grid rollout block sizes (none: skip)")  # fmt: skip
     p.add_argument("--grids", type=int, nargs="+", default=[0], help="grid rollout block counts (0: its default)")
-    p.add_argument("--grid-folds", nargs="+", default=["both"], choices=list(FOLDS),
-                   help="grid rollout phase folds (GridDreamerRollout fold_input / fold_heads)")  # fmt: skip
-    p.add_argument("--grid-solves", nargs="+", default=["warp"], choices=["warp", "tile"],
-                   help="grid rollout Cholesky: one warp in shared memory or the block's tile Cholesky")  # fmt: skip
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--precision", default=PlannerConfig.precision, choices=PRECISIONS,
                    help="GEMM precision of the layer-by-layer path (the fused step is float32)")  # fmt: skip
+    p.add_argument("--phase-profile", action="store_true",
+                   help="CUDA: also time each phase of the grid rollout alone (phase_profile.csv)")  # fmt: skip
     p.add_argument("--repeats", type=int, default=50)
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
@@ -125,6 +120,64 @@ def rollout_timer(planner: InverseDynamicsPlanner, device, repeats: int, warmup:
     return statistics.median(times), planner.q_rl.numpy().copy()
 
 
+def phase_profile(nets, robots: int, device, horizon: int = 16, launches: int = 100) -> dict[str, float]:
+    """Microseconds of each phase of the grid rollout's first step, each launched alone (graphs of
+    ``launches`` launches, median of 7, less an empty launch), of one barrier (two phases in one
+    launch less the two alone) and of the whole rollout in one launch."""
+    from pepc_warp.kernels.lagrangian import NQ, NU
+
+    q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=device)
+    limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=device)
+    roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, robots, q_default, limit, go1.DEFAULT_KP,
+                                           go1.DEFAULT_KD, go1.ACTION_SCALE, nets.dt)  # fmt: skip
+    z = initial_states(robots)
+    q0, v0 = wp.array(z[:, :NQ], device=device), wp.array(z[:, NQ:], device=device)
+    q, v = wp.zeros_like(q0), wp.zeros_like(v0)
+    q_rl = wp.zeros((robots, horizon, NQ), dtype=float, device=device)
+    a_rl = wp.zeros((robots, horizon, NU), dtype=float, device=device)
+    dreamer_grid.grid_rollout(roll, q0, v0, q, v, q_rl, a_rl)  # compiles; fills every buffer with a real step
+    s = dreamer_grid.GridState()
+    s.q0, s.qdot0, s.q, s.qdot, s.act, s.q_rl, s.a_rl = q0, v0, q, v, roll.act, q_rl, a_rl
+    s.counter, s.m_sys, s.rhs_sys, s.num_robots = roll.counter, roll.m_sys, roll.rhs_sys, robots
+    kernel = dreamer_grid._rollout_kernel(roll.block_dim)
+
+    def timed(begin: int, end: int) -> float:
+        with wp.ScopedCapture(device=device) as capture:
+            for _ in range(launches):
+                roll.counter.zero_()
+                wp.launch(kernel, dim=(roll.grid, roll.block_dim), inputs=[roll.model, begin, end, roll.block_dim,
+                          roll.grid, roll.scratch], outputs=[s], block_dim=roll.block_dim, device=device)  # fmt: skip
+        times = []
+        for _ in range(7):
+            e0, e1 = wp.Event(device, enable_timing=True), wp.Event(device, enable_timing=True)
+            wp.record_event(e0)
+            wp.capture_launch(capture.graph)
+            wp.record_event(e1)
+            wp.synchronize_event(e1)
+            times.append(1e3 * wp.get_event_elapsed_time(e0, e1) / launches)
+        return statistics.median(times)
+
+    m = roll.model
+    empty = timed(1, 1)
+    out = {"empty launch": empty}
+    single = []
+    for p in range(roll.phases_per_step):
+        name = (
+            "solve"
+            if p == m.solve
+            else "heads"
+            if p == m.heads
+            else f"forward {p}"
+            if p < m.heads
+            else f"reverse {p - m.heads}"
+        )
+        single.append(timed(1 + p, 2 + p) - empty)
+        out[name] = single[-1]
+    out["barrier"] = timed(1, 3) - empty - single[0] - single[1]
+    out[f"whole rollout H={horizon}"] = timed(0, roll.phases(horizon))
+    return out
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     device = wp.get_device(args.device) if args.device else wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
@@ -156,24 +209,32 @@ def main(argv=None) -> int:
             grid_ok = dreamer_grid.supported(nets.dynamics, nets.policy, robots)
             for bd in grid_block_dims if grid_ok else []:
                 for g in args.grids if device.is_cuda else [0]:
-                    for fold, solve in ((f, sv) for f in args.grid_folds for sv in args.grid_solves):
-                        gcfg = dataclasses.replace(cfg, dreamer_step="grid")
-                        grid = InverseDynamicsPlanner(nets, gcfg, robots, device)
-                        fold_input, fold_heads = FOLDS[fold]
-                        grid._grid = dreamer_grid.GridDreamerRollout(
-                            nets.dynamics, nets.policy, robots, grid.q_default, grid.torque_limit, cfg.kp, cfg.kd,
-                            go1.ACTION_SCALE, nets.dt, block_dim=bd, grid=g or None, fold_input=fold_input,
-                            fold_heads=fold_heads, tile_solve=solve == "tile",
-                        )  # fmt: skip
-                        grid._set_state(z)
-                        t_grid, q_grid = rollout_timer(grid, device, args.repeats, args.warmup)
-                        name = f"grid{bd}" + (f"x{g}" if g else "") + ("" if fold == "both" else f"-{fold}")
-                        name += "-tile" if solve == "tile" else ""
-                        row[f"{name}_blocks"] = grid._grid.grid
-                        row[f"{name}_ms"] = round(t_grid, 4)
-                        row[f"{name}_rel_diff"] = float(np.abs(q_grid - q_layers).max() / max(scale, 1e-12))
+                    gcfg = dataclasses.replace(cfg, dreamer_step="grid")
+                    grid = InverseDynamicsPlanner(nets, gcfg, robots, device)
+                    grid._grid = dreamer_grid.GridDreamerRollout(
+                        nets.dynamics, nets.policy, robots, grid.q_default, grid.torque_limit, cfg.kp, cfg.kd,
+                        go1.ACTION_SCALE, nets.dt, block_dim=bd, grid=g or None,
+                    )  # fmt: skip
+                    grid._set_state(z)
+                    t_grid, q_grid = rollout_timer(grid, device, args.repeats, args.warmup)
+                    name = f"grid{bd}" + (f"x{g}" if g else "")
+                    row[f"{name}_blocks"] = grid._grid.grid
+                    row[f"{name}_ms"] = round(t_grid, 4)
+                    row[f"{name}_rel_diff"] = float(np.abs(q_grid - q_layers).max() / max(scale, 1e-12))
             rows.append(row)
             print(row, flush=True)
+    prof_rows = []
+    if args.phase_profile and device.is_cuda:
+        for robots in args.robots:
+            if dreamer_grid.supported(nets.dynamics, nets.policy, robots):
+                prof = phase_profile(nets, robots, device)
+                prof_rows += [{"robots": robots, "part": k, "us": round(v, 3)} for k, v in prof.items()]
+                print(f"grid rollout phases, B={robots} (us, each alone net of an empty launch): "
+                      + ", ".join(f"{k} {v:.2f}" for k, v in prof.items()), flush=True)  # fmt: skip
+        with open(args.out / "phase_profile.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=["robots", "part", "us"])
+            writer.writeheader()
+            writer.writerows(prof_rows)
     names = list(dict.fromkeys(k[: -len("_ms")] for r in rows for k in r if k.endswith("_ms") and k != "layers_ms"))
     with open(args.out / "dreamer.csv", "w", newline="") as f:
         fields = list(dict.fromkeys(k for r in rows for k in r))

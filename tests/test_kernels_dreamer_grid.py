@@ -44,25 +44,14 @@ def rollout(planner, z):
     ("mass_kind", "hidden", "activation", "robots"),
     [("full", (32, 24), "tanh", 3), ("diagonal", (20, 16, 24), "elu", 2), ("full", (40,), "softplus", 1)],
 )
-@pytest.mark.parametrize(
-    ("fold_input", "fold_heads", "tile_solve"),
-    [(True, True, False), (False, False, False), (True, False, True), (False, True, True)],
-)
-def test_grid_rollout_matches_float64_reference(mass_kind, hidden, activation, robots, fold_input, fold_heads,
-                                                tile_solve):  # fmt: skip
+def test_grid_rollout_matches_float64_reference(mass_kind, hidden, activation, robots):
     seed = int(np.random.SeedSequence().entropy % (2**31))  # fresh inputs each run (printed on failure)
     rng = np.random.default_rng(seed)
     nets = random_networks(hidden=hidden, mass_kind=mass_kind, activation=activation, seed=seed % 1000)
-    wn = warp_networks(nets, DEV)
-    planner = InverseDynamicsPlanner(wn, dataclasses.replace(CFG, dreamer_step="grid"), robots, DEV)
+    planner = InverseDynamicsPlanner(warp_networks(nets, DEV), dataclasses.replace(CFG, dreamer_step="grid"), robots,
+                                     DEV)  # fmt: skip
     assert planner._grid is not None and planner._fused is None
-    assert planner._grid.fold_input and planner._grid.fold_heads  # the defaults
-    planner._grid = dreamer_grid.GridDreamerRollout(
-        wn.dynamics, wn.policy, robots, planner.q_default, planner.torque_limit, CFG.kp, CFG.kd, go1.ACTION_SCALE,
-        wn.dt, fold_input=fold_input, fold_heads=fold_heads, tile_solve=tile_solve,
-    )  # fmt: skip
-    # a step is 2 L + 1 phases (L layers), one fewer for each fold
-    assert planner._grid.phases_per_step == 2 * (len(hidden) + 1) + 1 - int(fold_input) - int(fold_heads)
+    assert planner._grid.phases_per_step == 2 * (len(hidden) + 1) + 1  # 2 L + 1 phases for L layers
     z = states(robots, rng)
     q_rl, a_rl = rollout(planner, z)
     zt = torch.as_tensor(z, dtype=torch.float64)
