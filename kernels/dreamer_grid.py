@@ -122,6 +122,51 @@ class GridModel:
     phases follow."""
     solve: int
     """Phase (within a step) of the solve; ``solve + 1`` phases make a step."""
+    items: wp.array2d[int]
+    """Per (phase p within a step, network n), row ``p * 4 + n``: the layer pass the phase runs for
+    that network, as :data:`ITEM_FIELDS` (built on the host, :func:`item_table`)."""
+
+
+ITEM_FIELDS = ("groups", "first_group", "layer", "reverse", "rows", "cols", "w_off", "b_off")
+"""Columns of :attr:`GridModel.items`: output groups of :data:`~.block_mlp.ROWS` (0: no pass), the
+network's first group among the phase's groups of one robot, the layer, 1 for the adjoint, the
+product's rows (outputs) and columns, and the layer's weight and bias offsets."""
+_I_GROUPS, _I_FIRST, _I_LAYER, _I_REVERSE, _I_ROWS, _I_COLS, _I_WOFF, _I_BOFF = range(8)
+
+
+def item_table(nets, heads: int, solve: int) -> list[list[int]]:
+    """Rows of :attr:`GridModel.items` for networks ``nets`` (mass, potential, force, policy
+    :class:`~.mlp.MLPWeights`): forward phases ``p < heads`` run layer ``p``; reverse phase
+    ``r = p - heads`` the mass's adjoint layer ``L - r`` (r >= 1) and the potential's ``L - 1 - r``,
+    down to layer 1; the solve runs both input layers' adjoints (layer 0)."""
+    rows = []
+    for p in range(solve + 1):
+        first = 0
+        for n, net in enumerate(nets):
+            n_layers = len(net.layers)
+            li, rev = -1, 0
+            if p == solve:
+                if n in (MASS, POTENTIAL):
+                    li, rev = 0, 1
+            elif p < heads:
+                if p < n_layers and not (n == POTENTIAL and p == n_layers - 1):
+                    li = p
+            else:
+                r = p - heads
+                top = n_layers - r if n == MASS and r >= 1 else n_layers - 1 - r if n == POTENTIAL else -1
+                if top >= 1:
+                    li, rev = top, 1
+            if li < 0:
+                rows.append([0, first, 0, 0, 0, 0, 0, 0])
+                continue
+            out_dim, in_dim = net.dims[li + 1], net.dims[li]
+            n_rows, n_cols = (in_dim, out_dim) if rev else (out_dim, in_dim)
+            groups = -(-n_rows // ROWS)
+            w_off = sum(net.dims[i] * net.dims[i + 1] for i in range(li))
+            b_off = sum(net.dims[i + 1] for i in range(li))
+            rows.append([groups, first, li, rev, n_rows, n_cols, w_off, b_off])
+            first += groups
+    return rows
 
 
 @wp.struct
@@ -221,6 +266,7 @@ class GridDreamerRollout:
         m.extra = NETS * m.net_size
         m.heads = max(layers)
         m.solve = m.heads + max(layers[MASS] - 1, layers[POTENTIAL] - 2, 0) + 1
+        m.items = wp.array(item_table(nets, m.heads, m.solve), dtype=int, device=self.device)
         if 2 * w + 4 * 32 > SHARED_FLOATS:
             raise ValueError(f"width {w} exceeds the block items' shared memory")
         self.model = m
@@ -381,59 +427,25 @@ def _rows_dot_cg(
 
 
 @wp.func
-def _forward_groups(m: GridModel, n: int, p: int) -> int:
-    """Output groups of layer ``p`` of network ``n`` (0 when it has no layer ``p``, and for the
-    potential's unused scalar output)."""
-    net = _net(m, n)
-    last = net.n_layers - 1
-    if p > last or (n == POTENTIAL and p == last):
-        return 0
-    return (net.dims[p + 1] + ROWS - 1) // ROWS
-
-
-@wp.func
-def _reverse_layer(m: GridModel, n: int, r: int) -> int:
-    """The adjoint layer of network ``n`` in reverse phase ``r`` (0 = heads), or -1 (layers >= 1
-    only: the input layer's adjoint runs in the solve)."""
-    if n == MASS:
-        li = m.mass.n_layers - r
-        if r >= 1 and li >= 1:
-            return li
-    elif n == POTENTIAL:
-        li = m.potential.n_layers - 1 - r
-        if li >= 1:
-            return li
-    return -1
-
-
-@wp.func
-def _phase_groups(m: GridModel, n: int, p: int) -> int:
-    """Output groups of network ``n`` in phase ``p`` (< solve) of a step, for one robot."""
-    if p < m.heads:
-        return _forward_groups(m, n, p)
-    li = _reverse_layer(m, n, p - m.heads)
-    if li < 0:
-        return 0
-    return (_net(m, n).dims[li] + ROWS - 1) // ROWS
-
-
-@wp.func
-def _dense_item(m: GridModel, s: GridState, n: int, li: int, reverse: int, b: int, j0: int, wl: int, ws: int):
-    """One warp: outputs ``j0 .. j0 + ROWS`` of layer ``li`` of network ``n`` for robot ``b``, forward
-    (``y = act(x W^T + b)``, its act' and for the mass its tangent) or ``reverse`` (the adjoint
-    ``g_in = (g W) * s_in``; at ``li = 0`` without ``s_in``, into adjoint slot 0). One call site of
-    the products for every pass."""
+def _dense_item(m: GridModel, s: GridState, row: int, n: int, b: int, j0: int, wl: int, ws: int):
+    """One warp: outputs ``j0 .. j0 + ROWS`` of the layer pass in row ``row`` of the item table for
+    network ``n`` and robot ``b``: forward (``y = act(x W^T + b)``, its act' and for the mass its
+    tangent) or the adjoint ``g_in = (g W) * s_in`` (at layer 0 without ``s_in``, into adjoint slot
+    0). One call site of the products for every pass; the epilogue's operands (bias, act') are
+    loaded before the products, so that their latency hides behind them."""
+    li = m.items[row, _I_LAYER]
+    reverse = m.items[row, _I_REVERSE]
+    n_rows = m.items[row, _I_ROWS]
+    n_cols = m.items[row, _I_COLS]
+    w_off = m.items[row, _I_WOFF]
+    b_off = m.items[row, _I_BOFF]
     net = _net(m, n)
     last = li == net.n_layers - 1
     a = net.w
-    n_rows = net.dims[li + 1]
-    n_cols = net.dims[li]
     x_off = _off(m, n, -2)
     t_off = -1
     if reverse != 0:
         a = net.wt
-        n_rows = net.dims[li]
-        n_cols = net.dims[li + 1]
         x_off = _off(m, n, 2 + (li + 1) % 2)
         if last:
             x_off = _off(m, n, 4)
@@ -443,16 +455,27 @@ def _dense_item(m: GridModel, s: GridState, n: int, li: int, reverse: int, b: in
             t_off = _off_h(m, n, 2, li - 1)
     elif n == MASS:
         t_off = _off(m, n, -1)
-    z, zt = _rows_dot_cg(a, net.w_off[li], n_rows, n_cols, j0, s.act, b, x_off, t_off, wl, ws)
+    s_in = _off_h(m, n, 1, li - 1)
+    pre = float(1.0)  # bias (forward) or act' of the input (adjoint) of the output this lane finishes
+    j = j0 + wl
+    if wl < ROWS and j < n_rows:
+        if reverse == 0:
+            pre = net.b[b_off + j]
+        elif li > 0:
+            pre = _ldcg(s.act, b, s_in + j)
+    z, zt = _rows_dot_cg(a, w_off, n_rows, n_cols, j0, s.act, b, x_off, t_off, wl, ws)
     u = wl
     while u < ROWS:
         j = j0 + u
         if j < n_rows:
+            if u != wl:  # the CPU's one lane finishes every output
+                pre = float(1.0)
+                if reverse == 0:
+                    pre = net.b[b_off + j]
+                elif li > 0:
+                    pre = _ldcg(s.act, b, s_in + j)
             if reverse != 0:
-                g = z[u]
-                if li > 0:
-                    g *= _ldcg(s.act, b, _off_h(m, n, 1, li - 1) + j)
-                s.act[b, _off(m, n, 2 + li % 2) + j] = g
+                s.act[b, _off(m, n, 2 + li % 2) + j] = z[u] * pre
             else:
                 act = net.act
                 y_off = _off_h(m, n, 0, li)
@@ -461,7 +484,7 @@ def _dense_item(m: GridModel, s: GridState, n: int, li: int, reverse: int, b: in
                     act = LINEAR
                     y_off = _off(m, n, 0)
                     ty_off = _off(m, n, 1)
-                zu = z[u] + net.b[net.b_off[li] + j]
+                zu = z[u] + pre
                 s.act[b, y_off + j] = activate(act, zu)
                 d = activate_grad(act, zu)
                 if not last:
@@ -600,12 +623,13 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
     nw = lanes // ws
     wid = lane // ws
     wl = lane - wid * ws
+    row = m.solve * NETS
     gi = wid
     while gi < 6:  # three groups of 8 of the 18 inputs, for each of the two networks
         n = MASS
         if gi >= 3:
             n = POTENTIAL
-        _dense_item(m, s, n, 0, 1, b, (gi % 3) * ROWS, wl, ws)
+        _dense_item(m, s, row + n, n, b, (gi % 3) * ROWS, wl, ws)
         gi += nw
     n_o = m.mass.dims[m.mass.n_layers]
     i = lane
@@ -709,27 +733,19 @@ def _phase(m: GridModel, s: GridState, g: int, blk: int, lane: int, lanes: int, 
     nw = lanes // ws
     wid = lane // ws
     wl = lane - wid * ws
-    per_robot = int(0)
-    for n in range(NETS):
-        per_robot += _phase_groups(m, n, p)
-    reverse = int(p >= m.heads)
+    row = p * NETS
+    last = row + NETS - 1
+    per_robot = m.items[last, _I_FIRST] + m.items[last, _I_GROUPS]
     first = (blk + grid - nb % grid) % grid
     item = first * nw + wid
     while item < per_robot * nb:
         b = item // per_robot
         r = item - b * per_robot
-        n = int(-1)
-        for nn in range(NETS):  # the network of this group, r its group within it
-            c = _phase_groups(m, nn, p)
-            if n < 0:
-                if r < c:
-                    n = nn
-                else:
-                    r -= c
-        li = p
-        if reverse != 0:
-            li = _reverse_layer(m, n, p - m.heads)
-        _dense_item(m, s, n, li, reverse, b, r * ROWS, wl, ws)
+        n = int(NETS - 1)
+        for nn in range(NETS - 1):  # the network of this group: the first whose groups end past r
+            if r < m.items[row + NETS - 1 - nn, _I_FIRST]:
+                n = NETS - 2 - nn
+        _dense_item(m, s, row + n, n, b, (r - m.items[row + n, _I_FIRST]) * ROWS, wl, ws)
         item += grid * nw
 
 
