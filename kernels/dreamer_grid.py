@@ -21,17 +21,18 @@ any (robot, network):
   eq. 3, the record ``q_{k+1}`` and the next step's network inputs.
 
 With ``L``-layer networks a step is ``2 L + 1`` phases (7 for [256, 256]): a barrier (an atomic
-counter, 0.4 us on an H100) instead of a launch per layer and network. Values another block wrote
-are read from L2 (``ld.global.cg``), never from a possibly stale L1 line. The grid must be resident
-at once (at most one block per SM is launched). On the CPU a block is one thread and the kernel is
-launched once per phase, so the same code runs without a barrier. Float32 throughout.
+counter, 0.4-1.1 us on an H100) instead of a launch per layer and network. What each warp does in
+a phase (layer, sizes, offsets) comes from a small table built on the host (:func:`item_table`).
+Values another block wrote are read from L2 (``ld.global.cg``), never from a possibly stale L1
+line. The grid must be resident at once (at most one block per SM is launched). On the CPU a block
+is one thread and the kernel is launched once per phase, so the same code runs without a barrier.
+Float32 throughout.
 
 Measured on an H100 ([256, 256] networks, H = 16, ``scripts/bench_dreamer.py``,
-``docs/results/dreamer_grid_h100.*``): 0.98x the layer path at B = 1, 1.30x at B = 16, 1.22x at
-B = 64. A forward or adjoint phase costs 5.6-7.7 us at B = 1 and the solve 31 us (then with a
-one-warp Cholesky; the tile Cholesky took 0.17 ms off the H = 16 rollout), against 0.4 us for a
-barrier (``dreamer_grid_h100.txt``), so the launches saved are spent again inside the phases;
-:data:`GRID_ON_CUDA` and :data:`AUTO_MIN_ROBOTS` pick it only where it won.
+``docs/results/dreamer_grid_table_h100.*``): 1.03x / 1.38x / 1.47x the layer path at B = 1 / 16 /
+64. A forward or adjoint phase costs ~5 us at B = 1 (7 us before the item table) and the solve
+20 us (31 us with a one-warp shared-memory Cholesky), so most of the launches saved are spent
+again inside the phases.
 """
 
 from __future__ import annotations
@@ -72,11 +73,10 @@ MAX_WIDTH = 512
 """Widest layer the grid rollout takes."""
 GRID_ON_CUDA = True
 """Whether ``dreamer_step="auto"`` uses the grid rollout on CUDA (for :data:`AUTO_MIN_ROBOTS` to
-:data:`MAX_ROBOTS` robots): by measurement, 1.30x / 1.22x the layer path at B = 16 / 64 (0.98x at
-B = 1) on an H100."""
-AUTO_MIN_ROBOTS = 16
-"""Fewest robots for which ``"auto"`` picks the grid rollout on CUDA (the smallest B where it was
-measured faster; B = 1 runs layer by layer)."""
+:data:`MAX_ROBOTS` robots): by measurement on an H100, 1.03x / 1.38x / 1.47x the layer path at
+B = 1 / 16 / 64, and the B = 1 planner step 2.648 -> 2.585 ms at H = 16."""
+AUTO_MIN_ROBOTS = 1
+"""Fewest robots for which ``"auto"`` picks the grid rollout on CUDA."""
 EXTRA = 64
 """Floats per robot after the four networks' regions: ``Mdot qdot``, seed scale, torques."""
 E_MDV, E_SCALE, E_U = 0, 24, 32

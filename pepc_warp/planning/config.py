@@ -84,11 +84,10 @@ class PlannerConfig:
     the grid, float32; :mod:`pepc_warp.kernels.dreamer_grid`), ``"fused"`` (all four networks and
     the solve of a step in one launch, a block per robot and network, float32;
     :mod:`pepc_warp.kernels.dreamer_step`), ``"layers"`` (a launch per layer, in the GEMM precision)
-    or ``"auto"``: fused on the CPU; on CUDA the grid rollout for
-    :data:`~pepc_warp.kernels.dreamer_grid.AUTO_MIN_ROBOTS` to ``MAX_ROBOTS`` robots (16 to 64: 1.30x
-    / 1.22x the layer path's rollout at B = 16 / 64 on an H100, 0.98x at B = 1), else layers (the
-    fused kernel measured slower at every B timed on an H100,
-    :data:`pepc_warp.kernels.dreamer_step.FUSED_ON_CUDA`)."""
+    or ``"auto"``: fused on the CPU; on CUDA the grid rollout for up to
+    :data:`~pepc_warp.kernels.dreamer_grid.MAX_ROBOTS` robots (1.03x / 1.38x / 1.47x the layer
+    path's rollout at B = 1 / 16 / 64 on an H100), layers above (the fused kernel measured slower at
+    every B timed on an H100, :data:`pepc_warp.kernels.dreamer_step.FUSED_ON_CUDA`)."""
     concurrent: bool = True
     """CUDA: evaluate the mass, potential and force networks on three streams (concurrent branches
     of the graph); False runs them in turn on one stream."""
