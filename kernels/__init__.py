@@ -12,7 +12,8 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
 - :mod:`.dreamer_grid`: the whole Dreamer rollout of a few robots in one launch, each layer spread
   over the grid, grid-wide barriers between the phases;
 - :mod:`.cem`: sampling, top-k elites, MPPI weights, refit with momentum, warm start, shift;
-- :mod:`.trajectory`: finite differences, actuator, reward/value inputs, returns, commands.
+- :mod:`.trajectory`: finite differences (with the networks' inputs), actuator, reward/value
+  inputs, returns (with the reward and value heads), commands.
 """
 
 from .cem import refit, sample, select_elites, shift, warm_start
@@ -41,6 +42,7 @@ from .mlp import (
     dense_forward,
     dense_reverse,
     hidden_dtype,
+    mlp_features,
     mlp_forward,
     mlp_weights_from_torch,
     set_tile_config,
@@ -50,6 +52,7 @@ from .trajectory import (
     actuator_torques,
     broadcast_state,
     discounted_returns,
+    feature_returns,
     finite_differences,
     first_point,
     forward_command,
@@ -81,6 +84,7 @@ __all__ = [
     "dense_forward",
     "dense_reverse",
     "discounted_returns",
+    "feature_returns",
     "finite_differences",
     "first_point",
     "forward_command",
@@ -93,6 +97,7 @@ __all__ = [
     "inverse_dynamics",
     "lagrangian_terms",
     "lagrangian_weights_from_torch",
+    "mlp_features",
     "mlp_forward",
     "mlp_weights_from_torch",
     "record_rollout",

@@ -170,20 +170,21 @@ def _operand(a: wp.array, dtype, kp: int, role: str, temps):
 def _product(a: wp.array, b_full: wp.array, b_half: wp.array, precision: str, role: str, temps, out=None):
     """``a @ b``, returned as a torch tensor. float16 multiplies half operands (``a`` rounded to
     half unless stored so) with float32 sums and a half result; otherwise ``a`` and the result
-    are float32. The result lands in ``out`` when given (converted to its dtype), else in a
+    are float32. The result lands in ``out`` when given (in place when it has the product's dtype and
+    ``n`` or the padded width columns, else converted), else in a
     buffer of ``role`` (returned as a view of its first ``n`` columns when the width is padded)."""
     torch = _torch()
     b = b_half if precision == "float16" else b_full
     k, n = b.shape
     op_dtype = torch.float16 if precision == "float16" else torch.float32
     kp, np_ = (aligned_width(k, op_dtype), aligned_width(n, op_dtype)) if _PADDING[0] else (k, n)
-    if out is not None and out.dtype == op_dtype:
+    if out is not None and out.dtype == op_dtype and out.shape[1] != np_:
         np_ = n  # written in place: a padded product would need a copy into ``out``
     rows = a.shape[0]
     with _math(precision):
         ta = _operand(a, op_dtype, kp, role, temps)
         tb = wp.to_torch(b) if (kp, np_) == (k, n) else _padded_weight(b, kp, np_)
-        if out is not None and np_ == n and out.dtype == op_dtype:
+        if out is not None and out.dtype == op_dtype and out.shape[1] == np_:  # in place (padded rows or not)
             torch.mm(ta, tb, out=out)
             return out
         z = _temp(a.device, role + "_z", (rows, np_), op_dtype, temps)
@@ -259,7 +260,11 @@ def reverse(layer, g, g_out, s, precision: str, temps=None) -> None:
     _check_storage(precision, g, g_out, s)
     with _stream_scope(g.device):
         if s is None:
-            _product(g, layer.weight, layer.weight_h, precision, "g", temps, out=wp.to_torch(g_out))
+            base = getattr(g_out, _PAD_BASE, None)  # a zero_padded_view in the product's dtype: into its rows
+            out = wp.to_torch(g_out)
+            if base is not None and base.dtype == (wp.float16 if precision == "float16" else wp.float32):
+                out = wp.to_torch(base)[: g_out.shape[0]]
+            _product(g, layer.weight, layer.weight_h, precision, "g", temps, out=out)
             return
         z = _product(g, layer.weight, layer.weight_h, precision, "g", temps)
         dense_epilogue.scale_epilogue(wp.from_torch(z), s, g_out)

@@ -105,32 +105,63 @@ def lagrangian_weights_from_torch(mass_net, potential_net, force_net, mass_kind:
 # Kernels
 
 
+@wp.struct
+class InputStats:
+    """Input standardisation (mean, std) of the mass, potential and force networks."""
+
+    mass_mean: wp.array[float]
+    mass_std: wp.array[float]
+    pot_mean: wp.array[float]
+    pot_std: wp.array[float]
+    force_mean: wp.array[float]
+    force_std: wp.array[float]
+
+
+def input_stats(weights: LagrangianWeights) -> InputStats:
+    """The :class:`InputStats` of ``weights`` (views of their arrays, no copies)."""
+    st = InputStats()
+    st.mass_mean, st.mass_std = weights.mass.in_mean, weights.mass.in_std
+    st.pot_mean, st.pot_std = weights.potential.in_mean, weights.potential.in_std
+    st.force_mean, st.force_std = weights.force.in_mean, weights.force.in_std
+    return st
+
+
+@wp.func
+def store_inputs(
+    p: int,
+    i: int,
+    q: float,
+    v: float,
+    st: InputStats,
+    x_mass_out: wp.array2d(dtype=Any),
+    t_mass_out: wp.array2d(dtype=Any),
+    x_pot_out: wp.array2d(dtype=Any),
+    x_force_out: wp.array2d(dtype=Any),
+):
+    """Coordinate ``i`` of point ``p`` (q_i, qdot_i) into the three networks' standardised inputs
+    (and the mass input's tangent), float32 or float16 (the float16 cuBLAS path's first GEMMs read
+    them as they are)."""
+    x_mass_out[p, i] = x_mass_out.dtype((q - st.mass_mean[i]) / st.mass_std[i])
+    t_mass_out[p, i] = t_mass_out.dtype(v / st.mass_std[i])
+    x_pot_out[p, i] = x_pot_out.dtype((q - st.pot_mean[i]) / st.pot_std[i])
+    x_force_out[p, i] = x_force_out.dtype((q - st.force_mean[i]) / st.force_std[i])
+    x_force_out[p, NQ + i] = x_force_out.dtype((v - st.force_mean[NQ + i]) / st.force_std[NQ + i])
+
+
 @wp.kernel(enable_backward=False)
 def lagrangian_inputs_kernel(
     q_in: wp.array2d[float],
     qdot_in: wp.array2d[float],
-    mass_mean_in: wp.array[float],
-    mass_std_in: wp.array[float],
-    pot_mean_in: wp.array[float],
-    pot_std_in: wp.array[float],
-    force_mean_in: wp.array[float],
-    force_std_in: wp.array[float],
+    st: InputStats,
     # outputs
     x_mass_out: wp.array2d(dtype=Any),
     t_mass_out: wp.array2d(dtype=Any),
     x_pot_out: wp.array2d(dtype=Any),
     x_force_out: wp.array2d(dtype=Any),
 ):
-    """The three networks' standardised inputs, float32 or float16 (the float16 cuBLAS path's
-    first GEMMs read them as they are)."""
+    """The three networks' standardised inputs (:func:`store_inputs`) of points (q, qdot)."""
     p, i = wp.tid()
-    q = q_in[p, i]
-    v = qdot_in[p, i]
-    x_mass_out[p, i] = x_mass_out.dtype((q - mass_mean_in[i]) / mass_std_in[i])
-    t_mass_out[p, i] = t_mass_out.dtype(v / mass_std_in[i])
-    x_pot_out[p, i] = x_pot_out.dtype((q - pot_mean_in[i]) / pot_std_in[i])
-    x_force_out[p, i] = x_force_out.dtype((q - force_mean_in[i]) / force_std_in[i])
-    x_force_out[p, NQ + i] = x_force_out.dtype((v - force_mean_in[NQ + i]) / force_std_in[NQ + i])
+    store_inputs(p, i, q_in[p, i], qdot_in[p, i], st, x_mass_out, t_mass_out, x_pot_out, x_force_out)
 
 
 @wp.func
@@ -262,19 +293,25 @@ def inverse_head_kernel(
     qddot_in: wp.array2d[float],
     lt_qddot_in: wp.array2d[float],
     mdv_in: wp.array2d[float],
-    gk_in: wp.array2d[float],
+    gk_in: wp.array2d(dtype=Any),
     gk_scale_in: wp.array[float],
-    gv_in: wp.array2d[float],
+    gv_in: wp.array2d(dtype=Any),
     h_in: wp.array2d[float],
-    mass_std_in: wp.array[float],
-    pot_std_in: wp.array[float],
+    st: InputStats,
     full: int,
     eps: float,
+    u_column: int,
+    u_mean_in: wp.array[float],
+    u_std_in: wp.array[float],
     # outputs
     tau_out: wp.array2d[float],
+    x_u_out: wp.array2d(dtype=Any),
 ):
     """``tau = M qddot + (Mdot qdot - dK/dq) + dV/dq - H``, one thread per (point, i); for the full
-    mass ``M qddot = L (L^T qddot) + eps qddot`` with ``lt_qddot_in = L^T qddot``."""
+    mass ``M qddot = L (L^T qddot) + eps qddot`` with ``lt_qddot_in = L^T qddot``. The adjoints
+    ``gk_in``/``gv_in`` are float32 or float16 (as the float16 cuBLAS path's last GEMMs leave them).
+    With ``u_column >= 0`` the joint torques ``u = tau[6:]`` also go, standardised, into the
+    columns ``u_column..u_column + 11`` of ``x_u_out`` (a consumer network's input)."""
     p, i = wp.tid()
     x = qddot_in[p, i]
     mq = wp.float32(0.0)
@@ -284,8 +321,12 @@ def inverse_head_kernel(
             mq += o_in[p, _lower(i, j)] * lt_qddot_in[p, j]
     else:
         mq = (softplus(o_in[p, i]) + eps) * x
-    c = mdv_in[p, i] - gk_in[p, i] * gk_scale_in[p] / mass_std_in[i]
-    tau_out[p, i] = mq + c + gv_in[p, i] / pot_std_in[i] - h_in[p, i]
+    c = mdv_in[p, i] - float(gk_in[p, i]) * gk_scale_in[p] / st.mass_std[i]
+    tau = mq + c + float(gv_in[p, i]) / st.pot_std[i] - h_in[p, i]
+    tau_out[p, i] = tau
+    if u_column >= 0 and i >= NROOT:
+        col = u_column + i - NROOT
+        x_u_out[p, col] = x_u_out.dtype((tau - u_mean_in[col]) / u_std_in[col])
 
 
 @wp.func
@@ -530,6 +571,8 @@ class LagrangianWorkspace:
         self.w, self.wd, self.y = z(NQ), z(NQ), z(NQ)
         self.tau, self.qddot = z(NQ), z(NQ)
         self.ones = wp.ones((self.rows, 1), dtype=float, device=device)
+        self.stats = input_stats(weights)
+        """The three networks' input standardisation (:class:`InputStats`)."""
         self._system = None  # (M, rhs) of the block solve, allocated on first use
         self._padded_buffers = {}  # (name, dtype) -> zero buffer with 16-byte rows (see _padded)
 
@@ -590,6 +633,13 @@ class LagrangianWorkspace:
             dense_cublas.zero_padded_view(force, rows, 2 * NQ),
         )
 
+    def point_inputs(self, rows: int, precision: str, backend: str):
+        """The :meth:`inputs` that :func:`lagrangian_terms` reads for ``rows`` points at this
+        precision and GEMM backend (where a caller writes them itself, see ``inputs_ready``)."""
+        hd = hidden_dtype(precision, backend, rows)
+        padded = padded_inputs(precision, backend, rows)
+        return self.inputs(rows, hd if padded else wp.float32, padded)
+
     def system(self, rows: int):
         """``(M, rhs)`` buffers of the block solve, views of (rows, 18, 18) and (rows, 18)."""
         if self._system is None:
@@ -622,25 +672,32 @@ def lagrangian_terms(
     precision: str = "float32",
     backend: str = "tile",
     qddot: wp.array2d[float] | None = None,
-) -> None:
+    inputs_ready: bool = False,
+    hidden_adjoints: bool = False,
+) -> tuple[wp.array2d, wp.array2d]:
     """Fill ``ws.o``, ``ws.mdv``, ``ws.gk``, ``ws.gv`` and ``ws.h`` for points (q, qdot) of shape (P, 18);
-    with ``qddot`` (full mass) also ``ws.y = L^T qddot``, in the kernel that computes ``L^T qdot``."""
+    with ``qddot`` (full mass) also ``ws.y = L^T qddot``, in the kernel that computes ``L^T qdot``.
+
+    ``inputs_ready``: the caller has already written the networks' standardised inputs into
+    :meth:`LagrangianWorkspace.point_inputs` (as :func:`store_inputs` does), so that no launch
+    here does. ``hidden_adjoints``: ``dK/dx`` and ``dV/dx`` stay in the hidden dtype (half on the
+    float16 cuBLAS path, in zero-padded rows that the last GEMMs write in place; otherwise
+    ``ws.gk``/``ws.gv``). Returns the ``(gk, gv)`` views written."""
     w = ws.weights
     rows = q.shape[0]
     if rows > ws.rows or q.shape[1] != NQ or qdot.shape != q.shape:
         raise ValueError(f"q, qdot must be (P <= {ws.rows}, {NQ}); got {q.shape}, {qdot.shape}")
     hd = hidden_dtype(precision, backend, rows)  # hidden activations, tangents and adjoints
     padded = padded_inputs(precision, backend, rows)
-    x_mass, t_mass, x_pot, x_force = ws.inputs(rows, hd if padded else wp.float32, padded)
+    x_mass, t_mass, x_pot, x_force = ws.point_inputs(rows, precision, backend)
+    gk, gv = ws.gk[:rows], ws.gv[:rows]
+    if hidden_adjoints and padded and hd == wp.float16:
+        gk = dense_cublas.zero_padded_view(ws._padded("gk", NQ, hd), rows, NQ)
+        gv = dense_cublas.zero_padded_view(ws._padded("gv", NQ, hd), rows, NQ)
     o, do, seed = ws.o[:rows], ws.do[:rows], ws.seed[:rows]
-    wp.launch(
-        lagrangian_inputs_kernel,
-        dim=(rows, NQ),
-        inputs=[q, qdot, w.mass.in_mean, w.mass.in_std, w.potential.in_mean, w.potential.in_std]
-        + [w.force.in_mean, w.force.in_std],
-        outputs=[x_mass, t_mass, x_pot, x_force],
-        device=q.device,
-    )
+    if not inputs_ready:
+        wp.launch(lagrangian_inputs_kernel, dim=(rows, NQ), inputs=[q, qdot, ws.stats],
+                  outputs=[x_mass, t_mass, x_pot, x_force], device=q.device)  # fmt: skip
     pot_stream, force_stream = ws.streams if ws.streams else (None, None)
     # potential network (own branch): hidden forward storing act', then the adjoint of V from a unit seed
     with _Branch(pot_stream):
@@ -651,7 +708,7 @@ def lagrangian_terms(
             hn, sn = slots.h(li, rows, dims[1], hd), slots.s(li, rows, dims[1], hd)
             dense_forward(layer, dims, net.activation, h, hn, sn, precision, backend, slots.scratch)
             h = hn
-        _reverse(net, slots, ws.ones_view(rows, hd, padded), ws.gv[:rows], precision, backend, hd)
+        _reverse(net, slots, ws.ones_view(rows, hd, padded), gv, precision, backend, hd)
     # force network (own branch)
     with _Branch(force_stream):
         mlp_forward(w.force, x_force, ws.h[:rows], ws.force_scratch, slots=(0, 1), precision=precision, backend=backend)
@@ -678,9 +735,10 @@ def lagrangian_terms(
     else:
         wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot],
                   outputs=[ws.mdv[:rows], seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
-    _reverse(net, slots, seed_h, ws.gk[:rows], precision, backend, hd)
+    _reverse(net, slots, seed_h, gk, precision, backend, hd)
     for stream in ws.streams:  # join the branches
         wp.get_stream(ws._device).wait_stream(stream)
+    return gk, gv
 
 
 def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, backend: str, dtype) -> None:
@@ -699,6 +757,18 @@ def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, backend:
             g = gn
 
 
+@dataclasses.dataclass(frozen=True)
+class TorqueInputs:
+    """Where :func:`inverse_dynamics` also writes the standardised joint torques ``u = tau[6:]``:
+    ``x[:, column + j] = (u_j - mean[column + j]) / std[column + j]`` (a consumer network's
+    input, float32 or float16)."""
+
+    x: wp.array2d
+    column: int
+    mean: wp.array
+    std: wp.array
+
+
 def inverse_dynamics(
     ws: LagrangianWorkspace,
     q: wp.array2d[float],
@@ -706,30 +776,31 @@ def inverse_dynamics(
     qddot: wp.array2d[float],
     precision: str = "float32",
     backend: str = "tile",
+    inputs_ready: bool = False,
+    torque_inputs: TorqueInputs | None = None,
 ) -> wp.array2d[float]:
-    """``tau = M qddot + C qdot + G - H`` for (P, 18) points; returns the view ``ws.tau[:P]``."""
+    """``tau = M qddot + C qdot + G - H`` for (P, 18) points; returns the view ``ws.tau[:P]``.
+
+    ``inputs_ready``: as in :func:`lagrangian_terms`; ``torque_inputs``: see :class:`TorqueInputs`."""
     if qddot.shape != q.shape:
         raise ValueError(f"qddot must have the shape of q {q.shape}, got {qddot.shape}")
-    lagrangian_terms(ws, q, qdot, precision, backend, qddot=qddot)  # also ws.y = L^T qddot (full mass)
     rows = q.shape[0]
+    u = torque_inputs
+    if u is not None and (u.x.shape[0] != rows or not 0 <= u.column <= u.x.shape[1] - NU):
+        raise ValueError(f"torque_inputs.x {u.x.shape} has no {NU} columns from {u.column} for {rows} points")
+    # also ws.y = L^T qddot (full mass)
+    gk, gv = lagrangian_terms(ws, q, qdot, precision, backend, qddot, inputs_ready, hidden_adjoints=True)
     w = ws.weights
     tau = ws.tau[:rows]
     full = w.mass_kind == "full"
+    u_args = [-1, w.mass.in_std, w.mass.in_std] if u is None else [int(u.column), u.mean, u.std]
     wp.launch(
         inverse_head_kernel,
         dim=(rows, NQ),
-        inputs=[
-            ws.o[:rows],
-            qddot,
-            ws.y[:rows],
-            ws.mdv[:rows],
-            ws.gk[:rows],
-            ws.gk_scale[:rows],
-            ws.gv[:rows],
-            ws.h[:rows],
-        ]
-        + [w.mass.in_std, w.potential.in_std, int(full), w.eps],
-        outputs=[tau],
+        inputs=[ws.o[:rows], qddot, ws.y[:rows], ws.mdv[:rows], gk, ws.gk_scale[:rows], gv, ws.h[:rows], ws.stats]
+        + [int(full), w.eps]
+        + u_args,
+        outputs=[tau, tau if u is None else u.x],  # (tau: an unwritten stand-in without torque inputs)
         device=q.device,
     )
     return tau

@@ -562,18 +562,32 @@ def mlp_forward(
 
     Hidden activations ping-pong between the two scratch buffers ``slots``, stored as
     :func:`hidden_dtype` says."""
+    h = mlp_features(net, x, scratch, slots, precision, backend)
+    dims = (net.dims[-2], net.dims[-1])
+    dense_forward(net.layers[-1], dims, "linear", h, y, precision=precision, backend=backend, temps=scratch)
+
+
+def mlp_features(
+    net: MLPWeights,
+    x: wp.array2d[float],
+    scratch: Scratch,
+    slots: tuple[int, int] = (0, 1),
+    precision: str = "float32",
+    backend: str = "tile",
+) -> wp.array2d[float]:
+    """Every layer of ``net`` but the last on standardised inputs ``x`` (P, in): returns the last
+    hidden activations (P, hidden) (``x`` itself for a network without hidden layers), a view of
+    scratch buffer ``slots[(L - 2) % 2]`` in :func:`hidden_dtype`, for a consumer that applies the
+    last (linear) layer itself."""
     rows = x.shape[0]
     h = x
-    n = len(net.layers)
     dtype = hidden_dtype(precision, backend, rows)
-    for li, layer in enumerate(net.layers):
+    for li, layer in enumerate(net.layers[:-1]):
         dims = (net.dims[li], net.dims[li + 1])
-        if li == n - 1:
-            dense_forward(layer, dims, "linear", h, y, precision=precision, backend=backend, temps=scratch)
-        else:
-            out = scratch.view(slots[li % 2], rows, dims[1], dtype)
-            dense_forward(layer, dims, net.activation, h, out, precision=precision, backend=backend, temps=scratch)
-            h = out
+        out = scratch.view(slots[li % 2], rows, dims[1], dtype)
+        dense_forward(layer, dims, net.activation, h, out, precision=precision, backend=backend, temps=scratch)
+        h = out
+    return h
 
 
 @wp.kernel(enable_backward=False)

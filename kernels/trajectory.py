@@ -8,12 +8,14 @@ rollout is a contiguous block, as the forward rollout produces them).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import warp as wp
 
 from .cem import DISCARDED
-from .lagrangian import NQ, NROOT, NU
+from .lagrangian import NQ, NROOT, NU, InputStats, store_inputs
+from .mlp import DenseLayer, MLPWeights
 
 PENALTIES = ("norm", "squared")
 """Root-force penalty per step: ``||tau[:6]||`` or ``||tau[:6]||^2``."""
@@ -25,16 +27,29 @@ def inverse_points_kernel(
     q0_in: wp.array2d[float],
     qdot0_in: wp.array2d[float],
     dt: float,
+    st: InputStats,
+    z_mean_in: wp.array[float],
+    z_std_in: wp.array[float],
+    value_mean_in: wp.array[float],
+    value_std_in: wp.array[float],
     # outputs
     q_out: wp.array2d[float],
     qdot_out: wp.array2d[float],
     qddot_out: wp.array2d[float],
-    z_last_out: wp.array2d[float],
+    x_mass_out: wp.array2d(dtype=Any),
+    t_mass_out: wp.array2d(dtype=Any),
+    x_pot_out: wp.array2d(dtype=Any),
+    x_force_out: wp.array2d(dtype=Any),
+    x_z_out: wp.array2d(dtype=Any),
+    x_value_out: wp.array2d(dtype=Any),
 ):
     """Operator F on sampled ``q_{1:H}`` with ``q_0`` and ``q_{-1} = q_0 - dt qdot_0``: points
-    k = 0..H-1 get ``(q_k, (q_k - q_{k-1})/dt, (q_{k+1} - 2 q_k + q_{k-1})/dt^2)``; the terminal
-    state ``z_H = (q_H, (q_H - q_{H-1})/dt)`` goes to ``z_last_out`` (B*S, 36). One thread per
-    (robot, sample, step, coordinate), so that neighbouring threads touch neighbouring floats."""
+    k = 0..H-1 get ``(q_k, (q_k - q_{k-1})/dt, (q_{k+1} - 2 q_k + q_{k-1})/dt^2)``, and with them
+    the standardised inputs of the networks that read them: the Lagrangian networks'
+    (:func:`~.lagrangian.store_inputs`) and the state columns ``z_k = [q_k, qdot_k]`` of the
+    reward's (``x_z_out[:, :36]``); the terminal state ``z_H = (q_H, (q_H - q_{H-1})/dt)``
+    goes, standardised, to the value's input ``x_value_out`` (B*S, 36). One thread per (robot,
+    sample, step, coordinate), so that neighbouring threads touch neighbouring floats."""
     b, s, k, d = wp.tid()
     n_s = samples_in.shape[1]
     n_h = samples_in.shape[2]
@@ -50,15 +65,19 @@ def inverse_points_kernel(
     if k >= 2:
         qm = samples_in[b, s, k - 2, d]
     qn = samples_in[b, s, k, d]
-    q_out[p, d] = qk
+    vk = (qk - qm) * inv_dt
     if k == 0:
-        qdot_out[p, d] = qdot0_in[b, d]
-    else:
-        qdot_out[p, d] = (qk - qm) * inv_dt
+        vk = qdot0_in[b, d]
+    q_out[p, d] = qk
+    qdot_out[p, d] = vk
     qddot_out[p, d] = (qn - 2.0 * qk + qm) * inv_dt * inv_dt
+    store_inputs(p, d, qk, vk, st, x_mass_out, t_mass_out, x_pot_out, x_force_out)
+    x_z_out[p, d] = x_z_out.dtype((qk - z_mean_in[d]) / z_std_in[d])
+    x_z_out[p, NQ + d] = x_z_out.dtype((vk - z_mean_in[NQ + d]) / z_std_in[NQ + d])
     if k == n_h - 1:
-        z_last_out[j, d] = qn
-        z_last_out[j, NQ + d] = (qn - qk) * inv_dt
+        vn = (qn - qk) * inv_dt
+        x_value_out[j, d] = x_value_out.dtype((qn - value_mean_in[d]) / value_std_in[d])
+        x_value_out[j, NQ + d] = x_value_out.dtype((vn - value_mean_in[NQ + d]) / value_std_in[NQ + d])
 
 
 @wp.func
@@ -194,6 +213,78 @@ def returns_kernel(
     returns_out[b, s] = ret
 
 
+RETURN_LANES = 32
+"""Threads per trajectory of :func:`feature_returns` (a warp: the reductions stay in registers)."""
+
+
+@wp.kernel(enable_backward=False)
+def feature_returns_kernel(
+    reward_h_in: wp.array2d(dtype=Any),
+    reward_head: DenseLayer,
+    value_h_in: wp.array2d(dtype=Any),
+    value_head: DenseLayer,
+    tau_in: wp.array2d[float],
+    n_steps: int,
+    gamma: float,
+    root_weight: float,
+    squared: int,
+    root_limit: float,
+    # outputs
+    returns_out: wp.array2d[float],
+):
+    """:func:`returns_kernel`'s return with the reward and value networks' last (linear, one
+    output) layers applied here to their last hidden activations, ``r_k = w . h_k + b``, and the
+    root force ``||tau_k[:6]||`` taken from the torques: one block of :data:`RETURN_LANES` threads
+    per trajectory ``j = b * S + s``, the lanes splitting the products and the steps, then a block
+    sum (and max of the root forces)."""
+    j, lane = wp.tid()
+    lanes = wp.block_dim()
+    n_s = returns_out.shape[1]
+    n_bs = returns_out.shape[0] * n_s
+    width_r = reward_h_in.shape[1]
+    width_v = value_h_in.shape[1]
+    ret = wp.float32(0.0)
+    pen = wp.float32(0.0)
+    worst = wp.float32(0.0)
+    disc = wp.float32(1.0)
+    for k in range(n_steps):
+        p = k * n_bs + j
+        acc = wp.float32(0.0)
+        c = lane
+        while c < width_r:
+            acc += float(reward_h_in[p, c]) * reward_head.weight[0, c]
+            c += lanes
+        if lane == 0:
+            acc += reward_head.bias[0]
+        if k % lanes == lane:
+            f2 = wp.float32(0.0)
+            for i in range(NROOT):
+                f2 += tau_in[p, i] * tau_in[p, i]
+            f = wp.sqrt(f2)
+            worst = wp.max(worst, f)
+            if squared != 0:
+                pen += f2
+            else:
+                pen += f
+        ret += disc * acc
+        disc *= gamma
+    acc = wp.float32(0.0)
+    c = lane
+    while c < width_v:
+        acc += float(value_h_in[j, c]) * value_head.weight[0, c]
+        c += lanes
+    if lane == 0:
+        acc += value_head.bias[0]
+    ret += disc * acc - root_weight * pen
+    total = wp.tile_sum(wp.tile(ret))
+    top = wp.tile_max(wp.tile(worst))
+    if lane == 0:
+        r = total[0]
+        if top[0] > root_limit or not wp.isfinite(r):
+            r = DISCARDED
+        returns_out[j // n_s, j % n_s] = r
+
+
 @wp.kernel(enable_backward=False)
 def broadcast_state_kernel(
     q0_in: wp.array2d[float],
@@ -313,6 +404,24 @@ def split_state_kernel(
 # Typed launchers
 
 
+@dataclasses.dataclass(frozen=True)
+class PointInputs:
+    """Where :func:`finite_differences` writes the networks' standardised inputs of the points
+    (float32 or float16 arrays, as their first layers read them)."""
+
+    stats: InputStats
+    """The Lagrangian networks' standardisation (:func:`~.lagrangian.input_stats`)."""
+    lagrangian: tuple[wp.array2d, wp.array2d, wp.array2d, wp.array2d]
+    """``(x_mass, t_mass, x_pot, x_force)``, (P, 18 / 18 / 18 / 36), as
+    :meth:`~.lagrangian.LagrangianWorkspace.point_inputs` hands them out."""
+    reward: MLPWeights
+    reward_x: wp.array2d
+    """The reward's input (P, 48): this writes the state columns ``[:36]``."""
+    value: MLPWeights
+    value_x: wp.array2d
+    """The value's input (B*S, 36), of the terminal states."""
+
+
 def finite_differences(
     samples: wp.array4d[float],
     q0: wp.array2d[float],
@@ -321,13 +430,32 @@ def finite_differences(
     q: wp.array2d[float],
     qdot: wp.array2d[float],
     qddot: wp.array2d[float],
-    z_last: wp.array2d[float],
+    inputs: PointInputs,
 ) -> None:
     """Operator F on samples (B, S, H, 18) from (q0, qdot0) (B, 18): points (H*B*S, 18) and the
-    terminal states (B*S, 36)."""
+    networks' inputs (:class:`PointInputs`), in one launch."""
     b, s, h, _ = samples.shape
-    wp.launch(inverse_points_kernel, dim=(b, s, h, NQ), inputs=[samples, q0, qdot0, float(dt)],
-              outputs=[q, qdot, qddot, z_last], device=samples.device)  # fmt: skip
+    p = h * b * s
+    shapes = {
+        "q": (q, (p, NQ)),
+        "qdot": (qdot, (p, NQ)),
+        "qddot": (qddot, (p, NQ)),
+        "reward_x": (inputs.reward_x, (p, inputs.reward.in_dim)),
+        "value_x": (inputs.value_x, (b * s, 2 * NQ)),
+    }
+    for name, (a, shape) in shapes.items():
+        if a.shape != shape:
+            raise ValueError(f"finite_differences: {name} must have shape {shape}, got {a.shape}")
+    if inputs.reward.in_dim < 2 * NQ or inputs.value.in_dim != 2 * NQ:
+        raise ValueError("finite_differences: the reward's input must start with z = [q, qdot] and the value's be z")
+    wp.launch(
+        inverse_points_kernel,
+        dim=(b, s, h, NQ),
+        inputs=[samples, q0, qdot0, float(dt), inputs.stats, inputs.reward.in_mean, inputs.reward.in_std]
+        + [inputs.value.in_mean, inputs.value.in_std],
+        outputs=[q, qdot, qddot, *inputs.lagrangian, inputs.reward_x, inputs.value_x],
+        device=samples.device,
+    )
 
 
 def actuator_torques(
@@ -405,6 +533,41 @@ def discounted_returns(
               inputs=[reward, root, value, int(horizon), float(gamma), float(root_weight), int(squared),
                       float(root_limit)],
               outputs=[returns], device=returns.device)  # fmt: skip
+
+
+def feature_returns(
+    reward_h: wp.array2d,
+    reward: MLPWeights,
+    value_h: wp.array2d,
+    value: MLPWeights,
+    tau: wp.array2d[float],
+    horizon: int,
+    gamma: float,
+    root_weight: float,
+    squared: bool,
+    root_limit: float,
+    returns: wp.array2d[float],
+) -> None:
+    """Returns (B, S) from the reward's last hidden activations (H*B*S, W_r) (step-major), the
+    value's of the terminal states (B*S, W_v) (:func:`~.mlp.mlp_features`) and the torques
+    (H*B*S, 18), whose first 6 are the root force; the two networks' last layers are applied
+    here (:func:`feature_returns_kernel`)."""
+    n_bs = returns.shape[0] * returns.shape[1]
+    for name, net, h, rows in (("reward", reward, reward_h, horizon * n_bs), ("value", value, value_h, n_bs)):
+        if net.out_dim != 1 or h.shape != (rows, net.dims[-2]):
+            raise ValueError(f"feature_returns: the {name} network must end in one output and its features be "
+                             f"({rows}, {net.dims[-2]}); got out_dim {net.out_dim}, features {h.shape}")  # fmt: skip
+    if tau.shape != (horizon * n_bs, NQ):
+        raise ValueError(f"feature_returns: tau must be ({horizon * n_bs}, {NQ}), got {tau.shape}")
+    wp.launch_tiled(
+        feature_returns_kernel,
+        dim=(n_bs,),
+        inputs=[reward_h, reward.layers[-1], value_h, value.layers[-1], tau, int(horizon), float(gamma)]
+        + [float(root_weight), int(squared), float(root_limit)],
+        outputs=[returns],
+        block_dim=RETURN_LANES,
+        device=returns.device,
+    )
 
 
 def broadcast_state(

@@ -1,5 +1,7 @@
 """Finite differences, actuator, reward inputs and discounted returns against PyTorch float64."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -7,6 +9,10 @@ import warp as wp
 
 from pepc_warp.kernels import trajectory
 from pepc_warp.kernels.cem import DISCARDED
+from pepc_warp.kernels.lagrangian import input_stats
+from pepc_warp.kernels.mlp import mlp_weights_from_torch
+from pepc_warp.models.mlp import MLP
+from pepc_warp.planning import random_networks, warp_networks
 from pepc_warp.planning import reference as ref
 from pepc_warp.robots import go1
 
@@ -23,17 +29,23 @@ def warr(x, dtype=float):
     return wp.array(np.asarray(x), dtype=dtype, device=DEV)
 
 
-def test_finite_differences_layout():
-    rng = np.random.default_rng(0)
+def test_finite_differences_layout_and_network_inputs():
+    """F's points in step-major rows, and in the same launch every network's standardised input:
+    the Lagrangian networks' (mass, its tangent, potential, force), the reward's state columns and
+    the value's terminal state."""
+    rng = np.random.default_rng()
     b, s, h, dt = 2, 3, 4, 0.02
+    nets = warp_networks(random_networks(hidden=(8,), seed=int(rng.integers(1 << 30))), DEV)
     traj = (0.1 * rng.standard_normal((b, s, h, 18))).astype(np.float32)
     q0 = (0.1 * rng.standard_normal((b, 18))).astype(np.float32)
     qd0 = rng.standard_normal((b, 18)).astype(np.float32)
     p = h * b * s
-    outs = [wp.zeros((p, 18), dtype=float, device=DEV) for _ in range(3)] + [
-        wp.zeros((b * s, 36), dtype=float, device=DEV)
-    ]
-    trajectory.finite_differences(warr(traj), warr(q0), warr(qd0), dt, *outs)
+    outs = [wp.zeros((p, 18), dtype=float, device=DEV) for _ in range(3)]
+    lag = tuple(wp.zeros((p, c), dtype=float, device=DEV) for c in (18, 18, 18, 36))
+    x_reward = wp.zeros((p, 48), dtype=float, device=DEV)
+    x_value = wp.zeros((b * s, 36), dtype=float, device=DEV)
+    inputs = trajectory.PointInputs(input_stats(nets.dynamics), lag, nets.reward, x_reward, nets.value, x_value)
+    trajectory.finite_differences(warr(traj), warr(q0), warr(qd0), dt, *outs, inputs)
     t = torch.as_tensor(traj, dtype=torch.float64)
     q0t, qd0t = torch.as_tensor(q0, dtype=torch.float64), torch.as_tensor(qd0, dtype=torch.float64)
     full = torch.cat(
@@ -46,13 +58,29 @@ def test_finite_differences_layout():
     def step_major(x):  # (B, S, H, 18) -> rows k * B * S + b * S + s
         return x.permute(2, 0, 1, 3).reshape(p, 18)
 
-    assert rel_err(outs[0].numpy(), step_major(q)) < TOL
-    assert rel_err(outs[1].numpy(), step_major(qd)) < TOL
-    assert rel_err(outs[2].numpy(), step_major(qdd)) < TOL
-    z_h = torch.cat([full[:, :, -1], (full[:, :, -1] - full[:, :, -2]) / dt], -1).reshape(b * s, 36)
-    assert rel_err(outs[3].numpy(), z_h) < TOL
+    q, qd, qdd = step_major(q), step_major(qd), step_major(qdd)
+    assert rel_err(outs[0].numpy(), q) < TOL
+    assert rel_err(outs[1].numpy(), qd) < TOL
+    assert rel_err(outs[2].numpy(), qdd) < TOL
     # consistency with paper eq. 3: q_{k+1} = q_k + qdot_k dt + qddot_k dt^2
-    np.testing.assert_allclose((q + qd * dt + qdd * dt * dt).numpy(), full[:, :, 2:].numpy(), atol=1e-6)
+    np.testing.assert_allclose((q + qd * dt + qdd * dt * dt).numpy(), step_major(full[:, :, 2:]).numpy(), atol=1e-6)
+
+    def std(net, x, cols=None):
+        mean, sd = (torch.as_tensor(a.numpy(), dtype=torch.float64) for a in (net.in_mean, net.in_std))
+        return (x - mean[:cols]) / sd[:cols]
+
+    d = nets.dynamics
+    assert rel_err(lag[0].numpy(), std(d.mass, q)) < TOL
+    assert rel_err(lag[1].numpy(), qd / torch.as_tensor(d.mass.in_std.numpy(), dtype=torch.float64)) < TOL
+    assert rel_err(lag[2].numpy(), std(d.potential, q)) < TOL
+    assert rel_err(lag[3].numpy(), std(d.force, torch.cat([q, qd], 1))) < TOL
+    assert rel_err(x_reward.numpy()[:, :36], std(nets.reward, torch.cat([q, qd], 1), 36)) < TOL
+    assert np.all(x_reward.numpy()[:, 36:] == 0.0)  # the torque columns are the head's
+    z_h = torch.cat([full[:, :, -1], (full[:, :, -1] - full[:, :, -2]) / dt], -1).reshape(b * s, 36)
+    assert rel_err(x_value.numpy(), std(nets.value, z_h)) < TOL
+    with pytest.raises(ValueError, match="value_x must have shape"):
+        trajectory.finite_differences(warr(traj), warr(q0), warr(qd0), dt, *outs,
+                                      dataclasses.replace(inputs, value_x=x_reward))  # fmt: skip
 
 
 def test_actuator_matches_reference():
@@ -110,6 +138,59 @@ def test_reward_inputs_and_returns(penalty):
     got = ret.numpy().reshape(-1)
     np.testing.assert_array_equal(got <= DISCARDED / 2, bad)
     assert np.all(np.isfinite(got))
+
+
+@pytest.mark.parametrize("penalty", ["norm", "squared"])
+@pytest.mark.parametrize("dtype", [wp.float32, wp.float16])
+def test_feature_returns_apply_the_heads(penalty, dtype):
+    """The returns kernel applies the reward's and value's last layers to their features and takes
+    the root forces from the torques; it matches float64 on fresh inputs (float32 or half
+    features), discards the trajectories over the root-force limit or with a non-finite reward,
+    value or root force, and rejects a head that is not one output."""
+    rng = np.random.default_rng()
+    b, s, h, wr, wv = 2, 5, 3, 40, 24  # widths past the 32 lanes, not multiples of them
+    p = h * b * s
+    torch.manual_seed(int(rng.integers(1 << 30)))
+    reward_net = mlp_weights_from_torch(MLP(48, 1, [wr]), DEV)
+    value_net = mlp_weights_from_torch(MLP(36, 1, [wv]), DEV)
+    feat_r = rng.uniform(-1, 1, (p, wr)).astype(np.float16).astype(np.float32)
+    feat_v = rng.uniform(-1, 1, (b * s, wv)).astype(np.float16).astype(np.float32)
+    tau = (3.0 * rng.standard_normal((p, 18))).astype(np.float32)
+    gamma, lam = 0.9, 0.3
+
+    def head(net, x):
+        layer = net.layers[-1]
+        return x.astype(np.float64) @ layer.weight.numpy()[0].astype(np.float64) + float(layer.bias.numpy()[0])
+
+    r = head(reward_net, feat_r).reshape(h, b * s)
+    f = np.linalg.norm(tau[:, :6].astype(np.float64), axis=1).reshape(h, b * s)
+    pen = (f * f if penalty == "squared" else f).sum(0)
+    ret_ref = (gamma ** np.arange(h))[:, None].__mul__(r).sum(0) - lam * pen + gamma**h * head(value_net, feat_v)
+    worst = np.sort(f.max(0))
+    limit = float(0.5 * (worst[b * s // 2] + worst[b * s // 2 + 1]))  # between two trajectories' worst
+    ret_ref = np.where(f.max(0) > limit, DISCARDED, ret_ref).reshape(b, s)
+    kept = ret_ref > DISCARDED / 2
+    assert 0 < kept.sum() < kept.size
+    ret = wp.zeros((b, s), dtype=float, device=DEV)
+
+    def run(fr, fv, t, lim):
+        trajectory.feature_returns(warr(fr, dtype), reward_net, warr(fv, dtype), value_net, warr(t), h, gamma, lam,
+                                   penalty == "squared", lim, ret)  # fmt: skip
+        return ret.numpy()
+
+    got = run(feat_r, feat_v, tau, limit)
+    np.testing.assert_array_equal(got <= DISCARDED / 2, ~kept)
+    assert rel_err(got[kept], ret_ref[kept]) < TOL
+    feat_r[1 * b * s + 0, 3], feat_v[3, 0], tau[2 * b * s + 4, 2] = np.nan, np.inf, np.nan
+    got = run(feat_r, feat_v, tau, np.inf).reshape(-1)
+    bad = np.zeros(b * s, bool)
+    bad[[0, 3, 4]] = True
+    np.testing.assert_array_equal(got <= DISCARDED / 2, bad)
+    assert np.all(np.isfinite(got))
+    two = mlp_weights_from_torch(MLP(36, 2, [wv]), DEV)
+    with pytest.raises(ValueError, match="value network must end in one output"):
+        trajectory.feature_returns(warr(feat_r), reward_net, warr(feat_v), two, warr(tau), h, gamma, lam, False, limit,
+                                   ret)  # fmt: skip
 
 
 def test_record_rollout_writes_only_the_steps_given():

@@ -299,24 +299,24 @@ def test_dense_pass_byte_count_by_hand():
 
     nets = random_networks(hidden=(8,), mass_kind="full", seed=0)  # mass 18-8-171, V 18-8-1, H 36-8-18, r 48-8-1
     mass_dual = (2 * 18 + 7 * 8) + (2 * 8 + 6 * 171)  # two GEMMs + z,zt -> y,s,t; linear out + copy of zt
-    mass_reverse = (171 + 4 * 8) + (8 + 18)  # GEMM + z*s; input layer GEMM only
+    mass_reverse = (171 + 4 * 8) + (8 + 18)  # GEMM + z*s; input layer GEMM only (read by the head)
     potential = (18 + 4 * 8) + (1 + 4 * 8) + (8 + 18)  # hidden forward with s; adjoint from the unit seed
-    force, reward = (36 + 3 * 8) + (8 + 18), (48 + 3 * 8) + (8 + 1)
+    force, reward = (36 + 3 * 8) + (8 + 18), (48 + 3 * 8) + 8  # the returns kernel reads the reward's features
     assert ref.inverse_point_bytes(nets) == 4 * (mass_dual + mass_reverse + potential + force + reward)
     # float16, in bytes: hidden streams and network inputs 2 B (the input kernels write half), float32
     # outputs 4 B; the float32 unit seed is read, written and read again in half; a float32 output is
-    # written in half, read and written
+    # written in half, read and written; the input layers' adjoints stay half
     mass_dual16 = (2 * 36 + 2 * 7 * 8) + (2 * 2 * 8 + 2 * 4 * 171 + 4 * 2 * 171)
-    mass_reverse16 = (2 * 171 + 2 * 4 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)  # the seed is written in half
-    potential16 = (2 * 18 + 2 * 4 * 8) + (4 * 1 + 2 * 2 * 1 + 2 * 4 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
+    mass_reverse16 = (2 * 171 + 2 * 4 * 8) + (2 * 8 + 2 * 18)  # the seed is written in half
+    potential16 = (2 * 18 + 2 * 4 * 8) + (4 * 1 + 2 * 2 * 1 + 2 * 4 * 8) + (2 * 8 + 2 * 18)
     force16 = (2 * 36 + 2 * 3 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
-    reward16 = (2 * 48 + 2 * 3 * 8) + (2 * 8 + 2 * 2 * 1 + 4 * 1)
+    reward16 = (2 * 48 + 2 * 3 * 8) + 2 * 8
     total16 = mass_dual16 + mass_reverse16 + potential16 + force16 + reward16
     assert ref.inverse_point_bytes(nets, hidden_bytes=2) == total16
     deep = random_networks(hidden=(8, 6), mass_kind="diagonal", seed=0)  # a middle layer in every pass
     m = (2 * 18 + 7 * 8) + (2 * 8 + 7 * 6) + (2 * 6 + 6 * 18) + (18 + 4 * 6) + (6 + 4 * 8) + (8 + 18)
     v = (18 + 4 * 8) + (8 + 4 * 6) + (1 + 4 * 6) + (6 + 4 * 8) + (8 + 18)
-    f, r = (36 + 3 * 8) + (8 + 3 * 6) + (6 + 18), (48 + 3 * 8) + (8 + 3 * 6) + (6 + 1)
+    f, r = (36 + 3 * 8) + (8 + 3 * 6) + (6 + 18), (48 + 3 * 8) + (8 + 3 * 6) + 6
     assert ref.inverse_point_bytes(deep) == 4 * (m + v + f + r)
     with pytest.raises(ValueError, match="hidden_bytes"):
         ref.inverse_point_bytes(nets, hidden_bytes=1)
@@ -354,5 +354,8 @@ def test_cublas_evaluation_copies_no_operand(rand_nets, precision, monkeypatch):
         assert np.isfinite(planner.returns.numpy()).all()
         if pad:
             assert copies == []
+            if precision == "float16":  # the input layers' adjoints stay half, written by their GEMMs in place
+                for name in ("gk", "gv"):
+                    assert np.abs(planner._ws._padded_buffers[(name, wp.float16)].numpy()).max() > 0
         elif precision == "float16":
             assert copies  # the float32 inputs rounded to half, as before padding

@@ -218,9 +218,6 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
     def into_gemm(n):  # n float32 values read by a GEMM (float16: read, written and read again in half)
         return fb * n if hb == fb else fb * n + 2 * hb * n
 
-    def out_of_gemm(n):  # n float32 values written from a GEMM (float16: half product, then a copy)
-        return fb * n if hb == fb else 2 * hb * n + fb * n
-
     def hidden_forward(d, store_grad):  # GEMM in (a network input, as stored) + z out; epilogue z in, y out (, s out)
         per_out = 4 if store_grad else 3
         total = hb * d[0] + per_out * hb * d[1]
@@ -234,12 +231,13 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
         hidden += sum(hb * (2 * a + 7 * b) for a, b in zip(d[1:-2], d[2:-1], strict=True))
         return hidden + 2 * hb * d[-2] + 4 * hb * d[-1] + 2 * fb * d[-1]
 
-    def reverse(d, seed_stored_hidden):  # seed into the top GEMM; GEMM g -> z, z * s -> g; input layer GEMM only
+    def reverse(d, seed_stored_hidden):  # seed into the top GEMM; GEMM g -> z, z * s -> g; input layer GEMM only,
+        # its adjoint written as stored (half on float16) and read by the inverse-dynamics head
         if len(d) < 3:
             raise ValueError("the adjoint passes need a hidden layer")
         total = (hb * d[-1] if seed_stored_hidden else into_gemm(d[-1])) + 4 * hb * d[-2]
         total += sum(hb * (d[i] + 4 * d[i - 1]) for i in range(len(d) - 2, 1, -1))
-        return total + hb * d[1] + out_of_gemm(d[0])
+        return total + hb * d[1] + hb * d[0]
 
     mass, pot, force, reward = (dims(m) for m in (nets.mass_net, nets.potential_net, nets.force_net, nets.reward_net))
     return (
@@ -250,7 +248,7 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
         + hidden_forward(force, store_grad=False)
         + output(force)
         + hidden_forward(reward, store_grad=False)
-        + output(reward)
+        + hb * reward[-2]  # the last hidden activations, read by the returns kernel (which applies the last layer)
     )
 
 
