@@ -40,6 +40,7 @@ from __future__ import annotations
 import functools
 import math
 
+import numpy as np
 import warp as wp
 
 from .activations import activate, activate_grad, sigmoid, softplus
@@ -125,6 +126,11 @@ class GridModel:
     items: wp.array2d[int]
     """Per (phase p within a step, network n), row ``p * 4 + n``: the layer pass the phase runs for
     that network, as :data:`ITEM_FIELDS` (built on the host, :func:`item_table`)."""
+    ahead: int
+    """Factor blocks (0: none): with ``ahead = B`` the last B blocks factor the robots' mass matrices
+    during the heads and adjoint phases (see :class:`GridDreamerRollout`)."""
+    eye: wp.array3d[float]
+    """The (18, 18) identity, (1, 18, 18): the right-hand side that turns the factor into ``M^-1``."""
 
 
 ITEM_FIELDS = ("groups", "first_group", "layer", "reverse", "rows", "cols", "w_off", "b_off")
@@ -186,9 +192,13 @@ class GridState:
     a_rl: wp.array3d[float]
     """Rollout actions, (B, H, 12): ``a_rl[:, k] = a_k``."""
     counter: wp.array[int]
-    """Barrier count of the launch (zeroed before it)."""
+    """Per barrier (the one before the launch's phase ``g - phase_begin``) the blocks arrived, then
+    per robot (the last :data:`MAX_ROBOTS`) the phase whose factor is ready, plus one; zeroed before
+    each launch."""
     m_sys: wp.array3d[float]
     """Per robot: the mass matrix of the solve, (B, 18, 18)."""
+    m_inv: wp.array3d[float]
+    """Per robot: ``M^-1`` from the factor blocks, (B, 18, 18)."""
     rhs_sys: wp.array2d[float]
     """Per robot: the right-hand side, then the solution, of the solve, (B, 18)."""
     num_robots: int
@@ -227,6 +237,12 @@ class GridDreamerRollout:
         block_dim: Threads per block on CUDA (a multiple of 32 in [64, 1024]).
         grid: Blocks on CUDA (default: enough for one output group per warp in the widest phase,
             at most one per SM).
+        factor_ahead: Factor the full mass matrix (``M = L L^T + eps I``, the tile Cholesky, then
+            ``M^-1``) in blocks of its own while the heads and adjoint phases run, instead of in
+            the solve (which then waits for it and multiplies by ``M^-1``): the factor blocks
+            arrive at those phases' barriers ahead and skip their items. ``None`` (default): on
+            CUDA for a full mass when the grid has blocks to spare
+            (:meth:`factor_ahead_fits`); the CPU runs it as written, for the tests.
     """
 
     def __init__(
@@ -242,6 +258,7 @@ class GridDreamerRollout:
         dt: float,
         block_dim: int = BLOCK_DIM,
         grid: int | None = None,
+        factor_ahead: bool | None = None,
     ):
         if block_dim < 64 or block_dim % 32 != 0 or block_dim > 1024:
             raise ValueError(f"block_dim must be a multiple of 32 in [64, 1024], got {block_dim}")
@@ -282,10 +299,19 @@ class GridDreamerRollout:
                 raise ValueError(f"grid must be in [1, {sms}] (one resident block per SM), got {self.grid}")
         else:
             self.grid = self.num_robots
+        if factor_ahead is None:
+            factor_ahead = self.device.is_cuda and m.full != 0 and self.factor_ahead_fits(nets)
+        self.factor_ahead = bool(factor_ahead) and m.full != 0
+        """Whether factor blocks factor the mass matrices ahead of the solve."""
+        m.ahead = self.num_robots if self.factor_ahead else 0
+        if not self.device.is_cuda:
+            self.grid += m.ahead  # the factor blocks: one more block per robot
         dev = self.device
+        m.eye = wp.array(np.eye(NQ, dtype=np.float32)[None], dtype=float, device=dev)
         self.act = wp.zeros((self.num_robots, m.extra + EXTRA), dtype=float, device=dev)
-        self.counter = wp.zeros(1, dtype=int, device=dev)
+        self.counter = wp.zeros(self.phases(1) + MAX_ROBOTS, dtype=int, device=dev)
         self.m_sys = wp.zeros((self.num_robots, NQ, NQ), dtype=float, device=dev)
+        self.m_inv = wp.zeros((self.num_robots, NQ, NQ), dtype=float, device=dev)
         self.rhs_sys = wp.zeros((self.num_robots, NQ), dtype=float, device=dev)
         self.scratch = wp.zeros((1 if dev.is_cuda else self.grid, SHARED_FLOATS), dtype=float, device=dev)
 
@@ -303,6 +329,28 @@ class GridDreamerRollout:
         """Phases of a rollout of ``horizon`` steps (``init`` and ``phases_per_step`` per step)."""
         return 1 + horizon * self.phases_per_step
 
+    def factor_ahead_fits(self, nets) -> bool:
+        """Whether one factor block per robot leaves enough blocks for the warp items of the heads
+        and adjoint phases to take one round (CUDA's grid size)."""
+        m = self.model
+        nw = max(self.block_dim // WARP_SIZE, 1)
+        table = item_table(nets, m.heads, m.solve)
+        groups = [sum(table[p * NETS + n][_I_GROUPS] for n in range(NETS)) for p in range(m.heads, m.solve)]
+        return math.ceil(self.num_robots * max(groups) / nw) + self.num_robots <= self.grid
+
+    def state(self, q0, qdot0, q, qdot, q_rl, a_rl) -> GridState:
+        """The :class:`GridState` of one launch on these arrays (the counter sized for ``q_rl``'s
+        horizon, reallocated when it is too small)."""
+        need = self.phases(q_rl.shape[1]) + MAX_ROBOTS
+        if self.counter.shape[0] < need:
+            self.counter = wp.zeros(need, dtype=int, device=self.device)
+        s = GridState()
+        s.q0, s.qdot0, s.q, s.qdot, s.act = q0, qdot0, q, qdot, self.act
+        s.q_rl, s.a_rl, s.counter = q_rl, a_rl, self.counter
+        s.m_sys, s.m_inv, s.rhs_sys = self.m_sys, self.m_inv, self.rhs_sys
+        s.num_robots = self.num_robots
+        return s
+
 
 # --------------------------------------------------------------------------------------------
 # Native helpers
@@ -312,8 +360,42 @@ _GRID_BARRIER = """
 __syncthreads();
 if (threadIdx.x == 0) {
     __threadfence();
-    atomicAdd(counter.data, 1);
-    volatile int* c = counter.data;
+    atomicAdd(counter.data + index, 1);
+    volatile int* c = counter.data + index;
+    while (*c < target) { }
+    __threadfence();
+}
+__syncthreads();
+#endif
+return 0;
+"""
+
+_GRID_ARRIVE = """
+#if defined(__CUDA_ARCH__)
+__syncthreads();
+if (threadIdx.x == 0) {
+    __threadfence();
+    atomicAdd(counter.data + index, 1);
+}
+#endif
+return 0;
+"""
+
+_SIGNAL = """
+#if defined(__CUDA_ARCH__)
+__syncthreads();
+if (threadIdx.x == 0) {
+    __threadfence();
+    atomicMax(counter.data + index, value);
+}
+#endif
+return 0;
+"""
+
+_GRID_WAIT = """
+#if defined(__CUDA_ARCH__)
+if (threadIdx.x == 0) {
+    volatile int* c = counter.data + index;
     while (*c < target) { }
     __threadfence();
 }
@@ -337,12 +419,42 @@ return a.data[i * a.shape[1] + j];
 #endif
 """
 
+_LOAD_CG3 = """
+#if defined(__CUDA_ARCH__)
+return __ldcg(&a.data[(i * a.shape[1] + j) * a.shape[2] + k]);
+#else
+return a.data[(i * a.shape[1] + j) * a.shape[2] + k];
+#endif
+"""
+
 
 @wp.func_native(_GRID_BARRIER)
-def _grid_barrier(counter: wp.array[int], target: int) -> int:
-    """Every block of the grid waits here until ``target`` blocks have arrived (the launch's
-    barriers count on from zero); orders all their earlier writes before everyone's later reads.
-    A no-op on the CPU (one launch per phase)."""
+def _grid_barrier(counter: wp.array[int], index: int, target: int) -> int:
+    """Every block of the grid waits here until ``target`` blocks have arrived at barrier
+    ``index`` (``counter[index]``, zero at the launch); orders all their earlier writes before
+    everyone's later reads. A no-op on the CPU (one launch per phase)."""
+    ...
+
+
+@wp.func_native(_GRID_ARRIVE)
+def _grid_arrive(counter: wp.array[int], index: int) -> int:
+    """Arrive at barrier ``index`` without waiting there (a factor block, ahead of the phases it
+    skips). A no-op on the CPU."""
+    ...
+
+
+@wp.func_native(_SIGNAL)
+def _signal(counter: wp.array[int], index: int, value: int) -> int:
+    """Raise ``counter[index]`` to ``value`` after this block's earlier writes (a flag that
+    :func:`_grid_wait` reads). A no-op on the CPU."""
+    ...
+
+
+@wp.func_native(_GRID_WAIT)
+def _grid_wait(counter: wp.array[int], index: int, target: int) -> int:
+    """Wait until ``counter[index] >= target`` (a barrier this block arrived at ahead, or a
+    :func:`_signal`); orders the writes before it before this block's later reads. A no-op on the
+    CPU."""
     ...
 
 
@@ -355,6 +467,12 @@ def _fence() -> int:
 @wp.func_native(_LOAD_CG)
 def _ldcg(a: wp.array2d[float], i: int, j: int) -> float:
     """``a[i, j]`` from L2 (what another block wrote in this launch)."""
+    ...
+
+
+@wp.func_native(_LOAD_CG3)
+def _ldcg3(a: wp.array3d[float], i: int, j: int, k: int) -> float:
+    """``a[i, j, k]`` from L2."""
     ...
 
 
@@ -614,11 +732,57 @@ def _l_at(buf: wp.array[float], o: int, i: int, k: int) -> float:
 
 
 @wp.func
-def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lane: int, lanes: int):
+def _build_mass(m: GridModel, s: GridState, b: int, buf: wp.array[float], so: int, lane: int, lanes: int):
+    """``M = L L^T + eps I`` of robot ``b`` into ``s.m_sys[b]`` from the full factor's outputs at
+    ``buf[so:]``; ends with the block's writes visible to the tile loads."""
+    p = lane
+    while p < NQ * NQ:
+        i = p // NQ
+        j = p - i * NQ
+        acc = float(0.0)
+        for kk in range(wp.min(i, j) + 1):
+            acc += _l_at(buf, so, i, kk) * _l_at(buf, so, j, kk)
+        if i == j:
+            acc += m.eps
+        s.m_sys[b, i, j] = acc
+        p += lanes
+    _fence()
+    block_sync()
+
+
+@wp.func
+def _flag(s: GridState, b: int) -> int:
+    """Counter slot of robot ``b``'s factor-ready flag."""
+    return s.counter.shape[0] - MAX_ROBOTS + b
+
+
+@wp.func
+def _factor(m: GridModel, s: GridState, b: int, ready: int, buf: wp.array[float], lane: int, lanes: int):
+    """Factor block item of robot ``b``: ``M^-1`` (``M = L L^T + eps I``, the block's tile Cholesky,
+    then the solve against the identity) into ``s.m_inv[b]``; then its flag is raised to ``ready``."""
+    n_o = m.mass.dims[m.mass.n_layers]
+    i = lane
+    while i < n_o:
+        buf[i] = _ldcg(s.act, b, _off(m, MASS, 0) + i)
+        i += lanes
+    block_sync()
+    _build_mass(m, s, b, buf, 0, lane, lanes)
+    factor = wp.tile_cholesky(wp.tile_load(s.m_sys[b], shape=(NQ, NQ)))
+    inv = wp.tile_cholesky_solve(factor, wp.tile_load(m.eye[0], shape=(NQ, NQ)))
+    wp.tile_store(s.m_inv[b], inv)
+    _fence()
+    _signal(s.counter, _flag(s, b), ready)
+
+
+@wp.func
+def _solve(m: GridModel, s: GridState, k: int, b: int, ready: int, buf: wp.array[float], lane: int, lanes: int):
     """Block item of robot ``b``: dK/dx and dV/dx (the input layers' adjoints, by the block's
-    warps), the forward dynamics solve, the step, the record ``q_{k+1}`` and the next inputs."""
-    so = 0  # shared floats: o (W), rhs
+    warps), the forward dynamics solve, the step, the record ``q_{k+1}`` and the next inputs. With
+    factor blocks the solve multiplies by their ``M^-1``, after waiting for the flag to reach
+    ``ready`` (0: no wait, the factor came from an earlier launch)."""
+    so = 0  # shared floats: o (W), rhs, solution
     srhs = m.width
+    sol = srhs
     ws = wp.min(lanes, WARP_SIZE)
     nw = lanes // ws
     wid = lane // ws
@@ -632,10 +796,11 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
         _dense_item(m, s, row + n, n, b, (gi % 3) * ROWS, wl, ws)
         gi += nw
     n_o = m.mass.dims[m.mass.n_layers]
-    i = lane
-    while i < n_o:
-        buf[so + i] = _ldcg(s.act, b, _off(m, MASS, 0) + i)
-        i += lanes
+    if m.ahead == 0:
+        i = lane
+        while i < n_o:
+            buf[so + i] = _ldcg(s.act, b, _off(m, MASS, 0) + i)
+            i += lanes
     _fence()
     block_sync()
     e = m.extra
@@ -651,24 +816,25 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
         g = _ldcg(s.act, b, gv + i) / m.potential.in_std[i]
         buf[srhs + i] = bu + _ldcg(s.act, b, _off(m, FORCE, 0) + i) - cor - g
         i += lanes
-    if m.full != 0:  # M = L L^T + eps I and the block's tile Cholesky, through global scratch
-        p = lane
-        while p < NQ * NQ:
-            i = p // NQ
-            j = p - i * NQ
+    if m.full != 0 and m.ahead != 0:  # M^-1 from the robot's factor block
+        if ready > 0:
+            _grid_wait(s.counter, _flag(s, b), ready)
+        else:
+            block_sync()
+        sol = srhs + 32
+        i = lane
+        while i < NQ:
             acc = float(0.0)
-            for kk in range(wp.min(i, j) + 1):
-                acc += _l_at(buf, so, i, kk) * _l_at(buf, so, j, kk)
-            if i == j:
-                acc += m.eps
-            s.m_sys[b, i, j] = acc
-            p += lanes
+            for j in range(NQ):
+                acc += _ldcg3(s.m_inv, b, i, j) * buf[srhs + j]
+            buf[sol + i] = acc
+            i += lanes
+    elif m.full != 0:  # M = L L^T + eps I and the block's tile Cholesky, through global scratch
         i = lane
         while i < NQ:
             s.rhs_sys[b, i] = buf[srhs + i]
             i += lanes
-        _fence()
-        block_sync()
+        _build_mass(m, s, b, buf, so, lane, lanes)
         x = wp.tile_cholesky_solve(wp.tile_cholesky(wp.tile_load(s.m_sys[b], shape=(NQ, NQ))),
                                    wp.tile_load(s.rhs_sys[b], shape=(NQ,)))  # fmt: skip
         wp.tile_store(s.rhs_sys[b], x)
@@ -687,7 +853,7 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
     dt = m.dt
     i = lane
     while i < NQ:
-        qdd = buf[srhs + i]
+        qdd = buf[sol + i]
         q = _ldcg(s.q, b, i)
         v = _ldcg(s.qdot, b, i)
         q1 = q + v * dt + qdd * dt * dt
@@ -700,8 +866,35 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
 
 
 @wp.func
-def _phase(m: GridModel, s: GridState, g: int, blk: int, lane: int, lanes: int, grid: int, buf: wp.array[float]):
-    """Global phase ``g`` (0: init; then ``solve + 1`` per step) for block ``blk``."""
+def _ahead_barrier(m: GridModel, g: int, blk: int, grid: int, phase_begin: int) -> int:
+    """How block ``blk`` meets the barrier before global phase ``g``: 0 arrives and waits, 1 skips
+    it (a factor block that arrived ahead, with nothing to do in phase ``g``), 2 only waits (the
+    solve's barrier, arrived at ahead)."""
+    if m.ahead == 0 or blk < grid - m.ahead or g == 0:
+        return 0
+    p = (g - 1) % (m.solve + 1)
+    if p <= m.heads or g - (p - m.heads) < phase_begin:  # (the heads phase ran in an earlier launch)
+        return 0
+    if p < m.solve:
+        return 1
+    return 2
+
+
+@wp.func
+def _phase(
+    m: GridModel,
+    s: GridState,
+    g: int,
+    phase_begin: int,
+    phase_end: int,
+    blk: int,
+    lane: int,
+    lanes: int,
+    grid: int,
+    buf: wp.array[float],
+):
+    """Global phase ``g`` (0: init; then ``solve + 1`` per step) for block ``blk`` of a launch of
+    phases ``[phase_begin, phase_end)``."""
     nb = s.num_robots
     if g == 0:
         b = blk
@@ -717,17 +910,30 @@ def _phase(m: GridModel, s: GridState, g: int, blk: int, lane: int, lanes: int, 
         return
     k = (g - 1) // (m.solve + 1)
     p = g - 1 - k * (m.solve + 1)
+    ahead = m.solve - m.heads  # phases from the heads to the solve
     if p == m.heads or p == m.solve:  # block items first (block-uniform)
+        ready = 0  # the solve's wait for the factor: when its heads phase ran in this launch
+        if g - ahead >= phase_begin:
+            ready = g - ahead + 1
         b = blk
         while b < nb:
             if p == m.heads:
                 _heads(m, s, k, b, buf, lane, lanes)
             else:
-                _solve(m, s, k, b, buf, lane, lanes)
+                _solve(m, s, k, b, ready, buf, lane, lanes)
             block_sync()
             b += grid
     if p == m.solve:
         return
+    work = grid  # blocks taking warp items
+    if m.ahead > 0 and p >= m.heads:
+        work = grid - m.ahead
+        if blk >= work:  # a factor block: its robot's M^-1 in the heads phase, nothing after
+            if p == m.heads:
+                for gg in range(g + 1, wp.min(g + ahead, phase_end - 1) + 1):
+                    _grid_arrive(s.counter, gg - phase_begin)
+                _factor(m, s, blk - work, g + 1, buf, lane, lanes)
+            return
     # warp items: groups of ROWS outputs of any (robot, network); blocks past the block items first
     ws = wp.min(lanes, WARP_SIZE)
     nw = lanes // ws
@@ -736,7 +942,7 @@ def _phase(m: GridModel, s: GridState, g: int, blk: int, lane: int, lanes: int, 
     row = p * NETS
     last = row + NETS - 1
     per_robot = m.items[last, _I_FIRST] + m.items[last, _I_GROUPS]
-    first = (blk + grid - nb % grid) % grid
+    first = (blk + work - nb % work) % work
     item = first * nw + wid
     while item < per_robot * nb:
         b = item // per_robot
@@ -746,7 +952,7 @@ def _phase(m: GridModel, s: GridState, g: int, blk: int, lane: int, lanes: int, 
             if r < m.items[row + NETS - 1 - nn, _I_FIRST]:
                 n = NETS - 2 - nn
         _dense_item(m, s, row + n, n, b, (r - m.items[row + n, _I_FIRST]) * ROWS, wl, ws)
-        item += grid * nw
+        item += work * nw
 
 
 @functools.cache
@@ -766,8 +972,12 @@ def _rollout_kernel(block_dim: int):
         buf = shared_row(scratch, blk, SHARED_FLOATS)
         for g in range(phase_begin, phase_end):
             if g > phase_begin:
-                _grid_barrier(s.counter, (g - phase_begin) * grid)
-            _phase(m, s, g, blk, lane, lanes, grid, buf)
+                how = _ahead_barrier(m, g, blk, grid, phase_begin)
+                if how == 0:
+                    _grid_barrier(s.counter, g - phase_begin, grid)
+                elif how == 2:
+                    _grid_wait(s.counter, g - phase_begin, grid)
+            _phase(m, s, g, phase_begin, phase_end, blk, lane, lanes, grid, buf)
 
     return dreamer_grid_kernel
 
@@ -792,11 +1002,7 @@ def grid_rollout(
     horizon = q_rl.shape[1]
     if q_rl.shape != (rows, horizon, NQ) or a_rl.shape != (rows, horizon, NU) or horizon < 1:
         raise ValueError(f"q_rl, a_rl must be ({rows}, H, {NQ}), ({rows}, H, {NU}); got {q_rl.shape}, {a_rl.shape}")
-    s = GridState()
-    s.q0, s.qdot0, s.q, s.qdot, s.act = q0, qdot0, q, qdot, roll.act
-    s.q_rl, s.a_rl, s.counter = q_rl, a_rl, roll.counter
-    s.m_sys, s.rhs_sys = roll.m_sys, roll.rhs_sys
-    s.num_robots = rows
+    s = roll.state(q0, qdot0, q, qdot, q_rl, a_rl)
     lanes = roll.block_dim
     kernel = _rollout_kernel(lanes)
     total = roll.phases(horizon)

@@ -44,6 +44,9 @@ from pepc_warp.kernels.mlp import PRECISIONS  # noqa: E402
 from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks  # noqa: E402
 from pepc_warp.robots import go1  # noqa: E402
 
+FACTOR_AHEAD = {"auto": None, "on": True, "off": False}
+"""``--grid-factor-ahead`` choices -> ``GridDreamerRollout(factor_ahead=...)``."""
+
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -54,6 +57,8 @@ def parse_args(argv=None):
     p.add_argument("--grid-block-dims", type=int, nargs="*", default=[dreamer_grid.BLOCK_DIM],
                    help="grid rollout block sizes (none: skip)")  # fmt: skip
     p.add_argument("--grids", type=int, nargs="+", default=[0], help="grid rollout block counts (0: its default)")
+    p.add_argument("--grid-factor-ahead", nargs="+", choices=FACTOR_AHEAD, default=["auto"],
+                   help="grid rollout: factor blocks ahead of the solve (auto: its default; on / off)")  # fmt: skip
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--precision", default=PlannerConfig.precision, choices=PRECISIONS,
                    help="GEMM precision of the layer-by-layer path (the fused step is float32)")  # fmt: skip
@@ -120,25 +125,28 @@ def rollout_timer(planner: InverseDynamicsPlanner, device, repeats: int, warmup:
     return statistics.median(times), planner.q_rl.numpy().copy()
 
 
-def phase_profile(nets, robots: int, device, horizon: int = 16, launches: int = 100) -> dict[str, float]:
+def phase_profile(
+    nets, robots: int, device, horizon: int = 16, launches: int = 100, factor_ahead: bool | None = None
+) -> dict[str, float]:
     """Microseconds of each phase of the grid rollout's first step, each launched alone (graphs of
     ``launches`` launches, median of 7, less an empty launch), of one barrier (two phases in one
-    launch less the two alone) and of the whole rollout in one launch."""
+    launch less the two alone) and of the whole rollout in one launch. (A solve launched alone
+    takes ``M^-1`` from the last launch when factor blocks run ahead: the factor is timed in the
+    heads phase.)"""
     from pepc_warp.kernels.lagrangian import NQ, NU
 
     q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=device)
     limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=device)
     roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, robots, q_default, limit, go1.DEFAULT_KP,
-                                           go1.DEFAULT_KD, go1.ACTION_SCALE, nets.dt)  # fmt: skip
+                                           go1.DEFAULT_KD, go1.ACTION_SCALE, nets.dt,
+                                           factor_ahead=factor_ahead)  # fmt: skip
     z = initial_states(robots)
     q0, v0 = wp.array(z[:, :NQ], device=device), wp.array(z[:, NQ:], device=device)
     q, v = wp.zeros_like(q0), wp.zeros_like(v0)
     q_rl = wp.zeros((robots, horizon, NQ), dtype=float, device=device)
     a_rl = wp.zeros((robots, horizon, NU), dtype=float, device=device)
     dreamer_grid.grid_rollout(roll, q0, v0, q, v, q_rl, a_rl)  # compiles; fills every buffer with a real step
-    s = dreamer_grid.GridState()
-    s.q0, s.qdot0, s.q, s.qdot, s.act, s.q_rl, s.a_rl = q0, v0, q, v, roll.act, q_rl, a_rl
-    s.counter, s.m_sys, s.rhs_sys, s.num_robots = roll.counter, roll.m_sys, roll.rhs_sys, robots
+    s = roll.state(q0, v0, q, v, q_rl, a_rl)
     kernel = dreamer_grid._rollout_kernel(roll.block_dim)
 
     def timed(begin: int, end: int) -> float:
@@ -207,32 +215,35 @@ def main(argv=None) -> int:
                 row[f"fused{bd}_ms"] = round(t_fused, 4)
                 row[f"fused{bd}_rel_diff"] = float(np.abs(q_fused - q_layers).max() / max(scale, 1e-12))
             grid_ok = dreamer_grid.supported(nets.dynamics, nets.policy, robots)
-            for bd in grid_block_dims if grid_ok else []:
-                for g in args.grids if device.is_cuda else [0]:
-                    gcfg = dataclasses.replace(cfg, dreamer_step="grid")
-                    grid = InverseDynamicsPlanner(nets, gcfg, robots, device)
-                    grid._grid = dreamer_grid.GridDreamerRollout(
-                        nets.dynamics, nets.policy, robots, grid.q_default, grid.torque_limit, cfg.kp, cfg.kd,
-                        go1.ACTION_SCALE, nets.dt, block_dim=bd, grid=g or None,
-                    )  # fmt: skip
-                    grid._set_state(z)
-                    t_grid, q_grid = rollout_timer(grid, device, args.repeats, args.warmup)
-                    name = f"grid{bd}" + (f"x{g}" if g else "")
-                    row[f"{name}_blocks"] = grid._grid.grid
-                    row[f"{name}_ms"] = round(t_grid, 4)
-                    row[f"{name}_rel_diff"] = float(np.abs(q_grid - q_layers).max() / max(scale, 1e-12))
+            variants = [(bd, g, fa) for bd in grid_block_dims for g in (args.grids if device.is_cuda else [0])
+                        for fa in args.grid_factor_ahead]  # fmt: skip
+            for bd, g, fa in variants if grid_ok else []:
+                gcfg = dataclasses.replace(cfg, dreamer_step="grid")
+                grid = InverseDynamicsPlanner(nets, gcfg, robots, device)
+                grid._grid = dreamer_grid.GridDreamerRollout(
+                    nets.dynamics, nets.policy, robots, grid.q_default, grid.torque_limit, cfg.kp, cfg.kd,
+                    go1.ACTION_SCALE, nets.dt, block_dim=bd, grid=g or None, factor_ahead=FACTOR_AHEAD[fa],
+                )  # fmt: skip
+                grid._set_state(z)
+                t_grid, q_grid = rollout_timer(grid, device, args.repeats, args.warmup)
+                name = f"grid{bd}" + (f"x{g}" if g else "") + ("" if fa == "auto" else f"_ahead_{fa}")
+                row[f"{name}_blocks"] = grid._grid.grid
+                row[f"{name}_factor_ahead"] = int(grid._grid.factor_ahead)
+                row[f"{name}_ms"] = round(t_grid, 4)
+                row[f"{name}_rel_diff"] = float(np.abs(q_grid - q_layers).max() / max(scale, 1e-12))
             rows.append(row)
             print(row, flush=True)
     prof_rows = []
     if args.phase_profile and device.is_cuda:
         for robots in args.robots:
-            if dreamer_grid.supported(nets.dynamics, nets.policy, robots):
-                prof = phase_profile(nets, robots, device)
-                prof_rows += [{"robots": robots, "part": k, "us": round(v, 3)} for k, v in prof.items()]
-                print(f"grid rollout phases, B={robots} (us, each alone net of an empty launch): "
+            for fa in args.grid_factor_ahead if dreamer_grid.supported(nets.dynamics, nets.policy, robots) else []:
+                prof = phase_profile(nets, robots, device, factor_ahead=FACTOR_AHEAD[fa])
+                prof_rows += [{"robots": robots, "factor_ahead": fa, "part": k, "us": round(v, 3)}
+                              for k, v in prof.items()]  # fmt: skip
+                print(f"grid rollout phases, B={robots}, factor ahead {fa} (us, each alone net of an empty launch): "
                       + ", ".join(f"{k} {v:.2f}" for k, v in prof.items()), flush=True)  # fmt: skip
         with open(args.out / "phase_profile.csv", "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=["robots", "part", "us"])
+            writer = csv.DictWriter(f, fieldnames=["robots", "factor_ahead", "part", "us"])
             writer.writeheader()
             writer.writerows(prof_rows)
     names = list(dict.fromkeys(k[: -len("_ms")] for r in rows for k in r if k.endswith("_ms") and k != "layers_ms"))

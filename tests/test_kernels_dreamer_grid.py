@@ -64,6 +64,38 @@ def test_grid_rollout_matches_float64_reference(mass_kind, hidden, activation, r
     np.testing.assert_allclose(planner._rq.numpy(), q_rl[:, -1], rtol=0, atol=0)  # the final state q_H
 
 
+@pytest.mark.parametrize("robots", [1, 3])
+def test_factor_blocks_ahead_match_the_solve_in_place(robots):
+    """Factor blocks (M^-1 while the heads and adjoint phases run; the solve multiplies by it) give
+    the float64 rollout and the in-solve Cholesky's; a diagonal mass has nothing to factor."""
+    seed = int(np.random.SeedSequence().entropy % (2**31))
+    rng = np.random.default_rng(seed)
+    nets = random_networks(hidden=(32, 24), mass_kind="full", seed=seed % 1000)
+    wn = warp_networks(nets, DEV)
+    qd, lim = (wp.array(a, dtype=float, device=DEV) for a in (go1.DEFAULT_JOINT_POS, go1.TORQUE_LIMIT))
+    z = states(robots, rng)
+    q0, v0 = (wp.array(a, dtype=float, device=DEV) for a in (z[:, :NQ], z[:, NQ:]))
+    out = {}
+    for ahead in (False, True):
+        roll = dreamer_grid.GridDreamerRollout(wn.dynamics, wn.policy, robots, qd, lim, CFG.kp, CFG.kd,
+                                               go1.ACTION_SCALE, wn.dt, factor_ahead=ahead)  # fmt: skip
+        assert roll.factor_ahead == ahead and roll.grid == robots * (1 + ahead)  # one factor block per robot
+        q, v = wp.zeros_like(q0), wp.zeros_like(v0)
+        q_rl = wp.zeros((robots, CFG.horizon, NQ), dtype=float, device=DEV)
+        a_rl = wp.zeros((robots, CFG.horizon, NU), dtype=float, device=DEV)
+        dreamer_grid.grid_rollout(roll, q0, v0, q, v, q_rl, a_rl)
+        out[ahead] = q_rl.numpy(), a_rl.numpy()
+    zt = torch.as_tensor(z, dtype=torch.float64)
+    q_ref, a_ref = ref.dreamer_rollout(nets.to(torch.float64), zt[:, :18], zt[:, 18:], CFG.horizon)
+    assert rel_err(out[True][0], q_ref.detach()) < TOL, f"seed {seed}"
+    assert rel_err(out[True][1], a_ref.detach()) < TOL, f"seed {seed}"
+    assert rel_err(out[True][0], out[False][0]) < TOL
+    diag = warp_networks(random_networks(hidden=(16,), mass_kind="diagonal", seed=1), DEV)
+    roll = dreamer_grid.GridDreamerRollout(diag.dynamics, diag.policy, robots, qd, lim, CFG.kp, CFG.kd,
+                                           go1.ACTION_SCALE, diag.dt, factor_ahead=True)  # fmt: skip
+    assert not roll.factor_ahead
+
+
 def test_grid_plan_matches_fused_and_layers():
     """A whole control step (two, with the warm start) plans the same targets whichever path rolls
     the Dreamer out."""
