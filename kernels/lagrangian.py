@@ -300,18 +300,12 @@ def inverse_head_kernel(
     st: InputStats,
     full: int,
     eps: float,
-    u_column: int,
-    u_mean_in: wp.array[float],
-    u_std_in: wp.array[float],
     # outputs
     tau_out: wp.array2d[float],
-    x_u_out: wp.array2d(dtype=Any),
 ):
     """``tau = M qddot + (Mdot qdot - dK/dq) + dV/dq - H``, one thread per (point, i); for the full
     mass ``M qddot = L (L^T qddot) + eps qddot`` with ``lt_qddot_in = L^T qddot``. The adjoints
-    ``gk_in``/``gv_in`` are float32 or float16 (as the float16 cuBLAS path's last GEMMs leave them).
-    With ``u_column >= 0`` the joint torques ``u = tau[6:]`` also go, standardised, into the
-    columns ``u_column..u_column + 11`` of ``x_u_out`` (a consumer network's input)."""
+    ``gk_in``/``gv_in`` are float32 or float16 (as the float16 cuBLAS path's last GEMMs leave them)."""
     p, i = wp.tid()
     x = qddot_in[p, i]
     mq = wp.float32(0.0)
@@ -322,11 +316,7 @@ def inverse_head_kernel(
     else:
         mq = (softplus(o_in[p, i]) + eps) * x
     c = mdv_in[p, i] - float(gk_in[p, i]) * gk_scale_in[p] / st.mass_std[i]
-    tau = mq + c + float(gv_in[p, i]) / st.pot_std[i] - h_in[p, i]
-    tau_out[p, i] = tau
-    if u_column >= 0 and i >= NROOT:
-        col = u_column + i - NROOT
-        x_u_out[p, col] = x_u_out.dtype((tau - u_mean_in[col]) / u_std_in[col])
+    tau_out[p, i] = mq + c + float(gv_in[p, i]) / st.pot_std[i] - h_in[p, i]
 
 
 @wp.func
@@ -650,7 +640,7 @@ class LagrangianWorkspace:
         return self._system[0][:rows], self._system[1][:rows]
 
 
-class _Branch:
+class StreamBranch:
     """Launches inside run on ``stream`` (forked from the current stream) when one is given."""
 
     def __init__(self, stream):
@@ -700,7 +690,7 @@ def lagrangian_terms(
                   outputs=[x_mass, t_mass, x_pot, x_force], device=q.device)  # fmt: skip
     pot_stream, force_stream = ws.streams if ws.streams else (None, None)
     # potential network (own branch): hidden forward storing act', then the adjoint of V from a unit seed
-    with _Branch(pot_stream):
+    with StreamBranch(pot_stream):
         net, slots = w.potential, ws.pot_slots
         h = x_pot
         for li, layer in enumerate(net.layers[:-1]):
@@ -710,7 +700,7 @@ def lagrangian_terms(
             h = hn
         _reverse(net, slots, ws.ones_view(rows, hd, padded), gv, precision, backend, hd)
     # force network (own branch)
-    with _Branch(force_stream):
+    with StreamBranch(force_stream):
         mlp_forward(w.force, x_force, ws.h[:rows], ws.force_scratch, slots=(0, 1), precision=precision, backend=backend)
     # mass network on the current stream: primal + tangent along qdot, Mdot qdot, adjoint of K
     net, slots = w.mass, ws.mass_slots
@@ -757,18 +747,6 @@ def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, backend:
             g = gn
 
 
-@dataclasses.dataclass(frozen=True)
-class TorqueInputs:
-    """Where :func:`inverse_dynamics` also writes the standardised joint torques ``u = tau[6:]``:
-    ``x[:, column + j] = (u_j - mean[column + j]) / std[column + j]`` (a consumer network's
-    input, float32 or float16)."""
-
-    x: wp.array2d
-    column: int
-    mean: wp.array
-    std: wp.array
-
-
 def inverse_dynamics(
     ws: LagrangianWorkspace,
     q: wp.array2d[float],
@@ -777,30 +755,24 @@ def inverse_dynamics(
     precision: str = "float32",
     backend: str = "tile",
     inputs_ready: bool = False,
-    torque_inputs: TorqueInputs | None = None,
 ) -> wp.array2d[float]:
     """``tau = M qddot + C qdot + G - H`` for (P, 18) points; returns the view ``ws.tau[:P]``.
 
-    ``inputs_ready``: as in :func:`lagrangian_terms`; ``torque_inputs``: see :class:`TorqueInputs`."""
+    ``inputs_ready``: as in :func:`lagrangian_terms`."""
     if qddot.shape != q.shape:
         raise ValueError(f"qddot must have the shape of q {q.shape}, got {qddot.shape}")
     rows = q.shape[0]
-    u = torque_inputs
-    if u is not None and (u.x.shape[0] != rows or not 0 <= u.column <= u.x.shape[1] - NU):
-        raise ValueError(f"torque_inputs.x {u.x.shape} has no {NU} columns from {u.column} for {rows} points")
     # also ws.y = L^T qddot (full mass)
     gk, gv = lagrangian_terms(ws, q, qdot, precision, backend, qddot, inputs_ready, hidden_adjoints=True)
     w = ws.weights
     tau = ws.tau[:rows]
     full = w.mass_kind == "full"
-    u_args = [-1, w.mass.in_std, w.mass.in_std] if u is None else [int(u.column), u.mean, u.std]
     wp.launch(
         inverse_head_kernel,
         dim=(rows, NQ),
         inputs=[ws.o[:rows], qddot, ws.y[:rows], ws.mdv[:rows], gk, ws.gk_scale[:rows], gv, ws.h[:rows], ws.stats]
-        + [int(full), w.eps]
-        + u_args,
-        outputs=[tau, tau if u is None else u.x],  # (tau: an unwritten stand-in without torque inputs)
+        + [int(full), w.eps],
+        outputs=[tau],
         device=q.device,
     )
     return tau
@@ -837,7 +809,7 @@ def forward_step(
     if solve not in SOLVES:
         raise ValueError(f"solve must be one of {SOLVES}, got {solve!r}")
     if beside is not None:
-        with _Branch(ws.side_stream):
+        with StreamBranch(ws.side_stream):
             beside()
     lagrangian_terms(ws, q, qdot, precision, backend)
     if ws.side_stream is not None and beside is not None:

@@ -574,15 +574,19 @@ def mlp_features(
     slots: tuple[int, int] = (0, 1),
     precision: str = "float32",
     backend: str = "tile",
+    first: int = 0,
 ) -> wp.array2d[float]:
-    """Every layer of ``net`` but the last on standardised inputs ``x`` (P, in): returns the last
-    hidden activations (P, hidden) (``x`` itself for a network without hidden layers), a view of
-    scratch buffer ``slots[(L - 2) % 2]`` in :func:`hidden_dtype`, for a consumer that applies the
-    last (linear) layer itself."""
+    """Every layer of ``net`` from ``first`` but the last on ``x`` (P, dims[first]): the network's
+    standardised inputs, or with ``first > 0`` the activations of layer ``first - 1`` (which a
+    caller computed itself, in scratch buffer ``slots[(first - 1) % 2]``). Returns the last hidden
+    activations (P, hidden) (``x`` itself when no layer runs), a view of scratch buffer
+    ``slots[(L - 2) % 2]`` in :func:`hidden_dtype`, for a consumer that applies the last (linear)
+    layer itself."""
     rows = x.shape[0]
     h = x
     dtype = hidden_dtype(precision, backend, rows)
-    for li, layer in enumerate(net.layers[:-1]):
+    for li in range(first, len(net.layers) - 1):
+        layer = net.layers[li]
         dims = (net.dims[li], net.dims[li + 1])
         out = scratch.view(slots[li % 2], rows, dims[1], dtype)
         dense_forward(layer, dims, net.activation, h, out, precision=precision, backend=backend, temps=scratch)

@@ -11,8 +11,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import numpy as np
 import warp as wp
 
+from .activations import ACTIVATION_IDS, activate
 from .cem import DISCARDED
 from .lagrangian import NQ, NROOT, NU, InputStats, store_inputs
 from .mlp import DenseLayer, MLPWeights
@@ -47,7 +49,7 @@ def inverse_points_kernel(
     k = 0..H-1 get ``(q_k, (q_k - q_{k-1})/dt, (q_{k+1} - 2 q_k + q_{k-1})/dt^2)``, and with them
     the standardised inputs of the networks that read them: the Lagrangian networks'
     (:func:`~.lagrangian.store_inputs`) and the state columns ``z_k = [q_k, qdot_k]`` of the
-    reward's (``x_z_out[:, :36]``); the terminal state ``z_H = (q_H, (q_H - q_{H-1})/dt)``
+    reward's (``x_z_out``, (P, 36)); the terminal state ``z_H = (q_H, (q_H - q_{H-1})/dt)``
     goes, standardised, to the value's input ``x_value_out`` (B*S, 36). One thread per (robot,
     sample, step, coordinate), so that neighbouring threads touch neighbouring floats."""
     b, s, k, d = wp.tid()
@@ -286,6 +288,30 @@ def feature_returns_kernel(
 
 
 @wp.kernel(enable_backward=False)
+def torque_layer_kernel(
+    pre_in: wp.array2d[wp.vec4],
+    tau_in: wp.array2d[float],
+    w_u_in: wp.array2d[wp.vec4],
+    shift_in: wp.array[wp.vec4],
+    act: int,
+    width: int,
+    # outputs
+    y_out: wp.array2d(dtype=Any),
+):
+    """The rest of a :class:`SplitInputLayer`: ``y = act(pre + W_u' u + shift)`` with the joint
+    torques ``u = tau[:, 6:]``, four outputs per thread (``pre``, ``W_u'`` and ``shift`` in
+    zero-padded vec4 columns; outputs past ``width`` are not written)."""
+    p, c = wp.tid()
+    acc = pre_in[p, c] + shift_in[c]
+    for j in range(NU):
+        acc += w_u_in[j, c] * tau_in[p, NROOT + j]
+    o = 4 * c
+    for e in range(4):
+        if o + e < width:
+            y_out[p, o + e] = y_out.dtype(activate(act, acc[e]))
+
+
+@wp.kernel(enable_backward=False)
 def broadcast_state_kernel(
     q0_in: wp.array2d[float],
     qdot0_in: wp.array2d[float],
@@ -415,8 +441,8 @@ class PointInputs:
     """``(x_mass, t_mass, x_pot, x_force)``, (P, 18 / 18 / 18 / 36), as
     :meth:`~.lagrangian.LagrangianWorkspace.point_inputs` hands them out."""
     reward: MLPWeights
-    reward_x: wp.array2d
-    """The reward's input (P, 48): this writes the state columns ``[:36]``."""
+    reward_z: wp.array2d
+    """The reward's state input columns (P, 36) (the ``[:36]`` of its standardisation)."""
     value: MLPWeights
     value_x: wp.array2d
     """The value's input (B*S, 36), of the terminal states."""
@@ -440,7 +466,7 @@ def finite_differences(
         "q": (q, (p, NQ)),
         "qdot": (qdot, (p, NQ)),
         "qddot": (qddot, (p, NQ)),
-        "reward_x": (inputs.reward_x, (p, inputs.reward.in_dim)),
+        "reward_z": (inputs.reward_z, (p, 2 * NQ)),
         "value_x": (inputs.value_x, (b * s, 2 * NQ)),
     }
     for name, (a, shape) in shapes.items():
@@ -453,7 +479,7 @@ def finite_differences(
         dim=(b, s, h, NQ),
         inputs=[samples, q0, qdot0, float(dt), inputs.stats, inputs.reward.in_mean, inputs.reward.in_std]
         + [inputs.value.in_mean, inputs.value.in_std],
-        outputs=[q, qdot, qddot, *inputs.lagrangian, inputs.reward_x, inputs.value_x],
+        outputs=[q, qdot, qddot, *inputs.lagrangian, inputs.reward_z, inputs.value_x],
         device=samples.device,
     )
 
@@ -533,6 +559,81 @@ def discounted_returns(
               inputs=[reward, root, value, int(horizon), float(gamma), float(root_weight), int(squared),
                       float(root_limit)],
               outputs=[returns], device=returns.device)  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class SplitInputLayer:
+    """A network's first layer ``act(W [z; u_std] + b)`` over the states ``z`` (36) and the
+    standardised joint torques ``u_std = (u - mean) / std`` (12), split by its input columns: the
+    ``state`` part (a product with the bias, :func:`~.mlp.dense_forward`) runs as soon as ``z`` is
+    known, beside the inverse dynamics; :func:`torque_layer` adds the torques' part afterwards,
+    with their standardisation folded in: ``W_u u_std = (W_u / std) u - W_u (mean / std)``."""
+
+    state: DenseLayer
+    """The layer on ``z`` alone (weight columns ``[:36]``, the bias)."""
+    w_u: wp.array2d
+    """``W_u / std``, transposed, in vec4 columns (12, ceil(out / 4)), zero past ``out``."""
+    shift: wp.array
+    """``-W_u (mean / std)``, (ceil(out / 4),) vec4."""
+    width: int
+    """Outputs of the layer."""
+    activation: str
+
+
+def split_input_layer(net: MLPWeights, n_state: int = 2 * NQ) -> SplitInputLayer:
+    """:class:`SplitInputLayer` of ``net``'s first layer, whose inputs are ``n_state`` state
+    columns then :data:`~.lagrangian.NU` torques (the reward network: 36 + 12)."""
+    if net.in_dim != n_state + NU or len(net.layers) < 2:
+        raise ValueError(f"split_input_layer needs {n_state} + {NU} inputs and a hidden layer, got dims {net.dims}")
+    layer, dev = net.layers[0], net.in_mean.device
+    w = layer.weight.numpy().astype(np.float64)  # (out, in)
+    mean, std = net.in_mean.numpy()[n_state:].astype(np.float64), net.in_std.numpy()[n_state:].astype(np.float64)
+    width = w.shape[0]
+    cols = -(-width // 4)
+    w_u = np.zeros((NU, 4 * cols))
+    w_u[:, :width] = (w[:, n_state:] / std).T
+    shift = np.zeros(4 * cols)
+    shift[:width] = -(w[:, n_state:] @ (mean / std))
+    ws = w[:, :n_state].astype(np.float32)
+    state = DenseLayer()
+    state.weight = wp.array(np.ascontiguousarray(ws), dtype=float, device=dev)
+    state.weight_t = wp.array(np.ascontiguousarray(ws.T), dtype=float, device=dev)
+    state.bias = layer.bias
+    state.weight_h = wp.array(np.ascontiguousarray(ws).astype(np.float16), dtype=wp.float16, device=dev)
+    state.weight_t_h = wp.array(np.ascontiguousarray(ws.T).astype(np.float16), dtype=wp.float16, device=dev)
+    return SplitInputLayer(
+        state=state,
+        w_u=wp.array(w_u.reshape(NU, cols, 4).astype(np.float32), dtype=wp.vec4, device=dev),
+        shift=wp.array(shift.reshape(cols, 4).astype(np.float32), dtype=wp.vec4, device=dev),
+        width=width,
+        activation=net.activation,
+    )
+
+
+def torque_layer(layer: SplitInputLayer, pre: wp.array2d[float], tau: wp.array2d[float], y: wp.array2d) -> None:
+    """``y = act(pre + W_u u_std)`` (P, out) from ``pre`` = the state part with its bias (P, out),
+    a view of a zero-padded (P, 4 ceil(out / 4)) float32 buffer (:func:`torque_layer_pre`), and
+    the torques ``tau`` (P, 18); ``y`` float32 or float16."""
+    rows, cols = pre.shape[0], layer.w_u.shape[1]
+    base = getattr(pre, "_pre_base", None)
+    if base is None or base.shape != (rows, 4 * cols) or y.shape != (rows, layer.width) or tau.shape != (rows, NQ):
+        raise ValueError(f"torque_layer: pre must be a torque_layer_pre view of ({rows}, {layer.width}), y the same "
+                         f"shape, tau ({rows}, {NQ}); got pre {pre.shape}, y {y.shape}, tau {tau.shape}")  # fmt: skip
+    pre4 = wp.array(ptr=base.ptr, dtype=wp.vec4, shape=(rows, cols), device=base.device, copy=False)
+    pre4._ref = base
+    wp.launch(torque_layer_kernel, dim=(rows, cols),
+              inputs=[pre4, tau, layer.w_u, layer.shift, ACTIVATION_IDS[layer.activation], layer.width],
+              outputs=[y], device=y.device)  # fmt: skip
+
+
+def torque_layer_pre(layer: SplitInputLayer, rows: int, device) -> wp.array2d[float]:
+    """A zero float32 buffer for the state part of ``layer`` over ``rows`` points, its columns
+    padded to whole vec4 (what :func:`torque_layer` reads), returned as the (rows, out) view the
+    product writes."""
+    base = wp.zeros((rows, 4 * layer.w_u.shape[1]), dtype=float, device=device)
+    view = base[:, : layer.width]
+    view._pre_base = base
+    return view
 
 
 def feature_returns(

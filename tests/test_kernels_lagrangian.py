@@ -1,7 +1,5 @@
 """Lagrangian dynamics kernels against an autodiff float64 reference (and the models' own code)."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
@@ -9,7 +7,6 @@ import warp as wp
 
 from pepc_warp.kernels.lagrangian import (
     LagrangianWorkspace,
-    TorqueInputs,
     forward_step,
     inverse_dynamics,
     lagrangian_inputs_kernel,
@@ -75,22 +72,13 @@ def test_inverse_dynamics(setup):
     assert rel_err(tau, tau_ref) < TOL
 
 
-def test_inverse_dynamics_torque_inputs_and_caller_inputs(setup):
-    """The head writes the standardised joint torques into a consumer's input columns; with
-    ``inputs_ready`` the networks read the inputs the caller wrote (here: zeros, then the right
-    ones), not their own."""
+def test_inverse_dynamics_reads_the_callers_inputs(setup):
+    """With ``inputs_ready`` the networks read the inputs the caller wrote (here: zeros, then the
+    right ones), not their own."""
     nets, ws = setup
     q, qd = random_state(7)
     qdd = rounded(torch.randn(ROWS, 18, dtype=torch.float64) * 3.0)
-    rng = np.random.default_rng()
-    mean, std = rng.standard_normal(48).astype(np.float32), (0.5 + rng.random(48)).astype(np.float32)
-    x = wp.zeros((ROWS, 48), dtype=float, device=DEV)
-    u_in = TorqueInputs(x, 36, wp.array(mean, device=DEV), wp.array(std, device=DEV))
-    tau = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), torque_inputs=u_in).numpy().copy()
     tau_ref = ref.inverse_dynamics(nets, q, qd, qdd).detach().numpy()
-    assert rel_err(tau, tau_ref) < TOL
-    assert rel_err(x.numpy()[:, 36:], (tau_ref[:, 6:] - mean[36:]) / std[36:]) < TOL
-    assert np.all(x.numpy()[:, :36] == 0.0)
     inputs = ws.point_inputs(ROWS, "float32", "tile")
     for a in inputs:
         a.zero_()
@@ -99,8 +87,6 @@ def test_inverse_dynamics_torque_inputs_and_caller_inputs(setup):
     wp.launch(lagrangian_inputs_kernel, dim=(ROWS, 18), inputs=[f32(q), f32(qd), ws.stats], outputs=list(inputs),
               device=DEV)  # fmt: skip
     assert rel_err(inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), inputs_ready=True).numpy(), tau_ref) < TOL
-    with pytest.raises(ValueError, match="torque_inputs"):
-        inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), torque_inputs=dataclasses.replace(u_in, column=40))
 
 
 @pytest.mark.parametrize("solve", ["thread", "block"])

@@ -10,7 +10,7 @@ import warp as wp
 from pepc_warp.kernels import trajectory
 from pepc_warp.kernels.cem import DISCARDED
 from pepc_warp.kernels.lagrangian import input_stats
-from pepc_warp.kernels.mlp import mlp_weights_from_torch
+from pepc_warp.kernels.mlp import dense_forward, mlp_weights_from_torch
 from pepc_warp.models.mlp import MLP
 from pepc_warp.planning import random_networks, warp_networks
 from pepc_warp.planning import reference as ref
@@ -42,7 +42,7 @@ def test_finite_differences_layout_and_network_inputs():
     p = h * b * s
     outs = [wp.zeros((p, 18), dtype=float, device=DEV) for _ in range(3)]
     lag = tuple(wp.zeros((p, c), dtype=float, device=DEV) for c in (18, 18, 18, 36))
-    x_reward = wp.zeros((p, 48), dtype=float, device=DEV)
+    x_reward = wp.zeros((p, 36), dtype=float, device=DEV)
     x_value = wp.zeros((b * s, 36), dtype=float, device=DEV)
     inputs = trajectory.PointInputs(input_stats(nets.dynamics), lag, nets.reward, x_reward, nets.value, x_value)
     trajectory.finite_differences(warr(traj), warr(q0), warr(qd0), dt, *outs, inputs)
@@ -74,8 +74,7 @@ def test_finite_differences_layout_and_network_inputs():
     assert rel_err(lag[1].numpy(), qd / torch.as_tensor(d.mass.in_std.numpy(), dtype=torch.float64)) < TOL
     assert rel_err(lag[2].numpy(), std(d.potential, q)) < TOL
     assert rel_err(lag[3].numpy(), std(d.force, torch.cat([q, qd], 1))) < TOL
-    assert rel_err(x_reward.numpy()[:, :36], std(nets.reward, torch.cat([q, qd], 1), 36)) < TOL
-    assert np.all(x_reward.numpy()[:, 36:] == 0.0)  # the torque columns are the head's
+    assert rel_err(x_reward.numpy(), std(nets.reward, torch.cat([q, qd], 1), 36)) < TOL
     z_h = torch.cat([full[:, :, -1], (full[:, :, -1] - full[:, :, -2]) / dt], -1).reshape(b * s, 36)
     assert rel_err(x_value.numpy(), std(nets.value, z_h)) < TOL
     with pytest.raises(ValueError, match="value_x must have shape"):
@@ -191,6 +190,38 @@ def test_feature_returns_apply_the_heads(penalty, dtype):
     with pytest.raises(ValueError, match="value network must end in one output"):
         trajectory.feature_returns(warr(feat_r), reward_net, warr(feat_v), two, warr(tau), h, gamma, lam, False, limit,
                                    ret)  # fmt: skip
+
+
+@pytest.mark.parametrize(("width", "dtype"), [(40, wp.float32), (37, wp.float16)])
+def test_split_input_layer_matches_the_whole_layer(width, dtype):
+    """The first layer split by its inputs (a product over the standardised states, then the
+    torque kernel adding the raw torques with their standardisation folded in) equals the whole
+    layer on ``[z_std, u_std]``, for widths that fill whole vec4 columns or not."""
+    rng = np.random.default_rng()
+    torch.manual_seed(int(rng.integers(1 << 30)))
+    model = MLP(48, 1, [width, 8], "tanh")
+    with torch.no_grad():
+        model.in_mean.copy_(torch.randn(48))
+        model.in_std.copy_(0.5 + torch.rand(48))
+    net = mlp_weights_from_torch(model, DEV)
+    split = trajectory.split_input_layer(net)
+    rows = 23
+    z_std = rng.standard_normal((rows, 36)).astype(np.float32)
+    tau = (5.0 * rng.standard_normal((rows, 18))).astype(np.float32)
+    pre = trajectory.torque_layer_pre(split, rows, DEV)
+    dense_forward(split.state, (36, width), "linear", warr(z_std), pre)
+    y = wp.zeros((rows, width), dtype=dtype, device=DEV)
+    trajectory.torque_layer(split, pre, warr(tau), y)
+    mean, sd = model.in_mean.double()[36:], model.in_std.double()[36:]
+    x = torch.cat([torch.as_tensor(z_std, dtype=torch.float64), (torch.as_tensor(tau[:, 6:], dtype=torch.float64)
+                   - mean) / sd], 1)  # fmt: skip
+    lin = model.layers[0]
+    y_ref = torch.tanh(x @ lin.weight.double().T + lin.bias.double()).detach()
+    assert rel_err(y.numpy(), y_ref) < (TOL if dtype == wp.float32 else 2e-3)
+    with pytest.raises(ValueError, match="torque_layer_pre view"):
+        trajectory.torque_layer(split, warr(np.zeros((rows, width), np.float32)), warr(tau), y)
+    with pytest.raises(ValueError, match="12 inputs"):
+        trajectory.split_input_layer(mlp_weights_from_torch(MLP(40, 1, [8]), DEV))
 
 
 def test_record_rollout_writes_only_the_steps_given():

@@ -301,7 +301,8 @@ def test_dense_pass_byte_count_by_hand():
     mass_dual = (2 * 18 + 7 * 8) + (2 * 8 + 6 * 171)  # two GEMMs + z,zt -> y,s,t; linear out + copy of zt
     mass_reverse = (171 + 4 * 8) + (8 + 18)  # GEMM + z*s; input layer GEMM only (read by the head)
     potential = (18 + 4 * 8) + (1 + 4 * 8) + (8 + 18)  # hidden forward with s; adjoint from the unit seed
-    force, reward = (36 + 3 * 8) + (8 + 18), (48 + 3 * 8) + 8  # the returns kernel reads the reward's features
+    force = (36 + 3 * 8) + (8 + 18)
+    reward = (36 + 8) + 8 + 12 + 8 + 8  # split first layer: state product, torque kernel (pre, u in; y out); features
     assert ref.inverse_point_bytes(nets) == 4 * (mass_dual + mass_reverse + potential + force + reward)
     # float16, in bytes: hidden streams and network inputs 2 B (the input kernels write half), float32
     # outputs 4 B; the float32 unit seed is read, written and read again in half; a float32 output is
@@ -310,13 +311,13 @@ def test_dense_pass_byte_count_by_hand():
     mass_reverse16 = (2 * 171 + 2 * 4 * 8) + (2 * 8 + 2 * 18)  # the seed is written in half
     potential16 = (2 * 18 + 2 * 4 * 8) + (4 * 1 + 2 * 2 * 1 + 2 * 4 * 8) + (2 * 8 + 2 * 18)
     force16 = (2 * 36 + 2 * 3 * 8) + (2 * 8 + 2 * 2 * 18 + 4 * 18)
-    reward16 = (2 * 48 + 2 * 3 * 8) + 2 * 8
+    reward16 = (2 * 36 + 2 * 2 * 8 + 4 * 8) + 4 * 8 + 4 * 12 + 2 * 8 + 2 * 8  # the state product in half, then f32
     total16 = mass_dual16 + mass_reverse16 + potential16 + force16 + reward16
     assert ref.inverse_point_bytes(nets, hidden_bytes=2) == total16
     deep = random_networks(hidden=(8, 6), mass_kind="diagonal", seed=0)  # a middle layer in every pass
     m = (2 * 18 + 7 * 8) + (2 * 8 + 7 * 6) + (2 * 6 + 6 * 18) + (18 + 4 * 6) + (6 + 4 * 8) + (8 + 18)
     v = (18 + 4 * 8) + (8 + 4 * 6) + (1 + 4 * 6) + (6 + 4 * 8) + (8 + 18)
-    f, r = (36 + 3 * 8) + (8 + 3 * 6) + (6 + 18), (48 + 3 * 8) + (8 + 3 * 6) + 6
+    f, r = (36 + 3 * 8) + (8 + 3 * 6) + (6 + 18), (36 + 8) + 8 + 12 + 8 + (8 + 3 * 6) + 6
     assert ref.inverse_point_bytes(deep) == 4 * (m + v + f + r)
     with pytest.raises(ValueError, match="hidden_bytes"):
         ref.inverse_point_bytes(nets, hidden_bytes=1)

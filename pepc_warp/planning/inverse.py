@@ -5,12 +5,18 @@ from __future__ import annotations
 import warp as wp
 
 from pepc_warp.kernels import trajectory
-from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, TorqueInputs, inverse_dynamics
-from pepc_warp.kernels.mlp import Scratch, mlp_features
+from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, StreamBranch, inverse_dynamics
+from pepc_warp.kernels.mlp import Scratch, dense_forward, hidden_dtype, mlp_features
 
 from ._base import PlannerBase, network_inputs
 from .config import PlannerConfig
 from .networks import NZ, PlannerNetworks, WarpNetworks
+
+
+def _join(device, stream) -> None:
+    """The current stream waits for ``stream``'s work so far (nothing without one)."""
+    if stream is not None:
+        wp.get_stream(device).wait_stream(stream)
 
 
 class InverseDynamicsPlanner(PlannerBase):
@@ -46,20 +52,26 @@ class InverseDynamicsPlanner(PlannerBase):
             return wp.zeros(shape, dtype=float, device=dev)
 
         self._q, self._qd, self._qdd = zeros(rows, NQ), zeros(rows, NQ), zeros(rows, NQ)
-        # reward and value inputs: as their first GEMMs read them (see network_inputs); the finite
-        # differences write the state columns, the inverse-dynamics head the torques
-        self._x_reward = network_inputs(rows, NZ + NU, cfg, dev)
+        # network inputs, as their first GEMMs read them (see network_inputs): the finite
+        # differences write the reward's state columns and the value's terminal states
+        self._x_reward_z = network_inputs(rows, NZ, cfg, dev)
         self._x_value = network_inputs(b * s, NZ, cfg, dev)
         self._inputs = trajectory.PointInputs(self._ws.stats, self._ws.point_inputs(rows, cfg.precision, cfg.gemm),
-                                              nets.reward, self._x_reward, nets.value, self._x_value)  # fmt: skip
-        self._torque_inputs = TorqueInputs(self._x_reward, NZ, nets.reward.in_mean, nets.reward.in_std)
+                                              nets.reward, self._x_reward_z, nets.value, self._x_value)  # fmt: skip
+        # the reward's first layer, split: its state part beside the inverse dynamics, the torques' after
+        self._reward_in = trajectory.split_input_layer(nets.reward)
+        self._reward_pre = trajectory.torque_layer_pre(self._reward_in, rows, dev)
         self._cq, self._cqd, self._cqdd = zeros(b, NQ), zeros(b, NQ), zeros(b, NQ)
         self.root_cmd = zeros(b, NQ - NU)
         """Root force of the first planned step [N], (B, 6)."""
-        # the value network needs only z_H: on CUDA it runs beside the dynamics; its own scratch
-        # either way, since the reward's hidden activations wait in the workspace's for the returns
-        self._value_stream = wp.Stream(dev) if dev.is_cuda and cfg.concurrent else None
+        # the value network and the reward's state part need only F's outputs: on CUDA they run
+        # beside the dynamics, on streams and temporaries of their own (also on the CPU, where the
+        # reward's hidden activations wait in the workspace's scratch for the returns)
+        concurrent = dev.is_cuda and cfg.concurrent
+        self._value_stream = wp.Stream(dev) if concurrent else None
+        self._reward_stream = wp.Stream(dev) if concurrent else None
         self._value_scratch = Scratch(2, b * s * max(nets.value.max_hidden, 1), dev)
+        self._reward_temps = Scratch(1, 1, dev)
         self._value_h = None
 
     @property
@@ -69,29 +81,30 @@ class InverseDynamicsPlanner(PlannerBase):
         return h * b * s
 
     def _evaluate(self) -> None:
-        """Returns of the samples: F, the inverse dynamics, the reward and value networks up to
-        their last hidden layers, then one launch for their heads and the discounted returns."""
+        """Returns of the samples: F (with every network's inputs); beside the inverse dynamics the
+        value network and the state part of the reward's first layer; its torque part, the rest of
+        the reward network up to its last hidden layer, then one launch for the reward and value
+        heads and the discounted returns."""
         cfg, nets = self.config, self.nets
         trajectory.finite_differences(self.samples, self.q0, self.qdot0, self.dt, self._q, self._qd, self._qdd,
                                       self._inputs)  # fmt: skip
-        if self._value_stream is not None:
-            with wp.ScopedStream(self._value_stream, sync_enter=True):
-                self._value_features()
-        tau = inverse_dynamics(self._ws, self._q, self._qd, self._qdd, cfg.precision, cfg.gemm, inputs_ready=True,
-                               torque_inputs=self._torque_inputs)  # fmt: skip
-        reward_h = mlp_features(nets.reward, self._x_reward, self._ws.scratch, precision=cfg.precision,
-                                backend=cfg.gemm)  # fmt: skip
-        if self._value_stream is None:
-            self._value_features()
-        else:
-            wp.get_stream(self.device).wait_stream(self._value_stream)
+        with StreamBranch(self._reward_stream):
+            layer = self._reward_in
+            dense_forward(layer.state, (NZ, layer.width), "linear", self._x_reward_z, self._reward_pre,
+                          precision=cfg.precision, backend=cfg.gemm, temps=self._reward_temps)  # fmt: skip
+        with StreamBranch(self._value_stream):
+            self._value_h = mlp_features(nets.value, self._x_value, self._value_scratch, precision=cfg.precision,
+                                         backend=cfg.gemm)  # fmt: skip
+        tau = inverse_dynamics(self._ws, self._q, self._qd, self._qdd, cfg.precision, cfg.gemm, inputs_ready=True)
+        rows, scratch = tau.shape[0], self._ws.scratch
+        h0 = scratch.view(0, rows, self._reward_in.width, hidden_dtype(cfg.precision, cfg.gemm, rows))
+        _join(self.device, self._reward_stream)
+        trajectory.torque_layer(self._reward_in, self._reward_pre, tau, h0)
+        reward_h = mlp_features(nets.reward, h0, scratch, precision=cfg.precision, backend=cfg.gemm, first=1)
+        _join(self.device, self._value_stream)
         trajectory.feature_returns(reward_h, nets.reward, self._value_h, nets.value, tau, cfg.horizon, cfg.gamma,
                                    cfg.root_force_weight, cfg.root_force_penalty == "squared", self.root_limit,
                                    self.returns)  # fmt: skip
-
-    def _value_features(self) -> None:
-        self._value_h = mlp_features(self.nets.value, self._x_value, self._value_scratch,
-                                     precision=self.config.precision, backend=self.config.gemm)  # fmt: skip
 
     def _command(self) -> None:
         cfg = self.config

@@ -239,6 +239,11 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
         total += sum(hb * (d[i] + 4 * d[i - 1]) for i in range(len(d) - 2, 1, -1))
         return total + hb * d[1] + hb * d[0]
 
+    def reward_first(d):  # the first layer split: its state part a linear product (of the 36 state columns),
+        # the torque part a kernel that reads it (float32, padded to 4 columns) and 12 torques, writes the activations
+        n_z, width = d[0] - 12, d[1]
+        return output([n_z, width]) + fb * 4 * -(-width // 4) + fb * 12 + hb * width
+
     mass, pot, force, reward = (dims(m) for m in (nets.mass_net, nets.potential_net, nets.force_net, nets.reward_net))
     return (
         mass_dual(mass)
@@ -247,7 +252,8 @@ def inverse_point_bytes(nets: PlannerNetworks, hidden_bytes: int = 4) -> int:
         + reverse(pot, seed_stored_hidden=False)  # a float32 unit seed
         + hidden_forward(force, store_grad=False)
         + output(force)
-        + hidden_forward(reward, store_grad=False)
+        + reward_first(reward)
+        + (hidden_forward(reward[1:], store_grad=False) if len(reward) > 3 else 0)
         + hb * reward[-2]  # the last hidden activations, read by the returns kernel (which applies the last layer)
     )
 
