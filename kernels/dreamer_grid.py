@@ -20,6 +20,12 @@ any (robot, network):
   eps I``, the block's tile Cholesky solve of ``M qddot = B u + H - c - G``, the step of paper
   eq. 3, the record ``q_{k+1}`` and the next step's network inputs.
 
+``M`` depends on ``q`` alone, so with *factor blocks* (``factor_ahead``; on CUDA where the grid has
+a block per robot to spare) the last ``B`` blocks build it and its inverse (tile Cholesky, then the
+solve against the identity) during the heads and adjoint phases: they arrive at those phases'
+barriers ahead (a counter per barrier) and take none of their items, and the solve waits on the
+robot's flag and multiplies by ``M^-1``.
+
 With ``L``-layer networks a step is ``2 L + 1`` phases (7 for [256, 256]): a barrier (an atomic
 counter, 0.4-1.1 us on an H100) instead of a launch per layer and network. What each warp does in
 a phase (layer, sizes, offsets) comes from a small table built on the host (:func:`item_table`).
