@@ -84,6 +84,9 @@ GRID_ON_CUDA = True
 B = 1 / 16 / 64, and the B = 1 planner step 2.648 -> 2.585 ms at H = 16."""
 AUTO_MIN_ROBOTS = 1
 """Fewest robots for which ``"auto"`` picks the grid rollout on CUDA."""
+FACTOR_AHEAD_ON_CUDA = True
+"""Whether :class:`GridDreamerRollout` runs factor blocks ahead of the solve by default on CUDA
+(where :meth:`~GridDreamerRollout.factor_ahead_fits`)."""
 EXTRA = 64
 """Floats per robot after the four networks' regions: ``Mdot qdot``, seed scale, torques."""
 E_MDV, E_SCALE, E_U = 0, 24, 32
@@ -306,7 +309,7 @@ class GridDreamerRollout:
         else:
             self.grid = self.num_robots
         if factor_ahead is None:
-            factor_ahead = self.device.is_cuda and m.full != 0 and self.factor_ahead_fits(nets)
+            factor_ahead = self.device.is_cuda and FACTOR_AHEAD_ON_CUDA and m.full != 0 and self.factor_ahead_fits(nets)
         self.factor_ahead = bool(factor_ahead) and m.full != 0
         """Whether factor blocks factor the mass matrices ahead of the solve."""
         m.ahead = self.num_robots if self.factor_ahead else 0
