@@ -125,33 +125,6 @@ def activate(act: int, z: float):
     return _linear(z)
 
 
-_TANH_APPROX = """
-#if defined(__CUDA_ARCH__)
-float y;
-asm("tanh.approx.f32 %0, %1;" : "=f"(y) : "f"(z));
-return y;
-#else
-return wp::tanh(z);
-#endif
-"""
-
-
-@wp.func_native(_TANH_APPROX)
-def tanh_approx(z: float) -> float:
-    """``tanh(z)`` by the GPU's hardware approximation (``tanh.approx.f32``, relative error about
-    2^-11, the rounding of half precision) on CUDA; exact on the CPU."""
-    ...
-
-
-@wp.func
-def activate_half(act: int, z: float):
-    """:func:`activate` for a value stored in half right after: tanh by :func:`tanh_approx`, whose
-    error is that of the rounding to half (the others as :func:`activate`)."""
-    if act == 0:
-        return tanh_approx(z)
-    return activate(act, z)
-
-
 @wp.func
 def activate_grad(act: int, z: float):
     """Derivative of activation ``act`` at ``z``."""

@@ -32,7 +32,7 @@ from typing import Any
 
 import warp as wp
 
-from .activations import ACTIVATION_IDS, activate, activate_grad_from, activate_half
+from .activations import ACTIVATION_IDS, activate, activate_grad_from
 
 VEC = 4
 """Floats per vectorised element (one 128-bit load)."""
@@ -208,14 +208,13 @@ def forward_epilogue_vec8h_kernel(
     y_out: wp.array[vec8h],
     s_out: wp.array[vec8h],
 ):
-    """``y = act(z + b)`` (and ``s = act'(z + b)``), eight half features per thread (tanh by the
-    hardware approximation, :func:`~.activations.activate_half`)."""
+    """``y = act(z + b)`` (and ``s = act'(z + b)``), eight half features per thread."""
     i = wp.tid()
     z = load_h8(z_in, i) + bias_in[i % bias_in.shape[0]]
     y = vec8f()
     s = vec8f()
     for k in range(8):
-        a = activate_half(act, z[k])
+        a = activate(act, z[k])
         y[k] = a
         s[k] = activate_grad_from(act, z[k], a)
     store_h8(y_out, i, y)
@@ -234,15 +233,14 @@ def dual_epilogue_vec8h_kernel(
     s_out: wp.array[vec8h],
     t_out: wp.array[vec8h],
 ):
-    """``y = act(z + b)``, ``s = act'(z + b)``, ``t_out = zt * s``, eight half features per thread
-    (tanh as in :func:`forward_epilogue_vec8h_kernel`)."""
+    """``y = act(z + b)``, ``s = act'(z + b)``, ``t_out = zt * s``, eight half features per thread."""
     i = wp.tid()
     z = load_h8(z_in, i) + bias_in[i % bias_in.shape[0]]
     zt = load_h8(zt_in, i)
     y = vec8f()
     s = vec8f()
     for k in range(8):
-        a = activate_half(act, z[k])
+        a = activate(act, z[k])
         y[k] = a
         s[k] = activate_grad_from(act, z[k], a)
     store_h8(y_out, i, y)

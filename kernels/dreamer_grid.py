@@ -20,8 +20,8 @@ any (robot, network):
   eps I``, the block's tile Cholesky solve of ``M qddot = B u + H - c - G``, the step of paper
   eq. 3, the record ``q_{k+1}`` and the next step's network inputs.
 
-``M`` depends on ``q`` alone, so with *factor blocks* (``factor_ahead``; on CUDA where the grid has
-a block per robot to spare) the last ``B`` blocks build it and its inverse (tile Cholesky, then the
+``M`` depends on ``q`` alone, so with *factor blocks* (``factor_ahead``; not yet the CUDA default,
+see :data:`FACTOR_AHEAD_ON_CUDA`) the last ``B`` blocks build it and its inverse (tile Cholesky, then the
 solve against the identity) during the heads and adjoint phases: they arrive at those phases'
 barriers ahead (a counter per barrier) and take none of their items, and the solve waits on the
 robot's flag and multiplies by ``M^-1``.
@@ -84,9 +84,11 @@ GRID_ON_CUDA = True
 B = 1 / 16 / 64, and the B = 1 planner step 2.648 -> 2.585 ms at H = 16."""
 AUTO_MIN_ROBOTS = 1
 """Fewest robots for which ``"auto"`` picks the grid rollout on CUDA."""
-FACTOR_AHEAD_ON_CUDA = True
+FACTOR_AHEAD_ON_CUDA = False
 """Whether :class:`GridDreamerRollout` runs factor blocks ahead of the solve by default on CUDA
-(where :meth:`~GridDreamerRollout.factor_ahead_fits`)."""
+(where :meth:`~GridDreamerRollout.factor_ahead_fits`). Off until they have run on a GPU: their
+arrivals ahead and flags are tested on the CPU only, where one launch per phase orders everything
+(``factor_ahead=True`` or ``bench_dreamer.py --grid-factor-ahead on`` opts in)."""
 EXTRA = 64
 """Floats per robot after the four networks' regions: ``Mdot qdot``, seed scale, torques."""
 E_MDV, E_SCALE, E_U = 0, 24, 32
@@ -250,8 +252,8 @@ class GridDreamerRollout:
             ``M^-1``) in blocks of its own while the heads and adjoint phases run, instead of in
             the solve (which then waits for it and multiplies by ``M^-1``): the factor blocks
             arrive at those phases' barriers ahead and skip their items. ``None`` (default): on
-            CUDA for a full mass when the grid has blocks to spare
-            (:meth:`factor_ahead_fits`); the CPU runs it as written, for the tests.
+            CUDA with :data:`FACTOR_AHEAD_ON_CUDA`, for a full mass when the grid has blocks to
+            spare (:meth:`factor_ahead_fits`); never on the CPU unless asked (the tests do).
     """
 
     def __init__(
