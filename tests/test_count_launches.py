@@ -1,0 +1,23 @@
+"""The launch counter runs on the CPU and sees the evaluation's launch cuts."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "count_launches.py"
+
+
+def test_counts_one_evaluation(capsys):
+    spec = importlib.util.spec_from_file_location("count_launches", SCRIPT)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    assert script.main(["--hidden", "16", "16", "--horizon", "3", "--robots", "2"]) == 0
+    out = capsys.readouterr().out.split("launches of one evaluation: ")[1]  # (after Warp's module messages)
+    rows = [line.split() for line in out.splitlines()[1:]]
+    lines = {r[1]: int(r[0]) for r in rows if len(r) == 2 and r[0].isdigit()}
+    # one returns kernel with both heads, one torque kernel, F with every input; no conversion copies
+    assert lines["warp:feature_returns_kernel"] == 1 and lines["warp:torque_layer_kernel"] == 1
+    assert lines["warp:inverse_points_kernel"] == 1 and "torch.copy_" not in lines
+    assert "warp:lagrangian_inputs_kernel" not in lines and "warp:reward_inputs_kernel" not in lines
+    assert sum(lines.values()) == int(out.split()[0])
