@@ -20,8 +20,8 @@ any (robot, network):
   eps I``, the block's tile Cholesky solve of ``M qddot = B u + H - c - G``, the step of paper
   eq. 3, the record ``q_{k+1}`` and the next step's network inputs.
 
-``M`` depends on ``q`` alone, so with *factor blocks* (``factor_ahead``; not yet the CUDA default,
-see :data:`FACTOR_AHEAD_ON_CUDA`) the last ``B`` blocks build it and its inverse (tile Cholesky, then the
+``M`` depends on ``q`` alone, so with *factor blocks* (``factor_ahead``; the CUDA default where
+they fit, see :data:`FACTOR_AHEAD_ON_CUDA`) the last ``B`` blocks build it and its inverse (tile Cholesky, then the
 solve against the identity) during the heads and adjoint phases: they arrive at those phases'
 barriers ahead (a counter per barrier) and take none of their items, and the solve waits on the
 robot's flag and multiplies by ``M^-1``.
@@ -84,11 +84,13 @@ GRID_ON_CUDA = True
 B = 1 / 16 / 64, and the B = 1 planner step 2.648 -> 2.585 ms at H = 16."""
 AUTO_MIN_ROBOTS = 1
 """Fewest robots for which ``"auto"`` picks the grid rollout on CUDA."""
-FACTOR_AHEAD_ON_CUDA = False
+FACTOR_AHEAD_ON_CUDA = True
 """Whether :class:`GridDreamerRollout` runs factor blocks ahead of the solve by default on CUDA
-(where :meth:`~GridDreamerRollout.factor_ahead_fits`). Off until they have run on a GPU: their
-arrivals ahead and flags are tested on the CPU only, where one launch per phase orders everything
-(``factor_ahead=True`` or ``bench_dreamer.py --grid-factor-ahead on`` opts in)."""
+(where :meth:`~GridDreamerRollout.factor_ahead_fits`). By measurement on an H100 (B = 1, H = 16,
+[256, 256]; ``dreamer_grid_factor_ahead_h100.txt``): the rollout 0.913 -> 0.737 ms, the solve phase
+19.4 -> 8.1 us, and the states after 16 steps within 2.1e-7 of float64's (as with the in-solve
+factor) at 1, 4 and 16 robots, the same bits in every repeat (``factor_ahead=False`` or
+``bench_dreamer.py --grid-factor-ahead off`` opts out)."""
 EXTRA = 64
 """Floats per robot after the four networks' regions: ``Mdot qdot``, seed scale, torques."""
 E_MDV, E_SCALE, E_U = 0, 24, 32
