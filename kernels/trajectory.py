@@ -215,8 +215,19 @@ def returns_kernel(
     returns_out[b, s] = ret
 
 
-RETURN_LANES = 32
-"""Threads per trajectory of :func:`feature_returns` (a warp: the reductions stay in registers)."""
+RETURN_THREADS = 256
+"""Threads per trajectory of :func:`feature_returns` (CUDA; one on the CPU). At [256] features and
+H = 16 each thread loads 16 reward features, all independent of one another."""
+
+
+@wp.func
+def _discounted_feature(
+    h_in: wp.array2d(dtype=Any), head: DenseLayer, i: int, width: int, n_bs: int, j: int, gamma: float
+) -> float:
+    """Term ``i = k * width + c`` of trajectory ``j``'s discounted reward, ``gamma^k w_c h_k[c]``."""
+    k = i // width
+    c = i - k * width
+    return wp.pow(gamma, float(k)) * float(h_in[k * n_bs + j, c]) * head.weight[0, c]
 
 
 @wp.kernel(enable_backward=False)
@@ -236,51 +247,53 @@ def feature_returns_kernel(
 ):
     """:func:`returns_kernel`'s return with the reward and value networks' last (linear, one
     output) layers applied here to their last hidden activations, ``r_k = w . h_k + b``, and the
-    root force ``||tau_k[:6]||`` taken from the torques: one block of :data:`RETURN_LANES` threads
-    per trajectory ``j = b * S + s``, the lanes splitting the products and the steps, then a block
-    sum (and max of the root forces)."""
-    j, lane = wp.tid()
-    lanes = wp.block_dim()
+    root force ``||tau_k[:6]||`` taken from the torques: one block of :data:`RETURN_THREADS`
+    threads per trajectory ``j = b * S + s``. The threads split the (step, column) products of all
+    steps at once, each weighting its terms by ``gamma^k``, so that each issues a few independent
+    loads rather than a chain of one per step; then a block sum (and max of the root forces)."""
+    j, t = wp.tid()
+    n_t = wp.block_dim()
     n_s = returns_out.shape[1]
     n_bs = returns_out.shape[0] * n_s
     width_r = reward_h_in.shape[1]
     width_v = value_h_in.shape[1]
     ret = wp.float32(0.0)
-    pen = wp.float32(0.0)
     worst = wp.float32(0.0)
-    disc = wp.float32(1.0)
-    for k in range(n_steps):
+    n_r = n_steps * width_r
+    i = t
+    while i + 3 * n_t < n_r:  # sum_k gamma^k w . h_k, four terms at a time (four loads in flight)
+        h0 = _discounted_feature(reward_h_in, reward_head, i, width_r, n_bs, j, gamma)
+        h1 = _discounted_feature(reward_h_in, reward_head, i + n_t, width_r, n_bs, j, gamma)
+        h2 = _discounted_feature(reward_h_in, reward_head, i + 2 * n_t, width_r, n_bs, j, gamma)
+        h3 = _discounted_feature(reward_h_in, reward_head, i + 3 * n_t, width_r, n_bs, j, gamma)
+        ret += (h0 + h1) + (h2 + h3)
+        i += 4 * n_t
+    while i < n_r:
+        ret += _discounted_feature(reward_h_in, reward_head, i, width_r, n_bs, j, gamma)
+        i += n_t
+    k = t
+    while k < n_steps:  # the steps' bias and root-force penalty
         p = k * n_bs + j
-        acc = wp.float32(0.0)
-        c = lane
-        while c < width_r:
-            acc += float(reward_h_in[p, c]) * reward_head.weight[0, c]
-            c += lanes
-        if lane == 0:
-            acc += reward_head.bias[0]
-        if k % lanes == lane:
-            f2 = wp.float32(0.0)
-            for i in range(NROOT):
-                f2 += tau_in[p, i] * tau_in[p, i]
-            f = wp.sqrt(f2)
-            worst = wp.max(worst, f)
-            if squared != 0:
-                pen += f2
-            else:
-                pen += f
-        ret += disc * acc
-        disc *= gamma
-    acc = wp.float32(0.0)
-    c = lane
-    while c < width_v:
-        acc += float(value_h_in[j, c]) * value_head.weight[0, c]
-        c += lanes
-    if lane == 0:
-        acc += value_head.bias[0]
-    ret += disc * acc - root_weight * pen
+        f2 = wp.float32(0.0)
+        for d in range(NROOT):
+            f2 += tau_in[p, d] * tau_in[p, d]
+        f = wp.sqrt(f2)
+        worst = wp.max(worst, f)
+        pen = f
+        if squared != 0:
+            pen = f2
+        ret += wp.pow(gamma, float(k)) * reward_head.bias[0] - root_weight * pen
+        k += n_t
+    disc_h = wp.pow(gamma, float(n_steps))
+    c = t
+    while c < width_v:  # gamma^H V(z_H)
+        ret += disc_h * float(value_h_in[j, c]) * value_head.weight[0, c]
+        c += n_t
+    if t == 0:
+        ret += disc_h * value_head.bias[0]
     total = wp.tile_sum(wp.tile(ret))
     top = wp.tile_max(wp.tile(worst))
-    if lane == 0:
+    if t == 0:
         r = total[0]
         if top[0] > root_limit or not wp.isfinite(r):
             r = DISCARDED
@@ -666,7 +679,7 @@ def feature_returns(
         inputs=[reward_h, reward.layers[-1], value_h, value.layers[-1], tau, int(horizon), float(gamma)]
         + [float(root_weight), int(squared), float(root_limit)],
         outputs=[returns],
-        block_dim=RETURN_LANES,
+        block_dim=RETURN_THREADS,
         device=returns.device,
     )
 
