@@ -218,14 +218,15 @@ def mass_tangent_w_kernel(
     sy = wp.float32(0.0)
     if with_qddot != 0:
         sy = lj * qddot_in[p, j]
-    for i in range(j + 1, NQ):
-        m = _lower(i, j)
-        vi = qdot_in[p, i]
-        lij = o_in[p, m]
-        sw += lij * vi
-        swd += do_in[p, m] * vi
-        if with_qddot != 0:
-            sy += lij * qddot_in[p, i]
+    for i in range(NQ):  # rows below j; a fixed trip count, so that the compiler can unroll it
+        if i > j:
+            m = _lower(i, j)
+            vi = qdot_in[p, i]
+            lij = o_in[p, m]
+            sw += lij * vi
+            swd += do_in[p, m] * vi
+            if with_qddot != 0:
+                sy += lij * qddot_in[p, i]
     w_out[p, j] = sw
     wd_out[p, j] = swd
     if with_qddot != 0:
@@ -255,11 +256,12 @@ def mass_tangent_full_kernel(
     wi = w_in[p, i]
     acc = gi * do_in[p, i] * wi + softplus(oi) * wd_in[p, i]
     seed_out[p, i] = seed_out.dtype(vi * wi * gi * inv)
-    for j in range(i):
-        m = _lower(i, j)
-        wj = w_in[p, j]
-        acc += do_in[p, m] * wj + o_in[p, m] * wd_in[p, j]
-        seed_out[p, m] = seed_out.dtype(vi * wj * inv)
+    for j in range(NQ):  # columns left of i (a fixed trip count, as in mass_tangent_w_kernel)
+        if j < i:
+            m = _lower(i, j)
+            wj = w_in[p, j]
+            acc += do_in[p, m] * wj + o_in[p, m] * wd_in[p, j]
+            seed_out[p, m] = seed_out.dtype(vi * wj * inv)
     mdv_out[p, i] = acc
     if i == 0:
         scale_out[p] = 1.0 / inv
@@ -311,8 +313,9 @@ def inverse_head_kernel(
     mq = wp.float32(0.0)
     if full != 0:
         mq = softplus(o_in[p, i]) * lt_qddot_in[p, i] + eps * x
-        for j in range(i):
-            mq += o_in[p, _lower(i, j)] * lt_qddot_in[p, j]
+        for j in range(NQ):  # a fixed trip count (see mass_tangent_w_kernel)
+            if j < i:
+                mq += o_in[p, _lower(i, j)] * lt_qddot_in[p, j]
     else:
         mq = (softplus(o_in[p, i]) + eps) * x
     c = mdv_in[p, i] - float(gk_in[p, i]) * gk_scale_in[p] / st.mass_std[i]
