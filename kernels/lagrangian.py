@@ -205,16 +205,22 @@ def mass_tangent_w_kernel(
     w_out: wp.array2d[float],
     wd_out: wp.array2d[float],
     y_out: wp.array2d[float],
+    seed_out: wp.array2d(dtype=Any),
+    scale_out: wp.array[float],
 ):
-    """Full mass, first half: ``w = L^T v`` and ``wdot = Ldot^T v``, and with ``with_qddot`` also
-    ``y = L^T qddot`` for the inverse dynamics' ``M qddot`` (one thread per (point, j), so that
-    neighbouring threads read neighbouring entries of the point's L row)."""
+    """Full mass, first half, one thread per (point, column j), so that neighbouring threads read
+    and write neighbouring entries of the point's L rows: ``w = L^T v``, ``wdot = Ldot^T v``, with
+    ``with_qddot`` also ``y = L^T qddot`` (for ``M qddot``), and column j of the adjoint seed
+    ``dK/dL_ij = v_i w_j`` of ``K = 1/2 v^T M v`` on the network outputs, divided by
+    :func:`seed_scale` (written to ``scale_out``). The seed is all that the mass network's
+    adjoint needs, so it can start while :func:`mass_tangent_full_kernel` runs beside it."""
     p, j = wp.tid()
     oj = o_in[p, j]
     vj = qdot_in[p, j]
+    gj = sigmoid(oj)
     lj = softplus(oj)
     sw = lj * vj
-    swd = sigmoid(oj) * do_in[p, j] * vj
+    swd = gj * do_in[p, j] * vj
     sy = wp.float32(0.0)
     if with_qddot != 0:
         sy = lj * qddot_in[p, j]
@@ -231,40 +237,50 @@ def mass_tangent_w_kernel(
     wd_out[p, j] = swd
     if with_qddot != 0:
         y_out[p, j] = sy
+    inv = 1.0 / seed_scale(qdot_in, p)
+    seed_out[p, j] = seed_out.dtype(vj * sw * gj * inv)
+    for i in range(NQ):
+        if i > j:
+            seed_out[p, _lower(i, j)] = seed_out.dtype(qdot_in[p, i] * sw * inv)
+    if j == 0:
+        scale_out[p] = 1.0 / inv
 
 
 @wp.kernel(enable_backward=False)
 def mass_tangent_full_kernel(
     o_in: wp.array2d[float],
     do_in: wp.array2d[float],
-    qdot_in: wp.array2d[float],
     w_in: wp.array2d[float],
     wd_in: wp.array2d[float],
+    y_in: wp.array2d[float],
+    qddot_in: wp.array2d[float],
+    with_qddot: int,
+    eps: float,
     # outputs
     mdv_out: wp.array2d[float],
-    seed_out: wp.array2d(dtype=Any),
-    scale_out: wp.array[float],
+    mq_out: wp.array2d[float],
 ):
-    """Full mass, second half: ``Mdot qdot = Ldot w + L wdot`` and the adjoint seed
-    ``dK/dL_ij = v_i w_j`` of ``K = 1/2 v^T M v`` on the network outputs, divided by
-    :func:`seed_scale` (written to ``scale_out``); one thread per (point, i)."""
+    """Full mass, second half, one thread per (point, row i): ``Mdot qdot = Ldot w + L wdot``, and
+    with ``with_qddot`` also ``M qddot = L y + eps qddot`` from ``y = L^T qddot`` (the same
+    entries of L, read once)."""
     p, i = wp.tid()
-    inv = 1.0 / seed_scale(qdot_in, p)
     oi = o_in[p, i]
-    gi = sigmoid(oi)
-    vi = qdot_in[p, i]
+    li = softplus(oi)
     wi = w_in[p, i]
-    acc = gi * do_in[p, i] * wi + softplus(oi) * wd_in[p, i]
-    seed_out[p, i] = seed_out.dtype(vi * wi * gi * inv)
+    acc = sigmoid(oi) * do_in[p, i] * wi + li * wd_in[p, i]
+    mq = wp.float32(0.0)
+    if with_qddot != 0:
+        mq = li * y_in[p, i] + eps * qddot_in[p, i]
     for j in range(NQ):  # columns left of i (a fixed trip count, as in mass_tangent_w_kernel)
         if j < i:
             m = _lower(i, j)
-            wj = w_in[p, j]
-            acc += do_in[p, m] * wj + o_in[p, m] * wd_in[p, j]
-            seed_out[p, m] = seed_out.dtype(vi * wj * inv)
+            lij = o_in[p, m]
+            acc += do_in[p, m] * w_in[p, j] + lij * wd_in[p, j]
+            if with_qddot != 0:
+                mq += lij * y_in[p, j]
     mdv_out[p, i] = acc
-    if i == 0:
-        scale_out[p] = 1.0 / inv
+    if with_qddot != 0:
+        mq_out[p, i] = mq
 
 
 @wp.kernel(enable_backward=False)
@@ -293,7 +309,7 @@ def mass_tangent_diagonal_kernel(
 def inverse_head_kernel(
     o_in: wp.array2d[float],
     qddot_in: wp.array2d[float],
-    lt_qddot_in: wp.array2d[float],
+    mq_in: wp.array2d[float],
     mdv_in: wp.array2d[float],
     gk_in: wp.array2d(dtype=Any),
     gk_scale_in: wp.array[float],
@@ -306,18 +322,15 @@ def inverse_head_kernel(
     tau_out: wp.array2d[float],
 ):
     """``tau = M qddot + (Mdot qdot - dK/dq) + dV/dq - H``, one thread per (point, i); for the full
-    mass ``M qddot = L (L^T qddot) + eps qddot`` with ``lt_qddot_in = L^T qddot``. The adjoints
-    ``gk_in``/``gv_in`` are float32 or float16 (as the float16 cuBLAS path's last GEMMs leave them)."""
+    mass ``mq_in = M qddot`` (from :func:`mass_tangent_full_kernel`), for the diagonal one
+    ``M qddot = (softplus(o) + eps) qddot`` here. The adjoints ``gk_in``/``gv_in`` are float32 or
+    float16 (as the float16 cuBLAS path's last GEMMs leave them)."""
     p, i = wp.tid()
-    x = qddot_in[p, i]
     mq = wp.float32(0.0)
     if full != 0:
-        mq = softplus(o_in[p, i]) * lt_qddot_in[p, i] + eps * x
-        for j in range(NQ):  # a fixed trip count (see mass_tangent_w_kernel)
-            if j < i:
-                mq += o_in[p, _lower(i, j)] * lt_qddot_in[p, j]
+        mq = mq_in[p, i]
     else:
-        mq = (softplus(o_in[p, i]) + eps) * x
+        mq = (softplus(o_in[p, i]) + eps) * qddot_in[p, i]
     c = mdv_in[p, i] - float(gk_in[p, i]) * gk_scale_in[p] / st.mass_std[i]
     tau_out[p, i] = mq + c + float(gv_in[p, i]) / st.pot_std[i] - h_in[p, i]
 
@@ -561,7 +574,7 @@ class LagrangianWorkspace:
         self.o, self.do, self.seed = z(n_out), z(n_out), z(n_out)
         self.mdv, self.gk, self.gv, self.h = z(NQ), z(NQ), z(NQ), z(NQ)
         self.gk_scale = wp.ones(self.rows, dtype=float, device=device)
-        self.w, self.wd, self.y = z(NQ), z(NQ), z(NQ)
+        self.w, self.wd, self.y, self.mq = z(NQ), z(NQ), z(NQ), z(NQ)
         self.tau, self.qddot = z(NQ), z(NQ)
         self.ones = wp.ones((self.rows, 1), dtype=float, device=device)
         self.stats = input_stats(weights)
@@ -719,12 +732,15 @@ def lagrangian_terms(
             h, t = hn, tn
     seed_h = ws.seed_view(rows, hd, padded)  # the seed in the hidden dtype: the adjoint's first GEMM reads it as is
     if w.mass_kind == "full":
-        wv, wdv = ws.w[:rows], ws.wd[:rows]
+        wv, wdv, y = ws.w[:rows], ws.wd[:rows], ws.y[:rows]
+        with_qddot = int(qddot is not None)
         qdd = qdot if qddot is None else qddot  # (an unread stand-in without qddot)
-        wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o, do, qdot, qdd, int(qddot is not None)],
-                  outputs=[wv, wdv, ws.y[:rows]], device=q.device)  # fmt: skip
-        wp.launch(mass_tangent_full_kernel, dim=(rows, NQ), inputs=[o, do, qdot, wv, wdv],
-                  outputs=[ws.mdv[:rows], seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
+        wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o, do, qdot, qdd, with_qddot],
+                  outputs=[wv, wdv, y, seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
+        # Mdot qdot and M qddot on the force branch (done by now), beside the adjoint, which needs only the seed
+        with StreamBranch(force_stream):
+            wp.launch(mass_tangent_full_kernel, dim=(rows, NQ), inputs=[o, do, wv, wdv, y, qdd, with_qddot, w.eps],
+                      outputs=[ws.mdv[:rows], ws.mq[:rows]], device=q.device)  # fmt: skip
     else:
         wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot],
                   outputs=[ws.mdv[:rows], seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
@@ -773,7 +789,7 @@ def inverse_dynamics(
     wp.launch(
         inverse_head_kernel,
         dim=(rows, NQ),
-        inputs=[ws.o[:rows], qddot, ws.y[:rows], ws.mdv[:rows], gk, ws.gk_scale[:rows], gv, ws.h[:rows], ws.stats]
+        inputs=[ws.o[:rows], qddot, ws.mq[:rows], ws.mdv[:rows], gk, ws.gk_scale[:rows], gv, ws.h[:rows], ws.stats]
         + [int(full), w.eps],
         outputs=[tau],
         device=q.device,
