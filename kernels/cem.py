@@ -14,36 +14,49 @@ DISCARDED = -1.0e30
 """Return given to trajectories that are discarded (root force over the limit)."""
 
 
+@wp.struct
+class GaussianDraw:
+    """One draw of the samples (B, S, H, D) (see :func:`gaussian_draw`): ``N(mu, sigma)`` for
+    ``s < n_main``, else ``N(mu_rl, sigma_rl)``, from the device-side seed plus ``seed_offset``."""
+
+    seed: wp.array[int]
+    mu: wp.array3d[float]
+    sigma: wp.array3d[float]
+    mu_rl: wp.array3d[float]
+    sigma_rl: float
+    n_main: int
+    n_samples: int
+    include_mean: int
+    """With it the first sample of each group is its mean itself."""
+    seed_offset: int
+
+
+@wp.func
+def draw_sample(g: GaussianDraw, b: int, s: int, k: int, d: int) -> float:
+    """Sample ``s`` of robot ``b`` at step ``k``, coordinate ``d``: one counter-based draw per
+    value, so that any kernel can draw the values it reads (and get the same ones)."""
+    n_h = g.mu.shape[1]
+    n_d = g.mu.shape[2]
+    rng = wp.rand_init(g.seed[0] + g.seed_offset, ((b * g.n_samples + s) * n_h + k) * n_d + d)
+    n = wp.randn(rng)
+    if s < g.n_main:
+        if g.include_mean != 0 and s == 0:
+            n = 0.0
+        return g.mu[b, k, d] + g.sigma[b, k, d] * n
+    if g.include_mean != 0 and s == g.n_main:
+        n = 0.0
+    return g.mu_rl[b, k, d] + g.sigma_rl * n
+
+
 @wp.kernel(enable_backward=False)
 def sample_kernel(
-    seed_in: wp.array[int],
-    mu_in: wp.array3d[float],
-    sigma_in: wp.array3d[float],
-    mu_rl_in: wp.array3d[float],
-    sigma_rl: float,
-    n_main: int,
-    include_mean: int,
-    seed_offset: int,
+    g: GaussianDraw,
     # outputs
     samples_out: wp.array4d[float],
 ):
-    """``samples[b, s] ~ N(mu, sigma)`` for ``s < n_main``, else ``N(mu_rl, sigma_rl)``, from the
-    seed ``seed_in[0] + seed_offset``; with ``include_mean`` the first sample of each group is its
-    mean itself."""
-    b, s, k = wp.tid()
-    n_s = samples_out.shape[1]
-    n_h = samples_out.shape[2]
-    rng = wp.rand_init(seed_in[0] + seed_offset, ((b * n_s + s) * n_h + k))
-    for d in range(samples_out.shape[3]):
-        n = wp.randn(rng)
-        if s < n_main:
-            if include_mean != 0 and s == 0:
-                n = 0.0
-            samples_out[b, s, k, d] = mu_in[b, k, d] + sigma_in[b, k, d] * n
-        else:
-            if include_mean != 0 and s == n_main:
-                n = 0.0
-            samples_out[b, s, k, d] = mu_rl_in[b, k, d] + sigma_rl * n
+    """``samples[b, s, k, d]`` of draw ``g`` (:func:`draw_sample`)."""
+    b, s, k, d = wp.tid()
+    samples_out[b, s, k, d] = draw_sample(g, b, s, k, d)
 
 
 @wp.kernel(enable_backward=False)
@@ -265,6 +278,32 @@ def shift_kernel(
 # Launchers
 
 
+def gaussian_draw(
+    seed: wp.array[int],
+    mu: wp.array3d[float],
+    sigma: wp.array3d[float],
+    mu_rl: wp.array3d[float],
+    sigma_rl: float,
+    n_main: int,
+    include_mean: bool,
+    n_samples: int,
+    seed_offset: int = 0,
+) -> GaussianDraw:
+    """The :class:`GaussianDraw` of ``n_samples`` samples per robot (the first ``n_main`` around
+    ``mu``), checking the shapes."""
+    if mu.ndim != 3 or sigma.shape != mu.shape or mu_rl.shape != mu.shape:
+        raise ValueError(f"mu, sigma, mu_rl must be equal (B, H, D); got {mu.shape}, {sigma.shape}, {mu_rl.shape}")
+    if seed.shape != (1,) or seed.dtype != wp.int32:
+        raise ValueError(f"seed must be a (1,) int32 array, got {seed.shape} {seed.dtype.__name__}")
+    if not 0 <= n_main <= n_samples:
+        raise ValueError(f"n_main must be in [0, n_samples={n_samples}], got {n_main}")
+    g = GaussianDraw()
+    g.seed, g.mu, g.sigma, g.mu_rl = seed, mu, sigma, mu_rl
+    g.sigma_rl, g.n_main, g.n_samples = float(sigma_rl), int(n_main), int(n_samples)
+    g.include_mean, g.seed_offset = int(include_mean), int(seed_offset)
+    return g
+
+
 def sample(
     seed: wp.array[int],
     mu: wp.array3d[float],
@@ -282,17 +321,19 @@ def sample(
     without advancing and :func:`advance_seed` by N once: the same distinct seeds, N launches
     fewer."""
     b, s, h, d = samples.shape
-    if mu.shape != (b, h, d) or sigma.shape != mu.shape or mu_rl.shape != mu.shape:
+    if mu.shape != (b, h, d):
         raise ValueError(f"mu, sigma, mu_rl must be {(b, h, d)}; got {mu.shape}, {sigma.shape}, {mu_rl.shape}")
-    wp.launch(
-        sample_kernel,
-        dim=(b, s, h),
-        inputs=[seed, mu, sigma, mu_rl, float(sigma_rl), int(n_main), int(include_mean), int(seed_offset)],
-        outputs=[samples],
-        device=samples.device,
-    )
+    draw_samples(gaussian_draw(seed, mu, sigma, mu_rl, sigma_rl, n_main, include_mean, s, seed_offset), samples)
     if advance:
         advance_seed(seed, 1)
+
+
+def draw_samples(g: GaussianDraw, samples: wp.array4d[float]) -> None:
+    """``samples`` (B, S, H, D) of draw ``g`` (the seed is left alone)."""
+    b, s, h, d = samples.shape
+    if g.mu.shape != (b, h, d) or g.n_samples != s:
+        raise ValueError(f"samples {samples.shape} do not match the draw's {g.n_samples} samples of {g.mu.shape}")
+    wp.launch(sample_kernel, dim=samples.shape, inputs=[g], outputs=[samples], device=samples.device)
 
 
 def advance_seed(seed: wp.array[int], by: int) -> None:

@@ -15,7 +15,7 @@ import numpy as np
 import warp as wp
 
 from .activations import ACTIVATION_IDS, activate
-from .cem import DISCARDED
+from .cem import DISCARDED, GaussianDraw, draw_sample
 from .lagrangian import NQ, NROOT, NU, InputStats, store_inputs
 from .mlp import DenseLayer, MLPWeights
 
@@ -23,9 +23,19 @@ PENALTIES = ("norm", "squared")
 """Root-force penalty per step: ``||tau[:6]||`` or ``||tau[:6]||^2``."""
 
 
+@wp.func
+def _sample_at(samples_in: wp.array4d[float], g: GaussianDraw, drawn: int, b: int, s: int, k: int, d: int) -> float:
+    """``q_{k+1}`` of sample ``s``: read, or with ``drawn`` drawn here (:func:`~.cem.draw_sample`)."""
+    if drawn != 0:
+        return draw_sample(g, b, s, k, d)
+    return samples_in[b, s, k, d]
+
+
 @wp.kernel(enable_backward=False)
 def inverse_points_kernel(
     samples_in: wp.array4d[float],
+    g: GaussianDraw,
+    drawn: int,
     q0_in: wp.array2d[float],
     qdot0_in: wp.array2d[float],
     dt: float,
@@ -35,6 +45,7 @@ def inverse_points_kernel(
     value_mean_in: wp.array[float],
     value_std_in: wp.array[float],
     # outputs
+    samples_out: wp.array4d[float],
     q_out: wp.array2d[float],
     qdot_out: wp.array2d[float],
     qddot_out: wp.array2d[float],
@@ -51,7 +62,9 @@ def inverse_points_kernel(
     (:func:`~.lagrangian.store_inputs`) and the state columns ``z_k = [q_k, qdot_k]`` of the
     reward's (``x_z_out``, (P, 36)); the terminal state ``z_H = (q_H, (q_H - q_{H-1})/dt)``
     goes, standardised, to the value's input ``x_value_out`` (B*S, 36). One thread per (robot,
-    sample, step, coordinate), so that neighbouring threads touch neighbouring floats."""
+    sample, step, coordinate), so that neighbouring threads touch neighbouring floats. With
+    ``drawn`` the samples are not read but drawn from ``g`` (each thread draws the three it
+    needs) and written to ``samples_out``, which saves the sampling launch."""
     b, s, k, d = wp.tid()
     n_s = samples_in.shape[1]
     n_h = samples_in.shape[2]
@@ -62,11 +75,13 @@ def inverse_points_kernel(
     qk = q0
     qm = q0 - dt * qdot0_in[b, d]
     if k >= 1:
-        qk = samples_in[b, s, k - 1, d]
+        qk = _sample_at(samples_in, g, drawn, b, s, k - 1, d)
         qm = q0
     if k >= 2:
-        qm = samples_in[b, s, k - 2, d]
-    qn = samples_in[b, s, k, d]
+        qm = _sample_at(samples_in, g, drawn, b, s, k - 2, d)
+    qn = _sample_at(samples_in, g, drawn, b, s, k, d)
+    if drawn != 0:
+        samples_out[b, s, k, d] = qn
     vk = (qk - qm) * inv_dt
     if k == 0:
         vk = qdot0_in[b, d]
@@ -470,9 +485,13 @@ def finite_differences(
     qdot: wp.array2d[float],
     qddot: wp.array2d[float],
     inputs: PointInputs,
+    draw: GaussianDraw | None = None,
 ) -> None:
     """Operator F on samples (B, S, H, 18) from (q0, qdot0) (B, 18): points (H*B*S, 18) and the
-    networks' inputs (:class:`PointInputs`), in one launch."""
+    networks' inputs (:class:`PointInputs`), in one launch. With ``draw`` (a
+    :func:`~.cem.gaussian_draw` of S samples of shape (B, H, 18)) the samples are drawn in the same
+    launch and written to ``samples``: the values :func:`~.cem.sample` would draw (without
+    advancing the seed)."""
     b, s, h, _ = samples.shape
     p = h * b * s
     shapes = {
@@ -487,12 +506,15 @@ def finite_differences(
             raise ValueError(f"finite_differences: {name} must have shape {shape}, got {a.shape}")
     if inputs.reward.in_dim < 2 * NQ or inputs.value.in_dim != 2 * NQ:
         raise ValueError("finite_differences: the reward's input must start with z = [q, qdot] and the value's be z")
+    if draw is not None and (draw.mu.shape != (b, h, NQ) or draw.n_samples != s):
+        raise ValueError(f"finite_differences: draw must be of {s} samples of shape {(b, h, NQ)}, got "
+                         f"{draw.n_samples} of {draw.mu.shape}")  # fmt: skip
     wp.launch(
         inverse_points_kernel,
         dim=(b, s, h, NQ),
-        inputs=[samples, q0, qdot0, float(dt), inputs.stats, inputs.reward.in_mean, inputs.reward.in_std]
-        + [inputs.value.in_mean, inputs.value.in_std],
-        outputs=[q, qdot, qddot, *inputs.lagrangian, inputs.reward_z, inputs.value_x],
+        inputs=[samples, GaussianDraw() if draw is None else draw, int(draw is not None), q0, qdot0, float(dt)]
+        + [inputs.stats, inputs.reward.in_mean, inputs.reward.in_std, inputs.value.in_mean, inputs.value.in_std],
+        outputs=[samples, q, qdot, qddot, *inputs.lagrangian, inputs.reward_z, inputs.value_x],
         device=samples.device,
     )
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 import warp as wp
 
-from pepc_warp.kernels import trajectory
+from pepc_warp.kernels import cem, trajectory
 from pepc_warp.kernels.cem import DISCARDED
 from pepc_warp.kernels.lagrangian import input_stats
 from pepc_warp.kernels.mlp import dense_forward, mlp_weights_from_torch
@@ -80,6 +80,44 @@ def test_finite_differences_layout_and_network_inputs():
     with pytest.raises(ValueError, match="value_x must have shape"):
         trajectory.finite_differences(warr(traj), warr(q0), warr(qd0), dt, *outs,
                                       dataclasses.replace(inputs, value_x=x_reward))  # fmt: skip
+
+
+def test_finite_differences_draw_their_samples_as_the_sampler_does():
+    """F with a draw: the same samples as :func:`cem.sample` (bit for bit, written back) and the
+    same points and inputs as F on those samples; the seed is left alone."""
+    rng = np.random.default_rng()
+    b, s, m, h, dt = 2, 7, 5, 3, 0.02
+    nets = warp_networks(random_networks(hidden=(8,), seed=int(rng.integers(1 << 30))), DEV)
+    mu, mu_rl = (0.2 * rng.standard_normal((2, b, h, 18))).astype(np.float32)
+    sigma = (0.05 + 0.1 * rng.random((b, h, 18))).astype(np.float32)
+    q0 = (0.1 * rng.standard_normal((b, 18))).astype(np.float32)
+    qd0 = rng.standard_normal((b, 18)).astype(np.float32)
+    seed0 = int(rng.integers(1 << 20))
+    seed = warr([seed0], dtype=int)
+    p = h * b * s
+
+    def zeros(*shape):
+        return wp.zeros(shape, dtype=float, device=DEV)
+
+    def run(draw, n_samples=s):
+        samples, outs = zeros(b, s, h, 18), [zeros(p, 18) for _ in range(3)]
+        lag = tuple(zeros(p, c) for c in (18, 18, 18, 36))
+        inputs = trajectory.PointInputs(input_stats(nets.dynamics), lag, nets.reward, zeros(p, 36), nets.value,
+                                        zeros(b * s, 36))  # fmt: skip
+        g = cem.gaussian_draw(seed, warr(mu), warr(sigma), warr(mu_rl), 0.3, m, True, n_samples, seed_offset=3)
+        if not draw:
+            cem.draw_samples(g, samples)
+        trajectory.finite_differences(samples, warr(q0), warr(qd0), dt, *outs, inputs, g if draw else None)
+        return [a.numpy() for a in (samples, *outs, *lag, inputs.reward_z, inputs.value_x)]
+
+    drawn = run(True)
+    for a, b_ in zip(run(False), drawn, strict=True):
+        np.testing.assert_array_equal(a, b_)
+    assert seed.numpy()[0] == seed0
+    np.testing.assert_array_equal(drawn[0][:, 0], mu)  # the mean itself, then noise around it
+    assert np.abs(drawn[0][:, 1:m] - mu[:, None]).max() > 0.05
+    with pytest.raises(ValueError, match="draw must be of 7 samples"):
+        run(True, n_samples=s + 1)
 
 
 def test_actuator_matches_reference():

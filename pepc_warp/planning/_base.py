@@ -180,19 +180,9 @@ class PlannerBase:
             self.sigma,
         )
         for it in range(cfg.iterations):
-            cem.sample(
-                self.seed,
-                self.mu,
-                self.sigma,
-                self._rl_mean(),
-                cfg.sigma_rl,
-                cfg.samples,
-                cfg.include_means,
-                self.samples,
-                seed_offset=it,
-                advance=False,
-            )
-            self._evaluate()
+            draw = cem.gaussian_draw(self.seed, self.mu, self.sigma, self._rl_mean(), cfg.sigma_rl, cfg.samples,
+                                     cfg.include_means, self.samples.shape[1], seed_offset=it)  # fmt: skip
+            self._sample_and_evaluate(draw)
             cem.select_elites(
                 self.returns,
                 it,
@@ -247,6 +237,12 @@ class PlannerBase:
     def _rl_mean(self) -> wp.array3d[float]:
         """The RL rollout in the decision variables (q_{1:H} or a_{0:H-1})."""
         return self.q_rl if self.dim == NQ else self.a_rl
+
+    def _sample_and_evaluate(self, draw: cem.GaussianDraw) -> None:
+        """Draw ``self.samples`` and their ``self.returns`` (a planner may draw them inside its
+        evaluation's first launch)."""
+        cem.draw_samples(draw, self.samples)
+        self._evaluate()
 
     def _evaluate(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from pepc_warp.kernels import trajectory
+from pepc_warp.kernels import cem, trajectory
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, StreamBranch, inverse_dynamics
 from pepc_warp.kernels.mlp import Scratch, dense_forward, hidden_dtype, mlp_features
 
@@ -80,14 +80,17 @@ class InverseDynamicsPlanner(PlannerBase):
         b, s, h, _ = self.shape
         return h * b * s
 
-    def _evaluate(self) -> None:
-        """Returns of the samples: F (with every network's inputs); beside the inverse dynamics the
-        value network and the state part of the reward's first layer; its torque part, the rest of
-        the reward network up to its last hidden layer, then one launch for the reward and value
-        heads and the discounted returns."""
+    def _sample_and_evaluate(self, draw: cem.GaussianDraw) -> None:
+        self._evaluate(draw)  # F draws the samples
+
+    def _evaluate(self, draw: cem.GaussianDraw | None = None) -> None:
+        """Returns of the samples (with ``draw``, drawn by F first): F (with every network's
+        inputs); beside the inverse dynamics the value network and the state part of the reward's
+        first layer; its torque part, the rest of the reward network up to its last hidden layer,
+        then one launch for the reward and value heads and the discounted returns."""
         cfg, nets = self.config, self.nets
         trajectory.finite_differences(self.samples, self.q0, self.qdot0, self.dt, self._q, self._qd, self._qdd,
-                                      self._inputs)  # fmt: skip
+                                      self._inputs, draw)  # fmt: skip
         with StreamBranch(self._reward_stream):
             layer = self._reward_in
             dense_forward(layer.state, (NZ, layer.width), "linear", self._x_reward_z, self._reward_pre,
