@@ -236,23 +236,32 @@ def _stacked(x: wp.array, t: wp.array):
     return both
 
 
-def dual(layer, activation: str, x, t, y, s, t_out, precision: str, temps=None) -> None:
-    """Primal and tangent with both products on cuBLAS (one GEMM over ``[x; t]`` when the two
-    are adjacent in memory, as the Lagrangian workspaces lay them out)."""
-    _check_storage(precision, x, t, y, s, t_out)
+def dual_products(layer, x, t, precision: str, temps=None) -> tuple[wp.array, wp.array]:
+    """``(x W^T, t W^T)`` without the bias, as Warp views of the product buffers (half with
+    ``float16``, else float32; one GEMM over ``[x; t]`` when the two are adjacent in memory, as the
+    Lagrangian workspaces lay them out). The views stay valid until the next product of the same
+    role, shape and buffers (``temps``)."""
+    _check_storage(precision, x, t)
     with _stream_scope(x.device):
         both = _stacked(x, t)
         if both is not None:
             rows = x.shape[0]
             zz = _product(both, layer.weight_t, layer.weight_t_h, precision, "xt", temps)
-            z, zt = zz[:rows], zz[rows:]
-        else:
-            z = _product(x, layer.weight_t, layer.weight_t_h, precision, "x", temps)
-            zt = _product(t, layer.weight_t, layer.weight_t_h, precision, "t", temps)
+            return wp.from_torch(zz[:rows]), wp.from_torch(zz[rows:])
+        z = _product(x, layer.weight_t, layer.weight_t_h, precision, "x", temps)
+        zt = _product(t, layer.weight_t, layer.weight_t_h, precision, "t", temps)
+        return wp.from_torch(z), wp.from_torch(zt)
+
+
+def dual(layer, activation: str, x, t, y, s, t_out, precision: str, temps=None) -> None:
+    """Primal and tangent with both products on cuBLAS (:func:`dual_products`), then one epilogue."""
+    _check_storage(precision, y, s, t_out)
+    z, zt = dual_products(layer, x, t, precision, temps)
+    with _stream_scope(x.device):
         if activation == "linear":  # s = 1: y = z + b, t_out = zt
-            dense_epilogue.dual_linear_epilogue(wp.from_torch(z), wp.from_torch(zt), layer.bias, y, t_out)
+            dense_epilogue.dual_linear_epilogue(z, zt, layer.bias, y, t_out)
             return
-        dense_epilogue.dual_epilogue(wp.from_torch(z), wp.from_torch(zt), layer.bias, activation, y, s, t_out)
+        dense_epilogue.dual_epilogue(z, zt, layer.bias, activation, y, s, t_out)
 
 
 def reverse(layer, g, g_out, s, precision: str, temps=None) -> None:

@@ -37,6 +37,7 @@ from .mlp import (
     hidden_dtype,
     mlp_forward,
     mlp_weights_from_torch,
+    on_cublas,
     padded_inputs,
     sigmoid,
     softplus,
@@ -194,10 +195,18 @@ def seed_scale(qdot_in: wp.array2d[float], p: int) -> float:
     return s
 
 
+@wp.func
+def _out(o: wp.array2d(dtype=Any), bias: wp.array[float], p: int, m: int) -> float:
+    """Mass network output ``m`` of point ``p``: ``o + bias``, with ``o`` the last layer's raw
+    product (float32 or float16, ``bias`` the layer's) or its finished output (``bias`` zero)."""
+    return wp.float32(o[p, m]) + bias[m]
+
+
 @wp.kernel(enable_backward=False)
 def mass_tangent_w_kernel(
-    o_in: wp.array2d[float],
-    do_in: wp.array2d[float],
+    o_in: wp.array2d(dtype=Any),
+    do_in: wp.array2d(dtype=Any),
+    bias_in: wp.array[float],
     qdot_in: wp.array2d[float],
     qddot_in: wp.array2d[float],
     with_qddot: int,
@@ -213,14 +222,16 @@ def mass_tangent_w_kernel(
     ``with_qddot`` also ``y = L^T qddot`` (for ``M qddot``), and column j of the adjoint seed
     ``dK/dL_ij = v_i w_j`` of ``K = 1/2 v^T M v`` on the network outputs, divided by
     :func:`seed_scale` (written to ``scale_out``). The seed is all that the mass network's
-    adjoint needs, so it can start while :func:`mass_tangent_full_kernel` runs beside it."""
+    adjoint needs, so it can start while :func:`mass_tangent_full_kernel` runs beside it.
+
+    The network output is ``o_in + bias_in`` and its tangent ``do_in`` (:func:`_out`)."""
     p, j = wp.tid()
-    oj = o_in[p, j]
+    oj = _out(o_in, bias_in, p, j)
     vj = qdot_in[p, j]
     gj = sigmoid(oj)
     lj = softplus(oj)
     sw = lj * vj
-    swd = gj * do_in[p, j] * vj
+    swd = gj * wp.float32(do_in[p, j]) * vj
     sy = wp.float32(0.0)
     if with_qddot != 0:
         sy = lj * qddot_in[p, j]
@@ -228,9 +239,9 @@ def mass_tangent_w_kernel(
         if i > j:
             m = _lower(i, j)
             vi = qdot_in[p, i]
-            lij = o_in[p, m]
+            lij = _out(o_in, bias_in, p, m)
             sw += lij * vi
-            swd += do_in[p, m] * vi
+            swd += wp.float32(do_in[p, m]) * vi
             if with_qddot != 0:
                 sy += lij * qddot_in[p, i]
     w_out[p, j] = sw
@@ -248,8 +259,9 @@ def mass_tangent_w_kernel(
 
 @wp.kernel(enable_backward=False)
 def mass_tangent_full_kernel(
-    o_in: wp.array2d[float],
-    do_in: wp.array2d[float],
+    o_in: wp.array2d(dtype=Any),
+    do_in: wp.array2d(dtype=Any),
+    bias_in: wp.array[float],
     w_in: wp.array2d[float],
     wd_in: wp.array2d[float],
     y_in: wp.array2d[float],
@@ -262,25 +274,34 @@ def mass_tangent_full_kernel(
 ):
     """Full mass, second half, one thread per (point, row i): ``Mdot qdot = Ldot w + L wdot``, and
     with ``with_qddot`` also ``M qddot = L y + eps qddot`` from ``y = L^T qddot`` (the same
-    entries of L, read once)."""
+    entries of L, read once). Outputs as in :func:`mass_tangent_w_kernel`."""
     p, i = wp.tid()
-    oi = o_in[p, i]
+    oi = _out(o_in, bias_in, p, i)
     li = softplus(oi)
     wi = w_in[p, i]
-    acc = sigmoid(oi) * do_in[p, i] * wi + li * wd_in[p, i]
+    acc = sigmoid(oi) * wp.float32(do_in[p, i]) * wi + li * wd_in[p, i]
     mq = wp.float32(0.0)
     if with_qddot != 0:
         mq = li * y_in[p, i] + eps * qddot_in[p, i]
     for j in range(NQ):  # columns left of i (a fixed trip count, as in mass_tangent_w_kernel)
         if j < i:
             m = _lower(i, j)
-            lij = o_in[p, m]
-            acc += do_in[p, m] * w_in[p, j] + lij * wd_in[p, j]
+            lij = _out(o_in, bias_in, p, m)
+            acc += wp.float32(do_in[p, m]) * w_in[p, j] + lij * wd_in[p, j]
             if with_qddot != 0:
                 mq += lij * y_in[p, j]
     mdv_out[p, i] = acc
     if with_qddot != 0:
         mq_out[p, i] = mq
+
+
+# the dtypes they launch with, declared so that the module compiles once with all of them: the
+# finished float32 output with a float32 or half seed, or the raw products of float16 / float32 GEMMs
+for _o, _seed in ((wp.float32, wp.float32), (wp.float32, wp.float16), (wp.float16, wp.float16)):
+    wp.overload(mass_tangent_w_kernel, {"o_in": wp.array2d(dtype=_o), "do_in": wp.array2d(dtype=_o),
+                                        "seed_out": wp.array2d(dtype=_seed)})  # fmt: skip
+for _o in (wp.float32, wp.float16):
+    wp.overload(mass_tangent_full_kernel, {"o_in": wp.array2d(dtype=_o), "do_in": wp.array2d(dtype=_o)})
 
 
 @wp.kernel(enable_backward=False)
@@ -572,6 +593,8 @@ class LagrangianWorkspace:
         self.x_pot = z(NQ)
         self.x_force = z(2 * NQ)
         self.o, self.do, self.seed = z(n_out), z(n_out), z(n_out)
+        self.zero_bias = wp.zeros(n_out, dtype=float, device=device)
+        """Bias the tangent kernels add to ``o``, which already includes the layer's."""
         self.mdv, self.gk, self.gv, self.h = z(NQ), z(NQ), z(NQ), z(NQ)
         self.gk_scale = wp.ones(self.rows, dtype=float, device=device)
         self.w, self.wd, self.y, self.mq = z(NQ), z(NQ), z(NQ), z(NQ)
@@ -722,24 +745,33 @@ def lagrangian_terms(
     net, slots = w.mass, ws.mass_slots
     n = len(net.layers)
     h, t = x_mass, t_mass
+    full = w.mass_kind == "full"
+    # inverse dynamics with the full mass on cuBLAS: the tangent kernels read the output layer's raw
+    # products and add its bias (no epilogue launch; ws.o / ws.do are then not written)
+    raw = full and qddot is not None and on_cublas(rows, backend)
+    o_src, do_src, bias = o, do, ws.zero_bias
     for li, layer in enumerate(net.layers):
         dims = (net.dims[li], net.dims[li + 1])
-        if li == n - 1:
+        if li == n - 1 and raw:
+            o_src, do_src = dense_cublas.dual_products(layer, h, t, precision, slots.scratch)
+            bias = layer.bias
+        elif li == n - 1:
             dense_dual(layer, dims, "linear", h, t, o, seed, do, precision, backend, slots.scratch)
         else:
             hn, sn, tn = (v(li, rows, dims[1], hd) for v in (slots.h, slots.s, slots.t))
             dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision, backend, slots.scratch)
             h, t = hn, tn
     seed_h = ws.seed_view(rows, hd, padded)  # the seed in the hidden dtype: the adjoint's first GEMM reads it as is
-    if w.mass_kind == "full":
+    if full:
         wv, wdv, y = ws.w[:rows], ws.wd[:rows], ws.y[:rows]
         with_qddot = int(qddot is not None)
         qdd = qdot if qddot is None else qddot  # (an unread stand-in without qddot)
-        wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o, do, qdot, qdd, with_qddot],
+        wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o_src, do_src, bias, qdot, qdd, with_qddot],
                   outputs=[wv, wdv, y, seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
         # Mdot qdot and M qddot on the force branch (done by now), beside the adjoint, which needs only the seed
         with StreamBranch(force_stream):
-            wp.launch(mass_tangent_full_kernel, dim=(rows, NQ), inputs=[o, do, wv, wdv, y, qdd, with_qddot, w.eps],
+            wp.launch(mass_tangent_full_kernel, dim=(rows, NQ),
+                      inputs=[o_src, do_src, bias, wv, wdv, y, qdd, with_qddot, w.eps],
                       outputs=[ws.mdv[:rows], ws.mq[:rows]], device=q.device)  # fmt: skip
     else:
         wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot],

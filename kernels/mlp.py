@@ -324,11 +324,17 @@ def _path(rows: int, backend: str) -> str:
     return "simt" if rows <= _SIMT_ROWS[0] else backend
 
 
+def on_cublas(rows: int, backend: str) -> bool:
+    """Whether layers over ``rows`` points run their products on cuBLAS (backend ``cublas`` above
+    the SIMT kernels' row count)."""
+    return _path(rows, backend) == "cublas"
+
+
 def padded_inputs(precision: str, backend: str, rows: int) -> bool:
     """Whether a network's inputs over ``rows`` points are stored in rows padded to 16 bytes
     (:func:`~.dense_cublas.zero_padded_view`): on the cuBLAS path while it pads its widths
     (:func:`~.dense_cublas.set_padding`), so its first GEMM reads them without a copy."""
-    return _path(rows, backend) == "cublas" and dense_cublas.padding()
+    return on_cublas(rows, backend) and dense_cublas.padding()
 
 
 def _check(arr, rows: int, cols: int, name: str) -> None:
