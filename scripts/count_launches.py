@@ -1,10 +1,10 @@
-"""Launches of one evaluation of the inverse planner (one CEM iteration's returns), by kernel.
+"""Launches of one evaluation of the inverse planner (one CEM iteration's samples and returns), by kernel.
 
 Counts every Warp launch and every PyTorch product or copy (the cuBLAS path's GEMMs run through
-``torch.mm``/``torch.addmm``) while ``InverseDynamicsPlanner._evaluate`` runs once, after one whole
-control step has compiled everything. On the CPU the cuBLAS path's launch sequence is the one CUDA
-runs (only the streams differ), so launch cuts can be counted without a GPU; on a GPU,
-``bench_planner.py --kernel-profile`` gives the kernels' times.
+``torch.mm``/``torch.addmm``) while ``InverseDynamicsPlanner._sample_and_evaluate`` runs once (it
+draws the samples inside F), after one whole control step has compiled everything. On the CPU the
+cuBLAS path's launch sequence is the one CUDA runs (only the streams differ), so launch cuts can be
+counted without a GPU; on a GPU, ``bench_planner.py --kernel-profile`` gives the kernels' times.
 
   python scripts/count_launches.py                                   # paper sizes, CPU
   python scripts/count_launches.py --hidden 16 16 --horizon 3        # small and quick
@@ -49,7 +49,8 @@ def parse_args(argv=None):
 
 
 def count_evaluation(planner: InverseDynamicsPlanner) -> collections.Counter:
-    """Launches of one ``planner._evaluate()`` by name (``warp:<kernel>``, ``torch.mm``, ...)."""
+    """Launches of one ``planner._sample_and_evaluate()`` (iteration 0's draw) by name
+    (``warp:<kernel>``, ``torch.mm``, ...)."""
     counts = collections.Counter()
     real = {"launch": wp.launch, "launch_tiled": wp.launch_tiled}
     real_torch = {"mm": torch.mm, "addmm": torch.addmm}
@@ -77,7 +78,7 @@ def count_evaluation(planner: InverseDynamicsPlanner) -> collections.Counter:
         wp.launch, wp.launch_tiled = warp_counter("launch"), warp_counter("launch_tiled")
         torch.mm, torch.addmm = torch_counter("mm"), torch_counter("addmm")
         torch.Tensor.copy_ = copy_
-        planner._evaluate()
+        planner._sample_and_evaluate(planner._draw(0))
     finally:
         wp.launch, wp.launch_tiled = real["launch"], real["launch_tiled"]
         torch.mm, torch.addmm = real_torch["mm"], real_torch["addmm"]

@@ -16,8 +16,10 @@ def test_counts_one_evaluation(capsys):
     out = capsys.readouterr().out.split("launches of one evaluation: ")[1]  # (after Warp's module messages)
     rows = [line.split() for line in out.splitlines()[1:]]
     lines = {r[1]: int(r[0]) for r in rows if len(r) == 2 and r[0].isdigit()}
-    # one returns kernel with both heads, one torque kernel, F with every input; no conversion copies
+    # one returns kernel with both heads, one torque kernel, F with every input and its samples; no
+    # conversion copies
     assert lines["warp:feature_returns_kernel"] == 1 and lines["warp:torque_layer_kernel"] == 1
     assert lines["warp:inverse_points_kernel"] == 1 and "torch.copy_" not in lines
+    assert "warp:sample_kernel" not in lines  # F draws the samples
     assert "warp:lagrangian_inputs_kernel" not in lines and "warp:reward_inputs_kernel" not in lines
     assert sum(lines.values()) == int(out.split()[0])

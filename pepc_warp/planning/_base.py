@@ -180,9 +180,7 @@ class PlannerBase:
             self.sigma,
         )
         for it in range(cfg.iterations):
-            draw = cem.gaussian_draw(self.seed, self.mu, self.sigma, self._rl_mean(), cfg.sigma_rl, cfg.samples,
-                                     cfg.include_means, self.samples.shape[1], seed_offset=it)  # fmt: skip
-            self._sample_and_evaluate(draw)
+            self._sample_and_evaluate(self._draw(it))
             cem.select_elites(
                 self.returns,
                 it,
@@ -237,6 +235,13 @@ class PlannerBase:
     def _rl_mean(self) -> wp.array3d[float]:
         """The RL rollout in the decision variables (q_{1:H} or a_{0:H-1})."""
         return self.q_rl if self.dim == NQ else self.a_rl
+
+    def _draw(self, iteration: int) -> cem.GaussianDraw:
+        """The samples of CEM iteration ``iteration``: around ``mu`` and the RL rollout, from the
+        seed plus ``iteration`` (the seed advances once per control step)."""
+        cfg = self.config
+        return cem.gaussian_draw(self.seed, self.mu, self.sigma, self._rl_mean(), cfg.sigma_rl, cfg.samples,
+                                 cfg.include_means, self.samples.shape[1], seed_offset=iteration)  # fmt: skip
 
     def _sample_and_evaluate(self, draw: cem.GaussianDraw) -> None:
         """Draw ``self.samples`` and their ``self.returns`` (a planner may draw them inside its
