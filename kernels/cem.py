@@ -8,6 +8,8 @@ around the current mean, the last ``M_pi`` around the Dreamer (RL) rollout; retu
 
 from __future__ import annotations
 
+import dataclasses
+
 import warp as wp
 
 DISCARDED = -1.0e30
@@ -225,6 +227,57 @@ def refit_split_kernel(
 
 
 @wp.kernel(enable_backward=False)
+def refit_elites_split_kernel(
+    samples_in: wp.array4d[float],
+    returns_in: wp.array2d[float],
+    elite_in: wp.array2d[int],
+    temperature: float,
+    mppi: int,
+    momentum: float,
+    sigma_min: float,
+    sigma_max: float,
+    lanes: int,
+    # outputs
+    weights_out: wp.array2d[float],
+    mu_out: wp.array3d[float],
+    sigma_out: wp.array3d[float],
+):
+    """:func:`elite_weights_kernel` and :func:`refit_split_kernel` in one launch: each block of
+    ``lanes`` threads per (robot, step, coordinate) weighs the elites itself (the same sums in the
+    same order as the weights kernel with as many lanes), the first block of each robot writes the
+    weights."""
+    b, k, d, lane = wp.tid()
+    n_e = elite_in.shape[1]
+    best = returns_in[b, elite_in[b, 0]]
+    part = wp.float32(0.0)
+    e = lane
+    while e < n_e:
+        part += _elite_weight(returns_in, elite_in, b, e, best, temperature, mppi)
+        e += lanes
+    total = wp.tile_extract(wp.tile_sum(wp.tile(part)), 0)
+    part = wp.float32(0.0)
+    e = lane
+    while e < n_e:
+        w = _elite_weight(returns_in, elite_in, b, e, best, temperature, mppi) / total
+        part += w * samples_in[b, elite_in[b, e], k, d]
+        if k == 0 and d == 0:
+            weights_out[b, e] = w
+        e += lanes
+    m = wp.tile_extract(wp.tile_sum(wp.tile(part)), 0)
+    part = wp.float32(0.0)
+    e = lane
+    while e < n_e:
+        x = samples_in[b, elite_in[b, e], k, d] - m
+        part += _elite_weight(returns_in, elite_in, b, e, best, temperature, mppi) / total * x * x
+        e += lanes
+    var = wp.tile_extract(wp.tile_sum(wp.tile(part)), 0)
+    if lane == 0:
+        mu_out[b, k, d] = momentum * m + (1.0 - momentum) * mu_out[b, k, d]
+        sig = momentum * wp.sqrt(var) + (1.0 - momentum) * sigma_out[b, k, d]
+        sigma_out[b, k, d] = wp.clamp(sig, sigma_min, sigma_max)
+
+
+@wp.kernel(enable_backward=False)
 def warm_start_kernel(
     mu_prev_in: wp.array3d[float],
     sigma_prev_in: wp.array3d[float],
@@ -341,6 +394,41 @@ def advance_seed(seed: wp.array[int], by: int) -> None:
     wp.launch(advance_seed_kernel, dim=1, inputs=[int(by)], outputs=[seed], device=seed.device)
 
 
+def rank_elites(
+    returns: wp.array2d[float],
+    iteration: int,
+    elite: wp.array2d[int],
+    best: wp.array2d[float],
+    split: int | None = None,
+) -> None:
+    """Top-``E`` samples by return into ``elite`` (B, E), best first (ties by index); the best
+    return of this iteration into ``best[:, iteration]``. ``split``: lanes per sample (0: a
+    thread per sample; default :func:`split_lanes`)."""
+    b, s = returns.shape
+    if elite.shape[0] != b or elite.shape[1] > s:
+        raise ValueError(f"elite must be (B={b}, E<={s}); got {elite.shape}")
+    lanes = split_lanes(b * s, returns.device) if split is None else int(split)
+    if lanes > 0:
+        wp.launch(elite_rank_split_kernel, dim=(b, s, lanes), inputs=[returns, int(iteration), lanes],
+                  outputs=[elite, best], block_dim=lanes, device=returns.device)  # fmt: skip
+    else:
+        wp.launch(elite_rank_kernel, dim=(b, s), inputs=[returns, int(iteration)], outputs=[elite, best],
+                  device=returns.device)  # fmt: skip
+
+
+def elite_weights(
+    returns: wp.array2d[float], elite: wp.array2d[int], temperature: float, mppi: bool, weights: wp.array2d[float]
+) -> None:
+    """Normalised weights (B, E) of the ranked elites: uniform, or MPPI's
+    ``exp((R - R_best) / temperature)``."""
+    if weights.shape != elite.shape:
+        raise ValueError(f"weights must have the elites' shape {elite.shape}, got {weights.shape}")
+    lanes = ELITE_LANES if returns.device.is_cuda else 1
+    wp.launch(elite_weights_kernel, dim=(elite.shape[0], lanes),
+              inputs=[returns, elite, float(temperature), int(mppi), lanes], outputs=[weights], block_dim=lanes,
+              device=returns.device)  # fmt: skip
+
+
 def select_elites(
     returns: wp.array2d[float],
     iteration: int,
@@ -351,28 +439,9 @@ def select_elites(
     best: wp.array2d[float],
     split: int | None = None,
 ) -> None:
-    """Top-``E`` samples by return into ``elite`` (B, E) with their weights (B, E); the best
-    return of this iteration into ``best[:, iteration]``. ``split``: lanes per sample of the rank
-    (0: a thread per sample; default :func:`split_lanes`)."""
-    b, s = returns.shape
-    if elite.shape[0] != b or elite.shape[1] > s or weights.shape != elite.shape:
-        raise ValueError(f"elite/weights must be (B={b}, E<={s}); got {elite.shape}, {weights.shape}")
-    lanes = split_lanes(b * s, returns.device) if split is None else int(split)
-    if lanes > 0:
-        wp.launch(elite_rank_split_kernel, dim=(b, s, lanes), inputs=[returns, int(iteration), lanes],
-                  outputs=[elite, best], block_dim=lanes, device=returns.device)  # fmt: skip
-    else:
-        wp.launch(elite_rank_kernel, dim=(b, s), inputs=[returns, int(iteration)], outputs=[elite, best],
-                  device=returns.device)  # fmt: skip
-    lanes = ELITE_LANES if returns.device.is_cuda else 1
-    wp.launch(
-        elite_weights_kernel,
-        dim=(b, lanes),
-        inputs=[returns, elite, float(temperature), int(mppi), lanes],
-        outputs=[weights],
-        block_dim=lanes,
-        device=returns.device,
-    )
+    """:func:`rank_elites`, then :func:`elite_weights`."""
+    rank_elites(returns, iteration, elite, best, split)
+    elite_weights(returns, elite, temperature, mppi, weights)
 
 
 def refit(
@@ -396,6 +465,48 @@ def refit(
                   block_dim=lanes, device=mu.device)  # fmt: skip
     else:
         wp.launch(refit_kernel, dim=mu.shape, inputs=args, outputs=[mu, sigma], device=mu.device)
+
+
+@dataclasses.dataclass(frozen=True)
+class RefitSettings:
+    """How ranked elites become the next (mu, sigma)."""
+
+    temperature: float
+    """MPPI temperature of the weights ``exp((R - R_best) / temperature)``."""
+    mppi: bool
+    """MPPI weights; otherwise uniform over the elites."""
+    momentum: float
+    """``beta`` of ``mu = beta mu_elite + (1 - beta) mu`` (and sigma)."""
+    sigma_min: float
+    sigma_max: float
+    """Bounds sigma is clipped to."""
+
+
+def refit_elites(
+    samples: wp.array4d[float],
+    returns: wp.array2d[float],
+    elite: wp.array2d[int],
+    fit: RefitSettings,
+    weights: wp.array2d[float],
+    mu: wp.array3d[float],
+    sigma: wp.array3d[float],
+    split: int | None = None,
+) -> None:
+    """:func:`elite_weights` (into ``weights``) and :func:`refit` of the ranked ``elite``: one
+    launch where the refit splits its items over lanes (``split``, default :func:`split_lanes`),
+    else the two launches."""
+    lanes = split_lanes(mu.size, mu.device) if split is None else int(split)
+    if lanes == 0:
+        elite_weights(returns, elite, fit.temperature, fit.mppi, weights)
+        refit(samples, elite, weights, fit.momentum, fit.sigma_min, fit.sigma_max, mu, sigma, split=0)
+        return
+    if weights.shape != elite.shape:
+        raise ValueError(f"weights must have the elites' shape {elite.shape}, got {weights.shape}")
+    b, h, d = mu.shape
+    wp.launch(refit_elites_split_kernel, dim=(b, h, d, lanes),
+              inputs=[samples, returns, elite, float(fit.temperature), int(fit.mppi), float(fit.momentum)]
+              + [float(fit.sigma_min), float(fit.sigma_max), lanes],
+              outputs=[weights, mu, sigma], block_dim=lanes, device=mu.device)  # fmt: skip
 
 
 SPLIT_BELOW = 1 << 14

@@ -45,7 +45,7 @@ except ImportError:
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
-from pepc_warp.kernels import cem, dense_cublas, dense_epilogue  # noqa: E402
+from pepc_warp.kernels import dense_cublas, dense_epilogue  # noqa: E402
 from pepc_warp.kernels.mlp import (  # noqa: E402
     GEMM_BACKENDS,
     PRECISIONS,
@@ -238,27 +238,7 @@ def stage_profile(warp_nets, base: PlannerConfig, device, horizon: int, robots: 
     stages = {
         "dreamer_rollout": planner._dreamer_rollout,
         "evaluate (1 iter)": planner._evaluate,
-        "elites+refit (1 iter)": lambda: (
-            cem.select_elites(
-                planner.returns,
-                0,
-                cfg.temperature,
-                cfg.weighting == "mppi",
-                planner.elite,
-                planner.weights,
-                planner.best,
-            ),
-            cem.refit(
-                planner.samples,
-                planner.elite,
-                planner.weights,
-                cfg.momentum,
-                cfg.sigma_min,
-                cfg.sigma_max,
-                planner.mu,
-                planner.sigma,
-            ),
-        ),
+        "elites+refit (1 iter)": lambda: planner._refit(0),
         "command": planner._command,
         "whole step (eager)": planner._control_step,
     }

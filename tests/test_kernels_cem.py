@@ -89,6 +89,36 @@ def test_elites_and_refit_match_torch(mppi, split):
     assert rel_err(sig.numpy(), sig_ref) < TOL
 
 
+@pytest.mark.parametrize("mppi", [False, True])
+def test_refit_elites_in_one_launch_equals_weights_then_refit(mppi):
+    """The fused weights + refit (split lanes) gives the two-launch path's weights, mu and sigma
+    bit for bit, and so does its thread-per-item fallback."""
+    rng = np.random.default_rng()
+    b, s, h, d, e = 2, 41, 5, 7, 8
+    returns = warr(rng.standard_normal((b, s)).astype(np.float32))
+    samples = warr(rng.standard_normal((b, s, h, d)).astype(np.float32))
+    mu0 = rng.standard_normal((b, h, d)).astype(np.float32)
+    sig0 = (0.2 + rng.random((b, h, d))).astype(np.float32)
+    elite, best = wp.zeros((b, e), dtype=int, device=DEV), wp.zeros((b, 1), dtype=float, device=DEV)
+    cem.rank_elites(returns, 0, elite, best, split=1)
+    fit = cem.RefitSettings(temperature=0.6, mppi=mppi, momentum=0.9, sigma_min=0.25, sigma_max=0.9)
+    out = {}
+    for path in ("two", "fused", "fallback"):
+        weights, mu, sig = wp.zeros((b, e), dtype=float, device=DEV), warr(mu0), warr(sig0)
+        if path == "two":
+            cem.elite_weights(returns, elite, fit.temperature, fit.mppi, weights)
+            cem.refit(samples, elite, weights, fit.momentum, fit.sigma_min, fit.sigma_max, mu, sig, split=1)
+        else:
+            cem.refit_elites(samples, returns, elite, fit, weights, mu, sig, split=1 if path == "fused" else 0)
+        out[path] = [a.numpy() for a in (weights, mu, sig)]
+    for path in ("fused", "fallback"):
+        for a, ref_ in zip(out[path], out["two"], strict=True):
+            np.testing.assert_array_equal(a, ref_)
+    assert np.abs(out["two"][1] - mu0).max() > 0.01 and np.isclose(out["two"][0].sum(1), 1.0).all()
+    with pytest.raises(ValueError, match="weights must have the elites' shape"):
+        cem.refit_elites(samples, returns, elite, fit, wp.zeros((b, e + 1), dtype=float, device=DEV), mu, sig, 1)
+
+
 def test_warm_start_and_shift():
     rng = np.random.default_rng(2)
     b, h, d = 2, 5, 3

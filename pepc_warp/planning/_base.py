@@ -181,25 +181,7 @@ class PlannerBase:
         )
         for it in range(cfg.iterations):
             self._sample_and_evaluate(self._draw(it))
-            cem.select_elites(
-                self.returns,
-                it,
-                cfg.temperature,
-                cfg.weighting == "mppi",
-                self.elite,
-                self.weights,
-                self.best,
-            )
-            cem.refit(
-                self.samples,
-                self.elite,
-                self.weights,
-                cfg.momentum,
-                cfg.sigma_min,
-                cfg.sigma_max,
-                self.mu,
-                self.sigma,
-            )
+            self._refit(it)
         cem.advance_seed(self.seed, cfg.iterations)  # iteration it drew from seed + it
         self._command()
         cem.shift(self.mu, self.sigma, self.dim == NQ, self.mu_prev, self.sigma_prev, self.has_prev)
@@ -235,6 +217,13 @@ class PlannerBase:
     def _rl_mean(self) -> wp.array3d[float]:
         """The RL rollout in the decision variables (q_{1:H} or a_{0:H-1})."""
         return self.q_rl if self.dim == NQ else self.a_rl
+
+    def _refit(self, iteration: int) -> None:
+        """The elites of iteration ``iteration``'s returns, their weights and the refit of (mu, sigma)."""
+        cfg = self.config
+        cem.rank_elites(self.returns, iteration, self.elite, self.best)
+        fit = cem.RefitSettings(cfg.temperature, cfg.weighting == "mppi", cfg.momentum, cfg.sigma_min, cfg.sigma_max)
+        cem.refit_elites(self.samples, self.returns, self.elite, fit, self.weights, self.mu, self.sigma)
 
     def _draw(self, iteration: int) -> cem.GaussianDraw:
         """The samples of CEM iteration ``iteration``: around ``mu`` and the RL rollout, from the
