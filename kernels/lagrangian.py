@@ -705,7 +705,9 @@ def lagrangian_terms(
     hidden_adjoints: bool = False,
 ) -> tuple[wp.array2d, wp.array2d]:
     """Fill ``ws.o``, ``ws.mdv``, ``ws.gk``, ``ws.gv`` and ``ws.h`` for points (q, qdot) of shape (P, 18);
-    with ``qddot`` (full mass) also ``ws.y = L^T qddot``, in the kernel that computes ``L^T qdot``.
+    with ``qddot`` (full mass) also ``ws.y = L^T qddot`` (in the kernel that computes ``L^T qdot``)
+    and ``ws.mq = M qddot``. With ``qddot``, the full mass and cuBLAS products, ``ws.o``/``ws.do``
+    are not written: the tangent kernels read the output layer's raw products.
 
     ``inputs_ready``: the caller has already written the networks' standardised inputs into
     :meth:`LagrangianWorkspace.point_inputs` (as :func:`store_inputs` does), so that no launch
