@@ -217,6 +217,16 @@ def forward(layer, activation: str, x, y, s, precision: str, temps=None) -> None
         dense_epilogue.forward_epilogue(wp.from_torch(z), layer.bias, activation, y, s)
 
 
+def forward_product(layer, x, precision: str, temps=None) -> wp.array:
+    """``x W^T`` without the bias or activation, as a Warp view of the product buffer (half with
+    ``float16``, else float32), for a consumer that applies them itself (see
+    :func:`~.mlp.mlp_features`'s ``pending``). The view stays valid until the next product of the
+    same role and shape in ``temps``."""
+    _check_storage(precision, x)
+    with _stream_scope(x.device):
+        return wp.from_torch(_product(x, layer.weight_t, layer.weight_t_h, precision, "x", temps))
+
+
 def _stacked(x: wp.array, t: wp.array):
     """``[x; t]`` as one (2P, in) array when ``t`` directly follows ``x`` in memory, else None."""
     bx, bt = getattr(x, _PAD_BASE, None), getattr(t, _PAD_BASE, None)

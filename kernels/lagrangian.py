@@ -326,6 +326,32 @@ def mass_tangent_diagonal_kernel(
         scale_out[p] = scale
 
 
+@wp.func
+def head_torque(
+    o_in: wp.array2d[float],
+    qddot_in: wp.array2d[float],
+    mq_in: wp.array2d[float],
+    mdv_in: wp.array2d[float],
+    gk_in: wp.array2d(dtype=Any),
+    gk_scale_in: wp.array[float],
+    gv_in: wp.array2d(dtype=Any),
+    h_in: wp.array2d[float],
+    st: InputStats,
+    full: int,
+    eps: float,
+    p: int,
+    i: int,
+) -> float:
+    """``tau_i = M qddot + (Mdot qdot - dK/dq) + dV/dq - H`` at point ``p`` (:func:`inverse_head_kernel`)."""
+    mq = wp.float32(0.0)
+    if full != 0:
+        mq = mq_in[p, i]
+    else:
+        mq = (softplus(o_in[p, i]) + eps) * qddot_in[p, i]
+    c = mdv_in[p, i] - float(gk_in[p, i]) * gk_scale_in[p] / st.mass_std[i]
+    return mq + c + float(gv_in[p, i]) / st.pot_std[i] - h_in[p, i]
+
+
 @wp.kernel(enable_backward=False)
 def inverse_head_kernel(
     o_in: wp.array2d[float],
@@ -347,13 +373,7 @@ def inverse_head_kernel(
     ``M qddot = (softplus(o) + eps) qddot`` here. The adjoints ``gk_in``/``gv_in`` are float32 or
     float16 (as the float16 cuBLAS path's last GEMMs leave them)."""
     p, i = wp.tid()
-    mq = wp.float32(0.0)
-    if full != 0:
-        mq = mq_in[p, i]
-    else:
-        mq = (softplus(o_in[p, i]) + eps) * qddot_in[p, i]
-    c = mdv_in[p, i] - float(gk_in[p, i]) * gk_scale_in[p] / st.mass_std[i]
-    tau_out[p, i] = mq + c + float(gv_in[p, i]) / st.pot_std[i] - h_in[p, i]
+    tau_out[p, i] = head_torque(o_in, qddot_in, mq_in, mdv_in, gk_in, gk_scale_in, gv_in, h_in, st, full, eps, p, i)
 
 
 @wp.func
@@ -800,6 +820,28 @@ def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, backend:
             g = gn
 
 
+def inverse_terms(
+    ws: LagrangianWorkspace,
+    q: wp.array2d[float],
+    qdot: wp.array2d[float],
+    qddot: wp.array2d[float],
+    precision: str = "float32",
+    backend: str = "tile",
+    inputs_ready: bool = False,
+) -> list:
+    """Everything of :func:`inverse_dynamics` but its last launch: the terms of ``tau``, returned
+    as the inputs of :func:`inverse_head_kernel` (and of :func:`head_torque`, for a kernel that
+    computes the torques where it needs them)."""
+    if qddot.shape != q.shape:
+        raise ValueError(f"qddot must have the shape of q {q.shape}, got {qddot.shape}")
+    rows = q.shape[0]
+    # also ws.y = L^T qddot (full mass)
+    gk, gv = lagrangian_terms(ws, q, qdot, precision, backend, qddot, inputs_ready, hidden_adjoints=True)
+    w = ws.weights
+    terms = [ws.o[:rows], qddot, ws.mq[:rows], ws.mdv[:rows], gk, ws.gk_scale[:rows], gv, ws.h[:rows], ws.stats]
+    return terms + [int(w.mass_kind == "full"), w.eps]
+
+
 def inverse_dynamics(
     ws: LagrangianWorkspace,
     q: wp.array2d[float],
@@ -812,22 +854,9 @@ def inverse_dynamics(
     """``tau = M qddot + C qdot + G - H`` for (P, 18) points; returns the view ``ws.tau[:P]``.
 
     ``inputs_ready``: as in :func:`lagrangian_terms`."""
-    if qddot.shape != q.shape:
-        raise ValueError(f"qddot must have the shape of q {q.shape}, got {qddot.shape}")
-    rows = q.shape[0]
-    # also ws.y = L^T qddot (full mass)
-    gk, gv = lagrangian_terms(ws, q, qdot, precision, backend, qddot, inputs_ready, hidden_adjoints=True)
-    w = ws.weights
-    tau = ws.tau[:rows]
-    full = w.mass_kind == "full"
-    wp.launch(
-        inverse_head_kernel,
-        dim=(rows, NQ),
-        inputs=[ws.o[:rows], qddot, ws.mq[:rows], ws.mdv[:rows], gk, ws.gk_scale[:rows], gv, ws.h[:rows], ws.stats]
-        + [int(full), w.eps],
-        outputs=[tau],
-        device=q.device,
-    )
+    terms = inverse_terms(ws, q, qdot, qddot, precision, backend, inputs_ready)
+    tau = ws.tau[: q.shape[0]]
+    wp.launch(inverse_head_kernel, dim=tau.shape, inputs=terms, outputs=[tau], device=q.device)
     return tau
 
 

@@ -573,6 +573,20 @@ def mlp_forward(
     dense_forward(net.layers[-1], dims, "linear", h, y, precision=precision, backend=backend, temps=scratch)
 
 
+def _hidden_layers(net: MLPWeights, x, scratch: Scratch, slots, precision: str, backend: str, first: int, stop: int):
+    """Layers ``first .. stop - 1`` of ``net`` on ``x``, ping-ponging between scratch ``slots``."""
+    rows = x.shape[0]
+    h = x
+    dtype = hidden_dtype(precision, backend, rows)
+    for li in range(first, stop):
+        layer = net.layers[li]
+        dims = (net.dims[li], net.dims[li + 1])
+        out = scratch.view(slots[li % 2], rows, dims[1], dtype)
+        dense_forward(layer, dims, net.activation, h, out, precision=precision, backend=backend, temps=scratch)
+        h = out
+    return h
+
+
 def mlp_features(
     net: MLPWeights,
     x: wp.array2d[float],
@@ -588,16 +602,31 @@ def mlp_features(
     activations (P, hidden) (``x`` itself when no layer runs), a view of scratch buffer
     ``slots[(L - 2) % 2]`` in :func:`hidden_dtype`, for a consumer that applies the last (linear)
     layer itself."""
-    rows = x.shape[0]
-    h = x
-    dtype = hidden_dtype(precision, backend, rows)
-    for li in range(first, len(net.layers) - 1):
-        layer = net.layers[li]
-        dims = (net.dims[li], net.dims[li + 1])
-        out = scratch.view(slots[li % 2], rows, dims[1], dtype)
-        dense_forward(layer, dims, net.activation, h, out, precision=precision, backend=backend, temps=scratch)
-        h = out
-    return h
+    return _hidden_layers(net, x, scratch, slots, precision, backend, first, len(net.layers) - 1)
+
+
+def mlp_pending_features(
+    net: MLPWeights,
+    x: wp.array2d[float],
+    scratch: Scratch,
+    slots: tuple[int, int] = (0, 1),
+    precision: str = "float32",
+    backend: str = "tile",
+    first: int = 0,
+) -> tuple[wp.array2d, bool]:
+    """:func:`mlp_features`, but where the last hidden layer ``L - 2`` runs on cuBLAS it stops at
+    that layer's product: returns ``(features, pending)``, with ``pending`` True when ``features``
+    is ``h W^T`` without the layer's bias and activation (a view of the product buffer in the
+    GEMM's dtype, :func:`~.dense_cublas.forward_product`, valid until that buffer's next product),
+    for a consumer that adds them as it reads (:func:`~.trajectory.feature_returns`): one
+    elementwise launch and one pass over the activations fewer. Otherwise ``features`` are
+    :func:`mlp_features`' activations and ``pending`` is False."""
+    last = len(net.layers) - 2
+    if first > last or not on_cublas(x.shape[0], backend):
+        return mlp_features(net, x, scratch, slots, precision, backend, first), False
+    h = _hidden_layers(net, x, scratch, slots, precision, backend, first, last)
+    _check(h, x.shape[0], net.dims[last], "x")
+    return dense_cublas.forward_product(net.layers[last], h, precision, temps=scratch), True
 
 
 @wp.kernel(enable_backward=False)

@@ -16,7 +16,7 @@ import warp as wp
 
 from .activations import ACTIVATION_IDS, activate
 from .cem import DISCARDED, GaussianDraw, draw_sample
-from .lagrangian import NQ, NROOT, NU, InputStats, store_inputs
+from .lagrangian import NQ, NROOT, NU, InputStats, head_torque, inverse_head_kernel, store_inputs
 from .mlp import DenseLayer, MLPWeights
 
 PENALTIES = ("norm", "squared")
@@ -235,22 +235,56 @@ RETURN_THREADS = 256
 H = 16 each thread loads 16 reward features, all independent of one another."""
 
 
+@wp.struct
+class FeatureHead:
+    """How :func:`feature_returns_kernel` reads a network's output off its last hidden features."""
+
+    weight: wp.array2d[float]
+    """The last (linear, one output) layer's weight, (1, W)."""
+    bias: wp.array[float]
+    """Its bias, (1,)."""
+    hidden_bias: wp.array[float]
+    """The last hidden layer's bias (W,), added to pending features (``act >= 0``)."""
+    act: int
+    """-1: the features are activations; else they are the last hidden layer's pending product
+    (:func:`~.mlp.mlp_pending_features`), to which ``hidden_bias`` and this activation (an
+    :data:`~.activations.ACTIVATION_IDS` value) are applied here."""
+
+
+def feature_head(net: MLPWeights, pending: bool) -> FeatureHead:
+    """:class:`FeatureHead` of ``net``, whose features are pending products or activations."""
+    head = FeatureHead()
+    head.weight, head.bias = net.layers[-1].weight, net.layers[-1].bias
+    head.hidden_bias = net.layers[-2].bias if pending else head.bias
+    head.act = ACTIVATION_IDS[net.activation] if pending else -1
+    return head
+
+
+@wp.func
+def _feature(h_in: wp.array2d(dtype=Any), head: FeatureHead, row: int, c: int) -> float:
+    """Column ``c`` of feature row ``row``, activated if pending, times the head's weight."""
+    x = float(h_in[row, c])
+    if head.act >= 0:
+        x = activate(head.act, x + head.hidden_bias[c])
+    return x * head.weight[0, c]
+
+
 @wp.func
 def _discounted_feature(
-    h_in: wp.array2d(dtype=Any), head: DenseLayer, i: int, width: int, n_bs: int, j: int, gamma: float
+    h_in: wp.array2d(dtype=Any), head: FeatureHead, i: int, width: int, n_bs: int, j: int, gamma: float
 ) -> float:
     """Term ``i = k * width + c`` of trajectory ``j``'s discounted reward, ``gamma^k w_c h_k[c]``."""
     k = i // width
     c = i - k * width
-    return wp.pow(gamma, float(k)) * float(h_in[k * n_bs + j, c]) * head.weight[0, c]
+    return wp.pow(gamma, float(k)) * _feature(h_in, head, k * n_bs + j, c)
 
 
 @wp.kernel(enable_backward=False)
 def feature_returns_kernel(
     reward_h_in: wp.array2d(dtype=Any),
-    reward_head: DenseLayer,
+    reward_head: FeatureHead,
     value_h_in: wp.array2d(dtype=Any),
-    value_head: DenseLayer,
+    value_head: FeatureHead,
     tau_in: wp.array2d[float],
     n_steps: int,
     gamma: float,
@@ -261,8 +295,9 @@ def feature_returns_kernel(
     returns_out: wp.array2d[float],
 ):
     """:func:`returns_kernel`'s return with the reward and value networks' last (linear, one
-    output) layers applied here to their last hidden activations, ``r_k = w . h_k + b``, and the
-    root force ``||tau_k[:6]||`` taken from the torques: one block of :data:`RETURN_THREADS`
+    output) layers applied here to their last hidden features, ``r_k = w . h_k + b`` (with
+    pending features also the last hidden layer's bias and activation, :class:`FeatureHead`), and
+    the root force ``||tau_k[:6]||`` taken from the torques: one block of :data:`RETURN_THREADS`
     threads per trajectory ``j = b * S + s``. The threads split the (step, column) products of all
     steps at once, each weighting its terms by ``gamma^k``, so that each issues a few independent
     loads rather than a chain of one per step; then a block sum (and max of the root forces)."""
@@ -302,7 +337,7 @@ def feature_returns_kernel(
     disc_h = wp.pow(gamma, float(n_steps))
     c = t
     while c < width_v:  # gamma^H V(z_H)
-        ret += disc_h * float(value_h_in[j, c]) * value_head.weight[0, c]
+        ret += disc_h * _feature(value_h_in, value_head, j, c)
         c += n_t
     if t == 0:
         ret += disc_h * value_head.bias[0]
@@ -337,6 +372,61 @@ def torque_layer_kernel(
     for e in range(4):
         if o + e < width:
             y_out[p, o + e] = y_out.dtype(activate(act, acc[e]))
+
+
+@wp.struct
+class TorqueLayer:
+    """What :func:`head_torque_layer_kernel` needs of a :class:`SplitInputLayer` and its state part."""
+
+    pre: wp.array2d[wp.vec4]
+    """The state part with the bias (P, ceil(out / 4)) (:func:`torque_layer_pre`)."""
+    w_u: wp.array2d[wp.vec4]
+    """:attr:`SplitInputLayer.w_u`."""
+    shift: wp.array[wp.vec4]
+    """:attr:`SplitInputLayer.shift`."""
+    act: int
+    """Activation id (:data:`~.activations.ACTIVATION_IDS`)."""
+    width: int
+    """Outputs of the layer."""
+
+
+@wp.kernel(enable_backward=False)
+def head_torque_layer_kernel(
+    o_in: wp.array2d[float],
+    qddot_in: wp.array2d[float],
+    mq_in: wp.array2d[float],
+    mdv_in: wp.array2d[float],
+    gk_in: wp.array2d(dtype=Any),
+    gk_scale_in: wp.array[float],
+    gv_in: wp.array2d(dtype=Any),
+    h_in: wp.array2d[float],
+    st: InputStats,
+    full: int,
+    eps: float,
+    layer: TorqueLayer,
+    # outputs
+    tau_out: wp.array2d[float],
+    y_out: wp.array2d(dtype=Any),
+):
+    """:func:`~.lagrangian.inverse_head_kernel` and :func:`torque_layer_kernel` in one launch: each
+    thread of :func:`torque_layer_kernel`'s layout computes the joint torques it needs from the
+    inverse dynamics' terms (:func:`~.lagrangian.head_torque`; the threads of a point read the same
+    values), and the point's first thread writes all 18 torques."""
+    p, c = wp.tid()
+    acc = layer.pre[p, c] + layer.shift[c]
+    for j in range(NU):
+        u = head_torque(o_in, qddot_in, mq_in, mdv_in, gk_in, gk_scale_in, gv_in, h_in, st, full, eps, p, NROOT + j)
+        acc += layer.w_u[j, c] * u
+        if c == 0:
+            tau_out[p, NROOT + j] = u
+    if c == 0:
+        for d in range(NROOT):
+            tau_out[p, d] = head_torque(o_in, qddot_in, mq_in, mdv_in, gk_in, gk_scale_in, gv_in, h_in, st, full, eps,
+                                        p, d)  # fmt: skip
+    o = 4 * c
+    for e in range(4):
+        if o + e < layer.width:
+            y_out[p, o + e] = y_out.dtype(activate(layer.act, acc[e]))
 
 
 @wp.kernel(enable_backward=False)
@@ -649,16 +739,38 @@ def torque_layer(layer: SplitInputLayer, pre: wp.array2d[float], tau: wp.array2d
     """``y = act(pre + W_u u_std)`` (P, out) from ``pre`` = the state part with its bias (P, out),
     a view of a zero-padded (P, 4 ceil(out / 4)) float32 buffer (:func:`torque_layer_pre`), and
     the torques ``tau`` (P, 18); ``y`` float32 or float16."""
+    pre4 = _pre_vec4(layer, pre, tau, y, "torque_layer")
+    wp.launch(torque_layer_kernel, dim=pre4.shape,
+              inputs=[pre4, tau, layer.w_u, layer.shift, ACTIVATION_IDS[layer.activation], layer.width],
+              outputs=[y], device=y.device)  # fmt: skip
+
+
+def _pre_vec4(layer: SplitInputLayer, pre: wp.array2d[float], tau: wp.array2d[float], y: wp.array2d, who: str):
+    """``pre`` as the vec4 array of its zero-padded base, after checking the shapes."""
     rows, cols = pre.shape[0], layer.w_u.shape[1]
     base = getattr(pre, "_pre_base", None)
     if base is None or base.shape != (rows, 4 * cols) or y.shape != (rows, layer.width) or tau.shape != (rows, NQ):
-        raise ValueError(f"torque_layer: pre must be a torque_layer_pre view of ({rows}, {layer.width}), y the same "
+        raise ValueError(f"{who}: pre must be a torque_layer_pre view of ({rows}, {layer.width}), y the same "
                          f"shape, tau ({rows}, {NQ}); got pre {pre.shape}, y {y.shape}, tau {tau.shape}")  # fmt: skip
     pre4 = wp.array(ptr=base.ptr, dtype=wp.vec4, shape=(rows, cols), device=base.device, copy=False)
     pre4._ref = base
-    wp.launch(torque_layer_kernel, dim=(rows, cols),
-              inputs=[pre4, tau, layer.w_u, layer.shift, ACTIVATION_IDS[layer.activation], layer.width],
-              outputs=[y], device=y.device)  # fmt: skip
+    return pre4
+
+
+def head_torque_layer(
+    layer: SplitInputLayer, pre: wp.array2d[float], terms: list, tau: wp.array2d[float], y: wp.array2d
+) -> None:
+    """The inverse dynamics' last launch and :func:`torque_layer` in one: from ``terms`` (the
+    inverse dynamics' terms, :func:`~.lagrangian.inverse_terms`) writes the torques ``tau``
+    (P, 18) and ``y = act(pre + W_u u_std)`` (P, out) (:func:`head_torque_layer_kernel`)."""
+    if len(terms) != len(inverse_head_kernel.adj.args) - 1:
+        raise ValueError(f"head_torque_layer: terms must be the {len(inverse_head_kernel.adj.args) - 1} inputs of "
+                         f"inverse_terms, got {len(terms)}")  # fmt: skip
+    tl = TorqueLayer()
+    tl.pre = _pre_vec4(layer, pre, tau, y, "head_torque_layer")
+    tl.w_u, tl.shift = layer.w_u, layer.shift
+    tl.act, tl.width = ACTIVATION_IDS[layer.activation], layer.width
+    wp.launch(head_torque_layer_kernel, dim=tl.pre.shape, inputs=[*terms, tl], outputs=[tau, y], device=y.device)
 
 
 def torque_layer_pre(layer: SplitInputLayer, rows: int, device) -> wp.array2d[float]:
@@ -683,23 +795,30 @@ def feature_returns(
     squared: bool,
     root_limit: float,
     returns: wp.array2d[float],
+    reward_pending: bool = False,
+    value_pending: bool = False,
 ) -> None:
-    """Returns (B, S) from the reward's last hidden activations (H*B*S, W_r) (step-major), the
-    value's of the terminal states (B*S, W_v) (:func:`~.mlp.mlp_features`) and the torques
-    (H*B*S, 18), whose first 6 are the root force; the two networks' last layers are applied
-    here (:func:`feature_returns_kernel`)."""
+    """Returns (B, S) from the reward's last hidden features (H*B*S, W_r) (step-major), the
+    value's of the terminal states (B*S, W_v) and the torques (H*B*S, 18), whose first 6 are the
+    root force; the two networks' last layers are applied here (:func:`feature_returns_kernel`).
+    The features are activations (:func:`~.mlp.mlp_features`), or with ``reward_pending`` /
+    ``value_pending`` the last hidden layer's product without its bias and activation
+    (:func:`~.mlp.mlp_pending_features`), which are applied here too."""
     n_bs = returns.shape[0] * returns.shape[1]
     for name, net, h, rows in (("reward", reward, reward_h, horizon * n_bs), ("value", value, value_h, n_bs)):
         if net.out_dim != 1 or h.shape != (rows, net.dims[-2]):
             raise ValueError(f"feature_returns: the {name} network must end in one output and its features be "
                              f"({rows}, {net.dims[-2]}); got out_dim {net.out_dim}, features {h.shape}")  # fmt: skip
+    for name, net, pending in (("reward", reward, reward_pending), ("value", value, value_pending)):
+        if pending and len(net.layers) < 2:
+            raise ValueError(f"feature_returns: pending {name} features need a hidden layer, got dims {net.dims}")
     if tau.shape != (horizon * n_bs, NQ):
         raise ValueError(f"feature_returns: tau must be ({horizon * n_bs}, {NQ}), got {tau.shape}")
     wp.launch_tiled(
         feature_returns_kernel,
         dim=(n_bs,),
-        inputs=[reward_h, reward.layers[-1], value_h, value.layers[-1], tau, int(horizon), float(gamma)]
-        + [float(root_weight), int(squared), float(root_limit)],
+        inputs=[reward_h, feature_head(reward, reward_pending), value_h, feature_head(value, value_pending), tau]
+        + [int(horizon), float(gamma), float(root_weight), int(squared), float(root_limit)],
         outputs=[returns],
         block_dim=RETURN_THREADS,
         device=returns.device,

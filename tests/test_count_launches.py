@@ -16,9 +16,12 @@ def test_counts_one_evaluation(capsys):
     out = capsys.readouterr().out.split("launches of one evaluation: ")[1]  # (after Warp's module messages)
     rows = [line.split() for line in out.splitlines()[1:]]
     lines = {r[1]: int(r[0]) for r in rows if len(r) == 2 and r[0].isdigit()}
-    # one returns kernel with both heads, one torque kernel, F with every input and its samples; no
-    # conversion copies
+    # one returns kernel with both heads (and, on this cuBLAS path, the last hidden layers' bias and
+    # activation: two forward epilogues fewer), one torque kernel, F with every input and its
+    # samples; no conversion copies
     assert lines["warp:feature_returns_kernel"] == 1 and lines["warp:torque_layer_kernel"] == 1
+    # the potential, force and value networks' two hidden layers and the reward's second, less the two pending
+    assert lines["warp:forward_epilogue_vec8h_kernel"] == 5
     assert lines["warp:inverse_points_kernel"] == 1 and "torch.copy_" not in lines
     assert "warp:sample_kernel" not in lines  # F draws the samples
     assert "warp:lagrangian_inputs_kernel" not in lines and "warp:reward_inputs_kernel" not in lines

@@ -236,3 +236,39 @@ def test_float16_cublas_layers_store_hidden_activations_in_half():
         dense_forward(w.layers[0], (36, 64), "tanh", f32(x), h, backend="tile")
     with pytest.raises(TypeError, match="float32 or float16"):
         scratch.view(0, 2, 2, wp.float64)
+
+
+@pytest.mark.parametrize(("rows", "backend", "precision"), [
+    (SMALL_BATCH_ROWS + 9, "cublas", "float32"),
+    (SMALL_BATCH_ROWS + 9, "cublas", "float16"),
+    (SMALL_BATCH_ROWS + 9, "tile", "float32"),
+    (SMALL_BATCH_ROWS, "cublas", "float32"),
+])  # fmt: skip
+def test_pending_features_stop_at_the_last_hidden_product(rows, backend, precision):
+    """On the cuBLAS path the last hidden layer's features are its product without bias and
+    activation: adding them gives the activations of mlp_features (to float32 rounding, or half's
+    in float16); the SIMT and tile paths return the activations, not pending."""
+    from pepc_warp.kernels.mlp import hidden_dtype, mlp_features, mlp_pending_features, on_cublas
+
+    rng = np.random.default_rng()
+    torch.manual_seed(int(rng.integers(1 << 30)))
+    net = MLP(36, 1, (40, 24), "tanh").double()
+    w = mlp_weights_from_torch(net, DEV)
+    x = f32(torch.randn(rows, 36, dtype=torch.float64))
+    scratch = Scratch(2, rows * 40, DEV)
+    feats = mlp_features(w, x, scratch, precision=precision, backend=backend).numpy().astype(np.float64)
+    got, pending = mlp_pending_features(w, x, scratch, precision=precision, backend=backend)
+    assert pending == on_cublas(rows, backend) and got.shape == (rows, 24)
+    exact = torch.tanh(net.layers[1](torch.tanh(net.layers[0](torch.from_numpy(x.numpy()).double())))).detach()
+    if not pending:
+        np.testing.assert_array_equal(got.numpy(), feats)
+        return
+    assert got.dtype == hidden_dtype(precision, backend, rows)
+    act = np.tanh(got.numpy().astype(np.float32) + w.layers[1].bias.numpy())
+    if precision == "float32":
+        assert rel_err(act, feats) < 1e-6 and rel_err(act, exact) < TOL
+    else:
+        assert rel_err(act, exact) < 5e-3 and rel_err(act, feats) < 5e-3
+    first, pending = mlp_pending_features(w, scratch.view(0, rows, 40, hidden_dtype(precision, backend, rows)),
+                                          scratch, precision=precision, backend=backend, first=2)  # fmt: skip
+    assert not pending and first.shape == (rows, 40)  # no hidden layer left to run: the input back

@@ -218,6 +218,17 @@ def test_feature_returns_apply_the_heads(penalty, dtype):
     got = run(feat_r, feat_v, tau, limit)
     np.testing.assert_array_equal(got <= DISCARDED / 2, ~kept)
     assert rel_err(got[kept], ret_ref[kept]) < TOL
+    # pending features: the last hidden layer's products, bias and tanh added by the kernel
+    z_r, z_v = (rng.uniform(-1.5, 1.5, (n, w)).astype(np.float16).astype(np.float32) for n, w in ((p, wr), (b * s, wv)))
+    f_r = np.tanh(z_r + reward_net.layers[0].bias.numpy())
+    f_v = np.tanh(z_v + value_net.layers[0].bias.numpy())
+    trajectory.feature_returns(warr(z_r, dtype), reward_net, warr(z_v, dtype), value_net, warr(tau), h, gamma, lam,
+                               penalty == "squared", np.inf, ret, reward_pending=True, value_pending=True)  # fmt: skip
+    got = ret.numpy()
+    assert rel_err(got, run(f_r, f_v, tau, np.inf)) < TOL  # as on the activations, in float32
+    ref = ((gamma ** np.arange(h))[:, None] * head(reward_net, f_r).reshape(h, b * s)).sum(0) - lam * pen
+    ref += gamma**h * head(value_net, f_v)
+    assert rel_err(got.reshape(-1), ref) < TOL
     feat_r[1 * b * s + 0, 3], feat_v[3, 0], tau[2 * b * s + 4, 2] = np.nan, np.inf, np.nan
     got = run(feat_r, feat_v, tau, np.inf).reshape(-1)
     bad = np.zeros(b * s, bool)
@@ -260,6 +271,47 @@ def test_split_input_layer_matches_the_whole_layer(width, dtype):
         trajectory.torque_layer(split, warr(np.zeros((rows, width), np.float32)), warr(tau), y)
     with pytest.raises(ValueError, match="12 inputs"):
         trajectory.split_input_layer(mlp_weights_from_torch(MLP(40, 1, [8]), DEV))
+
+
+@pytest.mark.parametrize(("full", "dtype"), [(1, wp.float32), (1, wp.float16), (0, wp.float32)])
+def test_head_torque_layer_is_the_head_then_the_torque_layer(full, dtype):
+    """The fused launch writes the torques and the reward's first layer bit for bit as the inverse
+    dynamics' head followed by the torque layer, on fresh random terms (full or diagonal mass,
+    float32 or half adjoints and activations); it rejects terms that are not the head's."""
+    from pepc_warp.kernels.lagrangian import inverse_head_kernel
+
+    rng = np.random.default_rng()
+    torch.manual_seed(int(rng.integers(1 << 30)))
+    model = MLP(48, 1, [37, 8], "tanh")
+    with torch.no_grad():
+        model.in_mean.copy_(torch.randn(48))
+        model.in_std.copy_(0.5 + torch.rand(48))
+    split = trajectory.split_input_layer(mlp_weights_from_torch(model, DEV))
+    rows = 29
+    nets = warp_networks(random_networks(hidden=(8,), seed=int(rng.integers(1 << 30))), DEV)
+    st = input_stats(nets.dynamics)
+    for a in (st.mass_std, st.pot_std):  # stds away from one, so that a misplaced one shows
+        a.assign((0.5 + rng.random(a.shape[0])).astype(np.float32))
+
+    def r(*shape, dt=float, scale=1.0):
+        return warr((scale * rng.standard_normal(shape)).astype(np.float32), dt)
+
+    terms = [r(rows, 171), r(rows, 18), r(rows, 18), r(rows, 18), r(rows, 18, dt=dtype), r(rows, scale=0.3),
+             r(rows, 18, dt=dtype), r(rows, 18), st, full, 0.01]  # fmt: skip
+    pre = trajectory.torque_layer_pre(split, rows, DEV)
+    pre._pre_base.assign(rng.standard_normal(pre._pre_base.shape).astype(np.float32))
+    tau_ref = wp.zeros((rows, 18), dtype=float, device=DEV)
+    wp.launch(inverse_head_kernel, dim=(rows, 18), inputs=terms, outputs=[tau_ref], device=DEV)
+    y_ref = wp.zeros((rows, 37), dtype=dtype, device=DEV)
+    trajectory.torque_layer(split, pre, tau_ref, y_ref)
+    tau = wp.full((rows, 18), np.nan, dtype=float, device=DEV)
+    y = wp.zeros((rows, 37), dtype=dtype, device=DEV)
+    trajectory.head_torque_layer(split, pre, terms, tau, y)
+    np.testing.assert_array_equal(tau.numpy(), tau_ref.numpy())
+    np.testing.assert_array_equal(y.numpy(), y_ref.numpy())
+    assert np.abs(y.numpy()).max() > 0.1
+    with pytest.raises(ValueError, match="the 11 inputs of inverse_terms"):
+        trajectory.head_torque_layer(split, pre, terms[:-1], tau, y)
 
 
 def test_record_rollout_writes_only_the_steps_given():

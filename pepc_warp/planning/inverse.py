@@ -6,7 +6,7 @@ import warp as wp
 
 from pepc_warp.kernels import cem, trajectory
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, StreamBranch, inverse_dynamics
-from pepc_warp.kernels.mlp import Scratch, dense_forward, hidden_dtype, mlp_features
+from pepc_warp.kernels.mlp import Scratch, dense_forward, hidden_dtype, mlp_pending_features
 
 from ._base import PlannerBase, network_inputs
 from .config import PlannerConfig
@@ -87,7 +87,8 @@ class InverseDynamicsPlanner(PlannerBase):
         """Returns of the samples (with ``draw``, drawn by F first): F (with every network's
         inputs); beside the inverse dynamics the value network and the state part of the reward's
         first layer; its torque part, the rest of the reward network up to its last hidden layer,
-        then one launch for the reward and value heads and the discounted returns."""
+        then one launch for the reward and value heads and the discounted returns (on the cuBLAS
+        path it also adds both networks' last hidden bias and activation to their products)."""
         cfg, nets = self.config, self.nets
         trajectory.finite_differences(self.samples, self.q0, self.qdot0, self.dt, self._q, self._qd, self._qdd,
                                       self._inputs, draw)  # fmt: skip
@@ -96,18 +97,20 @@ class InverseDynamicsPlanner(PlannerBase):
             dense_forward(layer.state, (NZ, layer.width), "linear", self._x_reward_z, self._reward_pre,
                           precision=cfg.precision, backend=cfg.gemm, temps=self._reward_temps)  # fmt: skip
         with StreamBranch(self._value_stream):
-            self._value_h = mlp_features(nets.value, self._x_value, self._value_scratch, precision=cfg.precision,
-                                         backend=cfg.gemm)  # fmt: skip
+            self._value_h = mlp_pending_features(nets.value, self._x_value, self._value_scratch,
+                                                 precision=cfg.precision, backend=cfg.gemm)  # fmt: skip
         tau = inverse_dynamics(self._ws, self._q, self._qd, self._qdd, cfg.precision, cfg.gemm, inputs_ready=True)
         rows, scratch = tau.shape[0], self._ws.scratch
         h0 = scratch.view(0, rows, self._reward_in.width, hidden_dtype(cfg.precision, cfg.gemm, rows))
         _join(self.device, self._reward_stream)
         trajectory.torque_layer(self._reward_in, self._reward_pre, tau, h0)
-        reward_h = mlp_features(nets.reward, h0, scratch, precision=cfg.precision, backend=cfg.gemm, first=1)
+        reward_h, reward_pending = mlp_pending_features(nets.reward, h0, scratch, precision=cfg.precision,
+                                                        backend=cfg.gemm, first=1)  # fmt: skip
         _join(self.device, self._value_stream)
-        trajectory.feature_returns(reward_h, nets.reward, self._value_h, nets.value, tau, cfg.horizon, cfg.gamma,
+        value_h, value_pending = self._value_h
+        trajectory.feature_returns(reward_h, nets.reward, value_h, nets.value, tau, cfg.horizon, cfg.gamma,
                                    cfg.root_force_weight, cfg.root_force_penalty == "squared", self.root_limit,
-                                   self.returns)  # fmt: skip
+                                   self.returns, reward_pending, value_pending)  # fmt: skip
 
     def _command(self) -> None:
         cfg = self.config
