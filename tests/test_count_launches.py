@@ -17,9 +17,10 @@ def test_counts_one_evaluation(capsys):
     rows = [line.split() for line in out.splitlines()[1:]]
     lines = {r[1]: int(r[0]) for r in rows if len(r) == 2 and r[0].isdigit()}
     # one returns kernel with both heads (and, on this cuBLAS path, the last hidden layers' bias and
-    # activation: two forward epilogues fewer), one torque kernel, F with every input and its
-    # samples; no conversion copies
-    assert lines["warp:feature_returns_kernel"] == 1 and lines["warp:torque_layer_kernel"] == 1
+    # activation: two forward epilogues fewer), one kernel for the torques and the reward's first
+    # layer, F with every input and its samples; no conversion copies
+    assert lines["warp:feature_returns_kernel"] == 1 and lines["warp:head_torque_layer_kernel"] == 1
+    assert "warp:torque_layer_kernel" not in lines and "warp:inverse_head_kernel" not in lines
     # the potential, force and value networks' two hidden layers and the reward's second, less the two pending
     assert lines["warp:forward_epilogue_vec8h_kernel"] == 5
     assert lines["warp:inverse_points_kernel"] == 1 and "torch.copy_" not in lines

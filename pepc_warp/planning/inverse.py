@@ -5,7 +5,7 @@ from __future__ import annotations
 import warp as wp
 
 from pepc_warp.kernels import cem, trajectory
-from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, StreamBranch, inverse_dynamics
+from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, StreamBranch, inverse_dynamics, inverse_terms
 from pepc_warp.kernels.mlp import Scratch, dense_forward, hidden_dtype, mlp_pending_features
 
 from ._base import PlannerBase, network_inputs
@@ -86,7 +86,8 @@ class InverseDynamicsPlanner(PlannerBase):
     def _evaluate(self, draw: cem.GaussianDraw | None = None) -> None:
         """Returns of the samples (with ``draw``, drawn by F first): F (with every network's
         inputs); beside the inverse dynamics the value network and the state part of the reward's
-        first layer; its torque part, the rest of the reward network up to its last hidden layer,
+        first layer; the torques with that layer's torque part (one launch), the rest of the reward
+        network up to its last hidden layer,
         then one launch for the reward and value heads and the discounted returns (on the cuBLAS
         path it also adds both networks' last hidden bias and activation to their products)."""
         cfg, nets = self.config, self.nets
@@ -99,11 +100,12 @@ class InverseDynamicsPlanner(PlannerBase):
         with StreamBranch(self._value_stream):
             self._value_h = mlp_pending_features(nets.value, self._x_value, self._value_scratch,
                                                  precision=cfg.precision, backend=cfg.gemm)  # fmt: skip
-        tau = inverse_dynamics(self._ws, self._q, self._qd, self._qdd, cfg.precision, cfg.gemm, inputs_ready=True)
-        rows, scratch = tau.shape[0], self._ws.scratch
+        terms = inverse_terms(self._ws, self._q, self._qd, self._qdd, cfg.precision, cfg.gemm, inputs_ready=True)
+        rows, scratch = self._q.shape[0], self._ws.scratch
+        tau = self._ws.tau[:rows]
         h0 = scratch.view(0, rows, self._reward_in.width, hidden_dtype(cfg.precision, cfg.gemm, rows))
         _join(self.device, self._reward_stream)
-        trajectory.torque_layer(self._reward_in, self._reward_pre, tau, h0)
+        trajectory.head_torque_layer(self._reward_in, self._reward_pre, terms, tau, h0)  # the torques, then layer 0
         reward_h, reward_pending = mlp_pending_features(nets.reward, h0, scratch, precision=cfg.precision,
                                                         backend=cfg.gemm, first=1)  # fmt: skip
         _join(self.device, self._value_stream)
