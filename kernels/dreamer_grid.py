@@ -477,6 +477,21 @@ def _fence() -> int:
     ...
 
 
+_CLOCK = """
+#if defined(__CUDA_ARCH__)
+return (wp::int64)clock64();
+#else
+return (wp::int64)0;
+#endif
+"""
+
+
+@wp.func_native(_CLOCK)
+def _clock() -> wp.int64:
+    """The SM's cycle counter (``clock64``; comparable within a block only); 0 on the CPU."""
+    ...
+
+
 @wp.func_native(_LOAD_CG)
 def _ldcg(a: wp.array2d[float], i: int, j: int) -> float:
     """``a[i, j]`` from L2 (what another block wrote in this launch)."""
@@ -995,6 +1010,49 @@ def _rollout_kernel(block_dim: int):
     return dreamer_grid_kernel
 
 
+@functools.cache
+def _stamped_rollout_kernel(block_dim: int):
+    """:func:`_rollout_kernel` that also stamps each phase of each block with the SM's cycle
+    counter (lane 0, after a block barrier): ``stamps[blk, i, 0]`` when the block has finished
+    the work before phase ``i`` of the launch and arrives at its barrier, ``stamps[blk, i, 1]``
+    when it leaves the barrier and starts the phase's work (the stamps' block barrier makes the
+    work of a block end with its slowest warp). A profile, not the planner's kernel."""
+
+    @wp.kernel(enable_backward=False, module="unique", launch_bounds=block_dim,
+               name=f"dreamer_grid_stamped_{block_dim}")  # fmt: skip
+    def dreamer_grid_stamped_kernel(
+        m: GridModel,
+        phase_begin: int,
+        phase_end: int,
+        lanes: int,
+        grid: int,
+        scratch: wp.array2d[float],
+        # outputs
+        s: GridState,
+        stamps: wp.array3d[wp.int64],
+    ):
+        blk, lane = wp.tid()
+        buf = shared_row(scratch, blk, SHARED_FLOATS)
+        for g in range(phase_begin, phase_end):
+            block_sync()
+            if lane == 0:
+                stamps[blk, g - phase_begin, 0] = _clock()
+            if g > phase_begin:
+                how = _ahead_barrier(m, g, blk, grid, phase_begin)
+                if how == 0:
+                    _grid_barrier(s.counter, g - phase_begin, grid)
+                elif how == 2:
+                    _grid_wait(s.counter, g - phase_begin, grid)
+            if lane == 0:
+                stamps[blk, g - phase_begin, 1] = _clock()
+            _phase(m, s, g, phase_begin, phase_end, blk, lane, lanes, grid, buf)
+        block_sync()
+        if lane == 0:
+            stamps[blk, phase_end - phase_begin, 0] = _clock()
+
+    return dreamer_grid_stamped_kernel
+
+
 def grid_rollout(
     roll: GridDreamerRollout,
     q0: wp.array2d[float],
@@ -1003,10 +1061,14 @@ def grid_rollout(
     qdot: wp.array2d[float],
     q_rl: wp.array3d[float],
     a_rl: wp.array3d[float],
+    stamps: wp.array3d[wp.int64] | None = None,
 ) -> None:
     """The Dreamer rollout (Algorithm 1) of ``H = q_rl.shape[1]`` steps from ``(q0, qdot0)`` (B, 18)
     in one launch (CUDA; one per phase on the CPU): ``q_rl[:, k] = q_{k+1}`` (B, H, 18),
-    ``a_rl[:, k] = a_k`` (B, H, 12), and the final state in ``(q, qdot)`` (B, 18)."""
+    ``a_rl[:, k] = a_k`` (B, H, 12), and the final state in ``(q, qdot)`` (B, 18).
+
+    ``stamps`` (CUDA, int64 ``(grid, phases + 1, 2)``): run the profiling variant, which records
+    each block's cycle counter at each barrier (:func:`_stamped_rollout_kernel`)."""
     rows = roll.num_robots
     for name, a, shape in (("q0", q0, (rows, NQ)), ("qdot0", qdot0, (rows, NQ)), ("q", q, (rows, NQ)),
                            ("qdot", qdot, (rows, NQ))):  # fmt: skip
@@ -1019,6 +1081,14 @@ def grid_rollout(
     lanes = roll.block_dim
     kernel = _rollout_kernel(lanes)
     total = roll.phases(horizon)
+    extra = []
+    if stamps is not None:  # the profiling variant
+        if not roll.device.is_cuda:
+            raise ValueError("grid_rollout: phase stamps need a CUDA device (the CPU runs one launch per phase)")
+        if stamps.dtype != wp.int64 or stamps.shape != (roll.grid, total + 1, 2):
+            raise ValueError(f"grid_rollout: stamps must be int64 ({roll.grid}, {total + 1}, 2), got "
+                             f"{stamps.dtype.__name__} {stamps.shape}")  # fmt: skip
+        kernel, extra = _stamped_rollout_kernel(lanes), [stamps]
     if roll.device.is_cuda:
         roll.counter.zero_()
         spans = [(0, total)]
@@ -1026,4 +1096,4 @@ def grid_rollout(
         spans = [(g, g + 1) for g in range(total)]
     for begin, end in spans:
         wp.launch(kernel, dim=(roll.grid, lanes), inputs=[roll.model, begin, end, lanes, roll.grid, roll.scratch],
-                  outputs=[s], block_dim=lanes, device=roll.device)  # fmt: skip
+                  outputs=[s, *extra], block_dim=lanes, device=roll.device)  # fmt: skip

@@ -64,6 +64,9 @@ def parse_args(argv=None):
                    help="GEMM precision of the layer-by-layer path (the fused step is float32)")  # fmt: skip
     p.add_argument("--phase-profile", action="store_true",
                    help="CUDA: also time each phase of the grid rollout alone (phase_profile.csv)")  # fmt: skip
+    p.add_argument("--phase-stamps", action="store_true",
+                   help="CUDA: also stamp each phase of the whole grid rollout with each block's cycle counter "
+                        "(phase_stamps.csv)")  # fmt: skip
     p.add_argument("--repeats", type=int, default=50)
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
@@ -186,6 +189,71 @@ def phase_profile(
     return out
 
 
+def _phase_name(m, p: int) -> str:
+    """Name of phase ``p`` within a step of the grid rollout's model ``m``."""
+    if p == m.solve:
+        return "solve"
+    if p == m.heads:
+        return "heads"
+    return f"forward {p}" if p < m.heads else f"reverse {p - m.heads}"
+
+
+def phase_stamps(
+    nets, robots: int, device, horizon: int = 16, repeats: int = 30, factor_ahead: bool | None = None
+) -> list[dict]:
+    """Where the whole grid rollout's time goes, phase by phase, from each block's cycle counter
+    at each barrier (:func:`~pepc_warp.kernels.dreamer_grid.grid_rollout` with ``stamps``; one
+    launch of all phases, as the planner runs it). Per phase within a step (steps 1.. H-1, all
+    repeats; medians): its period (barrier release to the next release, as a block sees it), the
+    work of the slowest and of the median block, and the shortest barrier wait after it (the last
+    block to arrive waits least: about the barrier's own latency). Cycles become microseconds at the
+    clock rate given by block 0's cycles over the launch's event time."""
+    from pepc_warp.kernels.lagrangian import NQ, NU
+
+    q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=device)
+    limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=device)
+    roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, robots, q_default, limit, go1.DEFAULT_KP,
+                                           go1.DEFAULT_KD, go1.ACTION_SCALE, nets.dt,
+                                           factor_ahead=factor_ahead)  # fmt: skip
+    z = initial_states(robots)
+    q0, v0 = wp.array(z[:, :NQ], device=device), wp.array(z[:, NQ:], device=device)
+    q, v = wp.zeros_like(q0), wp.zeros_like(v0)
+    q_rl = wp.zeros((robots, horizon, NQ), dtype=float, device=device)
+    a_rl = wp.zeros((robots, horizon, NU), dtype=float, device=device)
+    total = roll.phases(horizon)
+    stamps = wp.zeros((roll.grid, total + 1, 2), dtype=wp.int64, device=device)
+    runs, rates = [], []
+    for r in range(repeats + 2):  # two warm-up launches (compile, load)
+        e0, e1 = wp.Event(device, enable_timing=True), wp.Event(device, enable_timing=True)
+        wp.record_event(e0)
+        dreamer_grid.grid_rollout(roll, q0, v0, q, v, q_rl, a_rl, stamps=stamps)
+        wp.record_event(e1)
+        wp.synchronize_event(e1)
+        if r >= 2:
+            st = stamps.numpy().astype(np.float64)
+            runs.append(st)
+            rates.append((st[0, total, 0] - st[0, 0, 0]) / (1e3 * wp.get_event_elapsed_time(e0, e1)))
+    per_us = statistics.median(rates)  # cycles per microsecond
+    m, pps = roll.model, roll.phases_per_step
+    rows = []
+    for p in range(pps):
+        gs = [1 + k * pps + p for k in range(1, horizon)]
+        period, slow, med, wait = [], [], [], []
+        for st in runs:
+            for g in gs:
+                work = st[:, g + 1, 0] - st[:, g, 1]
+                period.append(np.median(st[:, g + 1, 1] - st[:, g, 1]) if g + 1 < total else np.nan)
+                slow.append(work.max())
+                med.append(np.median(work))
+                wait.append((st[:, g + 1, 1] - st[:, g + 1, 0]).min() if g + 1 < total else np.nan)
+        rows.append({"robots": robots, "grid": roll.grid, "factor_ahead": int(roll.factor_ahead), "phase": p,
+                     "name": _phase_name(m, p), "period_us": float(np.nanmedian(period)) / per_us,
+                     "work_slowest_us": float(np.median(slow)) / per_us,
+                     "work_median_us": float(np.median(med)) / per_us,
+                     "barrier_us": float(np.nanmedian(wait)) / per_us, "clock_mhz": per_us})  # fmt: skip
+    return rows
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     device = wp.get_device(args.device) if args.device else wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
@@ -246,6 +314,22 @@ def main(argv=None) -> int:
             writer = csv.DictWriter(f, fieldnames=["robots", "factor_ahead", "part", "us"])
             writer.writeheader()
             writer.writerows(prof_rows)
+    if args.phase_stamps and device.is_cuda:
+        stamp_rows = []
+        for robots in args.robots:
+            for fa in args.grid_factor_ahead if dreamer_grid.supported(nets.dynamics, nets.policy, robots) else []:
+                got = phase_stamps(nets, robots, device, horizon=max(args.horizons), factor_ahead=FACTOR_AHEAD[fa])
+                stamp_rows += got
+                print(f"grid rollout phase stamps, B={robots}, grid {got[0]['grid']}, factor ahead {fa}, "
+                      f"H={max(args.horizons)} (us; clock {got[0]['clock_mhz']:.0f} MHz): period / slowest block's "
+                      "work / median block's work / least barrier wait after it", flush=True)  # fmt: skip
+                for r in got:
+                    print(f"  {r['name']:>10}: {r['period_us']:6.2f} {r['work_slowest_us']:6.2f} "
+                          f"{r['work_median_us']:6.2f} {r['barrier_us']:6.2f}")  # fmt: skip
+        with open(args.out / "phase_stamps.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(stamp_rows[0]) if stamp_rows else ["robots"])
+            writer.writeheader()
+            writer.writerows(stamp_rows)
     names = list(dict.fromkeys(k[: -len("_ms")] for r in rows for k in r if k.endswith("_ms") and k != "layers_ms"))
     with open(args.out / "dreamer.csv", "w", newline="") as f:
         fields = list(dict.fromkeys(k for r in rows for k in r))

@@ -132,3 +132,6 @@ def test_grid_bad_input():
         dreamer_grid.grid_rollout(roll, q, wp.zeros((1, NQ), dtype=float, device=DEV), q, q, q_rl, a_rl)
     with pytest.raises(ValueError, match="q_rl, a_rl"):
         dreamer_grid.grid_rollout(roll, q, q, q, q, q_rl, wp.zeros((2, 4, NU), dtype=float, device=DEV))
+    stamps = wp.zeros((roll.grid, roll.phases(3) + 1, 2), dtype=wp.int64, device=DEV)
+    with pytest.raises(ValueError, match="phase stamps need a CUDA device"):
+        dreamer_grid.grid_rollout(roll, q, q, q, q, q_rl, a_rl, stamps=stamps)
