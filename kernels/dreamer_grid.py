@@ -568,6 +568,16 @@ def _rows_dot_cg(
     return acc, acc_t
 
 
+@wp.func
+def _pick8(v: vec8, i: int) -> float:
+    """``v[i]`` by static indices: a lane-dependent index would put ``v`` in local memory on CUDA."""
+    r = float(0.0)
+    for c in range(ROWS):
+        if c == i:
+            r = v[c]
+    return r
+
+
 # --------------------------------------------------------------------------------------------
 # Phase items
 
@@ -621,7 +631,7 @@ def _dense_item(m: GridModel, s: GridState, row: int, n: int, b: int, j0: int, w
                 elif li > 0:
                     pre = _ldcg(s.act, b, s_in + j)
             if reverse != 0:
-                s.act[b, _off(m, n, 2 + li % 2) + j] = z[u] * pre
+                s.act[b, _off(m, n, 2 + li % 2) + j] = _pick8(z, u) * pre
             else:
                 act = net.act
                 y_off = _off_h(m, n, 0, li)
@@ -630,13 +640,13 @@ def _dense_item(m: GridModel, s: GridState, row: int, n: int, b: int, j0: int, w
                     act = LINEAR
                     y_off = _off(m, n, 0)
                     ty_off = _off(m, n, 1)
-                zu = z[u] + pre
+                zu = _pick8(z, u) + pre
                 s.act[b, y_off + j] = activate(act, zu)
                 d = activate_grad(act, zu)
                 if not last:
                     s.act[b, _off_h(m, n, 1, li) + j] = d
                 if t_off >= 0:
-                    s.act[b, ty_off + j] = zt[u] * d
+                    s.act[b, ty_off + j] = _pick8(zt, u) * d
         u += ws
 
 
