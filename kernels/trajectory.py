@@ -15,6 +15,7 @@ import numpy as np
 import warp as wp
 
 from .activations import ACTIVATION_IDS, activate
+from .block_mlp import block_sync
 from .cem import DISCARDED, GaussianDraw, draw_sample
 from .lagrangian import NQ, NROOT, NU, InputStats, head_torque, inverse_head_kernel, store_inputs
 from .mlp import DenseLayer, MLPWeights
@@ -390,6 +391,27 @@ class TorqueLayer:
     """Outputs of the layer."""
 
 
+TORQUE_THREADS = 64
+"""Threads per point of :func:`head_torque_layer` on CUDA (one on the CPU): the first 18 compute the
+point's torques into shared memory, then all take the layer's vec4 columns (64 at width 256)."""
+
+_TORQUE_ROW = """
+#if defined(__CUDA_ARCH__)
+__shared__ float u[18];
+return wp::array_t<float>(u, 18);
+#else
+return wp::array_t<float>(tau.data + (size_t)p * tau.shape[1], 18);
+#endif
+"""
+
+
+@wp.func_native(_TORQUE_ROW)
+def _torque_row(tau: wp.array2d[float], p: int) -> wp.array[float]:
+    """The block's 18 torques of point ``p``: shared memory on CUDA, row ``p`` of ``tau`` (which the
+    kernel writes anyway; contiguous) on the CPU, where the block is one thread."""
+    ...
+
+
 @wp.kernel(enable_backward=False)
 def head_torque_layer_kernel(
     o_in: wp.array2d[float],
@@ -408,25 +430,30 @@ def head_torque_layer_kernel(
     tau_out: wp.array2d[float],
     y_out: wp.array2d(dtype=Any),
 ):
-    """:func:`~.lagrangian.inverse_head_kernel` and :func:`torque_layer_kernel` in one launch: each
-    thread of :func:`torque_layer_kernel`'s layout computes the joint torques it needs from the
-    inverse dynamics' terms (:func:`~.lagrangian.head_torque`; the threads of a point read the same
-    values), and the point's first thread writes all 18 torques."""
-    p, c = wp.tid()
-    acc = layer.pre[p, c] + layer.shift[c]
-    for j in range(NU):
-        u = head_torque(o_in, qddot_in, mq_in, mdv_in, gk_in, gk_scale_in, gv_in, h_in, st, full, eps, p, NROOT + j)
-        acc += layer.w_u[j, c] * u
-        if c == 0:
-            tau_out[p, NROOT + j] = u
-    if c == 0:
-        for d in range(NROOT):
-            tau_out[p, d] = head_torque(o_in, qddot_in, mq_in, mdv_in, gk_in, gk_scale_in, gv_in, h_in, st, full, eps,
-                                        p, d)  # fmt: skip
-    o = 4 * c
-    for e in range(4):
-        if o + e < layer.width:
-            y_out[p, o + e] = y_out.dtype(activate(layer.act, acc[e]))
+    """:func:`~.lagrangian.inverse_head_kernel` and :func:`torque_layer_kernel` in one launch, a
+    block of :data:`TORQUE_THREADS` per point: its threads compute the point's 18 torques
+    (:func:`~.lagrangian.head_torque`) into shared memory and ``tau_out``, then, after a block
+    barrier, the layer's vec4 columns from the joint torques there."""
+    p, t = wp.tid()
+    n_t = wp.block_dim()
+    u = _torque_row(tau_out, p)
+    i = t
+    while i < NQ:
+        v = head_torque(o_in, qddot_in, mq_in, mdv_in, gk_in, gk_scale_in, gv_in, h_in, st, full, eps, p, i)
+        u[i] = v
+        tau_out[p, i] = v
+        i += n_t
+    block_sync()
+    c = t
+    while c < layer.w_u.shape[1]:
+        acc = layer.pre[p, c] + layer.shift[c]
+        for j in range(NU):
+            acc += layer.w_u[j, c] * u[NROOT + j]
+        o = 4 * c
+        for e in range(4):
+            if o + e < layer.width:
+                y_out[p, o + e] = y_out.dtype(activate(layer.act, acc[e]))
+        c += n_t
 
 
 @wp.kernel(enable_backward=False)
@@ -766,11 +793,14 @@ def head_torque_layer(
     if len(terms) != len(inverse_head_kernel.adj.args) - 1:
         raise ValueError(f"head_torque_layer: terms must be the {len(inverse_head_kernel.adj.args) - 1} inputs of "
                          f"inverse_terms, got {len(terms)}")  # fmt: skip
+    if not tau.is_contiguous:
+        raise ValueError("head_torque_layer: tau must be contiguous (the CPU keeps each point's torques in its row)")
     tl = TorqueLayer()
     tl.pre = _pre_vec4(layer, pre, tau, y, "head_torque_layer")
     tl.w_u, tl.shift = layer.w_u, layer.shift
     tl.act, tl.width = ACTIVATION_IDS[layer.activation], layer.width
-    wp.launch(head_torque_layer_kernel, dim=tl.pre.shape, inputs=[*terms, tl], outputs=[tau, y], device=y.device)
+    wp.launch_tiled(head_torque_layer_kernel, dim=(tau.shape[0],), inputs=[*terms, tl], outputs=[tau, y],
+                    block_dim=TORQUE_THREADS, device=y.device)  # fmt: skip
 
 
 def torque_layer_pre(layer: SplitInputLayer, rows: int, device) -> wp.array2d[float]:
