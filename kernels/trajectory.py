@@ -454,6 +454,7 @@ def head_torque_layer_kernel(
             if o + e < layer.width:
                 y_out[p, o + e] = y_out.dtype(activate(layer.act, acc[e]))
         c += n_t
+    block_sync()  # the torques are read: safe to rewrite (where a block strides over points)
 
 
 @wp.kernel(enable_backward=False)
