@@ -27,3 +27,23 @@ def test_counts_one_evaluation(capsys):
     assert "warp:sample_kernel" not in lines  # F draws the samples
     assert "warp:lagrangian_inputs_kernel" not in lines and "warp:reward_inputs_kernel" not in lines
     assert sum(lines.values()) == int(out.split()[0])
+
+
+def test_counts_one_control_step_by_stage(capsys):
+    """With --step the counter also splits one whole control step by stage: the stages add up to
+    the total, and the evaluations to the iterations times one evaluation's count."""
+    spec = importlib.util.spec_from_file_location("count_launches", SCRIPT)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    assert script.main(["--hidden", "16", "16", "--horizon", "3", "--robots", "2", "--step"]) == 0
+    text = capsys.readouterr().out
+    one = int(text.split("launches of one evaluation: ")[1].split()[0])
+    out = text.split("launches of one control step: ")[1]
+    total, iterations = int(out.split()[0]), int(out.split("(")[1].split()[0])
+    stages = {}
+    for line in out.splitlines()[1:]:
+        n, rest = line.split(None, 1)
+        stages[rest.split(":")[0]] = int(n)
+    assert set(stages) == {"other", "dreamer_rollout", "sample_and_evaluate", "refit", "command"}
+    assert sum(stages.values()) == total
+    assert stages["sample_and_evaluate"] == iterations * one
