@@ -233,24 +233,36 @@ def phase_stamps(
             st = stamps.numpy().astype(np.float64)
             runs.append(st)
             rates.append((st[0, total, 0] - st[0, 0, 0]) / (1e3 * wp.get_event_elapsed_time(e0, e1)))
-    per_us = statistics.median(rates)  # cycles per microsecond
-    m, pps = roll.model, roll.phases_per_step
+    head = {"robots": robots, "grid": roll.grid, "factor_ahead": int(roll.factor_ahead)}
+    names = [_phase_name(roll.model, p) for p in range(roll.phases_per_step)]
+    return [{**head, **r} for r in stamp_summary(runs, statistics.median(rates), names, horizon)]
+
+
+def stamp_summary(runs: list[np.ndarray], per_us: float, names: list[str], horizon: int) -> list[dict]:
+    """:func:`phase_stamps`' table from the stamps of each run, (grid, phases + 1, 2) cycle counts
+    (arrival at and departure from each barrier, block by block; see
+    :func:`~pepc_warp.kernels.dreamer_grid.grid_rollout`), at ``per_us`` cycles per microsecond,
+    for a rollout of ``horizon`` steps of ``len(names)`` phases (after the init phase)."""
+    pps = len(names)
+    total = 1 + horizon * pps
     rows = []
-    for p in range(pps):
-        gs = [1 + k * pps + p for k in range(1, horizon)]
+    for p, name in enumerate(names):
         period, slow, med, wait = [], [], [], []
         for st in runs:
-            for g in gs:
+            if st.shape[1] != total + 1:
+                raise ValueError(f"stamps of a {horizon}-step rollout need {total + 1} phases, got {st.shape[1]}")
+            for g in (1 + k * pps + p for k in range(1, horizon)):
                 work = st[:, g + 1, 0] - st[:, g, 1]
-                period.append(np.median(st[:, g + 1, 1] - st[:, g, 1]) if g + 1 < total else np.nan)
                 slow.append(work.max())
                 med.append(np.median(work))
-                wait.append((st[:, g + 1, 1] - st[:, g + 1, 0]).min() if g + 1 < total else np.nan)
-        rows.append({"robots": robots, "grid": roll.grid, "factor_ahead": int(roll.factor_ahead), "phase": p,
-                     "name": _phase_name(m, p), "period_us": float(np.nanmedian(period)) / per_us,
+                if g + 1 < total:  # the last phase has no barrier after it
+                    period.append(np.median(st[:, g + 1, 1] - st[:, g, 1]))
+                    wait.append((st[:, g + 1, 1] - st[:, g + 1, 0]).min())
+        rows.append({"phase": p, "name": name, "period_us": float(np.median(period)) / per_us if period else np.nan,
                      "work_slowest_us": float(np.median(slow)) / per_us,
                      "work_median_us": float(np.median(med)) / per_us,
-                     "barrier_us": float(np.nanmedian(wait)) / per_us, "clock_mhz": per_us})  # fmt: skip
+                     "barrier_us": float(np.median(wait)) / per_us if wait else np.nan,
+                     "clock_mhz": per_us})  # fmt: skip
     return rows
 
 
