@@ -72,7 +72,7 @@ class InverseDynamicsPlanner(PlannerBase):
         self._reward_stream = wp.Stream(dev) if concurrent else None
         self._value_scratch = Scratch(2, b * s * max(nets.value.max_hidden, 1), dev)
         self._reward_temps = Scratch(1, 1, dev)
-        self._value_h = None
+        self._value_features = None  # (features, pending) of the value network, from its stream
 
     @property
     def points(self) -> int:
@@ -98,7 +98,7 @@ class InverseDynamicsPlanner(PlannerBase):
             dense_forward(layer.state, (NZ, layer.width), "linear", self._x_reward_z, self._reward_pre,
                           precision=cfg.precision, backend=cfg.gemm, temps=self._reward_temps)  # fmt: skip
         with StreamBranch(self._value_stream):
-            self._value_h = mlp_pending_features(nets.value, self._x_value, self._value_scratch,
+            self._value_features = mlp_pending_features(nets.value, self._x_value, self._value_scratch,
                                                  precision=cfg.precision, backend=cfg.gemm)  # fmt: skip
         terms = inverse_terms(self._ws, self._q, self._qd, self._qdd, cfg.precision, cfg.gemm, inputs_ready=True)
         rows, scratch = self._q.shape[0], self._ws.scratch
@@ -109,7 +109,7 @@ class InverseDynamicsPlanner(PlannerBase):
         reward_h, reward_pending = mlp_pending_features(nets.reward, h0, scratch, precision=cfg.precision,
                                                         backend=cfg.gemm, first=1)  # fmt: skip
         _join(self.device, self._value_stream)
-        value_h, value_pending = self._value_h
+        value_h, value_pending = self._value_features
         trajectory.feature_returns(reward_h, nets.reward, value_h, nets.value, tau, cfg.horizon, cfg.gamma,
                                    cfg.root_force_weight, cfg.root_force_penalty == "squared", self.root_limit,
                                    self.returns, reward_pending, value_pending)  # fmt: skip
