@@ -263,21 +263,11 @@ def feature_head(net: MLPWeights, pending: bool) -> FeatureHead:
 
 @wp.func
 def _feature(h_in: wp.array2d(dtype=Any), head: FeatureHead, row: int, c: int) -> float:
-    """Column ``c`` of feature row ``row``, activated if pending, times the head's weight."""
+    """Column ``c`` of feature row ``row``, activated if pending (the head's weight not applied)."""
     x = float(h_in[row, c])
     if head.act >= 0:
         x = activate(head.act, x + head.hidden_bias[c])
-    return x * head.weight[0, c]
-
-
-@wp.func
-def _discounted_feature(
-    h_in: wp.array2d(dtype=Any), head: FeatureHead, i: int, width: int, n_bs: int, j: int, gamma: float
-) -> float:
-    """Term ``i = k * width + c`` of trajectory ``j``'s discounted reward, ``gamma^k w_c h_k[c]``."""
-    k = i // width
-    c = i - k * width
-    return wp.pow(gamma, float(k)) * _feature(h_in, head, k * n_bs + j, c)
+    return x
 
 
 @wp.kernel(enable_backward=False)
@@ -300,8 +290,8 @@ def feature_returns_kernel(
     pending features also the last hidden layer's bias and activation, :class:`FeatureHead`), and
     the root force ``||tau_k[:6]||`` taken from the torques: one block of :data:`RETURN_THREADS`
     threads per trajectory ``j = b * S + s``. The threads split the (step, column) products of all
-    steps at once, each weighting its terms by ``gamma^k``, so that each issues a few independent
-    loads rather than a chain of one per step; then a block sum (and max of the root forces)."""
+    steps at once, so that each issues a few independent loads rather than a chain of one per
+    step; then a block sum (and max of the root forces)."""
     j, t = wp.tid()
     n_t = wp.block_dim()
     n_s = returns_out.shape[1]
@@ -310,18 +300,38 @@ def feature_returns_kernel(
     width_v = value_h_in.shape[1]
     ret = wp.float32(0.0)
     worst = wp.float32(0.0)
-    n_r = n_steps * width_r
-    i = t
-    while i + 3 * n_t < n_r:  # sum_k gamma^k w . h_k, four terms at a time (four loads in flight)
-        h0 = _discounted_feature(reward_h_in, reward_head, i, width_r, n_bs, j, gamma)
-        h1 = _discounted_feature(reward_h_in, reward_head, i + n_t, width_r, n_bs, j, gamma)
-        h2 = _discounted_feature(reward_h_in, reward_head, i + 2 * n_t, width_r, n_bs, j, gamma)
-        h3 = _discounted_feature(reward_h_in, reward_head, i + 3 * n_t, width_r, n_bs, j, gamma)
-        ret += (h0 + h1) + (h2 + h3)
-        i += 4 * n_t
-    while i < n_r:
-        ret += _discounted_feature(reward_h_in, reward_head, i, width_r, n_bs, j, gamma)
-        i += n_t
+    # sum_k gamma^k w . h_k: each thread takes columns c and, where the width divides the block,
+    # every (n_t / width)-th step of its one column, so the column's weight and bias load once and
+    # gamma^k is a running product (no division or pow per term); four loads in flight
+    c = t
+    k0 = int(0)
+    ks = int(1)
+    if width_r <= n_t and n_t % width_r == 0:
+        c = t % width_r
+        k0 = t // width_r
+        ks = n_t // width_r
+    g1 = wp.pow(gamma, float(ks))
+    g2 = g1 * g1
+    g3 = g2 * g1
+    g4 = g2 * g2
+    while c < width_r:
+        col = wp.float32(0.0)
+        disc = wp.pow(gamma, float(k0))
+        k = k0
+        while k + 3 * ks < n_steps:
+            h0 = _feature(reward_h_in, reward_head, k * n_bs + j, c)
+            h1 = _feature(reward_h_in, reward_head, (k + ks) * n_bs + j, c)
+            h2 = _feature(reward_h_in, reward_head, (k + 2 * ks) * n_bs + j, c)
+            h3 = _feature(reward_h_in, reward_head, (k + 3 * ks) * n_bs + j, c)
+            col += disc * ((h0 + g1 * h1) + (g2 * h2 + g3 * h3))
+            disc *= g4
+            k += 4 * ks
+        while k < n_steps:
+            col += disc * _feature(reward_h_in, reward_head, k * n_bs + j, c)
+            disc *= g1
+            k += ks
+        ret += col * reward_head.weight[0, c]
+        c += n_t
     k = t
     while k < n_steps:  # the steps' bias and root-force penalty
         p = k * n_bs + j
@@ -338,7 +348,7 @@ def feature_returns_kernel(
     disc_h = wp.pow(gamma, float(n_steps))
     c = t
     while c < width_v:  # gamma^H V(z_H)
-        ret += disc_h * _feature(value_h_in, value_head, j, c)
+        ret += disc_h * _feature(value_h_in, value_head, j, c) * value_head.weight[0, c]
         c += n_t
     if t == 0:
         ret += disc_h * value_head.bias[0]
@@ -392,23 +402,39 @@ class TorqueLayer:
 
 
 TORQUE_THREADS = 64
-"""Threads per point of :func:`head_torque_layer` on CUDA (one on the CPU): the first 18 compute the
-point's torques into shared memory, then all take the layer's vec4 columns (64 at width 256)."""
+"""Threads per block of :func:`head_torque_layer` on CUDA (one on the CPU): they compute the block's
+points' torques into shared memory, then each takes vec4 columns of the layer (64 at width 256)."""
 
-_TORQUE_ROW = """
+TORQUE_POINTS = 4
+"""Points per block of :func:`head_torque_layer` from :data:`TORQUE_POINTS_FROM` points on: each
+thread loads its column's 12 torque weights once for all of them rather than once per point (L1
+traffic over a large batch; not yet timed on a GPU)."""
+
+TORQUE_POINTS_FROM = 1 << 16
+"""Points from which :func:`head_torque_layer` blocks take :data:`TORQUE_POINTS` points; below it (B = 1:
+8480 at H = 16) a block per point, so that every point's loads are in flight at once."""
+
+TORQUE_MAX_POINTS = 8
+"""Most points per block (the block's shared torques, ``8 * 18`` floats)."""
+
+_TORQUE_ROWS = """
 #if defined(__CUDA_ARCH__)
-__shared__ float u[18];
-return wp::array_t<float>(u, 18);
+__shared__ float u[8 * 18];
+return wp::array_t<float>(u, 8 * 18);
 #else
-return wp::array_t<float>(tau.data + (size_t)p * tau.shape[1], 18);
+return wp::array_t<float>(tau.data + (size_t)p * tau.shape[1], (int)(tau.shape[0] - p) * 18);
 #endif
 """
 
+_WU = wp.types.matrix(shape=(NU, 4), dtype=wp.float32)
+"""A column's torque weights, row ``j`` the vec4 of joint torque ``j`` (kept in registers)."""
 
-@wp.func_native(_TORQUE_ROW)
-def _torque_row(tau: wp.array2d[float], p: int) -> wp.array[float]:
-    """The block's 18 torques of point ``p``: shared memory on CUDA, row ``p`` of ``tau`` (which the
-    kernel writes anyway; contiguous) on the CPU, where the block is one thread."""
+
+@wp.func_native(_TORQUE_ROWS)
+def _torque_rows(tau: wp.array2d[float], p: int) -> wp.array[float]:
+    """The block's torques of points ``p, p + 1, ...`` (18 each, point after point): shared memory
+    on CUDA, rows ``p:`` of ``tau`` (which the kernel writes anyway; contiguous) on the CPU, where
+    the block is one thread."""
     ...
 
 
@@ -426,35 +452,48 @@ def head_torque_layer_kernel(
     full: int,
     eps: float,
     layer: TorqueLayer,
+    points: int,
     # outputs
     tau_out: wp.array2d[float],
     y_out: wp.array2d(dtype=Any),
 ):
     """:func:`~.lagrangian.inverse_head_kernel` and :func:`torque_layer_kernel` in one launch, a
-    block of :data:`TORQUE_THREADS` per point: its threads compute the point's 18 torques
-    (:func:`~.lagrangian.head_torque`) into shared memory and ``tau_out``, then, after a block
-    barrier, the layer's vec4 columns from the joint torques there."""
-    p, t = wp.tid()
+    block of :data:`TORQUE_THREADS` per ``points`` points: its threads compute those points' 18
+    torques (:func:`~.lagrangian.head_torque`) into shared memory and ``tau_out``, then, after a
+    block barrier, each thread loads the torque weights of a vec4 column and computes that column
+    of every point of the block from the joint torques there."""
+    blk, t = wp.tid()
     n_t = wp.block_dim()
-    u = _torque_row(tau_out, p)
+    n_p = tau_out.shape[0]
+    p0 = blk * points
+    here = wp.min(points, n_p - p0)
+    u = _torque_rows(tau_out, p0)
     i = t
-    while i < NQ:
-        v = head_torque(o_in, qddot_in, mq_in, mdv_in, gk_in, gk_scale_in, gv_in, h_in, st, full, eps, p, i)
+    while i < here * NQ:
+        q = i // NQ
+        r = i - q * NQ
+        v = head_torque(o_in, qddot_in, mq_in, mdv_in, gk_in, gk_scale_in, gv_in, h_in, st, full, eps, p0 + q, r)
         u[i] = v
-        tau_out[p, i] = v
+        tau_out[p0 + q, r] = v
         i += n_t
     block_sync()
     c = t
     while c < layer.w_u.shape[1]:
-        acc = layer.pre[p, c] + layer.shift[c]
+        w = _WU()
         for j in range(NU):
-            acc += layer.w_u[j, c] * u[NROOT + j]
+            w[j] = layer.w_u[j, c]
+        shift = layer.shift[c]
         o = 4 * c
-        for e in range(4):
-            if o + e < layer.width:
-                y_out[p, o + e] = y_out.dtype(activate(layer.act, acc[e]))
+        for q in range(here):
+            p = p0 + q
+            acc = layer.pre[p, c] + shift
+            for j in range(NU):
+                acc += w[j] * u[q * NQ + NROOT + j]
+            for e in range(4):
+                if o + e < layer.width:
+                    y_out[p, o + e] = y_out.dtype(activate(layer.act, acc[e]))
         c += n_t
-    block_sync()  # the torques are read: safe to rewrite (where a block strides over points)
+    block_sync()  # the torques are read: safe to rewrite (where a block strides over blocks of points)
 
 
 @wp.kernel(enable_backward=False)
@@ -785,12 +824,27 @@ def _pre_vec4(layer: SplitInputLayer, pre: wp.array2d[float], tau: wp.array2d[fl
     return pre4
 
 
+def torque_points(rows: int) -> int:
+    """Points per block of :func:`head_torque_layer` over ``rows`` points (:data:`TORQUE_POINTS_FROM`)."""
+    return TORQUE_POINTS if rows >= TORQUE_POINTS_FROM else 1
+
+
 def head_torque_layer(
-    layer: SplitInputLayer, pre: wp.array2d[float], terms: list, tau: wp.array2d[float], y: wp.array2d
+    layer: SplitInputLayer,
+    pre: wp.array2d[float],
+    terms: list,
+    tau: wp.array2d[float],
+    y: wp.array2d,
+    points: int | None = None,
 ) -> None:
     """The inverse dynamics' last launch and :func:`torque_layer` in one: from ``terms`` (the
     inverse dynamics' terms, :func:`~.lagrangian.inverse_terms`) writes the torques ``tau``
-    (P, 18) and ``y = act(pre + W_u u_std)`` (P, out) (:func:`head_torque_layer_kernel`)."""
+    (P, 18) and ``y = act(pre + W_u u_std)`` (P, out) (:func:`head_torque_layer_kernel`, a block per
+    ``points`` points, 1 to :data:`TORQUE_MAX_POINTS`; default :func:`torque_points`)."""
+    if points is None:
+        points = torque_points(tau.shape[0])
+    if not 1 <= points <= TORQUE_MAX_POINTS:
+        raise ValueError(f"head_torque_layer: points per block must be 1..{TORQUE_MAX_POINTS}, got {points}")
     if len(terms) != len(inverse_head_kernel.adj.args) - 1:
         raise ValueError(f"head_torque_layer: terms must be the {len(inverse_head_kernel.adj.args) - 1} inputs of "
                          f"inverse_terms, got {len(terms)}")  # fmt: skip
@@ -800,7 +854,8 @@ def head_torque_layer(
     tl.pre = _pre_vec4(layer, pre, tau, y, "head_torque_layer")
     tl.w_u, tl.shift = layer.w_u, layer.shift
     tl.act, tl.width = ACTIVATION_IDS[layer.activation], layer.width
-    wp.launch_tiled(head_torque_layer_kernel, dim=(tau.shape[0],), inputs=[*terms, tl], outputs=[tau, y],
+    blocks = (tau.shape[0] + points - 1) // points
+    wp.launch_tiled(head_torque_layer_kernel, dim=(blocks,), inputs=[*terms, tl, int(points)], outputs=[tau, y],
                     block_dim=TORQUE_THREADS, device=y.device)  # fmt: skip
 
 

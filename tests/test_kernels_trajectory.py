@@ -277,7 +277,8 @@ def test_split_input_layer_matches_the_whole_layer(width, dtype):
 def test_head_torque_layer_is_the_head_then_the_torque_layer(full, dtype):
     """The fused launch writes the torques and the reward's first layer bit for bit as the inverse
     dynamics' head followed by the torque layer, on fresh random terms (full or diagonal mass,
-    float32 or half adjoints and activations); it rejects terms that are not the head's."""
+    float32 or half adjoints and activations), for one to the most points per block; it rejects
+    terms that are not the head's and block sizes out of range."""
     from pepc_warp.kernels.lagrangian import inverse_head_kernel
 
     rng = np.random.default_rng()
@@ -304,14 +305,19 @@ def test_head_torque_layer_is_the_head_then_the_torque_layer(full, dtype):
     wp.launch(inverse_head_kernel, dim=(rows, 18), inputs=terms, outputs=[tau_ref], device=DEV)
     y_ref = wp.zeros((rows, 37), dtype=dtype, device=DEV)
     trajectory.torque_layer(split, pre, tau_ref, y_ref)
-    tau = wp.full((rows, 18), np.nan, dtype=float, device=DEV)
-    y = wp.zeros((rows, 37), dtype=dtype, device=DEV)
-    trajectory.head_torque_layer(split, pre, terms, tau, y)
-    np.testing.assert_array_equal(tau.numpy(), tau_ref.numpy())
-    np.testing.assert_array_equal(y.numpy(), y_ref.numpy())
+    for points in (1, 3, trajectory.TORQUE_POINTS, trajectory.TORQUE_MAX_POINTS):  # 29 rows: a partial last block
+        tau = wp.full((rows, 18), np.nan, dtype=float, device=DEV)
+        y = wp.full((rows, 37), np.nan, dtype=dtype, device=DEV)
+        trajectory.head_torque_layer(split, pre, terms, tau, y, points=points)
+        np.testing.assert_array_equal(tau.numpy(), tau_ref.numpy())
+        np.testing.assert_array_equal(y.numpy(), y_ref.numpy())
     assert np.abs(y.numpy()).max() > 0.1
     with pytest.raises(ValueError, match="the 11 inputs of inverse_terms"):
         trajectory.head_torque_layer(split, pre, terms[:-1], tau, y)
+    assert trajectory.torque_points(8480) == 1 and trajectory.torque_points(1 << 19) == trajectory.TORQUE_POINTS
+    for points in (0, trajectory.TORQUE_MAX_POINTS + 1):
+        with pytest.raises(ValueError, match="points per block must be"):
+            trajectory.head_torque_layer(split, pre, terms, tau, y, points=points)
 
 
 def test_record_rollout_writes_only_the_steps_given():
