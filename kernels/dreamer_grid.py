@@ -297,7 +297,7 @@ class GridDreamerRollout:
         m.heads = max(layers)
         m.solve = m.heads + max(layers[MASS] - 1, layers[POTENTIAL] - 2, 0) + 1
         m.items = wp.array(item_table(nets, m.heads, m.solve), dtype=int, device=self.device)
-        if 2 * w + 4 * 32 > SHARED_FLOATS:
+        if max(2 * w + 4 * 32, w + 2 * 32 + NQ * NQ) > SHARED_FLOATS:  # the heads' and the solve's floats
             raise ValueError(f"width {w} exceeds the block items' shared memory")
         self.model = m
         self.num_robots = int(num_robots)
@@ -818,9 +818,10 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, ready: int, buf: wp.array
     warps), the forward dynamics solve, the step, the record ``q_{k+1}`` and the next inputs. With
     factor blocks the solve multiplies by their ``M^-1``, after waiting for the flag to reach
     ``ready`` (0: no wait, the factor came from an earlier launch)."""
-    so = 0  # shared floats: o (W), rhs, solution
+    so = 0  # shared floats: o (W), rhs, solution (32 each), M^-1 (18 x 18, with factor blocks)
     srhs = m.width
     sol = srhs
+    sinv = srhs + 64
     ws = wp.min(lanes, WARP_SIZE)
     nw = lanes // ws
     wid = lane // ws
@@ -860,11 +861,17 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, ready: int, buf: wp.array
         else:
             block_sync()
         sol = srhs + 32
+        c = lane
+        while c < NQ * NQ:  # M^-1 into shared memory, all lanes' loads at once (not 18 per row's lane)
+            r = c // NQ
+            buf[sinv + c] = _ldcg3(s.m_inv, b, r, c - r * NQ)
+            c += lanes
+        block_sync()
         i = lane
         while i < NQ:
             acc = float(0.0)
             for j in range(NQ):
-                acc += _ldcg3(s.m_inv, b, i, j) * buf[srhs + j]
+                acc += buf[sinv + i * NQ + j] * buf[srhs + j]
             buf[sol + i] = acc
             i += lanes
     elif m.full != 0:  # M = L L^T + eps I and the block's tile Cholesky, through global scratch
