@@ -14,11 +14,12 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+from . import dense_cublas
 from .activations import ACTIVATION_IDS, activate
 from .block_mlp import block_sync
 from .cem import DISCARDED, GaussianDraw, draw_sample
 from .lagrangian import NQ, NROOT, NU, InputStats, head_torque, inverse_head_kernel, store_inputs
-from .mlp import DenseLayer, MLPWeights
+from .mlp import DenseLayer, MLPWeights, dense_forward, on_cublas
 
 PENALTIES = ("norm", "squared")
 """Root-force penalty per step: ``||tau[:6]||`` or ``||tau[:6]||^2``."""
@@ -389,8 +390,9 @@ def torque_layer_kernel(
 class TorqueLayer:
     """What :func:`head_torque_layer_kernel` needs of a :class:`SplitInputLayer` and its state part."""
 
-    pre: wp.array2d[wp.vec4]
-    """The state part with the bias (P, ceil(out / 4)) (:func:`torque_layer_pre`)."""
+    pre_bias: wp.array[wp.vec4]
+    """Added to the state part: its bias where that is a bare product (:func:`torque_layer_state`),
+    else zeros (ceil(out / 4),)."""
     w_u: wp.array2d[wp.vec4]
     """:attr:`SplitInputLayer.w_u`."""
     shift: wp.array[wp.vec4]
@@ -451,6 +453,7 @@ def head_torque_layer_kernel(
     st: InputStats,
     full: int,
     eps: float,
+    pre_in: wp.array2d(dtype=Any),
     layer: TorqueLayer,
     points: int,
     # outputs
@@ -461,7 +464,8 @@ def head_torque_layer_kernel(
     block of :data:`TORQUE_THREADS` per ``points`` points: its threads compute those points' 18
     torques (:func:`~.lagrangian.head_torque`) into shared memory and ``tau_out``, then, after a
     block barrier, each thread loads the torque weights of a vec4 column and computes that column
-    of every point of the block from the joint torques there."""
+    of every point of the block from the joint torques there and the state part ``pre_in`` (P,
+    out; float32 or half) plus ``layer.pre_bias``."""
     blk, t = wp.tid()
     n_t = wp.block_dim()
     n_p = tau_out.shape[0]
@@ -483,10 +487,15 @@ def head_torque_layer_kernel(
         for j in range(NU):
             w[j] = layer.w_u[j, c]
         shift = layer.shift[c]
+        bias = layer.pre_bias[c]
         o = 4 * c
         for q in range(here):
             p = p0 + q
-            acc = layer.pre[p, c] + shift
+            z = wp.vec4(0.0)
+            for e in range(4):
+                if o + e < layer.width:
+                    z[e] = float(pre_in[p, o + e])
+            acc = (z + bias) + shift
             for j in range(NU):
                 acc += w[j] * u[q * NQ + NROOT + j]
             for e in range(4):
@@ -770,6 +779,10 @@ class SplitInputLayer:
     width: int
     """Outputs of the layer."""
     activation: str
+    bias4: wp.array
+    """The state part's bias in vec4 columns, zero past ``out`` (for a bare product)."""
+    zero4: wp.array
+    """Zeros of ``bias4``'s shape (for a state part that holds its bias)."""
 
 
 def split_input_layer(net: MLPWeights, n_state: int = 2 * NQ) -> SplitInputLayer:
@@ -787,6 +800,8 @@ def split_input_layer(net: MLPWeights, n_state: int = 2 * NQ) -> SplitInputLayer
     shift = np.zeros(4 * cols)
     shift[:width] = -(w[:, n_state:] @ (mean / std))
     ws = w[:, :n_state].astype(np.float32)
+    bias4 = np.zeros(4 * cols, dtype=np.float32)
+    bias4[:width] = layer.bias.numpy()
     state = DenseLayer()
     state.weight = wp.array(np.ascontiguousarray(ws), dtype=float, device=dev)
     state.weight_t = wp.array(np.ascontiguousarray(ws.T), dtype=float, device=dev)
@@ -799,6 +814,8 @@ def split_input_layer(net: MLPWeights, n_state: int = 2 * NQ) -> SplitInputLayer
         shift=wp.array(shift.reshape(cols, 4).astype(np.float32), dtype=wp.vec4, device=dev),
         width=width,
         activation=net.activation,
+        bias4=wp.array(bias4.reshape(cols, 4), dtype=wp.vec4, device=dev),
+        zero4=wp.zeros(cols, dtype=wp.vec4, device=dev),
     )
 
 
@@ -831,16 +848,19 @@ def torque_points(rows: int) -> int:
 
 def head_torque_layer(
     layer: SplitInputLayer,
-    pre: wp.array2d[float],
+    pre: wp.array2d,
     terms: list,
     tau: wp.array2d[float],
     y: wp.array2d,
     points: int | None = None,
+    product: bool = False,
 ) -> None:
     """The inverse dynamics' last launch and :func:`torque_layer` in one: from ``terms`` (the
     inverse dynamics' terms, :func:`~.lagrangian.inverse_terms`) writes the torques ``tau``
     (P, 18) and ``y = act(pre + W_u u_std)`` (P, out) (:func:`head_torque_layer_kernel`, a block per
-    ``points`` points, 1 to :data:`TORQUE_MAX_POINTS`; default :func:`torque_points`)."""
+    ``points`` points, 1 to :data:`TORQUE_MAX_POINTS`; default :func:`torque_points`). ``pre`` is
+    the state part with its bias (:func:`torque_layer_pre`, float32) or, with ``product``, its bare
+    product (float32 or half) to which the bias is added here (:func:`torque_layer_state`)."""
     if points is None:
         points = torque_points(tau.shape[0])
     if not 1 <= points <= TORQUE_MAX_POINTS:
@@ -850,13 +870,40 @@ def head_torque_layer(
                          f"inverse_terms, got {len(terms)}")  # fmt: skip
     if not tau.is_contiguous:
         raise ValueError("head_torque_layer: tau must be contiguous (the CPU keeps each point's torques in its row)")
+    rows = tau.shape[0]
+    if product:
+        if pre.shape != (rows, layer.width) or pre.dtype not in (wp.float32, wp.float16):
+            raise ValueError(f"head_torque_layer: the state product must be float32 or half ({rows}, {layer.width}), "
+                             f"got {pre.dtype.__name__} {pre.shape}")  # fmt: skip
+        if y.shape != (rows, layer.width) or tau.shape != (rows, NQ):
+            raise ValueError(f"head_torque_layer: y must be ({rows}, {layer.width}), tau ({rows}, {NQ}); "
+                             f"got y {y.shape}, tau {tau.shape}")  # fmt: skip
+    else:
+        _pre_vec4(layer, pre, tau, y, "head_torque_layer")  # the shape checks
     tl = TorqueLayer()
-    tl.pre = _pre_vec4(layer, pre, tau, y, "head_torque_layer")
+    tl.pre_bias = layer.bias4 if product else layer.zero4
     tl.w_u, tl.shift = layer.w_u, layer.shift
     tl.act, tl.width = ACTIVATION_IDS[layer.activation], layer.width
-    blocks = (tau.shape[0] + points - 1) // points
-    wp.launch_tiled(head_torque_layer_kernel, dim=(blocks,), inputs=[*terms, tl, int(points)], outputs=[tau, y],
+    blocks = (rows + points - 1) // points
+    wp.launch_tiled(head_torque_layer_kernel, dim=(blocks,), inputs=[*terms, pre, tl, int(points)], outputs=[tau, y],
                     block_dim=TORQUE_THREADS, device=y.device)  # fmt: skip
+
+
+def torque_layer_state(
+    layer: SplitInputLayer, z: wp.array2d, pre: wp.array2d[float] | None, precision: str, backend: str, temps=None
+) -> tuple[wp.array2d, bool]:
+    """The state part of ``layer`` over the states ``z`` (P, 36), for :func:`head_torque_layer`:
+    where the product runs on cuBLAS, its bare product (the GEMM's buffer, half with ``float16``;
+    :func:`~.dense_cublas.forward_product`), so that no elementwise launch adds the bias; else
+    ``pre = z W_z^T + b`` into ``pre`` (:func:`torque_layer_pre`). Returns ``(state part,
+    product)``."""
+    if on_cublas(z.shape[0], backend):
+        return dense_cublas.forward_product(layer.state, z, precision, temps=temps), True
+    if pre is None:
+        raise ValueError("torque_layer_state: off cuBLAS the state part needs a torque_layer_pre buffer")
+    dense_forward(layer.state, (z.shape[1], layer.width), "linear", z, pre, precision=precision, backend=backend,
+                  temps=temps)  # fmt: skip
+    return pre, False
 
 
 def torque_layer_pre(layer: SplitInputLayer, rows: int, device) -> wp.array2d[float]:

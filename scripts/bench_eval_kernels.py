@@ -1,8 +1,9 @@
 """Latency of the inverse evaluation's two last kernels at the planner's sizes, with their checks.
 
 - ``head_torque_layer`` (the inverse dynamics' head and the reward's torque layer in one launch) at
-  each ``--points`` per block, against the two launches it replaces (``inverse_head_kernel`` then
-  ``torque_layer``). Every variant must equal the two launches bit for bit.
+  each ``--points`` per block, reading the state part as a float32 buffer with its bias or as the
+  bare half product of the float16 cuBLAS path, against the two launches it replaces
+  (``inverse_head_kernel`` then ``torque_layer``). Every variant must equal them bit for bit.
 - ``feature_returns`` (the reward's and value's last layers applied to pending float16 features,
   the discounted return and the root-force penalty), against a float64 NumPy reference.
 
@@ -114,8 +115,14 @@ def bench_head_torque_layer(rows: int, points: list[int], width: int, rng, devic
 
     terms = [r(rows, NQ * (NQ + 1) // 2), r(rows, NQ), r(rows, NQ), r(rows, NQ), r(rows, NQ, dt=wp.float16),
              r(rows, scale=0.3), r(rows, NQ, dt=wp.float16), r(rows, NQ), st, 1, 0.01]  # fmt: skip
+    # the state part as the float16 cuBLAS path leaves it (a bare half product) and as the float32
+    # buffer with the bias that the two launches read: the same values
+    prod = rng.standard_normal((rows, width)).astype(np.float16)
     pre = trajectory.torque_layer_pre(split, rows, device)
-    pre._pre_base.assign(rng.standard_normal(pre._pre_base.shape).astype(np.float32))
+    base = np.zeros(pre._pre_base.shape, np.float32)
+    base[:, :width] = prod.astype(np.float32) + split.bias4.numpy().reshape(-1)[:width]
+    pre._pre_base.assign(base)
+    prod = wp.array(prod, dtype=wp.float16, device=device)
     tau_ref = wp.zeros((rows, NQ), dtype=float, device=device)
     y_ref = wp.zeros((rows, width), dtype=wp.float16, device=device)
 
@@ -127,11 +134,13 @@ def bench_head_torque_layer(rows: int, points: list[int], width: int, rng, devic
             "us": timed(separate, repeats), "error": 0.0, "check": "reference"}]  # fmt: skip
     tau, y = wp.zeros_like(tau_ref), wp.zeros_like(y_ref)
     for n in points:
-        us = timed(lambda n=n: trajectory.head_torque_layer(split, pre, terms, tau, y, points=n), repeats)
-        err = max(float(np.abs(tau.numpy() - tau_ref.numpy()).max()),
-                  float(np.abs(y.numpy().astype(np.float32) - y_ref.numpy().astype(np.float32)).max()))  # fmt: skip
-        out.append({"kernel": "head_torque_layer", "points": rows, "variant": f"{n} points per block", "us": us,
-                    "error": err, "check": "bit-equal" if err == 0.0 else "MISMATCH"})  # fmt: skip
+        for what, state, product in (("float32 pre", pre, False), ("half product", prod, True)):
+            us = timed(lambda n=n, a=state, b=product: trajectory.head_torque_layer(split, a, terms, tau, y, points=n,
+                                                                                     product=b), repeats)  # fmt: skip
+            err = max(float(np.abs(tau.numpy() - tau_ref.numpy()).max()),
+                      float(np.abs(y.numpy().astype(np.float32) - y_ref.numpy().astype(np.float32)).max()))  # fmt: skip
+            out.append({"kernel": "head_torque_layer", "points": rows, "variant": f"{n} points, {what}", "us": us,
+                        "error": err, "check": "bit-equal" if err == 0.0 else "MISMATCH"})  # fmt: skip
     return out
 
 

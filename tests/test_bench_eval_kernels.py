@@ -25,11 +25,12 @@ def test_every_variant_is_timed_and_checked(tmp_path):
     with open(tmp_path / "eval_kernels.csv") as f:
         table = list(csv.DictReader(f))
     kernels = [r["kernel"] for r in table]
-    assert kernels == ["inverse_head + torque_layer"] + ["head_torque_layer"] * 3 + ["feature_returns"]
-    assert [r["variant"] for r in table[1:4]] == [f"{n} points per block" for n in (1, 3, 8)]
+    assert kernels == ["inverse_head + torque_layer"] + ["head_torque_layer"] * 6 + ["feature_returns"]
+    assert [r["variant"] for r in table[1:7]] == [f"{n} points, {w}" for n in (1, 3, 8)
+                                                  for w in ("float32 pre", "half product")]  # fmt: skip
     assert all(float(r["us"]) > 0 for r in table)
-    assert all(float(r["error"]) == 0.0 for r in table[:4])  # bit-equal to the two launches
-    assert 0.0 < float(table[4]["error"]) < script.RETURNS_TOL
+    assert all(float(r["error"]) == 0.0 for r in table[:7])  # bit-equal to the two launches
+    assert 0.0 < float(table[7]["error"]) < script.RETURNS_TOL
 
 
 def test_bad_arguments_name_the_problem(capsys):

@@ -24,6 +24,7 @@ def test_counts_one_evaluation(capsys):
     # the potential, force and value networks' two hidden layers and the reward's second, less the two pending
     assert lines["warp:forward_epilogue_vec8h_kernel"] == 5
     assert lines["warp:inverse_points_kernel"] == 1 and "torch.copy_" not in lines
+    assert "warp:forward_epilogue_flat_kernel" not in lines  # the reward's state part: a bare product
     assert "warp:sample_kernel" not in lines  # F draws the samples
     assert "warp:lagrangian_inputs_kernel" not in lines and "warp:reward_inputs_kernel" not in lines
     assert sum(lines.values()) == int(out.split()[0])

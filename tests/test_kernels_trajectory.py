@@ -277,8 +277,9 @@ def test_split_input_layer_matches_the_whole_layer(width, dtype):
 def test_head_torque_layer_is_the_head_then_the_torque_layer(full, dtype):
     """The fused launch writes the torques and the reward's first layer bit for bit as the inverse
     dynamics' head followed by the torque layer, on fresh random terms (full or diagonal mass,
-    float32 or half adjoints and activations), for one to the most points per block; it rejects
-    terms that are not the head's and block sizes out of range."""
+    float32 or half adjoints and activations), for one to the most points per block, with the
+    state part holding its bias or as a bare product; it rejects terms that are not the head's,
+    products of the wrong shape and block sizes out of range."""
     from pepc_warp.kernels.lagrangian import inverse_head_kernel
 
     rng = np.random.default_rng()
@@ -314,6 +315,18 @@ def test_head_torque_layer_is_the_head_then_the_torque_layer(full, dtype):
     assert np.abs(y.numpy()).max() > 0.1
     with pytest.raises(ValueError, match="the 11 inputs of inverse_terms"):
         trajectory.head_torque_layer(split, pre, terms[:-1], tau, y)
+    # the state part as a bare product (float32 or half), the bias added in the kernel: the same
+    # bits as the torque layer on pre = product + bias in float32
+    prod = rng.standard_normal((rows, 37)).astype(np.float32 if dtype == wp.float32 else np.float16)
+    base = np.zeros(pre._pre_base.shape, np.float32)
+    base[:, :37] = prod.astype(np.float32) + split.bias4.numpy().reshape(-1)[:37]
+    pre._pre_base.assign(base)
+    trajectory.torque_layer(split, pre, tau_ref, y_ref)
+    y = wp.full((rows, 37), np.nan, dtype=dtype, device=DEV)
+    trajectory.head_torque_layer(split, warr(prod, dtype), terms, tau, y, product=True)
+    np.testing.assert_array_equal(y.numpy(), y_ref.numpy())
+    with pytest.raises(ValueError, match="state product must be"):
+        trajectory.head_torque_layer(split, warr(prod[:, :36], dtype), terms, tau, y, product=True)
     assert trajectory.torque_points(8480) == 1 and trajectory.torque_points(1 << 19) == trajectory.TORQUE_POINTS
     for points in (0, trajectory.TORQUE_MAX_POINTS + 1):
         with pytest.raises(ValueError, match="points per block must be"):

@@ -6,7 +6,7 @@ import warp as wp
 
 from pepc_warp.kernels import cem, trajectory
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, StreamBranch, inverse_dynamics, inverse_terms
-from pepc_warp.kernels.mlp import Scratch, dense_forward, hidden_dtype, mlp_pending_features
+from pepc_warp.kernels.mlp import Scratch, hidden_dtype, mlp_pending_features, on_cublas
 
 from ._base import PlannerBase, network_inputs
 from .config import PlannerConfig
@@ -60,7 +60,9 @@ class InverseDynamicsPlanner(PlannerBase):
                                               nets.reward, self._x_reward_z, nets.value, self._x_value)  # fmt: skip
         # the reward's first layer, split: its state part beside the inverse dynamics, the torques' after
         self._reward_in = trajectory.split_input_layer(nets.reward)
-        self._reward_pre = trajectory.torque_layer_pre(self._reward_in, rows, dev)
+        on_gemm = on_cublas(rows, cfg.gemm)  # there the state part stays a bare product (torque_layer_state)
+        self._reward_pre = None if on_gemm else trajectory.torque_layer_pre(self._reward_in, rows, dev)
+        self._reward_state = None  # (state part, whether it is a bare product), from the reward's stream
         self._cq, self._cqd, self._cqdd = zeros(b, NQ), zeros(b, NQ), zeros(b, NQ)
         self.root_cmd = zeros(b, NQ - NU)
         """Root force of the first planned step [N], (B, 6)."""
@@ -94,9 +96,8 @@ class InverseDynamicsPlanner(PlannerBase):
         trajectory.finite_differences(self.samples, self.q0, self.qdot0, self.dt, self._q, self._qd, self._qdd,
                                       self._inputs, draw)  # fmt: skip
         with StreamBranch(self._reward_stream):
-            layer = self._reward_in
-            dense_forward(layer.state, (NZ, layer.width), "linear", self._x_reward_z, self._reward_pre,
-                          precision=cfg.precision, backend=cfg.gemm, temps=self._reward_temps)  # fmt: skip
+            self._reward_state = trajectory.torque_layer_state(self._reward_in, self._x_reward_z, self._reward_pre,
+                                                               cfg.precision, cfg.gemm, self._reward_temps)  # fmt: skip
         with StreamBranch(self._value_stream):
             self._value_features = mlp_pending_features(nets.value, self._x_value, self._value_scratch,
                                                  precision=cfg.precision, backend=cfg.gemm)  # fmt: skip
@@ -105,7 +106,8 @@ class InverseDynamicsPlanner(PlannerBase):
         tau = self._ws.tau[:rows]
         h0 = scratch.view(0, rows, self._reward_in.width, hidden_dtype(cfg.precision, cfg.gemm, rows))
         _join(self.device, self._reward_stream)
-        trajectory.head_torque_layer(self._reward_in, self._reward_pre, terms, tau, h0)  # the torques, then layer 0
+        state, product = self._reward_state
+        trajectory.head_torque_layer(self._reward_in, state, terms, tau, h0, product=product)  # torques, layer 0
         reward_h, reward_pending = mlp_pending_features(nets.reward, h0, scratch, precision=cfg.precision,
                                                         backend=cfg.gemm, first=1)  # fmt: skip
         _join(self.device, self._value_stream)
