@@ -440,8 +440,74 @@ def _torque_rows(tau: wp.array2d[float], p: int) -> wp.array[float]:
     ...
 
 
+@wp.func
+def _state_part(pre_in: wp.array2d(dtype=Any), layer: TorqueLayer, p: int, c: int) -> wp.vec4:
+    """vec4 column ``c`` of point ``p``'s state part plus ``layer.pre_bias`` and the shift (zero
+    past the layer's width)."""
+    o = 4 * c
+    z = wp.vec4(0.0)
+    for e in range(4):
+        if o + e < layer.width:
+            z[e] = float(pre_in[p, o + e])
+    return (z + layer.pre_bias[c]) + layer.shift[c]
+
+
+@wp.func
+def _store_column(y_out: wp.array2d(dtype=Any), layer: TorqueLayer, p: int, c: int, acc: wp.vec4):
+    """``act(acc)`` into vec4 column ``c`` of point ``p`` (not past the layer's width)."""
+    o = 4 * c
+    for e in range(4):
+        if o + e < layer.width:
+            y_out[p, o + e] = y_out.dtype(activate(layer.act, acc[e]))
+
+
 @wp.kernel(enable_backward=False)
 def head_torque_layer_kernel(
+    o_in: wp.array2d[float],
+    qddot_in: wp.array2d[float],
+    mq_in: wp.array2d[float],
+    mdv_in: wp.array2d[float],
+    gk_in: wp.array2d(dtype=Any),
+    gk_scale_in: wp.array[float],
+    gv_in: wp.array2d(dtype=Any),
+    h_in: wp.array2d[float],
+    st: InputStats,
+    full: int,
+    eps: float,
+    pre_in: wp.array2d(dtype=Any),
+    layer: TorqueLayer,
+    # outputs
+    tau_out: wp.array2d[float],
+    y_out: wp.array2d(dtype=Any),
+):
+    """:func:`~.lagrangian.inverse_head_kernel` and :func:`torque_layer_kernel` in one launch, a
+    block of :data:`TORQUE_THREADS` per point: its threads compute the point's 18 torques
+    (:func:`~.lagrangian.head_torque`) into shared memory and ``tau_out``, then, after a block
+    barrier, the layer's vec4 columns from the joint torques there and the state part ``pre_in``
+    (P, out; float32 or half) plus ``layer.pre_bias``. Each column's torque weights load as it
+    goes (few registers: the most blocks resident where points are few)."""
+    p, t = wp.tid()
+    n_t = wp.block_dim()
+    u = _torque_rows(tau_out, p)
+    i = t
+    while i < NQ:
+        v = head_torque(o_in, qddot_in, mq_in, mdv_in, gk_in, gk_scale_in, gv_in, h_in, st, full, eps, p, i)
+        u[i] = v
+        tau_out[p, i] = v
+        i += n_t
+    block_sync()
+    c = t
+    while c < layer.w_u.shape[1]:
+        acc = _state_part(pre_in, layer, p, c)
+        for j in range(NU):
+            acc += layer.w_u[j, c] * u[NROOT + j]
+        _store_column(y_out, layer, p, c, acc)
+        c += n_t
+    block_sync()  # the torques are read: safe to rewrite (where a block strides over points)
+
+
+@wp.kernel(enable_backward=False)
+def head_torque_points_kernel(
     o_in: wp.array2d[float],
     qddot_in: wp.array2d[float],
     mq_in: wp.array2d[float],
@@ -460,17 +526,13 @@ def head_torque_layer_kernel(
     tau_out: wp.array2d[float],
     y_out: wp.array2d(dtype=Any),
 ):
-    """:func:`~.lagrangian.inverse_head_kernel` and :func:`torque_layer_kernel` in one launch, a
-    block of :data:`TORQUE_THREADS` per ``points`` points: its threads compute those points' 18
-    torques (:func:`~.lagrangian.head_torque`) into shared memory and ``tau_out``, then, after a
-    block barrier, each thread loads the torque weights of a vec4 column and computes that column
-    of every point of the block from the joint torques there and the state part ``pre_in`` (P,
-    out; float32 or half) plus ``layer.pre_bias``."""
+    """:func:`head_torque_layer_kernel` with a block per ``points`` points: its threads compute
+    those points' torques into shared memory, then each thread loads the torque weights of a vec4
+    column into registers once and computes that column of every point of the block."""
     blk, t = wp.tid()
     n_t = wp.block_dim()
-    n_p = tau_out.shape[0]
     p0 = blk * points
-    here = wp.min(points, n_p - p0)
+    here = wp.min(points, tau_out.shape[0] - p0)
     u = _torque_rows(tau_out, p0)
     i = t
     while i < here * NQ:
@@ -486,21 +548,11 @@ def head_torque_layer_kernel(
         w = _WU()
         for j in range(NU):
             w[j] = layer.w_u[j, c]
-        shift = layer.shift[c]
-        bias = layer.pre_bias[c]
-        o = 4 * c
         for q in range(here):
-            p = p0 + q
-            z = wp.vec4(0.0)
-            for e in range(4):
-                if o + e < layer.width:
-                    z[e] = float(pre_in[p, o + e])
-            acc = (z + bias) + shift
+            acc = _state_part(pre_in, layer, p0 + q, c)
             for j in range(NU):
                 acc += w[j] * u[q * NQ + NROOT + j]
-            for e in range(4):
-                if o + e < layer.width:
-                    y_out[p, o + e] = y_out.dtype(activate(layer.act, acc[e]))
+            _store_column(y_out, layer, p0 + q, c, acc)
         c += n_t
     block_sync()  # the torques are read: safe to rewrite (where a block strides over blocks of points)
 
@@ -858,7 +910,8 @@ def head_torque_layer(
     """The inverse dynamics' last launch and :func:`torque_layer` in one: from ``terms`` (the
     inverse dynamics' terms, :func:`~.lagrangian.inverse_terms`) writes the torques ``tau``
     (P, 18) and ``y = act(pre + W_u u_std)`` (P, out) (:func:`head_torque_layer_kernel`, a block per
-    ``points`` points, 1 to :data:`TORQUE_MAX_POINTS`; default :func:`torque_points`). ``pre`` is
+    point, or :func:`head_torque_points_kernel`, a block per ``points`` points, 2 to
+    :data:`TORQUE_MAX_POINTS`; default :func:`torque_points`). ``pre`` is
     the state part with its bias (:func:`torque_layer_pre`, float32) or, with ``product``, its bare
     product (float32 or half) to which the bias is added here (:func:`torque_layer_state`)."""
     if points is None:
@@ -884,8 +937,12 @@ def head_torque_layer(
     tl.pre_bias = layer.bias4 if product else layer.zero4
     tl.w_u, tl.shift = layer.w_u, layer.shift
     tl.act, tl.width = ACTIVATION_IDS[layer.activation], layer.width
+    if points == 1:
+        wp.launch_tiled(head_torque_layer_kernel, dim=(rows,), inputs=[*terms, pre, tl], outputs=[tau, y],
+                        block_dim=TORQUE_THREADS, device=y.device)  # fmt: skip
+        return
     blocks = (rows + points - 1) // points
-    wp.launch_tiled(head_torque_layer_kernel, dim=(blocks,), inputs=[*terms, pre, tl, int(points)], outputs=[tau, y],
+    wp.launch_tiled(head_torque_points_kernel, dim=(blocks,), inputs=[*terms, pre, tl, int(points)], outputs=[tau, y],
                     block_dim=TORQUE_THREADS, device=y.device)  # fmt: skip
 
 

@@ -322,9 +322,10 @@ def test_head_torque_layer_is_the_head_then_the_torque_layer(full, dtype):
     base[:, :37] = prod.astype(np.float32) + split.bias4.numpy().reshape(-1)[:37]
     pre._pre_base.assign(base)
     trajectory.torque_layer(split, pre, tau_ref, y_ref)
-    y = wp.full((rows, 37), np.nan, dtype=dtype, device=DEV)
-    trajectory.head_torque_layer(split, warr(prod, dtype), terms, tau, y, product=True)
-    np.testing.assert_array_equal(y.numpy(), y_ref.numpy())
+    for points in (1, trajectory.TORQUE_MAX_POINTS):  # a block per point, and the kernel over blocks of points
+        y = wp.full((rows, 37), np.nan, dtype=dtype, device=DEV)
+        trajectory.head_torque_layer(split, warr(prod, dtype), terms, tau, y, points=points, product=True)
+        np.testing.assert_array_equal(y.numpy(), y_ref.numpy())
     with pytest.raises(ValueError, match="state product must be"):
         trajectory.head_torque_layer(split, warr(prod[:, :36], dtype), terms, tau, y, product=True)
     assert trajectory.torque_points(8480) == 1 and trajectory.torque_points(1 << 19) == trajectory.TORQUE_POINTS
