@@ -926,6 +926,26 @@ def _ahead_barrier(m: GridModel, g: int, blk: int, grid: int, phase_begin: int) 
 
 
 @wp.func
+def _item_spread(work: int, nb: int, nw: int, total: int, heads: bool) -> int:
+    """Blocks that a phase's ``total`` warp items are dealt round: all ``work`` blocks, or in the
+    heads phase, where the items fit the others' ``nw`` warps, those past the ``nb`` block items."""
+    if heads and work > nb and total <= (work - nb) * nw:
+        return work - nb
+    return work
+
+
+@wp.func
+def _first_item(blk: int, wid: int, work: int, nb: int, spread: int, total: int) -> int:
+    """Warp ``wid``'s first item in block ``blk`` (its later ones follow every ``spread * nw``):
+    item ``i`` goes to the block of rank ``i % spread``, ranks counted from block ``nb % work``
+    (past the block items); blocks of rank ``spread`` and up take none (``total``)."""
+    rank = (blk + work - nb % work) % work
+    if rank >= spread:
+        return total
+    return wid * spread + rank
+
+
+@wp.func
 def _phase(
     m: GridModel,
     s: GridState,
@@ -979,7 +999,10 @@ def _phase(
                     _grid_arrive(s.counter, gg - phase_begin)
                 _factor(m, s, blk - work, g + 1, buf, lane, lanes)
             return
-    # warp items: groups of ROWS outputs of any (robot, network); blocks past the block items first
+    # warp items: groups of ROWS outputs of any (robot, network), dealt round the blocks (item i to
+    # the block of rank i % spread, so that a phase of few items puts one or two on each SM rather
+    # than filling a few SMs' warps); ranks start past the block items, and in the heads phase,
+    # where its items fit the other blocks, those blocks take none
     ws = wp.min(lanes, WARP_SIZE)
     nw = lanes // ws
     wid = lane // ws
@@ -987,9 +1010,10 @@ def _phase(
     row = p * NETS
     last = row + NETS - 1
     per_robot = m.items[last, _I_FIRST] + m.items[last, _I_GROUPS]
-    first = (blk + work - nb % work) % work
-    item = first * nw + wid
-    while item < per_robot * nb:
+    total = per_robot * nb
+    spread = _item_spread(work, nb, nw, total, p == m.heads)
+    item = _first_item(blk, wid, work, nb, spread, total)
+    while item < total:
         b = item // per_robot
         r = item - b * per_robot
         n = int(NETS - 1)
@@ -997,7 +1021,7 @@ def _phase(
             if r < m.items[row + NETS - 1 - nn, _I_FIRST]:
                 n = NETS - 2 - nn
         _dense_item(m, s, row + n, n, b, (r - m.items[row + n, _I_FIRST]) * ROWS, wl, ws)
-        item += work * nw
+        item += spread * nw
 
 
 @functools.cache

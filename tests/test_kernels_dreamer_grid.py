@@ -135,3 +135,34 @@ def test_grid_bad_input():
     stamps = wp.zeros((roll.grid, roll.phases(3) + 1, 2), dtype=wp.int64, device=DEV)
     with pytest.raises(ValueError, match="phase stamps need a CUDA device"):
         dreamer_grid.grid_rollout(roll, q, q, q, q, q_rl, a_rl, stamps=stamps)
+
+
+@wp.kernel(enable_backward=False)
+def _deal_kernel(work: int, nb: int, nw: int, total: int, heads: int, taken: wp.array2d[int], count: wp.array[int]):
+    blk, wid = wp.tid()
+    spread = dreamer_grid._item_spread(work, nb, nw, total, heads != 0)
+    item = dreamer_grid._first_item(blk, wid, work, nb, spread, total)
+    while item < total:
+        wp.atomic_add(count, item, 1)
+        taken[blk, wid] += 1
+        item += spread * nw
+
+
+@pytest.mark.parametrize(("work", "nb", "nw", "total", "heads"), [
+    (15, 1, 8, 27, 0), (15, 1, 8, 128, 0), (15, 1, 8, 32, 1), (16, 1, 8, 200, 1), (132, 4, 8, 128, 0),
+    (16, 20, 8, 300, 1), (3, 1, 1, 7, 1),
+])  # fmt: skip
+def test_warp_items_are_dealt_round_the_blocks(work, nb, nw, total, heads):
+    """Every warp item of a phase goes to exactly one (block, warp), with CUDA's warps per block:
+    round the blocks first (at most one more on one block than on another), past the block items'
+    blocks, which in the heads phase take none where the others' warps hold every item."""
+    taken = wp.zeros((work, nw), dtype=int, device=DEV)
+    count = wp.zeros(total, dtype=int, device=DEV)
+    wp.launch(_deal_kernel, dim=(work, nw), inputs=[work, nb, nw, total, heads, taken, count], device=DEV)
+    np.testing.assert_array_equal(count.numpy(), 1)
+    per_block = taken.numpy().sum(1)
+    busy = (np.arange(work) + work - nb % work) % work  # each block's rank
+    spread = work - nb if heads and work > nb and total <= (work - nb) * nw else work
+    assert per_block[busy >= spread].sum() == 0
+    ranked = per_block[np.argsort(busy)][:spread]
+    assert ranked.max() - ranked.min() <= 1 and np.all(np.diff(ranked) <= 0)
