@@ -91,6 +91,9 @@ FACTOR_AHEAD_ON_CUDA = True
 19.4 -> 8.1 us, and the states after 16 steps within 2.1e-7 of float64's (as with the in-solve
 factor) at 1, 4 and 16 robots, the same bits in every repeat (``factor_ahead=False`` or
 ``bench_dreamer.py --grid-factor-ahead off`` opts out)."""
+SOLVE_ITEMS = 6
+"""Warp items of the solve phase: three groups of :data:`~.block_mlp.ROWS` of the 18 inputs of the
+mass's and the potential's input-layer adjoints."""
 EXTRA = 64
 """Floats per robot after the four networks' regions: ``Mdot qdot``, seed scale, torques."""
 E_MDV, E_SCALE, E_U = 0, 24, 32
@@ -417,6 +420,18 @@ __syncthreads();
 return 0;
 """
 
+_WARP_WAIT = """
+#if defined(__CUDA_ARCH__)
+if ((threadIdx.x & 31) == 0) {
+    volatile int* c = counter.data + index;
+    while (*c < target) { }
+    __threadfence();
+}
+__syncwarp();
+#endif
+return 0;
+"""
+
 _FENCE = """
 #if defined(__CUDA_ARCH__)
 __threadfence();
@@ -468,6 +483,14 @@ def _grid_wait(counter: wp.array[int], index: int, target: int) -> int:
     """Wait until ``counter[index] >= target`` (a barrier this block arrived at ahead, or a
     :func:`_signal`); orders the writes before it before this block's later reads. A no-op on the
     CPU."""
+    ...
+
+
+@wp.func_native(_WARP_WAIT)
+def _warp_wait(counter: wp.array[int], index: int, target: int) -> int:
+    """:func:`_grid_wait` for the calling warp alone (every lane of it calls): its first lane waits
+    until ``counter[index] >= target``, then orders the writes before it before the warp's later
+    reads. A no-op on the CPU."""
     ...
 
 
@@ -687,14 +710,17 @@ def _heads(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
     """Block item of robot ``b``: ``Mdot qdot``, the adjoint seed of K (scaled), the policy's
     torques and the record ``a_k``."""
     w = m.width
-    so = 0  # shared floats: o, do (W each), v, w = L^T v, wdot = Ldot^T v
+    so = 0  # shared floats: o, do (W each), v, w = L^T v, wdot = Ldot^T v, the actions, the joint angles
     sdo = w
     sv = 2 * w
     sw = sv + 32
     swd = sw + 32
+    sa = swd + 32
+    sj = sa + 16
     n_o = m.mass.dims[m.mass.n_layers]
     o_off = _off(m, MASS, 0)
     do_off = _off(m, MASS, 1)
+    a_off = _off(m, POLICY, 0)
     i = lane
     while i < n_o:
         buf[so + i] = _ldcg(s.act, b, o_off + i)
@@ -703,6 +729,9 @@ def _heads(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
     i = lane
     while i < NQ:
         buf[sv + i] = _ldcg(s.qdot, b, i)
+        if i < NU:  # (loaded with the rest rather than after the mass terms)
+            buf[sa + i] = _ldcg(s.act, b, a_off + i)
+            buf[sj + i] = _ldcg(s.q, b, NROOT + i)
         i += lanes
     block_sync()
     scale = _seed_scale(buf, sv)
@@ -748,12 +777,10 @@ def _heads(m: GridModel, s: GridState, k: int, b: int, buf: wp.array[float], lan
             s.act[b, e + E_MDV + i] = g * buf[sdo + i] * vi
             s.act[b, seed + i] = 0.5 * vi * vi * g * inv
             i += lanes
-    a_off = _off(m, POLICY, 0)
     i = lane
     while i < NU:
-        a = _ldcg(s.act, b, a_off + i)
-        jq = NROOT + i
-        s.act[b, e + E_U + i] = actuator(a, _ldcg(s.q, b, jq), buf[sv + jq], m.q_default[i], m.kp, m.kd,
+        a = buf[sa + i]
+        s.act[b, e + E_U + i] = actuator(a, buf[sj + i], buf[sv + NROOT + i], m.q_default[i], m.kp, m.kd,
                                          m.action_scale, m.torque_limit[i])  # fmt: skip
         s.a_rl[b, k, i] = a
         i += lanes
@@ -813,22 +840,59 @@ def _factor(m: GridModel, s: GridState, b: int, ready: int, buf: wp.array[float]
 
 
 @wp.func
+def _solve_operands(m: GridModel, s: GridState, b: int, ready: int, buf: wp.array[float], pre: int, sinv: int,
+                    lane: int, lanes: int):  # fmt: skip
+    """What the solve of robot ``b`` reads that earlier phases wrote, into shared memory by ``lanes``
+    lanes (whole warps): the actuator torques, the force, ``Mdot qdot``, q and qdot (32 floats each
+    from ``pre``), the seed scale (``pre + 160``) and, with factor blocks, ``M^-1`` (``sinv``), each
+    warp waiting for the flag to reach ``ready`` before it reads it (0: no wait)."""
+    e = m.extra
+    if m.full != 0 and m.ahead != 0:
+        if ready > 0:
+            _warp_wait(s.counter, _flag(s, b), ready)
+        c = lane
+        while c < NQ * NQ:
+            r = c // NQ
+            buf[sinv + c] = _ldcg3(s.m_inv, b, r, c - r * NQ)
+            c += lanes
+    i = lane
+    while i < NQ:
+        bu = float(0.0)
+        if i >= NROOT:
+            bu = _ldcg(s.act, b, e + E_U + i - NROOT)
+        buf[pre + i] = bu
+        buf[pre + 32 + i] = _ldcg(s.act, b, _off(m, FORCE, 0) + i)
+        buf[pre + 64 + i] = _ldcg(s.act, b, e + E_MDV + i)
+        buf[pre + 96 + i] = _ldcg(s.q, b, i)
+        buf[pre + 128 + i] = _ldcg(s.qdot, b, i)
+        i += lanes
+    if lane == 0:
+        buf[pre + 160] = _ldcg(s.act, b, e + E_SCALE)
+
+
+@wp.func
 def _solve(m: GridModel, s: GridState, k: int, b: int, ready: int, buf: wp.array[float], lane: int, lanes: int):
     """Block item of robot ``b``: dK/dx and dV/dx (the input layers' adjoints, by the block's
     warps), the forward dynamics solve, the step, the record ``q_{k+1}`` and the next inputs. With
     factor blocks the solve multiplies by their ``M^-1``, after waiting for the flag to reach
-    ``ready`` (0: no wait, the factor came from an earlier launch)."""
-    so = 0  # shared floats: o (W), rhs, solution (32 each), M^-1 (18 x 18, with factor blocks)
+    ``ready`` (0: no wait, the factor came from an earlier launch). The operands from earlier
+    phases (:func:`_solve_operands`) load while the six adjoint items run, in the warps past them
+    where the block has more than :data:`SOLVE_ITEMS` warps (CUDA), else after them."""
+    so = 0  # shared floats: o (W), rhs, solution (32 each), M^-1 (18 x 18, with factor blocks), operands
     srhs = m.width
     sol = srhs
     sinv = srhs + 64
+    spre = sinv + NQ * NQ
     ws = wp.min(lanes, WARP_SIZE)
     nw = lanes // ws
     wid = lane // ws
     wl = lane - wid * ws
+    spare = SOLVE_ITEMS * ws  # the first lane past the items' warps
+    if nw > SOLVE_ITEMS and lane >= spare:
+        _solve_operands(m, s, b, ready, buf, spre, sinv, lane - spare, lanes - spare)
     row = m.solve * NETS
     gi = wid
-    while gi < 6:  # three groups of 8 of the 18 inputs, for each of the two networks
+    while gi < SOLVE_ITEMS:  # three groups of 8 of the 18 inputs, for each of the two networks
         n = MASS
         if gi >= 3:
             n = POTENTIAL
@@ -840,33 +904,21 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, ready: int, buf: wp.array
         while i < n_o:
             buf[so + i] = _ldcg(s.act, b, _off(m, MASS, 0) + i)
             i += lanes
-    _fence()
-    block_sync()
-    e = m.extra
-    scale = _ldcg(s.act, b, e + E_SCALE)
+    if nw <= SOLVE_ITEMS:
+        _solve_operands(m, s, b, ready, buf, spre, sinv, lane, lanes)
+    block_sync()  # (orders the items' global writes before the block's reads: no fence needed)
+    scale = buf[spre + 160]
     gk = _off(m, MASS, 2)
     gv = _off(m, POTENTIAL, 2)
     i = lane
     while i < NQ:
-        bu = float(0.0)
-        if i >= NROOT:
-            bu = _ldcg(s.act, b, e + E_U + i - NROOT)
-        cor = _ldcg(s.act, b, e + E_MDV + i) - _ldcg(s.act, b, gk + i) * scale / m.mass.in_std[i]  # c = Mdot v - dK/dq
+        cor = buf[spre + 64 + i] - _ldcg(s.act, b, gk + i) * scale / m.mass.in_std[i]  # c = Mdot v - dK/dq
         g = _ldcg(s.act, b, gv + i) / m.potential.in_std[i]
-        buf[srhs + i] = bu + _ldcg(s.act, b, _off(m, FORCE, 0) + i) - cor - g
+        buf[srhs + i] = buf[spre + i] + buf[spre + 32 + i] - cor - g
         i += lanes
     if m.full != 0 and m.ahead != 0:  # M^-1 from the robot's factor block
-        if ready > 0:
-            _grid_wait(s.counter, _flag(s, b), ready)
-        else:
-            block_sync()
-        sol = srhs + 32
-        c = lane
-        while c < NQ * NQ:  # M^-1 into shared memory, all lanes' loads at once (not 18 per row's lane)
-            r = c // NQ
-            buf[sinv + c] = _ldcg3(s.m_inv, b, r, c - r * NQ)
-            c += lanes
         block_sync()
+        sol = srhs + 32
         i = lane
         while i < NQ:
             acc = float(0.0)
@@ -899,8 +951,8 @@ def _solve(m: GridModel, s: GridState, k: int, b: int, ready: int, buf: wp.array
     i = lane
     while i < NQ:
         qdd = buf[sol + i]
-        q = _ldcg(s.q, b, i)
-        v = _ldcg(s.qdot, b, i)
+        q = buf[spre + 96 + i]
+        v = buf[spre + 128 + i]
         q1 = q + v * dt + qdd * dt * dt
         s.q[b, i] = q1
         s.qdot[b, i] = v + qdd * dt
