@@ -371,62 +371,74 @@ class GridDreamerRollout:
 # --------------------------------------------------------------------------------------------
 # Native helpers
 
-_GRID_BARRIER = """
+# Barriers and flags as in CUTLASS's ``GenericBarrier``: arrive with ``fence.acq_rel.gpu`` and a relaxed
+# ``red``, wait by spinning on ``ld.acquire.gpu``, the block's barrier ordering the other threads'
+# accesses around the first thread's (rather than ``__threadfence`` before and after a volatile spin).
+_RELEASE = (
+    'asm volatile("fence.acq_rel.gpu;\\n\\tred.relaxed.gpu.global.{op}.s32 [%0], %1;" :: "l"(p), "r"(v) : "memory");'
+)
+_RELEASE_ADD = _RELEASE.format(op="add")
+_RELEASE_MAX = _RELEASE.format(op="max")
+_ACQUIRE_SPIN = """int seen;
+    do {
+        asm volatile("ld.acquire.gpu.global.b32 %0, [%1];" : "=r"(seen) : "l"(p) : "memory");
+    } while (seen < target);"""
+
+_GRID_BARRIER = f"""
 #if defined(__CUDA_ARCH__)
 __syncthreads();
-if (threadIdx.x == 0) {
-    __threadfence();
-    atomicAdd(counter.data + index, 1);
-    volatile int* c = counter.data + index;
-    while (*c < target) { }
-    __threadfence();
-}
+if (threadIdx.x == 0) {{
+    int* p = counter.data + index;
+    int v = 1;
+    {_RELEASE_ADD}
+    {_ACQUIRE_SPIN}
+}}
 __syncthreads();
 #endif
 return 0;
 """
 
-_GRID_ARRIVE = """
+_GRID_ARRIVE = f"""
 #if defined(__CUDA_ARCH__)
 __syncthreads();
-if (threadIdx.x == 0) {
-    __threadfence();
-    atomicAdd(counter.data + index, 1);
-}
+if (threadIdx.x == 0) {{
+    int* p = counter.data + index;
+    int v = 1;
+    {_RELEASE_ADD}
+}}
 #endif
 return 0;
 """
 
-_SIGNAL = """
+_SIGNAL = f"""
 #if defined(__CUDA_ARCH__)
 __syncthreads();
-if (threadIdx.x == 0) {
-    __threadfence();
-    atomicMax(counter.data + index, value);
-}
+if (threadIdx.x == 0) {{
+    int* p = counter.data + index;
+    int v = value;
+    {_RELEASE_MAX}
+}}
 #endif
 return 0;
 """
 
-_GRID_WAIT = """
+_GRID_WAIT = f"""
 #if defined(__CUDA_ARCH__)
-if (threadIdx.x == 0) {
-    volatile int* c = counter.data + index;
-    while (*c < target) { }
-    __threadfence();
-}
+if (threadIdx.x == 0) {{
+    int* p = counter.data + index;
+    {_ACQUIRE_SPIN}
+}}
 __syncthreads();
 #endif
 return 0;
 """
 
-_WARP_WAIT = """
+_WARP_WAIT = f"""
 #if defined(__CUDA_ARCH__)
-if ((threadIdx.x & 31) == 0) {
-    volatile int* c = counter.data + index;
-    while (*c < target) { }
-    __threadfence();
-}
+if ((threadIdx.x & 31) == 0) {{
+    int* p = counter.data + index;
+    {_ACQUIRE_SPIN}
+}}
 __syncwarp();
 #endif
 return 0;
