@@ -13,9 +13,9 @@
 #   2. cp .whl/m2/* /tmp/w/ && bash /tmp/w/install_min.sh && LIMIT=540 bash scripts/gpu_ab.sh run
 #                                                                     carry [".whl/m2", ".ab"]
 # `run` times, in priority order and only while LIMIT seconds allow (a step that finished in an
-# earlier call on the same machine is skipped): the Dreamer rollout (B = 1, 16; H = 16) of HEAD and
-# the last baseline; the B = 1 planner step (H = 8, 16; float16 on cuBLAS) of HEAD and the first
-# baseline, alternated twice; the three B = 1 targets in one run; CUPTI traces; the
+# earlier call on the same machine is skipped): HEAD's Dreamer rollout (B = 1, 16; H = 16; with its
+# difference from the layer path); the B = 1 planner step (H = 8, 16; float16 on cuBLAS) of HEAD and
+# the first baseline, alternated twice, with the last baseline's rollout after the first pair; the three B = 1 targets in one run; CUPTI traces; the
 # evaluation kernels; B = 4096, H = 8 of HEAD and the first baseline; the rollout's phase stamps.
 # Logs, CSVs and summary.txt go to $OUT (the device tool returns it), with the kernel cache as
 # wc.tgz to carry back as .ab/wc.tgz next time.
@@ -101,10 +101,10 @@ run)
   PL=(--horizons 8 16 --robots 1 --methods inverse_warp --precision float16 --gemm cublas)
   B4=(--horizons 8 --robots 4096 --methods inverse_warp --precision float16 --gemm cublas)
   step dreamer_head 60 300 "$R" scripts/bench_dreamer.py --out "$OUT/dreamer_head" "${DR[@]}"
-  step dreamer_base 60 240 "$LAST" scripts/bench_dreamer.py --out "$OUT/dreamer_base" "${DR[@]}"
   for k in 1 2; do
     step "planner_head_$k" 50 240 "$R" scripts/bench_planner.py --out "$OUT/planner_head_$k" "${PL[@]}"
     step "planner_base_$k" 50 240 "$FIRST" scripts/bench_planner.py --out "$OUT/planner_base_$k" "${PL[@]}"
+    [ "$k" -eq 1 ] && step dreamer_base 60 240 "$LAST" scripts/bench_dreamer.py --out "$OUT/dreamer_base" "${DR[@]}"
   done
   step targets 90 240 "$R" scripts/bench_planner.py --out "$OUT/targets" --horizons 16 --robots 1 \
       --methods inverse_warp inverse_torch forward_lnn_forward --precision float16 --gemm cublas
