@@ -13,7 +13,10 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
   over the grid, grid-wide barriers between the phases;
 - :mod:`.cem`: sampling, top-k elites, MPPI weights, refit with momentum, warm start, shift;
 - :mod:`.trajectory`: finite differences (with the networks' inputs), actuator, reward/value
-  inputs, returns (with the reward and value heads), commands.
+  inputs, the Dreamer rollout's records, commands;
+- :mod:`.torque_layer`: the reward's first layer split into its state and torque parts, the
+  torque part fused with the inverse dynamics' last launch;
+- :mod:`.returns`: discounted returns with the root-force penalty (with the reward and value heads).
 """
 
 from .cem import refit, sample, select_elites, shift, warm_start
@@ -49,11 +52,11 @@ from .mlp import (
     set_tile_config,
     standardize,
 )
+from .returns import discounted_returns, feature_returns
+from .torque_layer import SplitInputLayer, head_torque_layer, split_input_layer
 from .trajectory import (
     actuator_torques,
     broadcast_state,
-    discounted_returns,
-    feature_returns,
     finite_differences,
     first_point,
     forward_command,
@@ -78,6 +81,7 @@ __all__ = [
     "LagrangianWorkspace",
     "MLPWeights",
     "Scratch",
+    "SplitInputLayer",
     "TileConfig",
     "actuator_torques",
     "broadcast_state",
@@ -92,6 +96,7 @@ __all__ = [
     "forward_solve",
     "fused_dreamer_step",
     "grid_rollout",
+    "head_torque_layer",
     "forward_step",
     "hidden_dtype",
     "inverse_command",
@@ -110,6 +115,7 @@ __all__ = [
     "select_elites",
     "set_tile_config",
     "shift",
+    "split_input_layer",
     "split_state",
     "standardize",
     "state_inputs",

@@ -618,7 +618,7 @@ def mlp_pending_features(
     that layer's product: returns ``(features, pending)``, with ``pending`` True when ``features``
     is ``h W^T`` without the layer's bias and activation (a view of the product buffer in the
     GEMM's dtype, :func:`~.dense_cublas.forward_product`, valid until that buffer's next product),
-    for a consumer that adds them as it reads (:func:`~.trajectory.feature_returns`): one
+    for a consumer that adds them as it reads (:func:`~.returns.feature_returns`): one
     elementwise launch and one pass over the activations fewer. Otherwise ``features`` are
     :func:`mlp_features`' activations and ``pending`` is False."""
     last = len(net.layers) - 2

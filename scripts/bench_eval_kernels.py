@@ -42,7 +42,7 @@ except ImportError:
 import torch  # noqa: E402
 import warp as wp  # noqa: E402
 
-from pepc_warp.kernels import trajectory  # noqa: E402
+from pepc_warp.kernels import returns, torque_layer  # noqa: E402
 from pepc_warp.kernels.lagrangian import NQ, input_stats, inverse_head_kernel  # noqa: E402
 from pepc_warp.kernels.mlp import mlp_weights_from_torch  # noqa: E402
 from pepc_warp.models.mlp import MLP  # noqa: E402
@@ -71,9 +71,9 @@ def parse_args(argv=None):
     p.add_argument("--quick", action="store_true", help="one small size, 2 repeats (CPU smoke test)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
-    bad = [n for n in args.points if not 1 <= n <= trajectory.TORQUE_MAX_POINTS]
+    bad = [n for n in args.points if not 1 <= n <= torque_layer.TORQUE_MAX_POINTS]
     if bad:
-        p.error(f"--points must be 1..{trajectory.TORQUE_MAX_POINTS}, got {bad}")
+        p.error(f"--points must be 1..{torque_layer.TORQUE_MAX_POINTS}, got {bad}")
     if args.repeats < 1 or args.hidden < 1:
         p.error("--repeats and --hidden must be >= 1")
     return args
@@ -107,7 +107,7 @@ def bench_head_torque_layer(rows: int, points: list[int], width: int, rng, devic
     """Rows of the table for ``head_torque_layer`` over ``rows`` points (full mass, half adjoints
     and features)."""
     torch.manual_seed(int(rng.integers(1 << 30)))
-    split = trajectory.split_input_layer(mlp_weights_from_torch(MLP(48, 1, [width, width], "tanh"), device))
+    split = torque_layer.split_input_layer(mlp_weights_from_torch(MLP(48, 1, [width, width], "tanh"), device))
     st = input_stats(warp_networks(random_networks(hidden=(8,), seed=int(rng.integers(1 << 30))), device).dynamics)
 
     def r(*shape, dt=float, scale=1.0):
@@ -118,7 +118,7 @@ def bench_head_torque_layer(rows: int, points: list[int], width: int, rng, devic
     # the state part as the float16 cuBLAS path leaves it (a bare half product) and as the float32
     # buffer with the bias that the two launches read: the same values
     prod = rng.standard_normal((rows, width)).astype(np.float16)
-    pre = trajectory.torque_layer_pre(split, rows, device)
+    pre = torque_layer.torque_layer_pre(split, rows, device)
     base = np.zeros(pre._pre_base.shape, np.float32)
     base[:, :width] = prod.astype(np.float32) + split.bias4.numpy().reshape(-1)[:width]
     pre._pre_base.assign(base)
@@ -128,15 +128,15 @@ def bench_head_torque_layer(rows: int, points: list[int], width: int, rng, devic
 
     def separate():
         wp.launch(inverse_head_kernel, dim=(rows, NQ), inputs=terms, outputs=[tau_ref], device=device)
-        trajectory.torque_layer(split, pre, tau_ref, y_ref)
+        torque_layer.torque_layer(split, pre, tau_ref, y_ref)
 
     out = [{"kernel": "inverse_head + torque_layer", "points": rows, "variant": "two launches",
             "us": timed(separate, repeats), "error": 0.0, "check": "reference"}]  # fmt: skip
     tau, y = wp.zeros_like(tau_ref), wp.zeros_like(y_ref)
     for n in points:
         for what, state, product in (("float32 pre", pre, False), ("half product", prod, True)):
-            us = timed(lambda n=n, a=state, b=product: trajectory.head_torque_layer(split, a, terms, tau, y, points=n,
-                                                                                     product=b), repeats)  # fmt: skip
+            us = timed(lambda n=n, a=state, b=product: torque_layer.head_torque_layer(split, a, terms, tau, y, points=n,
+                                                                                       product=b), repeats)  # fmt: skip
             err = max(float(np.abs(tau.numpy() - tau_ref.numpy()).max()),
                       float(np.abs(y.numpy().astype(np.float32) - y_ref.numpy().astype(np.float32)).max()))  # fmt: skip
             out.append({"kernel": "head_torque_layer", "points": rows, "variant": f"{n} points, {what}", "us": us,
@@ -156,7 +156,7 @@ def bench_feature_returns(steps: int, trajs: int, width: int, rng, device, timed
     ret = wp.zeros((1, trajs), dtype=float, device=device)
     args = (wp.array(z_r, dtype=wp.float16, device=device), reward, wp.array(z_v, dtype=wp.float16, device=device),
             value, wp.array(tau, device=device), steps, GAMMA, ROOT_WEIGHT, False, np.inf, ret)  # fmt: skip
-    us = timed(lambda: trajectory.feature_returns(*args, reward_pending=True, value_pending=True), repeats)
+    us = timed(lambda: returns.feature_returns(*args, reward_pending=True, value_pending=True), repeats)
 
     def head(net, z):
         hidden, last = net.layers[-2], net.layers[-1]

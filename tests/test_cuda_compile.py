@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from pepc_warp.kernels import dense_epilogue, dreamer_grid, lagrangian, trajectory
+from pepc_warp.kernels import dense_epilogue, dreamer_grid, lagrangian, returns, torque_layer, trajectory
 from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks
 from pepc_warp.robots import go1
 
@@ -68,6 +68,6 @@ def test_grid_rollout_kernels_compile_for_sm90(tmp_path):
 def test_evaluation_modules_compile_for_sm90(overloads, tmp_path):
     """The evaluation's modules with the overloads the planner launches, the torque kernels over
     blocks of points (shared torque rows) and the half-vector epilogues among them."""
-    assert trajectory.head_torque_points_kernel.overloads, "the CPU runs made no overload of the points kernel"
-    for module in (trajectory, dense_epilogue, lagrangian):
+    assert torque_layer.head_torque_points_kernel.overloads, "the CPU runs made no overload of the points kernel"
+    for module in (trajectory, torque_layer, returns, dense_epilogue, lagrangian):
         _compile(module, tmp_path)

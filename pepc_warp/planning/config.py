@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from pepc_warp.kernels.mlp import GEMM_BACKENDS, PRECISIONS
-from pepc_warp.kernels.trajectory import PENALTIES
+from pepc_warp.kernels.returns import PENALTIES
 from pepc_warp.robots import go1
 
 WEIGHTINGS = ("elite", "mppi")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from pepc_warp.kernels import trajectory
+from pepc_warp.kernels import returns, trajectory
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_step
 from pepc_warp.kernels.mlp import Scratch, mlp_forward
 from pepc_warp.robots import go1
@@ -79,8 +79,8 @@ class ForwardDynamicsPlanner(PlannerBase):
                          backend=cfg.gemm, beside=reward)  # fmt: skip
         trajectory.state_inputs(self._fq, self._fqd, nets.value.in_mean, nets.value.in_std, self._x_value)
         mlp_forward(nets.value, self._x_value, self._value, self._ws.scratch, precision=cfg.precision, backend=cfg.gemm)
-        trajectory.discounted_returns(self._reward, self._root, self._value, h, cfg.gamma, 0.0, False,
-                                      self.root_limit, self.returns)  # fmt: skip
+        returns.discounted_returns(self._reward, self._root, self._value, h, cfg.gamma, 0.0, False,
+                                   self.root_limit, self.returns)  # fmt: skip
 
     def _command(self) -> None:
         cfg = self.config

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from pepc_warp.kernels import cem, trajectory
+from pepc_warp.kernels import cem, returns, torque_layer, trajectory
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, StreamBranch, inverse_dynamics, inverse_terms
 from pepc_warp.kernels.mlp import Scratch, hidden_dtype, mlp_pending_features, on_cublas
 
@@ -59,9 +59,9 @@ class InverseDynamicsPlanner(PlannerBase):
         self._inputs = trajectory.PointInputs(self._ws.stats, self._ws.point_inputs(rows, cfg.precision, cfg.gemm),
                                               nets.reward, self._x_reward_z, nets.value, self._x_value)  # fmt: skip
         # the reward's first layer, split: its state part beside the inverse dynamics, the torques' after
-        self._reward_in = trajectory.split_input_layer(nets.reward)
+        self._reward_in = torque_layer.split_input_layer(nets.reward)
         on_gemm = on_cublas(rows, cfg.gemm)  # there the state part stays a bare product (torque_layer_state)
-        self._reward_pre = None if on_gemm else trajectory.torque_layer_pre(self._reward_in, rows, dev)
+        self._reward_pre = None if on_gemm else torque_layer.torque_layer_pre(self._reward_in, rows, dev)
         self._reward_state = None  # (state part, whether it is a bare product), from the reward's stream
         self._cq, self._cqd, self._cqdd = zeros(b, NQ), zeros(b, NQ), zeros(b, NQ)
         self.root_cmd = zeros(b, NQ - NU)
@@ -96,8 +96,9 @@ class InverseDynamicsPlanner(PlannerBase):
         trajectory.finite_differences(self.samples, self.q0, self.qdot0, self.dt, self._q, self._qd, self._qdd,
                                       self._inputs, draw)  # fmt: skip
         with StreamBranch(self._reward_stream):
-            self._reward_state = trajectory.torque_layer_state(self._reward_in, self._x_reward_z, self._reward_pre,
-                                                               cfg.precision, cfg.gemm, self._reward_temps)  # fmt: skip
+            self._reward_state = torque_layer.torque_layer_state(
+                self._reward_in, self._x_reward_z, self._reward_pre, cfg.precision, cfg.gemm, self._reward_temps
+            )
         with StreamBranch(self._value_stream):
             self._value_features = mlp_pending_features(nets.value, self._x_value, self._value_scratch,
                                                  precision=cfg.precision, backend=cfg.gemm)  # fmt: skip
@@ -107,14 +108,14 @@ class InverseDynamicsPlanner(PlannerBase):
         h0 = scratch.view(0, rows, self._reward_in.width, hidden_dtype(cfg.precision, cfg.gemm, rows))
         _join(self.device, self._reward_stream)
         state, product = self._reward_state
-        trajectory.head_torque_layer(self._reward_in, state, terms, tau, h0, product=product)  # torques, layer 0
+        torque_layer.head_torque_layer(self._reward_in, state, terms, tau, h0, product=product)  # torques, layer 0
         reward_h, reward_pending = mlp_pending_features(nets.reward, h0, scratch, precision=cfg.precision,
                                                         backend=cfg.gemm, first=1)  # fmt: skip
         _join(self.device, self._value_stream)
         value_h, value_pending = self._value_features
-        trajectory.feature_returns(reward_h, nets.reward, value_h, nets.value, tau, cfg.horizon, cfg.gamma,
-                                   cfg.root_force_weight, cfg.root_force_penalty == "squared", self.root_limit,
-                                   self.returns, reward_pending, value_pending)  # fmt: skip
+        returns.feature_returns(reward_h, nets.reward, value_h, nets.value, tau, cfg.horizon, cfg.gamma,
+                                cfg.root_force_weight, cfg.root_force_penalty == "squared", self.root_limit,
+                                self.returns, reward_pending, value_pending)  # fmt: skip
 
     def _command(self) -> None:
         cfg = self.config

@@ -1,0 +1,253 @@
+"""Discounted returns of the planners' trajectories with the root-force penalty, each kernel beside
+its launcher: from the rewards and values (:func:`discounted_returns`), or with the reward and
+value networks' last layers applied to their last hidden features (:func:`feature_returns`).
+
+Point layout: the trajectory points of all robots and samples form the rows of (P, ...) arrays
+with ``P = H * B * S`` and row ``p = k * (B * S) + b * S + s`` (step-major, so one step of every
+rollout is a contiguous block, as the forward rollout produces them).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import warp as wp
+
+from .activations import ACTIVATION_IDS, activate
+from .cem import DISCARDED
+from .lagrangian import NQ, NROOT
+from .mlp import MLPWeights
+
+PENALTIES = ("norm", "squared")
+"""Root-force penalty per step: ``||tau[:6]||`` or ``||tau[:6]||^2``."""
+
+
+@wp.kernel(enable_backward=False)
+def returns_kernel(
+    reward_in: wp.array2d[float],
+    root_in: wp.array[float],
+    value_in: wp.array2d[float],
+    n_steps: int,
+    gamma: float,
+    root_weight: float,
+    squared: int,
+    root_limit: float,
+    # outputs
+    returns_out: wp.array2d[float],
+):
+    """``R = sum_k gamma^k r_k - lambda sum_k pen(||f_root,k||) + gamma^H V(z_H)``; trajectories
+    with any ``||f_root,k|| > root_limit``, or whose return is not finite (a blown-up model, or
+    a value past float16's range in half storage), get :data:`~pepc_warp.kernels.cem.DISCARDED`,
+    so that they never become elites."""
+    b, s = wp.tid()
+    n_s = returns_out.shape[1]
+    n_bs = returns_out.shape[0] * n_s
+    j = b * n_s + s
+    ret = wp.float32(0.0)
+    pen = wp.float32(0.0)
+    disc = wp.float32(1.0)
+    worst = wp.float32(0.0)
+    for k in range(n_steps):
+        p = k * n_bs + j
+        ret += disc * reward_in[p, 0]
+        f = root_in[p]
+        worst = wp.max(worst, f)
+        if squared != 0:
+            pen += f * f
+        else:
+            pen += f
+        disc *= gamma
+    ret += disc * value_in[j, 0] - root_weight * pen
+    if worst > root_limit or not wp.isfinite(ret) or not wp.isfinite(worst):
+        ret = DISCARDED
+    returns_out[b, s] = ret
+
+
+def discounted_returns(
+    reward: wp.array2d[float],
+    root: wp.array[float],
+    value: wp.array2d[float],
+    horizon: int,
+    gamma: float,
+    root_weight: float,
+    squared: bool,
+    root_limit: float,
+    returns: wp.array2d[float],
+) -> None:
+    """Returns (B, S) from step-major rewards (H*B*S, 1), root norms (H*B*S,), values (B*S, 1)."""
+    wp.launch(returns_kernel, dim=returns.shape,
+              inputs=[reward, root, value, int(horizon), float(gamma), float(root_weight), int(squared),
+                      float(root_limit)],
+              outputs=[returns], device=returns.device)  # fmt: skip
+
+
+RETURN_THREADS = 256
+"""Threads per trajectory of :func:`feature_returns` (CUDA; one on the CPU). At [256] features and
+H = 16 each thread loads 16 reward features, all independent of one another."""
+
+
+@wp.struct
+class FeatureHead:
+    """How :func:`feature_returns_kernel` reads a network's output off its last hidden features."""
+
+    weight: wp.array2d[float]
+    """The last (linear, one output) layer's weight, (1, W)."""
+    bias: wp.array[float]
+    """Its bias, (1,)."""
+    hidden_bias: wp.array[float]
+    """The last hidden layer's bias (W,), added to pending features (``act >= 0``)."""
+    act: int
+    """-1: the features are activations; else they are the last hidden layer's pending product
+    (:func:`~.mlp.mlp_pending_features`), to which ``hidden_bias`` and this activation (an
+    :data:`~.activations.ACTIVATION_IDS` value) are applied here."""
+
+
+def feature_head(net: MLPWeights, pending: bool) -> FeatureHead:
+    """:class:`FeatureHead` of ``net``, whose features are pending products or activations."""
+    head = FeatureHead()
+    head.weight, head.bias = net.layers[-1].weight, net.layers[-1].bias
+    head.hidden_bias = net.layers[-2].bias if pending else head.bias
+    head.act = ACTIVATION_IDS[net.activation] if pending else -1
+    return head
+
+
+@wp.func
+def _feature(h_in: wp.array2d(dtype=Any), head: FeatureHead, row: int, c: int) -> float:
+    """Column ``c`` of feature row ``row``, activated if pending (the head's weight not applied)."""
+    x = float(h_in[row, c])
+    if head.act >= 0:
+        x = activate(head.act, x + head.hidden_bias[c])
+    return x
+
+
+@wp.kernel(enable_backward=False)
+def feature_returns_kernel(
+    reward_h_in: wp.array2d(dtype=Any),
+    reward_head: FeatureHead,
+    value_h_in: wp.array2d(dtype=Any),
+    value_head: FeatureHead,
+    tau_in: wp.array2d[float],
+    n_steps: int,
+    gamma: float,
+    root_weight: float,
+    squared: int,
+    root_limit: float,
+    # outputs
+    returns_out: wp.array2d[float],
+):
+    """:func:`returns_kernel`'s return with the reward and value networks' last (linear, one
+    output) layers applied here to their last hidden features, ``r_k = w . h_k + b`` (with
+    pending features also the last hidden layer's bias and activation, :class:`FeatureHead`), and
+    the root force ``||tau_k[:6]||`` taken from the torques: one block of :data:`RETURN_THREADS`
+    threads per trajectory ``j = b * S + s``. The threads split the (step, column) products of all
+    steps at once, so that each issues a few independent loads rather than a chain of one per
+    step; then a block sum (and max of the root forces)."""
+    j, t = wp.tid()
+    n_t = wp.block_dim()
+    n_s = returns_out.shape[1]
+    n_bs = returns_out.shape[0] * n_s
+    width_r = reward_h_in.shape[1]
+    width_v = value_h_in.shape[1]
+    ret = wp.float32(0.0)
+    worst = wp.float32(0.0)
+    # sum_k gamma^k w . h_k: each thread takes columns c and, where the width divides the block,
+    # every (n_t / width)-th step of its one column, so the column's weight and bias load once and
+    # gamma^k is a running product (no division or pow per term); four loads in flight
+    c = t
+    k0 = int(0)
+    ks = int(1)
+    if width_r <= n_t and n_t % width_r == 0:
+        c = t % width_r
+        k0 = t // width_r
+        ks = n_t // width_r
+    g1 = wp.pow(gamma, float(ks))
+    g2 = g1 * g1
+    g3 = g2 * g1
+    g4 = g2 * g2
+    while c < width_r:
+        col = wp.float32(0.0)
+        disc = wp.pow(gamma, float(k0))
+        k = k0
+        while k + 3 * ks < n_steps:
+            h0 = _feature(reward_h_in, reward_head, k * n_bs + j, c)
+            h1 = _feature(reward_h_in, reward_head, (k + ks) * n_bs + j, c)
+            h2 = _feature(reward_h_in, reward_head, (k + 2 * ks) * n_bs + j, c)
+            h3 = _feature(reward_h_in, reward_head, (k + 3 * ks) * n_bs + j, c)
+            col += disc * ((h0 + g1 * h1) + (g2 * h2 + g3 * h3))
+            disc *= g4
+            k += 4 * ks
+        while k < n_steps:
+            col += disc * _feature(reward_h_in, reward_head, k * n_bs + j, c)
+            disc *= g1
+            k += ks
+        ret += col * reward_head.weight[0, c]
+        c += n_t
+    k = t
+    while k < n_steps:  # the steps' bias and root-force penalty
+        p = k * n_bs + j
+        f2 = wp.float32(0.0)
+        for d in range(NROOT):
+            f2 += tau_in[p, d] * tau_in[p, d]
+        f = wp.sqrt(f2)
+        worst = wp.max(worst, f)
+        pen = f
+        if squared != 0:
+            pen = f2
+        ret += wp.pow(gamma, float(k)) * reward_head.bias[0] - root_weight * pen
+        k += n_t
+    disc_h = wp.pow(gamma, float(n_steps))
+    c = t
+    while c < width_v:  # gamma^H V(z_H)
+        ret += disc_h * _feature(value_h_in, value_head, j, c) * value_head.weight[0, c]
+        c += n_t
+    if t == 0:
+        ret += disc_h * value_head.bias[0]
+    total = wp.tile_sum(wp.tile(ret))
+    top = wp.tile_max(wp.tile(worst))
+    if t == 0:
+        r = total[0]
+        if top[0] > root_limit or not wp.isfinite(r):
+            r = DISCARDED
+        returns_out[j // n_s, j % n_s] = r
+
+
+def feature_returns(
+    reward_h: wp.array2d,
+    reward: MLPWeights,
+    value_h: wp.array2d,
+    value: MLPWeights,
+    tau: wp.array2d[float],
+    horizon: int,
+    gamma: float,
+    root_weight: float,
+    squared: bool,
+    root_limit: float,
+    returns: wp.array2d[float],
+    reward_pending: bool = False,
+    value_pending: bool = False,
+) -> None:
+    """Returns (B, S) from the reward's last hidden features (H*B*S, W_r) (step-major), the
+    value's of the terminal states (B*S, W_v) and the torques (H*B*S, 18), whose first 6 are the
+    root force; the two networks' last layers are applied here (:func:`feature_returns_kernel`).
+    The features are activations (:func:`~.mlp.mlp_features`), or with ``reward_pending`` /
+    ``value_pending`` the last hidden layer's product without its bias and activation
+    (:func:`~.mlp.mlp_pending_features`), which are applied here too."""
+    n_bs = returns.shape[0] * returns.shape[1]
+    for name, net, h, rows in (("reward", reward, reward_h, horizon * n_bs), ("value", value, value_h, n_bs)):
+        if net.out_dim != 1 or h.shape != (rows, net.dims[-2]):
+            raise ValueError(f"feature_returns: the {name} network must end in one output and its features be "
+                             f"({rows}, {net.dims[-2]}); got out_dim {net.out_dim}, features {h.shape}")  # fmt: skip
+    for name, net, pending in (("reward", reward, reward_pending), ("value", value, value_pending)):
+        if pending and len(net.layers) < 2:
+            raise ValueError(f"feature_returns: pending {name} features need a hidden layer, got dims {net.dims}")
+    if tau.shape != (horizon * n_bs, NQ):
+        raise ValueError(f"feature_returns: tau must be ({horizon * n_bs}, {NQ}), got {tau.shape}")
+    wp.launch_tiled(
+        feature_returns_kernel,
+        dim=(n_bs,),
+        inputs=[reward_h, feature_head(reward, reward_pending), value_h, feature_head(value, value_pending), tau]
+        + [int(horizon), float(gamma), float(root_weight), int(squared), float(root_limit)],
+        outputs=[returns],
+        block_dim=RETURN_THREADS,
+        device=returns.device,
+    )

@@ -1,0 +1,131 @@
+"""Reward inputs and discounted returns (with the reward and value heads) against PyTorch float64."""
+
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from pepc_warp.kernels import returns, trajectory
+from pepc_warp.kernels.cem import DISCARDED
+from pepc_warp.kernels.mlp import mlp_weights_from_torch
+from pepc_warp.models.mlp import MLP
+
+DEV = "cpu"
+
+TOL = 1e-4
+
+
+def rel_err(a, b) -> float:
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
+
+
+def warr(x, dtype=float):
+    return wp.array(np.asarray(x), dtype=dtype, device=DEV)
+
+
+@pytest.mark.parametrize("penalty", ["norm", "squared"])
+def test_reward_inputs_and_returns(penalty):
+    rng = np.random.default_rng(2)
+    b, s, h = 2, 5, 3
+    p = h * b * s
+    q, qd, tau = (rng.standard_normal((p, 18)).astype(np.float32) for _ in range(3))
+    mean, std = rng.standard_normal(48).astype(np.float32), (0.5 + rng.random(48)).astype(np.float32)
+    x = wp.zeros((p, 48), dtype=float, device=DEV)
+    root = wp.zeros(p, dtype=float, device=DEV)
+    trajectory.reward_inputs(warr(q), warr(qd), warr(tau), 6, 0, warr(mean), warr(std), x, root)
+    x_ref = (np.concatenate([q, qd, tau[:, 6:]], 1).astype(np.float64) - mean) / std
+    assert rel_err(x.numpy(), x_ref) < TOL
+    root_ref = np.linalg.norm(tau[:, :6].astype(np.float64), axis=1)
+    assert rel_err(root.numpy(), root_ref) < TOL
+    reward = rng.standard_normal((p, 1)).astype(np.float32)
+    value = rng.standard_normal((b * s, 1)).astype(np.float32)
+    gamma, lam = 0.9, 0.3
+    limit = float(np.sort(root_ref.reshape(h, b * s).max(0))[b * s // 2])
+    ret = wp.zeros((b, s), dtype=float, device=DEV)
+    returns.discounted_returns(warr(reward), root, warr(value), h, gamma, lam, penalty == "squared", limit, ret)
+    r = reward[:, 0].astype(np.float64).reshape(h, b * s)
+    f = root_ref.reshape(h, b * s)
+    pen = (f * f if penalty == "squared" else f).sum(0)
+    ret_ref = (gamma ** np.arange(h))[:, None].__mul__(r).sum(0) - lam * pen + gamma**h * value[:, 0]
+    ret_ref = np.where(f.max(0) > limit, DISCARDED, ret_ref).reshape(b, s)
+    kept = ret_ref > DISCARDED / 2
+    assert 0 < kept.sum() < kept.size
+    np.testing.assert_array_equal(ret.numpy() <= DISCARDED / 2, ~kept)
+    assert rel_err(ret.numpy()[kept], ret_ref[kept]) < TOL
+    # a non-finite reward, value or root force (an overflow) discards its trajectory, not its robot
+    reward[1 * b * s + 0, 0], value[3, 0] = np.nan, np.inf
+    root_bad = root.numpy().copy()
+    root_bad[2 * b * s + 4] = np.nan
+    returns.discounted_returns(warr(reward), warr(root_bad), warr(value), h, gamma, lam, penalty == "squared",
+                               np.inf, ret)  # fmt: skip
+    bad = np.zeros(b * s, bool)
+    bad[[0, 3, 4]] = True
+    got = ret.numpy().reshape(-1)
+    np.testing.assert_array_equal(got <= DISCARDED / 2, bad)
+    assert np.all(np.isfinite(got))
+
+
+@pytest.mark.parametrize("penalty", ["norm", "squared"])
+@pytest.mark.parametrize("dtype", [wp.float32, wp.float16])
+def test_feature_returns_apply_the_heads(penalty, dtype):
+    """The returns kernel applies the reward's and value's last layers to their features and takes
+    the root forces from the torques; it matches float64 on fresh inputs (float32 or half
+    features), discards the trajectories over the root-force limit or with a non-finite reward,
+    value or root force, and rejects a head that is not one output."""
+    rng = np.random.default_rng()
+    b, s, h, wr, wv = 2, 5, 3, 40, 24  # widths past the 32 lanes, not multiples of them
+    p = h * b * s
+    torch.manual_seed(int(rng.integers(1 << 30)))
+    reward_net = mlp_weights_from_torch(MLP(48, 1, [wr]), DEV)
+    value_net = mlp_weights_from_torch(MLP(36, 1, [wv]), DEV)
+    feat_r = rng.uniform(-1, 1, (p, wr)).astype(np.float16).astype(np.float32)
+    feat_v = rng.uniform(-1, 1, (b * s, wv)).astype(np.float16).astype(np.float32)
+    tau = (3.0 * rng.standard_normal((p, 18))).astype(np.float32)
+    gamma, lam = 0.9, 0.3
+
+    def head(net, x):
+        layer = net.layers[-1]
+        return x.astype(np.float64) @ layer.weight.numpy()[0].astype(np.float64) + float(layer.bias.numpy()[0])
+
+    r = head(reward_net, feat_r).reshape(h, b * s)
+    f = np.linalg.norm(tau[:, :6].astype(np.float64), axis=1).reshape(h, b * s)
+    pen = (f * f if penalty == "squared" else f).sum(0)
+    ret_ref = (gamma ** np.arange(h))[:, None].__mul__(r).sum(0) - lam * pen + gamma**h * head(value_net, feat_v)
+    worst = np.sort(f.max(0))
+    limit = float(0.5 * (worst[b * s // 2] + worst[b * s // 2 + 1]))  # between two trajectories' worst
+    ret_ref = np.where(f.max(0) > limit, DISCARDED, ret_ref).reshape(b, s)
+    kept = ret_ref > DISCARDED / 2
+    assert 0 < kept.sum() < kept.size
+    ret = wp.zeros((b, s), dtype=float, device=DEV)
+
+    def run(fr, fv, t, lim):
+        returns.feature_returns(warr(fr, dtype), reward_net, warr(fv, dtype), value_net, warr(t), h, gamma, lam,
+                                penalty == "squared", lim, ret)  # fmt: skip
+        return ret.numpy()
+
+    got = run(feat_r, feat_v, tau, limit)
+    np.testing.assert_array_equal(got <= DISCARDED / 2, ~kept)
+    assert rel_err(got[kept], ret_ref[kept]) < TOL
+    # pending features: the last hidden layer's products, bias and tanh added by the kernel
+    z_r, z_v = (rng.uniform(-1.5, 1.5, (n, w)).astype(np.float16).astype(np.float32) for n, w in ((p, wr), (b * s, wv)))
+    f_r = np.tanh(z_r + reward_net.layers[0].bias.numpy())
+    f_v = np.tanh(z_v + value_net.layers[0].bias.numpy())
+    returns.feature_returns(warr(z_r, dtype), reward_net, warr(z_v, dtype), value_net, warr(tau), h, gamma, lam,
+                            penalty == "squared", np.inf, ret, reward_pending=True, value_pending=True)  # fmt: skip
+    got = ret.numpy()
+    assert rel_err(got, run(f_r, f_v, tau, np.inf)) < TOL  # as on the activations, in float32
+    ref = ((gamma ** np.arange(h))[:, None] * head(reward_net, f_r).reshape(h, b * s)).sum(0) - lam * pen
+    ref += gamma**h * head(value_net, f_v)
+    assert rel_err(got.reshape(-1), ref) < TOL
+    feat_r[1 * b * s + 0, 3], feat_v[3, 0], tau[2 * b * s + 4, 2] = np.nan, np.inf, np.nan
+    got = run(feat_r, feat_v, tau, np.inf).reshape(-1)
+    bad = np.zeros(b * s, bool)
+    bad[[0, 3, 4]] = True
+    np.testing.assert_array_equal(got <= DISCARDED / 2, bad)
+    assert np.all(np.isfinite(got))
+    two = mlp_weights_from_torch(MLP(36, 2, [wv]), DEV)
+    with pytest.raises(ValueError, match="value network must end in one output"):
+        returns.feature_returns(warr(feat_r), reward_net, warr(feat_v), two, warr(tau), h, gamma, lam, False, limit,
+                                ret)  # fmt: skip
