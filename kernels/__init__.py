@@ -10,7 +10,8 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
 - :mod:`.block_mlp`: whole MLPs inside one thread block (forward, tangent, adjoint), and
   :mod:`.dreamer_step`: the Dreamer rollout's four networks in one launch per step;
 - :mod:`.dreamer_grid`: the whole Dreamer rollout of a few robots in one launch, each layer spread
-  over the grid, grid-wide barriers between the phases;
+  over the grid, grid-wide barriers between the phases (:mod:`.dreamer_grid_phases`: the phases;
+  :mod:`.grid_sync`: the barriers, flags and L2 loads);
 - :mod:`.cem`: sampling, top-k elites, MPPI weights, refit with momentum, warm start, shift;
 - :mod:`.trajectory`: finite differences (with the networks' inputs), actuator, reward/value
   inputs, the Dreamer rollout's records, commands;

@@ -9,7 +9,7 @@ import pytest
 import torch
 import warp as wp
 
-from pepc_warp.kernels import dreamer_grid, trajectory
+from pepc_warp.kernels import dreamer_grid, dreamer_grid_phases, trajectory
 from pepc_warp.kernels.lagrangian import NQ, NU
 from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks
 from pepc_warp.planning import reference as ref
@@ -140,8 +140,8 @@ def test_grid_bad_input():
 @wp.kernel(enable_backward=False)
 def _deal_kernel(work: int, nb: int, nw: int, total: int, heads: int, taken: wp.array2d[int], count: wp.array[int]):
     blk, wid = wp.tid()
-    spread = dreamer_grid._item_spread(work, nb, nw, total, heads != 0)
-    item = dreamer_grid._first_item(blk, wid, work, nb, spread, total)
+    spread = dreamer_grid_phases.item_spread(work, nb, nw, total, heads != 0)
+    item = dreamer_grid_phases.first_item(blk, wid, work, nb, spread, total)
     while item < total:
         wp.atomic_add(count, item, 1)
         taken[blk, wid] += 1
