@@ -96,6 +96,14 @@ run)
     grep -v "^Module \|^Warp \|^   " "$OUT/$name.log" | tail -n 14 >> "$SUMMARY"
   }
   nvidia-smi --query-gpu=name,driver_version --format=csv,noheader | tee -a "$SUMMARY"
+  # the packed Warp must see the GPU through this driver before any step spends the lease
+  if ! python -c "import warp as wp; wp.init(); assert wp.is_cuda_available(), 'no CUDA device'; \
+print('warp', wp.config.version, 'on', wp.get_cuda_device().name)" 2>&1 | tail -n 3 | tee -a "$SUMMARY" \
+      | grep -q "^warp .* on "; then
+    echo "warp cannot use this GPU: pack another version here (bash scripts/gpu_ab.sh pack-warp 1.19.0)" \
+      | tee -a "$SUMMARY"
+    exit 1
+  fi
   echo "HEAD against ${BASE[*]}" | tee -a "$SUMMARY"
   DR=(--robots 1 16 --horizons 16 --block-dims --grids 0 --repeats 50)
   PL=(--horizons 8 16 --robots 1 --methods inverse_warp --precision float16 --gemm cublas)
