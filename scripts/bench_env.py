@@ -190,12 +190,12 @@ def bench_bare(cfg, args) -> tuple[float, dict]:
 def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
-    import warp as wp
 
     from pepc_warp.config import apply_overrides
     from pepc_warp.envs import Go1EnvConfig
+    from pepc_warp.warp_logging import quiet_warp
 
-    wp.config.quiet = True
+    quiet_warp()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     device_name = (

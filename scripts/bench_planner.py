@@ -66,6 +66,7 @@ from pepc_warp.planning import (  # noqa: E402
 from pepc_warp.planning import reference as ref  # noqa: E402
 from pepc_warp.planning.config import DREAMER_STEPS  # noqa: E402
 from pepc_warp.robots import go1  # noqa: E402
+from pepc_warp.warp_logging import quiet_warp  # noqa: E402
 
 METHODS = ("inverse_warp", "inverse_torch", "forward_delan", "forward_lnn_forward")
 FP32_PEAK = {"H100": 67e12, "H200": 67e12, "A100": 19.5e12, "L40": 90e12, "4090": 82e12}
@@ -444,7 +445,7 @@ def main(argv=None) -> int:
         args.horizons = [h for h in args.horizons if h <= 8] or [4]
         args.robots = [b for b in args.robots if b <= 4] or [1]
         args.repeats, args.warmup, args.budget_s = 3, 1, 0.5
-    wp.config.quiet = True
+    quiet_warp()
     if args.no_mathdx:
         wp.config.enable_mathdx_gemm = False
     if args.tiles:

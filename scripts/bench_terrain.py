@@ -93,10 +93,11 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     args.bare_targets = "same"  # bench_env.bench_bare: targets follow --actions
     import torch
-    import warp as wp
     from bench_env import bench_bare
 
-    wp.config.quiet = True
+    from pepc_warp.warp_logging import quiet_warp
+
+    quiet_warp()
     variants = [parse_variant(v) for v in (args.variant or DEFAULT_VARIANTS)]
     configs = [(name, variant_config(args.num_envs, args.device, ov), ov) for name, ov in variants]  # fail early
     out = Path(args.out)

@@ -30,14 +30,14 @@ def main(argv=None) -> int:
 
     import numpy as np
     import torch
-    import warp as wp
     from tqdm import trange
 
     from pepc_warp.config import from_dict
     from pepc_warp.envs import Go1Env, Go1EnvConfig
     from pepc_warp.training import Go1Runner, TrainConfig, load_checkpoint_file, to_rsl_rl_dict
+    from pepc_warp.warp_logging import quiet_warp
 
-    wp.config.quiet = True
+    quiet_warp()
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     env = Go1Env(Go1EnvConfig(num_envs=args.num_envs, device=device, seed=args.seed))
     policy = None

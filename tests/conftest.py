@@ -9,7 +9,9 @@ os.environ.setdefault("WARP_CACHE_PATH", str(Path(__file__).resolve().parents[1]
 import pytest  # noqa: E402
 import warp as wp  # noqa: E402
 
-wp.config.quiet = True
+from pepc_warp.warp_logging import quiet_warp  # noqa: E402
+
+quiet_warp()
 wp.init()
 
 

@@ -23,6 +23,7 @@ from pepc_warp.envs import SimConfig
 from pepc_warp.envs.physics import Physics
 from pepc_warp.robots import go1
 from pepc_warp.terrains import TerrainConfig, TerrainGrid, TerrainGridConfig
+from pepc_warp.warp_logging import quiet_warp
 
 pytestmark = pytest.mark.slow
 
@@ -137,7 +138,7 @@ SETUPS = {  # name: (collision pipeline, heightfield chunks)
 @pytest.fixture(scope="module", params=list(SETUPS))
 def rollout(request):
     pipeline, chunks = SETUPS[request.param]
-    wp.config.quiet = True
+    quiet_warp()
     tiles = (
         TerrainConfig("flat"),
         TerrainConfig("stairs_up", step_height=STEP_HEIGHT),

@@ -32,14 +32,14 @@ def main(argv=None) -> int:
     import dataclasses
 
     import torch
-    import warp as wp
     from tqdm import trange
 
     from pepc_warp.config import apply_overrides, from_dict
     from pepc_warp.envs import Go1Env, Go1EnvConfig
     from pepc_warp.training import Go1Runner, TrainConfig, load_checkpoint_file, to_rsl_rl_dict
+    from pepc_warp.warp_logging import quiet_warp
 
-    wp.config.quiet = True
+    quiet_warp()
     load_checkpoint_file(args.checkpoint)  # clear error for a missing or corrupt file
     cfg_file = args.checkpoint.parent / "config.json"
     if not cfg_file.is_file():

@@ -59,13 +59,13 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
-    import warp as wp
 
     from pepc_warp.config import apply_overrides, to_dict
     from pepc_warp.envs import Go1Env, Go1EnvConfig
     from pepc_warp.training import Go1Runner, TrainConfig, to_rsl_rl_dict
+    from pepc_warp.warp_logging import quiet_warp
 
-    wp.config.quiet = True
+    quiet_warp()
     device = args.device
     if device is None:
         device = "cuda" if torch.cuda.is_available() else "cpu"
