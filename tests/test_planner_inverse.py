@@ -236,6 +236,42 @@ def test_second_step_warm_starts_from_previous_solution(rand_nets):
     assert planner.has_prev.numpy()[0] == 0
 
 
+def test_reset_forgets_only_the_chosen_robots(rand_nets):
+    _, wn = rand_nets
+    planner = InverseDynamicsPlanner(wn, SMALL, num_robots=3, device=DEV)
+    planner.plan(states(3, seed=5))
+    assert planner.has_prev.numpy().tolist() == [1, 1, 1]
+    planner.reset(torch.tensor([1]))
+    assert planner.has_prev.numpy().tolist() == [1, 0, 1]
+    planner.reset([])
+    assert planner.has_prev.numpy().tolist() == [1, 0, 1]
+    for bad in ([3], [-1], [0.5]):
+        with pytest.raises(ValueError, match="robots must be integer indices"):
+            planner.reset(bad)
+
+
+def test_pd_inversion_makes_the_simulated_pd_apply_the_planned_torque(env_fine, rand_nets):
+    """One physics step per control step: the Go1 env's PD actuator, handed the PD inversion of the
+    planned torque, applies that torque, up to the env's torque and torque-speed limits."""
+    _, wn = rand_nets
+    env = env_fine
+    env.reset()
+    planner = InverseDynamicsPlanner(wn, SMALL, num_robots=env.num_envs, device=DEV)
+    z = env.get_observations()["state"].clone()
+    target = torch.as_tensor(planner.plan(z).numpy())
+    default = torch.as_tensor(go1.DEFAULT_JOINT_POS, dtype=torch.float32)
+    _, _, _, extras = env.step((target - default) / env.cfg.action_scale)
+    u_plan = planner.u_cmd.numpy().astype(np.float64)
+    qd = z[:, 24:].numpy().astype(np.float64)
+    act = env.cfg.actuator
+    limit = np.asarray(act.torque_limits)[None, :] * np.ones_like(qd)
+    slowed = u_plan * qd > 0  # the torque-speed line only limits torque along the motion
+    limit[slowed] *= np.clip(1.0 - np.abs(qd[slowed]) / act.velocity_limit, 0.0, 1.0)
+    expected = np.clip(u_plan, -limit, limit)
+    assert (np.abs(u_plan) < limit).sum() >= 4  # some joints unclipped: the inversion itself shows
+    np.testing.assert_allclose(extras["torques"].numpy(), expected, rtol=1e-4, atol=1e-3)
+
+
 def test_root_force_limit_discards(rand_nets):
     nets, wn = rand_nets
     z = states(1, seed=4)

@@ -125,9 +125,21 @@ class PlannerBase:
         self._steps = 0
 
     # ---------------------------------------------------------------------------- public API
-    def reset(self) -> None:
-        """Forget the previous solutions (the next step warm-starts from the RL rollout only)."""
-        self.has_prev.zero_()
+    def reset(self, robots=None) -> None:
+        """Forget the previous solutions of ``robots`` (indices into the B robots, e.g. those whose
+        episodes were just reset; default: all), so that their next step warm-starts from the RL
+        rollout only."""
+        if robots is None:
+            self.has_prev.zero_()
+            return
+        ids = np.asarray(robots.detach().cpu() if hasattr(robots, "detach") else robots).reshape(-1)
+        if ids.size == 0:
+            return
+        if not np.issubdtype(ids.dtype, np.integer) or ids.min() < 0 or ids.max() >= self.num_robots:
+            raise ValueError(f"robots must be integer indices in [0, {self.num_robots}), got {ids.tolist()[:8]}")
+        keep = self.has_prev.numpy()
+        keep[ids] = 0
+        self.has_prev.assign(keep)
 
     def plan(self, z) -> wp.array2d[float]:
         """One control step from full states ``z = [q, qdot]`` (B, 36) (Warp array, NumPy or
