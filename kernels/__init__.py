@@ -6,7 +6,8 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
   - :mod:`.dense_simt` (small batches: a warp per output), the tile GEMMs of :mod:`.mlp`, or
   - :mod:`.dense_cublas` (cuBLAS products on Warp's stream) with the epilogues of :mod:`.dense_epilogue`;
 - :mod:`.activations`: the activations and their derivatives as Warp functions;
-- :mod:`.lagrangian`: Lagrangian dynamics terms, inverse dynamics, forward step (Cholesky);
+- :mod:`.lagrangian`: Lagrangian dynamics terms and inverse dynamics, and
+  :mod:`.forward_dynamics`: the forward step from the same terms (Cholesky solve);
 - :mod:`.block_mlp`: whole MLPs inside one thread block (forward, tangent, adjoint), and
   :mod:`.dreamer_step`: the Dreamer rollout's four networks in one launch per step;
 - :mod:`.dreamer_grid`: the whole Dreamer rollout of a few robots in one launch, each layer spread
@@ -23,14 +24,13 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
 from .cem import refit, sample, select_elites, shift, warm_start
 from .dreamer_grid import GridDreamerRollout, grid_rollout
 from .dreamer_step import DreamerStep, fused_dreamer_step
+from .forward_dynamics import forward_solve, forward_step
 from .lagrangian import (
     MASS_KINDS,
     NQ,
     NU,
     LagrangianWeights,
     LagrangianWorkspace,
-    forward_solve,
-    forward_step,
     inverse_dynamics,
     lagrangian_terms,
     lagrangian_weights_from_torch,

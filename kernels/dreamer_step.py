@@ -1,7 +1,7 @@
 """The Dreamer rollout of a few robots in one launch per step (the small-batch fast path).
 
 One step of Algorithm 1 (``a_k = pi(z_k)``, ``z_{k+1} = d(z_k, a_k)``) over B robots is, layer by
-layer, about 25 launches of a handful of rows each (:func:`.lagrangian.forward_step` and the
+layer, about 25 launches of a handful of rows each (:func:`.forward_dynamics.forward_step` and the
 policy network); their latency, not their work, sets its time. :func:`fused_dreamer_step` runs a
 whole step in one launch of ``4 B`` blocks (:mod:`.block_mlp`), one block per (robot, network):
 

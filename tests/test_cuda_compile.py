@@ -17,7 +17,15 @@ import numpy as np
 import pytest
 import warp as wp
 
-from pepc_warp.kernels import dense_epilogue, dreamer_grid, lagrangian, returns, torque_layer, trajectory
+from pepc_warp.kernels import (
+    dense_epilogue,
+    dreamer_grid,
+    forward_dynamics,
+    lagrangian,
+    returns,
+    torque_layer,
+    trajectory,
+)
 from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks
 from pepc_warp.robots import go1
 
@@ -71,3 +79,9 @@ def test_evaluation_modules_compile_for_sm90(overloads, tmp_path):
     assert torque_layer.head_torque_points_kernel.overloads, "the CPU runs made no overload of the points kernel"
     for module in (trajectory, torque_layer, returns, dense_epilogue, lagrangian):
         _compile(module, tmp_path)
+
+
+def test_forward_dynamics_compiles_for_sm90(tmp_path):
+    """The forward step's kernels, the block solve (Warp's tile Cholesky, a module of its own) among them."""
+    _compile(forward_dynamics, tmp_path)
+    _compile(forward_dynamics.forward_block_solve_kernel.module, tmp_path)

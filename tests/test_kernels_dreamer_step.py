@@ -10,7 +10,8 @@ import warp as wp
 
 from pepc_warp.kernels import dreamer_step, trajectory
 from pepc_warp.kernels.block_mlp import SHARED_FLOATS, block_layout
-from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_solve, lagrangian_terms
+from pepc_warp.kernels.forward_dynamics import forward_solve
+from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, lagrangian_terms
 from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks
 from pepc_warp.planning import reference as ref
 from pepc_warp.robots import go1

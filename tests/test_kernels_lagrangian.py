@@ -1,13 +1,15 @@
-"""Lagrangian dynamics kernels against an autodiff float64 reference (and the models' own code)."""
+"""Lagrangian dynamics kernels (:mod:`~pepc_warp.kernels.lagrangian`'s terms and inverse dynamics,
+:mod:`~pepc_warp.kernels.forward_dynamics`'s step) against an autodiff float64 reference (and the
+models' own code)."""
 
 import numpy as np
 import pytest
 import torch
 import warp as wp
 
+from pepc_warp.kernels.forward_dynamics import forward_step
 from pepc_warp.kernels.lagrangian import (
     LagrangianWorkspace,
-    forward_step,
     inverse_dynamics,
     lagrangian_inputs_kernel,
     lagrangian_terms,

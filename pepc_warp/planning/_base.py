@@ -9,7 +9,8 @@ import numpy as np
 import warp as wp
 
 from pepc_warp.kernels import cem, dense_cublas, dreamer_grid, dreamer_step, trajectory
-from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_step
+from pepc_warp.kernels.forward_dynamics import forward_step
+from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace
 from pepc_warp.kernels.mlp import Scratch, hidden_dtype, mlp_forward, padded_inputs
 from pepc_warp.robots import go1
 

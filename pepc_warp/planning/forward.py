@@ -11,7 +11,8 @@ from __future__ import annotations
 import warp as wp
 
 from pepc_warp.kernels import returns, trajectory
-from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace, forward_step
+from pepc_warp.kernels.forward_dynamics import forward_step
+from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace
 from pepc_warp.kernels.mlp import Scratch, mlp_forward
 from pepc_warp.robots import go1
 
