@@ -42,6 +42,7 @@ import warp as wp  # noqa: E402
 from pepc_warp.kernels import dreamer_grid, dreamer_step, trajectory  # noqa: E402
 from pepc_warp.kernels.mlp import PRECISIONS  # noqa: E402
 from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks  # noqa: E402
+from pepc_warp.planning.benchmark import standing_states  # noqa: E402
 from pepc_warp.robots import go1  # noqa: E402
 
 FACTOR_AHEAD = {"auto": None, "on": True, "off": False}
@@ -76,16 +77,6 @@ def parse_args(argv=None):
         args.robots, args.horizons, args.hidden, args.repeats = [1, 3], [4], [16, 16], 5
         args.block_dims, args.grid_block_dims, args.grids = args.block_dims[:1], args.grid_block_dims[:1], [0]
     return args
-
-
-def initial_states(robots: int, seed: int = 0) -> np.ndarray:
-    """Standing states with small random perturbations, (B, 36)."""
-    rng = np.random.default_rng(seed)
-    z = np.zeros((robots, 36), dtype=np.float32)
-    z[:, 2] = go1.NOMINAL_BASE_HEIGHT
-    z[:, 6:18] = go1.DEFAULT_JOINT_POS + 0.05 * rng.standard_normal((robots, 12))
-    z[:, 18:] = 0.1 * rng.standard_normal((robots, 18))
-    return z
 
 
 def rollout_timer(planner: InverseDynamicsPlanner, device, repeats: int, warmup: int):
@@ -143,7 +134,7 @@ def phase_profile(
     roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, robots, q_default, limit, go1.DEFAULT_KP,
                                            go1.DEFAULT_KD, go1.ACTION_SCALE, nets.dt,
                                            factor_ahead=factor_ahead)  # fmt: skip
-    z = initial_states(robots)
+    z = standing_states(robots)
     q0, v0 = wp.array(z[:, :NQ], device=device), wp.array(z[:, NQ:], device=device)
     q, v = wp.zeros_like(q0), wp.zeros_like(v0)
     q_rl = wp.zeros((robots, horizon, NQ), dtype=float, device=device)
@@ -215,7 +206,7 @@ def phase_stamps(
     roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, robots, q_default, limit, go1.DEFAULT_KP,
                                            go1.DEFAULT_KD, go1.ACTION_SCALE, nets.dt,
                                            factor_ahead=factor_ahead)  # fmt: skip
-    z = initial_states(robots)
+    z = standing_states(robots)
     q0, v0 = wp.array(z[:, :NQ], device=device), wp.array(z[:, NQ:], device=device)
     q, v = wp.zeros_like(q0), wp.zeros_like(v0)
     q_rl = wp.zeros((robots, horizon, NQ), dtype=float, device=device)
@@ -277,7 +268,7 @@ def main(argv=None) -> int:
     for robots in args.robots:
         for horizon in args.horizons:
             cfg = PlannerConfig(horizon=horizon, samples=8, policy_samples=0, elites=4, precision=args.precision)
-            z = initial_states(robots)
+            z = standing_states(robots)
             layers = InverseDynamicsPlanner(nets, dataclasses.replace(cfg, dreamer_step="layers"), robots, device)
             layers._set_state(z)
             t_layers, q_layers = rollout_timer(layers, device, args.repeats, args.warmup)

@@ -25,12 +25,9 @@ import argparse
 import csv
 import dataclasses
 import os
-import statistics
 import sys
 import time
 from pathlib import Path
-
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp_cache"))
@@ -64,18 +61,31 @@ from pepc_warp.planning import (  # noqa: E402
     warp_networks,
 )
 from pepc_warp.planning import reference as ref  # noqa: E402
+from pepc_warp.planning.benchmark import (  # noqa: E402
+    FP16_PEAK,
+    FP32_PEAK,
+    HBM,
+    TF32_PEAK,
+    DeviceTimer,
+    capped_config,
+    forward_sampling,
+    median_time,
+    peak_for,
+    standing_states,
+)
 from pepc_warp.planning.config import DREAMER_STEPS  # noqa: E402
-from pepc_warp.robots import go1  # noqa: E402
+from pepc_warp.planning.studies import (  # noqa: E402
+    PADDING,
+    command_tracking,
+    kernel_profile,
+    precision_fidelity,
+    stage_profile,
+    stream_agreement,
+    with_overrides,
+)
 from pepc_warp.warp_logging import quiet_warp  # noqa: E402
 
 METHODS = ("inverse_warp", "inverse_torch", "forward_delan", "forward_lnn_forward")
-FP32_PEAK = {"H100": 67e12, "H200": 67e12, "A100": 19.5e12, "L40": 90e12, "4090": 82e12}
-TF32_PEAK = {"H100": 495e12, "H200": 495e12, "A100": 156e12, "L40": 181e12, "4090": 82e12}
-FP16_PEAK = {"H100": 989e12, "H200": 989e12, "A100": 312e12, "L40": 362e12, "4090": 165e12}
-"""Dense tensor-core peaks (SXM parts) [FLOP/s] for the FLOP floors of the latency table."""
-HBM = {"H100": 3.35e12, "H200": 4.8e12, "A100": 2.0e12}
-PADDING = "cublas_padding"
-"""Variant key (not a PlannerConfig field) for :func:`pepc_warp.kernels.dense_cublas.set_padding`."""
 
 
 def parse_args(argv=None):
@@ -159,175 +169,13 @@ def parse_args(argv=None):
         action="store_true",
         help="CUDA: per-kernel GPU time of one eager inverse step at (H=16, B=1) and (H=8, B=max --robots)",
     )
-    return p.parse_args(argv)
-
-
-def sized_config(base: PlannerConfig, horizon: int, robots: int, max_points: int) -> PlannerConfig:
-    """Paper defaults at horizon H, shrunk so that H * B * S <= max_points."""
-    cfg = dataclasses.replace(base, horizon=horizon)
-    s = cfg.total_samples
-    if horizon * robots * s <= max_points:
-        return cfg
-    f = max_points / (horizon * robots * s)
-    m = max(4, int(cfg.samples * f))
-    m_pi = max(1, int(cfg.policy_samples * f)) if cfg.policy_samples else 0
-    e = max(2, min(m + m_pi, int(round(cfg.elites * f))))
-    return dataclasses.replace(cfg, samples=m, policy_samples=m_pi, elites=e)
-
-
-def initial_states(robots: int, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    z = np.zeros((robots, 36), dtype=np.float32)
-    z[:, 2] = go1.NOMINAL_BASE_HEIGHT
-    z[:, 6:18] = go1.DEFAULT_JOINT_POS + 0.05 * rng.standard_normal((robots, 12))
-    z[:, 18:] = 0.1 * rng.standard_normal((robots, 18))
-    return z
-
-
-class Timer:
-    """Device-event timer (CUDA) or wall clock (CPU) around one call."""
-
-    def __init__(self, kind: str, device):
-        self.kind, self.device = kind, device
-
-    def __call__(self, fn) -> float:
-        if self.kind == "warp_cuda":
-            e0, e1 = wp.Event(self.device, enable_timing=True), wp.Event(self.device, enable_timing=True)
-            wp.record_event(e0)
-            fn()
-            wp.record_event(e1)
-            wp.synchronize_event(e1)
-            return wp.get_event_elapsed_time(e0, e1)
-        if self.kind == "torch_cuda":
-            e0, e1 = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-            e0.record()
-            fn()
-            e1.record()
-            e1.synchronize()
-            return e0.elapsed_time(e1)
-        t0 = time.perf_counter()
-        fn()
-        if self.kind == "warp_cpu":
-            wp.synchronize()
-        return 1e3 * (time.perf_counter() - t0)
-
-
-def measure(fn, timer: Timer, warmup: int, repeats: int, budget_s: float) -> tuple[float, int]:
-    for _ in range(warmup):
-        timer(fn)
-    times = [timer(fn)]
-    n = max(5, min(repeats, int(budget_s * 1e3 / max(times[0], 1e-3))))
-    while len(times) < n:
-        times.append(timer(fn))
-    return statistics.median(times), len(times)
-
-
-def peak_for(name: str, table: dict) -> float | None:
-    for key, val in table.items():
-        if key in name:
-            return val
-    return None
-
-
-def stage_profile(warp_nets, base: PlannerConfig, device, horizon: int, robots: int, repeats: int = 20):
-    """Median ms of the stages of one inverse control step, launched eagerly and (CUDA) each
-    captured in its own graph (``[graph]``)."""
-    cfg = dataclasses.replace(base, horizon=horizon, use_graph=False)
-    planner = InverseDynamicsPlanner(warp_nets, cfg, robots, device)
-    planner.plan(initial_states(robots))
-    timer = Timer("warp_cuda" if device.is_cuda else "warp_cpu", device)
-    stages = {
-        "dreamer_rollout": planner._dreamer_rollout,
-        "evaluate (1 iter)": planner._evaluate,
-        "elites+refit (1 iter)": lambda: planner._refit(0),
-        "command": planner._command,
-        "whole step (eager)": planner._control_step,
-    }
-    out = {name: measure(fn, timer, 2, repeats, 1.0)[0] for name, fn in stages.items()}
-    if device.is_cuda:  # the same stages each captured in a CUDA graph: their share of the real step
-        for name, fn in stages.items():
-            with wp.ScopedCapture(device=device) as capture:
-                fn()
-            graph = capture.graph
-            out[name.replace(" (eager)", "") + " [graph]"] = measure(lambda g=graph: wp.capture_launch(g), timer, 2,
-                                                                     repeats, 1.0)[0]  # fmt: skip
-    return out
-
-
-def kernel_profile(warp_nets, cfg: PlannerConfig, device, robots: int, repeats: int = 3) -> tuple[str, list[tuple]]:
-    """(source, rows) for one eager inverse control step on one stream: rows of (kernel, GPU ms per
-    control step, launches per step), largest first.
-
-    Kernels come from CUPTI through ``torch.profiler``, which sees every kernel of the process,
-    Warp's and cuBLAS's alike; where that fails, from Warp's activity timer, which sees only Warp's
-    launches (source says which). One stream, so that no kernel's duration is stretched by a
-    concurrent branch sharing the GPU."""
-    planner = InverseDynamicsPlanner(
-        warp_nets, dataclasses.replace(cfg, use_graph=False, concurrent=False), robots, device
-    )
-    z = initial_states(robots)
-    planner.plan(z)  # warm-up: compile and allocate outside the timed steps
-    wp.synchronize_device(device)
-    totals: dict[str, list[float]] = {}
-
-    def add(name: str, ms: float) -> None:
-        entry = totals.setdefault(name, [0.0, 0.0])
-        entry[0] += ms / repeats
-        entry[1] += 1.0 / repeats
-
-    source = "cupti"
-    try:
-        from torch.profiler import ProfilerActivity, profile
-
-        with profile(activities=[ProfilerActivity.CUDA]) as prof:
-            for _ in range(repeats):
-                planner.plan(z)
-            wp.synchronize_device(device)
-        for event in prof.events():
-            if event.device_type == torch.autograd.DeviceType.CUDA:
-                name = event.name
-                if name.endswith("_cuda_kernel_forward"):
-                    name = "warp " + name.removesuffix("_cuda_kernel_forward")
-                add(name, event.time_range.elapsed_us() / 1000.0)
-        if not totals:
-            raise RuntimeError("the profiler recorded no CUDA kernels")
-    except Exception as exc:  # noqa: BLE001 (report and fall back to Warp's timer)
-        print(f"kernel profile: CUPTI unavailable ({exc}); Warp's activity timer (Warp kernels only)", flush=True)
-        source, totals = "warp_timer", {}
-        flags = wp.TIMING_KERNEL | wp.TIMING_MEMCPY | wp.TIMING_MEMSET
-        for _ in range(repeats):
-            with wp.ScopedTimer("plan", print=False, synchronize=True, cuda_filter=flags) as timer:
-                planner.plan(z)
-            for r in timer.timing_results:
-                add(r.name, r.elapsed)
-    return source, sorted(((k, v[0], round(v[1])) for k, v in totals.items()), key=lambda row: -row[1])
-
-
-def tracking_experiment(nets, base: PlannerConfig, max_points: int, device, torch_device, horizon=8, robots=64):
-    """Plan once per command mode from the same states and seed, apply the joint target through
-    the PD actuator on the learned forward model, and compare the reached joint angles with the
-    planned q_1 (RMS [rad])."""
-    rows = []
-    z = initial_states(robots, seed=3)
-    nets64 = nets.to(torch.float64).to(torch_device)
-    for mode in ("pd_inversion", "joint_position"):
-        cfg = dataclasses.replace(sized_config(base, horizon, robots, max_points), command=mode, use_graph=False)
-        planner = InverseDynamicsPlanner(warp_networks(nets, device), cfg, robots, device)
-        target = torch.as_tensor(planner.plan(z).numpy(), dtype=torch.float64, device=torch_device)
-        plan_q1 = torch.as_tensor(planner.mu.numpy()[:, 0], dtype=torch.float64, device=torch_device)
-        zt = torch.as_tensor(z, dtype=torch.float64, device=torch_device)
-        q, qd = zt[:, :18], zt[:, 18:]
-        u = cfg.kp * (target - q[:, 6:]) - cfg.kd * qd[:, 6:]
-        lim = torch.as_tensor(go1.TORQUE_LIMIT, dtype=torch.float64, device=torch_device)
-        u = torch.maximum(torch.minimum(u, lim), -lim)
-        with torch.no_grad():
-            q1, _ = ref.forward_step(nets64, q, qd, u)
-        err_j = (q1[:, 6:] - plan_q1[:, 6:]).pow(2).mean().sqrt().item()
-        err_b = (q1[:, :6] - plan_q1[:, :6]).pow(2).mean().sqrt().item()
-        u_plan = torch.as_tensor(planner.u_cmd.numpy(), dtype=torch.float64, device=torch_device)
-        err_u = (u - u_plan).pow(2).mean().sqrt().item()
-        rows.append({"command": mode, "joint_rms_rad": err_j, "base_rms": err_b, "torque_rms_Nm": err_u})
-    return rows
+    args = p.parse_args(argv)
+    for flag, values in (("--horizons", args.horizons), ("--robots", args.robots), ("--hidden", args.hidden)):
+        if min(values) < 1:
+            p.error(f"{flag} must be positive, got {values}")
+    if args.repeats < 1 or args.warmup < 0 or args.budget_s <= 0 or args.max_points < 1:
+        p.error("need --repeats >= 1, --warmup >= 0, --budget-s > 0 and --max-points >= 1")
+    return args
 
 
 def variant_overrides(args, extra_precisions) -> dict[str, dict]:
@@ -351,80 +199,6 @@ def variant_overrides(args, extra_precisions) -> dict[str, dict]:
     return variants
 
 
-def with_overrides(cfg: PlannerConfig, overrides: dict) -> PlannerConfig:
-    """``cfg`` with a variant's PlannerConfig overrides; its cuBLAS width padding (a process-wide
-    setting, :data:`PADDING`) is switched for the planners built and captured from now on."""
-    over = dict(overrides)
-    dense_cublas.set_padding(over.pop(PADDING, True))
-    return dataclasses.replace(cfg, **over)
-
-
-def precision_fidelity(warp_nets, base: PlannerConfig, variants: dict, device, max_points: int, horizon=16, robots=1):
-    """Score the same sampled trajectories with ``base`` and each of ``variants`` (name ->
-    PlannerConfig overrides; on CUDA also one-stream evaluation): the return error relative to
-    the returns' spread, and how many of the reference's elites (top M_elite) each variant also
-    ranks as elites."""
-    cfg = dataclasses.replace(sized_config(base, horizon, robots, max_points), use_graph=False)
-    z = initial_states(robots, seed=5)
-    reference = InverseDynamicsPlanner(warp_nets, cfg, robots, device)
-    reference.plan(z)
-    reference._evaluate()
-    r_ref = reference.returns.numpy().astype(np.float64)
-    k = cfg.elites
-    top_ref = np.argsort(-r_ref, axis=1)[:, :k]
-    rows = []
-    others = list(variants.items())
-    if device.is_cuda and cfg.concurrent:  # the concurrent branches must give the sequential result
-        others.append(("inverse_warp_one_stream", {"concurrent": False}))
-    for precision, over in others:
-        other = InverseDynamicsPlanner(warp_nets, with_overrides(cfg, over), robots, device)
-        other.plan(z)  # same state: same q0, qdot0
-        wp.copy(other.samples, reference.samples)
-        other._evaluate()
-        dense_cublas.set_padding(True)
-        r = other.returns.numpy().astype(np.float64)
-        top = np.argsort(-r, axis=1)[:, :k]
-        overlap = np.mean([len(set(a) & set(b)) / k for a, b in zip(top_ref, top, strict=True)])
-        spread = max(float(r_ref.std()), 1e-12)
-        rows.append({
-            "precision": precision,
-            "reference": f"inverse_warp ({cfg.precision}, {cfg.gemm})",
-            "horizon": horizon,
-            "robots": robots,
-            "samples": cfg.total_samples,
-            "return_err_median_over_std": float(np.median(np.abs(r - r_ref)) / spread),
-            "return_err_max_over_std": float(np.abs(r - r_ref).max() / spread),
-            "elite_overlap": float(overlap),
-            "same_best": float(np.mean(top[:, 0] == top_ref[:, 0])),
-        })  # fmt: skip
-    return rows
-
-
-def stream_agreement(warp_nets: dict, base: PlannerConfig, device, max_points: int, steps: int = 3) -> list[dict]:
-    """Whole control steps (CUDA graphs) with the concurrent branches against one stream, for both
-    planners from the same state: the largest differences of the Dreamer rollout, the final
-    returns and the joint targets after ``steps`` steps (zero when the branches are race-free and
-    every kernel is deterministic)."""
-    rows = []
-    for cls, mass in ((InverseDynamicsPlanner, "full"), (ForwardDynamicsPlanner, "full")):
-        for robots in (1, 64):
-            cfg = sized_config(base, 8, robots, max_points)
-            if cls is ForwardDynamicsPlanner:
-                cfg = dataclasses.replace(cfg, sigma_rl=0.3, sigma_min=0.01)
-            z = wp.array(initial_states(robots, seed=9), dtype=float, device=device)
-            out = []
-            for concurrent in (True, False):
-                planner = cls(warp_nets[mass], dataclasses.replace(cfg, concurrent=concurrent), robots, device)
-                for _ in range(steps):
-                    planner.plan(z)
-                wp.synchronize_device(device)
-                out.append([a.numpy().astype(np.float64) for a in (planner.q_rl, planner.returns, planner.target)])
-            diffs = [float(np.abs(a - b).max()) for a, b in zip(*out, strict=True)]
-            rows.append({"planner": cls.__name__, "robots": robots, "steps": steps, "rollout_max_diff": diffs[0],
-                         "returns_max_diff": diffs[1], "target_max_diff": diffs[2]})  # fmt: skip
-    return rows
-
-
 def read_results(path: Path) -> list[dict]:
     """Rows of a ``latency.csv`` written by this script, numbers parsed."""
     with open(path, newline="") as f:
@@ -432,6 +206,86 @@ def read_results(path: Path) -> list[dict]:
     for r in rows:
         r["horizon"], r["robots"], r["median_ms"] = int(r["horizon"]), int(r["robots"]), float(r["median_ms"])
     return rows
+
+
+LATENCY_FIELDS = [
+    "method",
+    "device",
+    "horizon",
+    "robots",
+    "samples",
+    "policy_samples",
+    "elites",
+    "iterations",
+    "points_per_iter",
+    "median_ms",
+    "repeats",
+    "gflop",
+    "floor_fp32_ms",
+    "floor_tf32_ms",
+    "floor_fp16_ms",
+    "floor_hbm_ms",
+]
+"""Columns of ``latency.csv``."""
+
+
+def method_mass(method: str, inverse_mass: str) -> str:
+    """The mass-matrix kind a method's networks use: ``--inverse-mass`` for the inverse planners,
+    diagonal for DeLaN, full for LNN-Forward."""
+    if method.startswith("inverse"):
+        return inverse_mass
+    return "diagonal" if method.startswith("forward_delan") else "full"
+
+
+def time_control_step(method: str, cfg: PlannerConfig, nets, warp_nets, robots: int, device, torch_device, args):
+    """(median ms, control steps timed, whether the step ran as a CUDA graph) of ``method``'s
+    planner at ``cfg`` for ``robots`` standing robots."""
+    z = standing_states(robots)
+    if method == "inverse_torch":
+        planner = TorchInversePlanner(nets.to(torch_device), cfg, robots)
+        state = torch.as_tensor(z, device=torch_device)
+        timer = DeviceTimer("torch_cuda" if device.is_cuda else "cpu", device)
+    else:
+        cls = InverseDynamicsPlanner if method.startswith("inverse") else ForwardDynamicsPlanner
+        planner = cls(warp_nets, cfg, robots, device)
+        state = wp.array(z, dtype=float, device=device)
+        timer = DeviceTimer("warp_cuda" if device.is_cuda else "warp_cpu", device)
+    ms, n = median_time(lambda: planner.plan(state), timer, args.warmup, args.repeats, args.budget_s)
+    return ms, n, getattr(planner, "_graph", None) is not None
+
+
+def latency_row(method, device_name, cfg, robots, ms, repeats, flops_per_point, peaks, point_bytes, hbm) -> dict:
+    """A ``latency.csv`` row: the configuration, the median and its floors, by FLOPs at each of
+    ``peaks`` (name -> FLOP/s or None) and by the dense passes' bytes (``point_bytes`` per
+    trajectory point, None for none) at ``hbm`` B/s."""
+    points = cfg.horizon * robots * cfg.total_samples
+    flops = cfg.iterations * points * flops_per_point
+    row = {
+        "method": method,
+        "device": device_name,
+        "horizon": cfg.horizon,
+        "robots": robots,
+        "samples": cfg.samples,
+        "policy_samples": cfg.policy_samples,
+        "elites": cfg.elites,
+        "iterations": cfg.iterations,
+        "points_per_iter": points,
+        "median_ms": round(ms, 4),
+        "repeats": repeats,
+        "gflop": round(flops / 1e9, 3),
+    }
+    for kind, peak in peaks.items():
+        row[f"floor_{kind}_ms"] = round(1e3 * flops / peak, 4) if peak else ""
+    row["floor_hbm_ms"] = round(1e3 * cfg.iterations * points * point_bytes / hbm, 4) if point_bytes and hbm else ""
+    return row
+
+
+def write_rows(path: Path, rows: list[dict]) -> None:
+    """``rows`` as a CSV file with their keys as the header."""
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 def main(argv=None) -> int:
@@ -453,7 +307,11 @@ def main(argv=None) -> int:
     set_small_batch_rows(args.simt_rows)
     dense_epilogue.force_layout(None if args.epilogue_layout == "auto" else args.epilogue_layout)
     wp.init()
-    device = wp.get_device(args.device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
+    device_name = args.device or ("cuda:0" if wp.is_cuda_available() else "cpu")
+    try:
+        device = wp.get_device(device_name)
+    except (RuntimeError, ValueError) as exc:
+        raise SystemExit(f"bench_planner: no device {device_name!r} ({exc})") from exc
     torch_device = torch.device("cuda", device.ordinal) if device.is_cuda else torch.device("cpu")
     if not device.is_cuda:
         torch.set_num_threads(1)  # Warp's CPU kernels run on one thread too; avoids oversubscription
@@ -499,94 +357,33 @@ def main(argv=None) -> int:
             at = methods.index(base_method) + 1
             methods[at:at] = [m for m in variants if m.startswith(base_method + "_")]
     results = []
-    csv_path = args.out / "latency.csv"
-    fields = [
-        "method",
-        "device",
-        "horizon",
-        "robots",
-        "samples",
-        "policy_samples",
-        "elites",
-        "iterations",
-        "points_per_iter",
-        "median_ms",
-        "repeats",
-        "gflop",
-        "floor_fp32_ms",
-        "floor_tf32_ms",
-        "floor_fp16_ms",
-        "floor_hbm_ms",
-    ]
+    peaks = {"fp32": fp32_peak, "tf32": tf32_peak, "fp16": fp16_peak}
     t_start = time.time()
-    with open(csv_path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
+    with open(args.out / "latency.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=LATENCY_FIELDS)
         writer.writeheader()
         for method in methods:
+            mass = method_mass(method, args.inverse_mass)
             for robots in args.robots:
                 if method == "inverse_torch" and robots > args.torch_max_robots:
                     print(f"skip {method} B={robots} (> --torch-max-robots {args.torch_max_robots})")
                     continue
                 for horizon in args.horizons:
-                    cfg = sized_config(base, horizon, robots, args.max_points)
+                    cfg = capped_config(base, horizon, robots, args.max_points)
                     cfg = with_overrides(cfg, variants.get(method, {}))
-                    mass = (
-                        args.inverse_mass
-                        if method.startswith("inverse")
-                        else ("diagonal" if method.startswith("forward_delan") else "full")
-                    )
-                    z = initial_states(robots)
+                    if method.startswith("forward"):
+                        cfg = forward_sampling(cfg)
                     try:
-                        if method == "inverse_torch":
-                            net_t = nets[mass].to(torch_device)
-                            planner = TorchInversePlanner(net_t, cfg, robots)
-                            zt = torch.as_tensor(z, device=torch_device)
-                            timer = Timer("torch_cuda" if device.is_cuda else "cpu", device)
-
-                            def step(planner=planner, zt=zt):
-                                planner.plan(zt)
-                        else:
-                            cls = InverseDynamicsPlanner if method.startswith("inverse") else ForwardDynamicsPlanner
-                            if cls is ForwardDynamicsPlanner:
-                                cfg = dataclasses.replace(cfg, sigma_rl=0.3, sigma_min=0.01)
-                            planner = cls(warp_nets[mass], cfg, robots, device)
-                            zw = wp.array(z, dtype=float, device=device)
-                            timer = Timer("warp_cuda" if device.is_cuda else "warp_cpu", device)
-
-                            def step(planner=planner, zw=zw):
-                                planner.plan(zw)
-
-                        ms, n = measure(step, timer, args.warmup, args.repeats, args.budget_s)
-                        graph = getattr(planner, "_graph", None) is not None
+                        ms, n, graph = time_control_step(method, cfg, nets[mass], warp_nets[mass], robots, device,
+                                                         torch_device, args)  # fmt: skip
                     except Exception as exc:  # e.g. out of memory at large B: report and go on
                         print(f"{method} H={horizon} B={robots}: failed: {str(exc).splitlines()[0][:200]}")
                         if device.is_cuda:
                             torch.cuda.empty_cache()
                         continue
-                    points = horizon * robots * cfg.total_samples
-                    flops = cfg.iterations * points * flops_pt[mass]
-                    row = {
-                        "method": method,
-                        "device": name,
-                        "horizon": horizon,
-                        "robots": robots,
-                        "samples": cfg.samples,
-                        "policy_samples": cfg.policy_samples,
-                        "elites": cfg.elites,
-                        "iterations": cfg.iterations,
-                        "points_per_iter": points,
-                        "median_ms": round(ms, 4),
-                        "repeats": n,
-                        "gflop": round(flops / 1e9, 3),
-                        "floor_fp32_ms": round(1e3 * flops / fp32_peak, 4) if fp32_peak else "",
-                        "floor_tf32_ms": round(1e3 * flops / tf32_peak, 4) if tf32_peak else "",
-                        "floor_fp16_ms": round(1e3 * flops / fp16_peak, 4) if fp16_peak else "",
-                        "floor_hbm_ms": round(
-                            1e3 * cfg.iterations * points * (bytes_pt_half if cfg.precision == "float16" else bytes_pt)
-                            / hbm, 4)  # fmt: skip
-                        if hbm and method.startswith("inverse")
-                        else "",
-                    }
+                    point_bytes = bytes_pt_half if cfg.precision == "float16" else bytes_pt
+                    row = latency_row(method, name, cfg, robots, ms, n, flops_pt[mass], peaks,
+                                      point_bytes if hbm and method.startswith("inverse") else None, hbm)  # fmt: skip
                     writer.writerow(row)
                     f.flush()
                     results.append(row)
@@ -596,20 +393,19 @@ def main(argv=None) -> int:
                         + ("" if graph or not device.is_cuda or method == "inverse_torch" else " NO GRAPH"),
                         flush=True,
                     )
-                    del planner
     dense_cublas.set_padding(True)
     prof = {}
     if "inverse_warp" in methods:
         h_prof = 16 if 16 in args.horizons else args.horizons[-1]
         prof = stage_profile(
-            warp_nets[args.inverse_mass], sized_config(base, h_prof, 1, args.max_points), device, h_prof, 1
+            warp_nets[args.inverse_mass], capped_config(base, h_prof, 1, args.max_points), device, h_prof, 1
         )
         with open(args.out / "profile.csv", "w", newline="") as f:
             f.write("stage,median_ms\n" + "".join(f"{k},{v:.4f}\n" for k, v in prof.items()))
     if args.kernel_profile and device.is_cuda:
         rows = []
         for h_k, b_k in ((16, 1), (8, max(args.robots))):
-            cfg_k = sized_config(base, h_k, b_k, args.max_points)
+            cfg_k = capped_config(base, h_k, b_k, args.max_points)
             source, prof_k = kernel_profile(warp_nets[args.inverse_mass], cfg_k, device, b_k)
             total = sum(ms for _, ms, _ in prof_k)
             print(f"kernels of one eager inverse step on one stream ({source}), H={h_k} B={b_k} "
@@ -620,34 +416,23 @@ def main(argv=None) -> int:
                 {"horizon": h_k, "robots": b_k, "source": source, "kernel": k, "ms": ms, "launches": n}
                 for k, ms, n in prof_k
             ]
-        with open(args.out / "kernel_profile.csv", "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=["horizon", "robots", "source", "kernel", "ms", "launches"])
-            writer.writeheader()
-            writer.writerows(rows)
+        if rows:
+            write_rows(args.out / "kernel_profile.csv", rows)
     # tracking of the two command modes
-    track = tracking_experiment(nets[args.inverse_mass], base, args.max_points, device, torch_device,
+    track = command_tracking(nets[args.inverse_mass], base, args.max_points, device, torch_device,
                                 robots=4 if args.quick else 64)  # fmt: skip
-    with open(args.out / "tracking.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(track[0]))
-        writer.writeheader()
-        writer.writerows(track)
+    write_rows(args.out / "tracking.csv", track)
     fidelity = []
     if len(variants) > 0 or device.is_cuda:
         compared = {m: v for m, v in variants.items() if m.startswith("inverse_warp_") and "concurrent" not in v}
         fidelity = precision_fidelity(warp_nets[args.inverse_mass], base, compared, device, args.max_points,
                                       horizon=8 if args.quick else 16)  # fmt: skip
         if fidelity:
-            with open(args.out / "precision.csv", "w", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=list(fidelity[0]))
-                writer.writeheader()
-                writer.writerows(fidelity)
+            write_rows(args.out / "precision.csv", fidelity)
     streams = []
     if args.also_sequential and device.is_cuda and base.concurrent:
         streams = stream_agreement(warp_nets, base, device, args.max_points)
-        with open(args.out / "streams.csv", "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(streams[0]))
-            writer.writeheader()
-            writer.writerows(streams)
+        write_rows(args.out / "streams.csv", streams)
     plot(results, args.out / "latency.png", name)
     for r in streams:
         print(f"streams: {r['planner']} B={r['robots']}, {r['steps']} graph steps, concurrent vs one stream: max diff "
