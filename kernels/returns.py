@@ -9,6 +9,7 @@ rollout is a contiguous block, as the forward rollout produces them).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import warp as wp
@@ -81,6 +82,17 @@ def discounted_returns(
               outputs=[returns], device=returns.device)  # fmt: skip
 
 
+_NO_LIMITS: dict = {}
+
+
+def _no_torque_limit(device) -> wp.array:
+    """A (12,) placeholder for :func:`feature_returns` without a torque penalty (one per device)."""
+    key = str(device)
+    if key not in _NO_LIMITS:
+        _NO_LIMITS[key] = wp.zeros(NQ - NROOT, dtype=float, device=device)
+    return _NO_LIMITS[key]
+
+
 RETURN_THREADS = 256
 """Threads per trajectory of :func:`feature_returns` (CUDA; one on the CPU). At [256] features and
 H = 16 each thread loads 16 reward features, all independent of one another."""
@@ -127,21 +139,25 @@ def feature_returns_kernel(
     value_h_in: wp.array2d(dtype=Any),
     value_head: FeatureHead,
     tau_in: wp.array2d[float],
+    torque_limit_in: wp.array[float],
     n_steps: int,
     gamma: float,
     root_weight: float,
     squared: int,
     root_limit: float,
+    torque_weight: float,
     # outputs
     returns_out: wp.array2d[float],
 ):
-    """:func:`returns_kernel`'s return with the reward and value networks' last (linear, one
-    output) layers applied here to their last hidden features, ``r_k = w . h_k + b`` (with
-    pending features also the last hidden layer's bias and activation, :class:`FeatureHead`), and
-    the root force ``||tau_k[:6]||`` taken from the torques: one block of :data:`RETURN_THREADS`
-    threads per trajectory ``j = b * S + s``. The threads split the (step, column) products of all
-    steps at once, so that each issues a few independent loads rather than a chain of one per
-    step; then a block sum (and max of the root forces)."""
+    """:func:`returns_kernel`'s return, less ``torque_weight`` times the joint torques' excess over
+    their limits, ``sum_k sum_j max(|tau_k[6 + j]| - limit_j, 0)`` (skipped at weight 0), with the
+    reward and value networks' last (linear, one output) layers applied here to their last hidden
+    features, ``r_k = w . h_k + b`` (with pending features also the last hidden layer's bias and
+    activation, :class:`FeatureHead`), and the root force ``||tau_k[:6]||`` taken from the
+    torques: one block of :data:`RETURN_THREADS` threads per trajectory ``j = b * S + s``. The
+    threads split the (step, column) products of all steps at once, so that each issues a few
+    independent loads rather than a chain of one per step; then a block sum (and max of the root
+    forces)."""
     j, t = wp.tid()
     n_t = wp.block_dim()
     n_s = returns_out.shape[1]
@@ -194,6 +210,11 @@ def feature_returns_kernel(
         if squared != 0:
             pen = f2
         ret += wp.pow(gamma, float(k)) * reward_head.bias[0] - root_weight * pen
+        if torque_weight != 0.0:
+            excess = wp.float32(0.0)
+            for d in range(NQ - NROOT):
+                excess += wp.max(wp.abs(tau_in[p, NROOT + d]) - torque_limit_in[d], 0.0)
+            ret -= torque_weight * excess
         k += n_t
     disc_h = wp.pow(gamma, float(n_steps))
     c = t
@@ -225,13 +246,17 @@ def feature_returns(
     returns: wp.array2d[float],
     reward_pending: bool = False,
     value_pending: bool = False,
+    torque_limit: wp.array[float] | None = None,
+    torque_weight: float = 0.0,
 ) -> None:
     """Returns (B, S) from the reward's last hidden features (H*B*S, W_r) (step-major), the
     value's of the terminal states (B*S, W_v) and the torques (H*B*S, 18), whose first 6 are the
     root force; the two networks' last layers are applied here (:func:`feature_returns_kernel`).
     The features are activations (:func:`~.mlp.mlp_features`), or with ``reward_pending`` /
     ``value_pending`` the last hidden layer's product without its bias and activation
-    (:func:`~.mlp.mlp_pending_features`), which are applied here too."""
+    (:func:`~.mlp.mlp_pending_features`), which are applied here too. With ``torque_weight`` > 0
+    each step's joint torques beyond ``torque_limit`` (12 magnitudes [N m]) cost ``torque_weight``
+    per N m of excess."""
     n_bs = returns.shape[0] * returns.shape[1]
     for name, net, h, rows in (("reward", reward, reward_h, horizon * n_bs), ("value", value, value_h, n_bs)):
         if net.out_dim != 1 or h.shape != (rows, net.dims[-2]):
@@ -242,12 +267,21 @@ def feature_returns(
             raise ValueError(f"feature_returns: pending {name} features need a hidden layer, got dims {net.dims}")
     if tau.shape != (horizon * n_bs, NQ):
         raise ValueError(f"feature_returns: tau must be ({horizon * n_bs}, {NQ}), got {tau.shape}")
+    if torque_weight < 0.0 or not math.isfinite(torque_weight):
+        raise ValueError(f"feature_returns: torque_weight must be finite and >= 0, got {torque_weight}")
+    if torque_limit is None:
+        if torque_weight != 0.0:
+            raise ValueError("feature_returns: a torque_weight needs the torque_limit array")
+        torque_limit = _no_torque_limit(returns.device)
+    elif torque_limit.shape != (NQ - NROOT,):
+        raise ValueError(f"feature_returns: torque_limit must be ({NQ - NROOT},), got {torque_limit.shape}")
     wp.launch_tiled(
         feature_returns_kernel,
         dim=(n_bs,),
-        inputs=[reward_h, feature_head(reward, reward_pending), value_h, feature_head(value, value_pending), tau]
-        + [int(horizon), float(gamma), float(root_weight), int(squared), float(root_limit)],
+        inputs=[reward_h, feature_head(reward, reward_pending), value_h, feature_head(value, value_pending), tau,
+                torque_limit, int(horizon), float(gamma), float(root_weight), int(squared), float(root_limit),
+                float(torque_weight)],
         outputs=[returns],
         block_dim=RETURN_THREADS,
         device=returns.device,
-    )
+    )  # fmt: skip

@@ -95,6 +95,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--horizon", type=int, default=8)
     p.add_argument("--iterations", type=int, default=3, help="CEM iterations per control step")
     p.add_argument("--samples", type=int, default=128, help="M; M_pi is M / 16, the elites (M + M_pi) / 8")
+    p.add_argument("--torque-limit-weight", type=float, default=PlannerConfig.torque_limit_weight,
+                   help="PlannerConfig.torque_limit_weight: return lost per N m of planned joint torque beyond "
+                   "the motors' limits (0: the paper's return)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="Warp/torch device of the planners and the env (default: cuda:0 "
                    "if present)")  # fmt: skip
@@ -103,6 +106,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if min(args.train_steps, args.batch, args.robots, args.control_steps, args.iterations, args.first_steps) < 1:
         p.error("--train-steps, --batch, --robots, --control-steps, --first-steps and --iterations must be positive")
+    if not 0.0 <= args.torque_limit_weight < math.inf:
+        p.error(f"--torque-limit-weight must be finite and >= 0, got {args.torque_limit_weight}")
     if args.horizon < 2 or args.samples < 16:
         p.error("--horizon must be at least 2 and --samples at least 16")
     if not args.data.exists():
@@ -176,7 +181,7 @@ def planner_config(args, command: str) -> PlannerConfig:
     m_pi = max(1, args.samples // 16)
     return PlannerConfig(horizon=args.horizon, iterations=args.iterations, samples=args.samples,
                          policy_samples=m_pi, elites=max(2, (args.samples + m_pi) // 8), command=command,
-                         seed=args.seed)  # fmt: skip
+                         torque_limit_weight=args.torque_limit_weight, seed=args.seed)  # fmt: skip
 
 
 def wrap(x: np.ndarray) -> np.ndarray:
@@ -315,8 +320,9 @@ def main(argv=None) -> dict:
              "robots_per_command": args.robots, "control_steps": args.control_steps, "device": device,
              "planner": dataclasses.asdict(planner_config(args, COMMANDS[0])) | {"command": None},
              "seconds": time.perf_counter() - t0, "final_losses": losses}  # fmt: skip
-    print(f"=== tracking of the plan's q_1 in the simulator ({device}; {args.variant}; {args.robots} robots per "
-          f"command, {args.control_steps} steps; medians over steps of the robots' medians) ===")  # fmt: skip
+    print(f"=== tracking of the plan's q_1 in the simulator ({device}; {args.variant}; torque-limit weight "
+          f"{args.torque_limit_weight:g}; {args.robots} robots per command, {args.control_steps} steps; medians "
+          "over steps of the robots' medians) ===")  # fmt: skip
     print(f"{'steps':>9s} {'command':15s} {'joint rad':>10s} {'/ motion':>9s} {'base m':>9s} {'base rad':>9s} "
           f"{'torque Nm':>10s} {'u > limit':>10s} {'falls':>6s}")  # fmt: skip
     for s in summary:
@@ -329,7 +335,8 @@ def main(argv=None) -> dict:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.with_suffix(".json").write_text(json.dumps(result, indent=1))
         plot(rows, args.out.with_suffix(".png"),
-             f"{args.variant} {args.hidden}, {args.robots} Go1s per command, {device}")  # fmt: skip
+             f"{args.variant} {args.hidden}, {args.robots} Go1s per command, torque-limit weight "
+             f"{args.torque_limit_weight:g}, {device}")  # fmt: skip
     return result
 
 

@@ -47,7 +47,9 @@ def test_both_commands_are_measured_in_closed_loop(script, tmp_path):
     out = tmp_path / "tracking"
     result = script.main(["--data", str(tmp_path / "go1.npz"), "--train-steps", "3", "--hidden", "8,8", "--robots",
                           "2", "--control-steps", "3", "--first-steps", "2", "--horizon", "2", "--iterations", "1",
-                          "--samples", "16", "--device", "cpu", "--out", str(out)])  # fmt: skip
+                          "--samples", "16", "--torque-limit-weight", "0.5", "--device", "cpu", "--out",
+                          str(out)])  # fmt: skip
+    assert result["setup"]["planner"]["torque_limit_weight"] == 0.5
     summary = result["summary"]
     assert [(s["window"], s["command"], s["steps"]) for s in summary] == [
         ("first", "pd_inversion", 2), ("first", "joint_position", 2), ("all", "pd_inversion", 3),
@@ -65,3 +67,11 @@ def test_a_log_without_rewards_names_the_missing_array(script, tmp_path):
     _log(tmp_path / "bad.npz", drop="reward")
     with pytest.raises(SystemExit, match="reward"):
         script.main(["--data", str(tmp_path / "bad.npz"), "--device", "cpu"])
+
+
+def test_bad_torque_limit_weights_fail_clearly(script, tmp_path, capsys):
+    _log(tmp_path / "go1.npz")
+    for bad in ("-1", "nan", "inf"):
+        with pytest.raises(SystemExit):
+            script.parse_args(["--data", str(tmp_path / "go1.npz"), "--torque-limit-weight", bad])
+        assert "--torque-limit-weight must be finite and >= 0" in capsys.readouterr().err

@@ -1,6 +1,5 @@
 """Reward inputs and discounted returns (with the reward and value heads) against PyTorch float64."""
 
-
 import numpy as np
 import pytest
 import torch
@@ -129,3 +128,40 @@ def test_feature_returns_apply_the_heads(penalty, dtype):
     with pytest.raises(ValueError, match="value network must end in one output"):
         returns.feature_returns(warr(feat_r), reward_net, warr(feat_v), two, warr(tau), h, gamma, lam, False, limit,
                                 ret)  # fmt: skip
+
+
+@pytest.mark.parametrize("dtype", [wp.float32, wp.float16])
+def test_feature_returns_torque_limit_penalty(dtype):
+    """With a torque weight the return loses it times each step's joint-torque excess over the
+    limits, ``sum_k sum_j max(|tau_k[6 + j]| - limit_j, 0)``, on fresh inputs; a weight without
+    limits, a negative weight or limits of the wrong shape fail clearly."""
+    rng = np.random.default_rng()
+    b, s, h, wr, wv = 3, 4, 5, 40, 24
+    p = h * b * s
+    torch.manual_seed(int(rng.integers(1 << 30)))
+    reward_net = mlp_weights_from_torch(MLP(48, 1, [wr]), DEV)
+    value_net = mlp_weights_from_torch(MLP(36, 1, [wv]), DEV)
+    feat_r = rng.uniform(-1, 1, (p, wr)).astype(np.float16).astype(np.float32)
+    feat_v = rng.uniform(-1, 1, (b * s, wv)).astype(np.float16).astype(np.float32)
+    tau = (20.0 * rng.standard_normal((p, 18))).astype(np.float32)
+    limit = rng.uniform(10.0, 30.0, 12).astype(np.float32)
+    gamma, lam, weight = 0.95, 0.2, float(rng.uniform(0.1, 2.0))
+    ret = wp.zeros((b, s), dtype=float, device=DEV)
+
+    def run(**kw):
+        returns.feature_returns(warr(feat_r, dtype), reward_net, warr(feat_v, dtype), value_net, warr(tau), h, gamma,
+                                lam, False, np.inf, ret, **kw)  # fmt: skip
+        return ret.numpy().astype(np.float64).copy()
+
+    plain = run()
+    penalised = run(torque_limit=warr(limit), torque_weight=weight)
+    excess = np.maximum(np.abs(tau[:, 6:].astype(np.float64)) - limit, 0.0).sum(1).reshape(h, b * s).sum(0)
+    assert excess.min() > 0
+    assert rel_err(plain - penalised, weight * excess.reshape(b, s)) < TOL
+    np.testing.assert_array_equal(run(torque_limit=warr(limit), torque_weight=0.0), plain)
+    with pytest.raises(ValueError, match="needs the torque_limit"):
+        run(torque_weight=weight)
+    with pytest.raises(ValueError, match="torque_weight must be finite and >= 0"):
+        run(torque_limit=warr(limit), torque_weight=-1.0)
+    with pytest.raises(ValueError, match=r"torque_limit must be \(12,\)"):
+        run(torque_limit=warr(limit[:6]), torque_weight=weight)

@@ -296,6 +296,40 @@ def test_root_force_limit_discards(rand_nets):
     assert discarded.any()
 
 
+def test_torque_limit_penalty_matches_reference_and_pulls_torques_into_range(rand_nets):
+    """With ``torque_limit_weight`` the returns lose the weight times each step's joint-torque
+    excess over the motors' limits (as the float64 reference), and the refined plan's torques
+    exceed the limits by less than without it."""
+    nets, wn = rand_nets
+    z = states(4, seed=6)
+    zt = torch.as_tensor(z, dtype=torch.float64)
+    q0, qd0 = zt[:, :18], zt[:, 18:]
+    n64 = nets.to(torch.float64)
+    lim = np.asarray(go1.TORQUE_LIMIT)
+
+    def excess(tau):  # (..., H, 18) -> (...)
+        return np.maximum(np.abs(tau[..., 6:].detach().numpy()) - lim, 0.0).sum((-1, -2))
+
+    plan_excess = {}
+    for weight in (0.0, 1.0):
+        cfg = dataclasses.replace(SMALL, torque_limit_weight=weight, iterations=4)
+        planner = InverseDynamicsPlanner(wn, cfg, num_robots=4, device=DEV)
+        planner.plan(z)
+        samples = torch.as_tensor(planner.samples.numpy(), dtype=torch.float64)
+        ret, tau = ref.inverse_returns(n64, cfg, samples, q0, qd0)
+        assert rel_err(planner.returns.numpy(), ret.detach()) < TOL
+        ret0, _ = ref.inverse_returns(n64, dataclasses.replace(cfg, torque_limit_weight=0.0), samples, q0, qd0)
+        np.testing.assert_allclose((ret0 - ret).detach().numpy(), weight * excess(tau), rtol=1e-9, atol=1e-9)
+        mu = torch.as_tensor(planner.mu.numpy(), dtype=torch.float64)[:, None]
+        plan_excess[weight] = excess(ref.inverse_returns(n64, cfg, mu, q0, qd0)[1]).mean()
+    assert plan_excess[0.0] > 100.0  # random networks: the plan's torques leave the limits
+    assert plan_excess[1.0] < 0.6 * plan_excess[0.0]
+    with pytest.raises(ValueError, match="torque_limit_weight"):
+        PlannerConfig(torque_limit_weight=-1.0)
+    with pytest.raises(ValueError, match="torque_limit_weight"):
+        PlannerConfig(torque_limit_weight=float("nan"))
+
+
 def test_config_validation():
     with pytest.raises(ValueError):
         PlannerConfig(elites=1000)

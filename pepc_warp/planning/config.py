@@ -39,6 +39,12 @@ class PlannerConfig:
     """Per-step penalty of the root force f = tau[:6]: ``"norm"`` (||f||) or ``"squared"`` (||f||^2)."""
     root_force_limit: float | None = None
     """Discard trajectories whose root force exceeds this at any step [N]; None keeps all."""
+    torque_limit_weight: float = 0.0
+    """Inverse planner: weight of the planned joint torques' excess over the motors' limits,
+    ``sum_k sum_j max(|u_kj| - u_max_j, 0)`` subtracted from the return [return per N m]. 0 (the
+    paper) leaves it out. A learned inverse model can plan torques the PD cannot apply (``ours`` in
+    ``scripts/eval_tracking.py``: 58% beyond the limits); this steers the plan back into range.
+    The forward planner's torques come from the clipped PD and never exceed the limits."""
     weighting: str = "elite"
     """``"elite"``: uniform refit over the top M_elite; ``"mppi"``: weights ``exp((R - R_best) / T)``
     over them."""
@@ -119,6 +125,8 @@ class PlannerConfig:
             raise ValueError(f"gemm must be one of {GEMM_BACKENDS}")
         if not 0.0 <= self.momentum <= 1.0 or not 0.0 <= self.warm_start_alpha <= 1.0:
             raise ValueError("momentum and warm_start_alpha must lie in [0, 1]")
+        if not self.torque_limit_weight >= 0.0 or self.torque_limit_weight == float("inf"):
+            raise ValueError(f"torque_limit_weight must be finite and >= 0, got {self.torque_limit_weight}")
         if self.temperature <= 0 or self.sigma_min <= 0 or self.sigma_max < self.sigma_min:
             raise ValueError("need temperature > 0 and 0 < sigma_min <= sigma_max")
 

@@ -115,7 +115,8 @@ class InverseDynamicsPlanner(PlannerBase):
         value_h, value_pending = self._value_features
         returns.feature_returns(reward_h, nets.reward, value_h, nets.value, tau, cfg.horizon, cfg.gamma,
                                 cfg.root_force_weight, cfg.root_force_penalty == "squared", self.root_limit,
-                                self.returns, reward_pending, value_pending)  # fmt: skip
+                                self.returns, reward_pending, value_pending, torque_limit=self.torque_limit,
+                                torque_weight=cfg.torque_limit_weight)  # fmt: skip
 
     def _command(self) -> None:
         cfg = self.config

@@ -110,6 +110,10 @@ def inverse_returns(nets: PlannerNetworks, cfg: PlannerConfig, traj, q0, qdot0):
     disc = cfg.gamma ** torch.arange(h, dtype=traj.dtype, device=traj.device)
     z_h = torch.cat([full[:, :, -1], (full[:, :, -1] - full[:, :, -2]) / dt], dim=-1)
     ret = (r * disc).sum(-1) - cfg.root_force_weight * pen.sum(-1) + cfg.gamma**h * nets.value_net(z_h)[..., 0]
+    if cfg.torque_limit_weight:
+        limit = torch.as_tensor(go1.TORQUE_LIMIT, dtype=tau.dtype, device=tau.device)
+        excess = (tau[..., NROOT:].abs() - limit).clamp(min=0.0).sum((-1, -2))
+        ret = ret - cfg.torque_limit_weight * excess
     if cfg.root_force_limit is not None:
         ret = torch.where(root.amax(-1) > cfg.root_force_limit, torch.full_like(ret, -1e30), ret)
     return ret, tau
