@@ -43,8 +43,10 @@ class PlannerConfig:
     """Inverse planner: weight of the planned joint torques' excess over the motors' limits,
     ``sum_k sum_j max(|u_kj| - u_max_j, 0)`` subtracted from the return [return per N m]. 0 (the
     paper) leaves it out. A learned inverse model can plan torques the PD cannot apply (``ours`` in
-    ``scripts/eval_tracking.py``: 58% beyond the limits); this steers the plan back into range.
-    The forward planner's torques come from the clipped PD and never exceed the limits."""
+    ``scripts/eval_tracking.py``: 58% beyond the limits); this steers the plan back into range
+    (there, at 10, 21% beyond, the PD inversion 1.7x closer in the joints and half the falls;
+    ``lnn_inverse``, in range anyway, about the same). The forward planner's torques come from the
+    clipped PD and never exceed the limits."""
     weighting: str = "elite"
     """``"elite"``: uniform refit over the top M_elite; ``"mppi"``: weights ``exp((R - R_best) / T)``
     over them."""
