@@ -53,7 +53,7 @@ from .mlp import (
     set_tile_config,
     standardize,
 )
-from .returns import discounted_returns, feature_returns
+from .returns import ReturnTerms, discounted_returns, feature_returns
 from .torque_layer import SplitInputLayer, head_torque_layer, split_input_layer
 from .trajectory import (
     actuator_torques,
@@ -81,6 +81,7 @@ __all__ = [
     "LagrangianWeights",
     "LagrangianWorkspace",
     "MLPWeights",
+    "ReturnTerms",
     "Scratch",
     "SplitInputLayer",
     "TileConfig",

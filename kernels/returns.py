@@ -9,6 +9,7 @@ rollout is a contiguous block, as the forward rollout produces them).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -21,6 +22,57 @@ from .mlp import MLPWeights
 
 PENALTIES = ("norm", "squared")
 """Root-force penalty per step: ``||tau[:6]||`` or ``||tau[:6]||^2``."""
+NO_LIMIT = 3.0e38
+"""The root-force limit the kernels get for none (finite: a float32 argument)."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ReturnTerms:
+    """What a trajectory's return adds to its discounted rewards and terminal value,
+
+    ``R = sum_k gamma^k r_k + gamma^H V(z_H) - root_weight sum_k pen(||f_k||)
+    - torque_weight sum_k sum_j max(|u_kj| - torque_limit_j, 0)``,
+
+    and which trajectories it discards (:data:`~pepc_warp.kernels.cem.DISCARDED`): those with
+    ``||f_k|| > root_limit`` at some step, or with a non-finite return."""
+
+    horizon: int
+    """H, steps per trajectory."""
+    gamma: float
+    """Discount of the rewards; the value is weighted by gamma^H."""
+    root_weight: float = 0.0
+    """lambda, weight of the root-force penalty [return per N, or per N^2 when squared]."""
+    root_penalty: str = "norm"
+    """Per-step root-force penalty, one of :data:`PENALTIES`."""
+    root_limit: float | None = None
+    """Discard above this root force [N]; None keeps all."""
+    torque_weight: float = 0.0
+    """Weight of the joint torques' excess over ``torque_limit`` [return per N m]; 0 leaves it out."""
+    torque_limit: wp.array | None = None
+    """(12,) torque magnitudes [N m]; needed where ``torque_weight`` > 0."""
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1 or not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f"ReturnTerms: need horizon >= 1 and 0 < gamma <= 1, got {self.horizon}, {self.gamma}")
+        if self.root_penalty not in PENALTIES:
+            raise ValueError(f"ReturnTerms: root_penalty must be one of {PENALTIES}, got {self.root_penalty!r}")
+        for name in ("root_weight", "torque_weight"):
+            w = getattr(self, name)
+            if not 0.0 <= w < math.inf:
+                raise ValueError(f"ReturnTerms: {name} must be finite and >= 0, got {w}")
+        if self.root_limit is not None and not self.root_limit > 0.0:
+            raise ValueError(f"ReturnTerms: root_limit must be > 0 or None, got {self.root_limit}")
+        if self.torque_limit is None:
+            if self.torque_weight != 0.0:
+                raise ValueError("ReturnTerms: a torque_weight needs the torque_limit array")
+        elif self.torque_limit.shape != (NQ - NROOT,):
+            raise ValueError(f"ReturnTerms: torque_limit must be ({NQ - NROOT},), got {self.torque_limit.shape}")
+
+    def root_args(self) -> list:
+        """The kernels' ``n_steps, gamma, root_weight, squared, root_limit`` arguments."""
+        limit = NO_LIMIT if self.root_limit is None else min(float(self.root_limit), NO_LIMIT)
+        return [int(self.horizon), float(self.gamma), float(self.root_weight), int(self.root_penalty == "squared"),
+                limit]  # fmt: skip
 
 
 @wp.kernel(enable_backward=False)
@@ -68,18 +120,16 @@ def discounted_returns(
     reward: wp.array2d[float],
     root: wp.array[float],
     value: wp.array2d[float],
-    horizon: int,
-    gamma: float,
-    root_weight: float,
-    squared: bool,
-    root_limit: float,
+    terms: ReturnTerms,
+    # outputs
     returns: wp.array2d[float],
 ) -> None:
-    """Returns (B, S) from step-major rewards (H*B*S, 1), root norms (H*B*S,), values (B*S, 1)."""
-    wp.launch(returns_kernel, dim=returns.shape,
-              inputs=[reward, root, value, int(horizon), float(gamma), float(root_weight), int(squared),
-                      float(root_limit)],
-              outputs=[returns], device=returns.device)  # fmt: skip
+    """Returns (B, S) from step-major rewards (H*B*S, 1), root norms (H*B*S,), values (B*S, 1),
+    with ``terms``' root-force penalty and limit (it takes no torques, so no torque term)."""
+    if terms.torque_weight != 0.0:
+        raise ValueError("discounted_returns takes no torques: use feature_returns for a torque_weight")
+    wp.launch(returns_kernel, dim=returns.shape, inputs=[reward, root, value, *terms.root_args()], outputs=[returns],
+              device=returns.device)  # fmt: skip
 
 
 _NO_LIMITS: dict = {}
@@ -238,26 +288,21 @@ def feature_returns(
     value_h: wp.array2d,
     value: MLPWeights,
     tau: wp.array2d[float],
-    horizon: int,
-    gamma: float,
-    root_weight: float,
-    squared: bool,
-    root_limit: float,
+    terms: ReturnTerms,
+    # outputs
     returns: wp.array2d[float],
     reward_pending: bool = False,
     value_pending: bool = False,
-    torque_limit: wp.array[float] | None = None,
-    torque_weight: float = 0.0,
 ) -> None:
     """Returns (B, S) from the reward's last hidden features (H*B*S, W_r) (step-major), the
     value's of the terminal states (B*S, W_v) and the torques (H*B*S, 18), whose first 6 are the
     root force; the two networks' last layers are applied here (:func:`feature_returns_kernel`).
     The features are activations (:func:`~.mlp.mlp_features`), or with ``reward_pending`` /
     ``value_pending`` the last hidden layer's product without its bias and activation
-    (:func:`~.mlp.mlp_pending_features`), which are applied here too. With ``torque_weight`` > 0
-    each step's joint torques beyond ``torque_limit`` (12 magnitudes [N m]) cost ``torque_weight``
-    per N m of excess."""
+    (:func:`~.mlp.mlp_pending_features`), which are applied here too. ``terms`` weighs the root
+    force ``tau[:, :6]`` and the joint torques' excess over their limits (:class:`ReturnTerms`)."""
     n_bs = returns.shape[0] * returns.shape[1]
+    horizon = terms.horizon
     for name, net, h, rows in (("reward", reward, reward_h, horizon * n_bs), ("value", value, value_h, n_bs)):
         if net.out_dim != 1 or h.shape != (rows, net.dims[-2]):
             raise ValueError(f"feature_returns: the {name} network must end in one output and its features be "
@@ -267,20 +312,12 @@ def feature_returns(
             raise ValueError(f"feature_returns: pending {name} features need a hidden layer, got dims {net.dims}")
     if tau.shape != (horizon * n_bs, NQ):
         raise ValueError(f"feature_returns: tau must be ({horizon * n_bs}, {NQ}), got {tau.shape}")
-    if torque_weight < 0.0 or not math.isfinite(torque_weight):
-        raise ValueError(f"feature_returns: torque_weight must be finite and >= 0, got {torque_weight}")
-    if torque_limit is None:
-        if torque_weight != 0.0:
-            raise ValueError("feature_returns: a torque_weight needs the torque_limit array")
-        torque_limit = _no_torque_limit(returns.device)
-    elif torque_limit.shape != (NQ - NROOT,):
-        raise ValueError(f"feature_returns: torque_limit must be ({NQ - NROOT},), got {torque_limit.shape}")
+    torque_limit = _no_torque_limit(returns.device) if terms.torque_limit is None else terms.torque_limit
     wp.launch_tiled(
         feature_returns_kernel,
         dim=(n_bs,),
         inputs=[reward_h, feature_head(reward, reward_pending), value_h, feature_head(value, value_pending), tau,
-                torque_limit, int(horizon), float(gamma), float(root_weight), int(squared), float(root_limit),
-                float(torque_weight)],
+                torque_limit, *terms.root_args(), float(terms.torque_weight)],
         outputs=[returns],
         block_dim=RETURN_THREADS,
         device=returns.device,

@@ -155,7 +155,7 @@ def bench_feature_returns(steps: int, trajs: int, width: int, rng, device, timed
     tau = (0.3 * rng.standard_normal((rows, NQ))).astype(np.float32)
     ret = wp.zeros((1, trajs), dtype=float, device=device)
     args = (wp.array(z_r, dtype=wp.float16, device=device), reward, wp.array(z_v, dtype=wp.float16, device=device),
-            value, wp.array(tau, device=device), steps, GAMMA, ROOT_WEIGHT, False, np.inf, ret)  # fmt: skip
+            value, wp.array(tau, device=device), returns.ReturnTerms(steps, GAMMA, ROOT_WEIGHT), ret)  # fmt: skip
     us = timed(lambda: returns.feature_returns(*args, reward_pending=True, value_pending=True), repeats)
 
     def head(net, z):

@@ -8,6 +8,7 @@ import warp as wp
 from pepc_warp.kernels import returns, trajectory
 from pepc_warp.kernels.cem import DISCARDED
 from pepc_warp.kernels.mlp import mlp_weights_from_torch
+from pepc_warp.kernels.returns import ReturnTerms
 from pepc_warp.models.mlp import MLP
 
 DEV = "cpu"
@@ -43,7 +44,7 @@ def test_reward_inputs_and_returns(penalty):
     gamma, lam = 0.9, 0.3
     limit = float(np.sort(root_ref.reshape(h, b * s).max(0))[b * s // 2])
     ret = wp.zeros((b, s), dtype=float, device=DEV)
-    returns.discounted_returns(warr(reward), root, warr(value), h, gamma, lam, penalty == "squared", limit, ret)
+    returns.discounted_returns(warr(reward), root, warr(value), ReturnTerms(h, gamma, lam, penalty, limit), ret)
     r = reward[:, 0].astype(np.float64).reshape(h, b * s)
     f = root_ref.reshape(h, b * s)
     pen = (f * f if penalty == "squared" else f).sum(0)
@@ -57,8 +58,7 @@ def test_reward_inputs_and_returns(penalty):
     reward[1 * b * s + 0, 0], value[3, 0] = np.nan, np.inf
     root_bad = root.numpy().copy()
     root_bad[2 * b * s + 4] = np.nan
-    returns.discounted_returns(warr(reward), warr(root_bad), warr(value), h, gamma, lam, penalty == "squared",
-                               np.inf, ret)  # fmt: skip
+    returns.discounted_returns(warr(reward), warr(root_bad), warr(value), ReturnTerms(h, gamma, lam, penalty), ret)
     bad = np.zeros(b * s, bool)
     bad[[0, 3, 4]] = True
     got = ret.numpy().reshape(-1)
@@ -100,8 +100,8 @@ def test_feature_returns_apply_the_heads(penalty, dtype):
     ret = wp.zeros((b, s), dtype=float, device=DEV)
 
     def run(fr, fv, t, lim):
-        returns.feature_returns(warr(fr, dtype), reward_net, warr(fv, dtype), value_net, warr(t), h, gamma, lam,
-                                penalty == "squared", lim, ret)  # fmt: skip
+        returns.feature_returns(warr(fr, dtype), reward_net, warr(fv, dtype), value_net, warr(t),
+                                ReturnTerms(h, gamma, lam, penalty, lim), ret)  # fmt: skip
         return ret.numpy()
 
     got = run(feat_r, feat_v, tau, limit)
@@ -111,8 +111,9 @@ def test_feature_returns_apply_the_heads(penalty, dtype):
     z_r, z_v = (rng.uniform(-1.5, 1.5, (n, w)).astype(np.float16).astype(np.float32) for n, w in ((p, wr), (b * s, wv)))
     f_r = np.tanh(z_r + reward_net.layers[0].bias.numpy())
     f_v = np.tanh(z_v + value_net.layers[0].bias.numpy())
-    returns.feature_returns(warr(z_r, dtype), reward_net, warr(z_v, dtype), value_net, warr(tau), h, gamma, lam,
-                            penalty == "squared", np.inf, ret, reward_pending=True, value_pending=True)  # fmt: skip
+    terms = ReturnTerms(h, gamma, lam, penalty)
+    returns.feature_returns(warr(z_r, dtype), reward_net, warr(z_v, dtype), value_net, warr(tau), terms, ret,
+                            reward_pending=True, value_pending=True)  # fmt: skip
     got = ret.numpy()
     assert rel_err(got, run(f_r, f_v, tau, np.inf)) < TOL  # as on the activations, in float32
     ref = ((gamma ** np.arange(h))[:, None] * head(reward_net, f_r).reshape(h, b * s)).sum(0) - lam * pen
@@ -126,15 +127,16 @@ def test_feature_returns_apply_the_heads(penalty, dtype):
     assert np.all(np.isfinite(got))
     two = mlp_weights_from_torch(MLP(36, 2, [wv]), DEV)
     with pytest.raises(ValueError, match="value network must end in one output"):
-        returns.feature_returns(warr(feat_r), reward_net, warr(feat_v), two, warr(tau), h, gamma, lam, False, limit,
-                                ret)  # fmt: skip
+        returns.feature_returns(warr(feat_r), reward_net, warr(feat_v), two, warr(tau),
+                                ReturnTerms(h, gamma, lam, "norm", limit), ret)  # fmt: skip
 
 
 @pytest.mark.parametrize("dtype", [wp.float32, wp.float16])
 def test_feature_returns_torque_limit_penalty(dtype):
     """With a torque weight the return loses it times each step's joint-torque excess over the
-    limits, ``sum_k sum_j max(|tau_k[6 + j]| - limit_j, 0)``, on fresh inputs; a weight without
-    limits, a negative weight or limits of the wrong shape fail clearly."""
+    limits, ``sum_k sum_j max(|tau_k[6 + j]| - limit_j, 0)``, on fresh inputs. A weight without
+    limits, a negative weight, limits of the wrong shape, a torque term for the returns that take
+    no torques, and bad root-force terms fail clearly."""
     rng = np.random.default_rng()
     b, s, h, wr, wv = 3, 4, 5, 40, 24
     p = h * b * s
@@ -149,8 +151,8 @@ def test_feature_returns_torque_limit_penalty(dtype):
     ret = wp.zeros((b, s), dtype=float, device=DEV)
 
     def run(**kw):
-        returns.feature_returns(warr(feat_r, dtype), reward_net, warr(feat_v, dtype), value_net, warr(tau), h, gamma,
-                                lam, False, np.inf, ret, **kw)  # fmt: skip
+        terms = ReturnTerms(h, gamma, lam, **kw)
+        returns.feature_returns(warr(feat_r, dtype), reward_net, warr(feat_v, dtype), value_net, warr(tau), terms, ret)
         return ret.numpy().astype(np.float64).copy()
 
     plain = run()
@@ -165,3 +167,9 @@ def test_feature_returns_torque_limit_penalty(dtype):
         run(torque_limit=warr(limit), torque_weight=-1.0)
     with pytest.raises(ValueError, match=r"torque_limit must be \(12,\)"):
         run(torque_limit=warr(limit[:6]), torque_weight=weight)
+    with pytest.raises(ValueError, match="takes no torques"):
+        returns.discounted_returns(warr(np.zeros((p, 1))), warr(np.zeros(p)), warr(np.zeros((b * s, 1))),
+                                   ReturnTerms(h, gamma, torque_weight=1.0, torque_limit=warr(limit)), ret)  # fmt: skip
+    for bad in ({"root_penalty": "abs"}, {"root_limit": 0.0}, {"root_weight": float("nan")}):
+        with pytest.raises(ValueError, match="ReturnTerms"):
+            ReturnTerms(h, gamma, **bad)

@@ -17,9 +17,6 @@ from pepc_warp.robots import go1
 from .config import PlannerConfig
 from .networks import NZ, PlannerNetworks, WarpNetworks, warp_networks
 
-ROOT_LIMIT_NONE = 3.0e38
-"""Root-force limit standing for "keep every trajectory"."""
-
 
 def network_inputs(rows: int, cols: int, config: PlannerConfig, device) -> wp.array2d:
     """Zero input buffer (rows, cols) of a network evaluated over ``rows`` points: float32, or on
@@ -121,7 +118,6 @@ class PlannerBase:
             self._fused = dreamer_step.DreamerStep(networks.dynamics, networks.policy, b, self.q_default,
                                                    self.torque_limit, cfg.kp, cfg.kd, go1.ACTION_SCALE,
                                                    networks.dt)  # fmt: skip
-        self.root_limit = ROOT_LIMIT_NONE if cfg.root_force_limit is None else float(cfg.root_force_limit)
         self._graph = None
         self._steps = 0
 

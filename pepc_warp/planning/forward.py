@@ -43,6 +43,10 @@ class ForwardDynamicsPlanner(PlannerBase):
         depth = max(len(n.layers) for n in (nets.reward, nets.value)) - 1
         self._ws = LagrangianWorkspace(nets.dynamics, bs, dev, hidden=nets.max_hidden, depth=depth,
                                       concurrent=self.config.concurrent)  # fmt: skip
+        self.return_terms = returns.ReturnTerms(horizon=h, gamma=self.config.gamma)
+        """The return's terms: the discounted rewards and value alone. The forward model applies no
+        root force (its root norms are zero) and its torques come from the clipped PD, so the
+        root-force and torque-limit terms would be zero."""
 
         def zeros(*shape):
             return wp.zeros(shape, dtype=float, device=dev)
@@ -80,8 +84,7 @@ class ForwardDynamicsPlanner(PlannerBase):
                          backend=cfg.gemm, beside=reward)  # fmt: skip
         trajectory.state_inputs(self._fq, self._fqd, nets.value.in_mean, nets.value.in_std, self._x_value)
         mlp_forward(nets.value, self._x_value, self._value, self._ws.scratch, precision=cfg.precision, backend=cfg.gemm)
-        returns.discounted_returns(self._reward, self._root, self._value, h, cfg.gamma, 0.0, False,
-                                   self.root_limit, self.returns)  # fmt: skip
+        returns.discounted_returns(self._reward, self._root, self._value, self.return_terms, self.returns)
 
     def _command(self) -> None:
         cfg = self.config

@@ -47,6 +47,16 @@ class InverseDynamicsPlanner(PlannerBase):
         depth = max(len(n.layers) for n in (nets.reward, nets.value)) - 1
         self._ws = LagrangianWorkspace(nets.dynamics, rows, dev, hidden=nets.max_hidden, depth=depth,
                                       concurrent=cfg.concurrent)  # fmt: skip
+        self.return_terms = returns.ReturnTerms(
+            horizon=cfg.horizon,
+            gamma=cfg.gamma,
+            root_weight=cfg.root_force_weight,
+            root_penalty=cfg.root_force_penalty,
+            root_limit=cfg.root_force_limit,
+            torque_weight=cfg.torque_limit_weight,
+            torque_limit=self.torque_limit,
+        )
+        """The return's root-force and torque-limit terms (:class:`~pepc_warp.kernels.returns.ReturnTerms`)."""
 
         def zeros(*shape):
             return wp.zeros(shape, dtype=float, device=dev)
@@ -113,10 +123,8 @@ class InverseDynamicsPlanner(PlannerBase):
                                                         backend=cfg.gemm, first=1)  # fmt: skip
         _join(self.device, self._value_stream)
         value_h, value_pending = self._value_features
-        returns.feature_returns(reward_h, nets.reward, value_h, nets.value, tau, cfg.horizon, cfg.gamma,
-                                cfg.root_force_weight, cfg.root_force_penalty == "squared", self.root_limit,
-                                self.returns, reward_pending, value_pending, torque_limit=self.torque_limit,
-                                torque_weight=cfg.torque_limit_weight)  # fmt: skip
+        returns.feature_returns(reward_h, nets.reward, value_h, nets.value, tau, self.return_terms, self.returns,
+                                reward_pending, value_pending)  # fmt: skip
 
     def _command(self) -> None:
         cfg = self.config
