@@ -188,8 +188,9 @@ def wrap(x: np.ndarray) -> np.ndarray:
     return np.remainder(x + math.pi, 2 * math.pi) - math.pi
 
 
-def step_errors(q1: np.ndarray, q0: np.ndarray, reached: np.ndarray, u_plan: np.ndarray, u: np.ndarray,
-                limit: np.ndarray) -> dict:
+def step_errors(
+    q1: np.ndarray, q0: np.ndarray, reached: np.ndarray, u_plan: np.ndarray, u: np.ndarray, limit: np.ndarray
+) -> dict:
     """Per-robot tracking errors of one control step: planned ``q1``, start ``q0`` and reached
     ``reached`` (R, 18), planned and applied joint torques (R, 12), and the share of planned joint
     torques beyond the motors' limits ``limit`` (12,)."""
