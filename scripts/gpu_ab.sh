@@ -4,7 +4,8 @@
 #
 # Here (CPU, in the project root; .ab/ and .whl/ are ignored by git):
 #   bash scripts/gpu_ab.sh pack-warp                 # warp-lang without its CPU compiler, xz, 2 parts:
-#                                                    #   .whl/m1 (60 MB) and .whl/m2 (+ install_min.sh)
+#                                                    #   .whl/m1 (50 MB) and .whl/m2 (31 MB, + install_min.sh):
+#                                                    #   m1 and the tracked tree must fit one carry (64 MiB)
 #   bash scripts/gpu_ab.sh prepare 07a03cb fef3203   # source trees .ab/t_<commit> (baselines, in order)
 #   bash scripts/gpu_ab.sh aot                       # optional: sm_90 cubins of HEAD's and the trees'
 #                                                    #   kernels into .ab/wc.tgz (scripts/aot_cache.py)
@@ -35,7 +36,7 @@ pack-warp)
       && rm -rf warp/bin/warp-clang.so warp/examples warp/tests \
       && tar cf - warp warp_lang-*.dist-info | xz -T0 -6 > ../warp_min.tar.xz ) || exit 1
   rm -rf .whl/m1 .whl/m2 && mkdir -p .whl/m1 .whl/m2
-  split -b 60M -d -a 2 "$tmp/warp_min.tar.xz" "$tmp/wmin_"
+  split -b 50M -d -a 2 "$tmp/warp_min.tar.xz" "$tmp/wmin_"
   mv "$tmp/wmin_00" .whl/m1/ && mv "$tmp"/wmin_0[1-9] .whl/m2/
   cat > .whl/m2/install_min.sh <<'EOF'
 set -e
