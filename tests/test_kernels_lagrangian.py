@@ -1,11 +1,13 @@
-"""Lagrangian dynamics kernels (:mod:`~pepc_warp.kernels.lagrangian`'s terms and inverse dynamics,
-:mod:`~pepc_warp.kernels.forward_dynamics`'s step) against an autodiff float64 reference (and the
-models' own code)."""
+"""Lagrangian dynamics kernels (:mod:`~pepc_warp.kernels.lagrangian`'s terms and inverse dynamics;
+:mod:`~pepc_warp.kernels.forward_dynamics`'s step where the models' code or the GEMM backends are
+compared, the rest in ``test_kernels_forward_dynamics.py``) against an autodiff float64 reference
+(and the models' own code)."""
 
 import numpy as np
 import pytest
 import torch
 import warp as wp
+from lagrangian_cases import DEV, ROWS, TOL, f32, random_setup, random_state, rel_err, rounded
 
 from pepc_warp.kernels.forward_dynamics import forward_step
 from pepc_warp.kernels.lagrangian import (
@@ -17,39 +19,10 @@ from pepc_warp.kernels.lagrangian import (
 from pepc_warp.planning import random_networks, warp_networks
 from pepc_warp.planning import reference as ref
 
-DEV = "cpu"
-TOL = 1e-4
-ROWS = 29
-
-
-def rel_err(a, b) -> float:
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-12))
-
-
-def f32(x: torch.Tensor) -> wp.array:
-    return wp.array(x.detach().float().numpy(), dtype=float, device=DEV)
-
-
-def rounded(x: torch.Tensor) -> torch.Tensor:
-    """The float32 value the kernels see, in float64."""
-    return x.float().double()
-
 
 @pytest.fixture(scope="module", params=["full", "diagonal"])
 def setup(request):
-    nets = random_networks(hidden=(24, 20), mass_kind=request.param, activation="tanh", seed=5)
-    nets64 = nets.to(torch.float64)
-    wn = warp_networks(nets, DEV)
-    ws = LagrangianWorkspace(wn.dynamics, ROWS, DEV)
-    return nets64, ws
-
-
-def random_state(seed):
-    g = torch.Generator().manual_seed(seed)
-    q = 0.5 * torch.randn(ROWS, 18, generator=g, dtype=torch.float64)
-    qd = torch.randn(ROWS, 18, generator=g, dtype=torch.float64)
-    return rounded(q), rounded(qd)
+    return random_setup(request.param)
 
 
 def test_terms_match_autodiff(setup):
@@ -91,39 +64,6 @@ def test_inverse_dynamics_reads_the_callers_inputs(setup):
     assert rel_err(inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), inputs_ready=True).numpy(), tau_ref) < TOL
 
 
-@pytest.mark.parametrize("solve", ["thread", "block"])
-def test_forward_step_inverts_inverse(setup, solve):
-    nets, ws = setup
-    q, qd = random_state(3)
-    u = rounded(torch.randn(ROWS, 12, dtype=torch.float64) * 5.0)
-    q_out, qd_out = (
-        wp.zeros((ROWS, 18), dtype=float, device=DEV),
-        wp.zeros((ROWS, 18), dtype=float, device=DEV),
-    )
-    qdd = forward_step(ws, f32(q), f32(qd), f32(u), nets.dt, q_out, qd_out, solve=solve).numpy()
-    qdd_ref = ref.forward_accel(nets, q, qd, u).detach()
-    assert rel_err(qdd, qdd_ref) < TOL
-    q_ref, qd_ref = ref.forward_step(nets, q, qd, u)
-    assert rel_err(q_out.numpy(), q_ref.detach()) < TOL
-    assert rel_err(qd_out.numpy(), qd_ref.detach()) < TOL
-    # the forward map's acceleration has zero root force under the inverse map
-    tau = ref.inverse_dynamics(nets, q, qd, torch.as_tensor(qdd, dtype=torch.float64)).detach()
-    assert tau[:, :6].abs().max() < 1e-3 * tau.abs().max()
-    assert rel_err(tau[:, 6:], u) < 1e-3
-
-
-@pytest.mark.parametrize("solve", ["thread", "block"])
-def test_forward_step_in_place(setup, solve):
-    nets, ws = setup
-    q, qd = random_state(4)
-    u = rounded(torch.randn(ROWS, 12, dtype=torch.float64))
-    qa, qda = f32(q), f32(qd)
-    forward_step(ws, qa, qda, f32(u), nets.dt, qa, qda, solve=solve)
-    q_ref, qd_ref = ref.forward_step(nets, q, qd, u)
-    assert rel_err(qa.numpy(), q_ref.detach()) < TOL
-    assert rel_err(qda.numpy(), qd_ref.detach()) < TOL
-
-
 @pytest.mark.parametrize("variant", ["lnn_forward", "delan"])
 def test_matches_models_lagrangian(variant):
     """Weights loaded from ``pepc_warp.models`` reproduce its ``inverse`` and its ``step``."""
@@ -162,33 +102,6 @@ def test_matches_models_lagrangian(variant):
     with torch.no_grad():
         z_next = dyn.step(torch.cat([q, qd], -1), u)
     assert rel_err(np.concatenate([q_out.numpy(), qd_out.numpy()], -1), z_next) < TOL
-
-
-def test_forward_step_runs_beside_before_the_solve(setup):
-    """``beside`` fills the torques the solve uses (here: copies them in); same step as given u."""
-    nets, ws = setup
-    q, qd = random_state(6)
-    u = rounded(torch.randn(ROWS, 12, dtype=torch.float64) * 2.0)
-    u_src, u_buf = f32(u), wp.zeros((ROWS, 12), dtype=float, device=DEV)
-    calls = []
-
-    def beside():
-        calls.append(1)
-        wp.copy(u_buf, u_src)
-
-    qa, qda = f32(q), f32(qd)
-    forward_step(ws, qa, qda, u_buf, nets.dt, qa, qda, beside=beside)
-    assert calls == [1]
-    q_ref, qd_ref = ref.forward_step(nets, q, qd, u)
-    assert rel_err(qa.numpy(), q_ref.detach()) < TOL
-    assert rel_err(qda.numpy(), qd_ref.detach()) < TOL
-
-
-def test_forward_step_rejects_unknown_solve(setup):
-    nets, ws = setup
-    q, qd = random_state(6)
-    with pytest.raises(ValueError, match="solve must be one of"):
-        forward_step(ws, f32(q), f32(qd), f32(torch.zeros(ROWS, 12)), nets.dt, f32(q), f32(qd), solve="lu")
 
 
 def test_rejects_wrong_networks():
