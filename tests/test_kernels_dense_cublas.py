@@ -77,8 +77,11 @@ def test_padded_products_match_reference_and_unpadded(precision, padding):
                 ref = (g.float().double() @ lin.weight.float().double()).detach()
                 assert rel_err(gx.numpy(), ref) < TOL[precision]
             results[pad] = [a.numpy() for a in (y, yd, ty, gx)]  # the last inputs
+        # Padded and unpadded products sum in different orders, which in float32 alone moves a result
+        # by up to ~n_in ulps (1e-6 relative was seen at n_in = 256); a stale pad column would move it
+        # by O(1), so the products' own tolerance still tells the two apart.
         for a, b in zip(results[True], results[False], strict=True):
-            assert rel_err(a, b) < TOL[precision] / 10
+            assert rel_err(a, b) < TOL[precision], (n_in, n_out, seed)
         misaligned = n_in % 4 or n_out % 4 or (precision == "float16" and (n_in % 8 or n_out % 8))
         padded = [wt for wt in (w.weight_t, w.weight_t_h, w.weight, w.weight_h) if wt in dense_cublas._PADDED_WEIGHTS]
         assert bool(padded) == bool(misaligned), (n_in, n_out, precision)
