@@ -99,9 +99,7 @@ def main(argv=None) -> int:
             model = model.to(dev, dtype).eval()
             row = {"variant": name, "planner": model.planner, "forward_ms": None, "inverse_ms": None}
             if hasattr(model, "step"):
-                row["forward_ms"] = scale * timed(
-                    lambda m=model: m.step(z, u), dev, args.repeats, args.warmup
-                )
+                row["forward_ms"] = scale * timed(lambda m=model: m.step(z, u), dev, args.repeats, args.warmup)
             if hasattr(model, "inverse"):
                 row["inverse_ms"] = scale * timed(
                     lambda m=model: m.inverse(z[:, :18], z[:, 18:], qdd), dev, args.repeats, args.warmup

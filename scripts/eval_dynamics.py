@@ -60,9 +60,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--data", type=Path, help=".npz with arrays z, u, z_next, done")
     src.add_argument("--system", choices=sorted(SYSTEMS), help="simulate an analytic system instead")
-    p.add_argument(
-        "--variants", default=",".join(VARIANT_NAMES + EXTRA), help="comma-separated variant names"
-    )
+    p.add_argument("--variants", default=",".join(VARIANT_NAMES + EXTRA), help="comma-separated variant names")
     p.add_argument("--steps", type=int, default=2000, help="Adam steps per model (same budget for all)")
     p.add_argument("--batch-size", type=int, default=1024)
     p.add_argument("--lr", type=float, default=1e-3)
@@ -71,15 +69,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--horizon", type=int, default=10)
     p.add_argument("--holdout", type=float, default=0.2, help="fraction of environments held out")
     p.add_argument("--dt", type=float, default=None, help="model step [s] (default: 0.02, or the system's)")
-    p.add_argument(
-        "--angle-dims", type=_ints, default=None, help="q indices that are angles (default 3,4,5 if nq=18)"
-    )
-    p.add_argument(
-        "--com-base-dims", type=int, default=None, help="com_lnn base coordinates (default nq-nu or 1)"
-    )
-    p.add_argument(
-        "--episodes", type=int, default=320, help="--system: simulated episodes (train + held-out)"
-    )
+    p.add_argument("--angle-dims", type=_ints, default=None, help="q indices that are angles (default 3,4,5 if nq=18)")
+    p.add_argument("--com-base-dims", type=int, default=None, help="com_lnn base coordinates (default nq-nu or 1)")
+    p.add_argument("--episodes", type=int, default=320, help="--system: simulated episodes (train + held-out)")
     p.add_argument("--episode-steps", type=int, default=12, help="--system: steps per episode")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--seed", type=int, default=0)
@@ -123,9 +115,7 @@ def load_data(args):
 
 def build(name: str, nq: int, nu: int, dt: float, args) -> torch.nn.Module:
     if name == "onn_inverse":
-        return OpaqueInverseDynamics(
-            OnnConfig(hidden=args.hidden, activation=args.activation, dt=dt, nq=nq, nu=nu)
-        )
+        return OpaqueInverseDynamics(OnnConfig(hidden=args.hidden, activation=args.activation, dt=dt, nq=nq, nu=nu))
     extra = {}
     if name == "com_lnn":
         extra["base_dims"] = args.com_base_dims or (nq - nu if nq > nu else 1)
@@ -204,9 +194,7 @@ def main(argv=None) -> int:
         cells += [f"{fmt(r.get(k)):>{w}}" for _, w, k in cols]
         print(" ".join(cells))
     if args.json:
-        args.json.write_text(
-            json.dumps({"args": {k: str(v) for k, v in vars(args).items()}, "rows": rows}, indent=1)
-        )
+        args.json.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()}, "rows": rows}, indent=1))
     return 0
 
 

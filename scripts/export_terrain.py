@@ -54,9 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
         "obstacles = discrete_obstacles)",
     )
     what.add_argument("--eval", choices=sorted(EVAL_TERRAINS), help="one tile of an evaluation terrain")
-    what.add_argument(
-        "--grid", action="store_true", help="the whole curriculum grid (legged_gym proportions)"
-    )
+    what.add_argument("--grid", action="store_true", help="the whole curriculum grid (legged_gym proportions)")
     tile = parser.add_argument_group("tile parameters (default: from --difficulty)")
     tile.add_argument("--difficulty", type=float, default=0.5, help="curriculum difficulty in [0, 1]")
     tile.add_argument("--step-height", type=float, help="stair riser [m]")
@@ -90,18 +88,13 @@ def _tile_config(args: argparse.Namespace) -> TerrainConfig:
         "noise": args.noise,
         "obstacle_height": args.obstacle_height,
     }
-    return TerrainConfig(
-        kind, difficulty=args.difficulty, **{k: v for k, v in params.items() if v is not None}
-    )
+    return TerrainConfig(kind, difficulty=args.difficulty, **{k: v for k, v in params.items() if v is not None})
 
 
 def make_grid(args: argparse.Namespace) -> TerrainGrid:
     """The grid the arguments describe (raises ValueError on bad parameters)."""
     if args.grid:
-        given = [
-            f"--{n.replace('_', '-')}"
-            for n in ("step_height", "step_width", "slope", "noise", "obstacle_height")
-        ]
+        given = [f"--{n.replace('_', '-')}" for n in ("step_height", "step_width", "slope", "noise", "obstacle_height")]
         given = [flag for flag in given if getattr(args, flag[2:].replace("-", "_")) is not None]
         if given:
             raise ValueError(f"{', '.join(given)} apply to one tile; --grid sets them by row difficulty")

@@ -166,9 +166,7 @@ class TerrainConfig:
             "obstacle_height": 0.05 + 0.2 * d,
             "noise": 0.05,
         }
-        changes = {
-            name: value for name, value in schedule.items() if name in allowed and getattr(self, name) is None
-        }
+        changes = {name: value for name, value in schedule.items() if name in allowed and getattr(self, name) is None}
         return dataclasses.replace(self, **changes)
 
     @property
@@ -224,9 +222,7 @@ class TerrainGridConfig:
             if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 1000:
                 raise ValueError(f"TerrainGridConfig.{name} must be an int in [1, 1000], got {value!r}")
         if not 0.005 <= self.cell_size <= 1.0:
-            raise ValueError(
-                f"TerrainGridConfig.cell_size={self.cell_size} is out of range: allowed [0.005, 1.0]"
-            )
+            raise ValueError(f"TerrainGridConfig.cell_size={self.cell_size} is out of range: allowed [0.005, 1.0]")
         for name, lo in (("tile_size", self.cell_size * 4), ("border", 0.0)):
             value = getattr(self, name)
             if not value >= lo:
@@ -250,8 +246,7 @@ class TerrainGridConfig:
         else:
             if len(self.tiles) != self.num_cols:
                 raise ValueError(
-                    f"TerrainGridConfig.tiles has {len(self.tiles)} configs, "
-                    f"expected num_cols={self.num_cols}"
+                    f"TerrainGridConfig.tiles has {len(self.tiles)} configs, expected num_cols={self.num_cols}"
                 )
             for tile in self.tiles:
                 if not isinstance(tile, TerrainConfig):

@@ -43,9 +43,7 @@ class TerrainCurriculum:
     ):
         origins = torch.as_tensor(np.asarray(tile_origins, dtype=np.float32), device=device)
         if origins.ndim != 3 or origins.shape[-1] != 3:
-            raise ValueError(
-                f"tile_origins must have shape (num_rows, num_cols, 3), got {tuple(origins.shape)}"
-            )
+            raise ValueError(f"tile_origins must have shape (num_rows, num_cols, 3), got {tuple(origins.shape)}")
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.device = torch.device(device)
@@ -67,9 +65,7 @@ class TerrainCurriculum:
             self.levels = torch.full((self.num_envs,), top, dtype=torch.long, device=self.device)
         else:
             high = min(max(int(max_init_level), 0), top)
-            self.levels = torch.randint(
-                0, high + 1, (self.num_envs,), generator=self._generator, device=self.device
-            )
+            self.levels = torch.randint(0, high + 1, (self.num_envs,), generator=self._generator, device=self.device)
         self.levels: torch.Tensor
         """Difficulty row of each env, shape (num_envs,) int64."""
 
@@ -95,9 +91,7 @@ class TerrainCurriculum:
         up = walked > self.promote_distance
         down = (walked < 0.5 * commanded) & ~up & ~timed_out
         levels = self.levels[env_ids] + up.long() - down.long()
-        random_rows = torch.randint(
-            0, self.num_rows, levels.shape, generator=self._generator, device=self.device
-        )
+        random_rows = torch.randint(0, self.num_rows, levels.shape, generator=self._generator, device=self.device)
         levels = torch.where(levels >= self.num_rows, random_rows, levels.clamp(min=0))
         self.levels[env_ids] = levels
         return levels

@@ -140,9 +140,7 @@ def grid_to_png(grid: TerrainGrid, path: str | Path, *, max_pixels: int = 4000) 
     for i in range(grid.num_rows):
         for j in range(grid.num_cols):
             x, y = corners[i, j]
-            ax.add_patch(
-                plt.Rectangle((x, y), grid.tile_size, grid.tile_size, fill=False, lw=0.4, ec="k", alpha=0.6)
-            )
+            ax.add_patch(plt.Rectangle((x, y), grid.tile_size, grid.tile_size, fill=False, lw=0.4, ec="k", alpha=0.6))
             label = f"{grid.tile_types[i, j]}\n{_param_label(grid.tile_configs[i][j].params)}"
             ax.text(
                 x + 0.5 * grid.tile_size,

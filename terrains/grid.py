@@ -92,17 +92,13 @@ class TerrainGrid:
         """Type columns (tiles along y)."""
         self.tile_types: np.ndarray = np.array([[c.type for c in row] for row in tile_configs], dtype=object)
         """Type name of each tile, shape (num_rows, num_cols)."""
-        self.difficulty: np.ndarray = np.array(
-            [[c.difficulty for c in row] for row in tile_configs], dtype=np.float32
-        )
+        self.difficulty: np.ndarray = np.array([[c.difficulty for c in row] for row in tile_configs], dtype=np.float32)
         """Difficulty of each tile in [0, 1], shape (num_rows, num_cols)."""
         self.spawn_window: float = float(spawn_window)
         """Side of the square at each tile centre whose highest point sets the spawn height [m]."""
         centres = self.tile_corners() + 0.5 * self.tile_size
         xs, ys = self.vertex_xy()
-        z = np.array([[self._window_max(c, xs, ys) for c in row] for row in centres]).reshape(
-            centres.shape[:2]
-        )
+        z = np.array([[self._window_max(c, xs, ys) for c in row] for row in centres]).reshape(centres.shape[:2])
         self.tile_origins: np.ndarray = np.concatenate([centres, z[..., None]], axis=-1).astype(np.float32)
         """Spawn points [m], shape (num_rows, num_cols, 3): the tile centres, at the height of the
         highest terrain point within :attr:`spawn_window` of them (legged_gym's rule: 2 m), so a
@@ -285,9 +281,7 @@ class TerrainGrid:
                     min_z=lo,
                     max_z=hi,
                 )
-                centre = wp.vec3(
-                    xmin + 0.5 * (c0 + c1) * self.cell_size, ymin + 0.5 * (r0 + r1) * self.cell_size, 0.0
-                )
+                centre = wp.vec3(xmin + 0.5 * (c0 + c1) * self.cell_size, ymin + 0.5 * (r0 + r1) * self.cell_size, 0.0)
                 out.append((wp.transform(centre, wp.quat_identity()), field))
         return out
 

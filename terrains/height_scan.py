@@ -26,9 +26,7 @@ if TYPE_CHECKING:
 __all__ = ["HeightScanner", "height_scan_points", "height_scan_reference"]
 
 
-def height_scan_points(
-    size: tuple[float, float] = (1.6, 1.0), resolution: tuple[int, int] = (17, 11)
-) -> np.ndarray:
+def height_scan_points(size: tuple[float, float] = (1.6, 1.0), resolution: tuple[int, int] = (17, 11)) -> np.ndarray:
     """Scan points in the yaw frame [m], shape (nx * ny, 2) float32, x-major."""
     x = np.linspace(-0.5 * size[0], 0.5 * size[0], resolution[0])
     y = np.linspace(-0.5 * size[1], 0.5 * size[1], resolution[1])
@@ -228,9 +226,7 @@ class HeightScanner:
             out_wp = out
         if tuple(out_wp.shape) != (n,):
             raise ValueError(f"out must have shape {(n,)}, got {tuple(out_wp.shape)}")
-        wp.launch(
-            _terrain_height_kernel, dim=n, inputs=[self._data, pts], outputs=[out_wp], device=self.device
-        )
+        wp.launch(_terrain_height_kernel, dim=n, inputs=[self._data, pts], outputs=[out_wp], device=self.device)
         if torch_out is not None:
             return torch_out
         if isinstance(xy, wp.array) or isinstance(out, wp.array):

@@ -1,7 +1,6 @@
 """The reward's split first layer and its fusion with the inverse dynamics' last launch against
 the whole layer and the separate launches."""
 
-
 import numpy as np
 import pytest
 import torch

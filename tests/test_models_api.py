@@ -197,11 +197,7 @@ def test_dreamer_shapes_and_algorithm_1():
     assert (d.value_net.in_dim, d.value_net.out_dim) == (36, 1)
     z = torch.randn(6, 36)
     roll = d.dream(z, horizon=4)
-    assert (
-        roll.states.shape == (6, 4, 36)
-        and roll.actions.shape == (6, 4, 12)
-        and roll.torques.shape == (6, 4, 12)
-    )
+    assert roll.states.shape == (6, 4, 36) and roll.actions.shape == (6, 4, 12) and roll.torques.shape == (6, 4, 12)
     assert len(calls) == 4 and not roll.states.requires_grad
     zk = z
     for k in range(4):  # Algorithm 1 by hand

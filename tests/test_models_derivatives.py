@@ -87,9 +87,7 @@ def test_arm_coriolis_and_gravity_match_christoffel_and_fd(gen):
     torch.testing.assert_close(M, arm_mass(q), atol=1e-12, rtol=0)
     torch.testing.assert_close(c, c_exact, atol=1e-10, rtol=0)
     torch.testing.assert_close(G, arm_gravity(q), atol=1e-10, rtol=0)
-    torch.testing.assert_close(
-        coriolis_matrix(arm_mass, q, qd), arm_coriolis_matrix(q, qd), atol=1e-10, rtol=0
-    )
+    torch.testing.assert_close(coriolis_matrix(arm_mass, q, qd), arm_coriolis_matrix(q, qd), atol=1e-10, rtol=0)
     c_fd, g_fd = fd_terms(arm_mass, arm_potential, q, qd)
     torch.testing.assert_close(c, c_fd, atol=1e-6, rtol=0)
     torch.testing.assert_close(G, g_fd, atol=1e-6, rtol=0)

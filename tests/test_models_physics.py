@@ -43,17 +43,13 @@ def results():
             losses = train_dynamics(model, train, steps=600, batch_size=512, lr=3e-3, seed=i)
             r = {"model": model, "losses": losses}
             if name != "onn_inverse":
-                r["rollout"] = rollout_errors(
-                    model, test, HORIZON, normalize=scored_state(model, var[None])[0]
-                )
+                r["rollout"] = rollout_errors(model, test, HORIZON, normalize=scored_state(model, var[None])[0])
             if hasattr(model, "inverse"):
                 r["torque"] = torque_error(model, test)[0]
             if hasattr(model, "mass_matrix"):
                 with torch.no_grad():
                     r["M"] = model.mass_matrix(q_test)
-                r["M_true"] = torch.as_tensor(
-                    system.mass_matrix(q_test.double().numpy()), dtype=torch.float32
-                )
+                r["M_true"] = torch.as_tensor(system.mass_matrix(q_test.double().numpy()), dtype=torch.float32)
             out[name] = r
     finally:
         torch.set_num_threads(threads)

@@ -56,9 +56,7 @@ def test_usd_round_trip(small_grid, tmp_path, suffix):
             prim = stage.GetPrimAtPath(f"/Terrain/Tiles/tile_{i}_{j}")
             assert prim.GetAttribute("pepc:type").Get() == small_grid.tile_types[i, j]
             assert prim.GetAttribute("pepc:difficulty").Get() == pytest.approx(small_grid.difficulty[i, j])
-            np.testing.assert_allclose(
-                prim.GetAttribute("pepc:origin").Get(), small_grid.tile_origins[i, j], atol=1e-6
-            )
+            np.testing.assert_allclose(prim.GetAttribute("pepc:origin").Get(), small_grid.tile_origins[i, j], atol=1e-6)
     stairs = stage.GetPrimAtPath("/Terrain/Tiles/tile_1_0").GetCustomData()["pepc"]
     assert stairs["step_height"] == pytest.approx(0.23) and stairs["step_width"] == pytest.approx(0.3)
 
@@ -80,10 +78,7 @@ def test_bad_usd_suffix(small_grid, tmp_path):
 
 def test_cli_tile_writes_usd_and_png(tmp_path, capsys):
     out = tmp_path / "stairs.usda"
-    assert (
-        _script().main(["--type", "stairs", "--step-height", "0.14", "--tile-size", "4", "--out", str(out)])
-        == 0
-    )
+    assert _script().main(["--type", "stairs", "--step-height", "0.14", "--tile-size", "4", "--out", str(out)]) == 0
     assert out.exists() and out.with_suffix(".png").exists()
     stage = Usd.Stage.Open(str(out))
     tile = stage.GetPrimAtPath("/Terrain/Tiles/tile_0_0")

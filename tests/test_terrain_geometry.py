@@ -76,9 +76,7 @@ def test_difficulty_schedule():
     assert TerrainConfig("stairs_up", difficulty=0.0).resolved().step_height == pytest.approx(0.05)
     assert TerrainConfig("stairs_down", difficulty=1.0).resolved().step_height == pytest.approx(0.23)
     assert TerrainConfig("slope_up", difficulty=0.5).resolved().slope == pytest.approx(0.2)
-    assert TerrainConfig("discrete_obstacles", difficulty=1.0).resolved().obstacle_height == pytest.approx(
-        0.25
-    )
+    assert TerrainConfig("discrete_obstacles", difficulty=1.0).resolved().obstacle_height == pytest.approx(0.25)
     assert TerrainConfig("rough_slope", difficulty=1.0).resolved().noise == pytest.approx(0.05)
     # explicit parameters win over the difficulty
     assert TerrainConfig("stairs_up", difficulty=1.0, step_height=0.14).resolved().step_height == 0.14
@@ -185,9 +183,7 @@ def test_meshes_are_watertight(kind):
 
 def test_grid_layout_spawn_points_and_determinism():
     mix = (("stairs_up", 1.0), ("random_rough", 1.0), ("discrete_obstacles", 2.0))
-    cfg = TerrainGridConfig(
-        num_rows=3, num_cols=4, tile_size=4.0, border=1.0, cell_size=0.1, proportions=mix, seed=7
-    )
+    cfg = TerrainGridConfig(num_rows=3, num_cols=4, tile_size=4.0, border=1.0, cell_size=0.1, proportions=mix, seed=7)
     grid = TerrainGrid.from_config(cfg)
     assert grid.shape == (4 * 40 + 21, 3 * 40 + 21)
     assert grid.extent == pytest.approx((-1.0, 13.0, -1.0, 17.0))

@@ -27,9 +27,7 @@ def grid():
         TerrainConfig("random_rough"),
         TerrainConfig("slope_down", slope=0.4),
     )
-    cfg = TerrainGridConfig(
-        num_rows=1, num_cols=3, tile_size=4.0, border=0.5, tiles=tiles, difficulty_by_row=False
-    )
+    cfg = TerrainGridConfig(num_rows=1, num_cols=3, tile_size=4.0, border=0.5, tiles=tiles, difficulty_by_row=False)
     return TerrainGrid.from_config(cfg)
 
 
@@ -80,9 +78,7 @@ def test_rotation_direction_on_a_ramp():
 
 def test_flat_scan_is_base_height():
     flat = TerrainGrid.from_tile(TerrainConfig("flat"), tile_size=2.0)
-    scan = HeightScanner(flat, device="cpu")(
-        np.array([[1.0, 1.0, 0.3]], np.float32), np.array([0.7], np.float32)
-    )
+    scan = HeightScanner(flat, device="cpu")(np.array([[1.0, 1.0, 0.3]], np.float32), np.array([0.7], np.float32))
     np.testing.assert_allclose(scan, 0.3, atol=1e-7)
 
 

@@ -209,10 +209,7 @@ def test_feet_stay_on_surface(rollout, world):
     grid, history, _ = rollout
     last = [h for h in history if h[1] == world and h[0] >= STEPS // 2]
     gaps = np.array([_foot_gaps(grid, feet) for _, _, feet, _ in last])  # (samples, 4)
-    print(
-        f"{WORLDS[world]}: foot gap to terrain over the last 0.5 s: "
-        f"min {gaps.min():+.4f} m, max {gaps.max():+.4f} m"
-    )
+    print(f"{WORLDS[world]}: foot gap to terrain over the last 0.5 s: min {gaps.min():+.4f} m, max {gaps.max():+.4f} m")
     assert np.all(np.abs(gaps) < 0.02), f"{WORLDS[world]}: foot gaps {gaps.min():.4f}..{gaps.max():.4f} m"
 
 

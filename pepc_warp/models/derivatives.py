@@ -126,9 +126,7 @@ def coriolis_matrix(mass_fn: MassFn, q: torch.Tensor, qdot: torch.Tensor) -> tor
     """
     eye = torch.eye(q.shape[-1], dtype=q.dtype, device=q.device)
     # dM[n, a, b, i] = dM_ab / dq_i, one forward-mode tangent per coordinate
-    dM = torch.stack(
-        [torch.func.jvp(mass_fn, (q,), (eye[i].expand_as(q),))[1] for i in range(q.shape[-1])], -1
-    )
+    dM = torch.stack([torch.func.jvp(mass_fn, (q,), (eye[i].expand_as(q),))[1] for i in range(q.shape[-1])], -1)
     t1 = torch.einsum("nkji,ni->nkj", dM, qdot)
     t2 = torch.einsum("nkij,ni->nkj", dM, qdot)
     t3 = torch.einsum("nijk,ni->nkj", dM, qdot)

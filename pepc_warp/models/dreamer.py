@@ -47,9 +47,7 @@ class PDActuator:
         self.kp, self.kd, self.action_scale = float(kp), float(kd), float(action_scale)
         self.default_joint_pos = torch.as_tensor(np.asarray(default_joint_pos, dtype=np.float64))
         self.nu = self.default_joint_pos.numel()
-        self.torque_limit = torch.tensor(
-            np.broadcast_to(np.asarray(torque_limit, dtype=np.float64), (self.nu,)).copy()
-        )
+        self.torque_limit = torch.tensor(np.broadcast_to(np.asarray(torque_limit, dtype=np.float64), (self.nu,)).copy())
         self.nq = int(nq)
         if not 0 < self.nu <= self.nq:
             raise ValueError(f"need 0 < joints ({self.nu}) <= nq ({self.nq})")

@@ -24,16 +24,12 @@ def as_dataset(arrays, dtype: torch.dtype = torch.float32, device: str | torch.d
     """
     missing = [k for k in DATA_KEYS if k not in arrays]
     if missing:
-        raise KeyError(
-            f"transition data needs arrays {list(DATA_KEYS)}; missing {missing} (got {sorted(arrays)})"
-        )
+        raise KeyError(f"transition data needs arrays {list(DATA_KEYS)}; missing {missing} (got {sorted(arrays)})")
     out = {k: torch.as_tensor(np.asarray(arrays[k]), dtype=dtype, device=device) for k in DATA_KEYS}
     if out["done"].ndim == 1:
         out = {k: v.unsqueeze(1) for k, v in out.items()}
     if out["z"].ndim != 3 or out["done"].ndim != 2:
-        raise ValueError(
-            f"z must be (T, E, nz) or (T, nz) and done (T, E) or (T,), got {tuple(out['z'].shape)}"
-        )
+        raise ValueError(f"z must be (T, E, nz) or (T, nz) and done (T, E) or (T,), got {tuple(out['z'].shape)}")
     t, e, nz = out["z"].shape
     for k, shape in (("z_next", (t, e, nz)), ("done", (t, e))):
         if tuple(out[k].shape) != shape:

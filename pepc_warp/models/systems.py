@@ -138,9 +138,7 @@ class TwoLinkArm:
 SYSTEMS = {"polar_arm": PolarArm, "two_link_arm": TwoLinkArm}
 
 
-def simulate_episodes(
-    system, n_episodes: int, steps: int, seed: int = 0, spread: float = 1.0
-) -> dict[str, np.ndarray]:
+def simulate_episodes(system, n_episodes: int, steps: int, seed: int = 0, spread: float = 1.0) -> dict[str, np.ndarray]:
     """Roll out ``n_episodes`` episodes of ``steps`` transitions with random torques.
 
     Initial states are uniform in the system's box scaled by ``spread`` (a held-out set drawn with

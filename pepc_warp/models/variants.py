@@ -60,9 +60,7 @@ VARIANTS: dict[str, VariantSpec] = {
     "lnn_inverse": VariantSpec(
         LagrangianConfig, LagrangianDynamics, "inverse", {"mass": "full", "objective": "inverse"}, "full M, g"
     ),
-    "com_lnn": VariantSpec(
-        ComConfig, ComLagrangianDynamics, "forward", {}, "single rigid body (base), Lagrangian"
-    ),
+    "com_lnn": VariantSpec(ComConfig, ComLagrangianDynamics, "forward", {}, "single rigid body (base), Lagrangian"),
     "ours": VariantSpec(
         LagrangianConfig,
         LagrangianDynamics,
