@@ -177,6 +177,20 @@ def train_dreamer(data: dict, args, gamma: float) -> tuple[Dreamer, dict[str, fl
     return dreamer, losses
 
 
+def root_mass(dynamics, data: dict, points: int = 512) -> dict[str, float]:
+    """The learned mass matrix's translational root block on ``points`` of the log's states: medians
+    of its smallest and largest eigenvalue [kg], beside the Go1's mass. A block near the diagonal
+    shift means the model prices base motion at almost nothing, so the root-force penalty cannot
+    keep planned base motion physical."""
+    q = data["z"].reshape(-1, 2 * NQ)[:, :NQ]
+    q = q[torch.linspace(0, q.shape[0] - 1, min(points, q.shape[0])).long()]
+    with torch.no_grad():
+        block = dynamics.mass_matrix(q)[:, :3, :3].double()
+    eig = torch.linalg.eigvalsh(0.5 * (block + block.transpose(1, 2)))
+    return {"min_eig_kg": float(eig[:, 0].median()), "max_eig_kg": float(eig[:, -1].median()),
+            "go1_mass_kg": go1.TOTAL_MASS}  # fmt: skip
+
+
 def planner_config(args, command: str) -> PlannerConfig:
     m_pi = max(1, args.samples // 16)
     return PlannerConfig(horizon=args.horizon, iterations=args.iterations, samples=args.samples,
@@ -314,13 +328,16 @@ def main(argv=None) -> dict:
     print(f"trained the Dreamer ({args.variant}, hidden {args.hidden}) for {args.train_steps} steps in "
           f"{time.perf_counter() - t0:.0f} s; last losses "
           + ", ".join(f"{k} {v:.3g}" for k, v in losses.items()), flush=True)  # fmt: skip
+    mass = root_mass(dreamer.dynamics, data)
+    print(f"learned root mass block on the log's states: eigenvalues {mass['min_eig_kg']:.3g}..{mass['max_eig_kg']:.3g}"
+          f" kg (medians; the Go1 weighs {go1.TOTAL_MASS:g} kg)", flush=True)  # fmt: skip
     t0 = time.perf_counter()
     rows = run_closed_loop(dreamer, args, device)
     summary = summarize(rows, min(args.first_steps, args.control_steps))
     setup = {"variant": args.variant, "hidden": list(args.hidden), "train_steps": args.train_steps,
              "robots_per_command": args.robots, "control_steps": args.control_steps, "device": device,
              "planner": dataclasses.asdict(planner_config(args, COMMANDS[0])) | {"command": None},
-             "seconds": time.perf_counter() - t0, "final_losses": losses}  # fmt: skip
+             "seconds": time.perf_counter() - t0, "final_losses": losses, "root_mass": mass}  # fmt: skip
     print(f"=== tracking of the plan's q_1 in the simulator ({device}; {args.variant}; torque-limit weight "
           f"{args.torque_limit_weight:g}; {args.robots} robots per command, {args.control_steps} steps; medians "
           "over steps of the robots' medians) ===")  # fmt: skip

@@ -50,6 +50,8 @@ def test_both_commands_are_measured_in_closed_loop(script, tmp_path):
                           "--samples", "16", "--torque-limit-weight", "0.5", "--device", "cpu", "--out",
                           str(out)])  # fmt: skip
     assert result["setup"]["planner"]["torque_limit_weight"] == 0.5
+    mass = result["setup"]["root_mass"]  # the diagonal shift (1e-3) bounds the block's eigenvalues below
+    assert 1e-3 * (1 - 1e-6) <= mass["min_eig_kg"] <= mass["max_eig_kg"] < 1e3 and mass["go1_mass_kg"] > 10
     summary = result["summary"]
     assert [(s["window"], s["command"], s["steps"]) for s in summary] == [
         ("first", "pd_inversion", 2), ("first", "joint_position", 2), ("all", "pd_inversion", 3),
