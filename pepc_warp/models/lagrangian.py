@@ -163,7 +163,9 @@ class LagrangianDynamics(nn.Module):
         if self.cfg.mass == "diagonal":
             return torch.diag_embed(mass)
         eye = torch.eye(self.nq, dtype=mass.dtype, device=mass.device)
-        return mass @ mass.transpose(-1, -2) + self.cfg.eps * eye
+        llt = mass @ mass.transpose(-1, -2)
+        # L L^T from a BLAS product need not be bitwise symmetric; the mean with its transpose is
+        return 0.5 * (llt + llt.transpose(-1, -2)) + self.cfg.eps * eye
 
     def _flatten(self, q: torch.Tensor, *more: torch.Tensor):
         lead = q.shape[:-1]
