@@ -55,7 +55,7 @@ from pepc_warp.envs import Go1Env, Go1EnvConfig  # noqa: E402
 from pepc_warp.envs.config import DomainRandConfig, NoiseConfig  # noqa: E402
 from pepc_warp.models.dreamer import Dreamer  # noqa: E402
 from pepc_warp.models.evaluation import as_dataset, unwrap_transitions  # noqa: E402
-from pepc_warp.models.training import DreamerTrainer  # noqa: E402
+from pepc_warp.models.dreamer_training import DreamerTrainer  # noqa: E402
 from pepc_warp.models.variants import make_dynamics  # noqa: E402
 from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, PlannerNetworks, warp_networks  # noqa: E402
 from pepc_warp.planning.config import COMMANDS  # noqa: E402

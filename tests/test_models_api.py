@@ -12,7 +12,7 @@ from pepc_warp.models import (
     DreamerTrainer,
     Encoder,
     LagrangianConfig,
-    PDActuator,
+    PDTorqueModel,
     dream,
     make_dynamics,
     set_finite_checks,
@@ -166,7 +166,7 @@ def test_com_lnn_reduces_to_the_base_state():
 
 
 def test_pd_actuator_matches_formula_and_clips():
-    act = PDActuator()
+    act = PDTorqueModel()
     z = torch.zeros(3, 36)
     z[:, 6:18] = torch.as_tensor(go1.DEFAULT_JOINT_POS)
     z[1, 24:] = 2.0
@@ -221,7 +221,7 @@ def test_dreamer_shapes_and_algorithm_1():
 def test_default_dreamer_uses_the_pd_actuator():
     d = Dreamer(make_dynamics("onn", hidden=SMALL), hidden=SMALL)
     z, a = torch.randn(4, 36), torch.randn(4, 12)
-    torch.testing.assert_close(d.dream_step(z, a)[1], PDActuator()(z, a))
+    torch.testing.assert_close(d.dream_step(z, a)[1], PDTorqueModel()(z, a))
 
 
 def test_trainer_one_step_per_module_and_no_cross_gradients():

@@ -3,11 +3,11 @@
 from pepc_warp.models._checks import set_finite_checks
 from pepc_warp.models.com import ComConfig, ComLagrangianDynamics
 from pepc_warp.models.derivatives import coriolis_matrix, lagrangian_terms_autograd, mlp_forward, mlp_vjp
-from pepc_warp.models.dreamer import Dreamer, DreamRollout, Encoder, PDActuator, dream
+from pepc_warp.models.dreamer import Dreamer, DreamRollout, Encoder, PDTorqueModel, dream
+from pepc_warp.models.dreamer_training import BATCH_KEYS, DreamerTrainConfig, DreamerTrainer, optimizer_step
 from pepc_warp.models.lagrangian import LagrangianConfig, LagrangianDynamics, finite_differences
 from pepc_warp.models.mlp import MLP
 from pepc_warp.models.onn import OnnConfig, OpaqueDynamics, OpaqueInverseDynamics
-from pepc_warp.models.training import BATCH_KEYS, DreamerTrainConfig, DreamerTrainer, optimizer_step
 from pepc_warp.models.variants import VARIANT_NAMES, VARIANTS, make_dynamics
 
 __all__ = [
@@ -27,7 +27,7 @@ __all__ = [
     "OnnConfig",
     "OpaqueDynamics",
     "OpaqueInverseDynamics",
-    "PDActuator",
+    "PDTorqueModel",
     "coriolis_matrix",
     "dream",
     "finite_differences",

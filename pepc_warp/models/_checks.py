@@ -39,7 +39,7 @@ def check_input(x: torch.Tensor, name: str, width: int) -> None:
 
 def check_same_batch(**tensors: torch.Tensor) -> None:
     """Raise ``ValueError`` unless all tensors share their leading (batch) shape."""
-    shapes = {k: tuple(v.shape[:-1]) for k, v in tensors.items()}
+    shapes = {k: tuple(int(d) for d in v.shape[:-1]) for k, v in tensors.items()}  # ints also while tracing
     if len(set(shapes.values())) > 1:
         detail = ", ".join(f"{k}{tuple(tensors[k].shape)}" for k in shapes)
         raise ValueError(f"inputs must share their leading (batch) dimensions, got {detail}")

@@ -6,7 +6,7 @@
   ``pi(z) -> a`` (imitating the expert's action), a reward ``r(z, u)`` (on torques, so both
   planners can use it) and a value ``V(z)`` (regressed on the critic's targets).
 * Actions ``a`` are joint-angle offsets (joint target = default + ``ACTION_SCALE`` a); dreaming maps
-  them to torques with an injectable actuator, :class:`PDActuator` by default.
+  them to torques with an injectable actuator, :class:`PDTorqueModel` by default.
 * :func:`dream` / :meth:`Dreamer.dream`: Algorithm 1, batched over environments, horizon H.
 """
 
@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from pepc_warp.models._checks import check_input, require_keys
+from pepc_warp.models.frames import from_heading_frame, to_heading_frame
 from pepc_warp.models.mlp import MLP
 from pepc_warp.robots import go1
 
@@ -27,7 +28,7 @@ Actuator = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """``actuator(z, a) -> u``: torques (N, nu) from states (N, nz) and actions (N, na)."""
 
 
-class PDActuator:
+class PDTorqueModel:
     """The PD actuator model ``u = clip(kp (q0 + s a - q_j) - kd qdot_j, -limit, limit)``.
 
     ``q_j`` / ``qdot_j`` are the joint coordinates of ``z = [q, qdot]`` (the last ``nu`` of each
@@ -121,7 +122,7 @@ class Dreamer(nn.Module):
 
     Args:
         dynamics: A dynamics variant (anything with ``step(z, u)``, ``loss(batch)``, ``nz``, ``nu``).
-        actuator: ``actuator(z, a) -> u``; default :class:`PDActuator` with the Go1 constants.
+        actuator: ``actuator(z, a) -> u``; default :class:`PDTorqueModel` with the Go1 constants.
         hidden, activation: Of ``policy_net``, ``reward_net``, ``value_net``.
         na: Action width (default: the dynamics' ``nu``).
     """
@@ -138,7 +139,7 @@ class Dreamer(nn.Module):
         self.dynamics = dynamics
         self.nz, self.nu = int(dynamics.nz), int(dynamics.nu)
         self.na = self.nu if na is None else int(na)
-        self.actuator = actuator if actuator is not None else PDActuator(nq=self.nz // 2)
+        self.actuator = actuator if actuator is not None else PDTorqueModel(nq=self.nz // 2)
         self.policy_net = MLP(self.nz, self.na, hidden, activation)
         self.reward_net = MLP(self.nz + self.nu, 1, hidden, activation)
         self.value_net = MLP(self.nz, 1, hidden, activation)
@@ -164,11 +165,13 @@ class Dreamer(nn.Module):
         u = self.actuator(z, a)
         return self.dynamics.step(z, u), u
 
-    def dream(self, z: torch.Tensor, horizon: int, grad: bool = False) -> DreamRollout:
+    def dream(self, z: torch.Tensor, horizon: int, grad: bool = False, heading_frame: bool = False) -> DreamRollout:
         """Algorithm 1 from estimated states ``z`` (N, nz): roll ``pi`` and ``d`` for ``horizon`` steps.
 
         Runs without autograd unless ``grad`` (the dreamt trajectory is an input of the expert actor,
-        no gradient flows back into the Dreamer).
+        no gradient flows back into the Dreamer). With ``heading_frame`` every step is taken in the
+        heading frame of its own start state (:mod:`pepc_warp.models.frames`), as the Dreamer is
+        trained, and the states are returned in the frame of ``z``.
         """
         if int(horizon) < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
@@ -177,8 +180,10 @@ class Dreamer(nn.Module):
         with torch.set_grad_enabled(grad and torch.is_grad_enabled()):
             zk = z
             for _ in range(int(horizon)):
-                a = self.policy_net(zk)
-                zk, u = self.dream_step(zk, a)
+                local = to_heading_frame(zk, zk) if heading_frame else zk
+                a = self.policy_net(local)
+                nxt, u = self.dream_step(local, a)
+                zk = from_heading_frame(nxt, zk) if heading_frame else nxt
                 states.append(zk)
                 actions.append(a)
                 torques.append(u)

@@ -1,0 +1,49 @@
+"""The heading frame of a state: z re-expressed with the base at the origin and zero yaw.
+
+Proprioception cannot observe the base's world x, y or yaw, and the dynamics do not depend on
+them (up to the terrain under the feet), so the encoder, the Dreamer and its training data use
+states in the heading frame of a reference state: base xy relative to the reference's, rotated
+by minus its yaw, yaw relative to its yaw, and the world linear velocity rotated likewise.
+Roll, pitch, height, the Euler rates and the joints are unchanged (Z-Y-X Euler angles: a yaw
+offset leaves roll, pitch and all three rates as they are). See :mod:`pepc_warp.envs.coords`.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from pepc_warp.robots import go1
+
+_NQ = go1.NUM_Q
+_YAW = 5
+"""Index of yaw in q."""
+
+
+def _rotate_xy(xy: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    x, y = xy[..., 0], xy[..., 1]
+    return torch.stack([c * x - s * y, s * x + c * y], dim=-1)
+
+
+def to_heading_frame(z: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    """``z`` (..., 36) in the heading frame of ``ref`` (..., 36); ``to_heading_frame(z, z)`` has x = y = yaw = 0."""
+    if z.shape[-1] != 2 * _NQ or ref.shape[-1] != 2 * _NQ:
+        raise ValueError(f"states must have shape (..., {2 * _NQ}), got {tuple(z.shape)} and {tuple(ref.shape)}")
+    yaw = ref[..., _YAW]
+    out = z.clone()
+    out[..., 0:2] = _rotate_xy(z[..., 0:2] - ref[..., 0:2], -yaw)
+    out[..., _YAW] = z[..., _YAW] - yaw
+    out[..., _NQ : _NQ + 2] = _rotate_xy(z[..., _NQ : _NQ + 2], -yaw)
+    return out
+
+
+def from_heading_frame(z: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    """The inverse of :func:`to_heading_frame`: a state given in ``ref``'s heading frame, back in the world."""
+    if z.shape[-1] != 2 * _NQ or ref.shape[-1] != 2 * _NQ:
+        raise ValueError(f"states must have shape (..., {2 * _NQ}), got {tuple(z.shape)} and {tuple(ref.shape)}")
+    yaw = ref[..., _YAW]
+    out = z.clone()
+    out[..., 0:2] = _rotate_xy(z[..., 0:2], yaw) + ref[..., 0:2]
+    out[..., _YAW] = z[..., _YAW] + yaw
+    out[..., _NQ : _NQ + 2] = _rotate_xy(z[..., _NQ : _NQ + 2], yaw)
+    return out
