@@ -11,6 +11,7 @@ import torch
 import warp as wp
 from tensordict import TensorDict
 
+from pepc_warp.envs import sim_snapshot
 from pepc_warp.envs.actuators import JointLayout, _Buffers, make_actuator
 from pepc_warp.envs.config import Go1EnvConfig
 from pepc_warp.envs.kernels import launch_base_state, launch_contact_flags
@@ -108,7 +109,8 @@ class Go1Env:
     ``step`` returns ``(obs, rewards (N,), dones (N,), extras)``; done envs are reset inside it.
     ``extras`` holds ``time_outs``, ``episode`` (per-term mean episode rewards, on resets),
     ``torques`` (u (N, 12), mean applied torque over the control step), ``terminal_state`` (z at
-    the end of the step, before resets) and ``nan_resets`` (envs reset because their state was not
+    the end of the step, before resets), ``valid_next_state`` (False where that state was not
+    finite) and ``nan_resets`` (envs reset because their state was not
     finite).
     """
 
@@ -424,11 +426,14 @@ class Go1Env:
         """Envs reset so far because their simulated state was not finite."""
         return int(self._nan_resets)
 
-    def state_dict(self) -> dict:
-        """Persistent env state stored in training checkpoints."""
+    def state_dict(self, sim: bool = False) -> dict:
+        """Persistent env state stored in training checkpoints; ``sim`` adds the whole simulation
+        state (:mod:`pepc_warp.envs.sim_snapshot`), so that a resumed run continues its episodes."""
         state = {"common_step_counter": self.common_step_counter}
         if self.curriculum is not None:
             state["terrain_curriculum"] = self.curriculum.state_dict()
+        if sim:
+            state["sim"] = sim_snapshot.capture(self)
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -436,6 +441,8 @@ class Go1Env:
         if self.curriculum is not None and "terrain_curriculum" in state:
             self.curriculum.load_state_dict(state["terrain_curriculum"])
             self.env_origins[:] = self.curriculum.spawn_origins()
+        if "sim" in state:
+            sim_snapshot.restore(self, state["sim"])
 
     def get_observations(self) -> TensorDict:
         return self._obs
@@ -530,6 +537,7 @@ class Go1Env:
             "time_outs": time_outs,
             "torques": self.torques.clone(),
             "terminal_state": torch.nan_to_num(self.z, nan=0.0, posinf=0.0, neginf=0.0),
+            "valid_next_state": self._finite != 0,
         }
         n_nan = (self._finite == 0).sum()
         self._nan_resets += n_nan
