@@ -35,7 +35,7 @@ def main(argv=None) -> int:
 
     from pepc_warp.config import from_dict
     from pepc_warp.envs import Go1Env, Go1EnvConfig
-    from pepc_warp.training import Go1Runner, TrainConfig, load_checkpoint_file, to_rsl_rl_dict
+    from pepc_warp.training import load_checkpoint_file, make_runner, train_config_from_saved
     from pepc_warp.training.transitions import collect_transitions
     from pepc_warp.warp_logging import quiet_warp
 
@@ -55,8 +55,9 @@ def main(argv=None) -> int:
     env = Go1Env(env_cfg)
     policy = None
     if saved is not None:
-        runner = Go1Runner(env, to_rsl_rl_dict(from_dict(TrainConfig, saved["train"])), device=env.device)
+        runner = make_runner(env, train_config_from_saved(saved["train"]))
         runner.load(str(args.checkpoint), load_env_state=False)
+        env = runner.env  # with the Dreamer's observation groups where the run had them
         policy = runner.get_inference_policy(env.device)
     std = args.action_std if args.action_std is not None else (0.5 if policy is None else 0.0)
     log = collect_transitions(env, args.steps, policy=policy, action_std=std, seed=args.seed)

@@ -4,11 +4,14 @@ import pytest
 import torch
 
 from pepc_warp.config import apply_overrides
-from pepc_warp.training import Go1Runner, TrainConfig, load_checkpoint_file, to_rsl_rl_dict
+from pepc_warp.training import DreamerConfig, Go1Runner, TrainConfig, load_checkpoint_file, to_rsl_rl_dict
+
+PLAIN = DreamerConfig(enabled=False)
+"""Plain PPO (the Dreamer's loop is tested in test_training_dreamer.py)."""
 
 
 def test_rsl_rl_dict():
-    cfg = apply_overrides(TrainConfig(), ["algorithm.entropy_coef=0.005", "actor.hidden_dims=(64, 64)"])
+    cfg = apply_overrides(TrainConfig(dreamer=PLAIN), ["algorithm.entropy_coef=0.005", "actor.hidden_dims=(64, 64)"])
     d = to_rsl_rl_dict(cfg)
     assert d["obs_groups"] == {"actor": ["policy"], "critic": ["critic"]}
     assert d["actor"]["class_name"] == "MLPModel" and d["actor"]["hidden_dims"] == [64, 64]
@@ -21,7 +24,7 @@ def test_rsl_rl_dict():
 
 
 def test_runner_learns_saves_and_resumes(env4, tmp_path):
-    cfg = TrainConfig(num_steps_per_env=6, save_interval=1, logger="tensorboard")
+    cfg = TrainConfig(num_steps_per_env=6, save_interval=1, logger="tensorboard", dreamer=PLAIN)
     cfg = apply_overrides(cfg, ["actor.hidden_dims=(32, 32)", "critic.hidden_dims=(32, 32)"])
     runner = Go1Runner(env4, to_rsl_rl_dict(cfg), log_dir=str(tmp_path), device="cpu")
     before = [p.detach().clone() for p in runner.alg.get_policy().parameters()]
@@ -34,7 +37,7 @@ def test_runner_learns_saves_and_resumes(env4, tmp_path):
     assert data["infos"]["env_state"]["common_step_counter"] == env4.common_step_counter
     resumed = Go1Runner(env4, to_rsl_rl_dict(cfg), log_dir=None, device="cpu")
     resumed.load(str(ckpt))
-    assert resumed.current_learning_iteration == 1
+    assert resumed.current_learning_iteration == 2, "the loaded iteration 1 is done: continue at 2"
     for a, b in zip(resumed.alg.get_policy().parameters(), runner.alg.get_policy().parameters(), strict=False):
         torch.testing.assert_close(a, b)
 
@@ -50,7 +53,9 @@ def test_bad_checkpoints(env4, tmp_path):
     torch.save({"weights": 1}, other)
     with pytest.raises(ValueError, match="not an rsl-rl checkpoint"):
         load_checkpoint_file(other)
-    runner = Go1Runner(env4, to_rsl_rl_dict(TrainConfig(num_steps_per_env=4)), log_dir=None, device="cpu")
+    runner = Go1Runner(
+        env4, to_rsl_rl_dict(TrainConfig(num_steps_per_env=4, dreamer=PLAIN)), log_dir=None, device="cpu"
+    )
     with pytest.raises(FileNotFoundError):
         runner.load(str(tmp_path / "missing.pt"))
     with pytest.raises(ValueError, match="could not be loaded"):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from pepc_warp.training import Go1Runner, TrainConfig, to_rsl_rl_dict
+from pepc_warp.training import DreamerConfig, Go1Runner, TrainConfig, to_rsl_rl_dict
 from pepc_warp.training.transitions import KEYS, OU_KEEP, collect_transitions
 
 STEPS = 6
@@ -29,7 +29,7 @@ def test_random_walk_log(env4):
 
 
 def test_policy_actions_with_and_without_noise(env4):
-    cfg = TrainConfig(num_steps_per_env=4)
+    cfg = TrainConfig(num_steps_per_env=4, dreamer=DreamerConfig(enabled=False))
     runner = Go1Runner(env4, to_rsl_rl_dict(cfg), log_dir=None, device="cpu")
     policy = runner.get_inference_policy("cpu")
     seen = []

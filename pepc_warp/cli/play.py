@@ -36,7 +36,7 @@ def main(argv=None) -> int:
 
     from pepc_warp.config import apply_overrides, from_dict
     from pepc_warp.envs import Go1Env, Go1EnvConfig
-    from pepc_warp.training import Go1Runner, TrainConfig, load_checkpoint_file, to_rsl_rl_dict
+    from pepc_warp.training import load_checkpoint_file, make_runner, train_config_from_saved
     from pepc_warp.warp_logging import quiet_warp
 
     quiet_warp()
@@ -50,9 +50,9 @@ def main(argv=None) -> int:
     if not args.noise:
         env_cfg = dataclasses.replace(env_cfg, noise=dataclasses.replace(env_cfg.noise, enabled=False))
     env_cfg = apply_overrides(env_cfg, args.env)
-    train_cfg = from_dict(TrainConfig, saved["train"])
-    env = Go1Env(env_cfg)
-    runner = Go1Runner(env, to_rsl_rl_dict(train_cfg), log_dir=None, device=env.device)
+    train_cfg = train_config_from_saved(saved["train"])
+    runner = make_runner(Go1Env(env_cfg), train_cfg)
+    env = runner.env  # with the Dreamer's observation groups where the run had them
     runner.load(str(args.checkpoint), load_env_state=False)
     policy = runner.get_inference_policy(env.device)
 

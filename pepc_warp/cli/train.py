@@ -1,9 +1,13 @@
-"""Train a Go1 locomotion policy with rsl-rl PPO on :class:`~pepc_warp.envs.Go1Env`.
+"""Train the Go1: rsl-rl PPO with the encoder and the physics-informed Dreamer (paper III-B).
 
-    python scripts/train.py --num-envs 4096 --max-iterations 1500
+    python scripts/train.py --num-envs 4096 --dynamics ours --also-train delan onn
+    python scripts/train.py --preset paper --max-iterations 1500
+    python scripts/train.py --resume logs/go1_flat/<run>/model_200.pt --max-iterations 300
 
-Without a GPU it runs on the CPU with a small env count (and says so). Logs (TensorBoard),
-checkpoints ``model_<it>.pt`` and ``config.json`` go to ``--log-dir/<timestamp>``.
+Without a GPU it runs on the CPU with a small env count (and says so). The run folder
+``--log-dir/<timestamp>`` holds ``config.json``, TensorBoard events, ``train.log`` (rsl-rl's
+console), checkpoints ``model_<it>.pt`` with every module and optimizer, and at the end ONNX
+exports in ``onnx/``. ``--resume`` continues that run in its own folder, with its config.
 """
 
 from __future__ import annotations
@@ -11,29 +15,76 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
 
+from pepc_warp.models.variants import VARIANT_NAMES
+
 CPU_DEFAULT_NUM_ENVS = 16
 GPU_DEFAULT_NUM_ENVS = 4096
+CPU_DEFAULT_ITERATIONS = 5
+GPU_DEFAULT_ITERATIONS = 1500
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _checkpoint(text: str) -> Path:
+    from pepc_warp.training import load_checkpoint_file
+
+    try:
+        load_checkpoint_file(text)
+    except (FileNotFoundError, ValueError) as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    if not (Path(text).parent / "config.json").is_file():
+        raise argparse.ArgumentTypeError(f"no config.json beside {text}: --resume needs the run folder")
+    return Path(text)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
+    from pepc_warp.training import PRESETS
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument(
         "--num-envs",
-        type=int,
+        type=_positive,
         default=None,
         help=f"parallel envs (default {GPU_DEFAULT_NUM_ENVS} on GPU, {CPU_DEFAULT_NUM_ENVS} on CPU)",
     )
     p.add_argument("--device", default=None, help="cuda, cuda:N or cpu (default: cuda if present)")
-    p.add_argument("--max-iterations", type=int, default=None, help="PPO iterations (default 1500; 5 on CPU)")
-    p.add_argument("--num-steps-per-env", type=int, default=None, help="rollout length per iteration (default 24)")
+    p.add_argument(
+        "--max-iterations",
+        type=_positive,
+        default=None,
+        help=f"PPO iterations (default {GPU_DEFAULT_ITERATIONS}; {CPU_DEFAULT_ITERATIONS} on CPU; with --resume: more)",
+    )
+    p.add_argument("--num-steps-per-env", type=_positive, default=None, help="rollout length per iteration")
+    p.add_argument("--preset", choices=PRESETS, default="legged_gym", help="PPO/network settings (paper: Table III)")
+    p.add_argument("--dynamics", choices=VARIANT_NAMES, default="ours", help="the Dreamer's dynamics variant")
+    p.add_argument(
+        "--also-train",
+        nargs="+",
+        choices=VARIANT_NAMES,
+        default=[],
+        metavar="VARIANT",
+        help="more dynamics variants fitted to the same rollouts (own optimizers and checkpoint entries)",
+    )
+    p.add_argument("--no-dreamer", action="store_true", help="plain PPO: no encoder, no Dreamer")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--log-dir", default="logs/go1_flat", help="parent folder of the run folder")
     p.add_argument("--run-name", default="", help="suffix of the run folder")
-    p.add_argument("--resume", default=None, help="checkpoint (model_<it>.pt) to continue from")
+    p.add_argument("--resume", type=_checkpoint, default=None, help="checkpoint (model_<it>.pt) to continue from")
+    p.add_argument("--no-export", action="store_true", help="skip the ONNX exports at the end")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--terrain",
         default="flat",
@@ -53,55 +104,109 @@ def parse_args(argv=None) -> argparse.Namespace:
         metavar="KEY=VALUE",
         help="TrainConfig override, e.g. --train algorithm.entropy_coef=0.005 (repeatable)",
     )
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.dynamics in args.also_train or len(set(args.also_train)) != len(args.also_train):
+        p.error(f"--also-train {' '.join(args.also_train)} repeats a variant or the Dreamer's {args.dynamics}")
+    if args.no_dreamer and args.also_train:
+        p.error("--also-train needs the Dreamer (drop --no-dreamer)")
+    return args
+
+
+def build_configs(args: argparse.Namespace, on_cpu: bool, device: str):
+    """``(env_cfg, train_cfg)`` from the CLI (a new run) or from the resumed run's ``config.json``."""
+    from pepc_warp.config import apply_overrides, from_dict
+    from pepc_warp.envs import Go1EnvConfig
+    from pepc_warp.envs.go1_env import terrain_from_name
+    from pepc_warp.training import preset, train_config_from_saved
+
+    if args.resume is not None:
+        saved = json.loads((args.resume.parent / "config.json").read_text())
+        env_cfg = from_dict(Go1EnvConfig, {**saved["env"], "device": device})
+        train_cfg = train_config_from_saved(saved["train"])
+    else:
+        default_envs = CPU_DEFAULT_NUM_ENVS if on_cpu else GPU_DEFAULT_NUM_ENVS
+        env_cfg = Go1EnvConfig(
+            num_envs=args.num_envs or default_envs,
+            device=device,
+            seed=args.seed,
+            terrain=terrain_from_name(args.terrain),
+        )
+        train_cfg = preset(args.preset)
+        dreamer = dataclasses.replace(
+            train_cfg.dreamer, enabled=not args.no_dreamer, dynamics=args.dynamics, also_train=tuple(args.also_train)
+        )
+        iterations = CPU_DEFAULT_ITERATIONS if on_cpu else GPU_DEFAULT_ITERATIONS
+        train_cfg = dataclasses.replace(train_cfg, dreamer=dreamer, max_iterations=iterations, run_name=args.run_name)
+    if args.num_envs is not None:
+        env_cfg = dataclasses.replace(env_cfg, num_envs=args.num_envs)
+    if args.max_iterations is not None:
+        train_cfg = dataclasses.replace(train_cfg, max_iterations=args.max_iterations)
+    if args.num_steps_per_env is not None:
+        train_cfg = dataclasses.replace(train_cfg, num_steps_per_env=args.num_steps_per_env)
+    return apply_overrides(env_cfg, args.env), apply_overrides(train_cfg, args.train)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
 
-    from pepc_warp.config import apply_overrides, to_dict
-    from pepc_warp.envs import Go1Env, Go1EnvConfig
-    from pepc_warp.training import Go1Runner, TrainConfig, to_rsl_rl_dict
+    from pepc_warp.config import to_dict
+    from pepc_warp.envs import Go1Env
+    from pepc_warp.models import set_finite_checks
+    from pepc_warp.training import make_runner
+    from pepc_warp.training.export import export_run
     from pepc_warp.warp_logging import quiet_warp
 
     quiet_warp()
-    device = args.device
-    if device is None:
-        device = "cuda" if torch.cuda.is_available() else "cpu"
+    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise SystemExit(f"--device {device}: torch sees no CUDA device here (use --device cpu)")
     on_cpu = device == "cpu"
-    num_envs = args.num_envs or (CPU_DEFAULT_NUM_ENVS if on_cpu else GPU_DEFAULT_NUM_ENVS)
+    try:
+        env_cfg, train_cfg = build_configs(args, on_cpu, device)
+    except (KeyError, ValueError, TypeError) as err:
+        raise SystemExit(f"bad configuration: {err}") from None
     if on_cpu:
         print(
-            f"[pepc-warp] no GPU in use: training on the CPU with {num_envs} envs "
+            f"[pepc-warp] no GPU in use: training on the CPU with {env_cfg.num_envs} envs "
             "(slow; for real training run on a CUDA GPU with --num-envs 4096)",
             flush=True,
         )
-
-    from pepc_warp.envs.go1_env import terrain_from_name
-
-    env_cfg = Go1EnvConfig(num_envs=num_envs, device=device, seed=args.seed, terrain=terrain_from_name(args.terrain))
-    env_cfg = apply_overrides(env_cfg, args.env)
-    train_cfg = TrainConfig(max_iterations=5 if on_cpu else 1500, run_name=args.run_name)
-    if args.max_iterations is not None:
-        train_cfg = dataclasses.replace(train_cfg, max_iterations=args.max_iterations)
-    if args.num_steps_per_env is not None:
-        train_cfg = dataclasses.replace(train_cfg, num_steps_per_env=args.num_steps_per_env)
-    train_cfg = apply_overrides(train_cfg, args.train)
+    if not on_cpu:
+        set_finite_checks(False)  # the models' NaN checks read back from the GPU at every call
     torch.manual_seed(args.seed)
 
-    run_dir = Path(args.log_dir) / (time.strftime("%Y-%m-%d_%H-%M-%S") + (f"_{args.run_name}" if args.run_name else ""))
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps({"env": to_dict(env_cfg), "train": to_dict(train_cfg)}, indent=2))
-
-    t0 = time.time()
-    env = Go1Env(env_cfg)
-    print(f"[pepc-warp] {num_envs} Go1 envs on {env.device} ready in {time.time() - t0:.1f} s", flush=True)
-    runner = Go1Runner(env, to_rsl_rl_dict(train_cfg), log_dir=str(run_dir), device=env.device)
-    if args.resume:
-        runner.load(args.resume)
-        print(f"[pepc-warp] resumed from {args.resume} (iteration {runner.current_learning_iteration})")
-    runner.learn(train_cfg.max_iterations, init_at_random_ep_len=True)
+    if args.resume is not None:
+        run_dir, created = args.resume.parent, False
+    else:
+        stamp = time.strftime("%Y-%m-%d_%H-%M-%S") + (f"_{args.run_name}" if args.run_name else "")
+        run_dir, created = Path(args.log_dir) / stamp, True
+        run_dir.mkdir(parents=True, exist_ok=False)
+    try:
+        t0 = time.time()
+        env = Go1Env(env_cfg)
+        print(f"[pepc-warp] {env.num_envs} Go1 envs on {env.device} ready in {time.time() - t0:.1f} s", flush=True)
+        runner = make_runner(env, train_cfg, log_dir=str(run_dir))
+        if args.resume is not None:
+            runner.load(str(args.resume))
+            print(f"[pepc-warp] resumed {args.resume} at iteration {runner.current_learning_iteration}", flush=True)
+        else:
+            config = {"env": to_dict(env_cfg), "train": to_dict(train_cfg)}
+            (run_dir / "config.json").write_text(json.dumps(config, indent=2))
+    except BaseException:
+        if created:  # a run that fails before training leaves no empty folder behind
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+    runner.learn(train_cfg.max_iterations, init_at_random_ep_len=args.resume is None, progress=not args.no_progress)
+    if runner.interrupted:
+        return 130
+    if not args.no_export:
+        manifest = export_run(runner.alg, run_dir / "onnx", seed=args.seed)
+        worst = max((m["max_rel_error"] for m in manifest.values() if m.get("file")), default=0.0)
+        skipped = [k for k, m in manifest.items() if not m.get("file")]
+        print(f"[pepc-warp] ONNX exports in {run_dir / 'onnx'} (onnxruntime vs torch: max rel. error {worst:.2e})")
+        if skipped:
+            print(f"[pepc-warp] not exportable: {', '.join(skipped)} (see manifest.json)")
     print(f"[pepc-warp] done: {run_dir} (NaN resets during training: {env.nan_reset_count})")
     return 0
 

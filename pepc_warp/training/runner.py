@@ -1,20 +1,44 @@
-"""The rsl-rl runner for pepc-warp: ``OnPolicyRunner`` plus env state in checkpoints."""
+"""The rsl-rl runner for pepc-warp: ``OnPolicyRunner`` plus env state in checkpoints, the Dreamer's
+modules attached to the actor's observations, a progress bar, split timings and Ctrl-C handling."""
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+import time
 from pathlib import Path
 
 import torch
 from rsl_rl.runners import OnPolicyRunner
+from rsl_rl.utils import check_nan
+from tqdm import tqdm
+
+from pepc_warp.training.dream_observations import DreamObservations
 
 
 class Go1Runner(OnPolicyRunner):
-    """Saves the env's persistent state (e.g. the terrain curriculum levels) with every checkpoint."""
+    """Saves the env's persistent state (e.g. the terrain curriculum levels) with every checkpoint.
+
+    With a :class:`~pepc_warp.training.dreamer_ppo.DreamerPPO` algorithm and a
+    :class:`~pepc_warp.training.dream_observations.DreamObservations` env, the env's Dreamer groups
+    are computed by the algorithm's encoder and Dreamer.
+    """
+
+    def __init__(self, env, train_cfg: dict, log_dir: str | None = None, device: str = "cpu"):
+        super().__init__(env, train_cfg, log_dir, device)
+        if isinstance(env, DreamObservations) and hasattr(self.alg, "dreamer"):
+            env.attach(self.alg.encoder, self.alg.dreamer)
+        self.interrupted = False
+        """Whether the last :meth:`learn` stopped on Ctrl-C (after saving a checkpoint)."""
 
     def save(self, path: str, infos: dict | None = None) -> None:
         infos = dict(infos or {})
         if hasattr(self.env, "state_dict"):
-            infos["env_state"] = self.env.state_dict()
+            infos["env_state"] = self.env.state_dict(sim=bool(self.cfg.get("checkpoint_sim_state", False)))
+        infos["torch_rng_state"] = torch.get_rng_state()
+        if torch.cuda.is_available() and str(self.device).startswith("cuda"):
+            infos["cuda_rng_state"] = torch.cuda.get_rng_state(self.device)
         super().save(path, infos)
 
     def load(
@@ -31,11 +55,140 @@ class Go1Runner(OnPolicyRunner):
             raise FileNotFoundError(f"checkpoint {file} does not exist")
         try:
             infos = super().load(str(file), load_cfg, strict, map_location or self.device)
+        except (KeyError, ValueError) as err:
+            raise ValueError(f"checkpoint {file} does not fit this run: {err}") from err
         except Exception as err:  # noqa: BLE001 - unpickling raises many types for a bad file
             raise ValueError(f"checkpoint {file} could not be loaded (corrupt or from another model): {err}") from err
-        if load_env_state and isinstance(infos, dict) and "env_state" in infos and hasattr(self.env, "load_state_dict"):
-            self.env.load_state_dict(infos["env_state"])
+        if load_cfg is None or load_cfg.get("iteration"):
+            self.current_learning_iteration += 1  # the checkpoint's iteration is done: continue after it
+        if load_env_state and isinstance(infos, dict):
+            if "env_state" in infos and hasattr(self.env, "load_state_dict"):
+                self.env.load_state_dict(infos["env_state"])
+            if "torch_rng_state" in infos:
+                torch.set_rng_state(infos["torch_rng_state"])
+            if "cuda_rng_state" in infos and str(self.device).startswith("cuda"):
+                torch.cuda.set_rng_state(infos["cuda_rng_state"], self.device)
+            if isinstance(self.env, DreamObservations) and hasattr(self.alg, "dreamer"):
+                self.env.attach(self.alg.encoder, self.alg.dreamer)  # observations from the loaded modules
         return infos
+
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False, progress: bool = True) -> None:
+        """rsl-rl's learning loop, with a progress bar (stderr), the console log in ``train.log`` of
+        the run folder, collection / PPO / Dreamer times and env steps/s logged, and Ctrl-C saving a
+        checkpoint before returning (``self.interrupted``)."""
+        if init_at_random_ep_len:
+            self.env.episode_length_buf = torch.randint_like(
+                self.env.episode_length_buf, high=int(self.env.max_episode_length)
+            )
+        obs = self.env.get_observations().to(self.device)
+        self.alg.train_mode()
+        if self.is_distributed:
+            self.alg.broadcast_parameters()
+        self.logger.init_logging_writer()
+        start_it = self.current_learning_iteration
+        total_it = start_it + num_learning_iterations
+        log_dir = self.logger.log_dir
+        console = open(os.path.join(log_dir, "train.log"), "a") if log_dir else None  # noqa: SIM115
+        bar = tqdm(total=num_learning_iterations, desc="train", unit="it", disable=not progress, file=sys.stderr)
+        steps = self.cfg["num_steps_per_env"] * self.env.num_envs
+        self.interrupted = False
+        it = start_it
+        try:
+            for it in range(start_it, total_it):
+                start = time.time()
+                if isinstance(self.env, DreamObservations):  # dream with the modules the last update left
+                    obs = self.env.refresh().to(self.device)
+                with torch.inference_mode():
+                    for _ in range(self.cfg["num_steps_per_env"]):
+                        actions = self.alg.act(obs)
+                        obs, rewards, dones, extras = self.env.step(actions.to(self.env.device))
+                        if self.cfg.get("check_for_nan", True):
+                            check_nan(obs, rewards, dones)
+                        obs, rewards, dones = (obs.to(self.device), rewards.to(self.device), dones.to(self.device))
+                        self.alg.process_env_step(obs, rewards, dones, extras)
+                        self.logger.process_env_step(rewards, dones, extras, None)
+                    collect_time = time.time() - start
+                    self.alg.compute_returns(obs)
+                start = time.time()
+                loss_dict = self.alg.update()
+                learn_time = time.time() - start
+                self.current_learning_iteration = it
+                with contextlib.redirect_stdout(console) if console else contextlib.nullcontext():
+                    self.logger.log(
+                        it=it,
+                        start_it=start_it,
+                        total_it=total_it,
+                        collect_time=collect_time,
+                        learn_time=learn_time,
+                        loss_dict=loss_dict,
+                        learning_rate=self.alg.learning_rate,
+                        action_std=self.alg.get_policy().output_std,
+                        rnd_weight=None,
+                    )
+                self._log_timings(it, collect_time, learn_time, steps)
+                bar.set_postfix(self._postfix(loss_dict, collect_time + learn_time), refresh=False)
+                bar.update(1)
+                if self.logger.writer is not None and it % self.cfg["save_interval"] == 0:
+                    self.save(os.path.join(log_dir, f"model_{it}.pt"))
+            if self.logger.writer is not None:
+                self.save(os.path.join(log_dir, f"model_{self.current_learning_iteration}.pt"))
+        except KeyboardInterrupt:
+            self.interrupted = True
+            if self.logger.writer is not None:
+                path = os.path.join(log_dir, f"model_{self.current_learning_iteration}.pt")
+                self.save(path)
+                print(f"\n[pepc-warp] interrupted: saved {path}", file=sys.stderr)
+        except BaseException:
+            self.logger.abort_logging_writer()
+            raise
+        finally:
+            bar.close()
+            if console:
+                console.close()
+        self.logger.stop_logging_writer()
+
+    def _log_timings(self, it: int, collect_time: float, learn_time: float, steps: int) -> None:
+        writer = self.logger.writer
+        if writer is None:
+            return
+        timings = getattr(self.alg, "timings", {})
+        writer.add_scalar("Perf/iteration_time", collect_time + learn_time, it)
+        writer.add_scalar("Perf/env_steps_per_s", steps / max(collect_time + learn_time, 1e-9), it)
+        for key in ("ppo", "dreamer"):
+            if key in timings:
+                writer.add_scalar(f"Perf/{key}_time", timings[key], it)
+
+    def _postfix(self, loss_dict: dict, seconds: float) -> dict:
+        post = {"s/it": f"{seconds:.2f}"}
+        if self.logger.rewbuffer:
+            post["reward"] = f"{sum(self.logger.rewbuffer) / len(self.logger.rewbuffer):.2f}"
+            post["len"] = f"{sum(self.logger.lenbuffer) / len(self.logger.lenbuffer):.0f}"
+        for key, value in loss_dict.items():
+            if key.startswith("dynamics_"):
+                post[key] = f"{value:.3g}"
+        return post
+
+
+def make_runner(env, train_cfg, log_dir: str | None = None) -> Go1Runner:
+    """A :class:`Go1Runner` for ``env`` (a :class:`~pepc_warp.envs.Go1Env`) and a
+    :class:`~pepc_warp.training.TrainConfig`; with the Dreamer on, the env is wrapped in
+    :class:`~pepc_warp.training.dream_observations.DreamObservations` first."""
+    from pepc_warp.training.ppo_config import to_rsl_rl_dict
+
+    if train_cfg.dreamer.enabled:
+        env = DreamObservations(env, train_cfg.dreamer.horizon)
+    return Go1Runner(env, to_rsl_rl_dict(train_cfg, env.cfg), log_dir=log_dir, device=env.device)
+
+
+def train_config_from_saved(saved: dict):
+    """The :class:`~pepc_warp.training.TrainConfig` of a run's ``config.json`` ``train`` entry; runs
+    written before the Dreamer existed (no ``dreamer`` key) were plain PPO."""
+    from pepc_warp.config import from_dict
+    from pepc_warp.training.ppo_config import TrainConfig
+
+    if "dreamer" not in saved:
+        saved = {**saved, "dreamer": {"enabled": False}}
+    return from_dict(TrainConfig, saved)
 
 
 def load_checkpoint_file(path: str | Path) -> dict:

@@ -1,0 +1,209 @@
+"""PPO that also trains the encoder and the Dreamer module on its own rollouts (paper III-B, Fig. 2).
+
+Selected through rsl-rl's ``algorithm.class_name``. During the rollout it copies what PPO's
+storage lacks into pre-allocated buffers (applied torques, raw rewards, the state reached before
+any reset, whether that state is finite, the expert's mean action); after PPO's update it trains
+the encoder, the Dreamer's dynamics, policy, reward and value networks and any extra dynamics
+variants, each with its own optimizer, on supervised targets: no gradient crosses modules or
+reaches PPO (paper eq. L_Dreamer).
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+from rsl_rl.algorithms import PPO
+from torch import nn
+
+from pepc_warp.config import from_dict, to_dict
+from pepc_warp.models.dreamer import Dreamer, Encoder, PDTorqueModel
+from pepc_warp.models.dreamer_training import DreamerTrainConfig, DreamerTrainer, optimizer_step
+from pepc_warp.models.frames import to_heading_frame
+from pepc_warp.models.variants import make_dynamics
+from pepc_warp.robots import go1
+from pepc_warp.training.dreamer_config import DreamerConfig
+
+NZ = 2 * go1.NUM_Q
+NU = go1.NUM_JOINTS
+
+
+class TransitionBuffer:
+    """What the Dreamer needs per rollout step beyond PPO's storage, shape (T, N, ...)."""
+
+    def __init__(self, steps: int, num_envs: int, device):
+        def zeros(*shape, dtype=torch.float32):
+            return torch.zeros(steps, num_envs, *shape, dtype=dtype, device=device)
+
+        self.torques = zeros(NU)
+        """Applied joint torques u_t [N m] (mean over the control step)."""
+        self.rewards = zeros()
+        """Simulator reward r_t, before PPO's time-out bootstrap."""
+        self.z_next = zeros(NZ)
+        """z_{t+1} as the physics left it, before the env reset any robot (world frame)."""
+        self.valid = zeros(dtype=torch.bool)
+        """False where z_{t+1} was not finite (such transitions stay out of the dynamics loss)."""
+        self.expert_actions = zeros(NU)
+        """The expert actor's mean action at z_t."""
+
+    def add(self, step: int, torques, rewards, z_next, valid, expert_actions) -> None:
+        self.torques[step].copy_(torques)
+        self.rewards[step].copy_(rewards.reshape(-1))
+        self.z_next[step].copy_(z_next)
+        self.valid[step].copy_(valid.reshape(-1))
+        self.expert_actions[step].copy_(expert_actions)
+
+
+class DreamerPPO(PPO):
+    """rsl-rl PPO plus the encoder, the Dreamer and extra dynamics variants.
+
+    Args:
+        dreamer: ``{"config": DreamerConfig as a dict, "history_length": M, "dt": control step [s],
+            "kp": ..., "kd": ...}`` (from the ``algorithm`` block of the train config).
+        **kwargs: rsl-rl's PPO arguments.
+    """
+
+    def __init__(self, actor, critic, storage, dreamer: dict, **kwargs):
+        super().__init__(actor, critic, storage, **kwargs)
+        cfg = dreamer["config"]
+        self.dreamer_cfg = cfg if isinstance(cfg, DreamerConfig) else from_dict(DreamerConfig, cfg)
+        cfg = self.dreamer_cfg
+        history = storage.observations["history"].shape[-1]
+        m = int(dreamer["history_length"])
+        if history % m:
+            raise ValueError(f"history group width {history} is not a multiple of history_length {m}")
+        dt = float(dreamer["dt"])
+        model_kw = dict(hidden=cfg.hidden, activation=cfg.activation, dt=dt)
+        self.encoder = Encoder(m, history // m, NZ, cfg.encoder_hidden, cfg.activation).to(self.device)
+        actuator = PDTorqueModel(kp=dreamer["kp"], kd=dreamer["kd"])
+        dynamics = make_dynamics(cfg.dynamics, **model_kw)
+        self.dreamer = Dreamer(dynamics, actuator, cfg.hidden, cfg.activation).to(self.device)
+        self.extra_dynamics = nn.ModuleDict({v: make_dynamics(v, **model_kw) for v in cfg.also_train}).to(self.device)
+        train_cfg = DreamerTrainConfig(lr=cfg.learning_rate, max_grad_norm=cfg.max_grad_norm)
+        self.dreamer_trainer = DreamerTrainer(self.dreamer, self.encoder, train_cfg)
+        self.extra_optimizers = {
+            v: torch.optim.Adam(m.parameters(), lr=cfg.learning_rate) for v, m in self.extra_dynamics.items()
+        }
+        self.transitions = TransitionBuffer(storage.num_transitions_per_env, storage.num_envs, self.device)
+        self.normalization_fitted = False
+        """Whether the modules' input standardisations were fixed (from the first rollout)."""
+        self.timings: dict[str, float] = {}
+        """Seconds of the last update: ``ppo`` and ``dreamer``."""
+
+    # ------------------------------------------------------------------ rollout
+    def act(self, obs):
+        actions = super().act(obs)
+        self._expert_mean = self.actor.output_distribution_params[0]
+        return actions
+
+    def process_env_step(self, obs, rewards, dones, extras) -> None:
+        step = self.storage.step
+        valid = extras.get("valid_next_state")
+        if valid is None:
+            valid = torch.ones_like(dones, dtype=torch.bool)
+        self.transitions.add(step, extras["torques"], rewards, extras["terminal_state"], valid, self._expert_mean)
+        super().process_env_step(obs, rewards, dones, extras)
+
+    # ------------------------------------------------------------------ update
+    def rollout_batch(self) -> dict[str, torch.Tensor]:
+        """The last rollout as one flat supervised batch (heading-frame states; ``dones`` masks invalid ones)."""
+        obs, tr = self.storage.observations, self.transitions
+        z_world = obs["state"]
+        batch = {
+            "obs_history": obs["history"],
+            "actions": tr.expert_actions,
+            "torques": tr.torques,
+            "rewards": tr.rewards,
+            "z": to_heading_frame(z_world, z_world),
+            "z_next": to_heading_frame(tr.z_next, z_world),
+            "value_targets": self.storage.returns[..., 0],
+            "dones": (~tr.valid).float(),
+        }
+        return {k: v.reshape(-1, *v.shape[2:]) for k, v in batch.items()}
+
+    def update(self) -> dict[str, float]:
+        t0 = time.perf_counter()
+        losses = super().update()
+        t1 = time.perf_counter()
+        losses.update(self.update_dreamer(self.rollout_batch()))
+        if str(self.device).startswith("cuda"):
+            torch.cuda.synchronize(self.device)
+        self.timings = {"ppo": t1 - t0, "dreamer": time.perf_counter() - t1}
+        return losses
+
+    def update_dreamer(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """Mini-batch passes of every module over ``batch``; returns the mean losses by log name."""
+        if not self.normalization_fitted:
+            self.dreamer_trainer.fit_normalization(batch)
+            valid = batch["dones"] < 0.5
+            for model in self.extra_dynamics.values():
+                model.fit_normalization(batch["z"][valid], batch["torques"][valid], batch["z_next"][valid])
+            self.normalization_fitted = True
+        cfg = self.dreamer_cfg
+        n = batch["z"].shape[0]
+        size = max(n // cfg.num_mini_batches, 1)
+        sums: dict[str, float] = {}
+        count = 0
+        for _ in range(cfg.num_learning_epochs):
+            order = torch.randperm(n, device=self.device)
+            for start in range(0, size * cfg.num_mini_batches, size):
+                idx = order[start : start + size]
+                mb = {k: v[idx] for k, v in batch.items()}
+                step = self.dreamer_trainer.update(mb)
+                for name, model in self.extra_dynamics.items():
+                    step[f"dynamics_{name}"] = optimizer_step(
+                        self.extra_optimizers[name], model.loss(mb), model.parameters(), cfg.max_grad_norm
+                    )
+                step[f"dynamics_{cfg.dynamics}"] = step.pop("dynamics")
+                for k, v in step.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                count += 1
+        names = {"encoder": "encoder", "policy": "dreamer_policy", "reward": "dreamer_reward", "value": "dreamer_value"}
+        return {names.get(k, k): v / count for k, v in sums.items()}
+
+    # ------------------------------------------------------------------ modes, checkpoints
+    def train_mode(self) -> None:
+        super().train_mode()
+        for m in (self.encoder, self.dreamer, self.extra_dynamics):
+            m.train()
+
+    def eval_mode(self) -> None:
+        super().eval_mode()
+        for m in (self.encoder, self.dreamer, self.extra_dynamics):
+            m.eval()
+
+    def save(self) -> dict:
+        saved = super().save()
+        saved["encoder_state_dict"] = self.encoder.state_dict()
+        saved["dreamer_state_dict"] = self.dreamer.state_dict()
+        saved["extra_dynamics_state_dict"] = self.extra_dynamics.state_dict()
+        saved["dreamer_optimizer_state_dict"] = {k: o.state_dict() for k, o in self.dreamer_trainer.optimizers.items()}
+        saved["extra_optimizer_state_dict"] = {k: o.state_dict() for k, o in self.extra_optimizers.items()}
+        saved["dreamer_config"] = to_dict(self.dreamer_cfg)
+        saved["normalization_fitted"] = self.normalization_fitted
+        return saved
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        with_dreamer = load_cfg is None or load_cfg.get("dreamer", True)
+        missing = [k for k in ("encoder_state_dict", "dreamer_state_dict") if k not in loaded_dict]
+        if with_dreamer and missing:
+            raise KeyError(f"checkpoint has no {missing}: it was not written by a Dreamer run")
+        iteration = super().load(loaded_dict, load_cfg, strict)
+        if not with_dreamer:
+            return iteration
+        saved = loaded_dict.get("dreamer_config")
+        if saved is not None and from_dict(DreamerConfig, saved).variants != self.dreamer_cfg.variants:
+            raise ValueError(
+                f"checkpoint trained dynamics {from_dict(DreamerConfig, saved).variants}, "
+                f"this run asks for {self.dreamer_cfg.variants}"
+            )
+        self.encoder.load_state_dict(loaded_dict["encoder_state_dict"], strict=strict)
+        self.dreamer.load_state_dict(loaded_dict["dreamer_state_dict"], strict=strict)
+        self.extra_dynamics.load_state_dict(loaded_dict["extra_dynamics_state_dict"], strict=strict)
+        if load_cfg is None or load_cfg.get("optimizer", True):
+            for k, o in self.dreamer_trainer.optimizers.items():
+                o.load_state_dict(loaded_dict["dreamer_optimizer_state_dict"][k])
+            for k, o in self.extra_optimizers.items():
+                o.load_state_dict(loaded_dict["extra_optimizer_state_dict"][k])
+        self.normalization_fitted = bool(loaded_dict.get("normalization_fitted", True))
+        return iteration
