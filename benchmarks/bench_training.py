@@ -1,0 +1,88 @@
+"""Seconds per training iteration of PPO + encoder + Dreamer, by dynamics variant, beside plain PPO.
+
+    python benchmarks/bench_training.py --num-envs 4096 --iterations 25 --variants none onn ours lnn_forward
+
+Each variant trains a fresh run of ``scripts/train.py`` with the paper's preset (100 steps per env,
+25 mini-batches; ``none`` = plain PPO) in this process and reads its TensorBoard timings back: the
+median over iterations after ``--warmup`` of the iteration time and its split into collection
+(env + actor + the dream fed to it), PPO's update and the Dreamer's update, and env steps/s.
+Writes ``<out>/bench_training.csv`` and prints the table with each variant's ratio to plain PPO.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+TAGS = {
+    "iteration_s": "Perf/iteration_time",
+    "collection_s": "Perf/collection_time",
+    "ppo_s": "Perf/ppo_time",
+    "dreamer_s": "Perf/dreamer_time",
+    "env_steps_per_s": "Perf/env_steps_per_s",
+}
+
+
+def medians(run: Path, warmup: int) -> dict[str, float]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run), size_guidance={"scalars": 0})
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    out = {}
+    for key, tag in TAGS.items():
+        if tag in tags:
+            values = [e.value for e in acc.Scalars(tag)][warmup:]
+            out[key] = statistics.median(values) if values else float("nan")
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--num-envs", type=int, default=4096)
+    p.add_argument("--iterations", type=int, default=25)
+    p.add_argument("--warmup", type=int, default=3, help="iterations left out of the medians")
+    p.add_argument("--variants", nargs="+", default=["none", "onn", "ours", "lnn_forward"])
+    p.add_argument("--preset", default="paper")
+    p.add_argument("--device", default=None)
+    p.add_argument("--out", type=Path, default=Path("bench_training"))
+    args = p.parse_args(argv)
+    if args.iterations <= args.warmup:
+        p.error("--iterations must exceed --warmup")
+    from pepc_warp.cli.train import main as train
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for variant in args.variants:
+        with tempfile.TemporaryDirectory() as tmp:
+            cli = ["--num-envs", str(args.num_envs), "--max-iterations", str(args.iterations), "--preset", args.preset]
+            cli += ["--log-dir", tmp, "--no-export", "--no-progress", "--train", "checkpoint_sim_state=False"]
+            cli += ["--no-dreamer"] if variant == "none" else ["--dynamics", variant]
+            if args.device:
+                cli += ["--device", args.device]
+            print(f"[bench_training] {variant}: {' '.join(cli)}", flush=True)
+            if train(cli) != 0:
+                raise SystemExit(f"training {variant} failed")
+            (run,) = Path(tmp).iterdir()
+            rows.append({"variant": variant, "num_envs": args.num_envs, **medians(run, args.warmup)})
+    base = next((r["iteration_s"] for r in rows if r["variant"] == "none"), None)
+    for r in rows:
+        r["vs_plain_ppo"] = r["iteration_s"] / base if base else float("nan")
+    keys = ["variant", "num_envs", *TAGS, "vs_plain_ppo"]
+    with open(args.out / "bench_training.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    print("| " + " | ".join(keys) + " |")
+    print("|" + "---|" * len(keys))
+    for r in rows:
+        print("| " + " | ".join(f"{r.get(k, float('nan')):.3g}" if k not in ("variant",) else r[k] for k in keys) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
