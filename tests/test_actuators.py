@@ -16,6 +16,8 @@ from pepc_warp.envs.actuators import (
     fit_actuator_net,
 )
 
+from _scripts import load
+
 N = 64
 
 
@@ -117,17 +119,11 @@ def test_bad_training_data():
 
 def test_env_stands_on_an_actuator_net_trained_from_a_pd_log(tmp_path):
     """scripts/train_actuator_net.py on a synthetic PD log -> Go1Env(actuator.kind='net') holds the pose."""
-    import importlib.util
-    from pathlib import Path
-
     from pepc_warp.envs import Go1Env, Go1EnvConfig
     from pepc_warp.envs.config import DomainRandConfig
     from pepc_warp.robots import go1
 
-    script = Path(__file__).resolve().parents[1] / "scripts" / "train_actuator_net.py"
-    spec = importlib.util.spec_from_file_location("train_actuator_net", script)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load("scripts/train_actuator_net.py")
     ckpt = tmp_path / "net.pt"
     assert mod.main(["--synthetic-pd", "40,1", "--out", str(ckpt), "--epochs", "60"]) == 0
     cfg = Go1EnvConfig(

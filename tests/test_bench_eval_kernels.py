@@ -3,19 +3,16 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
-from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench_eval_kernels.py"
+from _scripts import load
+
+SCRIPT = "benchmarks/bench_eval_kernels.py"
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("bench_eval_kernels", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load(SCRIPT)
 
 
 def test_every_variant_is_timed_and_checked(tmp_path):

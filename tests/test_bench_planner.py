@@ -1,27 +1,24 @@
-"""``scripts/bench_planner.py`` (the issue's latency benchmark) on the CPU at tiny sizes, and the
-helpers it shares through :mod:`pepc_warp.planning.benchmark`."""
+"""``scripts/bench_planner.py`` (the issue's latency benchmark) on the CPU at tiny sizes, its timing
+helpers, and the side studies of ``benchmarks/planner_studies.py``."""
 
 import csv
 import dataclasses
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pepc_warp.planning import PlannerConfig
-from pepc_warp.planning.benchmark import DeviceTimer, capped_config, median_time, peak_for, standing_states
 from pepc_warp.robots import go1
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench_planner.py"
+from _scripts import load
+
+SCRIPT = "scripts/bench_planner.py"
 
 
 @pytest.fixture(scope="module")
 def script():
-    spec = importlib.util.spec_from_file_location("bench_planner", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load(SCRIPT)
 
 
 def read(path: Path) -> list[dict]:
@@ -32,15 +29,14 @@ def read(path: Path) -> list[dict]:
 @pytest.fixture(scope="module")
 def quick_run(script, tmp_path_factory):
     out = tmp_path_factory.mktemp("bench_planner")
-    rc = script.main(["--out", str(out), "--quick", "--device", "cpu", "--horizons", "4", "8",
-                      "--also-precisions", "float32"])  # fmt: skip
+    rc = script.main(["--out", str(out), "--quick", "--device", "cpu", "--horizons", "4", "8"])
     assert rc == 0
     return out
 
 
-def test_quick_run_times_every_method_at_every_size(quick_run, capsys):
+def test_quick_run_times_every_method_at_every_size(quick_run):
     rows = read(quick_run / "latency.csv")
-    methods = ["inverse_warp", "inverse_warp_float32", "inverse_torch", "forward_delan", "forward_lnn_forward"]
+    methods = ["inverse_warp", "inverse_torch", "forward_delan", "forward_lnn_forward"]
     assert [r["method"] for r in rows] == [m for m in methods for _ in (4, 8)]
     assert [int(r["horizon"]) for r in rows] == [4, 8] * len(methods)
     for r in rows:
@@ -56,15 +52,17 @@ def test_quick_run_times_every_method_at_every_size(quick_run, capsys):
     assert (quick_run / "latency.png").stat().st_size > 10_000
 
 
-def test_quick_run_compares_commands_and_precisions(quick_run):
-    track = read(quick_run / "tracking.csv")
+def test_studies_compare_commands_precisions_and_stages(tmp_path):
+    studies = load("benchmarks/planner_studies.py")
+    assert studies.main(["--out", str(tmp_path), "--quick", "--device", "cpu", "--precisions", "float32"]) == 0
+    track = read(tmp_path / "tracking.csv")
     assert [r["command"] for r in track] == ["pd_inversion", "joint_position"]
     assert all(np.isfinite(float(r["joint_rms_rad"])) for r in track)
-    (fid,) = read(quick_run / "precision.csv")
+    (fid,) = read(tmp_path / "precision.csv")
     assert fid["precision"] == "inverse_warp_float32"
     # on the CPU tf32 is float32: the same samples give the same returns and elites
     assert float(fid["return_err_max_over_std"]) < 1e-4 and float(fid["elite_overlap"]) == 1.0
-    stages = read(quick_run / "profile.csv")
+    stages = read(tmp_path / "profile.csv")
     assert {r["stage"] for r in stages} >= {"dreamer_rollout", "evaluate (1 iter)", "whole step (eager)"}
 
 
@@ -95,14 +93,14 @@ def test_latency_row_floors(script):
     assert row["floor_hbm_ms"] == pytest.approx(1e3 * 3 * points * 2e3 / 1e9, rel=1e-3)
     assert script.method_mass("forward_delan", "full") == "diagonal"
     assert script.method_mass("inverse_torch", "diagonal") == "diagonal"
-    assert script.method_mass("forward_lnn_forward_tile", "diagonal") == "full"
+    assert script.method_mass("forward_lnn_forward", "diagonal") == "full"
 
 
 @pytest.mark.parametrize("horizon,robots", [(8, 1), (8, 4096), (20, 1024), (4, 64)])
-def test_capped_config_keeps_the_point_cap_and_the_proportions(horizon, robots):
+def test_capped_config_keeps_the_point_cap_and_the_proportions(script, horizon, robots):
     base = PlannerConfig()
     cap = 1 << 19
-    cfg = capped_config(base, horizon, robots, cap)
+    cfg = script.capped_config(base, horizon, robots, cap)
     assert cfg.horizon == horizon
     if horizon * robots * base.total_samples <= cap:
         assert (cfg.samples, cfg.policy_samples, cfg.elites) == (base.samples, base.policy_samples, base.elites)
@@ -113,26 +111,27 @@ def test_capped_config_keeps_the_point_cap_and_the_proportions(horizon, robots):
         assert cfg.samples == max(4, int(base.samples * f))
 
 
-def test_standing_states():
-    z = standing_states(64, seed=3)
+def test_standing_states(script):
+    z = script.standing_states(64, seed=3)
     assert z.shape == (64, 36) and z.dtype == np.float32
     assert np.all(z[:, 2] == np.float32(go1.NOMINAL_BASE_HEIGHT))
     dq = z[:, 6:18] - np.asarray(go1.DEFAULT_JOINT_POS, dtype=np.float32)
     assert 0.03 < dq.std() < 0.07 and 0.07 < z[:, 18:].std() < 0.13
-    assert np.array_equal(z, standing_states(64, seed=3)) and not np.array_equal(z, standing_states(64, seed=4))
+    assert np.array_equal(z, script.standing_states(64, seed=3))
+    assert not np.array_equal(z, script.standing_states(64, seed=4))
 
 
-def test_median_time_repeats_within_the_budget():
+def test_median_time_repeats_within_the_budget(script):
     calls = []
-    timer = DeviceTimer("cpu")
-    ms, n = median_time(lambda: calls.append(1), timer, warmup=2, repeats=9, budget_s=10.0)
+    timer = script.DeviceTimer("cpu")
+    ms, n = script.median_time(lambda: calls.append(1), timer, warmup=2, repeats=9, budget_s=10.0)
     assert n == 9 and len(calls) == 11 and ms >= 0
     calls.clear()
     import time
 
-    ms, n = median_time(lambda: (calls.append(1), time.sleep(0.02)), timer, warmup=0, repeats=50, budget_s=0.1)
+    ms, n = script.median_time(lambda: (calls.append(1), time.sleep(0.02)), timer, warmup=0, repeats=50, budget_s=0.1)
     assert n == 5 and len(calls) == 5 and ms >= 20.0  # the budget cuts 50 to the minimum of 5
     with pytest.raises(ValueError, match="timer kind"):
-        DeviceTimer("gpu")
-    assert peak_for("NVIDIA H100 80GB HBM3", {"A100": 1.0, "H100": 2.0}) == 2.0
-    assert peak_for("cpu", {"H100": 2.0}) is None
+        script.DeviceTimer("gpu")
+    assert script.peak_for("NVIDIA H100 80GB HBM3", {"A100": 1.0, "H100": 2.0}) == 2.0
+    assert script.peak_for("cpu", {"H100": 2.0}) is None

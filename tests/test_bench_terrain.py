@@ -2,21 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
 from pepc_warp.envs import SimConfig
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench_terrain.py"
+from _scripts import load
+
+SCRIPT = "scripts/bench_terrain.py"
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("bench_terrain", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load(SCRIPT)
 
 
 def test_variant_overrides_reach_the_config():
@@ -63,11 +59,7 @@ def test_sim_config_rejects_bad_collision_settings(kwargs, match):
 
 
 def _load(name: str):
-    path = SCRIPT.parent / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load(f"scripts/{name}.py")
 
 
 @pytest.mark.slow

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
+from _scripts import load
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "count_launches.py"
+SCRIPT = "benchmarks/count_launches.py"
 
 
 def test_counts_one_evaluation(capsys):
-    spec = importlib.util.spec_from_file_location("count_launches", SCRIPT)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load(SCRIPT)
     assert script.main(["--hidden", "16", "16", "--horizon", "3", "--robots", "2"]) == 0
     out = capsys.readouterr().out.split("launches of one evaluation: ")[1]  # (after Warp's module messages)
     rows = [line.split() for line in out.splitlines()[1:]]
@@ -33,9 +30,7 @@ def test_counts_one_evaluation(capsys):
 def test_counts_one_control_step_by_stage(capsys):
     """With --step the counter also splits one whole control step by stage: the stages add up to
     the total, and the evaluations to the iterations times one evaluation's count."""
-    spec = importlib.util.spec_from_file_location("count_launches", SCRIPT)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load(SCRIPT)
     assert script.main(["--hidden", "16", "16", "--horizon", "3", "--robots", "2", "--step"]) == 0
     text = capsys.readouterr().out
     one = int(text.split("launches of one evaluation: ")[1].split()[0])

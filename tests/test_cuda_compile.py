@@ -10,7 +10,6 @@ syntax or codegen error in that code fails on the CPU machine rather than on a l
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +28,8 @@ from pepc_warp.kernels import (
 from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks
 from pepc_warp.robots import go1
 
+from _scripts import load
+
 ARCH = 90
 """The GPUs the benchmarks run on (H100 / H200)."""
 
@@ -36,7 +37,7 @@ pytestmark = pytest.mark.skipif(
     ARCH not in wp.get_cuda_supported_archs(), reason=f"this Warp build cannot compile for sm_{ARCH} (no NVRTC)"
 )
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench_eval_kernels.py"
+SCRIPT = "benchmarks/bench_eval_kernels.py"
 
 
 @pytest.fixture(scope="module")
@@ -51,9 +52,7 @@ def overloads(tmp_path_factory):
     for precision in ("tf32", "float16"):
         cfg = dataclasses.replace(PlannerConfig(horizon=2), precision=precision, gemm="cublas", use_graph=False)
         InverseDynamicsPlanner(nets, cfg, num_robots=1, device="cpu").plan(z)
-    spec = importlib.util.spec_from_file_location("bench_eval_kernels", SCRIPT)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load(SCRIPT)
     out = tmp_path_factory.mktemp("eval_kernels")
     assert script.main(["--out", str(out), "--device", "cpu", "--quick", "--points", "1", "4", "--hidden", "8"]) == 0
 

@@ -2,21 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "eval_planner_precision.py"
+from _scripts import load
+
+SCRIPT = "benchmarks/eval_planner_precision.py"
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("eval_planner_precision", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load(SCRIPT)
 
 
 def _go1_like(path: Path, t: int = 40, e: int = 20) -> None:

@@ -1,4 +1,5 @@
-"""Packaging: pepc_warp.kernels / pepc_warp.terrains are mapped from kernels/ and terrains/."""
+"""Packaging: pepc_warp.kernels / pepc_warp.terrains are mapped from kernels/ and terrains/; benchmarks/ and
+scripts/ stay out of the wheel."""
 
 import subprocess
 import sys
@@ -50,4 +51,5 @@ def test_wheel_contains_mapped_packages(tmp_path):
     assert "pepc_warp/kernels/__init__.py" in names
     assert "pepc_warp/terrains/__init__.py" in names
     assert "pepc_warp/assets/go1.xml" in names
-    assert not any(n.startswith(("kernels/", "terrains/")) for n in names), "generic top-level names leaked"
+    leaked = [n for n in names if n.startswith(("kernels/", "terrains/", "benchmarks/", "scripts/"))]
+    assert not leaked, "top-level folders leaked"

@@ -1,18 +1,14 @@
 """plot_training.py parses rsl-rl's console log into curves."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "plot_training.py"
+from _scripts import load
+
+SCRIPT = "scripts/plot_training.py"
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("plot_training", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load(SCRIPT)
 
 
 def test_console_log_parsing_and_plot(tmp_path):

@@ -3,18 +3,17 @@ preview, and the export_terrain.py command line."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from pepc_warp.terrains import TerrainGrid, TerrainGridConfig
 
+from _scripts import load
+
 Usd = pytest.importorskip("pxr.Usd")
 UsdGeom = pytest.importorskip("pxr.UsdGeom")
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "export_terrain.py"
+SCRIPT = "scripts/export_terrain.py"
 
 
 @pytest.fixture(scope="module")
@@ -25,10 +24,7 @@ def small_grid() -> TerrainGrid:
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("export_terrain", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load(SCRIPT)
 
 
 @pytest.mark.parametrize("suffix", [".usda", ".usdc"])

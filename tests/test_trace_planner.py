@@ -2,22 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "trace_planner.py"
+from _scripts import load
+
+SCRIPT = "benchmarks/trace_planner.py"
 
 
 @pytest.fixture(scope="module")
 def tp():
-    spec = importlib.util.spec_from_file_location("trace_planner", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["trace_planner"] = module  # (its dataclasses look their module up)
-    spec.loader.exec_module(module)
+    module = load(SCRIPT)
     yield module
     sys.modules.pop("trace_planner", None)
 

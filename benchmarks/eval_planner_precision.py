@@ -18,7 +18,7 @@ what half storage could break. On the CPU, ``tf32`` computes float32 and ``float
 CUDA (half operands and storage, float32 sums).
 
   python scripts/collect_transitions.py --num-envs 64 --steps 200 --device cpu --out go1.npz
-  python scripts/eval_planner_precision.py --data go1.npz --steps 1500 --out precision.json
+  python benchmarks/eval_planner_precision.py --data go1.npz --steps 1500 --out precision.json
 """
 
 from __future__ import annotations
@@ -26,39 +26,28 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
+import _bootstrap  # noqa: F401  (pepc_warp from a source tree where it is not installed)
 import numpy as np
+import torch
+import warp as wp
 
-ROOT = Path(__file__).resolve().parents[1]
-os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp_cache"))
-try:  # a plain source checkout (no `pip install -e .`), e.g. on a bare GPU machine
-    import pepc_warp.kernels  # noqa: F401
-except ImportError:
-    sys.path.insert(0, str(ROOT))
-    import pepc_warp
-
-    pepc_warp.__path__.append(str(ROOT))  # kernels/ installs as pepc_warp.kernels
-
-import torch  # noqa: E402
-import warp as wp  # noqa: E402
-
-from pepc_warp.kernels.cem import DISCARDED  # noqa: E402
-from pepc_warp.kernels.lagrangian import NQ, LagrangianWorkspace, inverse_dynamics  # noqa: E402
-from pepc_warp.kernels.mlp import PRECISIONS, SMALL_BATCH_ROWS  # noqa: E402
-from pepc_warp.models.evaluation import as_dataset, split_episodes, train_dynamics, unwrap_transitions  # noqa: E402
-from pepc_warp.models.variants import make_dynamics  # noqa: E402
-from pepc_warp.planning import (  # noqa: E402
+from pepc_warp.kernels.cem import DISCARDED
+from pepc_warp.kernels.lagrangian import NQ, LagrangianWorkspace, inverse_dynamics
+from pepc_warp.kernels.mlp import PRECISIONS, SMALL_BATCH_ROWS
+from pepc_warp.models.evaluation import as_dataset, split_episodes, train_dynamics, unwrap_transitions
+from pepc_warp.models.variants import make_dynamics
+from pepc_warp.planning import (
     InverseDynamicsPlanner,
     PlannerConfig,
     PlannerNetworks,
     random_networks,
     warp_networks,
 )
-from pepc_warp.planning import reference as ref  # noqa: E402
+from pepc_warp.planning import reference as ref
 
 VARIANTS = ("ours", "lnn_inverse")
 """Lagrangian variants the inverse planner runs (diagonal and full mass)."""

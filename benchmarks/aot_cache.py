@@ -1,20 +1,20 @@
 """Fill a Warp kernel cache with sm_90 cubins (H100 / H200) on a machine without a GPU.
 
-Runs one benchmark script of a source tree (this checkout, or an earlier commit's tree from
-``scripts/gpu_ab.sh prepare``) on the CPU, so that its generic kernels get the overloads a GPU run
-makes, builds the grid rollout kernels (CUDA only), then compiles every loaded Warp module for
-sm_90 with the NVRTC in Warp's wheel into ``WARP_CACHE_PATH``. A GPU run that finds a module there
-with the same hash loads the cubin instead of compiling it. Modules whose overloads a CUDA run
-makes in another order or set hash differently and still compile there.
+Runs one benchmark script (in ``benchmarks/`` or ``scripts/``) of a source tree (this checkout, or
+an earlier commit's tree from ``benchmarks/gpu_ab.sh prepare``) on the CPU, so that its generic
+kernels get the overloads a GPU run makes, builds the grid rollout kernels (CUDA only), then
+compiles every loaded Warp module for sm_90 with the NVRTC in Warp's wheel into ``WARP_CACHE_PATH``.
+A GPU run that finds a module there with the same hash loads the cubin instead of compiling it.
+Modules whose overloads a CUDA run makes in another order or set hash differently and still compile
+there.
 
-  WARP_CACHE_PATH=.ab/wc python scripts/aot_cache.py --tree . bench_dreamer.py --robots 1 --horizons 16
+  WARP_CACHE_PATH=.ab/wc python benchmarks/aot_cache.py --tree . bench_dreamer.py --robots 1 --horizons 16
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import sys
+import os
 import time
 from pathlib import Path
 
@@ -24,8 +24,8 @@ ARCH = 90
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--tree", type=Path, default=Path("."), help="source tree holding pepc_warp/, kernels/, scripts/")
-    p.add_argument("script", help="benchmark in <tree>/scripts/ to run on the CPU (its --device is set to cpu)")
+    p.add_argument("--tree", type=Path, default=Path("."), help="source tree holding pepc_warp/, kernels/, ...")
+    p.add_argument("script", help="benchmark in <tree>/benchmarks/ or <tree>/scripts/ to run on the CPU (--device cpu)")
     p.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's arguments (--out defaults to a temp folder)")
     return p.parse_args(argv)
 
@@ -33,15 +33,18 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     args = parse_args(argv)
     tree = args.tree.resolve()
-    script = tree / "scripts" / args.script
-    if not script.is_file():
-        raise SystemExit(f"aot_cache: no benchmark {script}")
-    sys.path.insert(0, str(tree))
+    script = next(
+        (tree / d / args.script for d in ("benchmarks", "scripts") if (tree / d / args.script).is_file()), None
+    )
+    if script is None:
+        raise SystemExit(f"aot_cache: no benchmark {args.script} in {tree}/benchmarks or {tree}/scripts")
+    os.environ["PEPC_WARP_TREE"] = str(tree)
+    import _bootstrap
+
     import pepc_warp
 
     if Path(pepc_warp.__file__).resolve().parent != tree / "pepc_warp":
         raise SystemExit(f"aot_cache: imported {pepc_warp.__file__}, not the tree's pepc_warp")
-    pepc_warp.__path__.append(str(tree))  # kernels/ installs as pepc_warp.kernels
     import tempfile
 
     import warp as wp
@@ -52,9 +55,7 @@ def main(argv=None) -> int:
     bench_args = list(args.args)
     if "--out" not in bench_args:
         bench_args += ["--out", tempfile.mkdtemp(prefix="aot_cache_")]
-    spec = importlib.util.spec_from_file_location("aot_bench", script)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = _bootstrap.load_script(script, "aot_bench")
     rc = bench.main(bench_args + ["--device", "cpu"])
     if rc not in (0, None):
         raise SystemExit(f"aot_cache: {args.script} returned {rc}")

@@ -9,8 +9,8 @@ kernel time and, by kernel, the time that kernel ran with nothing beside it ("al
 step's kernels go to ``<out>/timeline.csv`` and a per-stream chart to ``<out>/timeline.png``; the
 raw trace to ``<out>/trace.json`` (chrome://tracing, Perfetto).
 
-  python scripts/trace_planner.py --out tp                           # paper sizes, B = 1, H = 16
-  python scripts/trace_planner.py --out tp4 --robots 64 --horizon 8 --no-graph     # eager launches
+  python benchmarks/trace_planner.py --out tp                           # paper sizes, B = 1, H = 16
+  python benchmarks/trace_planner.py --out tp4 --robots 64 --horizon 8 --no-graph     # eager launches
 """
 
 from __future__ import annotations
@@ -19,21 +19,11 @@ import argparse
 import csv
 import dataclasses
 import json
-import os
 import sys
 from pathlib import Path
 
+import _bootstrap  # noqa: F401  (pepc_warp from a source tree where it is not installed)
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp_cache"))
-try:  # a plain source checkout (no `pip install -e .`)
-    import pepc_warp.kernels  # noqa: F401
-except ImportError:
-    sys.path.insert(0, str(ROOT))
-    import pepc_warp
-
-    pepc_warp.__path__.append(str(ROOT))  # kernels/ installs as pepc_warp.kernels
 
 KERNEL_CATEGORIES = ("kernel", "gpu_memcpy", "gpu_memset")
 """Trace event categories that occupy the GPU."""
@@ -159,7 +149,6 @@ def parse_args(argv=None):
     p.add_argument("--policy-samples", type=int, default=None, help="samples around the RL rollout (paper's)")
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--precision", default="float16", choices=PRECISIONS)
-    p.add_argument("--gemm", default="cublas", choices=("cublas", "tile"))
     p.add_argument("--steps", type=int, default=5, help="control steps profiled (the median one is written out)")
     p.add_argument("--no-graph", action="store_true", help="eager launches instead of one CUDA graph per step")
     p.add_argument("--device", default="cuda:0", help="a CUDA device")
@@ -232,7 +221,7 @@ def main(argv=None) -> int:
     if args.steps < 1:
         raise SystemExit(f"trace_planner: --steps must be >= 1, got {args.steps}")
     args.out.mkdir(parents=True, exist_ok=True)
-    cfg = PlannerConfig(horizon=args.horizon, precision=args.precision, gemm=args.gemm, use_graph=not args.no_graph)
+    cfg = PlannerConfig(horizon=args.horizon, precision=args.precision, use_graph=not args.no_graph)
     sizes = {"samples": args.samples, "policy_samples": args.policy_samples}
     cfg = dataclasses.replace(cfg, **{k: v for k, v in sizes.items() if v is not None})
     nets = warp_networks(random_networks(hidden=tuple(args.hidden), mass_kind="full", seed=0), device)
@@ -247,7 +236,7 @@ def main(argv=None) -> int:
     summaries = [summarize(s) for s in steps]
     mid = int(np.argsort([s.span_us for s in summaries])[len(summaries) // 2])
     best = summaries[mid]
-    what = (f"H={args.horizon} B={args.robots} S={cfg.total_samples} {args.precision}/{args.gemm} "
+    what = (f"H={args.horizon} B={args.robots} S={cfg.total_samples} {args.precision} "
             f"{'eager' if args.no_graph else 'graph'} on {device.name}")  # fmt: skip
     write_outputs(args.out, steps[mid], f"one inverse-planner step, {what}")
     print(f"timeline of one inverse-planner step ({what}), median of {args.steps} by span:")

@@ -13,40 +13,29 @@ H = 8, S = 16). Inputs are random, with a [256, 256] tanh reward and value netwo
 device events, the median of --repeats launches after one warm-up; the CPU times are wall time.
 Writes <out>/eval_kernels.csv and prints a short table last; exits 1 if a check fails.
 
-  python scripts/bench_eval_kernels.py --out bench_out                 # GPU
-  python scripts/bench_eval_kernels.py --out /tmp/e --quick            # CPU smoke test
+  python benchmarks/bench_eval_kernels.py --out bench_out                 # GPU
+  python benchmarks/bench_eval_kernels.py --out /tmp/e --quick            # CPU smoke test
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import os
 import statistics
 import sys
 import time
 from pathlib import Path
 
+import _bootstrap  # noqa: F401  (pepc_warp from a source tree where it is not installed)
 import numpy as np
+import torch
+import warp as wp
 
-ROOT = Path(__file__).resolve().parents[1]
-os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp_cache"))
-try:  # a plain source checkout (no `pip install -e .`), e.g. on a bare GPU machine
-    import pepc_warp.kernels  # noqa: F401
-except ImportError:
-    sys.path.insert(0, str(ROOT))
-    import pepc_warp
-
-    pepc_warp.__path__.append(str(ROOT))  # kernels/ installs as pepc_warp.kernels
-
-import torch  # noqa: E402
-import warp as wp  # noqa: E402
-
-from pepc_warp.kernels import returns, torque_layer  # noqa: E402
-from pepc_warp.kernels.lagrangian import NQ, input_stats, inverse_head_kernel  # noqa: E402
-from pepc_warp.kernels.mlp import mlp_weights_from_torch  # noqa: E402
-from pepc_warp.models.mlp import MLP  # noqa: E402
-from pepc_warp.planning import random_networks, warp_networks  # noqa: E402
+from pepc_warp.kernels import returns, torque_layer
+from pepc_warp.kernels.lagrangian import NQ, input_stats, inverse_head_kernel
+from pepc_warp.kernels.mlp import mlp_weights_from_torch
+from pepc_warp.models.mlp import MLP
+from pepc_warp.planning import random_networks, warp_networks
 
 SIZES = {"B=1 H=16": (16, 530), "B=4096 H=8": (8, 4096 * 16)}
 """Label -> (steps H, trajectories B * S) of the planner's evaluations that are timed."""

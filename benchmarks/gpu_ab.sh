@@ -3,15 +3,15 @@
 # (see ../shared/tools/device-wheels.sh and the device tool's README for how such a machine is fed).
 #
 # Here (CPU, in the project root; .ab/ and .whl/ are ignored by git):
-#   bash scripts/gpu_ab.sh pack-warp                 # warp-lang without its CPU compiler, xz, 2 parts:
+#   bash benchmarks/gpu_ab.sh pack-warp                 # warp-lang without its CPU compiler, xz, 2 parts:
 #                                                    #   .whl/m1 (50 MB) and .whl/m2 (31 MB, + install_min.sh):
 #                                                    #   m1 and the tracked tree must fit one carry (64 MiB)
-#   bash scripts/gpu_ab.sh prepare 07a03cb fef3203   # source trees .ab/t_<commit> (baselines, in order)
-#   bash scripts/gpu_ab.sh aot                       # optional: sm_90 cubins of HEAD's and the trees'
-#                                                    #   kernels into .ab/wc.tgz (scripts/aot_cache.py)
+#   bash benchmarks/gpu_ab.sh prepare 07a03cb fef3203   # source trees .ab/t_<commit> (baselines, in order)
+#   bash benchmarks/gpu_ab.sh aot                       # optional: sm_90 cubins of HEAD's and the trees'
+#                                                    #   kernels into .ab/wc.tgz (benchmarks/aot_cache.py)
 # There, two calls in quick succession (the machine keeps /tmp while warm):
 #   1. mkdir -p /tmp/w && cp .whl/m1/* /tmp/w/                        carry [".whl/m1"]
-#   2. cp .whl/m2/* /tmp/w/ && bash /tmp/w/install_min.sh && LIMIT=540 bash scripts/gpu_ab.sh run
+#   2. cp .whl/m2/* /tmp/w/ && bash /tmp/w/install_min.sh && LIMIT=540 bash benchmarks/gpu_ab.sh run
 #                                                                     carry [".whl/m2", ".ab"]
 # `run` times, in priority order and only while LIMIT seconds allow (a step that finished in an
 # earlier call on the same machine is skipped): HEAD's Dreamer rollout (B = 1, 16; H = 16; with its
@@ -53,7 +53,8 @@ prepare)
   rm -rf "$AB"/t_* && mkdir -p "$AB"
   for c in "$@"; do
     git rev-parse --verify -q "$c^{commit}" > /dev/null || { echo "prepare: no commit $c" >&2; exit 2; }
-    mkdir -p "$AB/t_$c" && git archive "$c" pepc_warp kernels terrains scripts | tar x -C "$AB/t_$c"
+    mkdir -p "$AB/t_$c" && git archive "$c" $(git ls-tree --name-only "$c" pepc_warp kernels terrains scripts benchmarks) \
+        | tar x -C "$AB/t_$c"
   done
   printf '%s\n' "$@" > "$AB/baselines"
   echo "baselines: $* (HEAD $(git rev-parse --short HEAD)); $(du -sh "$AB" | cut -f1)"
@@ -61,10 +62,10 @@ prepare)
 aot)
   export WARP_CACHE_PATH=$PWD/$AB/wc
   for t in . $(sed "s|^|$AB/t_|" "$AB/baselines"); do
-    python scripts/aot_cache.py --tree "$t" bench_dreamer.py --robots 1 --horizons 16 --block-dims --grids 0 \
+    python benchmarks/aot_cache.py --tree "$t" bench_dreamer.py --robots 1 --horizons 16 --grids 0 \
         --repeats 1 --warmup 0 || exit 1
-    python scripts/aot_cache.py --tree "$t" bench_planner.py --horizons 8 --robots 1 \
-        --methods inverse_warp forward_lnn_forward --precision float16 --gemm cublas --repeats 1 --warmup 0 \
+    python benchmarks/aot_cache.py --tree "$t" bench_planner.py --horizons 8 --robots 1 \
+        --methods inverse_warp forward_lnn_forward --precision float16 --repeats 1 --warmup 0 \
         --budget-s 0.1 || exit 1
   done
   tar czf "$AB/wc.tgz" -C "$AB/wc" . && du -sh "$AB/wc.tgz"
@@ -83,14 +84,17 @@ run)
   mapfile -t BASE < "$AB/baselines"
   FIRST=$R/$AB/t_${BASE[0]}
   LAST=$R/$AB/t_${BASE[${#BASE[@]}-1]}
-  step() {  # step NAME MIN_SECONDS_LEFT TIMEOUT TREE SCRIPT ARGS...
-    local name=$1 need=$2 to=$3 tree=$4; shift 4
+  step() {  # step NAME MIN_SECONDS_LEFT TIMEOUT TREE SCRIPT ARGS... (SCRIPT's name, in benchmarks/ or scripts/)
+    local name=$1 need=$2 to=$3 tree=$4 script=$5; shift 5
+    local run=(python "benchmarks/_bootstrap.py")  # a tree without it (earlier commits) bootstraps in each script
+    [ -f "$tree/benchmarks/_bootstrap.py" ] || run=(python)
+    if [ -f "$tree/benchmarks/$script" ]; then script=benchmarks/$script; else script=scripts/$script; fi
     if [ -f "/tmp/ab_done/$name" ]; then echo "done before: $name" | tee -a "$SUMMARY"; return; fi
     local left=$(( LIMIT - ($(date +%s) - T0) ))
     if [ "$left" -lt "$need" ]; then echo "skip $name ($left s left)" | tee -a "$SUMMARY"; return; fi
     [ "$to" -gt $((left - 20)) ] && to=$((left - 20))
     local t=$(date +%s)
-    ( cd "$tree" && timeout "$to" python "$@" ) > "$OUT/$name.log" 2>&1
+    ( cd "$tree" && timeout "$to" "${run[@]}" "$script" "$@" ) > "$OUT/$name.log" 2>&1
     local rc=$?
     [ "$rc" -eq 0 ] && touch "/tmp/ab_done/$name"
     echo "== $name ($tree) rc=$rc $(( $(date +%s) - t )) s" | tee -a "$SUMMARY"
@@ -101,35 +105,35 @@ run)
   if ! python -c "import warp as wp; wp.init(); assert wp.is_cuda_available(), 'no CUDA device'; \
 print('warp', wp.config.version, 'on', wp.get_cuda_device().name)" 2>&1 | tail -n 3 | tee -a "$SUMMARY" \
       | grep -q "^warp .* on "; then
-    echo "warp cannot use this GPU: pack another version here (bash scripts/gpu_ab.sh pack-warp 1.19.0)" \
+    echo "warp cannot use this GPU: pack another version here (bash benchmarks/gpu_ab.sh pack-warp 1.19.0)" \
       | tee -a "$SUMMARY"
     exit 1
   fi
   echo "HEAD against ${BASE[*]}" | tee -a "$SUMMARY"
-  DR=(--robots 1 16 --horizons 16 --block-dims --grids 0 --repeats 50)
-  PL=(--horizons 8 16 --robots 1 --methods inverse_warp --precision float16 --gemm cublas)
-  B4=(--horizons 8 --robots 4096 --methods inverse_warp --precision float16 --gemm cublas)
-  step dreamer_head 60 300 "$R" scripts/bench_dreamer.py --out "$OUT/dreamer_head" "${DR[@]}"
+  DR=(--robots 1 16 --horizons 16 --grids 0 --repeats 50)
+  PL=(--horizons 8 16 --robots 1 --methods inverse_warp --precision float16)
+  B4=(--horizons 8 --robots 4096 --methods inverse_warp --precision float16)
+  step dreamer_head 60 300 "$R" bench_dreamer.py --out "$OUT/dreamer_head" "${DR[@]}"
   for k in 1 2; do
-    step "planner_head_$k" 50 240 "$R" scripts/bench_planner.py --out "$OUT/planner_head_$k" "${PL[@]}"
-    step "planner_base_$k" 50 240 "$FIRST" scripts/bench_planner.py --out "$OUT/planner_base_$k" "${PL[@]}"
-    [ "$k" -eq 1 ] && step dreamer_base 60 240 "$LAST" scripts/bench_dreamer.py --out "$OUT/dreamer_base" "${DR[@]}"
+    step "planner_head_$k" 50 240 "$R" bench_planner.py --out "$OUT/planner_head_$k" "${PL[@]}"
+    step "planner_base_$k" 50 240 "$FIRST" bench_planner.py --out "$OUT/planner_base_$k" "${PL[@]}"
+    [ "$k" -eq 1 ] && step dreamer_base 60 240 "$LAST" bench_dreamer.py --out "$OUT/dreamer_base" "${DR[@]}"
   done
-  step targets 90 240 "$R" scripts/bench_planner.py --out "$OUT/targets" --horizons 16 --robots 1 \
-      --methods inverse_warp inverse_torch forward_lnn_forward --precision float16 --gemm cublas
-  step trace_b1 45 120 "$R" scripts/trace_planner.py --out "$OUT/trace_b1" --robots 1 --horizon 16
-  step eval_kernels 40 120 "$R" scripts/bench_eval_kernels.py --out "$OUT/eval_kernels"
-  step b4096_head 60 200 "$R" scripts/bench_planner.py --out "$OUT/b4096_head" "${B4[@]}"
-  step b4096_base 60 200 "$FIRST" scripts/bench_planner.py --out "$OUT/b4096_base" "${B4[@]}"
-  step trace_b4096 45 150 "$R" scripts/trace_planner.py --out "$OUT/trace_b4096" --robots 4096 --horizon 8 --steps 3
-  step phase_stamps 45 120 "$R" scripts/bench_dreamer.py --out "$OUT/phase_stamps" --robots 1 --horizons 16 \
-      --block-dims --grids 0 --repeats 20 --phase-stamps
+  step targets 90 240 "$R" bench_planner.py --out "$OUT/targets" --horizons 16 --robots 1 \
+      --methods inverse_warp inverse_torch forward_lnn_forward --precision float16
+  step trace_b1 45 120 "$R" trace_planner.py --out "$OUT/trace_b1" --robots 1 --horizon 16
+  step eval_kernels 40 120 "$R" bench_eval_kernels.py --out "$OUT/eval_kernels"
+  step b4096_head 60 200 "$R" bench_planner.py --out "$OUT/b4096_head" "${B4[@]}"
+  step b4096_base 60 200 "$FIRST" bench_planner.py --out "$OUT/b4096_base" "${B4[@]}"
+  step trace_b4096 45 150 "$R" trace_planner.py --out "$OUT/trace_b4096" --robots 4096 --horizon 8 --steps 3
+  step phase_stamps 45 120 "$R" bench_dreamer.py --out "$OUT/phase_stamps" --robots 1 --horizons 16 \
+      --grids 0 --repeats 20 --phase-stamps
   ( cd /tmp/wc && tar czf "$OUT/wc.tgz" --exclude='wp_dense_*' --exclude=.unpacked . ) 2> /dev/null
   echo "=== $(( $(date +%s) - T0 )) s in all; kernel cache $(du -sh "$OUT/wc.tgz" 2> /dev/null | cut -f1)" | tee -a "$SUMMARY"
   tail -n 150 "$SUMMARY"
   ;;
 *)
-  echo "usage: bash scripts/gpu_ab.sh pack-warp [VERSION] | prepare COMMIT... | aot | run" >&2
+  echo "usage: bash benchmarks/gpu_ab.sh pack-warp [VERSION] | prepare COMMIT... | aot | run" >&2
   exit 2
   ;;
 esac

@@ -7,7 +7,7 @@ input NaN checks. ``onn_inverse`` is the opaque inverse-dynamics MLP for referen
 
 Example::
 
-    python scripts/bench_models.py --device cuda --samples 10000
+    python benchmarks/bench_models.py --device cuda --samples 10000
 """
 
 from __future__ import annotations

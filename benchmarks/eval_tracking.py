@@ -21,7 +21,7 @@ the control step. This script measures which one brings the simulated Go1 closer
    robot is reset and its planner forgets its previous solution.
 
   python scripts/collect_transitions.py --num-envs 64 --steps 200 --device cpu --out go1.npz
-  python scripts/eval_tracking.py --data go1.npz --out docs/results/planner_tracking_sim_cpu
+  python benchmarks/eval_tracking.py --data go1.npz --out docs/results/planner_tracking_sim_cpu
 """
 
 from __future__ import annotations
@@ -30,37 +30,26 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
 
+import _bootstrap  # noqa: F401  (pepc_warp from a source tree where it is not installed)
 import numpy as np
+import torch
+import warp as wp
+from tqdm import trange
 
-ROOT = Path(__file__).resolve().parents[1]
-os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp_cache"))
-try:  # a plain source checkout (no `pip install -e .`), e.g. on a bare GPU machine
-    import pepc_warp.kernels  # noqa: F401
-except ImportError:
-    sys.path.insert(0, str(ROOT))
-    import pepc_warp
-
-    pepc_warp.__path__.append(str(ROOT))  # kernels/ installs as pepc_warp.kernels
-
-import torch  # noqa: E402
-import warp as wp  # noqa: E402
-from tqdm import trange  # noqa: E402
-
-from pepc_warp.envs import Go1Env, Go1EnvConfig  # noqa: E402
-from pepc_warp.envs.config import DomainRandConfig, NoiseConfig  # noqa: E402
-from pepc_warp.models.dreamer import Dreamer  # noqa: E402
-from pepc_warp.models.evaluation import as_dataset, unwrap_transitions  # noqa: E402
-from pepc_warp.models.training import DreamerTrainer  # noqa: E402
-from pepc_warp.models.variants import make_dynamics  # noqa: E402
-from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, PlannerNetworks, warp_networks  # noqa: E402
-from pepc_warp.planning.config import COMMANDS  # noqa: E402
-from pepc_warp.robots import go1  # noqa: E402
-from pepc_warp.warp_logging import quiet_warp  # noqa: E402
+from pepc_warp.envs import Go1Env, Go1EnvConfig
+from pepc_warp.envs.config import DomainRandConfig, NoiseConfig
+from pepc_warp.models.dreamer import Dreamer
+from pepc_warp.models.evaluation import as_dataset, unwrap_transitions
+from pepc_warp.models.training import DreamerTrainer
+from pepc_warp.models.variants import make_dynamics
+from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, PlannerNetworks, warp_networks
+from pepc_warp.planning.config import COMMANDS
+from pepc_warp.robots import go1
+from pepc_warp.warp_logging import quiet_warp
 
 VARIANTS = ("ours", "lnn_inverse")
 """Lagrangian variants the inverse planner runs (diagonal and full mass)."""

@@ -1,17 +1,15 @@
 """Latency of the planners' Dreamer rollout: the grid rollout (the whole rollout in one launch,
-:mod:`pepc_warp.kernels.dreamer_grid`) and the fused step (one launch of the four networks per
-step, :mod:`pepc_warp.kernels.dreamer_step`) against the layer-by-layer path.
+:mod:`pepc_warp.kernels.dreamer_grid`) against the layer-by-layer path.
 
 For each robot count B and horizon H, every path rolls out the same random networks (the paper's
 sizes, [256, 256] tanh, full mass matrix, unless --hidden) from the same states, each captured in
 one CUDA graph (CUDA) and timed with device events: median of --repeats launches after warm-up.
-The fused step is timed at every --block-dims, the grid rollout at every --grid-block-dims and
---grids (0: its default grid); the rollouts' largest difference from the layer path (relative to
-the states' scale) is printed beside the times. Writes <out>/dreamer.csv and prints a short table
-last.
+The grid rollout is timed at every --grid-block-dims and --grids (0: its default grid); the
+rollouts' largest difference from the layer path (relative to the states' scale) is printed beside
+the times. Writes <out>/dreamer.csv and prints a short table last.
 
-  python scripts/bench_dreamer.py --out bench_out                     # GPU
-  python scripts/bench_dreamer.py --out /tmp/d --quick                # CPU smoke test
+  python benchmarks/bench_dreamer.py --out bench_out                     # GPU
+  python benchmarks/bench_dreamer.py --out /tmp/d --quick                # CPU smoke test
 """
 
 from __future__ import annotations
@@ -19,31 +17,21 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import os
 import statistics
 import sys
 import time
 from pathlib import Path
 
+import _bootstrap
 import numpy as np
+import warp as wp
 
-ROOT = Path(__file__).resolve().parents[1]
-os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp_cache"))
-try:  # a plain source checkout (no `pip install -e .`), e.g. on a bare GPU machine
-    import pepc_warp.kernels  # noqa: F401
-except ImportError:
-    sys.path.insert(0, str(ROOT))
-    import pepc_warp
+from pepc_warp.kernels import dreamer_grid, trajectory
+from pepc_warp.kernels.mlp import PRECISIONS
+from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks
+from pepc_warp.robots import go1
 
-    pepc_warp.__path__.append(str(ROOT))  # kernels/ installs as pepc_warp.kernels
-
-import warp as wp  # noqa: E402
-
-from pepc_warp.kernels import dreamer_grid, dreamer_step, trajectory  # noqa: E402
-from pepc_warp.kernels.mlp import PRECISIONS  # noqa: E402
-from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks  # noqa: E402
-from pepc_warp.planning.benchmark import standing_states  # noqa: E402
-from pepc_warp.robots import go1  # noqa: E402
+standing_states = _bootstrap.bench_planner().standing_states
 
 FACTOR_AHEAD = {"auto": None, "on": True, "off": False}
 """``--grid-factor-ahead`` choices -> ``GridDreamerRollout(factor_ahead=...)``."""
@@ -54,7 +42,6 @@ def parse_args(argv=None):
     p.add_argument("--out", required=True, type=Path, help="folder for dreamer.csv")
     p.add_argument("--robots", type=int, nargs="+", default=[1, 4, 16, 64, 256])
     p.add_argument("--horizons", type=int, nargs="+", default=[8, 16])
-    p.add_argument("--block-dims", type=int, nargs="*", default=[512], help="fused step block sizes (none: skip)")
     p.add_argument("--grid-block-dims", type=int, nargs="*", default=[dreamer_grid.BLOCK_DIM],
                    help="grid rollout block sizes (none: skip)")  # fmt: skip
     p.add_argument("--grids", type=int, nargs="+", default=[0], help="grid rollout block counts (0: its default)")
@@ -62,7 +49,7 @@ def parse_args(argv=None):
                    help="grid rollout: factor blocks ahead of the solve (auto: its default; on / off)")  # fmt: skip
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--precision", default=PlannerConfig.precision, choices=PRECISIONS,
-                   help="GEMM precision of the layer-by-layer path (the fused step is float32)")  # fmt: skip
+                   help="GEMM precision of the layer-by-layer path (the grid rollout is float32)")  # fmt: skip
     p.add_argument("--phase-profile", action="store_true",
                    help="CUDA: also time each phase of the grid rollout alone (phase_profile.csv)")  # fmt: skip
     p.add_argument("--phase-stamps", action="store_true",
@@ -75,7 +62,7 @@ def parse_args(argv=None):
     args = p.parse_args(argv)
     if args.quick:
         args.robots, args.horizons, args.hidden, args.repeats = [1, 3], [4], [16, 16], 5
-        args.block_dims, args.grid_block_dims, args.grids = args.block_dims[:1], args.grid_block_dims[:1], [0]
+        args.grid_block_dims, args.grids = args.grid_block_dims[:1], [0]
     return args
 
 
@@ -261,7 +248,6 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     device = wp.get_device(args.device) if args.device else wp.get_device("cuda:0" if wp.is_cuda_available() else "cpu")
     nets = warp_networks(random_networks(hidden=tuple(args.hidden), mass_kind="full", seed=0), device)
-    block_dims = (args.block_dims if device.is_cuda else [1]) if args.block_dims else []
     grid_block_dims = args.grid_block_dims if device.is_cuda else [dreamer_grid.BLOCK_DIM][: len(args.grid_block_dims)]
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -275,16 +261,6 @@ def main(argv=None) -> int:
             scale = float(np.abs(q_layers).max())
             row = {"device": device.name if device.is_cuda else "cpu", "robots": robots, "horizon": horizon,
                    "layers_ms": round(t_layers, 4)}  # fmt: skip
-            for bd in block_dims:
-                fused = InverseDynamicsPlanner(nets, dataclasses.replace(cfg, dreamer_step="fused"), robots, device)
-                fused._fused = dreamer_step.DreamerStep(
-                    nets.dynamics, nets.policy, robots, fused.q_default, fused.torque_limit, cfg.kp, cfg.kd,
-                    go1.ACTION_SCALE, nets.dt, block_dim=bd if device.is_cuda else dreamer_step.BLOCK_DIM,
-                )  # fmt: skip
-                fused._set_state(z)
-                t_fused, q_fused = rollout_timer(fused, device, args.repeats, args.warmup)
-                row[f"fused{bd}_ms"] = round(t_fused, 4)
-                row[f"fused{bd}_rel_diff"] = float(np.abs(q_fused - q_layers).max() / max(scale, 1e-12))
             grid_ok = dreamer_grid.supported(nets.dynamics, nets.policy, robots)
             variants = [(bd, g, fa) for bd in grid_block_dims for g in (args.grids if device.is_cuda else [0])
                         for fa in args.grid_factor_ahead]  # fmt: skip
@@ -339,7 +315,7 @@ def main(argv=None) -> int:
         writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows(rows)
-    print(f"=== Dreamer rollout, median ms ({rows[0]['device']}; layers at {args.precision}; fused, grid float32) ===")
+    print(f"=== Dreamer rollout, median ms ({rows[0]['device']}; layers at {args.precision}; grid float32) ===")
     head = f"{'B':>5} {'H':>3} {'layers':>9}" + "".join(f" {n:>13}" for n in names)
     print(head + "  speedup (best)  max rel diff")
     for r in rows:

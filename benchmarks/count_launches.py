@@ -7,9 +7,9 @@ draws the samples inside F), after one whole control step has compiled everythin
 cuBLAS path's launch sequence is the one CUDA runs (only the streams differ), so launch cuts can be
 counted without a GPU; on a GPU, ``bench_planner.py --kernel-profile`` gives the kernels' times.
 
-  python scripts/count_launches.py                                   # paper sizes, CPU
-  python scripts/count_launches.py --hidden 16 16 --horizon 3        # small and quick
-  python scripts/count_launches.py --step                            # and one whole control step
+  python benchmarks/count_launches.py                                   # paper sizes, CPU
+  python benchmarks/count_launches.py --hidden 16 16 --horizon 3        # small and quick
+  python benchmarks/count_launches.py --step                            # and one whole control step
 """
 
 from __future__ import annotations
@@ -17,27 +17,15 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
-import os
 import sys
-from pathlib import Path
 
+import _bootstrap  # noqa: F401  (pepc_warp from a source tree where it is not installed)
 import numpy as np
+import torch
+import warp as wp
 
-ROOT = Path(__file__).resolve().parents[1]
-os.environ.setdefault("WARP_CACHE_PATH", str(ROOT / ".warp_cache"))
-try:  # a plain source checkout (no `pip install -e .`)
-    import pepc_warp.kernels  # noqa: F401
-except ImportError:
-    sys.path.insert(0, str(ROOT))
-    import pepc_warp
-
-    pepc_warp.__path__.append(str(ROOT))  # kernels/ installs as pepc_warp.kernels
-
-import torch  # noqa: E402
-import warp as wp  # noqa: E402
-
-from pepc_warp.kernels.mlp import PRECISIONS  # noqa: E402
-from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks  # noqa: E402
+from pepc_warp.kernels.mlp import PRECISIONS
+from pepc_warp.planning import InverseDynamicsPlanner, PlannerConfig, random_networks, warp_networks
 
 
 def parse_args(argv=None):
@@ -46,7 +34,6 @@ def parse_args(argv=None):
     p.add_argument("--horizon", type=int, default=16)
     p.add_argument("--robots", type=int, default=1)
     p.add_argument("--precision", default="float16", choices=PRECISIONS)
-    p.add_argument("--gemm", default="cublas", choices=("cublas", "tile"))
     p.add_argument("--device", default="cpu", help="Warp device (default: cpu)")
     p.add_argument("--step", action="store_true", help="also count one whole control step, stage by stage")
     return p.parse_args(argv)
@@ -133,20 +120,20 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     device = wp.get_device(args.device)
     nets = warp_networks(random_networks(hidden=tuple(args.hidden), mass_kind="full", seed=0), device)
-    cfg = PlannerConfig(horizon=args.horizon, precision=args.precision, gemm=args.gemm, use_graph=False)
+    cfg = PlannerConfig(horizon=args.horizon, precision=args.precision, use_graph=False)
     planner = InverseDynamicsPlanner(nets, cfg, args.robots, device)
     z = np.zeros((args.robots, 36), dtype=np.float32)
     z[:, 2] = 0.3
     planner.plan(z)  # compiles every module and sizes every temporary
     counts = count_evaluation(planner)
     print(f"launches of one evaluation: {sum(counts.values())} (H={args.horizon}, B={args.robots}, "
-          f"{planner.points} points, hidden {args.hidden}, {args.precision} on {args.gemm}, {device})")  # fmt: skip
+          f"{planner.points} points, hidden {args.hidden}, {args.precision}, {device})")  # fmt: skip
     for name, n in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])):
         print(f"  {n:4d}  {name}")
     if args.step:
         stages = count_step(planner)
         total = sum(sum(c.values()) for c in stages.values())
-        mode = "the grid rollout" if planner._grid else "fused steps" if planner._fused else "layer by layer"
+        mode = "the grid rollout" if planner._grid else "layer by layer"
         print(f"launches of one control step: {total} ({planner.config.iterations} CEM iterations; the Dreamer "
               f"rollout as {mode} on {device}, one grid launch on CUDA for up to 64 robots)")  # fmt: skip
         for stage, c in stages.items():

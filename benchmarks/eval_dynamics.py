@@ -14,8 +14,8 @@ root force. ``onn_inverse`` is the opaque inverse-dynamics reference for the tor
 
 Example::
 
-    python scripts/eval_dynamics.py --system polar_arm --steps 600 --hidden 64,64 --batch-size 512 --lr 3e-3
-    python scripts/eval_dynamics.py --data go1_transitions.npz --device cuda --steps 5000
+    python benchmarks/eval_dynamics.py --system polar_arm --steps 600 --hidden 64,64 --batch-size 512 --lr 3e-3
+    python benchmarks/eval_dynamics.py --data go1_transitions.npz --device cuda --steps 5000
 """
 
 from __future__ import annotations
