@@ -22,8 +22,6 @@ import csv
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
 DEFAULT_VARIANTS = (
     "curriculum:",
     "plane:terrain=flat",
@@ -91,10 +89,9 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    args.bare_targets = "same"  # bench_env.bench_bare: targets follow --actions
     import torch
-    from bench_env import bench_bare
 
+    from pepc_warp.envs.bare_physics import bare_physics_rate
     from pepc_warp.warp_logging import quiet_warp
 
     quiet_warp()
@@ -108,7 +105,8 @@ def main(argv=None) -> int:
     rows = []
     for name, cfg, overrides in configs:
         try:
-            rate, info = bench_bare(cfg, args)
+            rate, info = bare_physics_rate(cfg, random_targets=args.actions == "random", steps=args.steps,
+                                           warmup=args.warmup, repeats=args.repeats)  # fmt: skip
         except Exception as exc:  # one variant failing (e.g. out of memory) must not lose the others
             print(f"{name}: failed: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}", flush=True)
             continue

@@ -58,18 +58,13 @@ def test_sim_config_rejects_bad_collision_settings(kwargs, match):
         SimConfig(**kwargs)
 
 
-def _load(name: str):
-    return load(f"scripts/{name}.py")
-
-
 @pytest.mark.slow
-def test_benchmarks_run_on_cpu(tmp_path, monkeypatch):
+def test_benchmarks_run_on_cpu(tmp_path):
     """Both benchmarks run end to end on Warp's CPU device and write their tables."""
     import csv
 
-    monkeypatch.syspath_prepend(str(SCRIPT.parent))  # bench_terrain imports bench_env
     small = ["--device", "cpu", "--num-envs", "2", "--steps", "2", "--warmup", "1", "--repeats", "1"]
-    bench_env = _load("bench_env")
+    bench_env = load("scripts/bench_env.py")
     for actions in ("random", "zero"):
         assert bench_env.main([*small, "--out", str(tmp_path / actions), "--actions", actions]) == 0
         (row,) = list(csv.DictReader(open(tmp_path / actions / "bench_env.csv")))
