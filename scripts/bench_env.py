@@ -1,17 +1,13 @@
-"""Benchmark: Go1Env control steps per second vs Newton's bare physics on the same model.
+"""Go1Env control steps per second against Newton's bare physics on the same model and contacts.
 
     python scripts/bench_env.py --num-envs 1024 4096 8192 --out bench_out
     python scripts/bench_env.py --terrain curriculum --num-envs 4096
 
-For each N: our env (full step: actuator kernels + physics graph + state, rewards, resets,
-observations) and Newton's bare physics on the same Go1 model and contact settings (Newton's own
-PD drive, ``decimation`` substeps of ``SolverMuJoCo.step`` captured in one CUDA graph). With
-``--actions random`` (default) the env gets N(0, 1) actions and the bare PD targets the same
-``default + action_scale * clip(N(0, 1))`` joint angles, so both simulate the same kind of motion;
-``--actions zero`` holds the default pose in both. ``--bare-targets hold`` keeps the bare robots
-standing whatever the env does (the comparison the foundation issue quotes). Median of ``--repeats`` timed runs, each
-``--steps`` control steps after a warm-up; CUDA events time the GPU. Writes a CSV and prints a
-short table last.
+For each N: the env's full step (actuators, physics graph, state, rewards, resets, observations)
+and :mod:`pepc_warp.envs.bare_physics` (Newton's PD drive, the substeps in one CUDA graph). With
+``--actions random`` both track the same kind of random joint targets, with ``zero`` both hold the
+default pose; ``--bare-targets hold`` keeps the bare robots standing whatever the env does. Median
+of ``--repeats`` runs of ``--steps`` control steps; writes bench_env.csv and prints a table.
 """
 
 from __future__ import annotations

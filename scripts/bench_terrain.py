@@ -1,18 +1,13 @@
-"""Benchmark: what makes terrain contact cheaper (bare Newton physics, the env's model and solver).
+"""What terrain contact costs under each collision setting, on Newton's bare physics.
 
     python scripts/bench_terrain.py --num-envs 4096 --out bench_out
     python scripts/bench_terrain.py --variant "fine:terrain.cell_size=0.05" --variant "plane:terrain=flat"
 
-Each variant is the env config (default: the full legged_gym curriculum grid, MuJoCo-Warp
-contacts) with ``KEY=VALUE`` overrides, given as ``NAME:KEY=VALUE;KEY=VALUE``; ``terrain=NAME``
-picks another terrain (``flat``, ``curriculum`` or an evaluation terrain). For each: control
-steps/s of the Go1s (Newton's PD drive holding the default pose, or with ``--actions random``
-tracking the env's targets for random actions; CUDA graph of the substeps; median of
-``--repeats``), the speed relative to the first variant, and what the physics did: robots
-whose base ended below the surface (fell through), non-finite states, contacts per world at
-the end, worlds whose contact/constraint pools overflowed during the run (``ovf``; MuJoCo-Warp
-then drops contacts) and the most constraint rows of a world (``rows``, against njmax).
-Writes ``bench_terrain.csv`` and prints a short table last.
+A variant is the env config (default: the curriculum grid) with overrides, ``NAME:KEY=VALUE;...``
+(``terrain=NAME`` picks ``flat``, ``curriculum`` or an evaluation terrain). For each: control
+steps/s (:mod:`pepc_warp.envs.bare_physics`), relative to the first variant, and what the physics
+did: robots below the surface, non-finite states, contacts per world, worlds whose pools overflowed
+(``ovf``) and the most constraint rows of a world (``rows``). Writes bench_terrain.csv.
 """
 
 from __future__ import annotations

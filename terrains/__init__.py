@@ -1,6 +1,6 @@
 """Terrains for pepc-warp: tile configs, the curriculum grid and its views, height scan, curriculum.
 
-One height grid is the single source of truth (:class:`TerrainGrid`, 5 cm cells by default);
+One height grid is the single source of truth (:class:`TerrainGrid`);
 from it come the collision heightfield (:meth:`TerrainGrid.add_to_builder`), a watertight
 trimesh, a USD stage and a PNG preview, NumPy height queries and the Warp height scan
 (:class:`HeightScanner`).

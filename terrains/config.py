@@ -199,9 +199,8 @@ class TerrainGridConfig:
     border: float = 5.0
     """Flat border around the grid [m]; must be a whole number of cells."""
     cell_size: float = 0.1
-    """Height-grid spacing [m]. legged_gym's horizontal scale; measured on an H200 with 4096
-    standing Go1s on the full grid, 0.1 m makes terrain contact 1.39x cheaper than 0.05 m
-    (``scripts/bench_terrain.py``) and stays under MuJoCo's 50 heightfield contacts per geom."""
+    """Height-grid spacing [m] (legged_gym's horizontal scale): 0.1 m keeps terrain contact cheap and
+    under MuJoCo's 50 heightfield contacts per geom (timings in ``docs/results.md``)."""
     proportions: tuple[tuple[str, float], ...] = LEGGED_GYM_PROPORTIONS
     """(type, weight) pairs for the columns; weights are normalized."""
     tiles: tuple[TerrainConfig, ...] | None = None

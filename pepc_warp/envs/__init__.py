@@ -13,7 +13,8 @@ from pepc_warp.envs.config import (
     SimConfig,
     TerminationConfig,
 )
-from pepc_warp.envs.go1_env import POLICY_OBS_DIM, Go1Env, build_robot, resolve_device
+from pepc_warp.envs.go1_env import Go1Env, build_robot, resolve_device
+from pepc_warp.envs.observations import POLICY_OBS_DIM
 
 __all__ = [
     "POLICY_OBS_DIM",

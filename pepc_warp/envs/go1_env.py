@@ -11,12 +11,13 @@ import torch
 import warp as wp
 from tensordict import TensorDict
 
+from pepc_warp.envs import observations as obs
 from pepc_warp.envs.actuators import JointLayout, _Buffers, make_actuator
 from pepc_warp.envs.config import Go1EnvConfig
-from pepc_warp.envs.kernels import launch_base_state, launch_contact_flags
+from pepc_warp.envs.observations import CRITIC_BASE_DIM, POLICY_OBS_DIM
 from pepc_warp.envs.physics import Physics
+from pepc_warp.envs.state_kernels import launch_base_state, launch_contact_flags
 from pepc_warp.envs.step_kernels import (
-    CRITIC_BASE_DIM,
     NUM_TERMS,
     REWARD_TERMS,
     ObsParams,
@@ -29,9 +30,6 @@ from pepc_warp.envs.step_kernels import (
 )
 from pepc_warp.robots import go1
 from pepc_warp.terrains import HeightScanner, TerrainCurriculum, TerrainGrid
-
-POLICY_OBS_DIM = 45
-"""ang vel (3) + projected gravity (3) + commands (3) + joint pos (12) + joint vel (12) + last action (12)."""
 
 
 def resolve_device(device: str) -> str:
@@ -308,10 +306,10 @@ class Go1Env:
         ns, sc = self.cfg.noise, self.cfg.obs_scales
         noise = torch.zeros(POLICY_OBS_DIM, device=dev)
         if ns.enabled:
-            noise[0:3] = ns.ang_vel * sc.ang_vel
-            noise[3:6] = ns.gravity
-            noise[9:21] = ns.joint_pos * sc.joint_pos
-            noise[21:33] = ns.joint_vel * sc.joint_vel
+            noise[obs.OBS_ANG_VEL] = ns.ang_vel * sc.ang_vel
+            noise[obs.OBS_GRAVITY] = ns.gravity
+            noise[obs.OBS_JOINT_POS] = ns.joint_pos * sc.joint_pos
+            noise[obs.OBS_JOINT_VEL] = ns.joint_vel * sc.joint_vel
             noise *= ns.level
         self.noise_vec = noise
         op = ObsParams()
@@ -548,7 +546,7 @@ class Go1Env:
 
     def _update_ground_height(self) -> None:
         if self.scanner is not None:
-            self.scanner.terrain_height(self.z[:, 0:2], out=self._ground)
+            self.scanner.terrain_height(self.z[:, obs.Z_BASE_XY], out=self._ground)
 
     def _ground_height(self) -> torch.Tensor:
         """Terrain height under each base [m]."""
@@ -572,7 +570,7 @@ class Go1Env:
 
     def _update_curriculum(self, ids: torch.Tensor, time_outs: torch.Tensor) -> None:
         """Promote / demote the robots being reset and move their origins to their new tiles."""
-        walked = torch.norm(self.z[ids, 0:2] - self.env_origins[ids, 0:2], dim=1)
+        walked = torch.norm(self.z[ids, obs.Z_BASE_XY] - self.env_origins[ids, 0:2], dim=1)
         commanded = torch.norm(self.commands[ids, :2], dim=1) * self.cfg.sim.episode_length_s
         self.curriculum.update(ids, walked, commanded, time_outs[ids])
         self.env_origins[ids] = self.curriculum.spawn_origins(ids)
@@ -610,13 +608,13 @@ class Go1Env:
 
     # ------------------------------------------------------------------ observations
     def _policy_obs_clean(self) -> torch.Tensor:
-        """The noise-free policy observation (the critic's first 45 columns)."""
+        """The noise-free policy observation (the critic's first POLICY_OBS_DIM columns)."""
         return self._critic_obs[:, :POLICY_OBS_DIM]
 
     def _height_scan(self) -> torch.Tensor:
         """legged_gym's privileged height scan, written into the critic's last columns."""
         scan = self._critic_obs[:, CRITIC_BASE_DIM:]
-        self.scanner(self.z[:, 0:3], base_yaw=self.z[:, 5], out=scan)
+        self.scanner(self.z[:, obs.Z_BASE_POS], base_yaw=self.z[:, obs.Z_BASE_YAW], out=scan)
         scan.sub_(self.cfg.height_scan_offset).clamp_(-1.0, 1.0).mul_(self.cfg.height_scan_scale)
         return scan
 

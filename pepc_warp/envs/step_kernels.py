@@ -9,6 +9,25 @@ from __future__ import annotations
 
 import warp as wp
 
+from pepc_warp.envs.observations import (
+    CRITIC_ADDED_MASS_AT,
+    CRITIC_FOOT_CONTACT_AT,
+    CRITIC_FRICTION_AT,
+    CRITIC_LIN_VEL_AT,
+    CRITIC_MOTOR_STRENGTH_AT,
+    CRITIC_PUSH_VEL_AT,
+    OBS_ACTIONS_AT,
+    OBS_ANG_VEL_AT,
+    OBS_COMMANDS_AT,
+    OBS_GRAVITY_AT,
+    OBS_JOINT_POS_AT,
+    OBS_JOINT_VEL_AT,
+    POLICY_OBS_DIM_C,
+    Z_BASE_HEIGHT_AT,
+    Z_JOINT_POS_AT,
+    Z_JOINT_VEL_AT,
+)
+
 REWARD_TERMS = (
     "tracking_lin_vel",
     "tracking_ang_vel",
@@ -127,7 +146,7 @@ def rewards_kernel(
         term = True
     if -gravity_b_in[env, 2] < p.max_tilt_cos:
         term = True
-    if z_in[env, 2] - ground_height_in[env] < p.min_base_height:
+    if z_in[env, Z_BASE_HEIGHT_AT] - ground_height_in[env] < p.min_base_height:
         term = True
     time_out = ep_len >= wp.int64(p.max_episode_length) and not term
     terminated_out[env] = term
@@ -156,12 +175,12 @@ def rewards_kernel(
     limits = float(0.0)
     for j in range(12):
         torque_sq += torques_in[env, j] * torques_in[env, j]
-        qd = z_in[env, 24 + j]
+        qd = z_in[env, Z_JOINT_VEL_AT + j]
         acc = (last_joint_vel_io[env, j] - qd) / p.dt
         acc_sq += acc * acc
         da = last_actions_io[env, j] - actions_in[env, j]
         rate_sq += da * da
-        q = z_in[env, 6 + j]
+        q = z_in[env, Z_JOINT_POS_AT + j]
         limits += wp.max(p.soft_lower[j] - q, 0.0) + wp.max(q - p.soft_upper[j], 0.0)
         last_actions_io[env, j] = actions_in[env, j]
         last_joint_vel_io[env, j] = qd
@@ -203,7 +222,7 @@ class ObsParams:
     lin_vel: float
     clip: float
     noise: wp.array[float]
-    """Uniform noise half-width per policy term, shape (45,)."""
+    """Uniform noise half-width per policy column, shape (POLICY_OBS_DIM,)."""
     command_scale: wp.vec3
     default_joint_pos: wp.array[float]
 
@@ -237,18 +256,18 @@ def observations_kernel(
     """Policy (noisy), critic (clean + privileged) and the history roll (filled on a fresh episode)."""
     env = wp.tid()
     fresh = episode_length_in[env] == wp.int64(0)
-    clean = wp.vector(dtype=float, length=45)
+    clean = wp.vector(dtype=float, length=POLICY_OBS_DIM_C)
     for k in range(3):
-        clean[k] = ang_vel_b_in[env, k] * p.ang_vel
-        clean[3 + k] = gravity_b_in[env, k]
-        clean[6 + k] = commands_in[env, k] * p.command_scale[k]
+        clean[OBS_ANG_VEL_AT + k] = ang_vel_b_in[env, k] * p.ang_vel
+        clean[OBS_GRAVITY_AT + k] = gravity_b_in[env, k]
+        clean[OBS_COMMANDS_AT + k] = commands_in[env, k] * p.command_scale[k]
     for j in range(12):
-        clean[9 + j] = (z_in[env, 6 + j] - p.default_joint_pos[j]) * p.joint_pos
-        clean[21 + j] = z_in[env, 24 + j] * p.joint_vel
-        clean[33 + j] = actions_in[env, j]
+        clean[OBS_JOINT_POS_AT + j] = (z_in[env, Z_JOINT_POS_AT + j] - p.default_joint_pos[j]) * p.joint_pos
+        clean[OBS_JOINT_VEL_AT + j] = z_in[env, Z_JOINT_VEL_AT + j] * p.joint_vel
+        clean[OBS_ACTIONS_AT + j] = actions_in[env, j]
     rng = wp.rand_init(seed, env)
     m = history_io.shape[1]
-    for k in range(45):
+    for k in range(POLICY_OBS_DIM_C):
         noisy = clean[k] + (2.0 * wp.randf(rng) - 1.0) * p.noise[k]
         policy_out[env, k] = clip_obs(noisy, p.clip)
         critic_out[env, k] = clip_obs(clean[k], p.clip)
@@ -260,19 +279,15 @@ def observations_kernel(
                 history_io[env, h, k] = history_io[env, h + 1, k]
             history_io[env, m - 1, k] = clean[k]
     for k in range(3):
-        critic_out[env, 45 + k] = clip_obs(lin_vel_b_in[env, k] * p.lin_vel, p.clip)
-    critic_out[env, 48] = friction_in[env]
-    critic_out[env, 49] = added_mass_in[env]
-    critic_out[env, 50] = push_vel_in[env, 0]
-    critic_out[env, 51] = push_vel_in[env, 1]
+        critic_out[env, CRITIC_LIN_VEL_AT + k] = clip_obs(lin_vel_b_in[env, k] * p.lin_vel, p.clip)
+    critic_out[env, CRITIC_FRICTION_AT] = friction_in[env]
+    critic_out[env, CRITIC_ADDED_MASS_AT] = added_mass_in[env]
+    for k in range(2):
+        critic_out[env, CRITIC_PUSH_VEL_AT + k] = push_vel_in[env, k]
     for f in range(4):
-        critic_out[env, 52 + f] = float(foot_contact_in[env, f])
+        critic_out[env, CRITIC_FOOT_CONTACT_AT + f] = float(foot_contact_in[env, f])
     for j in range(12):
-        critic_out[env, 56 + j] = strength_in[env, j]
-
-
-CRITIC_BASE_DIM = 68
-"""Critic columns written by :func:`observations_kernel` (a height scan may follow)."""
+        critic_out[env, CRITIC_MOTOR_STRENGTH_AT + j] = strength_in[env, j]
 
 
 @wp.struct
