@@ -61,6 +61,21 @@ def limit_torque(tau: float, qd: float, tau_max: float, motor: MotorParams) -> f
     return wp.clamp(tau, -lim, lim)
 
 
+@wp.func
+def write_torque(
+    layout: JointLayout,
+    motor: MotorParams,
+    env: int,
+    j: int,
+    tau: float,
+    joint_f_out: wp.array[float],
+    torque_mean_out: wp.array2d[float],
+):
+    """Joint ``j``'s torque into Newton's generalized forces, and its share of the control step's mean."""
+    joint_f_out[env * layout.dofs_per_world + layout.qd_offset + j] = tau
+    torque_mean_out[env, j] = torque_mean_out[env, j] + tau * motor.inv_decimation
+
+
 @wp.kernel(enable_backward=False)
 def pd_torque_kernel(
     layout: JointLayout,
@@ -78,8 +93,7 @@ def pd_torque_kernel(
     qd = joint_qd_in[env * layout.dofs_per_world + layout.qd_offset + j]
     tau = strength_in[env, j] * (motor.kp * (target_in[env, j] - q) - motor.kd * qd)
     tau = limit_torque(tau, qd, motor.torque_limit[j], motor)
-    joint_f_out[env * layout.dofs_per_world + layout.qd_offset + j] = tau
-    torque_mean_out[env, j] = torque_mean_out[env, j] + tau * motor.inv_decimation
+    write_torque(layout, motor, env, j, tau, joint_f_out, torque_mean_out)
 
 
 @wp.struct
@@ -141,8 +155,7 @@ def net_torque_kernel(
     for i in range(ACTUATOR_NET_HIDDEN):
         tau += net.w2[0, i] * h1[i]
     tau = limit_torque(strength_in[env, j] * tau, qd, motor.torque_limit[j], motor)
-    joint_f_out[env * layout.dofs_per_world + layout.qd_offset + j] = tau
-    torque_mean_out[env, j] = torque_mean_out[env, j] + tau * motor.inv_decimation
+    write_torque(layout, motor, env, j, tau, joint_f_out, torque_mean_out)
 
 
 def _motor_params(cfg: ActuatorConfig, decimation: int, device) -> MotorParams:
