@@ -5,7 +5,7 @@ Counts every Warp launch and every PyTorch product or copy (the cuBLAS path's GE
 ``torch.mm``/``torch.addmm``) while ``InverseDynamicsPlanner._sample_and_evaluate`` runs once (it
 draws the samples inside F), after one whole control step has compiled everything. On the CPU the
 cuBLAS path's launch sequence is the one CUDA runs (only the streams differ), so launch cuts can be
-counted without a GPU; on a GPU, ``bench_planner.py --kernel-profile`` gives the kernels' times.
+counted without a GPU; on a GPU, ``planner_studies.py --studies kernels`` gives the kernels' times.
 
   python benchmarks/count_launches.py                                   # paper sizes, CPU
   python benchmarks/count_launches.py --hidden 16 16 --horizon 3        # small and quick
