@@ -80,7 +80,8 @@ def main(argv=None) -> int:
     print("| " + " | ".join(keys) + " |")
     print("|" + "---|" * len(keys))
     for r in rows:
-        print("| " + " | ".join(f"{r.get(k, float('nan')):.3g}" if k not in ("variant",) else r[k] for k in keys) + " |")
+        cells = [r[k] if k == "variant" else f"{r.get(k, float('nan')):.3g}" for k in keys]
+        print("| " + " | ".join(cells) + " |")
     return 0
 
 

@@ -2,21 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
 from pepc_warp.envs import SimConfig
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench_terrain.py"
+from _scripts import load
+
+SCRIPT = "scripts/bench_terrain.py"
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("bench_terrain", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load(SCRIPT)
 
 
 def test_variant_overrides_reach_the_config():
@@ -62,22 +58,13 @@ def test_sim_config_rejects_bad_collision_settings(kwargs, match):
         SimConfig(**kwargs)
 
 
-def _load(name: str):
-    path = SCRIPT.parent / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.mark.slow
-def test_benchmarks_run_on_cpu(tmp_path, monkeypatch):
+def test_benchmarks_run_on_cpu(tmp_path):
     """Both benchmarks run end to end on Warp's CPU device and write their tables."""
     import csv
 
-    monkeypatch.syspath_prepend(str(SCRIPT.parent))  # bench_terrain imports bench_env
     small = ["--device", "cpu", "--num-envs", "2", "--steps", "2", "--warmup", "1", "--repeats", "1"]
-    bench_env = _load("bench_env")
+    bench_env = load("scripts/bench_env.py")
     for actions in ("random", "zero"):
         assert bench_env.main([*small, "--out", str(tmp_path / actions), "--actions", actions]) == 0
         (row,) = list(csv.DictReader(open(tmp_path / actions / "bench_env.csv")))
