@@ -18,9 +18,12 @@ import sys
 import tempfile
 from pathlib import Path
 
+import _bootstrap  # noqa: F401  (pepc_warp from a source tree where it is not installed)
+
 TAGS = {
     "iteration_s": "Perf/iteration_time",
     "collection_s": "Perf/collection_time",
+    "learn_s": "Perf/learning_time",
     "ppo_s": "Perf/ppo_time",
     "dreamer_s": "Perf/dreamer_time",
     "env_steps_per_s": "Perf/env_steps_per_s",
@@ -39,6 +42,19 @@ def medians(run: Path, warmup: int) -> dict[str, float]:
             values = [e.value for e in acc.Scalars(tag)][warmup:]
             out[key] = statistics.median(values) if values else float("nan")
     return out
+
+
+def write_csv(rows: list[dict], path: Path) -> list[str]:
+    """Write ``rows`` with each variant's ratio to plain PPO (where it was timed); returns the columns."""
+    base = next((r["iteration_s"] for r in rows if r["variant"] == "none"), None)
+    for r in rows:
+        r["vs_plain_ppo"] = r["iteration_s"] / base if base else float("nan")
+    keys = ["variant", "num_envs", *TAGS, "vs_plain_ppo"]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys, restval=float("nan"))
+        w.writeheader()
+        w.writerows(rows)
+    return keys
 
 
 def main(argv=None) -> int:
@@ -69,14 +85,7 @@ def main(argv=None) -> int:
                 raise SystemExit(f"training {variant} failed")
             (run,) = Path(tmp).iterdir()
             rows.append({"variant": variant, "num_envs": args.num_envs, **medians(run, args.warmup)})
-    base = next((r["iteration_s"] for r in rows if r["variant"] == "none"), None)
-    for r in rows:
-        r["vs_plain_ppo"] = r["iteration_s"] / base if base else float("nan")
-    keys = ["variant", "num_envs", *TAGS, "vs_plain_ppo"]
-    with open(args.out / "bench_training.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
+        keys = write_csv(rows, args.out / "bench_training.csv")  # after every variant: a cut-off run keeps its rows
     print("| " + " | ".join(keys) + " |")
     print("|" + "---|" * len(keys))
     for r in rows:
