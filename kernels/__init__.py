@@ -8,8 +8,8 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
 - :mod:`.activations`: the activations and their derivatives as Warp functions;
 - :mod:`.lagrangian`: Lagrangian dynamics terms and inverse dynamics, and
   :mod:`.forward_dynamics`: the forward step from the same terms (Cholesky solve);
-- :mod:`.block_mlp`: whole MLPs inside one thread block (forward, tangent, adjoint), and
-  :mod:`.dreamer_step`: the Dreamer rollout's four networks in one launch per step;
+- :mod:`.block_mlp`: packed MLP weights and the block primitives (barrier, warp sums, shared rows)
+  of the grid rollout;
 - :mod:`.dreamer_grid`: the whole Dreamer rollout of a few robots in one launch, each layer spread
   over the grid, grid-wide barriers between the phases (:mod:`.dreamer_grid_phases`: the phases;
   :mod:`.grid_sync`: the barriers, flags and L2 loads);
@@ -23,7 +23,6 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
 
 from .cem import refit, sample, select_elites, shift, warm_start
 from .dreamer_grid import GridDreamerRollout, grid_rollout
-from .dreamer_step import DreamerStep, fused_dreamer_step
 from .forward_dynamics import forward_solve, forward_step
 from .lagrangian import (
     MASS_KINDS,
@@ -76,7 +75,6 @@ __all__ = [
     "NU",
     "PRECISIONS",
     "DenseLayer",
-    "DreamerStep",
     "GridDreamerRollout",
     "LagrangianWeights",
     "LagrangianWorkspace",
@@ -96,7 +94,6 @@ __all__ = [
     "first_point",
     "forward_command",
     "forward_solve",
-    "fused_dreamer_step",
     "grid_rollout",
     "head_torque_layer",
     "forward_step",

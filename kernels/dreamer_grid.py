@@ -2,11 +2,9 @@
 
 Layer by layer, one step of Algorithm 1 (``a_k = pi(z_k)``, ``z_{k+1} = d(z_k, a_k)``) is about
 25 launches of a handful of rows each, on three streams; their latency, not their work, sets its
-time (~57 us per step at B = 1 on an H100). :mod:`.dreamer_step` ran a step in one block per
-(robot, network), which streams each network's weights through one SM and was slower still. Here
-all ``H`` steps run in one launch of ``grid`` blocks that meet at a grid-wide barrier between
-*phases*; inside a phase every warp of the grid takes groups of :data:`~.block_mlp.ROWS` outputs of
-any (robot, network):
+time. Here all ``H`` steps run in one launch of ``grid`` blocks that meet at a grid-wide barrier
+between *phases*; inside a phase every warp of the grid takes groups of :data:`~.block_mlp.ROWS`
+outputs of any (robot, network):
 
 - ``init``: the state and every network's standardised inputs;
 - forward phase ``l``: layer ``l`` of the mass (with the tangent along ``qdot``), potential, force
@@ -81,16 +79,6 @@ MAX_WIDTH = 512
 """Widest layer the grid rollout takes."""
 
 
-GRID_ON_CUDA = True
-"""Whether ``dreamer_step="auto"`` uses the grid rollout on CUDA (for :data:`AUTO_MIN_ROBOTS` to
-:data:`MAX_ROBOTS` robots): by measurement on an H100, 1.03x / 1.38x / 1.47x the layer path at
-B = 1 / 16 / 64, and the B = 1 planner step 2.648 -> 2.585 ms at H = 16."""
-
-
-AUTO_MIN_ROBOTS = 1
-"""Fewest robots for which ``"auto"`` picks the grid rollout on CUDA."""
-
-
 FACTOR_AHEAD_ON_CUDA = True
 """Whether :class:`GridDreamerRollout` runs factor blocks ahead of the solve by default on CUDA
 (where :meth:`~GridDreamerRollout.factor_ahead_fits`). By measurement on an H100 (B = 1, H = 16,
@@ -112,11 +100,9 @@ def supported(dynamics: LagrangianWeights, policy: MLPWeights, num_robots: int) 
 
 
 def use_grid(dynamics: LagrangianWeights, policy: MLPWeights, num_robots: int, device) -> bool:
-    """The ``dreamer_step="auto"`` choice of the grid rollout (CUDA only: on the CPU the fused step
-    of :mod:`.dreamer_step` is faster)."""
-    if not wp.get_device(device).is_cuda or not GRID_ON_CUDA or num_robots < AUTO_MIN_ROBOTS:
-        return False
-    return supported(dynamics, policy, num_robots)
+    """The ``dreamer_step="auto"`` choice of the grid rollout: on CUDA, where it is supported (on the
+    CPU, whose launches cost little, the layer path runs)."""
+    return wp.get_device(device).is_cuda and supported(dynamics, policy, num_robots)
 
 
 class GridDreamerRollout:

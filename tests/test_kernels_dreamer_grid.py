@@ -1,6 +1,5 @@
 """The grid rollout (the whole Dreamer rollout in one launch, one launch per phase on the CPU) on
-Warp's CPU device, against the float64 PyTorch rollout of Algorithm 1, the layer path and the
-fused step."""
+Warp's CPU device, against the float64 PyTorch rollout of Algorithm 1 and the layer path."""
 
 import dataclasses
 
@@ -50,7 +49,7 @@ def test_grid_rollout_matches_float64_reference(mass_kind, hidden, activation, r
     nets = random_networks(hidden=hidden, mass_kind=mass_kind, activation=activation, seed=seed % 1000)
     planner = InverseDynamicsPlanner(warp_networks(nets, DEV), dataclasses.replace(CFG, dreamer_step="grid"), robots,
                                      DEV)  # fmt: skip
-    assert planner._grid is not None and planner._fused is None
+    assert planner._grid is not None
     assert planner._grid.phases_per_step == 2 * (len(hidden) + 1) + 1  # 2 L + 1 phases for L layers
     z = states(robots, rng)
     q_rl, a_rl = rollout(planner, z)
@@ -96,26 +95,25 @@ def test_factor_blocks_ahead_match_the_solve_in_place(robots):
     assert not roll.factor_ahead
 
 
-def test_grid_plan_matches_fused_and_layers():
+def test_grid_plan_matches_layers():
     """A whole control step (two, with the warm start) plans the same targets whichever path rolls
     the Dreamer out."""
     rng = np.random.default_rng()
     nets = warp_networks(random_networks(hidden=(24, 24), seed=int(rng.integers(1000))), DEV)
     z = states(2, rng)
     targets = {}
-    for mode in ("grid", "fused", "layers"):
+    for mode in ("grid", "layers"):
         cfg = dataclasses.replace(CFG, dreamer_step=mode, precision="float32")
         planner = InverseDynamicsPlanner(nets, cfg, 2, DEV)
         planner.plan(z)
         targets[mode] = planner.plan(z).numpy().copy()
     assert np.isfinite(targets["grid"]).all()
-    assert rel_err(targets["grid"], targets["fused"]) < TOL
     assert rel_err(targets["grid"], targets["layers"]) < TOL
 
 
 def test_grid_bad_input():
     nets = warp_networks(random_networks(hidden=(8, 8), seed=0), DEV)
-    assert not dreamer_grid.use_grid(nets.dynamics, nets.policy, 1, DEV)  # the CPU fuses per step
+    assert not dreamer_grid.use_grid(nets.dynamics, nets.policy, 1, DEV)  # the CPU runs the layer path
     assert dreamer_grid.supported(nets.dynamics, nets.policy, dreamer_grid.MAX_ROBOTS)
     assert not dreamer_grid.supported(nets.dynamics, nets.policy, dreamer_grid.MAX_ROBOTS + 1)
     with pytest.raises(ValueError, match="robots"):

@@ -8,7 +8,7 @@ import warnings
 import numpy as np
 import warp as wp
 
-from pepc_warp.kernels import cem, dense_cublas, dreamer_grid, dreamer_step, trajectory
+from pepc_warp.kernels import cem, dense_cublas, dreamer_grid, trajectory
 from pepc_warp.kernels.forward_dynamics import forward_step
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace
 from pepc_warp.kernels.mlp import Scratch, hidden_dtype, mlp_forward, padded_inputs
@@ -105,19 +105,6 @@ class PlannerBase:
             self._grid = dreamer_grid.GridDreamerRollout(networks.dynamics, networks.policy, b, self.q_default,
                                                          self.torque_limit, cfg.kp, cfg.kd, go1.ACTION_SCALE,
                                                          networks.dt)  # fmt: skip
-        self._fused = None
-        """The fused Dreamer step (:class:`~pepc_warp.kernels.dreamer_step.DreamerStep`), or None."""
-        supported = dreamer_step.fused_supported(networks.dynamics, networks.policy)
-        if cfg.dreamer_step == "fused" and not supported:
-            raise ValueError(f"dreamer_step='fused' takes layers up to {dreamer_step.MAX_WIDTH} wide")
-        if cfg.dreamer_step == "fused" or (
-            cfg.dreamer_step == "auto"
-            and self._grid is None
-            and dreamer_step.use_fused(networks.dynamics, networks.policy, b, dev)
-        ):
-            self._fused = dreamer_step.DreamerStep(networks.dynamics, networks.policy, b, self.q_default,
-                                                   self.torque_limit, cfg.kp, cfg.kd, go1.ACTION_SCALE,
-                                                   networks.dt)  # fmt: skip
         self._graph = None
         self._steps = 0
 
@@ -203,12 +190,6 @@ class PlannerBase:
             return
         wp.copy(self._rq, self.q0)
         wp.copy(self._rqd, self.qdot0)
-        if self._fused is not None:  # one launch per step: the four networks and the solve
-            for k in range(cfg.horizon):
-                dreamer_step.fused_dreamer_step(self._fused, self._small, self._rq, self._rqd, k, self._ru,
-                                                self.q_rl, self.a_rl)  # fmt: skip
-            trajectory.record_rollout(self._rq, self._ra, cfg.horizon - 1, -1, self.q_rl, self.a_rl)  # q_H
-            return
 
         def policy(k):  # a_k, its torques and the record of (q_k, a_k): beside the dynamics networks
             trajectory.state_inputs(self._rq, self._rqd, nets.policy.in_mean, nets.policy.in_std, self._rx)

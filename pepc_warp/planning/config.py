@@ -9,7 +9,7 @@ from pepc_warp.kernels.returns import PENALTIES
 from pepc_warp.robots import go1
 
 WEIGHTINGS = ("elite", "mppi")
-DREAMER_STEPS = ("auto", "grid", "fused", "layers")
+DREAMER_STEPS = ("auto", "grid", "layers")
 COMMANDS = ("pd_inversion", "joint_position")
 
 
@@ -91,14 +91,10 @@ class PlannerConfig:
     of a few robots) run Warp SIMT kernels either way."""
     dreamer_step: str = "auto"
     """How the Dreamer rollout advances: ``"grid"`` (the whole rollout of up to
-    :data:`pepc_warp.kernels.dreamer_grid.MAX_ROBOTS` robots in one launch, each layer spread over
-    the grid, float32; :mod:`pepc_warp.kernels.dreamer_grid`), ``"fused"`` (all four networks and
-    the solve of a step in one launch, a block per robot and network, float32;
-    :mod:`pepc_warp.kernels.dreamer_step`), ``"layers"`` (a launch per layer, in the GEMM precision)
-    or ``"auto"``: fused on the CPU; on CUDA the grid rollout for up to
-    :data:`~pepc_warp.kernels.dreamer_grid.MAX_ROBOTS` robots (1.03x / 1.38x / 1.47x the layer
-    path's rollout at B = 1 / 16 / 64 on an H100), layers above (the fused kernel measured slower at
-    every B timed on an H100, :data:`pepc_warp.kernels.dreamer_step.FUSED_ON_CUDA`)."""
+    :data:`~pepc_warp.kernels.dreamer_grid.MAX_ROBOTS` robots in one launch, float32;
+    :mod:`pepc_warp.kernels.dreamer_grid`), ``"layers"`` (a launch per layer, in the GEMM precision)
+    or ``"auto"``: the grid rollout on CUDA where it takes the robots and networks, else the layers
+    (measured: docs/planner_results.md)."""
     concurrent: bool = True
     """CUDA: evaluate the mass, potential and force networks on three streams (concurrent branches
     of the graph); False runs them in turn on one stream."""
