@@ -3,7 +3,7 @@
 Flat modules by pipeline stage, each kernel beside its typed launcher:
 
 - :mod:`.mlp`: dense layers (forward, tangent, adjoint), weight import, and the dispatch to
-  - :mod:`.dense_simt` (small batches: a warp per output), the tile GEMMs of :mod:`.mlp`, or
+  - :mod:`.dense_simt` (small batches: a warp per output), or
   - :mod:`.dense_cublas` (cuBLAS products on Warp's stream) with the epilogues of :mod:`.dense_epilogue`;
 - :mod:`.activations`: the activations and their derivatives as Warp functions;
 - :mod:`.lagrangian`: Lagrangian dynamics terms and inverse dynamics, and
@@ -40,7 +40,6 @@ from .mlp import (
     DenseLayer,
     MLPWeights,
     Scratch,
-    TileConfig,
     dense_dual,
     dense_forward,
     dense_reverse,
@@ -49,7 +48,6 @@ from .mlp import (
     mlp_forward,
     mlp_pending_features,
     mlp_weights_from_torch,
-    set_tile_config,
     standardize,
 )
 from .returns import ReturnTerms, discounted_returns, feature_returns
@@ -82,7 +80,6 @@ __all__ = [
     "ReturnTerms",
     "Scratch",
     "SplitInputLayer",
-    "TileConfig",
     "actuator_torques",
     "broadcast_state",
     "dense_dual",
@@ -112,7 +109,6 @@ __all__ = [
     "sample",
     "sampled_actuator_torques",
     "select_elites",
-    "set_tile_config",
     "shift",
     "split_input_layer",
     "split_state",

@@ -1,9 +1,8 @@
 """Activations of the learned networks as Warp functions: value and derivative of the
 pre-activation ``z``, with torch's definitions.
 
-The tile kernels of :mod:`.mlp` pick theirs at compile time (:data:`_ACT_FUNCS`); the small-batch
-and epilogue kernels of :mod:`.dense_simt` and :mod:`.dense_epilogue` dispatch on an integer id at run time
-(:func:`activate`, :func:`activate_grad`, :data:`ACTIVATION_IDS`).
+Kernels dispatch on an integer id at run time (:func:`activate`, :func:`activate_grad`,
+:data:`ACTIVATION_IDS`).
 """
 
 from __future__ import annotations
@@ -97,16 +96,6 @@ def _linear(z: float):
 @wp.func
 def _linear_grad(z: float):
     return 1.0
-
-
-_ACT_FUNCS = {
-    "tanh": (_tanh, _tanh_grad),
-    "elu": (_elu, _elu_grad),
-    "softplus": (softplus, _softplus_grad),
-    "relu": (_relu, _relu_grad),
-    "silu": (_silu, _silu_grad),
-    "linear": (_linear, _linear_grad),
-}
 
 
 @wp.func

@@ -191,9 +191,9 @@ def forward_step(
     dt: float,
     q_out: wp.array2d[float],
     qdot_out: wp.array2d[float],
-    precision: str = "float32",
+    *,
+    precision: str = "tf32",
     solve: str = "auto",
-    backend: str = "tile",
     beside=None,
 ) -> wp.array2d[float]:
     """One step of paper eq. 3 from (q, qdot) (P, 18) under joint torques u (P, 12).
@@ -216,7 +216,7 @@ def forward_step(
     if beside is not None:
         with StreamBranch(ws.side_stream):
             beside()
-    lagrangian_terms(ws, q, qdot, precision, backend)
+    lagrangian_terms(ws, q, qdot, precision=precision)
     if ws.side_stream is not None and beside is not None:
         wp.get_stream(ws._device).wait_stream(ws.side_stream)
     return forward_solve(ws, q, qdot, u, dt, q_out, qdot_out, solve)

@@ -36,7 +36,6 @@ from .mlp import (
     mlp_forward,
     mlp_weights_from_torch,
     on_cublas,
-    padded_inputs,
     sigmoid,
     softplus,
 )
@@ -516,12 +515,10 @@ class LagrangianWorkspace:
             dense_cublas.zero_padded_view(force, rows, 2 * NQ),
         )
 
-    def point_inputs(self, rows: int, precision: str, backend: str):
+    def point_inputs(self, rows: int, precision: str):
         """The :meth:`inputs` that :func:`lagrangian_terms` reads for ``rows`` points at this
-        precision and GEMM backend (where a caller writes them itself, see ``inputs_ready``)."""
-        hd = hidden_dtype(precision, backend, rows)
-        padded = padded_inputs(precision, backend, rows)
-        return self.inputs(rows, hd if padded else wp.float32, padded)
+        precision (where a caller writes them itself, see ``inputs_ready``)."""
+        return self.inputs(rows, hidden_dtype(precision, rows), on_cublas(rows))
 
     def system(self, rows: int):
         """``(M, rhs)`` buffers of the block solve, views of (rows, 18, 18) and (rows, 18)."""
@@ -552,8 +549,8 @@ def lagrangian_terms(
     ws: LagrangianWorkspace,
     q: wp.array2d[float],
     qdot: wp.array2d[float],
-    precision: str = "float32",
-    backend: str = "tile",
+    *,
+    precision: str = "tf32",
     qddot: wp.array2d[float] | None = None,
     inputs_ready: bool = False,
     hidden_adjoints: bool = False,
@@ -572,9 +569,9 @@ def lagrangian_terms(
     rows = q.shape[0]
     if rows > ws.rows or q.shape[1] != NQ or qdot.shape != q.shape:
         raise ValueError(f"q, qdot must be (P <= {ws.rows}, {NQ}); got {q.shape}, {qdot.shape}")
-    hd = hidden_dtype(precision, backend, rows)  # hidden activations, tangents and adjoints
-    padded = padded_inputs(precision, backend, rows)
-    x_mass, t_mass, x_pot, x_force = ws.point_inputs(rows, precision, backend)
+    hd = hidden_dtype(precision, rows)  # hidden activations, tangents and adjoints
+    padded = on_cublas(rows)  # inputs and seeds in zero-padded rows, read by the first GEMMs as they are
+    x_mass, t_mass, x_pot, x_force = ws.point_inputs(rows, precision)
     gk, gv = ws.gk[:rows], ws.gv[:rows]
     if hidden_adjoints and padded and hd == wp.float16:
         gk = dense_cublas.zero_padded_view(ws._padded("gk", NQ, hd), rows, NQ)
@@ -591,12 +588,12 @@ def lagrangian_terms(
         for li, layer in enumerate(net.layers[:-1]):
             dims = (net.dims[li], net.dims[li + 1])
             hn, sn = slots.h(li, rows, dims[1], hd), slots.s(li, rows, dims[1], hd)
-            dense_forward(layer, dims, net.activation, h, hn, sn, precision, backend, slots.scratch)
+            dense_forward(layer, dims, net.activation, h, hn, sn, precision=precision, temps=slots.scratch)
             h = hn
-        _reverse(net, slots, ws.ones_view(rows, hd, padded), gv, precision, backend, hd)
+        _reverse(net, slots, ws.ones_view(rows, hd, padded), gv, precision, hd)
     # force network (own branch)
     with StreamBranch(force_stream):
-        mlp_forward(w.force, x_force, ws.h[:rows], ws.force_scratch, slots=(0, 1), precision=precision, backend=backend)
+        mlp_forward(w.force, x_force, ws.h[:rows], ws.force_scratch, precision=precision)
     # mass network on the current stream: primal + tangent along qdot, Mdot qdot, adjoint of K
     net, slots = w.mass, ws.mass_slots
     n = len(net.layers)
@@ -604,7 +601,7 @@ def lagrangian_terms(
     full = w.mass_kind == "full"
     # inverse dynamics with the full mass on cuBLAS: the tangent kernels read the output layer's raw
     # products and add its bias (no epilogue launch; ws.o / ws.do are then not written)
-    raw = full and qddot is not None and on_cublas(rows, backend)
+    raw = full and qddot is not None and on_cublas(rows)
     o_src, do_src, bias = o, do, ws.zero_bias
     for li, layer in enumerate(net.layers):
         dims = (net.dims[li], net.dims[li + 1])
@@ -612,10 +609,10 @@ def lagrangian_terms(
             o_src, do_src = dense_cublas.dual_products(layer, h, t, precision, slots.scratch)
             bias = layer.bias
         elif li == n - 1:
-            dense_dual(layer, dims, "linear", h, t, o, seed, do, precision, backend, slots.scratch)
+            dense_dual(layer, dims, "linear", h, t, o, seed, do, precision=precision, temps=slots.scratch)
         else:
             hn, sn, tn = (v(li, rows, dims[1], hd) for v in (slots.h, slots.s, slots.t))
-            dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision, backend, slots.scratch)
+            dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision=precision, temps=slots.scratch)
             h, t = hn, tn
     seed_h = ws.seed_view(rows, hd, padded)  # the seed in the hidden dtype: the adjoint's first GEMM reads it as is
     if full:
@@ -632,13 +629,13 @@ def lagrangian_terms(
     else:
         wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot],
                   outputs=[ws.mdv[:rows], seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
-    _reverse(net, slots, seed_h, gk, precision, backend, hd)
+    _reverse(net, slots, seed_h, gk, precision, hd)
     for stream in ws.streams:  # join the branches
         wp.get_stream(ws._device).wait_stream(stream)
     return gk, gv
 
 
-def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, backend: str, dtype) -> None:
+def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, dtype) -> None:
     """Adjoint from the network output seed (P, out) to its standardised input (P, in), the
     hidden adjoints stored as ``dtype``."""
     rows = seed.shape[0]
@@ -646,11 +643,11 @@ def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, backend:
     for li in range(len(net.layers) - 1, -1, -1):
         dims = (net.dims[li], net.dims[li + 1])
         if li == 0:
-            dense_reverse(net.layers[li], dims, g, g_x, None, precision, backend, slots.scratch)
+            dense_reverse(net.layers[li], dims, g, g_x, precision=precision, temps=slots.scratch)
         else:
             gn = slots.h(li, rows, dims[0], dtype)
             s_prev = slots.s(li - 1, rows, dims[0], dtype)
-            dense_reverse(net.layers[li], dims, g, gn, s_prev, precision, backend, slots.scratch)
+            dense_reverse(net.layers[li], dims, g, gn, s_prev, precision=precision, temps=slots.scratch)
             g = gn
 
 
@@ -659,8 +656,8 @@ def inverse_terms(
     q: wp.array2d[float],
     qdot: wp.array2d[float],
     qddot: wp.array2d[float],
-    precision: str = "float32",
-    backend: str = "tile",
+    *,
+    precision: str = "tf32",
     inputs_ready: bool = False,
 ) -> list:
     """Everything of :func:`inverse_dynamics` but its last launch: the terms of ``tau``, returned
@@ -670,7 +667,8 @@ def inverse_terms(
         raise ValueError(f"qddot must have the shape of q {q.shape}, got {qddot.shape}")
     rows = q.shape[0]
     # also ws.y = L^T qddot (full mass)
-    gk, gv = lagrangian_terms(ws, q, qdot, precision, backend, qddot, inputs_ready, hidden_adjoints=True)
+    gk, gv = lagrangian_terms(ws, q, qdot, precision=precision, qddot=qddot, inputs_ready=inputs_ready,
+                              hidden_adjoints=True)  # fmt: skip
     w = ws.weights
     terms = [ws.o[:rows], qddot, ws.mq[:rows], ws.mdv[:rows], gk, ws.gk_scale[:rows], gv, ws.h[:rows], ws.stats]
     return terms + [int(w.mass_kind == "full"), w.eps]
@@ -681,14 +679,14 @@ def inverse_dynamics(
     q: wp.array2d[float],
     qdot: wp.array2d[float],
     qddot: wp.array2d[float],
-    precision: str = "float32",
-    backend: str = "tile",
+    *,
+    precision: str = "tf32",
     inputs_ready: bool = False,
 ) -> wp.array2d[float]:
     """``tau = M qddot + C qdot + G - H`` for (P, 18) points; returns the view ``ws.tau[:P]``.
 
     ``inputs_ready``: as in :func:`lagrangian_terms`."""
-    terms = inverse_terms(ws, q, qdot, qddot, precision, backend, inputs_ready)
+    terms = inverse_terms(ws, q, qdot, qddot, precision=precision, inputs_ready=inputs_ready)
     tau = ws.tau[: q.shape[0]]
     wp.launch(inverse_head_kernel, dim=tau.shape, inputs=terms, outputs=[tau], device=q.device)
     return tau

@@ -1,73 +1,35 @@
-"""Dense layers of the learned networks as Warp tile GEMMs, with their tangent and adjoint passes.
+"""Dense layers of the learned networks, with their tangent and adjoint passes, and whole MLPs.
 
 An MLP of :mod:`pepc_warp.models.mlp` is evaluated layer by layer over a batch of points (the
-rows of a 2D array). Each layer is one tiled launch: a block of ``block_dim`` threads owns an
-``m x n`` output tile (:class:`TileConfig`) and accumulates ``x @ W^T`` over ``k`` chunks with
-``wp.tile_matmul`` (cuBLASDx on CUDA, a scalar GEMM on the CPU), then applies bias and activation
-in the epilogue. Widths are runtime values (out-of-range tile elements read as zero and are not
-stored), so one kernel serves every layer of every network with the same activation.
-
-Three passes are offered:
+rows of a 2D array). Three passes are offered:
 
 - ``forward``: ``y = act(x W^T + b)``, optionally with ``s = act'(x W^T + b)`` for later passes;
 - ``dual`` (forward mode): also pushes a tangent ``t`` through, ``t_out = (t W^T) * s``;
 - ``reverse`` (adjoint): ``g_in = (g W) * s_in``, the vector-Jacobian product of one layer.
 
-Weights are copied once from the PyTorch modules into :class:`DenseLayer` structs
-(:func:`mlp_weights_from_torch`); nothing is read from PyTorch afterwards.
+Batches of up to :data:`SMALL_BATCH_ROWS` rows run the SIMT kernels of :mod:`.dense_simt`; larger
+ones multiply on cuBLAS (:mod:`.dense_cublas`, ``torch.mm`` on Warp's stream, or on the CPU) with
+the Warp epilogues of :mod:`.dense_epilogue`. Weights are copied once from the PyTorch modules
+into :class:`DenseLayer` structs (:func:`mlp_weights_from_torch`); nothing is read from PyTorch
+afterwards.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any
 
 import numpy as np
 import warp as wp
 
 from . import dense_cublas, dense_simt
-from .activations import _ACT_FUNCS, ACTIVATIONS, sigmoid, softplus  # noqa: F401 (re-exported)
-
-
-@dataclasses.dataclass(frozen=True)
-class TileConfig:
-    """Tile shape of the dense-layer GEMMs."""
-
-    m: int = 32
-    """Rows (points) per output tile."""
-    n: int = 64
-    """Output features per output tile."""
-    k: int = 64
-    """Reduction chunk (64 measured fastest for the 256-wide layers on an H100: 1.1x over 32)."""
-    block_dim: int = 128
-    """Threads per block (CUDA; the CPU runs each block serially)."""
-
-
-_TILES = [TileConfig()]
-
-
-def _tag(tiles: TileConfig) -> str:
-    return f"{tiles.m}x{tiles.n}x{tiles.k}x{tiles.block_dim}"
-
-
-def set_tile_config(tiles: TileConfig) -> None:
-    """Tile shape for the dense layers launched from now on (each shape compiles its own kernels)."""
-    _TILES[0] = tiles
-
-
-def tile_config() -> TileConfig:
-    """The tile shape in use."""
-    return _TILES[0]
-
+from .activations import ACTIVATIONS, sigmoid, softplus  # noqa: F401 (re-exported)
 
 PRECISIONS = ("float32", "tf32", "float16")
-"""GEMM input precisions, all with float32 sums, bias and activations: exact float32 FMA; TF32
-tensor cores (CUDA, sm_80+); or float16 operands (activations rounded to half on load, weights
-stored in half) on tensor cores. With the ``cublas`` backend the float16 product is also rounded to
-half before the float32 epilogue, and the hidden activations, tangents and adjoints are stored in
-half (:func:`hidden_dtype`): the values its GEMMs multiply, at half the bytes. Small batches
-(:data:`SMALL_BATCH_ROWS`) always run float32."""
+"""Precisions of the cuBLAS products, all with float32 sums, bias and activations: float32; TF32
+tensor cores (CUDA, sm_80+; float32 on the CPU); or float16 operands and products (weights stored
+in half), with the hidden activations, tangents and adjoints stored in half too
+(:func:`hidden_dtype`). Small batches (:data:`SMALL_BATCH_ROWS`) run float32 at any precision."""
 
 
 @wp.struct
@@ -147,194 +109,16 @@ def mlp_weights_from_torch(mlp, device=None) -> MLPWeights:
     )
 
 
-# --------------------------------------------------------------------------------------------
-# Kernel factories (one compiled module per activation / pass / precision, built on first use).
-# Each variant needs its own ``name``: the module hash does not see the closure's activation.
-
-
-@functools.cache
-def _forward_kernel(activation: str, store_grad: bool, precision: str, tiles: TileConfig):
-    TM, TN, TK = tiles.m, tiles.n, tiles.k
-    act, act_grad = _ACT_FUNCS[activation]
-    is_linear = activation == "linear"
-    tf32 = precision == "tf32"
-    half = precision == "float16"
-
-    @wp.kernel(
-        enable_backward=False,
-        module="unique",
-        name=f"dense_forward_{activation}_{int(store_grad)}_{precision}_{_tag(tiles)}",
-    )
-    def dense_forward(
-        x_in: wp.array2d[float],
-        layer: DenseLayer,
-        # outputs
-        y_out: wp.array2d[float],
-        s_out: wp.array2d[float],
-    ):
-        i, j = wp.tid()
-        acc = wp.tile_zeros(shape=(TM, TN), dtype=float)
-        nk = (layer.weight_t.shape[0] + TK - 1) // TK
-        for kk in range(nk):
-            a = wp.tile_load(x_in, shape=(TM, TK), offset=(i * TM, kk * TK))
-            if wp.static(half):
-                b = wp.tile_load(layer.weight_t_h, shape=(TK, TN), offset=(kk * TK, j * TN))
-                wp.tile_matmul(wp.tile_astype(a, wp.float16), b, acc)
-            else:
-                b = wp.tile_load(layer.weight_t, shape=(TK, TN), offset=(kk * TK, j * TN))
-                if wp.static(tf32):
-                    wp.tile_matmul(a, b, acc, precision="tf32")
-                else:
-                    wp.tile_matmul(a, b, acc)
-        bias = wp.tile_load(layer.bias, shape=(TN,), offset=(j * TN,))
-        z = wp.tile_map(wp.add, acc, wp.tile_broadcast(bias, shape=(TM, TN)))
-        if wp.static(is_linear):
-            wp.tile_store(y_out, z, offset=(i * TM, j * TN))
-        else:
-            wp.tile_store(y_out, wp.tile_map(act, z), offset=(i * TM, j * TN))
-        if wp.static(store_grad):
-            wp.tile_store(s_out, wp.tile_map(act_grad, z), offset=(i * TM, j * TN))
-
-    return dense_forward
-
-
-@functools.cache
-def _dual_kernel(activation: str, precision: str, tiles: TileConfig):
-    TM, TN, TK = tiles.m, tiles.n, tiles.k
-    act, act_grad = _ACT_FUNCS[activation]
-    is_linear = activation == "linear"
-    tf32 = precision == "tf32"
-    half = precision == "float16"
-
-    @wp.kernel(
-        enable_backward=False,
-        module="unique",
-        name=f"dense_dual_{activation}_{precision}_{_tag(tiles)}",
-    )
-    def dense_dual(
-        x_in: wp.array2d[float],
-        t_in: wp.array2d[float],
-        layer: DenseLayer,
-        # outputs
-        y_out: wp.array2d[float],
-        s_out: wp.array2d[float],
-        t_out: wp.array2d[float],
-    ):
-        i, j = wp.tid()
-        acc = wp.tile_zeros(shape=(TM, TN), dtype=float)
-        acc_t = wp.tile_zeros(shape=(TM, TN), dtype=float)
-        nk = (layer.weight_t.shape[0] + TK - 1) // TK
-        for kk in range(nk):
-            a = wp.tile_load(x_in, shape=(TM, TK), offset=(i * TM, kk * TK))
-            at = wp.tile_load(t_in, shape=(TM, TK), offset=(i * TM, kk * TK))
-            if wp.static(half):
-                b = wp.tile_load(layer.weight_t_h, shape=(TK, TN), offset=(kk * TK, j * TN))
-                wp.tile_matmul(wp.tile_astype(a, wp.float16), b, acc)
-                wp.tile_matmul(wp.tile_astype(at, wp.float16), b, acc_t)
-            else:
-                b = wp.tile_load(layer.weight_t, shape=(TK, TN), offset=(kk * TK, j * TN))
-                if wp.static(tf32):
-                    wp.tile_matmul(a, b, acc, precision="tf32")
-                    wp.tile_matmul(at, b, acc_t, precision="tf32")
-                else:
-                    wp.tile_matmul(a, b, acc)
-                    wp.tile_matmul(at, b, acc_t)
-        bias = wp.tile_load(layer.bias, shape=(TN,), offset=(j * TN,))
-        z = wp.tile_map(wp.add, acc, wp.tile_broadcast(bias, shape=(TM, TN)))
-        if wp.static(is_linear):
-            wp.tile_store(y_out, z, offset=(i * TM, j * TN))
-            wp.tile_store(t_out, acc_t, offset=(i * TM, j * TN))
-        else:
-            s = wp.tile_map(act_grad, z)
-            wp.tile_store(y_out, wp.tile_map(act, z), offset=(i * TM, j * TN))
-            wp.tile_store(s_out, s, offset=(i * TM, j * TN))
-            wp.tile_store(t_out, wp.tile_map(wp.mul, acc_t, s), offset=(i * TM, j * TN))
-
-    return dense_dual
-
-
-@functools.cache
-def _reverse_kernel(scale_by_s: bool, precision: str, tiles: TileConfig):
-    TM, TN, TK = tiles.m, tiles.n, tiles.k
-    tf32 = precision == "tf32"
-    half = precision == "float16"
-
-    @wp.kernel(
-        enable_backward=False,
-        module="unique",
-        name=f"dense_reverse_{int(scale_by_s)}_{precision}_{_tag(tiles)}",
-    )
-    def dense_reverse(
-        g_in: wp.array2d[float],
-        layer: DenseLayer,
-        s_in: wp.array2d[float],
-        # outputs
-        g_out: wp.array2d[float],
-    ):
-        i, j = wp.tid()
-        acc = wp.tile_zeros(shape=(TM, TN), dtype=float)
-        nk = (layer.weight.shape[0] + TK - 1) // TK
-        for kk in range(nk):
-            a = wp.tile_load(g_in, shape=(TM, TK), offset=(i * TM, kk * TK))
-            if wp.static(half):
-                b = wp.tile_load(layer.weight_h, shape=(TK, TN), offset=(kk * TK, j * TN))
-                wp.tile_matmul(wp.tile_astype(a, wp.float16), b, acc)
-            else:
-                b = wp.tile_load(layer.weight, shape=(TK, TN), offset=(kk * TK, j * TN))
-                if wp.static(tf32):
-                    wp.tile_matmul(a, b, acc, precision="tf32")
-                else:
-                    wp.tile_matmul(a, b, acc)
-        if wp.static(scale_by_s):
-            s = wp.tile_load(s_in, shape=(TM, TN), offset=(i * TM, j * TN))
-            wp.tile_store(g_out, wp.tile_map(wp.mul, acc, s), offset=(i * TM, j * TN))
-        else:
-            wp.tile_store(g_out, acc, offset=(i * TM, j * TN))
-
-    return dense_reverse
-
-
-def _grid(rows: int, cols: int) -> tuple[int, int]:
-    t = tile_config()
-    return ((rows + t.m - 1) // t.m, (cols + t.n - 1) // t.n)
-
-
-GEMM_BACKENDS = ("tile", "cublas")
-"""Who multiplies the large batches: Warp tile GEMMs (:class:`TileConfig`), or cuBLAS through
-PyTorch on Warp's stream with Warp epilogues (:mod:`.dense_cublas`)."""
-
 SMALL_BATCH_ROWS = 64
-"""Default of :func:`set_small_batch_rows`: launches over at most this many rows run the SIMT
-kernels of :mod:`.dense_simt` (float32 sums, any backend or precision); the Dreamer rollout and the
-command of a few robots are latency-bound."""
-
-_SIMT_ROWS = [SMALL_BATCH_ROWS]
+"""Launches over at most this many rows run the SIMT kernels of :mod:`.dense_simt` (float32 sums
+at any precision): the Dreamer rollout and the command of a few robots are latency-bound."""
 
 
-def set_small_batch_rows(rows: int) -> None:
-    """Launches over at most ``rows`` rows run the SIMT kernels from now on (0: never)."""
-    if rows < 0:
-        raise ValueError(f"rows must be >= 0, got {rows}")
-    _SIMT_ROWS[0] = int(rows)
-
-
-def _path(rows: int, backend: str) -> str:
-    if backend not in GEMM_BACKENDS:
-        raise ValueError(f"backend must be one of {GEMM_BACKENDS}, got {backend!r}")
-    return "simt" if rows <= _SIMT_ROWS[0] else backend
-
-
-def on_cublas(rows: int, backend: str) -> bool:
-    """Whether layers over ``rows`` points run their products on cuBLAS (backend ``cublas`` above
-    the SIMT kernels' row count)."""
-    return _path(rows, backend) == "cublas"
-
-
-def padded_inputs(precision: str, backend: str, rows: int) -> bool:
-    """Whether a network's inputs over ``rows`` points are stored in rows padded to 16 bytes
-    (:func:`~.dense_cublas.zero_padded_view`): on the cuBLAS path while it pads its widths
-    (:func:`~.dense_cublas.set_padding`), so its first GEMM reads them without a copy."""
-    return on_cublas(rows, backend) and dense_cublas.padding()
+def on_cublas(rows: int) -> bool:
+    """Whether layers over ``rows`` points multiply on cuBLAS (above :data:`SMALL_BATCH_ROWS`); their
+    network inputs are then stored in rows padded to 16 bytes (:func:`~.dense_cublas.zero_padded_view`),
+    which the first GEMM reads without a copy."""
+    return rows > SMALL_BATCH_ROWS
 
 
 def _check(arr, rows: int, cols: int, name: str) -> None:
@@ -342,20 +126,18 @@ def _check(arr, rows: int, cols: int, name: str) -> None:
         raise ValueError(f"{name} must have shape {(rows, cols)}, got {arr.shape}")
 
 
-def hidden_dtype(precision: str, backend: str, rows: int):
+def hidden_dtype(precision: str, rows: int):
     """dtype of the hidden activations, tangents and adjoints of a layer over ``rows`` points:
     float16 where ``float16`` GEMMs run on cuBLAS (they round their operands to half anyway, so
     storing them in half halves the bytes moved at no further cost in accuracy), else float32."""
-    if precision == "float16" and _path(rows, backend) == "cublas":
-        return wp.float16
-    return wp.float32
+    return wp.float16 if precision == "float16" and on_cublas(rows) else wp.float32
 
 
-def _check_float32(path: str, *arrays) -> None:
+def _check_float32(*arrays) -> None:
     for a in arrays:
         if a is not None and a.dtype != wp.float32:
             raise TypeError(
-                f"the {path} dense kernels need float32 operands, got {a.dtype.__name__} "
+                f"the SIMT dense kernels need float32 operands, got {a.dtype.__name__} "
                 "(float16 storage is for cuBLAS float16 layers; see hidden_dtype)"
             )
 
@@ -371,8 +153,8 @@ def dense_forward(
     x: wp.array2d[float],
     y: wp.array2d[float],
     s: wp.array2d[float] | None = None,
-    precision: str = "float32",
-    backend: str = "tile",
+    *,
+    precision: str = "tf32",
     temps: Scratch | None = None,
 ) -> None:
     """``y = act(x W^T + b)``; with ``s`` also ``s = act'(x W^T + b)``.
@@ -384,9 +166,7 @@ def dense_forward(
         x: Inputs, shape (P, in).
         y: Outputs, shape (P, out).
         s: Optional activation derivatives, shape (P, out).
-        precision: One of :data:`PRECISIONS`.
-        backend: One of :data:`GEMM_BACKENDS` (batches of up to :func:`set_small_batch_rows` rows
-            run the SIMT kernels either way).
+        precision: One of :data:`PRECISIONS` (cuBLAS products only).
         temps: Owner of the cuBLAS path's temporaries (default: a process-wide cache).
     """
     rows = x.shape[0]
@@ -394,24 +174,11 @@ def dense_forward(
     _check(y, rows, dims[1], "y")
     if s is not None:
         _check(s, rows, dims[1], "s")
-    path = _path(rows, backend)
-    if path != "cublas":
-        _check_float32(path, x, y, s)
-    if path == "simt":
-        dense_simt.forward(layer, activation, x, y, s)
-        return
-    if path == "cublas":
+    if on_cublas(rows):
         dense_cublas.forward(layer, activation, x, y, s, precision, temps)
         return
-    kernel = _forward_kernel(activation, s is not None, precision, tile_config())
-    wp.launch_tiled(
-        kernel,
-        dim=_grid(rows, dims[1]),
-        inputs=[x, layer],
-        outputs=[y, s if s is not None else y],
-        block_dim=tile_config().block_dim,
-        device=x.device,
-    )
+    _check_float32(x, y, s)
+    dense_simt.forward(layer, activation, x, y, s)
 
 
 def dense_dual(
@@ -423,8 +190,8 @@ def dense_dual(
     y: wp.array2d[float],
     s: wp.array2d[float],
     t_out: wp.array2d[float],
-    precision: str = "float32",
-    backend: str = "tile",
+    *,
+    precision: str = "tf32",
     temps: Scratch | None = None,
 ) -> None:
     """Primal and tangent: ``y = act(z)``, ``s = act'(z)``, ``t_out = (t W^T) * s`` with
@@ -434,23 +201,11 @@ def dense_dual(
     _check(t, rows, dims[0], "t")
     for name, arr in (("y", y), ("s", s), ("t_out", t_out)):
         _check(arr, rows, dims[1], name)
-    path = _path(rows, backend)
-    if path != "cublas":
-        _check_float32(path, x, t, y, s, t_out)
-    if path == "simt":
-        dense_simt.dual(layer, activation, x, t, y, s, t_out)
-        return
-    if path == "cublas":
+    if on_cublas(rows):
         dense_cublas.dual(layer, activation, x, t, y, s, t_out, precision, temps)
         return
-    wp.launch_tiled(
-        _dual_kernel(activation, precision, tile_config()),
-        dim=_grid(rows, dims[1]),
-        inputs=[x, t, layer],
-        outputs=[y, s, t_out],
-        block_dim=tile_config().block_dim,
-        device=x.device,
-    )
+    _check_float32(x, t, y, s, t_out)
+    dense_simt.dual(layer, activation, x, t, y, s, t_out)
 
 
 def dense_reverse(
@@ -459,8 +214,8 @@ def dense_reverse(
     g: wp.array2d[float],
     g_out: wp.array2d[float],
     s: wp.array2d[float] | None = None,
-    precision: str = "float32",
-    backend: str = "tile",
+    *,
+    precision: str = "tf32",
     temps: Scratch | None = None,
 ) -> None:
     """Adjoint of one layer: ``g_out = (g W) * s`` (``* s`` only when ``s`` is given).
@@ -471,23 +226,11 @@ def dense_reverse(
     _check(g_out, rows, dims[0], "g_out")
     if s is not None:
         _check(s, rows, dims[0], "s")
-    path = _path(rows, backend)
-    if path != "cublas":
-        _check_float32(path, g, g_out, s)
-    if path == "simt":
-        dense_simt.reverse(layer, g, g_out, s)
-        return
-    if path == "cublas":
+    if on_cublas(rows):
         dense_cublas.reverse(layer, g, g_out, s, precision, temps)
         return
-    wp.launch_tiled(
-        _reverse_kernel(s is not None, precision, tile_config()),
-        dim=_grid(rows, dims[0]),
-        inputs=[g, layer, s if s is not None else g_out],
-        outputs=[g_out],
-        block_dim=tile_config().block_dim,
-        device=g.device,
-    )
+    _check_float32(g, g_out, s)
+    dense_simt.reverse(layer, g, g_out, s)
 
 
 class Scratch:
@@ -560,29 +303,29 @@ def mlp_forward(
     x: wp.array2d[float],
     y: wp.array2d[float],
     scratch: Scratch,
+    *,
     slots: tuple[int, int] = (0, 1),
-    precision: str = "float32",
-    backend: str = "tile",
+    precision: str = "tf32",
 ) -> None:
     """Evaluate a whole MLP on already standardised inputs ``x`` (P, in) into ``y`` (P, out).
 
     Hidden activations ping-pong between the two scratch buffers ``slots``, stored as
     :func:`hidden_dtype` says."""
-    h = mlp_features(net, x, scratch, slots, precision, backend)
+    h = mlp_features(net, x, scratch, slots=slots, precision=precision)
     dims = (net.dims[-2], net.dims[-1])
-    dense_forward(net.layers[-1], dims, "linear", h, y, precision=precision, backend=backend, temps=scratch)
+    dense_forward(net.layers[-1], dims, "linear", h, y, precision=precision, temps=scratch)
 
 
-def _hidden_layers(net: MLPWeights, x, scratch: Scratch, slots, precision: str, backend: str, first: int, stop: int):
+def _hidden_layers(net: MLPWeights, x, scratch: Scratch, slots, precision: str, first: int, stop: int):
     """Layers ``first .. stop - 1`` of ``net`` on ``x``, ping-ponging between scratch ``slots``."""
     rows = x.shape[0]
     h = x
-    dtype = hidden_dtype(precision, backend, rows)
+    dtype = hidden_dtype(precision, rows)
     for li in range(first, stop):
         layer = net.layers[li]
         dims = (net.dims[li], net.dims[li + 1])
         out = scratch.view(slots[li % 2], rows, dims[1], dtype)
-        dense_forward(layer, dims, net.activation, h, out, precision=precision, backend=backend, temps=scratch)
+        dense_forward(layer, dims, net.activation, h, out, precision=precision, temps=scratch)
         h = out
     return h
 
@@ -591,9 +334,9 @@ def mlp_features(
     net: MLPWeights,
     x: wp.array2d[float],
     scratch: Scratch,
+    *,
     slots: tuple[int, int] = (0, 1),
-    precision: str = "float32",
-    backend: str = "tile",
+    precision: str = "tf32",
     first: int = 0,
 ) -> wp.array2d[float]:
     """Every layer of ``net`` from ``first`` but the last on ``x`` (P, dims[first]): the network's
@@ -602,16 +345,16 @@ def mlp_features(
     activations (P, hidden) (``x`` itself when no layer runs), a view of scratch buffer
     ``slots[(L - 2) % 2]`` in :func:`hidden_dtype`, for a consumer that applies the last (linear)
     layer itself."""
-    return _hidden_layers(net, x, scratch, slots, precision, backend, first, len(net.layers) - 1)
+    return _hidden_layers(net, x, scratch, slots, precision, first, len(net.layers) - 1)
 
 
 def mlp_pending_features(
     net: MLPWeights,
     x: wp.array2d[float],
     scratch: Scratch,
+    *,
     slots: tuple[int, int] = (0, 1),
-    precision: str = "float32",
-    backend: str = "tile",
+    precision: str = "tf32",
     first: int = 0,
 ) -> tuple[wp.array2d, bool]:
     """:func:`mlp_features`, but where the last hidden layer ``L - 2`` runs on cuBLAS it stops at
@@ -622,9 +365,9 @@ def mlp_pending_features(
     elementwise launch and one pass over the activations fewer. Otherwise ``features`` are
     :func:`mlp_features`' activations and ``pending`` is False."""
     last = len(net.layers) - 2
-    if first > last or not on_cublas(x.shape[0], backend):
-        return mlp_features(net, x, scratch, slots, precision, backend, first), False
-    h = _hidden_layers(net, x, scratch, slots, precision, backend, first, last)
+    if first > last or not on_cublas(x.shape[0]):
+        return mlp_features(net, x, scratch, slots=slots, precision=precision, first=first), False
+    h = _hidden_layers(net, x, scratch, slots, precision, first, last)
     _check(h, x.shape[0], net.dims[last], "x")
     return dense_cublas.forward_product(net.layers[last], h, precision, temps=scratch), True
 

@@ -87,19 +87,18 @@ def torque_layer_pre(layer: SplitInputLayer, rows: int, device) -> wp.array2d[fl
 
 
 def torque_layer_state(
-    layer: SplitInputLayer, z: wp.array2d, pre: wp.array2d[float] | None, precision: str, backend: str, temps=None
+    layer: SplitInputLayer, z: wp.array2d, pre: wp.array2d[float] | None, *, precision: str = "tf32", temps=None
 ) -> tuple[wp.array2d, bool]:
     """The state part of ``layer`` over the states ``z`` (P, 36), for :func:`head_torque_layer`:
     where the product runs on cuBLAS, its bare product (the GEMM's buffer, half with ``float16``;
     :func:`~.dense_cublas.forward_product`), so that no elementwise launch adds the bias; else
     ``pre = z W_z^T + b`` into ``pre`` (:func:`torque_layer_pre`). Returns ``(state part,
     product)``."""
-    if on_cublas(z.shape[0], backend):
+    if on_cublas(z.shape[0]):
         return dense_cublas.forward_product(layer.state, z, precision, temps=temps), True
     if pre is None:
         raise ValueError("torque_layer_state: off cuBLAS the state part needs a torque_layer_pre buffer")
-    dense_forward(layer.state, (z.shape[1], layer.width), "linear", z, pre, precision=precision, backend=backend,
-                  temps=temps)  # fmt: skip
+    dense_forward(layer.state, (z.shape[1], layer.width), "linear", z, pre, precision=precision, temps=temps)
     return pre, False
 
 

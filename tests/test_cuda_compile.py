@@ -49,7 +49,7 @@ def overloads(tmp_path_factory):
     z[:, 2] = go1.NOMINAL_BASE_HEIGHT
     z[:, 6:18] = go1.DEFAULT_JOINT_POS
     for precision in ("tf32", "float16"):
-        cfg = dataclasses.replace(PlannerConfig(horizon=2), precision=precision, gemm="cublas", use_graph=False)
+        cfg = dataclasses.replace(PlannerConfig(horizon=2), precision=precision, use_graph=False)
         InverseDynamicsPlanner(nets, cfg, num_robots=1, device="cpu").plan(z)
     spec = importlib.util.spec_from_file_location("bench_eval_kernels", SCRIPT)
     script = importlib.util.module_from_spec(spec)

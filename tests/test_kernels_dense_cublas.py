@@ -67,13 +67,13 @@ def test_padded_products_match_reference_and_unpadded(precision, padding):
                 y, s, ty = (wp.zeros((rows, n_out), dtype=float, device=DEV) for _ in range(3))
                 yd = wp.zeros((rows, n_out), dtype=float, device=DEV)
                 gx = wp.zeros((rows, n_in), dtype=float, device=DEV)
-                dense_forward(w, (n_in, n_out), "tanh", xw, y, None, precision, "cublas", scratch)
+                dense_forward(w, (n_in, n_out), "tanh", xw, y, precision=precision, temps=scratch)
                 z = lin(x.float().double()).detach()
                 assert rel_err(y.numpy(), torch.tanh(z)) < TOL[precision], (n_in, n_out, rows, pad)
-                dense_dual(w, (n_in, n_out), "linear", xw, tw, yd, s, ty, precision, "cublas", scratch)
+                dense_dual(w, (n_in, n_out), "linear", xw, tw, yd, s, ty, precision=precision, temps=scratch)
                 assert rel_err(yd.numpy(), z) < TOL[precision]
                 assert rel_err(ty.numpy(), (t.float().double() @ lin.weight.T).detach()) < TOL[precision]
-                dense_reverse(w, (n_in, n_out), gw, gx, None, precision, "cublas", scratch)
+                dense_reverse(w, (n_in, n_out), gw, gx, precision=precision, temps=scratch)
                 ref = (g.float().double() @ lin.weight.float().double()).detach()
                 assert rel_err(gx.numpy(), ref) < TOL[precision]
             results[pad] = [a.numpy() for a in (y, yd, ty, gx)]  # the last inputs
@@ -94,7 +94,7 @@ def test_padded_weight_has_zero_margin(padding):
     rows = SMALL_BATCH_ROWS + 8
     x = wp.array(np.random.default_rng().standard_normal((rows, 18)).astype(np.float32), dtype=float, device=DEV)
     y = wp.zeros((rows, 171), dtype=float, device=DEV)
-    dense_forward(w, (18, 171), "linear", x, y, None, "float16", "cublas", scratch)
+    dense_forward(w, (18, 171), "linear", x, y, precision="float16", temps=scratch)
     wt = dense_cublas._PADDED_WEIGHTS[w.weight_t_h]
     assert tuple(wt.shape) == (24, 176)
     assert torch.equal(wt[:18, :171], wp.to_torch(w.weight_t_h))
@@ -115,13 +115,13 @@ def test_zero_padded_view_is_read_without_a_copy(padding):
     assert not buf.numpy()[:, n_out:].any()
     scratch = Scratch(1, 1, DEV)
     out = wp.zeros((rows, n_in), dtype=float, device=DEV)
-    dense_reverse(w, (n_in, n_out), view, out, None, "float16", "cublas", scratch)
+    dense_reverse(w, (n_in, n_out), view, out, precision="float16", temps=scratch)
     assert not [role for role, _ in scratch._torch if "to176" in role]
     ref = torch.as_tensor(g, dtype=torch.float64) @ lin.weight.detach().half().double()
     assert rel_err(out.numpy(), ref) < TOL["float16"]
     plain = wp.array(g, dtype=wp.float16, device=DEV)
     out2 = wp.zeros((rows, n_in), dtype=float, device=DEV)
-    dense_reverse(w, (n_in, n_out), plain, out2, None, "float16", "cublas", scratch)
+    dense_reverse(w, (n_in, n_out), plain, out2, precision="float16", temps=scratch)
     assert [role for role, _ in scratch._torch if "to176" in role]
     assert rel_err(out2.numpy(), out.numpy()) < 1e-6
     with pytest.raises(ValueError, match="aligned rows"):

@@ -1,5 +1,5 @@
 """Lagrangian dynamics kernels (:mod:`~pepc_warp.kernels.lagrangian`'s terms and inverse dynamics;
-:mod:`~pepc_warp.kernels.forward_dynamics`'s step where the models' code or the GEMM backends are
+:mod:`~pepc_warp.kernels.forward_dynamics`'s step where the models' code or the cuBLAS path is
 compared, the rest in ``test_kernels_forward_dynamics.py``) against an autodiff float64 reference
 (and the models' own code)."""
 
@@ -54,7 +54,7 @@ def test_inverse_dynamics_reads_the_callers_inputs(setup):
     q, qd = random_state(7)
     qdd = rounded(torch.randn(ROWS, 18, dtype=torch.float64) * 3.0)
     tau_ref = ref.inverse_dynamics(nets, q, qd, qdd).detach().numpy()
-    inputs = ws.point_inputs(ROWS, "float32", "tile")
+    inputs = ws.point_inputs(ROWS, "float32")
     for a in inputs:
         a.zero_()
     tau_zero = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), inputs_ready=True).numpy().copy()
@@ -113,10 +113,9 @@ def test_rejects_wrong_networks():
         warp_networks(bad, DEV)
 
 
-@pytest.mark.parametrize("backend", ["tile", "cublas"])
 @pytest.mark.parametrize("mass_kind", ["full", "diagonal"])
-def test_large_batches_on_each_gemm_backend(mass_kind, backend):
-    """Batches above the SIMT size run the tile GEMMs or cuBLAS; both match the reference."""
+def test_large_batches_on_cublas(mass_kind):
+    """Batches above the SIMT size run their products on cuBLAS and match the reference."""
     from pepc_warp.kernels.mlp import SMALL_BATCH_ROWS
 
     rows = SMALL_BATCH_ROWS + 31
@@ -127,11 +126,11 @@ def test_large_batches_on_each_gemm_backend(mass_kind, backend):
     q = rounded(0.5 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
     qd = rounded(torch.randn(rows, 18, generator=g, dtype=torch.float64))
     qdd = rounded(3.0 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
-    tau = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), backend=backend).numpy()
+    tau = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd)).numpy()
     assert rel_err(tau, ref.inverse_dynamics(n64, q, qd, qdd).detach()) < TOL
     u = rounded(torch.randn(rows, 12, generator=g, dtype=torch.float64))
     q_out, qd_out = wp.zeros((rows, 18), dtype=float, device=DEV), wp.zeros((rows, 18), dtype=float, device=DEV)
-    forward_step(ws, f32(q), f32(qd), f32(u), nets.dt, q_out, qd_out, backend=backend)
+    forward_step(ws, f32(q), f32(qd), f32(u), nets.dt, q_out, qd_out)
     q_ref, qd_ref = ref.forward_step(n64, q, qd, u)
     assert rel_err(q_out.numpy(), q_ref.detach()) < TOL
     assert rel_err(qd_out.numpy(), qd_ref.detach()) < TOL
@@ -152,8 +151,8 @@ def test_float16_cublas_terms_within_half_precision(mass_kind):
     qd = rounded(torch.randn(rows, 18, generator=g, dtype=torch.float64))
     qdd = rounded(3.0 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
     tau_ref = ref.inverse_dynamics(n64, q, qd, qdd).detach()
-    tau32 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), backend="cublas").numpy().copy()
-    tau16 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), precision="float16", backend="cublas").numpy()
+    tau32 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), precision="float32").numpy().copy()
+    tau16 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), precision="float16").numpy()
     assert rel_err(tau32, tau_ref) < TOL
     assert 1e-5 < rel_err(tau16, tau_ref) < 1e-2
 
@@ -173,9 +172,9 @@ def test_float16_survives_fast_joints():
     qd = rounded(300.0 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
     qdd = rounded(100.0 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
     tau_ref = ref.inverse_dynamics(n64, q, qd, qdd).detach()
-    tau32 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), backend="cublas").numpy().copy()
+    tau32 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), precision="float32").numpy().copy()
     scale = ws.gk_scale.numpy().copy()
-    tau16 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), precision="float16", backend="cublas").numpy()
+    tau16 = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), precision="float16").numpy()
     assert rel_err(tau32, tau_ref) < TOL
     assert np.isfinite(tau16).all() and rel_err(tau16, tau_ref) < 1e-2
     assert np.all(scale >= 1.0 + (qd.numpy() ** 2).sum(1) - 1e-3) and np.all(np.log2(scale) % 1 == 0)

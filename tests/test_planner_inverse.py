@@ -189,11 +189,10 @@ def rand_nets():
     return nets, warp_networks(nets, DEV)
 
 
-@pytest.mark.parametrize("gemm", ["tile", "cublas"])
-def test_returns_and_rollout_match_reference(rand_nets, gemm):
+def test_returns_and_rollout_match_reference(rand_nets):
     nets, wn = rand_nets
     z = states(2, seed=1)
-    planner = InverseDynamicsPlanner(wn, dataclasses.replace(SMALL, gemm=gemm), num_robots=2, device=DEV)
+    planner = InverseDynamicsPlanner(wn, SMALL, num_robots=2, device=DEV)
     planner.plan(z)
     n64 = nets.to(torch.float64)
     zt = torch.as_tensor(z, dtype=torch.float64)
@@ -397,7 +396,7 @@ def test_dense_pass_byte_count_by_hand():
 def test_cublas_evaluation_copies_no_operand(rand_nets, precision, monkeypatch):
     """On the cuBLAS path every GEMM operand of an evaluation is read where its kernel wrote it
     (network inputs, seeds and hidden values in 16-byte rows of the GEMM dtype): no rounding or
-    padding copy. Without padding the misaligned float16 operands are copied, as before."""
+    padding copy."""
     from pepc_warp.kernels import dense_cublas
 
     _, wn = rand_nets
@@ -411,22 +410,14 @@ def test_cublas_evaluation_copies_no_operand(rand_nets, precision, monkeypatch):
         return out
 
     monkeypatch.setattr(dense_cublas, "_operand", spy)
-    cfg = dataclasses.replace(SMALL, precision=precision, gemm="cublas")
-    for pad in (True, False):
-        dense_cublas.set_padding(pad)
-        try:
-            planner = InverseDynamicsPlanner(wn, cfg, num_robots=2, device=DEV)
-            assert planner.points > 64  # the cuBLAS path, not the small-batch SIMT kernels
-            planner.plan(states(2, seed=6))
-            copies.clear()
-            planner._evaluate()
-        finally:
-            dense_cublas.set_padding(True)
-        assert np.isfinite(planner.returns.numpy()).all()
-        if pad:
-            assert copies == []
-            if precision == "float16":  # the input layers' adjoints stay half, written by their GEMMs in place
-                for name in ("gk", "gv"):
-                    assert np.abs(planner._ws._padded_buffers[(name, wp.float16)].numpy()).max() > 0
-        elif precision == "float16":
-            assert copies  # the float32 inputs rounded to half, as before padding
+    cfg = dataclasses.replace(SMALL, precision=precision)
+    planner = InverseDynamicsPlanner(wn, cfg, num_robots=2, device=DEV)
+    assert planner.points > 64  # the cuBLAS path, not the small-batch SIMT kernels
+    planner.plan(states(2, seed=6))
+    copies.clear()
+    planner._evaluate()
+    assert np.isfinite(planner.returns.numpy()).all()
+    assert copies == []
+    if precision == "float16":  # the input layers' adjoints stay half, written by their GEMMs in place
+        for name in ("gk", "gv"):
+            assert np.abs(planner._ws._padded_buffers[(name, wp.float16)].numpy()).max() > 0

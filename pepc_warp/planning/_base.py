@@ -11,7 +11,7 @@ import warp as wp
 from pepc_warp.kernels import cem, dense_cublas, dreamer_grid, trajectory
 from pepc_warp.kernels.forward_dynamics import forward_step
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace
-from pepc_warp.kernels.mlp import Scratch, hidden_dtype, mlp_forward, padded_inputs
+from pepc_warp.kernels.mlp import Scratch, hidden_dtype, mlp_forward, on_cublas
 from pepc_warp.robots import go1
 
 from .config import PlannerConfig
@@ -20,11 +20,11 @@ from .networks import NZ, PlannerNetworks, WarpNetworks, warp_networks
 
 def network_inputs(rows: int, cols: int, config: PlannerConfig, device) -> wp.array2d:
     """Zero input buffer (rows, cols) of a network evaluated over ``rows`` points: float32, or on
-    the cuBLAS path (:func:`~pepc_warp.kernels.mlp.padded_inputs`) a zero-padded view in the
-    dtype of its hidden layers, which its first GEMM reads without a copy."""
-    if not padded_inputs(config.precision, config.gemm, rows):
+    the cuBLAS path (:func:`~pepc_warp.kernels.mlp.on_cublas`) a zero-padded view in the dtype of
+    its hidden layers, which its first GEMM reads without a copy."""
+    if not on_cublas(rows):
         return wp.zeros((rows, cols), dtype=float, device=device)
-    dtype = hidden_dtype(config.precision, config.gemm, rows)
+    dtype = hidden_dtype(config.precision, rows)
     buf = wp.zeros((rows, dense_cublas.aligned_width(cols, dtype)), dtype=dtype, device=device)
     return dense_cublas.zero_padded_view(buf, rows, cols)
 
@@ -193,15 +193,14 @@ class PlannerBase:
 
         def policy(k):  # a_k, its torques and the record of (q_k, a_k): beside the dynamics networks
             trajectory.state_inputs(self._rq, self._rqd, nets.policy.in_mean, nets.policy.in_std, self._rx)
-            mlp_forward(nets.policy, self._rx, self._ra, self._policy_scratch, precision=cfg.precision,
-                        backend=cfg.gemm)  # fmt: skip
+            mlp_forward(nets.policy, self._rx, self._ra, self._policy_scratch, precision=cfg.precision)
             trajectory.actuator_torques(self._ra, self._rq, self._rqd, self.q_default, self.torque_limit, cfg.kp,
                                         cfg.kd, go1.ACTION_SCALE, self._ru)  # fmt: skip
             trajectory.record_rollout(self._rq, self._ra, k - 1, k, self.q_rl, self.a_rl)  # q_rl[k-1] = q_k
 
         for k in range(cfg.horizon):
-            forward_step(self._small, self._rq, self._rqd, self._ru, self.dt, self._rq, self._rqd, cfg.precision,
-                         backend=cfg.gemm, beside=lambda k=k: policy(k))  # fmt: skip
+            forward_step(self._small, self._rq, self._rqd, self._ru, self.dt, self._rq, self._rqd,
+                         precision=cfg.precision, beside=lambda k=k: policy(k))  # fmt: skip
         trajectory.record_rollout(self._rq, self._ra, cfg.horizon - 1, -1, self.q_rl, self.a_rl)  # q_H
 
     def _rl_mean(self) -> wp.array3d[float]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from pepc_warp.kernels.mlp import GEMM_BACKENDS, PRECISIONS
+from pepc_warp.kernels.mlp import PRECISIONS
 from pepc_warp.kernels.returns import PENALTIES
 from pepc_warp.robots import go1
 
@@ -72,23 +72,11 @@ class PlannerConfig:
     kd: float = go1.DEFAULT_KD
     """Joint PD damping [N m s/rad]."""
     precision: str = "tf32"
-    """GEMM precision of the network layers: ``"float32"``, ``"tf32"`` (CUDA tensor cores; the
-    default: on an H100 its returns differ from float32 by 2e-5 of their spread with the same
-    elites, and the step is 1.2x faster) or ``"float16"`` (half operands on tensor cores, float32
-    sums and activations; with ``gemm="cublas"`` the hidden activations, tangents and adjoints are
-    stored in half between layers. On an H100 that step is 1.19x faster than TF32 at H=16, B=1 and
-    1.46x at H=8, B=4096, with returns within 1e-4 of TF32's spread and the same elites, on random
-    networks of the paper's size; on trained dynamics within 7e-3 with the same elites,
-    ``scripts/eval_planner_precision.py``). TF32 stays the default: states far outside the data (a
-    diverging Dreamer rollout) overflow half's range, 65504, where float32 stays finite; those
-    trajectories are discarded. On the CPU, TF32 computes float32; float16 on the cuBLAS path
-    rounds as on CUDA, the tile and SIMT kernels compute float32."""
-    gemm: str = "cublas"
-    """Who multiplies the network layers over the sampled points: ``"cublas"`` (cuBLAS through
-    PyTorch on Warp's stream, Warp epilogues, in the same CUDA graph; the default: 1.5x faster per
-    control step than the best tile shape at H=16, B=1 and 2x at B=4096 on an H100) or ``"tile"``
-    (Warp tile GEMMs, :class:`~pepc_warp.kernels.TileConfig`). Small batches (the Dreamer rollout
-    of a few robots) run Warp SIMT kernels either way."""
+    """Precision of the network layers' cuBLAS products (:data:`~pepc_warp.kernels.mlp.PRECISIONS`):
+    ``"float32"``, ``"tf32"`` (tensor cores on CUDA, float32 on the CPU) or ``"float16"`` (half
+    operands, products and hidden activations, float32 sums). TF32 is the default: float16 is
+    faster but overflows half's range on states far outside the data, where those trajectories are
+    discarded (measured: docs/planner_results.md). Small batches run float32 whatever this says."""
     dreamer_step: str = "auto"
     """How the Dreamer rollout advances: ``"grid"`` (the whole rollout of up to
     :data:`~pepc_warp.kernels.dreamer_grid.MAX_ROBOTS` robots in one launch, float32;
@@ -119,8 +107,6 @@ class PlannerConfig:
             raise ValueError(f"precision must be one of {PRECISIONS}")
         if self.dreamer_step not in DREAMER_STEPS:
             raise ValueError(f"dreamer_step must be one of {DREAMER_STEPS}")
-        if self.gemm not in GEMM_BACKENDS:
-            raise ValueError(f"gemm must be one of {GEMM_BACKENDS}")
         if not 0.0 <= self.momentum <= 1.0 or not 0.0 <= self.warm_start_alpha <= 1.0:
             raise ValueError("momentum and warm_start_alpha must lie in [0, 1]")
         if not self.torque_limit_weight >= 0.0 or self.torque_limit_weight == float("inf"):

@@ -78,12 +78,12 @@ class ForwardDynamicsPlanner(PlannerBase):
                 trajectory.reward_inputs(self._fq, self._fqd, self._fu, 0, k * bs, nets.reward.in_mean,
                                          nets.reward.in_std, self._x_reward, self._root)  # fmt: skip
                 mlp_forward(nets.reward, self._x_reward, self._reward[k * bs : (k + 1) * bs], self._reward_scratch,
-                            precision=cfg.precision, backend=cfg.gemm)  # fmt: skip
+                            precision=cfg.precision)  # fmt: skip
 
-            forward_step(self._ws, self._fq, self._fqd, self._fu, self.dt, self._fq, self._fqd, cfg.precision,
-                         backend=cfg.gemm, beside=reward)  # fmt: skip
+            forward_step(self._ws, self._fq, self._fqd, self._fu, self.dt, self._fq, self._fqd,
+                         precision=cfg.precision, beside=reward)  # fmt: skip
         trajectory.state_inputs(self._fq, self._fqd, nets.value.in_mean, nets.value.in_std, self._x_value)
-        mlp_forward(nets.value, self._x_value, self._value, self._ws.scratch, precision=cfg.precision, backend=cfg.gemm)
+        mlp_forward(nets.value, self._x_value, self._value, self._ws.scratch, precision=cfg.precision)
         returns.discounted_returns(self._reward, self._root, self._value, self.return_terms, self.returns)
 
     def _command(self) -> None:

@@ -66,12 +66,12 @@ class InverseDynamicsPlanner(PlannerBase):
         # differences write the reward's state columns and the value's terminal states
         self._x_reward_z = network_inputs(rows, NZ, cfg, dev)
         self._x_value = network_inputs(b * s, NZ, cfg, dev)
-        self._inputs = trajectory.PointInputs(self._ws.stats, self._ws.point_inputs(rows, cfg.precision, cfg.gemm),
+        self._inputs = trajectory.PointInputs(self._ws.stats, self._ws.point_inputs(rows, cfg.precision),
                                               nets.reward, self._x_reward_z, nets.value, self._x_value)  # fmt: skip
         # the reward's first layer, split: its state part beside the inverse dynamics, the torques' after
         self._reward_in = torque_layer.split_input_layer(nets.reward)
-        on_gemm = on_cublas(rows, cfg.gemm)  # there the state part stays a bare product (torque_layer_state)
-        self._reward_pre = None if on_gemm else torque_layer.torque_layer_pre(self._reward_in, rows, dev)
+        # on cuBLAS the state part stays a bare product (torque_layer_state)
+        self._reward_pre = None if on_cublas(rows) else torque_layer.torque_layer_pre(self._reward_in, rows, dev)
         self._reward_state = None  # (state part, whether it is a bare product), from the reward's stream
         self._cq, self._cqd, self._cqdd = zeros(b, NQ), zeros(b, NQ), zeros(b, NQ)
         self.root_cmd = zeros(b, NQ - NU)
@@ -107,20 +107,20 @@ class InverseDynamicsPlanner(PlannerBase):
                                       self._inputs, draw)  # fmt: skip
         with StreamBranch(self._reward_stream):
             self._reward_state = torque_layer.torque_layer_state(
-                self._reward_in, self._x_reward_z, self._reward_pre, cfg.precision, cfg.gemm, self._reward_temps
+                self._reward_in, self._x_reward_z, self._reward_pre, precision=cfg.precision, temps=self._reward_temps
             )
         with StreamBranch(self._value_stream):
             self._value_features = mlp_pending_features(nets.value, self._x_value, self._value_scratch,
-                                                 precision=cfg.precision, backend=cfg.gemm)  # fmt: skip
-        terms = inverse_terms(self._ws, self._q, self._qd, self._qdd, cfg.precision, cfg.gemm, inputs_ready=True)
+                                                        precision=cfg.precision)  # fmt: skip
+        terms = inverse_terms(self._ws, self._q, self._qd, self._qdd, precision=cfg.precision, inputs_ready=True)
         rows, scratch = self._q.shape[0], self._ws.scratch
         tau = self._ws.tau[:rows]
-        h0 = scratch.view(0, rows, self._reward_in.width, hidden_dtype(cfg.precision, cfg.gemm, rows))
+        h0 = scratch.view(0, rows, self._reward_in.width, hidden_dtype(cfg.precision, rows))
         _join(self.device, self._reward_stream)
         state, product = self._reward_state
         torque_layer.head_torque_layer(self._reward_in, state, terms, tau, h0, product=product)  # torques, layer 0
         reward_h, reward_pending = mlp_pending_features(nets.reward, h0, scratch, precision=cfg.precision,
-                                                        backend=cfg.gemm, first=1)  # fmt: skip
+                                                        first=1)  # fmt: skip
         _join(self.device, self._value_stream)
         value_h, value_pending = self._value_features
         returns.feature_returns(reward_h, nets.reward, value_h, nets.value, tau, self.return_terms, self.returns,
@@ -129,6 +129,6 @@ class InverseDynamicsPlanner(PlannerBase):
     def _command(self) -> None:
         cfg = self.config
         trajectory.first_point(self.mu, self.q0, self.qdot0, self.dt, self._cq, self._cqd, self._cqdd)
-        tau = inverse_dynamics(self._small, self._cq, self._cqd, self._cqdd, cfg.precision, cfg.gemm)
+        tau = inverse_dynamics(self._small, self._cq, self._cqd, self._cqdd, precision=cfg.precision)
         trajectory.inverse_command(self.mu, self.q0, self.qdot0, tau, cfg.kp, cfg.kd, cfg.command == "pd_inversion",
                                    self.target, self.u_cmd, self.root_cmd)  # fmt: skip
