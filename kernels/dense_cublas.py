@@ -1,28 +1,25 @@
 """The GEMMs of large-batch dense layers on cuBLAS (through PyTorch), with Warp epilogues.
 
-On an H100, cuBLAS runs the planner's 256 x 256 layer over 8480 rows in 8 us with float16
-operands and 20 us with TF32, against 62 us for the best Warp tile GEMM (float32; Warp's
-float16/TF32 tiles are no faster), measured side by side by ``scripts/bench_dense.py``. This
-module runs ``x @ W^T`` (or ``g @ W``) with ``torch.mm`` on Warp's current stream, so that the
-products land in the same CUDA graph as the Warp kernels around them, and leaves bias, activation
-and tangent scaling to the epilogue kernels of :mod:`.dense_epilogue`.
+cuBLAS multiplies the planner's layers several times faster than Warp's tile GEMMs (measured:
+docs/planner_results.md). This module runs ``x @ W^T`` (or ``g @ W``) with ``torch.mm`` on Warp's
+current stream, so that the products land in the same CUDA graph as the Warp kernels around them,
+and leaves bias, activation and tangent scaling to the epilogue kernels of :mod:`.dense_epilogue`.
+On the CPU the same code runs ``torch.mm`` on Warp's CPU arrays (zero-copy).
 
 With ``float16`` the products are half (cuBLAS sums in float32 and rounds the result) and hidden
 operands arrive and leave in half (:func:`~.mlp.hidden_dtype`), so no conversion pass runs between
 layers; float32 outputs are written from the half product.
 
 Widths that are not whole 16-byte rows (18 joint coordinates, the 171 mass-factor entries, value
-heads of 1) are padded (:data:`ALIGN_BYTES`, :func:`set_padding`): weights once, with zeros;
-operands either arrive as :func:`zero_padded_view` s (the planner's input kernels, seeds and unit
-seeds write them so, in the GEMM dtype) or are copied into zero-padded buffers. Measured on an
-H100 (``bench_planner.py --also-unpadded``, ``docs/results/planner_padding_h100.*``): 76.6 ->
-65.5 ms per control step at B = 4096, H = 8 and 3.11 -> 2.81 ms at B = 1, H = 16 (float16).
+heads of 1) are padded to :data:`ALIGN_BYTES`, which keeps cuBLAS on its fast kernels: weights
+once, with zeros; operands either arrive as :func:`zero_padded_view` s (the planner's input
+kernels, seeds and unit seeds write them so, in the GEMM dtype) or are copied into zero-padded
+buffers.
 
 Nothing is allocated while a graph is captured: the operand copies and products live in buffers
 of the caller's :class:`~.mlp.Scratch` (the planner's workspaces, freed with them), created on the
 first (eager) call; direct calls without one use a process-wide cache per (stream, role, shape,
-dtype). On the CPU the same code runs ``torch.mm`` on
-Warp's CPU arrays (zero-copy).
+dtype).
 """
 
 from __future__ import annotations
@@ -97,19 +94,7 @@ not a multiple of 16 bytes (the 18 joint coordinates, the 171 entries of the mas
 a value head) it falls back to CUTLASS ``align1``/``align2`` kernels, which the planner's kernel
 profile shows several times slower than its aligned ``nvjet`` kernels on the same rows."""
 
-_PADDING = [True]
 _PADDED_WEIGHTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def set_padding(on: bool) -> None:
-    """Pad misaligned GEMM widths to :data:`ALIGN_BYTES` (the default) or not, for the products
-    issued from now on; for benchmarks (a CUDA graph keeps the choice it was captured with)."""
-    _PADDING[0] = bool(on)
-
-
-def padding() -> bool:
-    """Whether misaligned GEMM widths are padded."""
-    return _PADDING[0]
 
 
 def aligned_width(n: int, dtype) -> int:
@@ -177,7 +162,7 @@ def _product(a: wp.array, b_full: wp.array, b_half: wp.array, precision: str, ro
     b = b_half if precision == "float16" else b_full
     k, n = b.shape
     op_dtype = torch.float16 if precision == "float16" else torch.float32
-    kp, np_ = (aligned_width(k, op_dtype), aligned_width(n, op_dtype)) if _PADDING[0] else (k, n)
+    kp, np_ = aligned_width(k, op_dtype), aligned_width(n, op_dtype)
     if out is not None and out.dtype == op_dtype and out.shape[1] != np_:
         np_ = n  # written in place: a padded product would need a copy into ``out``
     rows = a.shape[0]

@@ -33,22 +33,16 @@ def layer(n_in, n_out, seed):
     return net.layers[0], mlp_weights_from_torch(net, DEV).layers[0]
 
 
-@pytest.fixture
-def padding():
-    saved = dense_cublas.padding()
-    yield dense_cublas.set_padding
-    dense_cublas.set_padding(saved)
-
-
 def test_aligned_width():
     assert [dense_cublas.aligned_width(n, torch.float16) for n in (1, 8, 18, 171, 256)] == [8, 8, 24, 176, 256]
     assert [dense_cublas.aligned_width(n, torch.float32) for n in (1, 4, 18, 171)] == [4, 4, 20, 172]
 
 
 @pytest.mark.parametrize("precision", ["float32", "float16"])
-def test_padded_products_match_reference_and_unpadded(precision, padding):
-    """Forward, dual and adjoint over misaligned widths, padded and not, on fresh random inputs;
-    the rows shrink and grow between calls, so pad columns of reused buffers must stay zero."""
+def test_padded_products_match_reference(precision):
+    """Forward, dual and adjoint over misaligned widths on fresh random inputs; the rows shrink and
+    grow between calls, so pad columns of reused buffers must stay zero (a stale pad column would
+    move a result by O(1), far beyond the tolerance)."""
     seed = int(np.random.default_rng().integers(1 << 30))
     gen = torch.Generator().manual_seed(seed)
     for n_in, n_out in SHAPES:
@@ -58,37 +52,27 @@ def test_padded_products_match_reference_and_unpadded(precision, padding):
             [torch.randn(rows, n, dtype=torch.float64, generator=gen) for n in (n_in, n_in, n_out)]
             for rows in (SMALL_BATCH_ROWS + 40, SMALL_BATCH_ROWS + 3, SMALL_BATCH_ROWS + 40)
         ]
-        results = {}
-        for pad in (True, False):
-            padding(pad)
-            for x, t, g in inputs:
-                rows = x.shape[0]
-                xw, tw, gw = (wp.array(a.float().numpy(), dtype=float, device=DEV) for a in (x, t, g))
-                y, s, ty = (wp.zeros((rows, n_out), dtype=float, device=DEV) for _ in range(3))
-                yd = wp.zeros((rows, n_out), dtype=float, device=DEV)
-                gx = wp.zeros((rows, n_in), dtype=float, device=DEV)
-                dense_forward(w, (n_in, n_out), "tanh", xw, y, precision=precision, temps=scratch)
-                z = lin(x.float().double()).detach()
-                assert rel_err(y.numpy(), torch.tanh(z)) < TOL[precision], (n_in, n_out, rows, pad)
-                dense_dual(w, (n_in, n_out), "linear", xw, tw, yd, s, ty, precision=precision, temps=scratch)
-                assert rel_err(yd.numpy(), z) < TOL[precision]
-                assert rel_err(ty.numpy(), (t.float().double() @ lin.weight.T).detach()) < TOL[precision]
-                dense_reverse(w, (n_in, n_out), gw, gx, precision=precision, temps=scratch)
-                ref = (g.float().double() @ lin.weight.float().double()).detach()
-                assert rel_err(gx.numpy(), ref) < TOL[precision]
-            results[pad] = [a.numpy() for a in (y, yd, ty, gx)]  # the last inputs
-        # Padded and unpadded products sum in different orders, which in float32 alone moves a result
-        # by up to ~n_in ulps (1e-6 relative was seen at n_in = 256); a stale pad column would move it
-        # by O(1), so the products' own tolerance still tells the two apart.
-        for a, b in zip(results[True], results[False], strict=True):
-            assert rel_err(a, b) < TOL[precision], (n_in, n_out, seed)
+        for x, t, g in inputs:
+            rows = x.shape[0]
+            xw, tw, gw = (wp.array(a.float().numpy(), dtype=float, device=DEV) for a in (x, t, g))
+            y, s, ty = (wp.zeros((rows, n_out), dtype=float, device=DEV) for _ in range(3))
+            yd = wp.zeros((rows, n_out), dtype=float, device=DEV)
+            gx = wp.zeros((rows, n_in), dtype=float, device=DEV)
+            dense_forward(w, (n_in, n_out), "tanh", xw, y, precision=precision, temps=scratch)
+            z = lin(x.float().double()).detach()
+            assert rel_err(y.numpy(), torch.tanh(z)) < TOL[precision], (n_in, n_out, rows, seed)
+            dense_dual(w, (n_in, n_out), "linear", xw, tw, yd, s, ty, precision=precision, temps=scratch)
+            assert rel_err(yd.numpy(), z) < TOL[precision]
+            assert rel_err(ty.numpy(), (t.float().double() @ lin.weight.T).detach()) < TOL[precision]
+            dense_reverse(w, (n_in, n_out), gw, gx, precision=precision, temps=scratch)
+            ref = (g.float().double() @ lin.weight.float().double()).detach()
+            assert rel_err(gx.numpy(), ref) < TOL[precision]
         misaligned = n_in % 4 or n_out % 4 or (precision == "float16" and (n_in % 8 or n_out % 8))
         padded = [wt for wt in (w.weight_t, w.weight_t_h, w.weight, w.weight_h) if wt in dense_cublas._PADDED_WEIGHTS]
         assert bool(padded) == bool(misaligned), (n_in, n_out, precision)
 
 
-def test_padded_weight_has_zero_margin(padding):
-    padding(True)
+def test_padded_weight_has_zero_margin():
     _, w = layer(18, 171, seed=5)
     scratch = Scratch(1, 1, DEV)
     rows = SMALL_BATCH_ROWS + 8
@@ -101,10 +85,9 @@ def test_padded_weight_has_zero_margin(padding):
     assert not wt[18:].any() and not wt[:, 171:].any()
 
 
-def test_zero_padded_view_is_read_without_a_copy(padding):
+def test_zero_padded_view_is_read_without_a_copy():
     """A float16 seed in a zero_padded_view (as the Lagrangian workspace stores it) goes into the
     adjoint GEMM as is: same result as a plain array, and no padded copy is made."""
-    padding(True)
     rng = np.random.default_rng()
     rows, n_in, n_out = SMALL_BATCH_ROWS + 5, 256, 171
     lin, w = layer(n_in, n_out, seed=int(rng.integers(1000)))
