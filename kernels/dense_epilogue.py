@@ -1,28 +1,22 @@
 """Elementwise epilogues of the cuBLAS dense layers (:mod:`.dense_cublas`): bias, activation,
 activation derivative, tangent and adjoint scaling, over (rows, width) products.
 
-At the planner's large batches these passes set much of the time: at B = 4096 robots (524k
-trajectory points of 256 features) one float32 epilogue moves 1-2.7 GB. Launched over a 2D grid,
-every thread unravels its index with 64-bit divisions and a 2D address, which kept them at
-0.6-1.3 TB/s on an H200 (``scripts/bench_planner.py`` kernel profile). Here the operands are
-viewed as flat arrays: 16-byte vectors (``vec`` layout: ``vec4`` of float32 or ``vec8h`` of
-float16, one vector per operand and thread) when every operand has one dtype, the width is a
-whole number of vectors and every operand is contiguous and 16-byte aligned; else flat elements;
-the column of an element (its bias) is ``index % width`` in 32-bit integers. Strided operands (or
-more than 2^31 elements) take the 2D kernels. The choice is made per call on the host
-(:func:`layout`); every layout computes the same values.
+At the planner's large batches these passes set much of the time, and 2D-indexed kernels (64-bit
+index divisions, 2D addresses) leave them well short of the memory bandwidth (measured:
+docs/planner_results.md). So the operands are viewed as flat arrays: 16-byte vectors (``vec``
+layout: ``vec4`` of float32 or ``vec8h`` of float16, one vector per operand and thread) when every
+operand has one dtype, the width is a whole number of vectors and every operand is contiguous and
+16-byte aligned; else flat elements; the column of an element (its bias) is ``index % width`` in
+32-bit integers. Strided operands (or more than 2^31 elements) take the 2D kernels. The choice is
+made per call on the host (:func:`layout`); every layout computes the same values.
 
 Operands are float32 or float16 (the hidden activations, tangents and adjoints of float16 layers,
 :func:`~.mlp.hidden_dtype`), in any mix in the flat and 2D layouts; the arithmetic is float32 and
 each result is rounded once to its array's dtype. The bias is float32.
 
 Each vector is one 128-bit access (:func:`load_f4`, :func:`load_h8` and their stores): Warp
-aligns a vector type like its scalar, so a plain ``vec8h`` access compiles to eight 16-bit loads
-(PTX ``ld.global.u16``), which left the float16 epilogues no faster than float32 ones on an H100.
-
-Measured on an H200 (kernel profile of one B = 4096 planner step, Warp's activity timer): the
-forward, dual and scale epilogues took 79, 28 and 30 ms in the 2D layout and 40, 15 and 18 ms with
-float32 vectors. Derivatives reuse the activation's value where they can
+aligns a vector type like its scalar, so a plain ``vec8h`` access compiles to eight 16-bit loads.
+Derivatives reuse the activation's value where they can
 (:func:`~.activations.activate_grad_from`).
 """
 
@@ -446,20 +440,10 @@ LAYOUTS = ("vec", "flat", "2d")
 """Operand layouts of the epilogues, fastest first: 16-byte vectors (``vec4`` of float32 or
 ``vec8h`` of float16; every operand of one dtype), flat elements, or 2D indexing."""
 
-_FORCED = [None]
-
 _VEC_KERNELS = {
     wp.float32: (forward_epilogue_vec4_kernel, dual_epilogue_vec4_kernel, scale_epilogue_vec4_kernel, wp.vec4),
     wp.float16: (forward_epilogue_vec8h_kernel, dual_epilogue_vec8h_kernel, scale_epilogue_vec8h_kernel, vec8h),
 }
-
-
-def force_layout(name: str | None) -> None:
-    """Run every epilogue in layout ``name`` where its operands allow it (``None``: the fastest
-    they allow); for benchmarks and tests."""
-    if name is not None and name not in LAYOUTS:
-        raise ValueError(f"layout must be one of {LAYOUTS} or None, got {name!r}")
-    _FORCED[0] = name
 
 
 def _check_dtypes(*arrays: wp.array) -> None:
@@ -481,11 +465,18 @@ def layout(*arrays: wp.array) -> str:
         and cols % per_vec == 0
         and all(a.ptr % 16 == 0 for a in arrays if a.ptr)
     )
-    best = "vec" if aligned else "flat" if contiguous else "2d"
-    forced = _FORCED[0]
-    if forced is not None and LAYOUTS.index(forced) > LAYOUTS.index(best):
-        return forced
-    return best
+    return "vec" if aligned else "flat" if contiguous else "2d"
+
+
+def _pick(arrays, force: str | None) -> str:
+    """:func:`layout` of ``arrays``, or ``force`` where it is slower (every layout computes the
+    same values; the tests run each)."""
+    best = layout(*arrays)
+    if force is None:
+        return best
+    if force not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS} or None, got {force!r}")
+    return force if LAYOUTS.index(force) > LAYOUTS.index(best) else best
 
 
 def _vec_view(a: wp.array, vec_type) -> wp.array:
@@ -506,11 +497,12 @@ def _bias(kind: str, bias: wp.array, dtype) -> wp.array:
     return bias
 
 
-def forward_epilogue(z, bias, activation: str, y, s) -> None:
+def forward_epilogue(z, bias, activation: str, y, s, *, force: str | None = None) -> None:
     """``y = act(z + b)`` (and ``s = act'(z + b)`` when given) from the product ``z``; shapes
-    (rows, width), bias (width,) float32; ``z``, ``y`` and ``s`` float32 or float16 each."""
+    (rows, width), bias (width,) float32; ``z``, ``y`` and ``s`` float32 or float16 each.
+    ``force``: a slower layout of :data:`LAYOUTS` to run in (default: the fastest allowed)."""
     ops = [z, y] + ([s] if s is not None else [])
-    kind = layout(*ops)
+    kind = _pick(ops, force)
     args = (ACTIVATION_IDS[activation], int(s is not None))
     if kind == "2d":
         kernel, (zv, yv), bv = forward_epilogue_2d_kernel, (z, y), bias
@@ -522,9 +514,9 @@ def forward_epilogue(z, bias, activation: str, y, s) -> None:
     wp.launch(kernel, dim=zv.shape, inputs=[zv, bv, *args], outputs=[yv, sv], device=y.device)
 
 
-def dual_epilogue(z, zt, bias, activation: str, y, s, t_out) -> None:
+def dual_epilogue(z, zt, bias, activation: str, y, s, t_out, *, force: str | None = None) -> None:
     """``y = act(z + b)``, ``s = act'(z + b)``, ``t_out = zt * s``; shapes (rows, width)."""
-    kind = layout(z, zt, y, s, t_out)
+    kind = _pick((z, zt, y, s, t_out), force)
     if kind == "2d":
         kernel, ops, bv = dual_epilogue_2d_kernel, (z, zt, y, s, t_out), bias
     else:
@@ -534,11 +526,11 @@ def dual_epilogue(z, zt, bias, activation: str, y, s, t_out) -> None:
               outputs=list(ops[2:]), device=y.device)  # fmt: skip
 
 
-def dual_linear_epilogue(z, zt, bias, y, t_out) -> None:
+def dual_linear_epilogue(z, zt, bias, y, t_out, *, force: str | None = None) -> None:
     """The linear output layer's dual pass in one launch: ``y = z + b`` and ``t_out = zt``;
     shapes (rows, width), any mix of float32 and float16 (flat or 2D elements)."""
     _check_dtypes(z, zt, y, t_out)
-    if layout(z, zt, y, t_out) == "2d":
+    if _pick((z, zt, y, t_out), force) == "2d":
         wp.launch(dual_linear_2d_kernel, dim=z.shape, inputs=[z, zt, bias], outputs=[y, t_out], device=y.device)
         return
     ops = _views("flat", z, zt, y, t_out)
@@ -546,9 +538,9 @@ def dual_linear_epilogue(z, zt, bias, y, t_out) -> None:
               device=y.device)  # fmt: skip
 
 
-def scale_epilogue(z, s, g_out) -> None:
+def scale_epilogue(z, s, g_out, *, force: str | None = None) -> None:
     """``g_out = z * s``; shapes (rows, width)."""
-    kind = layout(z, s, g_out)
+    kind = _pick((z, s, g_out), force)
     if kind == "2d":
         kernel, ops = scale_epilogue_2d_kernel, (z, s, g_out)
     else:

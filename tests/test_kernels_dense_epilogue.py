@@ -27,12 +27,6 @@ def grad_of(activation, z: torch.Tensor) -> torch.Tensor:
     return z.grad
 
 
-@pytest.fixture
-def forced():
-    yield ep.force_layout
-    ep.force_layout(None)
-
-
 def test_layout_picks_the_fastest_allowed():
     a = wp.zeros((10, 256), dtype=float, device=DEV)
     b = wp.zeros((10, 171), dtype=float, device=DEV)
@@ -42,14 +36,13 @@ def test_layout_picks_the_fastest_allowed():
     assert ep.layout(wide[:, :256], wide[:, :256]) == "2d"  # strided rows
     assert ep.layout(a[1:], a[1:]) == "vec"  # offset by a whole 1 KB row: still aligned
     with pytest.raises(ValueError, match="layout"):
-        ep.force_layout("simd")
+        ep.scale_epilogue(a, a, a, force="simd")
 
 
 @pytest.mark.parametrize("layout", ep.LAYOUTS)
 @pytest.mark.parametrize("cols", [256, 171])
 @pytest.mark.parametrize("activation", ["tanh", "softplus", "elu"])
-def test_epilogues_match_torch(forced, layout, cols, activation):
-    forced(layout)
+def test_epilogues_match_torch(layout, cols, activation):
     rng = np.random.default_rng()
     rows = int(rng.integers(3, 40))
     z, zt, s_in = (rng.standard_normal((rows, cols)) * 2.0 for _ in range(3))
@@ -59,19 +52,19 @@ def test_epilogues_match_torch(forced, layout, cols, activation):
     s_ref = grad_of(activation, zb).numpy()
 
     y, s = (wp.zeros((rows, cols), dtype=float, device=DEV) for _ in range(2))
-    ep.forward_epilogue(arr(z), arr(bias), activation, y, s)
+    ep.forward_epilogue(arr(z), arr(bias), activation, y, s, force=layout)
     assert rel_err(y.numpy(), y_ref) < TOL and rel_err(s.numpy(), s_ref) < TOL
     y2 = wp.zeros((rows, cols), dtype=float, device=DEV)
-    ep.forward_epilogue(arr(z), arr(bias), activation, y2, None)
+    ep.forward_epilogue(arr(z), arr(bias), activation, y2, None, force=layout)
     assert rel_err(y2.numpy(), y_ref) < TOL
 
     y, s, t = (wp.zeros((rows, cols), dtype=float, device=DEV) for _ in range(3))
-    ep.dual_epilogue(arr(z), arr(zt), arr(bias), activation, y, s, t)
+    ep.dual_epilogue(arr(z), arr(zt), arr(bias), activation, y, s, t, force=layout)
     t_ref = zt.astype(np.float32) * s_ref
     assert rel_err(y.numpy(), y_ref) < TOL and rel_err(s.numpy(), s_ref) < TOL and rel_err(t.numpy(), t_ref) < TOL
 
     g = wp.zeros((rows, cols), dtype=float, device=DEV)
-    ep.scale_epilogue(arr(z), arr(s_in), g)
+    ep.scale_epilogue(arr(z), arr(s_in), g, force=layout)
     assert rel_err(g.numpy(), z.astype(np.float32) * s_in.astype(np.float32)) < TOL
 
 
@@ -93,10 +86,9 @@ def harr(x: np.ndarray) -> wp.array:
 
 @pytest.mark.parametrize("layout", ep.LAYOUTS)
 @pytest.mark.parametrize("cols", [256, 171])
-def test_half_storage_epilogues_match_torch(forced, layout, cols):
+def test_half_storage_epilogues_match_torch(layout, cols):
     """float16 operands (the hidden activations of float16 layers): float32 arithmetic on the
     half inputs, results rounded once to half (relative error within half's 2^-11)."""
-    forced(layout)
     rng = np.random.default_rng()
     rows = int(rng.integers(3, 40))
     z, zt, s_in = (rng.standard_normal((rows, cols)) * 2.0 for _ in range(3))
@@ -107,16 +99,16 @@ def test_half_storage_epilogues_match_torch(forced, layout, cols):
     half_tol = 2.0**-10
 
     y, s, t = (wp.zeros((rows, cols), dtype=wp.float16, device=DEV) for _ in range(3))
-    ep.forward_epilogue(harr(z), arr(bias), "tanh", y, s)
+    ep.forward_epilogue(harr(z), arr(bias), "tanh", y, s, force=layout)
     assert rel_err(y.numpy(), y_ref) < half_tol and rel_err(s.numpy(), s_ref) < half_tol
-    ep.dual_epilogue(harr(z), harr(zt), arr(bias), "tanh", y, s, t)
+    ep.dual_epilogue(harr(z), harr(zt), arr(bias), "tanh", y, s, t, force=layout)
     assert rel_err(y.numpy(), y_ref) < half_tol and rel_err(t.numpy(), zth.numpy() * s_ref) < half_tol
     g = wp.zeros((rows, cols), dtype=wp.float16, device=DEV)
-    ep.scale_epilogue(harr(z), harr(s_in), g)
+    ep.scale_epilogue(harr(z), harr(s_in), g, force=layout)
     assert rel_err(g.numpy(), (zh * sh).numpy()) < half_tol
     # the output layer: half product in, float32 out (no rounding of the result)
     y32 = wp.zeros((rows, cols), dtype=float, device=DEV)
-    ep.forward_epilogue(harr(z), arr(bias), "linear", y32, None)
+    ep.forward_epilogue(harr(z), arr(bias), "linear", y32, None, force=layout)
     assert rel_err(y32.numpy(), zb.numpy()) < TOL
     ep.cast(harr(zt), y32)
     assert np.array_equal(y32.numpy(), zth.numpy().astype(np.float32))
@@ -135,13 +127,12 @@ def test_half_layout_needs_one_dtype_and_16_byte_groups():
 
 
 @pytest.mark.parametrize("layout", ["flat", "2d"])
-def test_dual_linear_epilogue_adds_the_bias_and_copies_the_tangent(forced, layout):
-    forced(layout)
+def test_dual_linear_epilogue_adds_the_bias_and_copies_the_tangent(layout):
     rng = np.random.default_rng()
     rows, cols = int(rng.integers(3, 30)), 171
     z, zt, bias = rng.standard_normal((rows, cols)), rng.standard_normal((rows, cols)), rng.standard_normal(cols)
     y, t = (wp.zeros((rows, cols), dtype=float, device=DEV) for _ in range(2))
-    ep.dual_linear_epilogue(harr(z), harr(zt), arr(bias), y, t)  # half products, float32 outputs
+    ep.dual_linear_epilogue(harr(z), harr(zt), arr(bias), y, t, force=layout)  # half products, float32 outputs
     zh, zth = z.astype(np.float16).astype(np.float32), zt.astype(np.float16).astype(np.float32)
     assert rel_err(y.numpy(), zh + bias.astype(np.float32)) < TOL
     assert np.array_equal(t.numpy(), zth)
