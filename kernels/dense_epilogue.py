@@ -28,9 +28,6 @@ import warp as wp
 
 from .activations import ACTIVATION_IDS, activate, activate_grad_from
 
-VEC = 4
-"""Floats per vectorised element (one 128-bit load)."""
-
 _INT32_MAX = 2**31 - 1
 
 

@@ -19,14 +19,14 @@ outputs of any (robot, network):
   eq. 3, the record ``q_{k+1}`` and the next step's network inputs.
 
 ``M`` depends on ``q`` alone, so with *factor blocks* (``factor_ahead``; the CUDA default where
-they fit, see :data:`FACTOR_AHEAD_ON_CUDA`) the last ``B`` blocks build it and its inverse (tile Cholesky, then the
-solve against the identity) during the heads and adjoint phases: they arrive at those phases'
+they fit) the last ``B`` blocks build it and its inverse (tile Cholesky, then the solve against the
+identity) during the heads and adjoint phases: they arrive at those phases'
 barriers ahead (a counter per barrier) and take none of their items, and the solve waits on the
 robot's flag and multiplies by ``M^-1``.
 
 With ``L``-layer networks a step is ``2 L + 1`` phases (7 for [256, 256]): a barrier (an atomic
-counter, 0.4-1.1 us on an H100) instead of a launch per layer and network. What each warp does in
-a phase (layer, sizes, offsets) comes from a small table built on the host (:func:`~.dreamer_grid_phases.item_table`).
+counter) instead of a launch per layer and network. What each warp does in a phase (layer, sizes,
+offsets) comes from a small table built on the host (:func:`~.dreamer_grid_phases.item_table`).
 Values another block wrote are read from L2 (``ld.global.cg``), never from a possibly stale L1
 line. The grid must be resident at once (at most one block per SM is launched). On the CPU a block
 is one thread and the kernel is launched once per phase, so the same code runs without a barrier.
@@ -36,11 +36,7 @@ Here: the host side (weights, layout, grid size; :class:`GridDreamerRollout`), t
 launcher (:func:`grid_rollout`); the phases and the layout they share with the host are in
 :mod:`.dreamer_grid_phases`, the grid barriers, flags and L2 loads in :mod:`.grid_sync`.
 
-Measured on an H100 ([256, 256] networks, H = 16, ``scripts/bench_dreamer.py``,
-``docs/results/dreamer_grid_table_h100.*``): 1.03x / 1.38x / 1.47x the layer path at B = 1 / 16 /
-64. A forward or adjoint phase costs ~5 us at B = 1 (7 us before the item table) and the solve
-20 us (31 us with a one-warp shared-memory Cholesky), so most of the launches saved are spent
-again inside the phases.
+Faster than the layer path for a few robots on CUDA (measured: docs/planner_results.md).
 """
 
 from __future__ import annotations
@@ -71,21 +67,11 @@ from .lagrangian import NQ, NU, LagrangianWeights
 from .mlp import MLPWeights
 
 BLOCK_DIM = 256
-"""Threads per block on CUDA (the CPU runs a block as one thread): the fastest of 128 / 256 / 512 on
-an H100 at B = 1, 16 and 64."""
+"""Threads per block on CUDA (the CPU runs a block as one thread; measured: docs/planner_results.md)."""
 
 
 MAX_WIDTH = 512
 """Widest layer the grid rollout takes."""
-
-
-FACTOR_AHEAD_ON_CUDA = True
-"""Whether :class:`GridDreamerRollout` runs factor blocks ahead of the solve by default on CUDA
-(where :meth:`~GridDreamerRollout.factor_ahead_fits`). By measurement on an H100 (B = 1, H = 16,
-[256, 256]; ``dreamer_grid_factor_ahead_h100.txt``): the rollout 0.913 -> 0.737 ms, the solve phase
-19.4 -> 8.1 us, and the states after 16 steps within 2.1e-7 of float64's (as with the in-solve
-factor) at 1, 4 and 16 robots, the same bits in every repeat (``factor_ahead=False`` or
-``bench_dreamer.py --grid-factor-ahead off`` opts out)."""
 
 
 def supported(dynamics: LagrangianWeights, policy: MLPWeights, num_robots: int) -> bool:
@@ -123,8 +109,8 @@ class GridDreamerRollout:
             ``M^-1``) in blocks of its own while the heads and adjoint phases run, instead of in
             the solve (which then waits for it and multiplies by ``M^-1``): the factor blocks
             arrive at those phases' barriers ahead and skip their items. ``None`` (default): on
-            CUDA with :data:`FACTOR_AHEAD_ON_CUDA`, for a full mass when the grid has blocks to
-            spare (:meth:`factor_ahead_fits`); never on the CPU unless asked (the tests do).
+            CUDA for a full mass when the grid has blocks to spare (:meth:`factor_ahead_fits`;
+            measured: docs/planner_results.md); never on the CPU unless asked (the tests do).
     """
 
     def __init__(
@@ -182,7 +168,7 @@ class GridDreamerRollout:
         else:
             self.grid = self.num_robots
         if factor_ahead is None:
-            factor_ahead = self.device.is_cuda and FACTOR_AHEAD_ON_CUDA and m.full != 0 and self.factor_ahead_fits(nets)
+            factor_ahead = self.device.is_cuda and m.full != 0 and self.factor_ahead_fits(nets)
         self.factor_ahead = bool(factor_ahead) and m.full != 0
         """Whether factor blocks factor the mass matrices ahead of the solve."""
         m.ahead = self.num_robots if self.factor_ahead else 0
