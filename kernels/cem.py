@@ -123,8 +123,7 @@ def elite_rank_split_kernel(
 
 ELITE_LANES = 32
 """Threads sharing one robot's elite weights on CUDA (each weighs a strided slice of the elites,
-then the block sums them); 1 on the CPU. A single thread per robot walking its 60 elites twice
-took ~50 us per iteration on an H200 (``bench_planner.py --kernel-profile``, B = 1)."""
+then the block sums them; one thread walking them serially is latency-bound); 1 on the CPU."""
 
 
 @wp.func
@@ -513,9 +512,7 @@ SPLIT_BELOW = 1 << 14
 """Items (robot x sample for the rank, robot x step x coordinate for the refit) under which each
 gets :data:`ELITE_LANES` threads on CUDA: with fewer items than about one per eight CUDA cores of an
 H100 (132 SMs x 128), a thread per item leaves the GPU idle and its serial loop (over the S samples
-or the elites, a dependent load each) is the latency. At B = 1 (530 samples, 16 x 18 means) a
-thread per item took ~10 us (rank) and ~17 us (refit) per iteration on an H100 (CUPTI,
-``bench_planner.py --kernel-profile``)."""
+or the elites, a dependent load each) is the latency (measured: docs/planner_results.md)."""
 
 
 def split_lanes(items: int, device) -> int:

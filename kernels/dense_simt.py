@@ -1,13 +1,11 @@
 """Dense layers for small batches as plain SIMT kernels.
 
 A layer over a few rows (the Dreamer rollout and the command for a handful of robots) is
-latency-bound: a tile GEMM spends it in K-chunk loads and block barriers of tiles that are almost
-empty (measured on an H100: 15 us for one 256 x 256 row, ``scripts/bench_dense.py``), and one
-thread per output running the whole K loop waits on K dependent L2 loads (an H200: 15-42 us).
-Here one warp (:data:`SIMT_LANES` threads) owns each output element: every lane sums a strided,
-coalesced slice of the K products, the block reduces them (``wp.tile_sum``), and lane 0 adds the
-bias and applies the activation; a 256-wide layer spreads over 256 blocks. Sums are float32
-whatever the precision.
+latency-bound: a GEMM spends it on tiles that are almost empty, and one thread per output running
+the whole K loop waits on K dependent loads (measured: docs/planner_results.md). Here one warp
+(:data:`SIMT_LANES` threads) owns each output element: every lane sums a strided, coalesced slice
+of the K products, the block reduces them (``wp.tile_sum``), and lane 0 adds the bias and applies
+the activation; a 256-wide layer spreads over 256 blocks. Sums are float32 whatever the precision.
 """
 
 from __future__ import annotations

@@ -42,11 +42,9 @@ class PlannerConfig:
     torque_limit_weight: float = 0.0
     """Inverse planner: weight of the planned joint torques' excess over the motors' limits,
     ``sum_k sum_j max(|u_kj| - u_max_j, 0)`` subtracted from the return [return per N m]. 0 (the
-    paper) leaves it out. A learned inverse model can plan torques the PD cannot apply (``ours`` in
-    ``scripts/eval_tracking.py``: 58% beyond the limits); this steers the plan back into range
-    (there, at 10, 21% beyond, the PD inversion 1.7x closer in the joints and half the falls;
-    ``lnn_inverse``, in range anyway, about the same). The forward planner's torques come from the
-    clipped PD and never exceed the limits."""
+    paper) leaves it out. A learned inverse model can plan torques the PD cannot apply; this steers
+    the plan back into range (measured: docs/planner_results.md). The forward planner's torques
+    come from the clipped PD and never exceed the limits."""
     weighting: str = "elite"
     """``"elite"``: uniform refit over the top M_elite; ``"mppi"``: weights ``exp((R - R_best) / T)``
     over them."""
@@ -63,10 +61,9 @@ class PlannerConfig:
     """Make the first sample of each group its mean itself (no noise)."""
     command: str = "pd_inversion"
     """Inverse planner's applied joint target: ``"pd_inversion"`` (q + (u + Kd qdot)/Kp of the planned
-    torque) or ``"joint_position"`` (the planned angles q_1). In the simulator
-    (``scripts/eval_tracking.py``) the PD inversion tracks the plan better where the inverse model's
-    torques are right (``lnn_inverse``: 4.3x closer in the joints over 100 steps), the planned angles
-    once the planned torques leave the motors' range."""
+    torque) or ``"joint_position"`` (the planned angles q_1). The PD inversion tracks the plan better
+    where the inverse model's torques are right, the planned angles once the planned torques leave
+    the motors' range (measured: docs/planner_results.md)."""
     kp: float = go1.DEFAULT_KP
     """Joint PD stiffness [N m/rad] of the actuator model and the PD inversion."""
     kd: float = go1.DEFAULT_KD
