@@ -118,6 +118,7 @@ class GridDreamerRollout:
         dynamics: LagrangianWeights,
         policy: MLPWeights,
         num_robots: int,
+        *,
         q_default: wp.array,
         torque_limit: wp.array,
         kp: float,

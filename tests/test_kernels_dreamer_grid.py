@@ -72,12 +72,12 @@ def test_factor_blocks_ahead_match_the_solve_in_place(robots):
     nets = random_networks(hidden=(32, 24), mass_kind="full", seed=seed % 1000)
     wn = warp_networks(nets, DEV)
     qd, lim = (wp.array(a, dtype=float, device=DEV) for a in (go1.DEFAULT_JOINT_POS, go1.TORQUE_LIMIT))
+    pd = dict(q_default=qd, torque_limit=lim, kp=CFG.kp, kd=CFG.kd, action_scale=go1.ACTION_SCALE)
     z = states(robots, rng)
     q0, v0 = (wp.array(a, dtype=float, device=DEV) for a in (z[:, :NQ], z[:, NQ:]))
     out = {}
     for ahead in (False, True):
-        roll = dreamer_grid.GridDreamerRollout(wn.dynamics, wn.policy, robots, qd, lim, CFG.kp, CFG.kd,
-                                               go1.ACTION_SCALE, wn.dt, factor_ahead=ahead)  # fmt: skip
+        roll = dreamer_grid.GridDreamerRollout(wn.dynamics, wn.policy, robots, **pd, dt=wn.dt, factor_ahead=ahead)
         assert roll.factor_ahead == ahead and roll.grid == robots * (1 + ahead)  # one factor block per robot
         q, v = wp.zeros_like(q0), wp.zeros_like(v0)
         q_rl = wp.zeros((robots, CFG.horizon, NQ), dtype=float, device=DEV)
@@ -90,8 +90,7 @@ def test_factor_blocks_ahead_match_the_solve_in_place(robots):
     assert rel_err(out[True][1], a_ref.detach()) < TOL, f"seed {seed}"
     assert rel_err(out[True][0], out[False][0]) < TOL
     diag = warp_networks(random_networks(hidden=(16,), mass_kind="diagonal", seed=1), DEV)
-    roll = dreamer_grid.GridDreamerRollout(diag.dynamics, diag.policy, robots, qd, lim, CFG.kp, CFG.kd,
-                                           go1.ACTION_SCALE, diag.dt, factor_ahead=True)  # fmt: skip
+    roll = dreamer_grid.GridDreamerRollout(diag.dynamics, diag.policy, robots, **pd, dt=diag.dt, factor_ahead=True)
     assert not roll.factor_ahead
 
 
@@ -122,8 +121,10 @@ def test_grid_bad_input():
     assert not dreamer_grid.supported(wide.dynamics, wide.policy, 1)
     zeros = wp.zeros(NU, dtype=float, device=DEV)
     with pytest.raises(ValueError, match="block_dim"):
-        dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, 1, zeros, zeros, 1.0, 1.0, 1.0, 0.02, block_dim=48)
-    roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, 2, zeros, zeros, 20.0, 0.5, 0.25, 0.02)
+        dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, 1, q_default=zeros, torque_limit=zeros, kp=1.0,
+                                        kd=1.0, action_scale=1.0, dt=0.02, block_dim=48)  # fmt: skip
+    roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, 2, q_default=zeros, torque_limit=zeros, kp=20.0,
+                                           kd=0.5, action_scale=0.25, dt=0.02)  # fmt: skip
     q = wp.zeros((2, NQ), dtype=float, device=DEV)
     q_rl, a_rl = wp.zeros((2, 3, NQ), dtype=float, device=DEV), wp.zeros((2, 3, NU), dtype=float, device=DEV)
     with pytest.raises(ValueError, match="qdot0 must have shape"):

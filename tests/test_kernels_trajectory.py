@@ -125,8 +125,9 @@ def test_actuator_matches_reference():
     q = rng.standard_normal((n, 18)).astype(np.float32)
     qd = (5 * rng.standard_normal((n, 18))).astype(np.float32)
     u = wp.zeros((n, 12), dtype=float, device=DEV)
-    trajectory.actuator_torques(warr(a), warr(q), warr(qd), warr(go1.DEFAULT_JOINT_POS), warr(go1.TORQUE_LIMIT),
-                                go1.DEFAULT_KP, go1.DEFAULT_KD, go1.ACTION_SCALE, u)  # fmt: skip
+    trajectory.actuator_torques(warr(a), warr(q), warr(qd), q_default=warr(go1.DEFAULT_JOINT_POS),
+                                limit=warr(go1.TORQUE_LIMIT), kp=go1.DEFAULT_KP, kd=go1.DEFAULT_KD,
+                                scale=go1.ACTION_SCALE, u=u)  # fmt: skip
     t = [torch.as_tensor(x, dtype=torch.float64) for x in (a, q, qd)]
     u_ref = ref.actuator(*t)
     assert rel_err(u.numpy(), u_ref) < TOL

@@ -102,9 +102,17 @@ class PlannerBase:
         if cfg.dreamer_step == "grid" or (
             cfg.dreamer_step == "auto" and dreamer_grid.use_grid(networks.dynamics, networks.policy, b, dev)
         ):
-            self._grid = dreamer_grid.GridDreamerRollout(networks.dynamics, networks.policy, b, self.q_default,
-                                                         self.torque_limit, cfg.kp, cfg.kd, go1.ACTION_SCALE,
-                                                         networks.dt)  # fmt: skip
+            self._grid = dreamer_grid.GridDreamerRollout(
+                networks.dynamics,
+                networks.policy,
+                b,
+                q_default=self.q_default,
+                torque_limit=self.torque_limit,
+                kp=cfg.kp,
+                kd=cfg.kd,
+                action_scale=go1.ACTION_SCALE,
+                dt=networks.dt,
+            )
         self._graph = None
         self._steps = 0
 
@@ -170,10 +178,10 @@ class PlannerBase:
             self.sigma_prev,
             self._rl_mean(),
             self.has_prev,
-            cfg.warm_start_alpha,
-            cfg.sigma_rl,
-            self.mu,
-            self.sigma,
+            alpha=cfg.warm_start_alpha,
+            sigma_rl=cfg.sigma_rl,
+            mu=self.mu,
+            sigma=self.sigma,
         )
         for it in range(cfg.iterations):
             self._sample_and_evaluate(self._draw(it))
@@ -194,8 +202,9 @@ class PlannerBase:
         def policy(k):  # a_k, its torques and the record of (q_k, a_k): beside the dynamics networks
             trajectory.state_inputs(self._rq, self._rqd, nets.policy.in_mean, nets.policy.in_std, self._rx)
             mlp_forward(nets.policy, self._rx, self._ra, self._policy_scratch, precision=cfg.precision)
-            trajectory.actuator_torques(self._ra, self._rq, self._rqd, self.q_default, self.torque_limit, cfg.kp,
-                                        cfg.kd, go1.ACTION_SCALE, self._ru)  # fmt: skip
+            trajectory.actuator_torques(self._ra, self._rq, self._rqd, q_default=self.q_default,
+                                        limit=self.torque_limit, kp=cfg.kp, kd=cfg.kd, scale=go1.ACTION_SCALE,
+                                        u=self._ru)  # fmt: skip
             trajectory.record_rollout(self._rq, self._ra, k - 1, k, self.q_rl, self.a_rl)  # q_rl[k-1] = q_k
 
         for k in range(cfg.horizon):
@@ -211,15 +220,17 @@ class PlannerBase:
         """The elites of iteration ``iteration``'s returns, their weights and the refit of (mu, sigma)."""
         cfg = self.config
         cem.rank_elites(self.returns, iteration, self.elite, self.best)
-        fit = cem.RefitSettings(cfg.temperature, cfg.weighting == "mppi", cfg.momentum, cfg.sigma_min, cfg.sigma_max)
+        fit = cem.RefitSettings(temperature=cfg.temperature, mppi=cfg.weighting == "mppi", momentum=cfg.momentum,
+                                sigma_min=cfg.sigma_min, sigma_max=cfg.sigma_max)  # fmt: skip
         cem.refit_elites(self.samples, self.returns, self.elite, fit, self.weights, self.mu, self.sigma)
 
     def _draw(self, iteration: int) -> cem.GaussianDraw:
         """The samples of CEM iteration ``iteration``: around ``mu`` and the RL rollout, from the
         seed plus ``iteration`` (the seed advances once per control step)."""
         cfg = self.config
-        return cem.gaussian_draw(self.seed, self.mu, self.sigma, self._rl_mean(), cfg.sigma_rl, cfg.samples,
-                                 cfg.include_means, self.samples.shape[1], seed_offset=iteration)  # fmt: skip
+        return cem.gaussian_draw(self.seed, self.mu, self.sigma, self._rl_mean(), sigma_rl=cfg.sigma_rl,
+                                 n_main=cfg.samples, include_mean=cfg.include_means, n_samples=self.samples.shape[1],
+                                 seed_offset=iteration)  # fmt: skip
 
     def _sample_and_evaluate(self, draw: cem.GaussianDraw) -> None:
         """Draw ``self.samples`` and their ``self.returns`` (a planner may draw them inside its

@@ -71,8 +71,9 @@ class ForwardDynamicsPlanner(PlannerBase):
         bs = b * s
         trajectory.broadcast_state(self.q0, self.qdot0, s, self._fq, self._fqd)
         for k in range(h):
-            trajectory.sampled_actuator_torques(self.samples, k, self._fq, self._fqd, self.q_default, self.torque_limit,
-                                                cfg.kp, cfg.kd, go1.ACTION_SCALE, self._fu)  # fmt: skip
+            trajectory.sampled_actuator_torques(self.samples, k, self._fq, self._fqd, q_default=self.q_default,
+                                                limit=self.torque_limit, kp=cfg.kp, kd=cfg.kd,
+                                                scale=go1.ACTION_SCALE, u=self._fu)  # fmt: skip
 
             def reward(k=k):  # r(z_k, u_k), beside the dynamics networks of the same step
                 trajectory.reward_inputs(self._fq, self._fqd, self._fu, 0, k * bs, nets.reward.in_mean,
@@ -88,5 +89,6 @@ class ForwardDynamicsPlanner(PlannerBase):
 
     def _command(self) -> None:
         cfg = self.config
-        trajectory.forward_command(self.mu, self.q0, self.qdot0, self.q_default, self.torque_limit, cfg.kp, cfg.kd,
-                                   go1.ACTION_SCALE, self.target, self.u_cmd)  # fmt: skip
+        trajectory.forward_command(self.mu, self.q0, self.qdot0, q_default=self.q_default, limit=self.torque_limit,
+                                   kp=cfg.kp, kd=cfg.kd, scale=go1.ACTION_SCALE, target=self.target,
+                                   u=self.u_cmd)  # fmt: skip

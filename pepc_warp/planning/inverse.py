@@ -66,8 +66,14 @@ class InverseDynamicsPlanner(PlannerBase):
         # differences write the reward's state columns and the value's terminal states
         self._x_reward_z = network_inputs(rows, NZ, cfg, dev)
         self._x_value = network_inputs(b * s, NZ, cfg, dev)
-        self._inputs = trajectory.PointInputs(self._ws.stats, self._ws.point_inputs(rows, cfg.precision),
-                                              nets.reward, self._x_reward_z, nets.value, self._x_value)  # fmt: skip
+        self._inputs = trajectory.PointInputs(
+            stats=self._ws.stats,
+            lagrangian=self._ws.point_inputs(rows, cfg.precision),
+            reward=nets.reward,
+            reward_z=self._x_reward_z,
+            value=nets.value,
+            value_x=self._x_value,
+        )
         # the reward's first layer, split: its state part beside the inverse dynamics, the torques' after
         self._reward_in = torque_layer.split_input_layer(nets.reward)
         # on cuBLAS the state part stays a bare product (torque_layer_state)
@@ -130,5 +136,6 @@ class InverseDynamicsPlanner(PlannerBase):
         cfg = self.config
         trajectory.first_point(self.mu, self.q0, self.qdot0, self.dt, self._cq, self._cqd, self._cqdd)
         tau = inverse_dynamics(self._small, self._cq, self._cqd, self._cqdd, precision=cfg.precision)
-        trajectory.inverse_command(self.mu, self.q0, self.qdot0, tau, cfg.kp, cfg.kd, cfg.command == "pd_inversion",
-                                   self.target, self.u_cmd, self.root_cmd)  # fmt: skip
+        trajectory.inverse_command(self.mu, self.q0, self.qdot0, tau, kp=cfg.kp, kd=cfg.kd,
+                                   pd_inversion=cfg.command == "pd_inversion", target=self.target, u=self.u_cmd,
+                                   root=self.root_cmd)  # fmt: skip
