@@ -21,7 +21,7 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
 - :mod:`.returns`: discounted returns with the root-force penalty (with the reward and value heads).
 """
 
-from .cem import refit, sample, select_elites, shift, warm_start
+from .cem import rank_elites, refit, refit_elites, sample, shift, warm_start
 from .dreamer_grid import GridDreamerRollout, grid_rollout
 from .forward_dynamics import forward_solve, forward_step
 from .lagrangian import (
@@ -104,11 +104,12 @@ __all__ = [
     "mlp_pending_features",
     "mlp_weights_from_torch",
     "record_rollout",
+    "rank_elites",
     "refit",
+    "refit_elites",
     "reward_inputs",
     "sample",
     "sampled_actuator_torques",
-    "select_elites",
     "shift",
     "split_input_layer",
     "split_state",

@@ -190,42 +190,6 @@ def refit_kernel(
 
 
 @wp.kernel(enable_backward=False)
-def refit_split_kernel(
-    samples_in: wp.array4d[float],
-    elite_in: wp.array2d[int],
-    weights_in: wp.array2d[float],
-    momentum: float,
-    sigma_min: float,
-    sigma_max: float,
-    lanes: int,
-    # outputs
-    mu_out: wp.array3d[float],
-    sigma_out: wp.array3d[float],
-):
-    """:func:`refit_kernel` with ``lanes`` threads (one block) per (robot, step, coordinate), each
-    summing a strided slice of the elites."""
-    b, k, d, lane = wp.tid()
-    n_e = elite_in.shape[1]
-    part = wp.float32(0.0)
-    e = lane
-    while e < n_e:
-        part += weights_in[b, e] * samples_in[b, elite_in[b, e], k, d]
-        e += lanes
-    m = wp.tile_extract(wp.tile_sum(wp.tile(part)), 0)
-    part = wp.float32(0.0)
-    e = lane
-    while e < n_e:
-        x = samples_in[b, elite_in[b, e], k, d] - m
-        part += weights_in[b, e] * x * x
-        e += lanes
-    var = wp.tile_extract(wp.tile_sum(wp.tile(part)), 0)
-    if lane == 0:
-        mu_out[b, k, d] = momentum * m + (1.0 - momentum) * mu_out[b, k, d]
-        sig = momentum * wp.sqrt(var) + (1.0 - momentum) * sigma_out[b, k, d]
-        sigma_out[b, k, d] = wp.clamp(sig, sigma_min, sigma_max)
-
-
-@wp.kernel(enable_backward=False)
 def refit_elites_split_kernel(
     samples_in: wp.array4d[float],
     returns_in: wp.array2d[float],
@@ -241,8 +205,9 @@ def refit_elites_split_kernel(
     mu_out: wp.array3d[float],
     sigma_out: wp.array3d[float],
 ):
-    """:func:`elite_weights_kernel` and :func:`refit_split_kernel` in one launch: each block of
-    ``lanes`` threads per (robot, step, coordinate) weighs the elites itself (the same sums in the
+    """:func:`elite_weights_kernel` and :func:`refit_kernel` in one launch, with ``lanes`` threads
+    (one block) per (robot, step, coordinate) each summing a strided slice of the elites: each block
+    weighs the elites itself (the same sums in the
     same order as the weights kernel with as many lanes), the first block of each robot writes the
     weights."""
     b, k, d, lane = wp.tid()
@@ -428,21 +393,6 @@ def elite_weights(
               device=returns.device)  # fmt: skip
 
 
-def select_elites(
-    returns: wp.array2d[float],
-    iteration: int,
-    temperature: float,
-    mppi: bool,
-    elite: wp.array2d[int],
-    weights: wp.array2d[float],
-    best: wp.array2d[float],
-    split: int | None = None,
-) -> None:
-    """:func:`rank_elites`, then :func:`elite_weights`."""
-    rank_elites(returns, iteration, elite, best, split)
-    elite_weights(returns, elite, temperature, mppi, weights)
-
-
 def refit(
     samples: wp.array4d[float],
     elite: wp.array2d[int],
@@ -452,18 +402,12 @@ def refit(
     sigma_max: float,
     mu: wp.array3d[float],
     sigma: wp.array3d[float],
-    split: int | None = None,
 ) -> None:
-    """Blend the elites' weighted Gaussian into (mu, sigma), in place. ``split``: lanes per
-    (robot, step, coordinate) (0: a thread each; default :func:`split_lanes`)."""
-    lanes = split_lanes(mu.size, mu.device) if split is None else int(split)
-    args = [samples, elite, weights, float(momentum), float(sigma_min), float(sigma_max)]
-    if lanes > 0:
-        b, h, d = mu.shape
-        wp.launch(refit_split_kernel, dim=(b, h, d, lanes), inputs=[*args, lanes], outputs=[mu, sigma],
-                  block_dim=lanes, device=mu.device)  # fmt: skip
-    else:
-        wp.launch(refit_kernel, dim=mu.shape, inputs=args, outputs=[mu, sigma], device=mu.device)
+    """Blend the elites' weighted Gaussian into (mu, sigma), in place, a thread per (robot, step,
+    coordinate)."""
+    wp.launch(refit_kernel, dim=mu.shape,
+              inputs=[samples, elite, weights, float(momentum), float(sigma_min), float(sigma_max)],
+              outputs=[mu, sigma], device=mu.device)  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -497,7 +441,7 @@ def refit_elites(
     lanes = split_lanes(mu.size, mu.device) if split is None else int(split)
     if lanes == 0:
         elite_weights(returns, elite, fit.temperature, fit.mppi, weights)
-        refit(samples, elite, weights, fit.momentum, fit.sigma_min, fit.sigma_max, mu, sigma, split=0)
+        refit(samples, elite, weights, fit.momentum, fit.sigma_min, fit.sigma_max, mu, sigma)
         return
     if weights.shape != elite.shape:
         raise ValueError(f"weights must have the elites' shape {elite.shape}, got {weights.shape}")

@@ -56,6 +56,7 @@ def test_sample_statistics_and_groups():
 @pytest.mark.parametrize("split", [0, 1], ids=["thread_per_item", "split_lanes"])
 @pytest.mark.parametrize("mppi", [False, True])
 def test_elites_and_refit_match_torch(mppi, split):
+    """The rank (a thread per sample or split lanes), the weights and the plain refit against torch."""
     rng = np.random.default_rng(1)
     b, s, h, d, e = 3, 47, 4, 6, 9
     returns = rng.standard_normal((b, s)).astype(np.float32)
@@ -67,7 +68,8 @@ def test_elites_and_refit_match_torch(mppi, split):
     weights = wp.zeros((b, e), dtype=float, device=DEV)
     best = wp.zeros((b, 2), dtype=float, device=DEV)
     temp = 0.7
-    cem.select_elites(warr(returns), 1, temp, mppi, elite, weights, best, split=split)
+    cem.rank_elites(warr(returns), 1, elite, best, split=split)
+    cem.elite_weights(warr(returns), elite, temp, mppi, weights)
     r64 = torch.as_tensor(returns, dtype=torch.float64)
     top_r, top_i = torch.sort(r64, dim=1, descending=True, stable=True)
     top_r, top_i = top_r[:, :e], top_i[:, :e]
@@ -77,7 +79,7 @@ def test_elites_and_refit_match_torch(mppi, split):
     assert rel_err(weights.numpy(), w) < TOL
     mu, sig = warr(mu0), warr(sig0)
     beta = 0.8
-    cem.refit(warr(samples), elite, weights, beta, 0.25, 0.9, mu, sig, split=split)
+    cem.refit(warr(samples), elite, weights, beta, 0.25, 0.9, mu, sig)
     x = torch.as_tensor(samples, dtype=torch.float64)
     el = torch.gather(x, 1, top_i[:, :, None, None].expand(-1, -1, h, d))
     wb = w[:, :, None, None]
@@ -107,7 +109,7 @@ def test_refit_elites_in_one_launch_equals_weights_then_refit(mppi):
         weights, mu, sig = wp.zeros((b, e), dtype=float, device=DEV), warr(mu0), warr(sig0)
         if path == "two":
             cem.elite_weights(returns, elite, fit.temperature, fit.mppi, weights)
-            cem.refit(samples, elite, weights, fit.momentum, fit.sigma_min, fit.sigma_max, mu, sig, split=1)
+            cem.refit(samples, elite, weights, fit.momentum, fit.sigma_min, fit.sigma_max, mu, sig)
         else:
             cem.refit_elites(samples, returns, elite, fit, weights, mu, sig, split=1 if path == "fused" else 0)
         out[path] = [a.numpy() for a in (weights, mu, sig)]
