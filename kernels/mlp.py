@@ -76,6 +76,19 @@ class MLPWeights:
         return max(self.dims[1:-1]) if len(self.dims) > 2 else 1
 
 
+def dense_layer(weight: np.ndarray, bias: wp.array, device=None) -> DenseLayer:
+    """A :class:`DenseLayer` of ``weight`` (out, in) and the float32 array ``bias`` (out,), with the
+    transposed and half copies of the weight."""
+    w = np.ascontiguousarray(weight, dtype=np.float32)
+    layer = DenseLayer()
+    layer.weight = wp.array(w, dtype=float, device=device)
+    layer.weight_t = wp.array(np.ascontiguousarray(w.T), dtype=float, device=device)
+    layer.bias = bias
+    layer.weight_h = wp.array(w.astype(np.float16), dtype=wp.float16, device=device)
+    layer.weight_t_h = wp.array(np.ascontiguousarray(w.T).astype(np.float16), dtype=wp.float16, device=device)
+    return layer
+
+
 def mlp_weights_from_torch(mlp, device=None) -> MLPWeights:
     """Copy an :class:`pepc_warp.models.mlp.MLP` (or anything with ``layers``, ``activation``,
     ``in_mean`` and ``in_std``) into Warp arrays on ``device``, as float32."""
@@ -84,13 +97,7 @@ def mlp_weights_from_torch(mlp, device=None) -> MLPWeights:
     for lin in mlp.layers:
         w = lin.weight.detach().cpu().double().numpy().astype(np.float32)
         b = lin.bias.detach().cpu().double().numpy().astype(np.float32)
-        layer = DenseLayer()
-        layer.weight = wp.array(np.ascontiguousarray(w), dtype=float, device=device)
-        layer.weight_t = wp.array(np.ascontiguousarray(w.T), dtype=float, device=device)
-        layer.bias = wp.array(b, dtype=float, device=device)
-        layer.weight_h = wp.array(np.ascontiguousarray(w).astype(np.float16), dtype=wp.float16, device=device)
-        layer.weight_t_h = wp.array(np.ascontiguousarray(w.T).astype(np.float16), dtype=wp.float16, device=device)
-        layers.append(layer)
+        layers.append(dense_layer(w, wp.array(b, dtype=float, device=device), device))
         if not dims:
             dims.append(w.shape[1])
         elif dims[-1] != w.shape[1]:

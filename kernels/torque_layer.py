@@ -16,7 +16,7 @@ from . import dense_cublas
 from .activations import ACTIVATION_IDS, activate
 from .block_mlp import block_sync
 from .lagrangian import NQ, NROOT, NU, InputStats, head_torque, inverse_head_kernel
-from .mlp import DenseLayer, MLPWeights, dense_forward, on_cublas
+from .mlp import DenseLayer, MLPWeights, dense_forward, dense_layer, on_cublas
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,17 +56,10 @@ def split_input_layer(net: MLPWeights, n_state: int = 2 * NQ) -> SplitInputLayer
     w_u[:, :width] = (w[:, n_state:] / std).T
     shift = np.zeros(4 * cols)
     shift[:width] = -(w[:, n_state:] @ (mean / std))
-    ws = w[:, :n_state].astype(np.float32)
     bias4 = np.zeros(4 * cols, dtype=np.float32)
     bias4[:width] = layer.bias.numpy()
-    state = DenseLayer()
-    state.weight = wp.array(np.ascontiguousarray(ws), dtype=float, device=dev)
-    state.weight_t = wp.array(np.ascontiguousarray(ws.T), dtype=float, device=dev)
-    state.bias = layer.bias
-    state.weight_h = wp.array(np.ascontiguousarray(ws).astype(np.float16), dtype=wp.float16, device=dev)
-    state.weight_t_h = wp.array(np.ascontiguousarray(ws.T).astype(np.float16), dtype=wp.float16, device=dev)
     return SplitInputLayer(
-        state=state,
+        state=dense_layer(w[:, :n_state], layer.bias, dev),
         w_u=wp.array(w_u.reshape(NU, cols, 4).astype(np.float32), dtype=wp.vec4, device=dev),
         shift=wp.array(shift.reshape(cols, 4).astype(np.float32), dtype=wp.vec4, device=dev),
         width=width,

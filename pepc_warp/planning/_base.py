@@ -117,6 +117,12 @@ class PlannerBase:
         self._steps = 0
 
     # ---------------------------------------------------------------------------- public API
+    @property
+    def points(self) -> int:
+        """Trajectory points evaluated per iteration, H * B * S."""
+        b, s, h, _ = self.shape
+        return h * b * s
+
     def reset(self, robots=None) -> None:
         """Forget the previous solutions of ``robots`` (indices into the B robots, e.g. those whose
         episodes were just reset; default: all), so that their next step warm-starts from the RL

@@ -59,12 +59,6 @@ class ForwardDynamicsPlanner(PlannerBase):
         own = self._ws.side_stream is not None
         self._reward_scratch = Scratch(2, bs * max(nets.reward.max_hidden, 1), dev) if own else self._ws.scratch
 
-    @property
-    def points(self) -> int:
-        """Trajectory points evaluated per iteration, H * B * S."""
-        b, s, h, _ = self.shape
-        return h * b * s
-
     def _evaluate(self) -> None:
         cfg, nets = self.config, self.nets
         b, s, h, _ = self.shape

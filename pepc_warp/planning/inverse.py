@@ -92,12 +92,6 @@ class InverseDynamicsPlanner(PlannerBase):
         self._reward_temps = Scratch(1, 1, dev)
         self._value_features = None  # (features, pending) of the value network, from its stream
 
-    @property
-    def points(self) -> int:
-        """Trajectory points evaluated per iteration, H * B * S."""
-        b, s, h, _ = self.shape
-        return h * b * s
-
     def _sample_and_evaluate(self, draw: cem.GaussianDraw) -> None:
         self._evaluate(draw)  # F draws the samples
 
