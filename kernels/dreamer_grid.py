@@ -222,6 +222,18 @@ class GridDreamerRollout:
         return s
 
 
+@wp.func
+def _meet(m: GridModel, s: GridState, g: int, phase_begin: int, blk: int, grid: int) -> int:
+    """Block ``blk``'s barrier before global phase ``g`` (none before the launch's first phase)."""
+    if g > phase_begin:
+        how = ahead_barrier(m, g, blk, grid, phase_begin)
+        if how == 0:
+            grid_barrier(s.counter, g - phase_begin, grid)
+        elif how == 2:
+            grid_wait(s.counter, g - phase_begin, grid)
+    return 0
+
+
 @functools.cache
 def _rollout_kernel(block_dim: int):
     @wp.kernel(enable_backward=False, module="unique", launch_bounds=block_dim, name=f"dreamer_grid_{block_dim}")
@@ -238,12 +250,7 @@ def _rollout_kernel(block_dim: int):
         blk, lane = wp.tid()
         buf = shared_row(scratch, blk, SHARED_FLOATS)
         for g in range(phase_begin, phase_end):
-            if g > phase_begin:
-                how = ahead_barrier(m, g, blk, grid, phase_begin)
-                if how == 0:
-                    grid_barrier(s.counter, g - phase_begin, grid)
-                elif how == 2:
-                    grid_wait(s.counter, g - phase_begin, grid)
+            _meet(m, s, g, phase_begin, blk, grid)
             phase(m, s, g, phase_begin, phase_end, blk, lane, lanes, grid, buf)
 
     return dreamer_grid_kernel
@@ -276,12 +283,7 @@ def _stamped_rollout_kernel(block_dim: int):
             block_sync()
             if lane == 0:
                 stamps[blk, g - phase_begin, 0] = clock()
-            if g > phase_begin:
-                how = ahead_barrier(m, g, blk, grid, phase_begin)
-                if how == 0:
-                    grid_barrier(s.counter, g - phase_begin, grid)
-                elif how == 2:
-                    grid_wait(s.counter, g - phase_begin, grid)
+            _meet(m, s, g, phase_begin, blk, grid)
             if lane == 0:
                 stamps[blk, g - phase_begin, 1] = clock()
             phase(m, s, g, phase_begin, phase_end, blk, lane, lanes, grid, buf)
