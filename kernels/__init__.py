@@ -3,13 +3,13 @@
 Flat modules by pipeline stage, each kernel beside its typed launcher:
 
 - :mod:`.mlp`: dense layers (forward, tangent, adjoint), weight import, and the dispatch to
-  - :mod:`.dense_simt` (small batches: a warp per output), the tile GEMMs of :mod:`.mlp`, or
+  - :mod:`.dense_simt` (small batches: a warp per output), or
   - :mod:`.dense_cublas` (cuBLAS products on Warp's stream) with the epilogues of :mod:`.dense_epilogue`;
 - :mod:`.activations`: the activations and their derivatives as Warp functions;
 - :mod:`.lagrangian`: Lagrangian dynamics terms and inverse dynamics, and
   :mod:`.forward_dynamics`: the forward step from the same terms (Cholesky solve);
-- :mod:`.block_mlp`: whole MLPs inside one thread block (forward, tangent, adjoint), and
-  :mod:`.dreamer_step`: the Dreamer rollout's four networks in one launch per step;
+- :mod:`.block_mlp`: packed MLP weights and the block primitives (barrier, warp sums, shared rows)
+  of the grid rollout;
 - :mod:`.dreamer_grid`: the whole Dreamer rollout of a few robots in one launch, each layer spread
   over the grid, grid-wide barriers between the phases (:mod:`.dreamer_grid_phases`: the phases;
   :mod:`.grid_sync`: the barriers, flags and L2 loads);
@@ -21,9 +21,8 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
 - :mod:`.returns`: discounted returns with the root-force penalty (with the reward and value heads).
 """
 
-from .cem import refit, sample, select_elites, shift, warm_start
+from .cem import rank_elites, refit, refit_elites, sample, shift, warm_start
 from .dreamer_grid import GridDreamerRollout, grid_rollout
-from .dreamer_step import DreamerStep, fused_dreamer_step
 from .forward_dynamics import forward_solve, forward_step
 from .lagrangian import (
     MASS_KINDS,
@@ -41,7 +40,6 @@ from .mlp import (
     DenseLayer,
     MLPWeights,
     Scratch,
-    TileConfig,
     dense_dual,
     dense_forward,
     dense_reverse,
@@ -50,7 +48,6 @@ from .mlp import (
     mlp_forward,
     mlp_pending_features,
     mlp_weights_from_torch,
-    set_tile_config,
     standardize,
 )
 from .returns import ReturnTerms, discounted_returns, feature_returns
@@ -76,7 +73,6 @@ __all__ = [
     "NU",
     "PRECISIONS",
     "DenseLayer",
-    "DreamerStep",
     "GridDreamerRollout",
     "LagrangianWeights",
     "LagrangianWorkspace",
@@ -84,7 +80,6 @@ __all__ = [
     "ReturnTerms",
     "Scratch",
     "SplitInputLayer",
-    "TileConfig",
     "actuator_torques",
     "broadcast_state",
     "dense_dual",
@@ -96,7 +91,6 @@ __all__ = [
     "first_point",
     "forward_command",
     "forward_solve",
-    "fused_dreamer_step",
     "grid_rollout",
     "head_torque_layer",
     "forward_step",
@@ -110,12 +104,12 @@ __all__ = [
     "mlp_pending_features",
     "mlp_weights_from_torch",
     "record_rollout",
+    "rank_elites",
     "refit",
+    "refit_elites",
     "reward_inputs",
     "sample",
     "sampled_actuator_torques",
-    "select_elites",
-    "set_tile_config",
     "shift",
     "split_input_layer",
     "split_state",

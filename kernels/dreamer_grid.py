@@ -2,11 +2,9 @@
 
 Layer by layer, one step of Algorithm 1 (``a_k = pi(z_k)``, ``z_{k+1} = d(z_k, a_k)``) is about
 25 launches of a handful of rows each, on three streams; their latency, not their work, sets its
-time (~57 us per step at B = 1 on an H100). :mod:`.dreamer_step` ran a step in one block per
-(robot, network), which streams each network's weights through one SM and was slower still. Here
-all ``H`` steps run in one launch of ``grid`` blocks that meet at a grid-wide barrier between
-*phases*; inside a phase every warp of the grid takes groups of :data:`~.block_mlp.ROWS` outputs of
-any (robot, network):
+time. Here all ``H`` steps run in one launch of ``grid`` blocks that meet at a grid-wide barrier
+between *phases*; inside a phase every warp of the grid takes groups of :data:`~.block_mlp.ROWS`
+outputs of any (robot, network):
 
 - ``init``: the state and every network's standardised inputs;
 - forward phase ``l``: layer ``l`` of the mass (with the tangent along ``qdot``), potential, force
@@ -21,14 +19,14 @@ any (robot, network):
   eq. 3, the record ``q_{k+1}`` and the next step's network inputs.
 
 ``M`` depends on ``q`` alone, so with *factor blocks* (``factor_ahead``; the CUDA default where
-they fit, see :data:`FACTOR_AHEAD_ON_CUDA`) the last ``B`` blocks build it and its inverse (tile Cholesky, then the
-solve against the identity) during the heads and adjoint phases: they arrive at those phases'
+they fit) the last ``B`` blocks build it and its inverse (tile Cholesky, then the solve against the
+identity) during the heads and adjoint phases: they arrive at those phases'
 barriers ahead (a counter per barrier) and take none of their items, and the solve waits on the
 robot's flag and multiplies by ``M^-1``.
 
 With ``L``-layer networks a step is ``2 L + 1`` phases (7 for [256, 256]): a barrier (an atomic
-counter, 0.4-1.1 us on an H100) instead of a launch per layer and network. What each warp does in
-a phase (layer, sizes, offsets) comes from a small table built on the host (:func:`~.dreamer_grid_phases.item_table`).
+counter) instead of a launch per layer and network. What each warp does in a phase (layer, sizes,
+offsets) comes from a small table built on the host (:func:`~.dreamer_grid_phases.item_table`).
 Values another block wrote are read from L2 (``ld.global.cg``), never from a possibly stale L1
 line. The grid must be resident at once (at most one block per SM is launched). On the CPU a block
 is one thread and the kernel is launched once per phase, so the same code runs without a barrier.
@@ -38,11 +36,7 @@ Here: the host side (weights, layout, grid size; :class:`GridDreamerRollout`), t
 launcher (:func:`grid_rollout`); the phases and the layout they share with the host are in
 :mod:`.dreamer_grid_phases`, the grid barriers, flags and L2 loads in :mod:`.grid_sync`.
 
-Measured on an H100 ([256, 256] networks, H = 16, ``scripts/bench_dreamer.py``,
-``docs/results/dreamer_grid_table_h100.*``): 1.03x / 1.38x / 1.47x the layer path at B = 1 / 16 /
-64. A forward or adjoint phase costs ~5 us at B = 1 (7 us before the item table) and the solve
-20 us (31 us with a one-warp shared-memory Cholesky), so most of the launches saved are spent
-again inside the phases.
+Faster than the layer path for a few robots on CUDA (measured: docs/planner_results.md).
 """
 
 from __future__ import annotations
@@ -73,31 +67,11 @@ from .lagrangian import NQ, NU, LagrangianWeights
 from .mlp import MLPWeights
 
 BLOCK_DIM = 256
-"""Threads per block on CUDA (the CPU runs a block as one thread): the fastest of 128 / 256 / 512 on
-an H100 at B = 1, 16 and 64."""
+"""Threads per block on CUDA (the CPU runs a block as one thread; measured: docs/planner_results.md)."""
 
 
 MAX_WIDTH = 512
 """Widest layer the grid rollout takes."""
-
-
-GRID_ON_CUDA = True
-"""Whether ``dreamer_step="auto"`` uses the grid rollout on CUDA (for :data:`AUTO_MIN_ROBOTS` to
-:data:`MAX_ROBOTS` robots): by measurement on an H100, 1.03x / 1.38x / 1.47x the layer path at
-B = 1 / 16 / 64, and the B = 1 planner step 2.648 -> 2.585 ms at H = 16."""
-
-
-AUTO_MIN_ROBOTS = 1
-"""Fewest robots for which ``"auto"`` picks the grid rollout on CUDA."""
-
-
-FACTOR_AHEAD_ON_CUDA = True
-"""Whether :class:`GridDreamerRollout` runs factor blocks ahead of the solve by default on CUDA
-(where :meth:`~GridDreamerRollout.factor_ahead_fits`). By measurement on an H100 (B = 1, H = 16,
-[256, 256]; ``dreamer_grid_factor_ahead_h100.txt``): the rollout 0.913 -> 0.737 ms, the solve phase
-19.4 -> 8.1 us, and the states after 16 steps within 2.1e-7 of float64's (as with the in-solve
-factor) at 1, 4 and 16 robots, the same bits in every repeat (``factor_ahead=False`` or
-``bench_dreamer.py --grid-factor-ahead off`` opts out)."""
 
 
 def supported(dynamics: LagrangianWeights, policy: MLPWeights, num_robots: int) -> bool:
@@ -112,11 +86,9 @@ def supported(dynamics: LagrangianWeights, policy: MLPWeights, num_robots: int) 
 
 
 def use_grid(dynamics: LagrangianWeights, policy: MLPWeights, num_robots: int, device) -> bool:
-    """The ``dreamer_step="auto"`` choice of the grid rollout (CUDA only: on the CPU the fused step
-    of :mod:`.dreamer_step` is faster)."""
-    if not wp.get_device(device).is_cuda or not GRID_ON_CUDA or num_robots < AUTO_MIN_ROBOTS:
-        return False
-    return supported(dynamics, policy, num_robots)
+    """The ``dreamer_step="auto"`` choice of the grid rollout: on CUDA, where it is supported (on the
+    CPU, whose launches cost little, the layer path runs)."""
+    return wp.get_device(device).is_cuda and supported(dynamics, policy, num_robots)
 
 
 class GridDreamerRollout:
@@ -137,8 +109,8 @@ class GridDreamerRollout:
             ``M^-1``) in blocks of its own while the heads and adjoint phases run, instead of in
             the solve (which then waits for it and multiplies by ``M^-1``): the factor blocks
             arrive at those phases' barriers ahead and skip their items. ``None`` (default): on
-            CUDA with :data:`FACTOR_AHEAD_ON_CUDA`, for a full mass when the grid has blocks to
-            spare (:meth:`factor_ahead_fits`); never on the CPU unless asked (the tests do).
+            CUDA for a full mass when the grid has blocks to spare (:meth:`factor_ahead_fits`;
+            measured: docs/planner_results.md); never on the CPU unless asked (the tests do).
     """
 
     def __init__(
@@ -146,6 +118,7 @@ class GridDreamerRollout:
         dynamics: LagrangianWeights,
         policy: MLPWeights,
         num_robots: int,
+        *,
         q_default: wp.array,
         torque_limit: wp.array,
         kp: float,
@@ -196,7 +169,7 @@ class GridDreamerRollout:
         else:
             self.grid = self.num_robots
         if factor_ahead is None:
-            factor_ahead = self.device.is_cuda and FACTOR_AHEAD_ON_CUDA and m.full != 0 and self.factor_ahead_fits(nets)
+            factor_ahead = self.device.is_cuda and m.full != 0 and self.factor_ahead_fits(nets)
         self.factor_ahead = bool(factor_ahead) and m.full != 0
         """Whether factor blocks factor the mass matrices ahead of the solve."""
         m.ahead = self.num_robots if self.factor_ahead else 0
@@ -249,6 +222,18 @@ class GridDreamerRollout:
         return s
 
 
+@wp.func
+def _meet(m: GridModel, s: GridState, g: int, phase_begin: int, blk: int, grid: int) -> int:
+    """Block ``blk``'s barrier before global phase ``g`` (none before the launch's first phase)."""
+    if g > phase_begin:
+        how = ahead_barrier(m, g, blk, grid, phase_begin)
+        if how == 0:
+            grid_barrier(s.counter, g - phase_begin, grid)
+        elif how == 2:
+            grid_wait(s.counter, g - phase_begin, grid)
+    return 0
+
+
 @functools.cache
 def _rollout_kernel(block_dim: int):
     @wp.kernel(enable_backward=False, module="unique", launch_bounds=block_dim, name=f"dreamer_grid_{block_dim}")
@@ -265,12 +250,7 @@ def _rollout_kernel(block_dim: int):
         blk, lane = wp.tid()
         buf = shared_row(scratch, blk, SHARED_FLOATS)
         for g in range(phase_begin, phase_end):
-            if g > phase_begin:
-                how = ahead_barrier(m, g, blk, grid, phase_begin)
-                if how == 0:
-                    grid_barrier(s.counter, g - phase_begin, grid)
-                elif how == 2:
-                    grid_wait(s.counter, g - phase_begin, grid)
+            _meet(m, s, g, phase_begin, blk, grid)
             phase(m, s, g, phase_begin, phase_end, blk, lane, lanes, grid, buf)
 
     return dreamer_grid_kernel
@@ -303,12 +283,7 @@ def _stamped_rollout_kernel(block_dim: int):
             block_sync()
             if lane == 0:
                 stamps[blk, g - phase_begin, 0] = clock()
-            if g > phase_begin:
-                how = ahead_barrier(m, g, blk, grid, phase_begin)
-                if how == 0:
-                    grid_barrier(s.counter, g - phase_begin, grid)
-                elif how == 2:
-                    grid_wait(s.counter, g - phase_begin, grid)
+            _meet(m, s, g, phase_begin, blk, grid)
             if lane == 0:
                 stamps[blk, g - phase_begin, 1] = clock()
             phase(m, s, g, phase_begin, phase_end, blk, lane, lanes, grid, buf)

@@ -8,10 +8,10 @@ import warnings
 import numpy as np
 import warp as wp
 
-from pepc_warp.kernels import cem, dense_cublas, dreamer_grid, dreamer_step, trajectory
+from pepc_warp.kernels import cem, dense_cublas, dreamer_grid, trajectory
 from pepc_warp.kernels.forward_dynamics import forward_step
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace
-from pepc_warp.kernels.mlp import Scratch, hidden_dtype, mlp_forward, padded_inputs
+from pepc_warp.kernels.mlp import Scratch, hidden_dtype, mlp_forward, on_cublas
 from pepc_warp.robots import go1
 
 from .config import PlannerConfig
@@ -20,11 +20,11 @@ from .networks import NZ, PlannerNetworks, WarpNetworks, warp_networks
 
 def network_inputs(rows: int, cols: int, config: PlannerConfig, device) -> wp.array2d:
     """Zero input buffer (rows, cols) of a network evaluated over ``rows`` points: float32, or on
-    the cuBLAS path (:func:`~pepc_warp.kernels.mlp.padded_inputs`) a zero-padded view in the
-    dtype of its hidden layers, which its first GEMM reads without a copy."""
-    if not padded_inputs(config.precision, config.gemm, rows):
+    the cuBLAS path (:func:`~pepc_warp.kernels.mlp.on_cublas`) a zero-padded view in the dtype of
+    its hidden layers, which its first GEMM reads without a copy."""
+    if not on_cublas(rows):
         return wp.zeros((rows, cols), dtype=float, device=device)
-    dtype = hidden_dtype(config.precision, config.gemm, rows)
+    dtype = hidden_dtype(config.precision, rows)
     buf = wp.zeros((rows, dense_cublas.aligned_width(cols, dtype)), dtype=dtype, device=device)
     return dense_cublas.zero_padded_view(buf, rows, cols)
 
@@ -102,26 +102,27 @@ class PlannerBase:
         if cfg.dreamer_step == "grid" or (
             cfg.dreamer_step == "auto" and dreamer_grid.use_grid(networks.dynamics, networks.policy, b, dev)
         ):
-            self._grid = dreamer_grid.GridDreamerRollout(networks.dynamics, networks.policy, b, self.q_default,
-                                                         self.torque_limit, cfg.kp, cfg.kd, go1.ACTION_SCALE,
-                                                         networks.dt)  # fmt: skip
-        self._fused = None
-        """The fused Dreamer step (:class:`~pepc_warp.kernels.dreamer_step.DreamerStep`), or None."""
-        supported = dreamer_step.fused_supported(networks.dynamics, networks.policy)
-        if cfg.dreamer_step == "fused" and not supported:
-            raise ValueError(f"dreamer_step='fused' takes layers up to {dreamer_step.MAX_WIDTH} wide")
-        if cfg.dreamer_step == "fused" or (
-            cfg.dreamer_step == "auto"
-            and self._grid is None
-            and dreamer_step.use_fused(networks.dynamics, networks.policy, b, dev)
-        ):
-            self._fused = dreamer_step.DreamerStep(networks.dynamics, networks.policy, b, self.q_default,
-                                                   self.torque_limit, cfg.kp, cfg.kd, go1.ACTION_SCALE,
-                                                   networks.dt)  # fmt: skip
+            self._grid = dreamer_grid.GridDreamerRollout(
+                networks.dynamics,
+                networks.policy,
+                b,
+                q_default=self.q_default,
+                torque_limit=self.torque_limit,
+                kp=cfg.kp,
+                kd=cfg.kd,
+                action_scale=go1.ACTION_SCALE,
+                dt=networks.dt,
+            )
         self._graph = None
         self._steps = 0
 
     # ---------------------------------------------------------------------------- public API
+    @property
+    def points(self) -> int:
+        """Trajectory points evaluated per iteration, H * B * S."""
+        b, s, h, _ = self.shape
+        return h * b * s
+
     def reset(self, robots=None) -> None:
         """Forget the previous solutions of ``robots`` (indices into the B robots, e.g. those whose
         episodes were just reset; default: all), so that their next step warm-starts from the RL
@@ -183,10 +184,10 @@ class PlannerBase:
             self.sigma_prev,
             self._rl_mean(),
             self.has_prev,
-            cfg.warm_start_alpha,
-            cfg.sigma_rl,
-            self.mu,
-            self.sigma,
+            alpha=cfg.warm_start_alpha,
+            sigma_rl=cfg.sigma_rl,
+            mu=self.mu,
+            sigma=self.sigma,
         )
         for it in range(cfg.iterations):
             self._sample_and_evaluate(self._draw(it))
@@ -203,24 +204,18 @@ class PlannerBase:
             return
         wp.copy(self._rq, self.q0)
         wp.copy(self._rqd, self.qdot0)
-        if self._fused is not None:  # one launch per step: the four networks and the solve
-            for k in range(cfg.horizon):
-                dreamer_step.fused_dreamer_step(self._fused, self._small, self._rq, self._rqd, k, self._ru,
-                                                self.q_rl, self.a_rl)  # fmt: skip
-            trajectory.record_rollout(self._rq, self._ra, cfg.horizon - 1, -1, self.q_rl, self.a_rl)  # q_H
-            return
 
         def policy(k):  # a_k, its torques and the record of (q_k, a_k): beside the dynamics networks
             trajectory.state_inputs(self._rq, self._rqd, nets.policy.in_mean, nets.policy.in_std, self._rx)
-            mlp_forward(nets.policy, self._rx, self._ra, self._policy_scratch, precision=cfg.precision,
-                        backend=cfg.gemm)  # fmt: skip
-            trajectory.actuator_torques(self._ra, self._rq, self._rqd, self.q_default, self.torque_limit, cfg.kp,
-                                        cfg.kd, go1.ACTION_SCALE, self._ru)  # fmt: skip
+            mlp_forward(nets.policy, self._rx, self._ra, self._policy_scratch, precision=cfg.precision)
+            trajectory.actuator_torques(self._ra, self._rq, self._rqd, q_default=self.q_default,
+                                        limit=self.torque_limit, kp=cfg.kp, kd=cfg.kd, scale=go1.ACTION_SCALE,
+                                        u=self._ru)  # fmt: skip
             trajectory.record_rollout(self._rq, self._ra, k - 1, k, self.q_rl, self.a_rl)  # q_rl[k-1] = q_k
 
         for k in range(cfg.horizon):
-            forward_step(self._small, self._rq, self._rqd, self._ru, self.dt, self._rq, self._rqd, cfg.precision,
-                         backend=cfg.gemm, beside=lambda k=k: policy(k))  # fmt: skip
+            forward_step(self._small, self._rq, self._rqd, self._ru, self.dt, self._rq, self._rqd,
+                         precision=cfg.precision, beside=lambda k=k: policy(k))  # fmt: skip
         trajectory.record_rollout(self._rq, self._ra, cfg.horizon - 1, -1, self.q_rl, self.a_rl)  # q_H
 
     def _rl_mean(self) -> wp.array3d[float]:
@@ -231,15 +226,17 @@ class PlannerBase:
         """The elites of iteration ``iteration``'s returns, their weights and the refit of (mu, sigma)."""
         cfg = self.config
         cem.rank_elites(self.returns, iteration, self.elite, self.best)
-        fit = cem.RefitSettings(cfg.temperature, cfg.weighting == "mppi", cfg.momentum, cfg.sigma_min, cfg.sigma_max)
+        fit = cem.RefitSettings(temperature=cfg.temperature, mppi=cfg.weighting == "mppi", momentum=cfg.momentum,
+                                sigma_min=cfg.sigma_min, sigma_max=cfg.sigma_max)  # fmt: skip
         cem.refit_elites(self.samples, self.returns, self.elite, fit, self.weights, self.mu, self.sigma)
 
     def _draw(self, iteration: int) -> cem.GaussianDraw:
         """The samples of CEM iteration ``iteration``: around ``mu`` and the RL rollout, from the
         seed plus ``iteration`` (the seed advances once per control step)."""
         cfg = self.config
-        return cem.gaussian_draw(self.seed, self.mu, self.sigma, self._rl_mean(), cfg.sigma_rl, cfg.samples,
-                                 cfg.include_means, self.samples.shape[1], seed_offset=iteration)  # fmt: skip
+        return cem.gaussian_draw(self.seed, self.mu, self.sigma, self._rl_mean(), sigma_rl=cfg.sigma_rl,
+                                 n_main=cfg.samples, include_mean=cfg.include_means, n_samples=self.samples.shape[1],
+                                 seed_offset=iteration)  # fmt: skip
 
     def _sample_and_evaluate(self, draw: cem.GaussianDraw) -> None:
         """Draw ``self.samples`` and their ``self.returns`` (a planner may draw them inside its

@@ -59,34 +59,30 @@ class ForwardDynamicsPlanner(PlannerBase):
         own = self._ws.side_stream is not None
         self._reward_scratch = Scratch(2, bs * max(nets.reward.max_hidden, 1), dev) if own else self._ws.scratch
 
-    @property
-    def points(self) -> int:
-        """Trajectory points evaluated per iteration, H * B * S."""
-        b, s, h, _ = self.shape
-        return h * b * s
-
     def _evaluate(self) -> None:
         cfg, nets = self.config, self.nets
         b, s, h, _ = self.shape
         bs = b * s
         trajectory.broadcast_state(self.q0, self.qdot0, s, self._fq, self._fqd)
         for k in range(h):
-            trajectory.sampled_actuator_torques(self.samples, k, self._fq, self._fqd, self.q_default, self.torque_limit,
-                                                cfg.kp, cfg.kd, go1.ACTION_SCALE, self._fu)  # fmt: skip
+            trajectory.sampled_actuator_torques(self.samples, k, self._fq, self._fqd, q_default=self.q_default,
+                                                limit=self.torque_limit, kp=cfg.kp, kd=cfg.kd,
+                                                scale=go1.ACTION_SCALE, u=self._fu)  # fmt: skip
 
             def reward(k=k):  # r(z_k, u_k), beside the dynamics networks of the same step
                 trajectory.reward_inputs(self._fq, self._fqd, self._fu, 0, k * bs, nets.reward.in_mean,
                                          nets.reward.in_std, self._x_reward, self._root)  # fmt: skip
                 mlp_forward(nets.reward, self._x_reward, self._reward[k * bs : (k + 1) * bs], self._reward_scratch,
-                            precision=cfg.precision, backend=cfg.gemm)  # fmt: skip
+                            precision=cfg.precision)  # fmt: skip
 
-            forward_step(self._ws, self._fq, self._fqd, self._fu, self.dt, self._fq, self._fqd, cfg.precision,
-                         backend=cfg.gemm, beside=reward)  # fmt: skip
+            forward_step(self._ws, self._fq, self._fqd, self._fu, self.dt, self._fq, self._fqd,
+                         precision=cfg.precision, beside=reward)  # fmt: skip
         trajectory.state_inputs(self._fq, self._fqd, nets.value.in_mean, nets.value.in_std, self._x_value)
-        mlp_forward(nets.value, self._x_value, self._value, self._ws.scratch, precision=cfg.precision, backend=cfg.gemm)
+        mlp_forward(nets.value, self._x_value, self._value, self._ws.scratch, precision=cfg.precision)
         returns.discounted_returns(self._reward, self._root, self._value, self.return_terms, self.returns)
 
     def _command(self) -> None:
         cfg = self.config
-        trajectory.forward_command(self.mu, self.q0, self.qdot0, self.q_default, self.torque_limit, cfg.kp, cfg.kd,
-                                   go1.ACTION_SCALE, self.target, self.u_cmd)  # fmt: skip
+        trajectory.forward_command(self.mu, self.q0, self.qdot0, q_default=self.q_default, limit=self.torque_limit,
+                                   kp=cfg.kp, kd=cfg.kd, scale=go1.ACTION_SCALE, target=self.target,
+                                   u=self.u_cmd)  # fmt: skip
