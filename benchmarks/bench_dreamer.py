@@ -118,8 +118,9 @@ def phase_profile(
 
     q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=device)
     limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=device)
-    roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, robots, q_default, limit, go1.DEFAULT_KP,
-                                           go1.DEFAULT_KD, go1.ACTION_SCALE, nets.dt,
+    roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, robots, q_default=q_default, torque_limit=limit,
+                                           kp=go1.DEFAULT_KP, kd=go1.DEFAULT_KD, action_scale=go1.ACTION_SCALE,
+                                           dt=nets.dt,
                                            factor_ahead=factor_ahead)  # fmt: skip
     z = standing_states(robots)
     q0, v0 = wp.array(z[:, :NQ], device=device), wp.array(z[:, NQ:], device=device)
@@ -190,8 +191,9 @@ def phase_stamps(
 
     q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=device)
     limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=device)
-    roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, robots, q_default, limit, go1.DEFAULT_KP,
-                                           go1.DEFAULT_KD, go1.ACTION_SCALE, nets.dt,
+    roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, robots, q_default=q_default, torque_limit=limit,
+                                           kp=go1.DEFAULT_KP, kd=go1.DEFAULT_KD, action_scale=go1.ACTION_SCALE,
+                                           dt=nets.dt,
                                            factor_ahead=factor_ahead)  # fmt: skip
     z = standing_states(robots)
     q0, v0 = wp.array(z[:, :NQ], device=device), wp.array(z[:, NQ:], device=device)
@@ -268,8 +270,9 @@ def main(argv=None) -> int:
                 gcfg = dataclasses.replace(cfg, dreamer_step="grid")
                 grid = InverseDynamicsPlanner(nets, gcfg, robots, device)
                 grid._grid = dreamer_grid.GridDreamerRollout(
-                    nets.dynamics, nets.policy, robots, grid.q_default, grid.torque_limit, cfg.kp, cfg.kd,
-                    go1.ACTION_SCALE, nets.dt, block_dim=bd, grid=g or None, factor_ahead=FACTOR_AHEAD[fa],
+                    nets.dynamics, nets.policy, robots, q_default=grid.q_default, torque_limit=grid.torque_limit,
+                    kp=cfg.kp, kd=cfg.kd, action_scale=go1.ACTION_SCALE, dt=nets.dt, block_dim=bd, grid=g or None,
+                    factor_ahead=FACTOR_AHEAD[fa],
                 )  # fmt: skip
                 grid._set_state(z)
                 t_grid, q_grid = rollout_timer(grid, device, args.repeats, args.warmup)

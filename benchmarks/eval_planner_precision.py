@@ -115,7 +115,7 @@ def torque_errors(nets: PlannerNetworks, q, qd, qdd, precision: str, device) -> 
     def w(x):
         return wp.array(x.float().numpy(), dtype=float, device=device)
 
-    tau = inverse_dynamics(ws, w(q), w(qd), w(qdd), precision, "cublas").numpy().astype(np.float64)
+    tau = inverse_dynamics(ws, w(q), w(qd), w(qdd), precision=precision).numpy().astype(np.float64)
     with torch.no_grad():
         tau_ref = ref.inverse_dynamics(nets.to(torch.float64), q, qd, qdd).numpy()
     per_point = np.abs(tau - tau_ref).max(axis=1) / np.abs(tau_ref).max()

@@ -498,7 +498,7 @@ class LagrangianWorkspace:
     def inputs(self, rows: int, dtype, padded: bool = False):
         """``(x_mass, t_mass, x_pot, x_force)`` of ``rows`` points, ``t_mass`` right after
         ``x_mass`` in memory (one GEMM multiplies both). Unpadded: float32 arrays. ``padded``
-        (the cuBLAS path, :func:`~.mlp.padded_inputs`): :func:`~.dense_cublas.zero_padded_view` s
+        (the cuBLAS path, :func:`~.mlp.on_cublas`): :func:`~.dense_cublas.zero_padded_view` s
         of ``dtype`` (float32 or float16), which its first GEMMs read without a copy."""
         if not padded:
             if dtype != wp.float32:

@@ -33,3 +33,25 @@ def test_console_log_parsing_and_plot(tmp_path):
         empty = tmp_path / "empty.log"
         empty.write_text("nothing here\n")
         mod.read_console_log(empty)
+
+
+def test_dynamics_loss_figure_from_a_dreamer_run(tmp_path):
+    """The Fig. 4 analog: one normalized loss curve and one training time per variant."""
+    from pepc_warp.cli.train import main as train_main
+
+    logs = tmp_path / "logs"
+    args = ["--device", "cpu", "--num-envs", "4", "--max-iterations", "3", "--num-steps-per-env", "5"]
+    args += ["--log-dir", str(logs), "--no-progress", "--no-export", "--also-train", "onn", "delan"]
+    args += ["--train", "dreamer.hidden=(16, 16)", "--train", "dreamer.encoder_hidden=(16, 16)"]
+    assert train_main(args) == 0
+    (run,) = logs.iterdir()
+    out = tmp_path / "fig4.png"
+    assert _module().main([str(run), "--dynamics-out", str(out)]) == 0
+    assert out.stat().st_size > 1000
+    rows = [line.split(",") for line in out.with_suffix(".csv").read_text().splitlines()[1:]]
+    assert {r[1] for r in rows} == {"ours", "onn", "delan"} and len(rows) == 9
+    for r in rows:
+        assert int(r[2]) in (20, 40, 60) and float(r[5]) > 0  # env steps of each iteration, seconds per iteration
+    assert all(float(r[4]) == 1.0 for r in rows if int(r[2]) == 20), "curves start at 1"
+    with pytest.raises(SystemExit):
+        _module().main([str(tmp_path / "no_such_run")])

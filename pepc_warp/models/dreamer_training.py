@@ -78,23 +78,26 @@ class DreamerTrainer:
             for k, m in self.modules.items()
         }
 
-    def losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Each module's loss on the batch (with graphs, for :meth:`update`)."""
-        keys = [k for k in BATCH_KEYS if k != "obs_history" or self.encoder is not None]
+    def losses(self, batch: dict[str, torch.Tensor], names: Iterable[str] | None = None) -> dict[str, torch.Tensor]:
+        """The loss of each module in ``names`` (default: all) on the batch (with graphs, for :meth:`update`)."""
+        names = list(self.modules if names is None else names)
+        unknown = sorted(set(names) - set(self.modules))
+        if unknown:
+            raise KeyError(f"unknown module(s) {unknown}; this trainer has {sorted(self.modules)}")
+        keys = [k for k in BATCH_KEYS if k != "obs_history" or "encoder" in names]
         require_keys(batch, keys, "DreamerTrainer")
-        out = {
-            "dynamics": self.dreamer.dynamics_loss(batch),
-            "policy": self.dreamer.policy_loss(batch),
-            "reward": self.dreamer.reward_loss(batch),
-            "value": self.dreamer.value_loss(batch),
+        loss_fns = {
+            "dynamics": self.dreamer.dynamics_loss,
+            "policy": self.dreamer.policy_loss,
+            "reward": self.dreamer.reward_loss,
+            "value": self.dreamer.value_loss,
+            "encoder": self.encoder.loss if self.encoder is not None else None,
         }
-        if self.encoder is not None:
-            out["encoder"] = self.encoder.loss(batch)
-        return out
+        return {k: loss_fns[k](batch) for k in names}
 
-    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        """One optimiser step per module; returns the losses (before the step)."""
-        losses = self.losses(batch)
+    def update(self, batch: dict[str, torch.Tensor], names: Iterable[str] | None = None) -> dict[str, float]:
+        """One optimiser step per module in ``names`` (default: all); returns the losses (before the step)."""
+        losses = self.losses(batch, names)
         return {
             k: optimizer_step(self.optimizers[k], loss, self.modules[k].parameters(), self.cfg.max_grad_norm)
             for k, loss in losses.items()

@@ -88,7 +88,7 @@ class DreamerPPO(PPO):
         self.normalization_fitted = False
         """Whether the modules' input standardisations were fixed (from the first rollout)."""
         self.timings: dict[str, float] = {}
-        """Seconds of the last update: ``ppo`` and ``dreamer``."""
+        """Seconds of the last update: ``ppo``, ``dreamer`` and each variant's ``dynamics_<name>`` part of it."""
 
     # ------------------------------------------------------------------ rollout
     def act(self, obs):
@@ -125,10 +125,11 @@ class DreamerPPO(PPO):
         t0 = time.perf_counter()
         losses = super().update()
         t1 = time.perf_counter()
+        self.timings = {}
         losses.update(self.update_dreamer(self.rollout_batch()))
         if str(self.device).startswith("cuda"):
             torch.cuda.synchronize(self.device)
-        self.timings = {"ppo": t1 - t0, "dreamer": time.perf_counter() - t1}
+        self.timings.update(ppo=t1 - t0, dreamer=time.perf_counter() - t1)
         return losses
 
     def update_dreamer(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
@@ -142,22 +143,28 @@ class DreamerPPO(PPO):
         cfg = self.dreamer_cfg
         n = batch["z"].shape[0]
         size = max(n // cfg.num_mini_batches, 1)
+        others = [k for k in self.dreamer_trainer.modules if k != "dynamics"]
+        dynamics = {cfg.dynamics: (self.dreamer.dynamics, self.dreamer_trainer.optimizers["dynamics"])}
+        dynamics.update({k: (m, self.extra_optimizers[k]) for k, m in self.extra_dynamics.items()})
         sums: dict[str, float] = {}
+        seconds = dict.fromkeys(dynamics, 0.0)
         count = 0
         for _ in range(cfg.num_learning_epochs):
             order = torch.randperm(n, device=self.device)
             for start in range(0, size * cfg.num_mini_batches, size):
                 idx = order[start : start + size]
                 mb = {k: v[idx] for k, v in batch.items()}
-                step = self.dreamer_trainer.update(mb)
-                for name, model in self.extra_dynamics.items():
+                step = self.dreamer_trainer.update(mb, others)
+                for name, (model, opt) in dynamics.items():
+                    t0 = time.perf_counter()  # optimizer_step reads the loss back: the time includes the work
                     step[f"dynamics_{name}"] = optimizer_step(
-                        self.extra_optimizers[name], model.loss(mb), model.parameters(), cfg.max_grad_norm
+                        opt, model.loss(mb), model.parameters(), cfg.max_grad_norm
                     )
-                step[f"dynamics_{cfg.dynamics}"] = step.pop("dynamics")
+                    seconds[name] += time.perf_counter() - t0
                 for k, v in step.items():
                     sums[k] = sums.get(k, 0.0) + v
                 count += 1
+        self.timings.update({f"dynamics_{k}": v for k, v in seconds.items()})
         names = {"encoder": "encoder", "policy": "dreamer_policy", "reward": "dreamer_reward", "value": "dreamer_value"}
         return {names.get(k, k): v / count for k, v in sums.items()}
 

@@ -154,9 +154,8 @@ class Go1Runner(OnPolicyRunner):
         timings = getattr(self.alg, "timings", {})
         writer.add_scalar("Perf/iteration_time", collect_time + learn_time, it)
         writer.add_scalar("Perf/env_steps_per_s", steps / max(collect_time + learn_time, 1e-9), it)
-        for key in ("ppo", "dreamer"):
-            if key in timings:
-                writer.add_scalar(f"Perf/{key}_time", timings[key], it)
+        for key, seconds in timings.items():
+            writer.add_scalar(f"Perf/{key}_time", seconds, it)
 
     def _postfix(self, loss_dict: dict, seconds: float) -> dict:
         post = {"s/it": f"{seconds:.2f}"}
