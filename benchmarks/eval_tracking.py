@@ -55,7 +55,7 @@ VARIANTS = ("ours", "lnn_inverse")
 """Lagrangian variants the inverse planner runs (diagonal and full mass)."""
 ANGLES = (3, 4, 5)
 """Base roll, pitch, yaw in q: their errors are wrapped to [-pi, pi)."""
-NQ, NROOT = go1.NUM_Q, go1.NUM_Q - go1.NUM_JOINTS
+NQ, NROOT = go1.NQ, go1.NQ - go1.NU
 LOG_KEYS = ("z", "a", "u", "z_next", "done", "reward")
 """Arrays of a ``collect_transitions.py`` log that the Dreamer's training reads."""
 
@@ -118,7 +118,7 @@ def load_log(path: Path) -> dict[str, torch.Tensor]:
         data = as_dataset(arrays)
     except (KeyError, ValueError) as e:
         sys.exit(f"error: {path}: {e}")
-    for key, width in (("a", go1.NUM_JOINTS), ("reward", None)):
+    for key, width in (("a", go1.NU), ("reward", None)):
         v = torch.as_tensor(np.asarray(arrays[key]), dtype=torch.float32)
         shape = tuple(data["done"].shape) + ((width,) if width else ())
         if tuple(v.shape) != shape or not bool(torch.isfinite(v).all()):
@@ -143,12 +143,12 @@ def train_dreamer(data: dict, args, gamma: float) -> tuple[Dreamer, dict[str, fl
     """A Dreamer with the ``args.variant`` dynamics, each module trained on the log (see above)."""
     torch.manual_seed(args.seed)
     dt = 0.02
-    dynamics = make_dynamics(args.variant, hidden=args.hidden, activation="tanh", dt=dt, nq=NQ, nu=go1.NUM_JOINTS)
+    dynamics = make_dynamics(args.variant, hidden=args.hidden, activation="tanh", dt=dt, nq=NQ, nu=go1.NU)
     dreamer = Dreamer(dynamics, hidden=args.hidden)
     flat = {
         "z": data["z"].reshape(-1, 2 * NQ),
-        "actions": data["a"].reshape(-1, go1.NUM_JOINTS),
-        "torques": data["u"].reshape(-1, go1.NUM_JOINTS),
+        "actions": data["a"].reshape(-1, go1.NU),
+        "torques": data["u"].reshape(-1, go1.NU),
         "rewards": data["reward"].reshape(-1),
         "z_next": data["z_next"].reshape(-1, 2 * NQ),
         "value_targets": rewards_to_go(data["reward"], data["done"], gamma).reshape(-1),
@@ -233,7 +233,7 @@ def run_closed_loop(dreamer: Dreamer, args, device: str) -> list[dict]:
     rows = []
     for t in trange(args.control_steps, desc="closed loop", unit="step"):
         z = obs["state"]
-        actions = torch.empty(env.num_envs, go1.NUM_JOINTS, device=env.device)
+        actions = torch.empty(env.num_envs, go1.NU, device=env.device)
         plans = {}
         for i, (c, planner) in enumerate(planners.items()):
             part = slice(i * r, (i + 1) * r)

@@ -25,6 +25,8 @@ from typing import Any
 
 import warp as wp
 
+from pepc_warp.robots import go1
+
 from . import dense_cublas
 from .mlp import (
     MLPWeights,
@@ -40,12 +42,8 @@ from .mlp import (
     softplus,
 )
 
-NQ = 18
-"""Generalised coordinates (base position 3, roll-pitch-yaw 3, joints 12)."""
-NU = 12
-"""Actuated joints; ``B u = [0_6, u]``."""
-NROOT = NQ - NU
-"""Unactuated root coordinates; ``tau[:6]`` is the root force."""
+NQ, NU, NROOT = go1.NQ, go1.NU, go1.NROOT
+"""The Go1's generalized coordinates, actuated joints and root coordinates (:mod:`pepc_warp.robots.go1`)."""
 N_LOWER = NQ * (NQ - 1) // 2
 """Strictly lower entries of the full mass factor L."""
 

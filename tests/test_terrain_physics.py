@@ -101,7 +101,7 @@ class _Stance:
 
     def feet(self, pitch: float) -> np.ndarray:
         """Foot centres (4, 3) relative to the base position, base pitched nose-up by ``pitch``."""
-        q = np.zeros(7 + go1.NUM_JOINTS, dtype=np.float32)
+        q = np.zeros(7 + go1.NU, dtype=np.float32)
         q[3:7] = _pitch_rotation(pitch)
         q[7:] = _joint_pose(pitch)
         newton.eval_fk(self.model, wp.array(q, dtype=float), self.model.joint_qd, self.state)

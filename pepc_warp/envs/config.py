@@ -273,5 +273,5 @@ class Go1EnvConfig:
             raise ValueError(f"sim.dt and sim.decimation must be positive, got {self.sim.dt}, {self.sim.decimation}")
         if self.actuator.kind not in ("pd", "net"):
             raise ValueError(f"actuator.kind must be 'pd' or 'net', got {self.actuator.kind!r}")
-        if len(self.actuator.torque_limits) != go1.NUM_JOINTS:
-            raise ValueError(f"actuator.torque_limits needs {go1.NUM_JOINTS} values")
+        if len(self.actuator.torque_limits) != go1.NU:
+            raise ValueError(f"actuator.torque_limits needs {go1.NU} values")

@@ -116,7 +116,7 @@ class Go1Env:
         self.cfg = cfg
         self.device = resolve_device(cfg.device)
         self.num_envs = cfg.num_envs
-        self.num_actions = go1.NUM_JOINTS
+        self.num_actions = go1.NU
         self.dt = cfg.sim.dt * cfg.sim.decimation
         self.max_episode_length = int(math.ceil(cfg.sim.episode_length_s / self.dt))
         self._gen = torch.Generator(device=self.device).manual_seed(cfg.seed)

@@ -12,8 +12,8 @@ Z_BASE_POS = slice(0, 3)
 Z_BASE_XY = slice(0, 2)
 Z_BASE_HEIGHT = 2
 Z_BASE_YAW = 5
-Z_JOINT_POS = slice(go1.NUM_Q - go1.NUM_JOINTS, go1.NUM_Q)
-Z_JOINT_VEL = slice(go1.NUM_Q + go1.NUM_Q - go1.NUM_JOINTS, 2 * go1.NUM_Q)
+Z_JOINT_POS = slice(go1.NQ - go1.NU, go1.NQ)
+Z_JOINT_VEL = slice(go1.NQ + go1.NQ - go1.NU, 2 * go1.NQ)
 
 # The policy observation (45): each term's columns.
 OBS_ANG_VEL = slice(0, 3)

@@ -43,7 +43,7 @@ class PDTorqueModel:
         default_joint_pos: Sequence[float] | np.ndarray = go1.DEFAULT_JOINT_POS,
         torque_limit: Sequence[float] | np.ndarray | float = go1.TORQUE_LIMIT,
         action_scale: float = go1.ACTION_SCALE,
-        nq: int = go1.NUM_Q,
+        nq: int = go1.NQ,
     ):
         self.kp, self.kd, self.action_scale = float(kp), float(kd), float(action_scale)
         self.default_joint_pos = torch.as_tensor(np.asarray(default_joint_pos, dtype=np.float64))

@@ -14,7 +14,7 @@ import torch
 
 from pepc_warp.robots import go1
 
-_NQ = go1.NUM_Q
+_NQ = go1.NQ
 _YAW = 5
 """Index of yaw in q."""
 

@@ -23,9 +23,9 @@ from pepc_warp.kernels.lagrangian import (
 )
 from pepc_warp.kernels.mlp import MLPWeights, mlp_weights_from_torch
 from pepc_warp.models.mlp import MLP
+from pepc_warp.robots import go1
 
-NZ = 2 * NQ
-"""Full state z = [q, qdot]."""
+NZ = go1.NZ
 
 
 @dataclasses.dataclass(frozen=True)

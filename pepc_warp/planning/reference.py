@@ -16,7 +16,7 @@ from pepc_warp.robots import go1
 from .config import PlannerConfig
 from .networks import PlannerNetworks
 
-NQ, NU = 18, 12
+NQ, NU = go1.NQ, go1.NU
 NROOT = NQ - NU
 
 

@@ -29,9 +29,14 @@ FOOT_RADIUS = 0.023
 CALF_TO_FOOT = (0.0, 0.0, -0.213)
 """Foot centre in the calf body frame [m]."""
 
-NUM_JOINTS = 12
-NUM_Q = 18
-"""Generalized coordinates: base position (3), roll-pitch-yaw (3), joints (12)."""
+NQ = 18
+"""Generalized coordinates q: base position (3), roll-pitch-yaw (3), joints (12)."""
+NU = 12
+"""Actuated joints (the actions and the torques u); ``B u = [0_6, u]``."""
+NROOT = NQ - NU
+"""Unactuated root coordinates; ``tau[:NROOT]`` is the root force."""
+NZ = 2 * NQ
+"""Full state z = [q, qdot]."""
 
 TOTAL_MASS = 12.7434
 """Total mass of the model [kg] (trunk 5.204 kg)."""

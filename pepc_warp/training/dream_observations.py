@@ -12,7 +12,7 @@ import torch
 from pepc_warp.models.dreamer import Dreamer, Encoder
 from pepc_warp.robots import go1
 
-NZ = 2 * go1.NUM_Q
+NZ = go1.NZ
 DREAM_CLIP = 100.0
 """Bound on the dreamt states given to the actor, so that a diverging dream cannot feed it inf."""
 

@@ -24,8 +24,7 @@ from pepc_warp.models.variants import make_dynamics
 from pepc_warp.robots import go1
 from pepc_warp.training.dreamer_config import DreamerConfig
 
-NZ = 2 * go1.NUM_Q
-NU = go1.NUM_JOINTS
+NZ, NU = go1.NZ, go1.NU
 
 
 class TransitionBuffer:

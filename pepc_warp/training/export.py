@@ -14,8 +14,7 @@ from torch import nn
 from pepc_warp.models._checks import finite_checks_enabled, set_finite_checks
 from pepc_warp.robots import go1
 
-NQ, NU = go1.NUM_Q, go1.NUM_JOINTS
-NZ = 2 * NQ
+NQ, NU, NZ = go1.NQ, go1.NU, go1.NZ
 OPSET = 18
 
 
