@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from pepc_warp.models.derivatives import coriolis_matrix, lagrangian_terms_autograd, mlp_forward, mlp_vjp
-from pepc_warp.models.lagrangian import LagrangianConfig, LagrangianDynamics, finite_differences
+from pepc_warp.models.derivatives import coriolis_matrix, lagrangian_terms_autograd, mlp_jvp, mlp_vjp
+from pepc_warp.models.lagrangian import LagrangianConfig, LagrangianDynamics, positions_to_rates
 from pepc_warp.models.mlp import MLP
 
 DT = torch.float64
@@ -132,7 +132,7 @@ def test_mlp_analytic_derivatives_match_autograd(gen, activation):
     x = torch.randn(6, 4, generator=gen, dtype=DT)
     dx = torch.randn(6, 4, generator=gen, dtype=DT)
     gy = torch.randn(6, 3, generator=gen, dtype=DT)
-    y, dy, derivs = mlp_forward(net, x, dx)
+    y, dy, derivs = mlp_jvp(net, x, dx)
     y_ref, dy_ref = torch.func.jvp(net, (x,), (dx,))
     _, vjp = torch.func.vjp(net, x)
     torch.testing.assert_close(y, y_ref, atol=1e-12, rtol=0)
@@ -222,7 +222,7 @@ def test_step_is_eq3_and_consistent_with_finite_differences(gen, mass):
     torch.testing.assert_close(z_next[:, :18], q + qd * dt + qdd * dt**2)
     torch.testing.assert_close(z_next[:, 18:], qd + qdd * dt)
     # the planner's operator F on (q - qdot dt, q, q_next) recovers (qdot, qddot) of the step
-    qd_fd, qdd_fd = finite_differences(q - qd * dt, q, z_next[:, :18], dt)
+    qd_fd, qdd_fd = positions_to_rates(q - qd * dt, q, z_next[:, :18], dt)
     torch.testing.assert_close(qd_fd, qd, atol=1e-9, rtol=0)
     torch.testing.assert_close(qdd_fd, qdd, atol=1e-6, rtol=1e-8)
     # and the velocity of the next state is the backward difference

@@ -3,7 +3,7 @@
 Two families live here:
 
 * Analytic layer-by-layer derivatives of an MLP (what DeLaN does, and what the Warp kernels
-  replicate): :func:`mlp_forward` propagates a forward-mode tangent ``J(x) dx`` alongside the
+  replicate): :func:`mlp_jvp` propagates a forward-mode tangent ``J(x) dx`` alongside the
   activations and keeps the activation derivatives, and :func:`mlp_vjp` pulls an output
   cotangent back to the input, ``gy^T J(x)``. Both are plain tensor code, so they run under
   ``torch.no_grad()`` at inference and are differentiable (second order) in training.
@@ -40,7 +40,7 @@ def activation_and_derivative(name: str, h: torch.Tensor) -> tuple[torch.Tensor,
     raise ValueError(f"unknown activation {name!r}")
 
 
-def mlp_forward(
+def mlp_jvp(
     mlp: MLP, x: torch.Tensor, dx: torch.Tensor | None = None
 ) -> tuple[torch.Tensor, torch.Tensor | None, list[torch.Tensor]]:
     """Evaluate ``mlp(x)``, optionally with the forward-mode tangent ``J(x) dx``.
@@ -73,7 +73,7 @@ def mlp_forward(
 def mlp_vjp(mlp: MLP, derivs: list[torch.Tensor], gy: torch.Tensor) -> torch.Tensor:
     """Pull an output cotangent back through the MLP: ``gy^T J(x)``, shape (N, in_dim).
 
-    ``derivs`` are the activation derivatives :func:`mlp_forward` returned for the same ``x``.
+    ``derivs`` are the activation derivatives :func:`mlp_jvp` returned for the same ``x``.
     """
     g = gy
     for i in range(len(mlp.layers) - 1, -1, -1):

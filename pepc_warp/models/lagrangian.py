@@ -26,7 +26,7 @@ Discrete update (paper eq. 3, semi-implicit Euler)::
     qdot' = qdot + qddot dt
 
 so that ``qdot' = (q' - q) / dt`` and, with ``q_prev = q - qdot dt``, the planner's finite
-differences (:func:`finite_differences`) recover exactly the ``qddot`` of :meth:`LagrangianDynamics.step`.
+differences (:func:`positions_to_rates`) recover exactly the ``qddot`` of :meth:`LagrangianDynamics.step`.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ import torch
 from torch import nn
 
 from pepc_warp.models._checks import check_input, check_same_batch, masked_mean, require_keys
-from pepc_warp.models.derivatives import mlp_forward, mlp_vjp
+from pepc_warp.models.derivatives import mlp_jvp, mlp_vjp
 from pepc_warp.models.mlp import MLP
 
 MASS_STRUCTURES = ("full", "diagonal")
@@ -84,7 +84,7 @@ class LagrangianConfig:
             raise ValueError(f"eps and dt must be positive, got eps={self.eps}, dt={self.dt}")
 
 
-def finite_differences(
+def positions_to_rates(
     q_prev: torch.Tensor, q: torch.Tensor, q_next: torch.Tensor, dt: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The planner's operator F: ``(qdot, qddot) = ((q - q_prev)/dt, (q_next - 2 q + q_prev)/dt^2)``."""
@@ -140,7 +140,7 @@ class LagrangianDynamics(nn.Module):
     def _mass_parts(self, q: torch.Tensor, qdot: torch.Tensor | None):
         """Compact mass representation: (M-or-L, Mdot-or-Ldot, raw outputs, derivs)."""
         nq = self.nq
-        out, dout, derivs = mlp_forward(self.mass_net, q, qdot)
+        out, dout, derivs = mlp_jvp(self.mass_net, q, qdot)
         if self.cfg.mass == "diagonal":
             m = nn.functional.softplus(out) + self.cfg.eps
             mdot = None if dout is None else torch.sigmoid(out) * dout
@@ -195,7 +195,7 @@ class LagrangianDynamics(nn.Module):
             g_out = torch.cat([g_diag, outer[:, self._tril_flat]], dim=-1)
         dke_dq = mlp_vjp(self.mass_net, derivs, g_out)
         c = mdot_qdot - dke_dq
-        v, _, v_derivs = mlp_forward(self.potential_net, q)
+        v, _, v_derivs = mlp_jvp(self.potential_net, q)
         G = mlp_vjp(self.potential_net, v_derivs, torch.ones_like(v))
         H = self.force_net(torch.cat([q, qdot], dim=-1))
         return mass, c, G, H
