@@ -16,6 +16,7 @@ import csv
 import statistics
 import sys
 import tempfile
+import traceback
 from pathlib import Path
 
 import _bootstrap  # noqa: F401  (pepc_warp from a source tree where it is not installed)
@@ -81,8 +82,13 @@ def main(argv=None) -> int:
             if args.device:
                 cli += ["--device", args.device]
             print(f"[bench_training] {variant}: {' '.join(cli)}", flush=True)
-            if train(cli) != 0:
-                raise SystemExit(f"training {variant} failed")
+            try:
+                if train(cli) != 0:
+                    raise RuntimeError("interrupted")
+            except Exception:  # noqa: BLE001 - report it and time the other variants
+                traceback.print_exc()
+                print(f"[bench_training] {variant} failed; going on with the others", flush=True)
+                continue
             (run,) = Path(tmp).iterdir()
             rows.append({"variant": variant, "num_envs": args.num_envs, **medians(run, args.warmup)})
         keys = write_csv(rows, args.out / "bench_training.csv")  # after every variant: a cut-off run keeps its rows
