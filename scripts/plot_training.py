@@ -3,9 +3,12 @@
 python scripts/plot_training.py logs/go1_flat/<run> --out curve.png
 python scripts/plot_training.py RUN [RUN ...] --dynamics-out fig4.png    # the paper's Fig. 4 analog
 
-Runs of the Dreamer loop also get the Fig. 4 analog: each dynamics variant's training loss,
-divided by its first value, against env steps (one curve per variant and run), and the seconds
-each variant's training takes per iteration (median), written beside as CSV.
+Runs of the Dreamer loop also get the Fig. 4 analog: each dynamics variant's training loss against
+env steps (one curve per variant and run) and the seconds each variant's training takes per
+iteration (median), written beside as CSV. The losses are normalized as the models train on them:
+the forward variants' squared errors per coordinate of z_next divided by that coordinate's spread
+of one-step changes (so predicting "no change" scores about 1), CoM-LNN's likewise on its body
+state, and LNN-Inverse's joint-torque errors per joint's torque spread plus the root force.
 """
 
 from __future__ import annotations
@@ -84,7 +87,7 @@ def steps_per_iteration(run_dir: Path) -> int:
 
 
 def dynamics_curves(run_dirs: list[Path]) -> list[dict]:
-    """One entry per (run, variant): env steps, loss, normalized loss, median training seconds per iteration."""
+    """One entry per (run, variant): env steps, loss, median training seconds per iteration."""
     import statistics
 
     curves = []
@@ -100,7 +103,6 @@ def dynamics_curves(run_dirs: list[Path]) -> list[dict]:
                 "variant": variant,
                 "env_steps": [(i + 1) * per_it for i in its],
                 "loss": list(loss),
-                "normalized": [v / loss[0] if loss[0] else float("nan") for v in loss],
                 "seconds_per_iteration": statistics.median(times) if times else float("nan"),
             })  # fmt: skip
     return curves
@@ -114,9 +116,9 @@ def plot_dynamics(curves: list[dict], out: Path) -> None:
     label = [f"{c['run']}: {c['variant']}" if several else c["variant"] for c in curves]
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 3.8), gridspec_kw={"width_ratios": [2, 1]})
     for c, name in zip(curves, label, strict=True):
-        ax.plot(c["env_steps"], c["normalized"], label=name)
+        ax.plot(c["env_steps"], c["loss"], label=name + (" (torques)" if c["variant"] == "lnn_inverse" else ""))
     ax.set_xlabel("env steps")
-    ax.set_ylabel("dynamics loss / first value")
+    ax.set_ylabel("normalized dynamics loss")
     ax.set_yscale("log")
     ax.set_title("dynamics training loss (Fig. 4 analog)", fontsize=10)
     ax.grid(alpha=0.3)
@@ -129,10 +131,10 @@ def plot_dynamics(curves: list[dict], out: Path) -> None:
     fig.savefig(out, dpi=120)
     plt.close(fig)
     with open(out.with_suffix(".csv"), "w") as f:
-        f.write("run,variant,env_steps,loss,normalized_loss,seconds_per_iteration\n")
+        f.write("run,variant,env_steps,loss,seconds_per_iteration\n")
         for c in curves:
-            for steps, loss, norm in zip(c["env_steps"], c["loss"], c["normalized"], strict=True):
-                f.write(f"{c['run']},{c['variant']},{steps},{loss:.6g},{norm:.6g},{c['seconds_per_iteration']:.6g}\n")
+            for steps, loss in zip(c["env_steps"], c["loss"], strict=True):
+                f.write(f"{c['run']},{c['variant']},{steps},{loss:.6g},{c['seconds_per_iteration']:.6g}\n")
 
 
 def main(argv=None) -> int:

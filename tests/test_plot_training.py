@@ -51,7 +51,6 @@ def test_dynamics_loss_figure_from_a_dreamer_run(tmp_path):
     rows = [line.split(",") for line in out.with_suffix(".csv").read_text().splitlines()[1:]]
     assert {r[1] for r in rows} == {"ours", "onn", "delan"} and len(rows) == 9
     for r in rows:
-        assert int(r[2]) in (20, 40, 60) and float(r[5]) > 0  # env steps of each iteration, seconds per iteration
-    assert all(float(r[4]) == 1.0 for r in rows if int(r[2]) == 20), "curves start at 1"
+        assert int(r[2]) in (20, 40, 60) and float(r[3]) > 0 and float(r[4]) > 0  # env steps, loss, seconds
     with pytest.raises(SystemExit):
         _module().main([str(tmp_path / "no_such_run")])
