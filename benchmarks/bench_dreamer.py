@@ -106,6 +106,24 @@ def rollout_timer(planner: InverseDynamicsPlanner, device, repeats: int, warmup:
     return statistics.median(times), planner.q_rl.numpy().copy()
 
 
+def _grid_setup(nets, robots: int, device, horizon: int, factor_ahead: bool | None):
+    """A grid rollout with the Go1's PD constants, standing start states and its output buffers."""
+    from pepc_warp.kernels.lagrangian import NQ, NU
+
+    q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=device)
+    limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=device)
+    roll = dreamer_grid.GridDreamerRollout(
+        nets.dynamics, nets.policy, robots, q_default=q_default, torque_limit=limit, kp=go1.DEFAULT_KP,
+        kd=go1.DEFAULT_KD, action_scale=go1.ACTION_SCALE, dt=nets.dt, factor_ahead=factor_ahead,
+    )  # fmt: skip
+    z = standing_states(robots)
+    q0, v0 = wp.array(z[:, :NQ], device=device), wp.array(z[:, NQ:], device=device)
+    q, v = wp.zeros_like(q0), wp.zeros_like(v0)
+    q_rl = wp.zeros((robots, horizon, NQ), dtype=float, device=device)
+    a_rl = wp.zeros((robots, horizon, NU), dtype=float, device=device)
+    return roll, q0, v0, q, v, q_rl, a_rl
+
+
 def phase_profile(
     nets, robots: int, device, horizon: int = 16, launches: int = 100, factor_ahead: bool | None = None
 ) -> dict[str, float]:
@@ -114,19 +132,8 @@ def phase_profile(
     launch less the two alone) and of the whole rollout in one launch. (A solve launched alone
     takes ``M^-1`` from the last launch when factor blocks run ahead: the factor is timed in the
     heads phase.)"""
-    from pepc_warp.kernels.lagrangian import NQ, NU
 
-    q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=device)
-    limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=device)
-    roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, robots, q_default=q_default, torque_limit=limit,
-                                           kp=go1.DEFAULT_KP, kd=go1.DEFAULT_KD, action_scale=go1.ACTION_SCALE,
-                                           dt=nets.dt,
-                                           factor_ahead=factor_ahead)  # fmt: skip
-    z = standing_states(robots)
-    q0, v0 = wp.array(z[:, :NQ], device=device), wp.array(z[:, NQ:], device=device)
-    q, v = wp.zeros_like(q0), wp.zeros_like(v0)
-    q_rl = wp.zeros((robots, horizon, NQ), dtype=float, device=device)
-    a_rl = wp.zeros((robots, horizon, NU), dtype=float, device=device)
+    roll, q0, v0, q, v, q_rl, a_rl = _grid_setup(nets, robots, device, horizon, factor_ahead)
     dreamer_grid.grid_rollout(roll, q0, v0, q, v, q_rl, a_rl)  # compiles; fills every buffer with a real step
     s = roll.state(q0, v0, q, v, q_rl, a_rl)
     kernel = dreamer_grid._rollout_kernel(roll.block_dim)
@@ -187,19 +194,8 @@ def phase_stamps(
     work of the slowest and of the median block, and the shortest barrier wait after it (the last
     block to arrive waits least: about the barrier's own latency). Cycles become microseconds at the
     clock rate given by block 0's cycles over the launch's event time."""
-    from pepc_warp.kernels.lagrangian import NQ, NU
 
-    q_default = wp.array(go1.DEFAULT_JOINT_POS, dtype=float, device=device)
-    limit = wp.array(go1.TORQUE_LIMIT, dtype=float, device=device)
-    roll = dreamer_grid.GridDreamerRollout(nets.dynamics, nets.policy, robots, q_default=q_default, torque_limit=limit,
-                                           kp=go1.DEFAULT_KP, kd=go1.DEFAULT_KD, action_scale=go1.ACTION_SCALE,
-                                           dt=nets.dt,
-                                           factor_ahead=factor_ahead)  # fmt: skip
-    z = standing_states(robots)
-    q0, v0 = wp.array(z[:, :NQ], device=device), wp.array(z[:, NQ:], device=device)
-    q, v = wp.zeros_like(q0), wp.zeros_like(v0)
-    q_rl = wp.zeros((robots, horizon, NQ), dtype=float, device=device)
-    a_rl = wp.zeros((robots, horizon, NU), dtype=float, device=device)
+    roll, q0, v0, q, v, q_rl, a_rl = _grid_setup(nets, robots, device, horizon, factor_ahead)
     total = roll.phases(horizon)
     stamps = wp.zeros((roll.grid, total + 1, 2), dtype=wp.int64, device=device)
     runs, rates = [], []
