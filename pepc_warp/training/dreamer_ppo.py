@@ -64,9 +64,7 @@ class DreamerPPO(PPO):
 
     def __init__(self, actor, critic, storage, dreamer: dict, **kwargs):
         super().__init__(actor, critic, storage, **kwargs)
-        cfg = dreamer["config"]
-        self.dreamer_cfg = cfg if isinstance(cfg, DreamerConfig) else from_dict(DreamerConfig, cfg)
-        cfg = self.dreamer_cfg
+        self.dreamer_cfg = cfg = from_dict(DreamerConfig, dreamer["config"])
         history = storage.observations["history"].shape[-1]
         m = int(dreamer["history_length"])
         if history % m:
@@ -133,11 +131,12 @@ class DreamerPPO(PPO):
 
     def update_dreamer(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """Mini-batch passes of every module over ``batch``; returns the mean losses by log name."""
-        if not self.normalization_fitted:
-            self.dreamer_trainer.fit_normalization(batch)
+        if not self.normalization_fitted:  # every module from the same rows: those with a finite next state
             valid = batch["dones"] < 0.5
+            fit = {k: v[valid] for k, v in batch.items()}
+            self.dreamer_trainer.fit_normalization(fit)
             for model in self.extra_dynamics.values():
-                model.fit_normalization(batch["z"][valid], batch["torques"][valid], batch["z_next"][valid])
+                model.fit_normalization(fit["z"], fit["torques"], fit["z_next"])
             self.normalization_fitted = True
         cfg = self.dreamer_cfg
         n = batch["z"].shape[0]
