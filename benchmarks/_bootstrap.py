@@ -10,6 +10,7 @@ tree). Run as a program it runs another script after the same set-up:
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import os
 import runpy
@@ -47,6 +48,17 @@ def load_script(path: Path, name: str | None = None):
         sys.modules[name] = module
         spec.loader.exec_module(module)
     return sys.modules[name]
+
+
+def positive_ints(text: str) -> tuple[int, ...]:
+    """argparse type of the studies' network widths: comma-separated positive integers, e.g. ``256,256``."""
+    try:
+        out = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not out or min(out) < 1:
+        raise argparse.ArgumentTypeError(f"widths must be positive, got {text!r}")
+    return out
 
 
 def bench_planner():

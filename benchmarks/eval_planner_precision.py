@@ -30,7 +30,7 @@ import sys
 import time
 from pathlib import Path
 
-import _bootstrap  # noqa: F401  (pepc_warp from a source tree where it is not installed)
+import _bootstrap  # pepc_warp from a source tree where it is not installed
 import numpy as np
 import torch
 import warp as wp
@@ -53,16 +53,6 @@ VARIANTS = ("ours", "lnn_inverse")
 """Lagrangian variants the inverse planner runs (diagonal and full mass)."""
 
 
-def _ints(text: str) -> tuple[int, ...]:
-    try:
-        out = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-    if not out or min(out) < 1:
-        raise argparse.ArgumentTypeError(f"widths must be positive, got {text!r}")
-    return out
-
-
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, type=Path, help=".npz from collect_transitions.py")
@@ -70,7 +60,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--precisions", nargs="+", default=["tf32", "float16"], choices=PRECISIONS,
                    help="compared against float32")  # fmt: skip
     p.add_argument("--steps", type=int, default=1500, help="Adam steps per model")
-    p.add_argument("--hidden", type=_ints, default=(256, 256), help="hidden widths of every network")
+    p.add_argument("--hidden", type=_bootstrap.positive_ints, default=(256, 256), help="hidden widths of every network")
     p.add_argument("--points", type=int, default=2048, help="held-out transitions for the torque check")
     p.add_argument("--robots", type=int, default=4, help="held-out states the planner starts from")
     p.add_argument("--horizon", type=int, default=8)

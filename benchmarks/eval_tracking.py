@@ -34,7 +34,7 @@ import sys
 import time
 from pathlib import Path
 
-import _bootstrap  # noqa: F401  (pepc_warp from a source tree where it is not installed)
+import _bootstrap  # pepc_warp from a source tree where it is not installed
 import numpy as np
 import torch
 import warp as wp
@@ -55,19 +55,9 @@ VARIANTS = ("ours", "lnn_inverse")
 """Lagrangian variants the inverse planner runs (diagonal and full mass)."""
 ANGLES = (3, 4, 5)
 """Base roll, pitch, yaw in q: their errors are wrapped to [-pi, pi)."""
-NQ, NROOT = go1.NQ, go1.NQ - go1.NU
+NQ, NROOT = go1.NQ, go1.NROOT
 LOG_KEYS = ("z", "a", "u", "z_next", "done", "reward")
 """Arrays of a ``collect_transitions.py`` log that the Dreamer's training reads."""
-
-
-def _ints(text: str) -> tuple[int, ...]:
-    try:
-        out = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-    if not out or min(out) < 1:
-        raise argparse.ArgumentTypeError(f"widths must be positive, got {text!r}")
-    return out
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -76,7 +66,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--variant", default="ours", choices=VARIANTS)
     p.add_argument("--train-steps", type=int, default=1500, help="Adam steps of every Dreamer module")
     p.add_argument("--batch", type=int, default=1024, help="transitions per training step")
-    p.add_argument("--hidden", type=_ints, default=(128, 128), help="hidden widths of every network")
+    p.add_argument("--hidden", type=_bootstrap.positive_ints, default=(128, 128), help="hidden widths of every network")
     p.add_argument("--robots", type=int, default=8, help="simulated Go1s per command")
     p.add_argument("--control-steps", type=int, default=100, help="closed-loop control steps (50 Hz)")
     p.add_argument("--first-steps", type=int, default=5, help="also summarise the first steps from the reset "
