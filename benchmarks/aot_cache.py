@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     if ARCH not in wp.get_cuda_supported_archs():
         raise SystemExit(f"aot_cache: this Warp build cannot compile for sm_{ARCH}")
     bench_args = list(args.args)
-    if "--out" not in bench_args:
+    if "--out" not in bench_args and '"--out"' in script.read_text():  # scripts without --out (train.py) go as given
         bench_args += ["--out", tempfile.mkdtemp(prefix="aot_cache_")]
     bench = _bootstrap.load_script(script, "aot_bench")
     rc = bench.main(bench_args + ["--device", "cpu"])

@@ -38,6 +38,16 @@ def _positive(text: str) -> int:
     return value
 
 
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0 seconds, got {text}")
+    return value
+
+
 def _checkpoint(text: str) -> Path:
     from pepc_warp.training import load_checkpoint_file
 
@@ -85,6 +95,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--resume", type=_checkpoint, default=None, help="checkpoint (model_<it>.pt) to continue from")
     p.add_argument("--no-export", action="store_true", help="skip the ONNX exports at the end")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--time-limit",
+        type=_positive_seconds,
+        default=None,
+        metavar="SECONDS",
+        help="stop (and save) before this much training wall time has passed; continue with --resume",
+    )
     p.add_argument(
         "--terrain",
         default="flat",
@@ -197,9 +214,18 @@ def main(argv=None) -> int:
         if created:  # a run that fails before training leaves no empty folder behind
             shutil.rmtree(run_dir, ignore_errors=True)
         raise
-    runner.learn(train_cfg.max_iterations, init_at_random_ep_len=args.resume is None, progress=not args.no_progress)
+    runner.learn(
+        train_cfg.max_iterations,
+        init_at_random_ep_len=args.resume is None,
+        progress=not args.no_progress,
+        time_limit=args.time_limit,
+    )
     if runner.interrupted:
         return 130
+    if runner.out_of_time:
+        last = run_dir / f"model_{runner.current_learning_iteration}.pt"
+        print(f"[pepc-warp] time limit of {args.time_limit:g} s reached: saved {last}; continue with --resume {last}")
+        return 0
     if not args.no_export:
         manifest = export_run(runner.alg, run_dir / "onnx", seed=args.seed)
         worst = max((m["max_rel_error"] for m in manifest.values() if m.get("file")), default=0.0)

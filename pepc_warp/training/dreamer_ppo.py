@@ -27,6 +27,25 @@ from pepc_warp.training.dreamer_config import DreamerConfig
 NZ, NU = go1.NZ, go1.NU
 
 
+def build_modules(dreamer: dict, history_width: int) -> tuple[Encoder, Dreamer, nn.ModuleDict]:
+    """The encoder, the Dreamer and the extra dynamics variants of a run, untrained.
+
+    ``dreamer`` is the ``algorithm.dreamer`` block of the rsl-rl train config (see
+    :func:`~pepc_warp.training.ppo_config.to_rsl_rl_dict`); ``history_width`` the width of the
+    flattened ``history`` observation group (M x 45).
+    """
+    cfg = from_dict(DreamerConfig, dreamer["config"])
+    m = int(dreamer["history_length"])
+    if history_width % m:
+        raise ValueError(f"history group width {history_width} is not a multiple of history_length {m}")
+    model_kw = dict(hidden=cfg.hidden, activation=cfg.activation, dt=float(dreamer["dt"]))
+    encoder = Encoder(m, history_width // m, NZ, cfg.encoder_hidden, cfg.activation)
+    actuator = PDTorqueModel(kp=dreamer["kp"], kd=dreamer["kd"])
+    model = Dreamer(make_dynamics(cfg.dynamics, **model_kw), actuator, cfg.hidden, cfg.activation)
+    extra = nn.ModuleDict({v: make_dynamics(v, **model_kw) for v in cfg.also_train})
+    return encoder, model, extra
+
+
 class TransitionBuffer:
     """What the Dreamer needs per rollout step beyond PPO's storage, shape (T, N, ...)."""
 
@@ -65,17 +84,8 @@ class DreamerPPO(PPO):
     def __init__(self, actor, critic, storage, dreamer: dict, **kwargs):
         super().__init__(actor, critic, storage, **kwargs)
         self.dreamer_cfg = cfg = from_dict(DreamerConfig, dreamer["config"])
-        history = storage.observations["history"].shape[-1]
-        m = int(dreamer["history_length"])
-        if history % m:
-            raise ValueError(f"history group width {history} is not a multiple of history_length {m}")
-        dt = float(dreamer["dt"])
-        model_kw = dict(hidden=cfg.hidden, activation=cfg.activation, dt=dt)
-        self.encoder = Encoder(m, history // m, NZ, cfg.encoder_hidden, cfg.activation).to(self.device)
-        actuator = PDTorqueModel(kp=dreamer["kp"], kd=dreamer["kd"])
-        dynamics = make_dynamics(cfg.dynamics, **model_kw)
-        self.dreamer = Dreamer(dynamics, actuator, cfg.hidden, cfg.activation).to(self.device)
-        self.extra_dynamics = nn.ModuleDict({v: make_dynamics(v, **model_kw) for v in cfg.also_train}).to(self.device)
+        modules = build_modules(dreamer, storage.observations["history"].shape[-1])
+        self.encoder, self.dreamer, self.extra_dynamics = (m.to(self.device) for m in modules)
         train_cfg = DreamerTrainConfig(lr=cfg.learning_rate, max_grad_norm=cfg.max_grad_norm)
         self.dreamer_trainer = DreamerTrainer(self.dreamer, self.encoder, train_cfg)
         self.extra_optimizers = {

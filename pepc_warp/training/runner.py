@@ -31,11 +31,14 @@ class Go1Runner(OnPolicyRunner):
             env.attach(self.alg.encoder, self.alg.dreamer)
         self.interrupted = False
         """Whether the last :meth:`learn` stopped on Ctrl-C (after saving a checkpoint)."""
+        self.out_of_time = False
+        """Whether the last :meth:`learn` stopped at its ``time_limit`` (after saving a checkpoint)."""
 
     def save(self, path: str, infos: dict | None = None) -> None:
         infos = dict(infos or {})
         if hasattr(self.env, "state_dict"):
             infos["env_state"] = self.env.state_dict(sim=bool(self.cfg.get("checkpoint_sim_state", False)))
+        infos["obs_dims"] = {k: int(v.shape[-1]) for k, v in self.env.get_observations().items()}
         infos["torch_rng_state"] = torch.get_rng_state()
         if torch.cuda.is_available() and str(self.device).startswith("cuda"):
             infos["cuda_rng_state"] = torch.cuda.get_rng_state(self.device)
@@ -72,10 +75,21 @@ class Go1Runner(OnPolicyRunner):
                 self.env.attach(self.alg.encoder, self.alg.dreamer)  # observations from the loaded modules
         return infos
 
-    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False, progress: bool = True) -> None:
+    def learn(
+        self,
+        num_learning_iterations: int,
+        init_at_random_ep_len: bool = False,
+        progress: bool = True,
+        time_limit: float | None = None,
+    ) -> None:
         """rsl-rl's learning loop, with a progress bar (stderr), the console log in ``train.log`` of
         the run folder, collection / PPO / Dreamer times and env steps/s logged, and Ctrl-C saving a
-        checkpoint before returning (``self.interrupted``)."""
+        checkpoint before returning (``self.interrupted``).
+
+        ``time_limit`` [s]: stop after the last iteration that is expected to end within this wall
+        time (judged by the slowest iteration so far), save and return (``self.out_of_time``), so that
+        a run fits a bounded machine lease and continues with ``--resume``.
+        """
         if init_at_random_ep_len:
             self.env.episode_length_buf = torch.randint_like(
                 self.env.episode_length_buf, high=int(self.env.max_episode_length)
@@ -91,10 +105,14 @@ class Go1Runner(OnPolicyRunner):
         console = open(os.path.join(log_dir, "train.log"), "a") if log_dir else None  # noqa: SIM115
         bar = tqdm(total=num_learning_iterations, desc="train", unit="it", disable=not progress, file=sys.stderr)
         steps = self.cfg["num_steps_per_env"] * self.env.num_envs
-        self.interrupted = False
+        self.interrupted = self.out_of_time = False
         it = start_it
+        t_begin, slowest = time.time(), 0.0
         try:
             for it in range(start_it, total_it):
+                if time_limit is not None and it > start_it and time.time() - t_begin + slowest > time_limit:
+                    self.out_of_time = True
+                    break
                 start = time.time()
                 if isinstance(self.env, DreamObservations):  # dream with the modules the last update left
                     obs = self.env.refresh().to(self.device)
@@ -128,6 +146,7 @@ class Go1Runner(OnPolicyRunner):
                 self._log_timings(it, collect_time, learn_time, steps)
                 bar.set_postfix(self._postfix(loss_dict, collect_time + learn_time), refresh=False)
                 bar.update(1)
+                slowest = max(slowest, collect_time + learn_time)
                 if self.logger.writer is not None and it % self.cfg["save_interval"] == 0:
                     self.save(os.path.join(log_dir, f"model_{it}.pt"))
             if self.logger.writer is not None:

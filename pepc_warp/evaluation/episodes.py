@@ -1,0 +1,116 @@
+"""One episode per robot with a controller on a fixed terrain: who survives, what it earns, how it tracks."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import torch
+from tqdm import trange
+
+
+def eval_env_config(env_cfg, terrain: str, num_envs: int, seconds: float, device: str, seed: int = 0):
+    """The run's env settings on the evaluation terrain ``terrain`` (any name of
+    :func:`~pepc_warp.envs.go1_env.terrain_from_name`): ``num_envs`` robots, episodes of ``seconds``,
+    no pushes (observation noise and the other randomizations stay as trained)."""
+    from pepc_warp.envs.go1_env import terrain_from_name
+
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"seconds must be > 0, got {seconds}")
+    return dataclasses.replace(
+        env_cfg,
+        num_envs=num_envs,
+        device=device,
+        seed=seed,
+        terrain=terrain_from_name(terrain),
+        sim=dataclasses.replace(env_cfg.sim, episode_length_s=seconds),
+        domain_rand=dataclasses.replace(env_cfg.domain_rand, push_interval_s=0.0),
+    )
+
+
+@dataclasses.dataclass
+class EpisodeStats:
+    """Per-robot results of each robot's first episode (tensors on the CPU, shape (N,))."""
+
+    survived: torch.Tensor
+    """True where the episode ran to its time limit (no fall or other termination)."""
+    returns: torch.Tensor
+    """Sum of the env's rewards over the episode."""
+    lin_vel_error: torch.Tensor
+    """Mean |v_cmd - v| [m/s] (planar, base frame) over the episode's steps."""
+    yaw_rate_error: torch.Tensor
+    """Mean |yaw_cmd - yaw rate| [rad/s] over the episode's steps."""
+    steps: torch.Tensor
+    """Control steps the episode lasted."""
+    log: dict | None = None
+    """Transitions of the first ``record_steps`` steps (every robot, episodes after a fall too):
+    ``z``, ``u``, ``z_next``, ``done`` as NumPy arrays (T, N, ...), for prediction errors."""
+
+    def summary(self) -> dict[str, float]:
+        """Survival share, mean and std of the returns, mean tracking errors and episode length."""
+        r = self.returns.double()
+        return {
+            "robots": int(r.numel()),
+            "survival": float(self.survived.double().mean()),
+            "return_mean": float(r.mean()),
+            "return_std": float(r.std(unbiased=False)),
+            "lin_vel_error": float(self.lin_vel_error.double().mean()),
+            "yaw_rate_error": float(self.yaw_rate_error.double().mean()),
+            "episode_steps": float(self.steps.double().mean()),
+        }
+
+
+def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = True) -> EpisodeStats:
+    """Run every robot of ``env`` through one full episode with ``act(obs) -> actions``.
+
+    The env must be fresh (every episode starts at step 0). A robot that falls is reset by the env
+    and keeps stepping, but only its first episode is counted. ``record_steps`` > 0 also keeps the
+    transitions of that many first steps (:attr:`EpisodeStats.log`).
+    """
+    n, device = env.num_envs, env.device
+    if bool((env.episode_length_buf != 0).any()):
+        raise ValueError("run_episodes needs a fresh env: every episode must start at step 0")
+    steps = int(env.max_episode_length)
+    running = torch.ones(n, dtype=torch.bool, device=device)
+    survived = torch.zeros(n, dtype=torch.bool, device=device)
+    returns = torch.zeros(n, device=device)
+    lin_err = torch.zeros(n, device=device)
+    yaw_err = torch.zeros(n, device=device)
+    length = torch.zeros(n, device=device)
+    record_steps = min(int(record_steps), steps)
+    log = {k: [] for k in ("z", "u", "z_next", "done")} if record_steps > 0 else None
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for t in trange(steps, desc="episodes", unit="step", disable=not progress, leave=False):
+            # tracking of the step about to run, on the velocities the last step left
+            lin = torch.norm(env.commands[:, :2] - env.base_lin_vel_b[:, :2], dim=1)
+            yaw = (env.commands[:, 2] - env.base_ang_vel_b[:, 2]).abs()
+            z = obs["state"].clone() if log is not None and t < record_steps else None
+            obs, rewards, dones, extras = env.step(act(obs))
+            if z is not None:
+                for key, value in (("z", z), ("u", extras["torques"]), ("z_next", extras["terminal_state"])):
+                    log[key].append(value.clone())
+                log["done"].append(dones.reshape(-1).clone())
+            live = running.float()
+            returns += rewards.reshape(-1) * live
+            lin_err += lin * live
+            yaw_err += yaw * live
+            length += live
+            ended = running & dones.reshape(-1).bool()
+            survived |= ended & extras["time_outs"].reshape(-1).bool()
+            running &= ~ended
+            if not bool(running.any()) and (log is None or t + 1 >= record_steps):
+                break
+    survived |= running  # an episode cut short by the loop's end (cannot happen with a fresh env) counts
+    denom = length.clamp(min=1.0)
+    return EpisodeStats(
+        survived=survived.cpu(),
+        returns=returns.cpu(),
+        lin_vel_error=(lin_err / denom).cpu(),
+        yaw_rate_error=(yaw_err / denom).cpu(),
+        steps=length.cpu(),
+        log=None if log is None else {k: torch.stack(v).cpu().numpy() for k, v in log.items()},
+    )

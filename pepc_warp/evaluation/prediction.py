@@ -1,0 +1,80 @@
+"""H-step prediction errors of trained dynamics variants on fresh rollouts (the paper's Fig. 5 analog).
+
+States are taken in the heading frame of each window's first state, as the Dreamer is trained; the
+squared error of every scored coordinate is divided by that coordinate's variance over the held-out
+windows (predicting the windows' mean state scores about 1), then averaged. Two scores per model:
+``state``, on the coordinates the model predicts (CoM-LNN: the base only), and ``base``, on the
+floating base's 6 positions and 6 velocities, which every variant predicts.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from pepc_warp.envs.observations import Z_BASE_YAW
+from pepc_warp.models.evaluation import scored_state, wrap_angle
+from pepc_warp.models.frames import to_heading_frame
+from pepc_warp.robots import go1
+
+BASE_COORDS = (*range(go1.NROOT), *range(go1.NQ, go1.NQ + go1.NROOT))
+"""Indices into z of the floating base's positions and velocities."""
+
+
+def windows(log: dict, horizon: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Every ``horizon``-step window of a transition log without a done or non-finite state:
+    ``(z0 (W, 36), u (W, H, 12), truth (W, H, 36))``, the states in the heading frame of z0."""
+    z, u, z_next, done = (torch.as_tensor(log[k]) for k in ("z", "u", "z_next", "done"))
+    t = z.shape[0]
+    if horizon < 1 or t < horizon:
+        raise ValueError(f"need 1 <= horizon <= {t} recorded steps, got horizon {horizon}")
+    bad = done.bool() | ~torch.isfinite(z_next).all(-1) | ~torch.isfinite(z).all(-1)
+    starts = range(t - horizon + 1)
+    ok = torch.stack([~bad[s : s + horizon].any(0) for s in starts])  # (S, E)
+    if not bool(ok.any()):
+        raise ValueError(f"no {horizon}-step window without a reset in the log")
+    z0 = torch.stack([z[s] for s in starts])[ok]
+    us = torch.stack([u[s : s + horizon] for s in starts]).permute(0, 2, 1, 3)[ok]
+    truth = torch.stack([z_next[s : s + horizon] for s in starts]).permute(0, 2, 1, 3)[ok]
+    return to_heading_frame(z0, z0), us, to_heading_frame(truth, z0[:, None])
+
+
+@torch.no_grad()
+def prediction_errors(
+    models: dict[str, nn.Module], log: dict, horizon: int, max_windows: int | None = 20000, seed: int = 0
+) -> dict[str, dict[str, list[float]]]:
+    """Normalized MSE per horizon 1..H (``{model: {"state": [...], "base": [...]}}``) of each model's
+    open-loop rollout under the recorded torques.
+
+    ``log`` is a transition log (:func:`~pepc_warp.training.transitions.collect_transitions`);
+    ``max_windows`` caps the windows (a random subset, fixed by ``seed``). A rollout that turns
+    non-finite scores ``inf`` from there on.
+    """
+    z0, us, truth = windows(log, horizon)
+    if max_windows is not None and z0.shape[0] > max_windows:
+        pick = torch.randperm(z0.shape[0], generator=torch.Generator().manual_seed(seed))[:max_windows]
+        z0, us, truth = z0[pick], us[pick], truth[pick]
+    base = list(BASE_COORDS)
+    out: dict[str, dict[str, list[float]]] = {}
+    for name, model in models.items():
+        device = next(model.parameters()).device
+        pred = z0.to(device)
+        u_d, truth_d = us.to(device), truth.to(device)
+        flat = truth_d.reshape(-1, truth_d.shape[-1])
+        var = scored_state(model, flat).var(0).clamp(min=1e-8)
+        var_base = flat[:, base].var(0).clamp(min=1e-8)
+        errs: dict[str, list[float]] = {"state": [], "base": []}
+        for k in range(horizon):
+            pred = model.step(pred, u_d[:, k])
+            if not bool(torch.isfinite(pred).all()):
+                for v in errs.values():
+                    v.extend([math.inf] * (horizon - k))
+                break
+            diff = pred - truth_d[:, k]
+            diff[:, Z_BASE_YAW] = wrap_angle(diff[:, Z_BASE_YAW])
+            errs["state"].append(float((scored_state(model, diff).pow(2) / var).mean()))
+            errs["base"].append(float((diff[:, base].pow(2) / var_base).mean()))
+        out[name] = errs
+    return out
