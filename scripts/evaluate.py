@@ -39,6 +39,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--replot", action="store_true", help="only redraw the PNGs of --out from its CSV files")
     args = p.parse_args(argv)
     for name in ("num_envs", "horizon", "prediction_steps", "max_windows"):
         if getattr(args, name) < 1:
@@ -59,7 +60,11 @@ def git_commit() -> str:
 
 
 def plot_predictions(rows: list[dict], path: Path) -> None:
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError:
+        print(f"[evaluate] matplotlib is not installed: no {path.name} (draw it elsewhere with --replot)")
+        return
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -127,8 +132,19 @@ def write_csv(path: Path, rows: list[dict]) -> None:
         w.writerows(rows)
 
 
+def read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        r.update({k: float(v) for k, v in r.items() if k.endswith("_error")}, horizon=int(r["horizon"]))
+    return rows
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.replot:
+        plot_predictions(read_csv(args.out / "prediction_errors.csv"), args.out / "prediction_errors.png")
+        return 0
     import torch
 
     from pepc_warp.evaluation import eval_env_config, prediction_errors, run_episodes
