@@ -22,6 +22,7 @@ TAGS = {
     "Episode/rew_tracking_ang_vel": "ang-vel tracking reward (per s)",
     "Train/mean_episode_length": "episode length (steps)",
     "Train/mean_reward": "mean episode return",
+    "Episode/terrain_level": "mean terrain level (curriculum)",
 }
 
 
