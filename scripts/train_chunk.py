@@ -12,12 +12,14 @@
 arguments after ``--``), trains with ``scripts/train.py --resume`` until ``--iterations`` in all or
 ``--time-limit`` seconds of training, and packs the run folder (config, logs, TensorBoard events
 of every chunk and the newest checkpoint only) into parts of at most ``--part-mib`` MiB in
-``--out``, with ``chunk.json`` (iteration reached, seconds, device). A lost machine loses one chunk.
+``--out``, with ``run.tar.json`` (the parts' names, total size and SHA-256, checked by ``unpack``) and
+``chunk.json`` (iteration reached, seconds, device). A lost machine loses one chunk.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import io
 import json
 import re
@@ -28,6 +30,9 @@ import time
 from pathlib import Path
 
 PART_PREFIX = "run.tar.part"
+MANIFEST = "run.tar.json"
+"""Written beside the parts: their names in order, the tar's size and SHA-256 (a lost or cut part
+can otherwise pass as a shorter tar: one that ends where a member's header was cut)."""
 CHECKPOINT = re.compile(r"model_(\d+)\.pt$")
 
 
@@ -51,20 +56,37 @@ def pack(run_dir: Path, out: Path, part_mib: float) -> list[Path]:
                 tar.add(path, arcname=str(Path(run_dir.name) / path.relative_to(run_dir)))
     data, size = buf.getvalue(), int(part_mib * 2**20)
     out.mkdir(parents=True, exist_ok=True)
+    for stale in out.glob(f"{PART_PREFIX}*"):
+        stale.unlink()
     parts = []
     for i in range(0, len(data), size):
         part = out / f"{PART_PREFIX}{i // size:02d}"
         part.write_bytes(data[i : i + size])
         parts.append(part)
+    manifest = {"parts": [p.name for p in parts], "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=2))
     return parts
+
+
+def _part_number(path: Path) -> int:
+    suffix = path.name[len(PART_PREFIX) :]
+    return int(suffix) if suffix.isdigit() else -1
 
 
 def unpack(state: Path, to: Path) -> Path:
     """Join the parts in ``state`` and extract the run folder under ``to``; returns the run folder."""
-    parts = sorted(state.glob(f"{PART_PREFIX}*"))
+    parts = sorted(state.glob(f"{PART_PREFIX}*"), key=lambda p: (_part_number(p), p.name))
     if not parts:
         raise FileNotFoundError(f"no {PART_PREFIX}* files in {state}")
     data = b"".join(p.read_bytes() for p in parts)
+    if (state / MANIFEST).is_file():  # chunks packed before the manifest existed have none
+        want = json.loads((state / MANIFEST).read_text())
+        names = [p.name for p in parts]
+        if names != want["parts"] or len(data) != want["bytes"] or hashlib.sha256(data).hexdigest() != want["sha256"]:
+            raise ValueError(
+                f"{state}: the parts {names} ({len(data)} bytes) are not the {want['parts']} ({want['bytes']} bytes) "
+                f"that were packed, or their content changed (a part missing or cut?)"
+            )
     try:
         with tarfile.open(fileobj=io.BytesIO(data), mode="r") as tar:
             names = {Path(n).parts[0] for n in tar.getnames()}
