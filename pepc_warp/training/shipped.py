@@ -4,7 +4,8 @@
 beside it) as ``policy.pt`` (actor, critic, their normalizers), ``encoder.pt``, ``dreamer.pt``
 (the Dreamer: dynamics, policy, reward, value), ``dynamics_<variant>.pt`` for every extra variant,
 ``config.json`` and ``card.json``, without optimizer state. :func:`load_trained` builds every
-module from either form; with no path it loads the checkpoint shipped in the package.
+module from either form (a shipped file must match its SHA-256 on the card); with no path it loads
+the checkpoint shipped in the package.
 """
 
 from __future__ import annotations
@@ -118,16 +119,20 @@ def _read_checkpoint(path: Path) -> dict:
     if not (path / CARD).is_file():
         raise FileNotFoundError(f"{path} holds no {CARD}: not a shipped checkpoint (name a model_<it>.pt instead)")
 
+    card = json.loads((path / CARD).read_text())
+
     def read(name: str):
         file = path / name
         if not file.is_file():
             raise FileNotFoundError(f"{file} is missing from the shipped checkpoint")
+        want = card.get("files", {}).get(name, {}).get("sha256")
+        if want is not None and hashlib.sha256(file.read_bytes()).hexdigest() != want:
+            raise ValueError(f"{file} does not match its SHA-256 in {CARD}: changed or corrupt since it was shipped")
         try:
             return torch.load(file, map_location="cpu", weights_only=True)
         except Exception as err:  # noqa: BLE001 - unpickling raises many types for a bad file
             raise ValueError(f"{file} is corrupt or not a state dict: {err}") from err
 
-    card = json.loads((path / CARD).read_text())
     data = read(POLICY_FILE)
     data["infos"] = {"obs_dims": card["obs_dims"]}
     if card.get("variants"):
