@@ -38,3 +38,24 @@ def env_fine():
         noise=NoiseConfig(enabled=False),
     )
     return Go1Env(cfg)
+
+
+TINY_RUN_ARGS = [
+    "--device", "cpu", "--num-envs", "4", "--num-steps-per-env", "4", "--max-iterations", "2",
+    "--also-train", "onn", "--no-progress", "--no-export",
+    "--train", "actor.hidden_dims=(32, 32)", "--train", "critic.hidden_dims=(32, 32)",
+    "--train", "dreamer.hidden=(32, 32)", "--train", "dreamer.encoder_hidden=(32, 32)",
+]  # fmt: skip
+"""A tiny Dreamer run (variant ``ours`` plus ``onn``): 4 envs, 4 steps per env, 2 iterations."""
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """The run folder of a tiny Dreamer run trained once per session (``config.json``, TensorBoard
+    events, ``model_0.pt`` and ``model_1.pt``); copy it before changing anything in it."""
+    from pepc_warp.cli.train import main
+
+    logs = tmp_path_factory.mktemp("tiny_run")
+    assert main([*TINY_RUN_ARGS, "--log-dir", str(logs)]) == 0
+    (run,) = logs.iterdir()
+    return run
