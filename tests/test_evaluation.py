@@ -1,0 +1,298 @@
+"""pepc_warp.evaluation (episodes, H-step prediction errors) and scripts/evaluate.py end to end."""
+
+import csv
+import json
+import math
+import statistics
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from pepc_warp.envs import Go1Env, Go1EnvConfig
+from pepc_warp.envs.go1_env import terrain_from_name
+from pepc_warp.evaluation import EpisodeStats, eval_env_config, prediction_errors, run_episodes
+from pepc_warp.evaluation.prediction import BASE_COORDS, windows
+from pepc_warp.robots import go1
+from pepc_warp.training.shipped import SHIPPED_DIR, ship_checkpoint
+
+from _scripts import load
+
+NQ, NU, NZ = go1.NQ, go1.NU, go1.NZ
+BASE = Go1EnvConfig(num_envs=4, device="cpu", seed=1)
+
+
+# ---------------------------------------------------------------------------------------- episodes
+def test_eval_env_config_keeps_the_run_settings_but_the_terrain_length_and_pushes():
+    base = Go1EnvConfig(num_envs=64, device="cpu", seed=1)
+    cfg = eval_env_config(base, "stairs_16", 4, 0.5, "cpu", seed=3)
+    assert (cfg.num_envs, cfg.seed, cfg.device) == (4, 3, "cpu")
+    assert cfg.terrain == terrain_from_name("stairs_16") and cfg.terrain is not None
+    assert cfg.sim.episode_length_s == 0.5 and cfg.domain_rand.push_interval_s == 0.0
+    assert base.domain_rand.push_interval_s > 0, "the default run pushes: the evaluation must not"
+    assert cfg.noise == base.noise and cfg.rewards == base.rewards and cfg.sim.decimation == base.sim.decimation
+    assert eval_env_config(base, "flat", 2, 1.0, "cpu").terrain is None
+    for bad in ({"num_envs": 0}, {"seconds": 0.0}, {"seconds": -1.0}, {"seconds": math.nan}, {"seconds": math.inf}):
+        kw = {"terrain": "flat", "num_envs": 2, "seconds": 1.0, "device": "cpu", **bad}
+        with pytest.raises(ValueError, match="must be > 0|must be >= 1"):
+            eval_env_config(base, **kw)
+    with pytest.raises(ValueError, match="unknown terrain"):
+        eval_env_config(base, "lava", 2, 1.0, "cpu")
+
+
+@pytest.fixture(scope="module")
+def flat_env():
+    """Four robots on flat ground, episodes of 1 s (50 control steps), no pushes."""
+    return Go1Env(eval_env_config(BASE, "flat", 4, 1.0, "cpu", seed=3))
+
+
+def zeros(obs):
+    """The default pose: the PD targets stay at the nominal standing joint angles."""
+    return torch.zeros(obs.batch_size[0], NU)
+
+
+def bang_bang(seed):
+    g = torch.Generator().manual_seed(seed)
+    return lambda obs: 100.0 * torch.sign(torch.randn(obs.batch_size[0], NU, generator=g))
+
+
+def test_standing_survives_and_flailing_falls(flat_env):
+    env = flat_env
+    env.reset()
+    still = run_episodes(env, zeros, record_steps=5, progress=False)
+    env.reset()
+    flail = run_episodes(env, bang_bang(0), record_steps=1000, progress=False)
+    env.reset()
+    n, steps = 4, env.max_episode_length
+    assert steps == 50
+    for stats in (still, flail):
+        assert isinstance(stats, EpisodeStats)
+        for t in (stats.survived, stats.returns, stats.lin_vel_error, stats.yaw_rate_error, stats.steps):
+            assert t.shape == (n,) and t.device.type == "cpu"
+        assert bool(torch.isfinite(stats.returns).all()) and bool((stats.lin_vel_error >= 0).all())
+        s = stats.summary()
+        assert s["robots"] == n and 0.0 <= s["survival"] <= 1.0
+        assert all(math.isfinite(v) for v in s.values())
+        # a robot survives exactly when its first episode ran every step
+        assert torch.equal(stats.survived, stats.steps == steps)
+    assert still.summary()["survival"] == 1.0 and still.summary()["episode_steps"] == steps
+    assert flail.summary()["survival"] <= 0.5 < still.summary()["survival"]
+    assert flail.summary()["episode_steps"] < 0.8 * steps
+    # the log: the first record_steps steps of every robot, past their falls too (record_steps is capped)
+    assert {k: v.shape for k, v in still.log.items()} == {
+        "z": (5, n, NZ), "u": (5, n, NU), "z_next": (5, n, NZ), "done": (5, n)
+    }  # fmt: skip
+    assert flail.log["z"].shape == (steps, n, NZ) and flail.log["done"].dtype == np.bool_
+    assert bool(flail.log["done"].any(0)[~flail.survived.numpy()].all()), "every fall is a done in the log"
+    for log in (still.log, flail.log):
+        assert all(np.isfinite(v).all() for v in log.values())
+        # without a reset, a step starts where the last one ended (up to float32 rounding of the
+        # state, which is recomputed for every robot when another one resets)
+        same = ~log["done"][:-1]
+        np.testing.assert_allclose(log["z"][1:][same], log["z_next"][:-1][same], rtol=1e-5, atol=1e-4)
+    assert float(np.abs(flail.log["u"][:5]).mean()) > 3 * float(np.abs(still.log["u"]).mean()), "the torques logged"
+
+
+def test_run_episodes_needs_a_fresh_env(flat_env):
+    flat_env.reset()
+    flat_env.step(torch.zeros(4, NU))
+    with pytest.raises(ValueError, match="fresh env"):
+        run_episodes(flat_env, zeros, progress=False)
+    flat_env.reset()
+    assert int(flat_env.episode_length_buf.abs().sum()) == 0
+
+
+# ------------------------------------------------------------------------------ prediction errors
+DT = 0.02
+
+
+class LinearSystem(nn.Module):
+    """``qd' = a qd (+ b u on the joints)``, ``q' = q + dt qd'``: a system whose step commutes with
+    the heading frame (the base's xy velocity does not depend on u), so that the windows' truth,
+    taken in the heading frame, is exactly what the same system predicts there."""
+
+    def __init__(self, a: float = 0.9, b: float = 0.05):
+        super().__init__()
+        self.a, self.b = a, b
+        self.anchor = nn.Parameter(torch.zeros(()))  # prediction_errors reads the device off a parameter
+
+    def step(self, z, u):
+        qd = self.a * z[..., NQ:]
+        qd[..., NQ - NU :] += self.b * u
+        return torch.cat([z[..., :NQ] + DT * qd, qd], dim=-1)
+
+
+class BaseOnly(LinearSystem):
+    """Scored on the base only, like CoM-LNN (``reduce``)."""
+
+    def reduce(self, z):
+        return z[..., list(BASE_COORDS)]
+
+
+class Constant(LinearSystem):
+    def __init__(self, value):
+        super().__init__()
+        self.value = value
+
+    def step(self, z, u):
+        return self.value.expand_as(z).clone()
+
+
+class DivergesAfterOneStep(LinearSystem):
+    def __init__(self):
+        super().__init__()
+        self.calls = 0
+
+    def step(self, z, u):
+        self.calls += 1
+        return super().step(z, u) if self.calls == 1 else torch.full_like(z, math.inf)
+
+
+T, E, H = 10, 4, 3
+RESETS = {1: [4], 2: [0, 9]}
+"""Done steps per robot; robot 3's state turns non-finite at step 2 (no done flag)."""
+EXPECTED_WINDOWS = 8 + 5 + 6 + 5
+"""Starts 0..7 for robot 0; robot 1 not 2..4; robot 2 not 0 and not 7; robot 3 not 0..2."""
+
+
+def synthetic_log(seed: int = 0) -> dict:
+    """A transition log of LinearSystem() in the world frame (random xy, yaw), with resets."""
+    g = torch.Generator().manual_seed(seed)
+    system = LinearSystem()
+
+    def fresh(n):
+        z = torch.randn(n, NZ, generator=g) * 0.3
+        z[:, 0:2] = torch.randn(n, 2, generator=g) * 5.0
+        z[:, 5] = (torch.rand(n, generator=g) * 2 - 1) * math.pi
+        return z
+
+    z = fresh(E)
+    log = {k: [] for k in ("z", "u", "z_next", "done")}
+    for t in range(T):
+        u = torch.randn(E, NU, generator=g) * 3.0
+        nxt = system.step(z, u)
+        done = torch.tensor([t in RESETS.get(e, []) for e in range(E)])
+        if t == 2:
+            nxt[3, 7] = math.nan
+        for k, v in (("z", z), ("u", u), ("z_next", nxt), ("done", done)):
+            log[k].append(v.clone())
+        restart = done.clone()
+        restart[3] |= t == 2
+        z = torch.where(restart[:, None], fresh(E), nxt)
+    return {k: torch.stack(v).numpy() for k, v in log.items()}
+
+
+def test_windows_never_cross_a_reset_or_a_non_finite_state():
+    log = synthetic_log()
+    z0, us, truth = windows(log, H)
+    assert z0.shape == (EXPECTED_WINDOWS, NZ) and us.shape == (EXPECTED_WINDOWS, H, NU)
+    assert truth.shape == (EXPECTED_WINDOWS, H, NZ) and bool(torch.isfinite(truth).all())
+    assert float(z0[:, [0, 1, 5]].abs().max()) == 0.0, "states are in the heading frame of z0"
+    assert windows(log, 1)[0].shape[0] == T * E - 3 - 1
+    assert windows(log, T)[0].shape[0] == 1, "only robot 0 runs all ten steps"
+    for bad in (0, T + 1):
+        with pytest.raises(ValueError, match="horizon"):
+            windows(log, bad)
+    every = {**log, "done": np.ones_like(log["done"])}
+    with pytest.raises(ValueError, match="no 3-step window"):
+        windows(every, H)
+
+
+def test_the_true_model_scores_zero_and_worse_models_more():
+    log = synthetic_log()
+    truth = windows(log, H)[2].reshape(-1, NZ)
+    models = {
+        "true": LinearSystem(),
+        "slow": LinearSystem(a=0.5),
+        "no_torque": LinearSystem(b=0.0),
+        "base_only": BaseOnly(a=0.5),
+        "mean": Constant(truth.mean(0)),
+        "diverges": DivergesAfterOneStep(),
+    }
+    errs = prediction_errors(models, log, H)
+    assert set(errs) == set(models)
+    assert all(len(e["state"]) == len(e["base"]) == H for e in errs.values())
+    assert max(errs["true"]["state"] + errs["true"]["base"]) < 1e-9
+    for k in range(H):
+        assert errs["slow"]["state"][k] > 1e-3 and errs["slow"]["base"][k] > 1e-3
+    assert errs["slow"]["base"] == sorted(errs["slow"]["base"]), "open-loop errors grow with the horizon"
+    # the base does not feel the torques: a model without them is exact there, wrong on the joints
+    assert max(errs["no_torque"]["base"]) < 1e-9 and min(errs["no_torque"]["state"]) > 1e-3
+    assert errs["base_only"]["state"] == pytest.approx(errs["base_only"]["base"], rel=1e-6)
+    assert errs["base_only"]["base"] == pytest.approx(errs["slow"]["base"], rel=1e-6)
+    # predicting the windows' mean state scores (n - 1) / n over all horizons (the unbiased variance)
+    n = truth.shape[0]
+    for key in ("state", "base"):
+        assert statistics.fmean(errs["mean"][key]) == pytest.approx((n - 1) / n, rel=1e-4)
+    assert errs["diverges"]["state"][0] < 1e-9 and errs["diverges"]["state"][1:] == [math.inf] * (H - 1)
+    assert errs["diverges"]["base"][1:] == [math.inf] * (H - 1)
+
+
+def test_max_windows_takes_a_fixed_random_subset():
+    log = synthetic_log()
+    slow = {"slow": LinearSystem(a=0.5)}
+    a = prediction_errors(slow, log, H, max_windows=6, seed=1)
+    assert a == prediction_errors(slow, log, H, max_windows=6, seed=1)
+    assert a != prediction_errors(slow, log, H, max_windows=6, seed=2)
+    assert prediction_errors(slow, log, H, max_windows=EXPECTED_WINDOWS) == prediction_errors(slow, log, H, None)
+
+
+# ------------------------------------------------------------------------------ scripts/evaluate.py
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_evaluate_script_end_to_end(tiny_run, tmp_path):
+    script = load("scripts/evaluate.py")
+    shipped = tmp_path / "shipped"
+    ship_checkpoint(tiny_run / "model_1.pt", shipped)
+    out = tmp_path / "eval"
+    argv = ["--checkpoint", str(shipped), "--terrains", "flat", "stairs_16", "--num-envs", "4", "--seconds", "0.2"]
+    argv += ["--horizon", "2", "--prediction-steps", "5", "--device", "cpu", "--out", str(out), "--no-progress"]
+    assert script.main(argv) == 0
+    assert {p.name for p in out.iterdir()} == {
+        "policy_episodes.csv", "prediction_errors.csv", "prediction_errors.png", "README.md", "settings.json"
+    }  # fmt: skip
+    episodes = read_csv(out / "policy_episodes.csv")
+    assert [r["terrain"] for r in episodes] == ["flat", "stairs_16"]
+    for r in episodes:
+        assert r["method"] == "policy" and int(r["robots"]) == 4
+        assert 0.0 <= float(r["survival"]) <= 1.0 and 1 <= float(r["episode_steps"]) <= 10
+        for key in ("return_mean", "return_std", "lin_vel_error", "yaw_rate_error"):
+            assert math.isfinite(float(r[key])), (r["terrain"], key)
+    predictions = read_csv(out / "prediction_errors.csv")
+    keys = [(r["terrain"], r["variant"], int(r["horizon"])) for r in predictions]
+    assert keys == [(t, v, h) for t in ("flat", "stairs_16") for v in ("ours", "onn") for h in (1, 2)]
+    for r in predictions:
+        assert 0 < float(r["base_error"]) < math.inf and 0 < float(r["state_error"]) < math.inf
+    assert (out / "prediction_errors.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    settings = json.loads((out / "settings.json").read_text())
+    assert settings["checkpoint"] == str(shipped) and settings["iterations"] == 2
+    assert settings["terrains"] == ["flat", "stairs_16"] and settings["num_envs"] == 4
+    assert settings["seconds"] == 0.2 and settings["horizon"] == 2 and settings["device"] == "cpu"
+    report = (out / "README.md").read_text()
+    assert "(2 iterations)" in report
+    for terrain in ("flat", "stairs_16"):
+        assert f"| {terrain} | " in report and f"| {terrain} | onn | " in report
+
+
+def test_evaluate_script_rejects_bad_input(tmp_path, capsys):
+    script = load("scripts/evaluate.py")
+    out = ["--out", str(tmp_path / "eval")]
+    for bad, message in (
+        (["--horizon", "4", "--prediction-steps", "3"], "--prediction-steps must be >= --horizon"),
+        (["--num-envs", "0"], "--num-envs must be >= 1"),
+        (["--seconds", "0"], "--seconds must be > 0"),
+        (["--terrains", "lava"], "invalid choice"),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            script.main([*bad, *out])
+        assert exc.value.code == 2 and message in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="evaluate: .*do not exist"):
+        script.main(["--checkpoint", str(tmp_path / "nowhere"), "--device", "cpu", *out])
+    if not SHIPPED_DIR.exists():
+        with pytest.raises(SystemExit, match="evaluate: .*do not exist"):
+            script.main(["--device", "cpu", *out])
+    assert not (tmp_path / "eval").exists()
