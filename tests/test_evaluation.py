@@ -276,6 +276,9 @@ def test_evaluate_script_end_to_end(tiny_run, tmp_path):
     assert "(2 iterations)" in report
     for terrain in ("flat", "stairs_16"):
         assert f"| {terrain} | " in report and f"| {terrain} | onn | " in report
+    (out / "prediction_errors.png").unlink()
+    assert script.main(["--replot", "--out", str(out)]) == 0, "--replot redraws the PNG from the CSV"
+    assert (out / "prediction_errors.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_evaluate_script_rejects_bad_input(tmp_path, capsys):
