@@ -100,28 +100,47 @@ def apply_overrides(cfg: T, overrides: list[str] | tuple[str, ...]) -> T:
     """Return ``cfg`` with ``dotted.key=value`` overrides applied (``dataclasses.replace`` all the way).
 
     Example: ``apply_overrides(cfg, ["rewards.feet_air_time=1.5", "commands.lin_vel_x=(-1.0, 2.0)"])``.
-    Unknown keys and values of the wrong type raise with the offending key named.
+    The overrides of one dataclass are applied together, so that fields it validates against each
+    other (e.g. a planner's ``samples`` and ``elites``) can change in one call; a key given twice
+    takes its last value. Unknown keys and values of the wrong type raise with the offending key named.
     """
+    tree: dict = {}
     for item in overrides:
         if "=" not in item:
             raise ValueError(f"override {item!r} must look like key.path=value")
         key, text = item.split("=", 1)
         parts = key.strip().split(".")
-        cfg = _replace_path(cfg, parts, text.strip(), key)
-    return cfg
+        node = tree
+        for part in parts[:-1]:
+            if not isinstance(node.get(part), dict):
+                node[part] = {}
+            node = node[part]
+        node[parts[-1]] = (text.strip(), key)
+    return _replace_tree(cfg, tree) if tree else cfg
 
 
-def _replace_path(obj, parts: list[str], text: str, full_key: str):
-    name = parts[0]
-    if not dataclasses.is_dataclass(obj) or name not in {f.name for f in dataclasses.fields(obj)}:
-        valid = [f.name for f in dataclasses.fields(obj)] if dataclasses.is_dataclass(obj) else []
-        raise KeyError(f"unknown config key {full_key!r} (at {name!r}; valid: {valid})")
-    current = getattr(obj, name)
-    if len(parts) == 1:
-        try:
-            value = _parse_value(text, current)
-        except (ValueError, SyntaxError) as err:
-            raise ValueError(f"bad value for {full_key!r}: {err}") from None
-    else:
-        value = _replace_path(current, parts[1:], text, full_key)
-    return dataclasses.replace(obj, **{name: value})
+def _replace_tree(obj, tree: dict):
+    """``obj`` with every field named in ``tree`` replaced at once: a ``(text, full key)`` leaf is
+    parsed against the field's current value, a dict recurses into the nested dataclass."""
+    changes = {}
+    for name, sub in tree.items():
+        if not dataclasses.is_dataclass(obj) or name not in {f.name for f in dataclasses.fields(obj)}:
+            full_key = sub[1] if isinstance(sub, tuple) else _first_key(sub)
+            valid = [f.name for f in dataclasses.fields(obj)] if dataclasses.is_dataclass(obj) else []
+            raise KeyError(f"unknown config key {full_key!r} (at {name!r}; valid: {valid})")
+        current = getattr(obj, name)
+        if isinstance(sub, tuple):
+            text, full_key = sub
+            try:
+                changes[name] = _parse_value(text, current)
+            except (ValueError, SyntaxError) as err:
+                raise ValueError(f"bad value for {full_key!r}: {err}") from None
+        else:
+            changes[name] = _replace_tree(current, sub)
+    return dataclasses.replace(obj, **changes)
+
+
+def _first_key(tree: dict) -> str:
+    """The full key of the first leaf under ``tree`` (for error messages)."""
+    sub = next(iter(tree.values()))
+    return sub[1] if isinstance(sub, tuple) else _first_key(sub)
