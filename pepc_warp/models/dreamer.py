@@ -24,6 +24,10 @@ from pepc_warp.models.frames import from_heading_frame, to_heading_frame
 from pepc_warp.models.mlp import MLP
 from pepc_warp.robots import go1
 
+DREAM_CLIP = 100.0
+"""Bound on the state estimate and the dreamt states given to the expert actor, so that a diverging
+dream cannot feed it inf."""
+
 Actuator = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """``actuator(z, a) -> u``: torques (N, nu) from states (N, nz) and actions (N, na)."""
 
@@ -173,21 +177,9 @@ class Dreamer(nn.Module):
         heading frame of its own start state (:mod:`pepc_warp.models.frames`), as the Dreamer is
         trained, and the states are returned in the frame of ``z``.
         """
-        if int(horizon) < 1:
-            raise ValueError(f"horizon must be >= 1, got {horizon}")
         check_input(z, "z", self.nz)
-        states, actions, torques = [], [], []
         with torch.set_grad_enabled(grad and torch.is_grad_enabled()):
-            zk = z
-            for _ in range(int(horizon)):
-                local = to_heading_frame(zk, zk) if heading_frame else zk
-                a = self.policy_net(local)
-                nxt, u = self.dream_step(local, a)
-                zk = from_heading_frame(nxt, zk) if heading_frame else nxt
-                states.append(zk)
-                actions.append(a)
-                torques.append(u)
-        return DreamRollout(torch.stack(states, -2), torch.stack(actions, -2), torch.stack(torques, -2))
+            return dream_rollout(self.policy_net, self.dream_step, z, horizon, heading_frame)
 
     # ------------------------------------------------------------------ supervised losses
     def policy_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -222,6 +214,45 @@ class Dreamer(nn.Module):
             net.set_input_normalization(z.mean(0), z.std(0))
         zu = torch.cat([z, u], dim=-1)
         self.reward_net.set_input_normalization(zu.mean(0), zu.std(0))
+
+
+def dream_rollout(
+    policy: Callable[[torch.Tensor], torch.Tensor],
+    dream_step: Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
+    z: torch.Tensor,
+    horizon: int,
+    heading_frame: bool = False,
+) -> DreamRollout:
+    """Algorithm 1's loop for any ``policy(z) -> a`` and ``dream_step(z, a) -> (z_next, u)`` (the
+    Dreamer's modules, or their ONNX exports at deployment); see :meth:`Dreamer.dream`."""
+    if int(horizon) < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    states, actions, torques = [], [], []
+    zk = z
+    for _ in range(int(horizon)):
+        local = to_heading_frame(zk, zk) if heading_frame else zk
+        a = policy(local)
+        nxt, u = dream_step(local, a)
+        zk = from_heading_frame(nxt, zk) if heading_frame else nxt
+        states.append(zk)
+        actions.append(a)
+        torques.append(u)
+    return DreamRollout(torch.stack(states, -2), torch.stack(actions, -2), torch.stack(torques, -2))
+
+
+@torch.no_grad()
+def actor_inputs(encoder, dreamer, obs_history: torch.Tensor, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The expert actor's Dreamer groups ``(z_hat (N, 36), dream (N, H*36))`` from flattened
+    observation histories (N, M*p): ``z_hat = E(o_{t-M:t})`` and Algorithm 1's dream in the heading
+    frame of ``z_hat``, both bounded by :data:`DREAM_CLIP` (a diverging dream becomes finite).
+
+    ``encoder`` is any ``history -> z`` map and ``dreamer`` anything with :meth:`Dreamer.dream`:
+    training (``DreamObservations``) and deployment (``pepc_warp.deploy``) compute them here alike.
+    """
+    z_hat = encoder(obs_history)
+    states = dreamer.dream(z_hat, horizon, heading_frame=True).states
+    dream_flat = torch.nan_to_num(states.flatten(1), nan=0.0).clamp_(-DREAM_CLIP, DREAM_CLIP)
+    return z_hat.clamp(-DREAM_CLIP, DREAM_CLIP), dream_flat
 
 
 def dream(encoder: Encoder, dreamer: Dreamer, obs_history: torch.Tensor, horizon: int) -> DreamRollout:

@@ -19,7 +19,8 @@ _YAW = 5
 """Index of yaw in q."""
 
 
-def _rotate_xy(xy: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+def rotate_xy(xy: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """Planar vectors (..., 2) rotated by ``yaw`` [rad] about z."""
     c, s = torch.cos(yaw), torch.sin(yaw)
     x, y = xy[..., 0], xy[..., 1]
     return torch.stack([c * x - s * y, s * x + c * y], dim=-1)
@@ -31,9 +32,9 @@ def to_heading_frame(z: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"states must have shape (..., {2 * _NQ}), got {tuple(z.shape)} and {tuple(ref.shape)}")
     yaw = ref[..., _YAW]
     out = z.clone()
-    out[..., 0:2] = _rotate_xy(z[..., 0:2] - ref[..., 0:2], -yaw)
+    out[..., 0:2] = rotate_xy(z[..., 0:2] - ref[..., 0:2], -yaw)
     out[..., _YAW] = z[..., _YAW] - yaw
-    out[..., _NQ : _NQ + 2] = _rotate_xy(z[..., _NQ : _NQ + 2], -yaw)
+    out[..., _NQ : _NQ + 2] = rotate_xy(z[..., _NQ : _NQ + 2], -yaw)
     return out
 
 
@@ -43,7 +44,7 @@ def from_heading_frame(z: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"states must have shape (..., {2 * _NQ}), got {tuple(z.shape)} and {tuple(ref.shape)}")
     yaw = ref[..., _YAW]
     out = z.clone()
-    out[..., 0:2] = _rotate_xy(z[..., 0:2], yaw) + ref[..., 0:2]
+    out[..., 0:2] = rotate_xy(z[..., 0:2], yaw) + ref[..., 0:2]
     out[..., _YAW] = z[..., _YAW] + yaw
-    out[..., _NQ : _NQ + 2] = _rotate_xy(z[..., _NQ : _NQ + 2], yaw)
+    out[..., _NQ : _NQ + 2] = rotate_xy(z[..., _NQ : _NQ + 2], yaw)
     return out

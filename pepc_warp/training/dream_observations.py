@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import torch
 
-from pepc_warp.models.dreamer import Dreamer, Encoder
+from pepc_warp.models.dreamer import DREAM_CLIP, Dreamer, Encoder, actor_inputs
 from pepc_warp.robots import go1
 
 NZ = go1.NZ
-DREAM_CLIP = 100.0
-"""Bound on the dreamt states given to the actor, so that a diverging dream cannot feed it inf."""
+__all__ = ["DREAM_CLIP", "DreamObservations"]
 
 
 class DreamObservations:
@@ -63,10 +62,7 @@ class DreamObservations:
         if self.encoder is None or self.dreamer is None:
             zeros = history.new_zeros
             return zeros(n, NZ), zeros(n, self.horizon * NZ)
-        z_hat = self.encoder(history)
-        states = self.dreamer.dream(z_hat, self.horizon, heading_frame=True).states
-        dream = torch.nan_to_num(states.flatten(1), nan=0.0).clamp_(-DREAM_CLIP, DREAM_CLIP)
-        return z_hat.clamp(-DREAM_CLIP, DREAM_CLIP), dream
+        return actor_inputs(self.encoder, self.dreamer, history, self.horizon)
 
     def _augment(self, obs):
         obs["z_hat"], obs["dream"] = self.dream_inputs(obs["history"])
