@@ -1,0 +1,61 @@
+"""Settings of the deployment controller and the paper's evaluation horizons per dynamics variant."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from pepc_warp.models.variants import VARIANT_NAMES
+from pepc_warp.planning import PlannerConfig
+from pepc_warp.robots import go1
+
+MODES = ("policy", "mpc")
+"""``policy``: the expert actor alone; ``mpc``: the planner of a dynamics variant."""
+
+EVAL_HORIZONS: dict[str, int] = {
+    "ours": 9,
+    "delan": 9,
+    "onn": 9,
+    "lnn_forward": 9,
+    "lnn_inverse": 9,
+    "com_lnn": 5,
+}
+"""Planning horizon H of each variant in the paper's terrain evaluation (Table II: H = 9, CoM-LNN
+H = 5; the LNN variants, absent from Table II, take H = 9). Table III's deployment default is H = 8
+(:class:`~pepc_warp.planning.PlannerConfig`)."""
+
+TICK_BUDGET_S = go1.CONTROL_DT
+"""The 50 Hz control tick [s]: a control step that takes longer misses its tick."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    """What a :class:`~pepc_warp.deploy.Controller` runs and how it guards its tick."""
+
+    mode: str = "mpc"
+    """``"policy"`` (the expert actor on proprioception, z_hat and the dream, as in training) or
+    ``"mpc"`` (the planner of ``variant``, warm-started by the Dreamer)."""
+    variant: str = "ours"
+    """Dynamics variant the planner uses (:data:`~pepc_warp.models.VARIANT_NAMES`; mpc mode)."""
+    planner: PlannerConfig | None = None
+    """Planner settings; None: Table III with the variant's :data:`EVAL_HORIZONS` horizon. The PD
+    gains are always taken from the Dreamer's actuator model."""
+    budget_s: float = TICK_BUDGET_S
+    """Latency budget of one tick [s]; a tick over it returns the policy's actions instead."""
+    fallback_on_miss: bool = True
+    """Return the policy's actions for a tick that missed its budget (False: count it only)."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"unknown controller mode {self.mode!r}; expected one of {MODES}")
+        if self.variant not in VARIANT_NAMES:
+            raise ValueError(f"unknown dynamics variant {self.variant!r}; valid names: {', '.join(VARIANT_NAMES)}")
+        if not self.budget_s > 0:
+            raise ValueError(f"budget_s must be > 0, got {self.budget_s}")
+
+
+def planner_config(variant: str, base: PlannerConfig | None = None, horizon: int | None = None) -> PlannerConfig:
+    """``base`` (default Table III) with the variant's evaluation horizon, or ``horizon`` if given."""
+    if variant not in EVAL_HORIZONS:
+        raise ValueError(f"unknown dynamics variant {variant!r}; valid names: {', '.join(EVAL_HORIZONS)}")
+    base = PlannerConfig() if base is None else base
+    return dataclasses.replace(base, horizon=EVAL_HORIZONS[variant] if horizon is None else int(horizon))
