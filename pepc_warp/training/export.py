@@ -52,8 +52,57 @@ def export_module(module: nn.Module, inputs: dict[str, torch.Tensor], output: st
 
 def export_run(alg, out_dir: str | Path, batch: int = 7, seed: int = 0) -> dict[str, dict]:
     """Write every module of a trained :class:`~pepc_warp.training.dreamer_ppo.DreamerPPO` (or plain
-    PPO: the actor only) to ``out_dir`` and a ``manifest.json``; returns it. A map the exporter
-    cannot express (the full mass matrix's Cholesky solve) is listed with the reason, not written."""
+    PPO: the actor only) to ``out_dir`` (see :func:`export_modules`); returns the manifest."""
+    has_dreamer = hasattr(alg, "dreamer")
+    variants = {}
+    if has_dreamer:
+        variants = {alg.dreamer_cfg.dynamics: alg.dreamer.dynamics, **dict(alg.extra_dynamics.items())}
+    return export_modules(
+        alg.get_policy(),
+        alg.encoder if has_dreamer else None,
+        alg.dreamer if has_dreamer else None,
+        variants,
+        out_dir,
+        dream_horizon=alg.dreamer_cfg.horizon if has_dreamer else 0,
+        batch=batch,
+        seed=seed,
+    )
+
+
+def export_trained(trained, out_dir: str | Path, batch: int = 7, seed: int = 0) -> dict[str, dict]:
+    """Write every module of a :class:`~pepc_warp.training.shipped.TrainedGo1` to ``out_dir`` (see
+    :func:`export_modules`); returns the manifest."""
+    return export_modules(
+        trained.actor,
+        trained.encoder,
+        trained.dreamer,
+        trained.dynamics,
+        out_dir,
+        dream_horizon=trained.train_cfg.dreamer.horizon if trained.dreamer is not None else 0,
+        action_scale=trained.env_cfg.action_scale,
+        batch=batch,
+        seed=seed,
+    )
+
+
+def export_modules(
+    actor: nn.Module,
+    encoder: nn.Module | None,
+    dreamer: nn.Module | None,
+    variants: dict[str, nn.Module],
+    out_dir: str | Path,
+    dream_horizon: int = 0,
+    action_scale: float = go1.ACTION_SCALE,
+    batch: int = 7,
+    seed: int = 0,
+) -> dict[str, dict]:
+    """Write the actor (an rsl-rl ``MLPModel``, its normalizer included), the encoder, every Dreamer
+    network and each variant's dynamics maps to ``out_dir`` with ``manifest.json`` (per module: file,
+    inputs, output, onnxruntime's largest relative error to PyTorch) and ``deploy.json`` (the
+    actor's groups, history length, dream horizon, actuator model). A map the exporter cannot
+    express (the full mass matrix's Cholesky solve) is listed with the reason, not written."""
+    from pepc_warp.deploy import ONNX_DEPLOY_FILE, ONNX_MANIFEST_FILE
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     gen = torch.Generator().manual_seed(seed)
@@ -62,23 +111,41 @@ def export_run(alg, out_dir: str | Path, batch: int = 7, seed: int = 0) -> dict[
         return torch.randn(batch, *shape, generator=gen)
 
     jobs: list[tuple[str, nn.Module, dict[str, torch.Tensor], str]] = []
-    actor = alg.get_policy().as_onnx().to("cpu").eval()
-    (obs,) = actor.get_dummy_inputs()
-    jobs.append(("actor", actor, {"obs": rand(obs.shape[-1])}, "actions"))
-    if hasattr(alg, "dreamer"):
-        enc = _cpu(alg.encoder)
+    actor_onnx = actor.as_onnx().to("cpu").eval()
+    (obs,) = actor_onnx.get_dummy_inputs()
+    jobs.append(("actor", actor_onnx, {"obs": rand(obs.shape[-1])}, "actions"))
+    deploy = {
+        "actor_groups": list(actor.obs_groups),
+        "actor_input_dim": int(obs.shape[-1]),
+        "action_scale": float(action_scale),
+        "dream_horizon": int(dream_horizon) if dreamer is not None else 0,
+    }
+    if dreamer is not None:
+        enc = _cpu(encoder)
         jobs.append(("encoder", enc, {"obs_history": rand(enc.net.in_dim)}, "z_hat"))
-        dreamer = _cpu(alg.dreamer)
+        dreamer = _cpu(dreamer)
         jobs.append(("dreamer_policy", dreamer.policy_net, {"z": rand(NZ)}, "action"))
         jobs.append(("dreamer_reward", dreamer.reward_net, {"z_u": rand(NZ + NU)}, "reward"))
         jobs.append(("dreamer_value", dreamer.value_net, {"z": rand(NZ)}, "value"))
-        variants = {alg.dreamer_cfg.dynamics: dreamer.dynamics}
-        variants.update({k: _cpu(m) for k, m in alg.extra_dynamics.items()})
         for name, dyn in variants.items():
+            dyn = _cpu(dyn)
             jobs.append((f"dynamics_{name}_step", _Call(dyn, dyn.step), {"z": rand(NZ), "u": rand(NU)}, "z_next"))
             if hasattr(dyn, "inverse"):
                 inputs = {"q": rand(NQ), "qdot": rand(NQ), "qddot": rand(NQ)}
                 jobs.append((f"dynamics_{name}_inverse", _Call(dyn, dyn.inverse), inputs, "tau"))
+        act = dreamer.actuator
+        deploy.update(
+            history_length=enc.history_len,
+            obs_dim=enc.obs_dim,
+            dreamer_dynamics=next(iter(variants)) if variants else None,
+            actuator={
+                "kp": float(act.kp),
+                "kd": float(act.kd),
+                "action_scale": float(act.action_scale),
+                "default_joint_pos": [float(x) for x in act.default_joint_pos],
+                "torque_limit": [float(x) for x in act.torque_limit],
+            },
+        )
     manifest: dict[str, dict] = {}
     checks = finite_checks_enabled()
     set_finite_checks(False)  # the exporter traces the checks' host reads otherwise
@@ -94,7 +161,8 @@ def export_run(alg, out_dir: str | Path, batch: int = 7, seed: int = 0) -> dict[
             manifest[name] = {"file": path.name, "inputs": list(inputs), "output": output, "max_rel_error": err}
     finally:
         set_finite_checks(checks)
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    (out / ONNX_MANIFEST_FILE).write_text(json.dumps(manifest, indent=2))
+    (out / ONNX_DEPLOY_FILE).write_text(json.dumps(deploy, indent=2))
     return manifest
 
 
