@@ -2,19 +2,29 @@
 
     python scripts/evaluate.py --out results/eval                      # the shipped models, 512 robots
     python scripts/evaluate.py --checkpoint logs/<run>/model_1499.pt --terrains flat stairs_16
+    python scripts/evaluate.py --out results/eval --methods policy mpc:ours mpc:delan --horizons 4 8 12 16
 
-For every terrain: each robot runs one episode (``--seconds``, random commands, no pushes) with
-the expert policy alone (the non-planning row of Table II): the share that survive to the time
-limit, the mean +- std episodic reward, tracking errors. On the first ``--prediction-steps`` of
-those rollouts, every trained dynamics variant predicts 1..``--horizon`` steps open loop under the
-recorded torques (the Fig. 5 analog; see :mod:`pepc_warp.evaluation.prediction`).
+For every terrain and method (``policy``: the expert policy alone, the non-planning row of Table
+II; ``mpc:<variant>``: MPC with that dynamics variant at its evaluation horizon, all robots of the
+terrain through the batched planner at once) each robot runs one episode (``--seconds``, random
+commands, no pushes) through :class:`~pepc_warp.deploy.Controller`: the share that survive to the
+time limit, the mean +- std episodic reward, tracking errors, and the controller's and the
+planner's median latency per step (``episodes.csv``). Ticks over the 20 ms budget are counted;
+the planner's action is kept unless ``--fallback-on-miss`` (the deployment behaviour).
+
+On the first ``--prediction-steps`` of the first method's rollouts, every trained dynamics variant
+predicts 1..``--horizon`` steps open loop under the recorded torques (the Fig. 5 analog; see
+:mod:`pepc_warp.evaluation.prediction`). ``--horizons`` adds the Fig. 6 analog: planner latency
+and episodic return against the planning horizon for every MPC method, on ``--horizons-terrain``.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
+import math
 import subprocess
 import sys
 import time
@@ -22,48 +32,80 @@ from pathlib import Path
 
 SURVIVAL_FAIL = 0.5
 """A method "fails" a terrain when fewer than this share of its robots survive the episode."""
+LATENCY_KEYS = ("tick_ms_median", "planner_ms_median", "budget_misses", "budget_fallback_robots",
+                "nan_fallback_robots", "planner_fallback_robots")  # fmt: skip
+"""Columns of the controller's latency summary kept per row."""
 
 
 def parse_args(argv=None) -> argparse.Namespace:
+    from pepc_warp.evaluation import parse_method
     from pepc_warp.terrains import EVAL_TERRAINS
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default=None, help="a shipped folder or model_<it>.pt (default: the shipped models)")
     p.add_argument("--terrains", nargs="+", default=list(EVAL_TERRAINS), choices=list(EVAL_TERRAINS))
+    p.add_argument("--methods", nargs="+", default=["policy"], help="policy and/or mpc:<variant> (e.g. mpc:ours)")
     p.add_argument("--num-envs", type=int, default=512, help="robots per terrain")
     p.add_argument("--seconds", type=float, default=20.0, help="episode length [s]")
-    p.add_argument("--horizon", type=int, default=16, help="largest prediction horizon")
+    p.add_argument("--horizon", type=int, default=16, help="largest prediction horizon (Fig. 5 analog)")
     p.add_argument("--prediction-steps", type=int, default=250, help="recorded steps per robot for predictions")
     p.add_argument("--max-windows", type=int, default=20000, help="prediction windows per terrain (random subset)")
+    p.add_argument("--horizons", type=int, nargs="+", default=None, help="planning horizons of the Fig. 6 analog")
+    p.add_argument("--horizons-terrain", default="flat", choices=list(EVAL_TERRAINS))
+    p.add_argument("--planner", action="append", default=[], metavar="KEY=VALUE",
+                   help="PlannerConfig override for every MPC method (e.g. samples=64)")  # fmt: skip
+    p.add_argument("--budget-ms", type=float, default=None, help="tick budget [ms] (default: 20)")
+    p.add_argument("--fallback-on-miss", action="store_true", help="a tick over budget takes the policy's action")
     p.add_argument("--device", default=None)
+    p.add_argument(
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (the controller's small batches stall on several threads of a busy CPU)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
-    for name in ("num_envs", "horizon", "prediction_steps", "max_windows"):
+    for name in ("num_envs", "horizon", "prediction_steps", "max_windows", "torch_threads"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if not args.seconds > 0:
         p.error("--seconds must be > 0")
     if args.prediction_steps < args.horizon:
         p.error("--prediction-steps must be >= --horizon")
+    try:
+        args.methods = list(dict.fromkeys(parse_method(m) for m in args.methods))
+    except ValueError as err:
+        p.error(str(err))
+    if args.horizons is not None:
+        if min(args.horizons) < 1:
+            p.error("--horizons must be >= 1")
+        if not any(m.mode == "mpc" for m in args.methods):
+            p.error("--horizons needs at least one mpc:<variant> in --methods")
     return args
 
 
 def git_commit() -> str:
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True)
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True,
+                             cwd=Path(__file__).resolve().parent)  # fmt: skip
         return out.stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
 
-def plot_predictions(rows: list[dict], path: Path) -> None:
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def plot_predictions(rows: list[dict], path: Path) -> None:
+    plt = _pyplot()
     terrains = list(dict.fromkeys(r["terrain"] for r in rows))
     variants = list(dict.fromkeys(r["variant"] for r in rows))
     fig, axes = plt.subplots(1, len(terrains), figsize=(3.2 * len(terrains), 3.2), squeeze=False, sharey=True)
@@ -82,29 +124,86 @@ def plot_predictions(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def write_report(out: Path, meta: dict, episodes: list[dict], predictions: list[dict]) -> None:
+def plot_horizons(rows: list[dict], path: Path, budget_ms: float) -> None:
+    """Fig. 6 analog: planner latency and episodic return against the planning horizon, per variant."""
+    plt = _pyplot()
+    fig, (lat, ret) = plt.subplots(1, 2, figsize=(9, 3.4))
+    for method in dict.fromkeys(r["method"] for r in rows):
+        mine = sorted((r for r in rows if r["method"] == method), key=lambda r: r["horizon"])
+        hs = [r["horizon"] for r in mine]
+        lat.plot(hs, [r["planner_ms_median"] for r in mine], marker="o", label=method)
+        ret.errorbar(hs, [r["return_mean"] for r in mine], yerr=[r["return_std"] for r in mine], marker="o",
+                     capsize=3, label=method)  # fmt: skip
+    lat.axhline(budget_ms, color="k", ls="--", lw=0.8, label=f"{budget_ms:g} ms tick")
+    lat.set_ylabel("planner latency per step [ms] (median)")
+    ret.set_ylabel("episodic reward")
+    for ax in (lat, ret):
+        ax.set_xlabel("planning horizon H")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _ms(x: float) -> str:
+    return "-" if not math.isfinite(x) else f"{x:.2f}"
+
+
+def write_report(out: Path, meta: dict, episodes: list[dict], predictions: list[dict], horizons: list[dict]) -> None:
     lines = [
         "# Evaluation",
         "",
         f"Models: `{meta['checkpoint']}` ({meta['iterations']} iterations). Device: {meta['device']}. "
         f"Commit: {meta['commit']}. {meta['num_envs']} robots per terrain, one episode of {meta['seconds']:g} s "
         f"each, random commands, no pushes, seed {meta['seed']}. A method fails a terrain when fewer than "
-        f"{SURVIVAL_FAIL:.0%} of its robots survive.",
+        f"{SURVIVAL_FAIL:.0%} of its robots survive. Latencies are medians per control step; the tick budget "
+        f"is {meta['budget_ms']:g} ms (over it: {meta['on_miss']}).",
         "",
-        "## Expert policy alone",
+        "## Episodic reward (Table II analog)",
         "",
-        "| terrain | survive | episodic reward | lin-vel error [m/s] | yaw-rate error [rad/s] | failed |",
-        "|---|---|---|---|---|---|",
+        "| method | " + " | ".join(meta["terrains"]) + " |",
+        "|---|" + "---|" * len(meta["terrains"]),
+    ]
+    for method in dict.fromkeys(r["method"] for r in episodes):
+        cells = []
+        for terrain in meta["terrains"]:
+            r = next(r for r in episodes if r["method"] == method and r["terrain"] == terrain)
+            failed = r["survival"] < SURVIVAL_FAIL
+            cells.append("failed" if failed else f"{r['return_mean']:.2f} +- {r['return_std']:.2f}")
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "## Every episode row (`episodes.csv`)",
+        "",
+        "| terrain | method | H | survive | episodic reward | lin-vel error [m/s] | yaw-rate error [rad/s] | "
+        "tick [ms] | planner [ms] | missed ticks | failed |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in episodes:
         failed = "yes" if r["survival"] < SURVIVAL_FAIL else "no"
         lines.append(
-            f"| {r['terrain']} | {r['survival']:.1%} | {r['return_mean']:.2f} +- {r['return_std']:.2f} | "
-            f"{r['lin_vel_error']:.3f} | {r['yaw_rate_error']:.3f} | {failed} |"
+            f"| {r['terrain']} | {r['method']} | {r['horizon'] or '-'} | {r['survival']:.1%} | "
+            f"{r['return_mean']:.2f} +- {r['return_std']:.2f} | {r['lin_vel_error']:.3f} | {r['yaw_rate_error']:.3f} | "
+            f"{_ms(r['tick_ms_median'])} | {_ms(r['planner_ms_median'])} | {r['budget_misses']} | {failed} |"
         )
+    if horizons:
+        lines += [
+            "",
+            f"## Latency and return against the planning horizon on {meta['horizons_terrain']} "
+            "(Fig. 6 analog; `horizons.csv`, `horizons.png`)",
+            "",
+            "| method | H | planner [ms] | tick [ms] | episodic reward | survive |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in horizons:
+            lines.append(
+                f"| {r['method']} | {r['horizon']} | {_ms(r['planner_ms_median'])} | {_ms(r['tick_ms_median'])} | "
+                f"{r['return_mean']:.2f} +- {r['return_std']:.2f} | {r['survival']:.1%} |"
+            )
     if predictions:
-        horizons = sorted({r["horizon"] for r in predictions})
-        show = [h for h in (1, 4, 8, 16) if h in horizons] or horizons[-1:]
+        hs = sorted({r["horizon"] for r in predictions})
+        show = [h for h in (1, 4, 8, 16) if h in hs] or hs[-1:]
         lines += [
             "",
             "## H-step prediction error (normalized MSE of the base state; `prediction_errors.png`)",
@@ -127,57 +226,90 @@ def write_csv(path: Path, rows: list[dict]) -> None:
         w.writerows(rows)
 
 
+def episode_row(terrain: str, method, horizon, stats, latency: dict) -> dict:
+    return {"terrain": terrain, "method": method.name, "horizon": horizon, **stats.summary(),
+            **{k: latency[k] for k in LATENCY_KEYS}}  # fmt: skip
+
+
+def prediction_rows(terrain: str, errors: dict, horizon: int) -> list[dict]:
+    """One row per variant and horizon 1..``horizon`` of :func:`~pepc_warp.evaluation.prediction_errors`."""
+    return [
+        {"terrain": terrain, "variant": v, "horizon": k + 1, "state_error": s["state"][k], "base_error": s["base"][k]}
+        for v, s in errors.items()
+        for k in range(horizon)
+    ]
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
 
-    from pepc_warp.evaluation import eval_env_config, prediction_errors, run_episodes
+    from pepc_warp.config import apply_overrides
+    from pepc_warp.deploy import TICK_BUDGET_S, check_variant
+    from pepc_warp.evaluation import controller_config, eval_env_config, prediction_errors, run_method
     from pepc_warp.models import set_finite_checks
+    from pepc_warp.planning import PlannerConfig
     from pepc_warp.training.shipped import SHIPPED_DIR, load_trained
     from pepc_warp.warp_logging import quiet_warp
 
     quiet_warp()
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cpu":
+        torch.set_num_threads(args.torch_threads)
     if device.startswith("cuda"):
         if not torch.cuda.is_available():
             raise SystemExit(f"--device {device}: torch sees no CUDA device here (use --device cpu)")
         set_finite_checks(False)
     try:
         trained = load_trained(args.checkpoint, device=device)
-    except (FileNotFoundError, ValueError) as err:
+        for m in args.methods:
+            if m.mode == "mpc":
+                check_variant(trained, m.variant)
+        planner = apply_overrides(PlannerConfig(), args.planner)
+    except (FileNotFoundError, ValueError, KeyError) as err:
         raise SystemExit(f"evaluate: {err}") from None
+    fixed_h = planner.horizon if any(o.split("=", 1)[0].strip() == "horizon" for o in args.planner) else None
+    budget = TICK_BUDGET_S if args.budget_ms is None else args.budget_ms / 1e3
+    guard = dict(budget_s=budget, fallback_on_miss=args.fallback_on_miss)
+    progress = not args.no_progress
     args.out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
-    episodes, predictions = [], []
+
+    def run(method, terrain, horizon=None, record_steps=0):
+        cfg = controller_config(method, planner, horizon, **guard)
+        env_cfg = eval_env_config(trained.env_cfg, terrain, args.num_envs, args.seconds, device, args.seed)
+        stats, latency = run_method(trained, cfg, env_cfg, record_steps=record_steps, progress=progress)
+        return stats, latency, cfg.planner.horizon if cfg.planner is not None else None
+
+    episodes, predictions, horizons = [], [], []
     for terrain in args.terrains:
-        t0 = time.time()
-        cfg = eval_env_config(trained.env_cfg, terrain, args.num_envs, args.seconds, device, args.seed)
-        env = trained.make_env(cfg)
-        stats = run_episodes(env, trained.actor, record_steps=args.prediction_steps, progress=not args.no_progress)
-        row = {"terrain": terrain, "method": "policy", **stats.summary()}
-        episodes.append(row)
-        errors = prediction_errors(trained.dynamics, stats.log, args.horizon, args.max_windows, args.seed)
-        for variant, scores in errors.items():
-            for h in range(args.horizon):
-                predictions.append(
-                    {
-                        "terrain": terrain,
-                        "variant": variant,
-                        "horizon": h + 1,
-                        "state_error": scores["state"][h],
-                        "base_error": scores["base"][h],
-                    }
-                )
-        print(
-            f"[evaluate] {terrain}: survive {row['survival']:.1%}, reward {row['return_mean']:.2f} "
-            f"+- {row['return_std']:.2f} ({time.time() - t0:.0f} s)",
-            flush=True,
-        )
-        del env
-    write_csv(args.out / "policy_episodes.csv", episodes)
+        for i, method in enumerate(args.methods):
+            t0 = time.time()
+            stats, latency, h = run(method, terrain, fixed_h, args.prediction_steps if i == 0 else 0)
+            row = episode_row(terrain, method, h, stats, latency)
+            episodes.append(row)
+            print(
+                f"[evaluate] {terrain} {method.name}: survive {row['survival']:.1%}, reward {row['return_mean']:.2f} "
+                f"+- {row['return_std']:.2f}, tick {_ms(row['tick_ms_median'])} ms, planner "
+                f"{_ms(row['planner_ms_median'])} ms ({time.time() - t0:.0f} s)",
+                flush=True,
+            )
+            if i == 0:
+                errors = prediction_errors(trained.dynamics, stats.log, args.horizon, args.max_windows, args.seed)
+                predictions += prediction_rows(terrain, errors, args.horizon)
+    for method in (m for m in args.methods if m.mode == "mpc") if args.horizons else ():
+        for h in sorted(set(args.horizons)):
+            stats, latency, _ = run(method, args.horizons_terrain, h)
+            horizons.append(episode_row(args.horizons_terrain, method, h, stats, latency))
+            print(f"[evaluate] horizons {method.name} H = {h}: planner {_ms(latency['planner_ms_median'])} ms, "
+                  f"reward {horizons[-1]['return_mean']:.2f}", flush=True)  # fmt: skip
+    write_csv(args.out / "episodes.csv", episodes)
     if predictions:
         write_csv(args.out / "prediction_errors.csv", predictions)
         plot_predictions(predictions, args.out / "prediction_errors.png")
+    if horizons:
+        write_csv(args.out / "horizons.csv", horizons)
+        plot_horizons(horizons, args.out / "horizons.png", 1e3 * budget)
     meta = {
         "checkpoint": str(args.checkpoint or SHIPPED_DIR),
         "iterations": trained.card.get("iterations", "?"),
@@ -187,10 +319,17 @@ def main(argv=None) -> int:
         "seconds": args.seconds,
         "seed": args.seed,
         "terrains": args.terrains,
+        "methods": [m.name for m in args.methods],
         "horizon": args.horizon,
+        "horizons": args.horizons,
+        "horizons_terrain": args.horizons_terrain,
+        "planner": dataclasses.asdict(planner),
+        "planner_horizon": fixed_h if fixed_h is not None else "per variant (pepc_warp.deploy.EVAL_HORIZONS)",
+        "budget_ms": 1e3 * budget,
+        "on_miss": "the policy's action" if args.fallback_on_miss else "the planner's action, counted",
     }
     (args.out / "settings.json").write_text(json.dumps(meta, indent=2))
-    write_report(args.out, meta, episodes, predictions)
+    write_report(args.out, meta, episodes, predictions, horizons)
     print(f"[evaluate] wrote {args.out}")
     return 0
 
