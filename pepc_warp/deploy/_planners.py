@@ -64,11 +64,13 @@ class WarpPlanner:
     def plan(self, z: torch.Tensor) -> torch.Tensor:
         import warp as wp
 
-        synchronize(self.device)  # torch's and Warp's streams may differ: hand the state over complete
-        target = wp.to_torch(self.planner.plan(wp.from_torch(z.contiguous().float()))).clone()
+        # torch's and Warp's streams may differ: each side's work is complete before the other reads it
+        synchronize(self.device)
+        self.planner.plan(wp.from_torch(z.contiguous().float()))
+        synchronize(self.device)
+        target = wp.to_torch(self.planner.target).clone()
         if self.inverse:
             self._reframe()
-        synchronize(self.device)
         return target
 
     @torch.no_grad()
