@@ -146,8 +146,8 @@ def plot_horizons(rows: list[dict], path: Path, budget_ms: float) -> None:
     plt.close(fig)
 
 
-def _ms(x: float) -> str:
-    return "-" if not math.isfinite(x) else f"{x:.2f}"
+def _ms(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
 
 
 def write_report(out: Path, meta: dict, episodes: list[dict], predictions: list[dict], horizons: list[dict]) -> None:
@@ -227,8 +227,10 @@ def write_csv(path: Path, rows: list[dict]) -> None:
 
 
 def episode_row(terrain: str, method, horizon, stats, latency: dict) -> dict:
-    return {"terrain": terrain, "method": method.name, "horizon": horizon, **stats.summary(),
-            **{k: latency[k] for k in LATENCY_KEYS}}  # fmt: skip
+    """A row of ``episodes.csv``; a latency that was not measured (the policy's planner) is left empty."""
+    measured = {k: None if isinstance(latency[k], float) and not math.isfinite(latency[k]) else latency[k]
+                for k in LATENCY_KEYS}  # fmt: skip
+    return {"terrain": terrain, "method": method.name, "horizon": horizon, **stats.summary(), **measured}
 
 
 def prediction_rows(terrain: str, errors: dict, horizon: int) -> list[dict]:
