@@ -38,3 +38,26 @@ def env_fine():
         noise=NoiseConfig(enabled=False),
     )
     return Go1Env(cfg)
+
+
+TINY_TRAIN_ARGS = [
+    "--device", "cpu", "--num-envs", "4", "--num-steps-per-env", "4", "--max-iterations", "2", "--no-export",
+    "--no-progress", "--also-train", "delan", "onn", "lnn_forward", "lnn_inverse", "com_lnn",
+    "--train", "actor.hidden_dims=(32, 32)", "--train", "critic.hidden_dims=(32, 32)",
+    "--train", "dreamer.hidden=(32, 32)", "--train", "dreamer.encoder_hidden=(32, 32)",
+]  # fmt: skip
+"""A tiny run of the training loop with every dynamics variant (seconds on the CPU)."""
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """``(checkpoint, shipped)``: a tiny trained run's ``model_1.pt`` (config.json beside it) and
+    the same models as a shipped folder."""
+    from pepc_warp.cli.train import main as train_main
+    from pepc_warp.training.shipped import ship_checkpoint
+
+    logs = tmp_path_factory.mktemp("tiny_run")
+    assert train_main([*TINY_TRAIN_ARGS, "--log-dir", str(logs / "logs")]) == 0
+    (run,) = (logs / "logs").iterdir()
+    ship_checkpoint(run / "model_1.pt", logs / "shipped")
+    return run / "model_1.pt", logs / "shipped"

@@ -1,0 +1,120 @@
+"""play.py and evaluate.py on a tiny trained run, headless on the CPU."""
+
+import csv
+import json
+import math
+
+import pytest
+
+from pepc_warp.cli.play import main as play_main
+
+from _scripts import load
+
+TINY_PLANNER = ["--planner", "samples=8", "--planner", "policy_samples=2", "--planner", "elites=3",
+                "--planner", "iterations=1"]  # fmt: skip
+"""A planner small enough for the CPU."""
+
+
+def test_play_mpc_runs_headless_and_records_a_usd_that_pxr_opens(tiny_run, tmp_path, capsys):
+    from pxr import Usd
+
+    usd = tmp_path / "go1.usda"
+    args = [str(tiny_run[1]), "--controller", "mpc", "--dynamics", "delan", "--terrain", "stairs_16",
+            "--num-envs", "2", "--seconds", "0.1", "--command", "0.5", "0", "0", "--horizon", "3",
+            "--print-every", "2", "--record", str(usd), "--device", "cpu", *TINY_PLANNER]  # fmt: skip
+    assert play_main(args) == 0
+    out = capsys.readouterr().out
+    assert "mpc (delan, warp_forward, H = 3)" in out and "[play] step 2: tick" in out and "planner" in out
+    assert "falls =" in out and "budget 20 ms missed" in out
+    stage = Usd.Stage.Open(str(usd))
+    assert stage is not None and stage.GetEndTimeCode() > stage.GetStartTimeCode()
+
+
+def test_play_policy_on_a_run_checkpoint(tiny_run, capsys):
+    assert play_main([str(tiny_run[0]), "--num-envs", "2", "--seconds", "0.06", "--device", "cpu"]) == 0
+    out = capsys.readouterr().out
+    assert "[play] 2 robots, policy, cpu" in out and "2 envs x 0.06 s: mean |v_cmd - v|" in out
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--terrain", "moon"], "unknown terrain 'moon'"),
+        (["--controller", "mpc", "--planner", "elites=999"], "elites"),
+    ],
+)
+def test_play_rejects_bad_input(tiny_run, extra, message, capsys):
+    with pytest.raises(SystemExit, match=message):
+        play_main([str(tiny_run[1]), "--num-envs", "1", "--seconds", "0.02", "--device", "cpu", *extra])
+
+
+def read_csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def assert_finite(rows, skip=()):
+    """Every non-empty cell that reads as a number is finite (empty: not measured)."""
+    for row in rows:
+        for key, value in row.items():
+            if key in skip or value == "":
+                continue
+            try:
+                number = float(value)
+            except ValueError:
+                continue
+            assert math.isfinite(number), (key, row)
+
+
+def test_evaluate_writes_tables_and_plots_with_finite_numbers(tiny_run, tmp_path):
+    evaluate = load("scripts/evaluate.py")
+    out = tmp_path / "eval"
+    args = ["--checkpoint", str(tiny_run[1]), "--terrains", "flat", "--methods", "policy", "mpc:ours",
+            "--num-envs", "2", "--seconds", "0.1", "--horizon", "2", "--prediction-steps", "4",
+            "--horizons", "2", "3", "--device", "cpu", "--no-progress", "--out", str(out), *TINY_PLANNER]  # fmt: skip
+    assert evaluate.main(args) == 0
+    for name in ("README.md", "settings.json", "episodes.csv", "prediction_errors.csv", "prediction_errors.png",
+                 "horizons.csv", "horizons.png"):  # fmt: skip
+        assert (out / name).is_file(), name
+    episodes = read_csv(out / "episodes.csv")
+    assert [(r["terrain"], r["method"]) for r in episodes] == [("flat", "policy"), ("flat", "mpc:ours")]
+    assert episodes[0]["planner_ms_median"] == "" and float(episodes[1]["planner_ms_median"]) > 0
+    assert episodes[1]["horizon"] == "9", "MPC runs at the paper's evaluation horizon"
+    assert_finite(episodes)
+    horizons = read_csv(out / "horizons.csv")
+    assert [(r["method"], r["horizon"]) for r in horizons] == [("mpc:ours", "2"), ("mpc:ours", "3")]
+    assert_finite(horizons)
+    assert all(float(r["planner_ms_median"]) > 0 for r in horizons)
+    assert_finite(read_csv(out / "prediction_errors.csv"))
+    report = (out / "README.md").read_text()
+    assert "Table II analog" in report and "| mpc:ours |" in report and "Fig. 6 analog" in report
+    assert json.loads((out / "settings.json").read_text())["methods"] == ["policy", "mpc:ours"]
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--methods", "mpc:nope"], "unknown method 'mpc:nope'"),
+        (["--methods", "policy", "--horizons", "4"], "--horizons needs at least one mpc"),
+    ],
+)
+def test_evaluate_rejects_bad_methods(tiny_run, tmp_path, extra, message, capsys):
+    evaluate = load("scripts/evaluate.py")
+    with pytest.raises(SystemExit):
+        evaluate.main(["--checkpoint", str(tiny_run[1]), "--out", str(tmp_path), *extra])
+    assert message in capsys.readouterr().err
+
+
+def test_evaluate_rejects_a_checkpoint_without_the_variant(tmp_path, tiny_run):
+    """A plain-PPO run has no Dreamer: MPC cannot run on it."""
+    from pepc_warp.cli.train import main as train_main
+
+    logs = tmp_path / "logs"
+    args = ["--device", "cpu", "--num-envs", "2", "--num-steps-per-env", "2", "--max-iterations", "1", "--no-export",
+            "--no-progress", "--no-dreamer", "--train", "actor.hidden_dims=(16,)", "--train",
+            "critic.hidden_dims=(16,)", "--log-dir", str(logs)]  # fmt: skip
+    assert train_main(args) == 0
+    (run,) = logs.iterdir()
+    evaluate = load("scripts/evaluate.py")
+    with pytest.raises(SystemExit, match="without the Dreamer"):
+        evaluate.main(["--checkpoint", str(run / "model_0.pt"), "--methods", "mpc:ours", "--out", str(tmp_path / "e")])
