@@ -49,6 +49,15 @@ TINY_RUN_ARGS = [
 """A tiny Dreamer run (variant ``ours`` plus ``onn``): 4 envs, 4 steps per env, 2 iterations."""
 
 
+TINY_TRAIN_ARGS = [
+    "--device", "cpu", "--num-envs", "4", "--num-steps-per-env", "4", "--max-iterations", "2", "--no-export",
+    "--no-progress", "--also-train", "delan", "onn", "lnn_forward", "lnn_inverse", "com_lnn",
+    "--train", "actor.hidden_dims=(32, 32)", "--train", "critic.hidden_dims=(32, 32)",
+    "--train", "dreamer.hidden=(32, 32)", "--train", "dreamer.encoder_hidden=(32, 32)",
+]  # fmt: skip
+"""A tiny run of the training loop with every dynamics variant (seconds on the CPU)."""
+
+
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
     """The run folder of a tiny Dreamer run trained once per session (``config.json``, TensorBoard
@@ -59,3 +68,17 @@ def tiny_run(tmp_path_factory):
     assert main([*TINY_RUN_ARGS, "--log-dir", str(logs)]) == 0
     (run,) = logs.iterdir()
     return run
+
+
+@pytest.fixture(scope="session")
+def tiny_models(tmp_path_factory):
+    """``(checkpoint, shipped)``: a tiny trained run's ``model_1.pt`` (config.json beside it) and
+    the same models as a shipped folder."""
+    from pepc_warp.cli.train import main as train_main
+    from pepc_warp.training.shipped import ship_checkpoint
+
+    logs = tmp_path_factory.mktemp("tiny_run")
+    assert train_main([*TINY_TRAIN_ARGS, "--log-dir", str(logs / "logs")]) == 0
+    (run,) = (logs / "logs").iterdir()
+    ship_checkpoint(run / "model_1.pt", logs / "shipped")
+    return run / "model_1.pt", logs / "shipped"

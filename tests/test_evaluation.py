@@ -253,9 +253,9 @@ def test_evaluate_script_end_to_end(tiny_run, tmp_path):
     argv += ["--horizon", "2", "--prediction-steps", "5", "--device", "cpu", "--out", str(out), "--no-progress"]
     assert script.main(argv) == 0
     assert {p.name for p in out.iterdir()} == {
-        "policy_episodes.csv", "prediction_errors.csv", "prediction_errors.png", "README.md", "settings.json"
+        "episodes.csv", "prediction_errors.csv", "prediction_errors.png", "README.md", "settings.json"
     }  # fmt: skip
-    episodes = read_csv(out / "policy_episodes.csv")
+    episodes = read_csv(out / "episodes.csv")
     assert [r["terrain"] for r in episodes] == ["flat", "stairs_16"]
     for r in episodes:
         assert r["method"] == "policy" and int(r["robots"]) == 4
