@@ -26,6 +26,7 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tree", type=Path, default=Path("."), help="source tree holding pepc_warp/, kernels/, ...")
     p.add_argument("script", help="benchmark in <tree>/benchmarks/ or <tree>/scripts/ to run on the CPU (--device cpu)")
+    p.add_argument("--all-modules", action="store_true", help="also compile imported modules the run never launched")
     p.add_argument("args", nargs=argparse.REMAINDER, help="the benchmark's arguments (--out defaults to a temp folder)")
     return p.parse_args(argv)
 
@@ -62,12 +63,15 @@ def main(argv=None) -> int:
 
     from pepc_warp.kernels import dreamer_grid
 
-    for name in ("_rollout_kernel", "_stamped_rollout_kernel"):  # the CUDA default's kernels
+    grid = set()  # the CUDA default's kernels, which a CPU run never launches
+    for name in ("_rollout_kernel", "_stamped_rollout_kernel"):
         if hasattr(dreamer_grid, name):
-            getattr(dreamer_grid, name)(dreamer_grid.BLOCK_DIM)
+            grid.add(getattr(dreamer_grid, name)(dreamer_grid.BLOCK_DIM).module.name)
     t0, compiled = time.perf_counter(), 0
     for name, module in list(context.user_modules.items()):
         if not module.kernels or name.startswith("warp."):
+            continue
+        if not module.execs and name not in grid and not args.all_modules:  # imported but never launched by the run
             continue
         try:
             paths = wp.compile_aot_module(module, arch=ARCH, use_ptx=False)

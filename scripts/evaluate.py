@@ -317,13 +317,17 @@ def main(argv=None) -> int:
                 f"{_ms(row['planner_ms_median'])} ms ({time.time() - t0:.0f} s)",
                 flush=True,
             )
+            write_csv(args.out / "episodes.csv", episodes)  # after every row: a cut-off run keeps what it measured
             if i == 0:
                 errors = prediction_errors(trained.dynamics, stats.log, args.horizon, args.max_windows, args.seed)
                 predictions += prediction_rows(terrain, errors, args.horizon)
+                if predictions:
+                    write_csv(args.out / "prediction_errors.csv", predictions)
     for method in (m for m in args.methods if m.mode == "mpc") if args.horizons else ():
         for h in sorted(set(args.horizons)):
             stats, latency, _ = run(method, args.horizons_terrain, h)
             horizons.append(episode_row(args.horizons_terrain, method, h, stats, latency))
+            write_csv(args.out / "horizons.csv", horizons)
             print(f"[evaluate] horizons {method.name} H = {h}: planner {_ms(latency['planner_ms_median'])} ms, "
                   f"reward {horizons[-1]['return_mean']:.2f}", flush=True)  # fmt: skip
     write_csv(args.out / "episodes.csv", episodes)
