@@ -1,0 +1,60 @@
+"""The trained models shipped in the package (pepc_warp/assets/checkpoints/go1): they load by default,
+every module builds from the card, the policy steps the env and every variant's planner plans."""
+
+import pytest
+import torch
+
+from pepc_warp.deploy import Controller, ControllerConfig, env_policy
+from pepc_warp.models import VARIANT_NAMES
+from pepc_warp.planning import PlannerConfig
+from pepc_warp.training.shipped import SHIPPED_DIR, load_trained
+
+TINY = PlannerConfig(horizon=3, iterations=2, samples=8, policy_samples=2, elites=3)
+"""A planner small enough for the CPU."""
+MAX_FILE_BYTES = 10 * 2**20
+"""Each shipped file stays well under 10 MB."""
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return load_trained()
+
+
+def test_the_shipped_card_describes_every_variant_and_small_files(shipped):
+    card = shipped.card
+    assert set(card["variants"]) == set(VARIANT_NAMES)
+    assert shipped.variants == tuple(card["variants"])
+    assert card["iterations"] > 0 and card["env_steps"] >= card["iterations"] * card["num_envs"]
+    for key in ("device", "commit", "final_losses", "obs_dims"):
+        assert key in card, key
+    for name, entry in card["files"].items():
+        size = (SHIPPED_DIR / name).stat().st_size
+        assert size == entry["bytes"] and size < MAX_FILE_BYTES, name
+    for state in (torch.load(SHIPPED_DIR / n, weights_only=True) for n in card["files"]):
+        tensors = [t for d in state.values() for t in (d.values() if isinstance(d, dict) else [d])]
+        assert all(t.dtype == torch.float32 for t in tensors if t.is_floating_point())
+
+
+def test_the_shipped_policy_steps_the_env(shipped):
+    env = shipped.make_env(num_envs=2, device="cpu", seed=1, terrain=None)
+    controller = Controller(shipped, 2, ControllerConfig(mode="policy"))
+    act = env_policy(controller, env)
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(5):
+            actions = act(obs)
+            assert actions.shape == (2, 12) and bool(torch.isfinite(actions).all())
+            direct = shipped.actor(obs)
+            torch.testing.assert_close(actions, direct, rtol=1e-5, atol=1e-5)
+            obs, rewards, _, _ = env.step(actions)
+            assert bool(torch.isfinite(rewards).all())
+
+
+@pytest.mark.parametrize("variant", VARIANT_NAMES)
+def test_every_shipped_variant_plans_one_step(shipped, variant):
+    controller = Controller(shipped, 2, ControllerConfig(mode="mpc", variant=variant, planner=TINY, budget_s=1e3))
+    obs = 0.1 * torch.randn(2, 45, generator=torch.Generator().manual_seed(0))
+    obs[:, 3:6] = torch.tensor([0.0, 0.0, -1.0])
+    actions = controller.act(obs)
+    assert actions.shape == (2, 12) and bool(torch.isfinite(actions).all())
+    assert controller.log.summary()["planner_fallback_robots"] == 0
