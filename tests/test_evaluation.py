@@ -3,7 +3,6 @@
 import csv
 import json
 import math
-import statistics
 
 import numpy as np
 import pytest
@@ -130,13 +129,20 @@ class BaseOnly(LinearSystem):
         return z[..., list(BASE_COORDS)]
 
 
-class Constant(LinearSystem):
-    def __init__(self, value):
-        super().__init__()
-        self.value = value
+class NoChange(LinearSystem):
+    """Predicts that nothing moves."""
 
     def step(self, z, u):
-        return self.value.expand_as(z).clone()
+        return z.clone()
+
+
+class HeadingFrameOnly(LinearSystem):
+    """Exact on states in their own heading frame (x = y = yaw = 0, what the Dreamer is trained on), NaN elsewhere."""
+
+    def step(self, z, u):
+        out = super().step(z, u)
+        off = z[..., [0, 1, 5]].abs().amax(-1, keepdim=True) > 0
+        return torch.where(off, torch.full_like(out, math.nan), out)
 
 
 class DivergesAfterOneStep(LinearSystem):
@@ -207,7 +213,8 @@ def test_the_true_model_scores_zero_and_worse_models_more():
         "slow": LinearSystem(a=0.5),
         "no_torque": LinearSystem(b=0.0),
         "base_only": BaseOnly(a=0.5),
-        "mean": Constant(truth.mean(0)),
+        "no_change": NoChange(),
+        "heading_frame_only": HeadingFrameOnly(),
         "diverges": DivergesAfterOneStep(),
     }
     errs = prediction_errors(models, log, H)
@@ -221,10 +228,15 @@ def test_the_true_model_scores_zero_and_worse_models_more():
     assert max(errs["no_torque"]["base"]) < 1e-9 and min(errs["no_torque"]["state"]) > 1e-3
     assert errs["base_only"]["state"] == pytest.approx(errs["base_only"]["base"], rel=1e-6)
     assert errs["base_only"]["base"] == pytest.approx(errs["slow"]["base"], rel=1e-6)
-    # predicting the windows' mean state scores (n - 1) / n over all horizons (the unbiased variance)
-    n = truth.shape[0]
-    for key in ("state", "base"):
-        assert statistics.fmean(errs["mean"][key]) == pytest.approx((n - 1) / n, rel=1e-4)
+    # each step is taken in the heading frame of the state it starts from, as the Dreamer dreams
+    assert max(errs["heading_frame_only"]["state"] + errs["heading_frame_only"]["base"]) < 1e-9
+    # the normalization: squared errors over each coordinate's variance of the windows' states
+    z0, _, truth_h = windows(log, H)
+    var = truth.var(0).clamp(min=1e-8)
+    for k in range(H):
+        expected = float(((z0 - truth_h[:, k]).pow(2) / var).mean())
+        assert errs["no_change"]["state"][k] == pytest.approx(expected, rel=1e-4)
+        assert errs["no_change"]["state"][k] > 1e-3
     assert errs["diverges"]["state"][0] < 1e-9 and errs["diverges"]["state"][1:] == [math.inf] * (H - 1)
     assert errs["diverges"]["base"][1:] == [math.inf] * (H - 1)
 

@@ -1,6 +1,8 @@
 """H-step prediction errors of trained dynamics variants on fresh rollouts (the paper's Fig. 5 analog).
 
-States are taken in the heading frame of each window's first state, as the Dreamer is trained; the
+Each model steps in the heading frame of its current state, as the Dreamer dreams (it is trained
+on transitions in their start state's frame, so it never saw base x, y or yaw away from 0); errors
+are taken in the heading frame of each window's first state; the
 squared error of every scored coordinate is divided by that coordinate's variance over the held-out
 windows (predicting the windows' mean state scores about 1), then averaged. Two scores per model:
 ``state``, on the coordinates the model predicts (CoM-LNN: the base only), and ``base``, on the
@@ -16,7 +18,7 @@ from torch import nn
 
 from pepc_warp.envs.observations import Z_BASE_YAW
 from pepc_warp.models.evaluation import scored_state, wrap_angle
-from pepc_warp.models.frames import to_heading_frame
+from pepc_warp.models.frames import from_heading_frame, to_heading_frame
 from pepc_warp.robots import go1
 
 BASE_COORDS = (*range(go1.NROOT), *range(go1.NQ, go1.NQ + go1.NROOT))
@@ -67,7 +69,7 @@ def prediction_errors(
         var_base = flat[:, base].var(0).clamp(min=1e-8)
         errs: dict[str, list[float]] = {"state": [], "base": []}
         for k in range(horizon):
-            pred = model.step(pred, u_d[:, k])
+            pred = from_heading_frame(model.step(to_heading_frame(pred, pred), u_d[:, k]), pred)
             if not bool(torch.isfinite(pred).all()):
                 for v in errs.values():
                     v.extend([math.inf] * (horizon - k))
