@@ -265,6 +265,7 @@ def main(argv=None) -> int:
     if args.replot:
         plot_predictions(read_csv(args.out / "prediction_errors.csv"), args.out / "prediction_errors.png")
         return 0
+    commit = git_commit()  # the code that runs, read before a long run (the checkout may move on meanwhile)
     import torch
 
     from pepc_warp.config import apply_overrides
@@ -341,7 +342,7 @@ def main(argv=None) -> int:
         "checkpoint": str(args.checkpoint or SHIPPED_DIR),
         "iterations": trained.card.get("iterations", "?"),
         "device": torch.cuda.get_device_name(device) if device.startswith("cuda") else "cpu",
-        "commit": git_commit(),
+        "commit": commit,
         "num_envs": args.num_envs,
         "seconds": args.seconds,
         "seed": args.seed,
