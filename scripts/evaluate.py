@@ -187,15 +187,16 @@ def write_report(out: Path, meta: dict, episodes: list[dict], predictions: list[
         "## Every episode row (`episodes.csv`)",
         "",
         "| terrain | method | H | survive | episodic reward | lin-vel error [m/s] | yaw-rate error [rad/s] | "
-        "tick [ms] | planner [ms] | missed ticks | failed |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "travel [m] | tick [ms] | planner [ms] | missed ticks | failed |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in episodes:
         failed = "yes" if r["survival"] < SURVIVAL_FAIL else "no"
         lines.append(
             f"| {r['terrain']} | {r['method']} | {r['horizon'] or '-'} | {r['survival']:.1%} | "
             f"{r['return_mean']:.2f} +- {r['return_std']:.2f} | {r['lin_vel_error']:.3f} | {r['yaw_rate_error']:.3f} | "
-            f"{_ms(r['tick_ms_median'])} | {_ms(r['planner_ms_median'])} | {r['budget_misses']} | {failed} |"
+            f"{r['travel_m']:.2f} | {_ms(r['tick_ms_median'])} | {_ms(r['planner_ms_median'])} | "
+            f"{r['budget_misses']} | {failed} |"
         )
     if horizons:
         lines += [

@@ -67,7 +67,7 @@ def test_standing_survives_and_flailing_falls(flat_env):
     assert steps == 50
     for stats in (still, flail):
         assert isinstance(stats, EpisodeStats)
-        for t in (stats.survived, stats.returns, stats.lin_vel_error, stats.yaw_rate_error, stats.steps):
+        for t in (stats.survived, stats.returns, stats.lin_vel_error, stats.yaw_rate_error, stats.steps, stats.travel):
             assert t.shape == (n,) and t.device.type == "cpu"
         assert bool(torch.isfinite(stats.returns).all()) and bool((stats.lin_vel_error >= 0).all())
         s = stats.summary()
@@ -78,6 +78,9 @@ def test_standing_survives_and_flailing_falls(flat_env):
     assert still.summary()["survival"] == 1.0 and still.summary()["episode_steps"] == steps
     assert flail.summary()["survival"] <= 0.5 < still.summary()["survival"]
     assert flail.summary()["episode_steps"] < 0.8 * steps
+    # travel: a robot standing still stays near its start (reset velocities move it a little); flailing moves it
+    assert bool((still.travel >= 0).all()) and float(still.travel.max()) < 0.25
+    assert float(flail.travel.mean()) > 2 * float(still.travel.mean())
     # the log: the first record_steps steps of every robot, past their falls too (record_steps is capped)
     assert {k: v.shape for k, v in still.log.items()} == {
         "z": (5, n, NZ), "u": (5, n, NU), "z_next": (5, n, NZ), "done": (5, n)

@@ -45,6 +45,9 @@ class EpisodeStats:
     """Mean |yaw_cmd - yaw rate| [rad/s] over the episode's steps."""
     steps: torch.Tensor
     """Control steps the episode lasted."""
+    travel: torch.Tensor
+    """Largest planar distance [m] of the base from where the episode started (on a tile's central
+    platform a robot must travel this far to meet the terrain: 1.5 m for the 3 m platforms)."""
     log: dict | None = None
     """Transitions of the first ``record_steps`` steps (every robot, episodes after a fall too):
     ``z``, ``u``, ``z_next``, ``done`` as NumPy arrays (T, N, ...), for prediction errors."""
@@ -60,6 +63,7 @@ class EpisodeStats:
             "lin_vel_error": float(self.lin_vel_error.double().mean()),
             "yaw_rate_error": float(self.yaw_rate_error.double().mean()),
             "episode_steps": float(self.steps.double().mean()),
+            "travel_m": float(self.travel.double().mean()),
         }
 
 
@@ -80,9 +84,11 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
     lin_err = torch.zeros(n, device=device)
     yaw_err = torch.zeros(n, device=device)
     length = torch.zeros(n, device=device)
+    travel = torch.zeros(n, device=device)
     record_steps = min(int(record_steps), steps)
     log = {k: [] for k in ("z", "u", "z_next", "done")} if record_steps > 0 else None
     obs = env.get_observations()
+    start_xy = obs["state"][:, 0:2].clone()
     with torch.inference_mode():
         for t in trange(steps, desc="episodes", unit="step", disable=not progress, leave=False):
             # tracking of the step about to run, on the velocities the last step left
@@ -95,6 +101,9 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
                     log[key].append(value.clone())
                 log["done"].append(dones.reshape(-1).clone())
             live = running.float()
+            # where each robot ended the step (the terminal state: a fallen robot is reset inside step)
+            away = torch.norm(extras["terminal_state"][:, 0:2] - start_xy, dim=1)
+            travel = torch.where(running, torch.maximum(travel, away), travel)
             returns += rewards.reshape(-1) * live
             lin_err += lin * live
             yaw_err += yaw * live
@@ -112,5 +121,6 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
         lin_vel_error=(lin_err / denom).cpu(),
         yaw_rate_error=(yaw_err / denom).cpu(),
         steps=length.cpu(),
+        travel=travel.cpu(),
         log=None if log is None else {k: torch.stack(v).cpu().numpy() for k, v in log.items()},
     )
