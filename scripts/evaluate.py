@@ -8,7 +8,8 @@ For every terrain and method (``policy``: the expert policy alone, the non-plann
 II; ``mpc:<variant>``: MPC with that dynamics variant at its evaluation horizon, all robots of the
 terrain through the batched planner at once) each robot runs one episode (``--seconds``, random
 commands, no pushes) through :class:`~pepc_warp.deploy.Controller`: the share that survive to the
-time limit, the mean +- std episodic reward, tracking errors, and the controller's and the
+time limit, the mean +- std episodic reward, tracking errors, how far each robot got from its
+start (``travel_m``; the evaluation tiles' first step is 1.5 m away), and the controller's and the
 planner's median latency per step (``episodes.csv``). Ticks over the 20 ms budget are counted;
 the planner's action is kept unless ``--fallback-on-miss`` (the deployment behaviour).
 
