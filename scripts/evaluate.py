@@ -333,12 +333,9 @@ def main(argv=None) -> int:
             write_csv(args.out / "horizons.csv", horizons)
             print(f"[evaluate] horizons {method.name} H = {h}: planner {_ms(latency['planner_ms_median'])} ms, "
                   f"reward {horizons[-1]['return_mean']:.2f}", flush=True)  # fmt: skip
-    write_csv(args.out / "episodes.csv", episodes)
-    if predictions:
-        write_csv(args.out / "prediction_errors.csv", predictions)
+    if predictions:  # the CSVs are written as their rows come in (above)
         plot_predictions(predictions, args.out / "prediction_errors.png")
     if horizons:
-        write_csv(args.out / "horizons.csv", horizons)
         plot_horizons(horizons, args.out / "horizons.png", 1e3 * budget)
     meta = {
         "checkpoint": str(args.checkpoint or SHIPPED_DIR),

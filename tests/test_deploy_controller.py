@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from pepc_warp.deploy import Controller, ControllerConfig, OnnxModels, TorchForwardPlanner, env_policy, make_planner
-from pepc_warp.envs.observations import POLICY_OBS_DIM
+from pepc_warp.envs.observations import OBS_GRAVITY, POLICY_OBS_DIM
 from pepc_warp.models import VARIANT_NAMES
 from pepc_warp.models.frames import rotate_xy
 from pepc_warp.planning import PlannerConfig
@@ -49,7 +49,7 @@ def observations(n: int, ticks: int, seed: int = 0) -> list[torch.Tensor]:
     out = []
     for _ in range(ticks):
         obs = 0.1 * torch.randn(n, POLICY_OBS_DIM, generator=gen)
-        obs[:, 3:6] = torch.tensor([0.0, 0.0, -1.0])
+        obs[:, OBS_GRAVITY] = torch.tensor([0.0, 0.0, -1.0])
         out.append(obs)
     return out
 

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from pepc_warp.deploy import Controller, ControllerConfig, env_policy
+from pepc_warp.envs.observations import OBS_GRAVITY, POLICY_OBS_DIM
 from pepc_warp.models import VARIANT_NAMES
 from pepc_warp.planning import PlannerConfig
 from pepc_warp.training.shipped import SHIPPED_DIR, load_trained
@@ -53,8 +54,8 @@ def test_the_shipped_policy_steps_the_env(shipped):
 @pytest.mark.parametrize("variant", VARIANT_NAMES)
 def test_every_shipped_variant_plans_one_step(shipped, variant):
     controller = Controller(shipped, 2, ControllerConfig(mode="mpc", variant=variant, planner=TINY, budget_s=1e3))
-    obs = 0.1 * torch.randn(2, 45, generator=torch.Generator().manual_seed(0))
-    obs[:, 3:6] = torch.tensor([0.0, 0.0, -1.0])
+    obs = 0.1 * torch.randn(2, POLICY_OBS_DIM, generator=torch.Generator().manual_seed(0))
+    obs[:, OBS_GRAVITY] = torch.tensor([0.0, 0.0, -1.0])
     actions = controller.act(obs)
     assert actions.shape == (2, 12) and bool(torch.isfinite(actions).all())
     assert controller.log.summary()["planner_fallback_robots"] == 0

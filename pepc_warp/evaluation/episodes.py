@@ -9,6 +9,8 @@ from collections.abc import Callable
 import torch
 from tqdm import trange
 
+from pepc_warp.envs.observations import Z_BASE_XY
+
 
 def eval_env_config(env_cfg, terrain: str, num_envs: int, seconds: float, device: str, seed: int = 0):
     """The run's env settings on the evaluation terrain ``terrain`` (any name of
@@ -88,7 +90,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
     record_steps = min(int(record_steps), steps)
     log = {k: [] for k in ("z", "u", "z_next", "done")} if record_steps > 0 else None
     obs = env.get_observations()
-    start_xy = obs["state"][:, 0:2].clone()
+    start_xy = obs["state"][:, Z_BASE_XY].clone()
     with torch.inference_mode():
         for t in trange(steps, desc="episodes", unit="step", disable=not progress, leave=False):
             # tracking of the step about to run, on the velocities the last step left
@@ -102,7 +104,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
                 log["done"].append(dones.reshape(-1).clone())
             live = running.float()
             # where each robot ended the step (the terminal state: a fallen robot is reset inside step)
-            away = torch.norm(extras["terminal_state"][:, 0:2] - start_xy, dim=1)
+            away = torch.norm(extras["terminal_state"][:, Z_BASE_XY] - start_xy, dim=1)
             travel = torch.where(running, torch.maximum(travel, away), travel)
             returns += rewards.reshape(-1) * live
             lin_err += lin * live
