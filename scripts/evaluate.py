@@ -17,6 +17,9 @@ On the first ``--prediction-steps`` of the first method's rollouts, every traine
 predicts 1..``--horizon`` steps open loop under the recorded torques (the Fig. 5 analog; see
 :mod:`pepc_warp.evaluation.prediction`). ``--horizons`` adds the Fig. 6 analog: planner latency
 and episodic return against the planning horizon for every MPC method, on ``--horizons-terrain``.
+``--root-force-weights`` adds the root-force study on the same terrain: return, survival, the
+planned root force and the share of discarded samples against the penalty's weight lambda, for
+every inverse-planner method (``--planner root_force_limit=...`` sets the limit that discards).
 """
 
 from __future__ import annotations
@@ -34,8 +37,10 @@ from pathlib import Path
 SURVIVAL_FAIL = 0.5
 """A method "fails" a terrain when fewer than this share of its robots survive the episode."""
 LATENCY_KEYS = ("tick_ms_median", "planner_ms_median", "budget_misses", "budget_fallback_robots",
-                "nan_fallback_robots", "planner_fallback_robots")  # fmt: skip
-"""Columns of the controller's latency summary kept per row."""
+                "nan_fallback_robots", "planner_fallback_robots", "root_force_mean", "discarded_share")  # fmt: skip
+"""Columns of the controller's summary kept per row."""
+INVERSE_VARIANTS = ("ours", "lnn_inverse")
+"""Variants planned through the inverse dynamics, which plan a root force."""
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -52,7 +57,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--prediction-steps", type=int, default=250, help="recorded steps per robot for predictions")
     p.add_argument("--max-windows", type=int, default=20000, help="prediction windows per terrain (random subset)")
     p.add_argument("--horizons", type=int, nargs="+", default=None, help="planning horizons of the Fig. 6 analog")
-    p.add_argument("--horizons-terrain", default="flat", choices=list(EVAL_TERRAINS))
+    p.add_argument("--horizons-terrain", default="flat", choices=list(EVAL_TERRAINS),
+                   help="terrain of the Fig. 6 analog and of the root-force study")  # fmt: skip
+    p.add_argument("--root-force-weights", type=float, nargs="+", default=None, metavar="LAMBDA",
+                   help="root-force penalty weights of the root-force study (e.g. 0 0.3 1 3)")  # fmt: skip
     p.add_argument("--planner", action="append", default=[], metavar="KEY=VALUE",
                    help="PlannerConfig override for every MPC method (e.g. samples=64)")  # fmt: skip
     p.add_argument("--budget-ms", type=float, default=None, help="tick budget [ms] (default: 20)")
@@ -85,6 +93,12 @@ def parse_args(argv=None) -> argparse.Namespace:
             p.error("--horizons must be >= 1")
         if not any(m.mode == "mpc" for m in args.methods):
             p.error("--horizons needs at least one mpc:<variant> in --methods")
+    if args.root_force_weights is not None:
+        if not all(math.isfinite(w) and w >= 0 for w in args.root_force_weights):
+            p.error("--root-force-weights must be finite and >= 0")
+        if not any(m.variant in INVERSE_VARIANTS for m in args.methods):
+            names = " or ".join(f"mpc:{v}" for v in INVERSE_VARIANTS)
+            p.error(f"--root-force-weights needs an inverse-planner method in --methods: {names}")
     return args
 
 
@@ -157,11 +171,37 @@ def plot_horizons(rows: list[dict], path: Path, budget_ms: float) -> None:
     plt.close(fig)
 
 
+def plot_root_force(rows: list[dict], path: Path) -> None:
+    """The root-force study: return, survival and planned root force against the penalty weight."""
+    plt = _pyplot()
+    if plt is None:
+        return
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.2))
+    for method in dict.fromkeys(r["method"] for r in rows):
+        mine = sorted((r for r in rows if r["method"] == method), key=lambda r: r["root_force_weight"])
+        lam = [r["root_force_weight"] for r in mine]
+        axes[0].errorbar(lam, [r["return_mean"] for r in mine], yerr=[r["return_std"] for r in mine], marker="o",
+                         capsize=3, label=method)  # fmt: skip
+        axes[1].plot(lam, [100 * r["survival"] for r in mine], marker="o", label=method)
+        axes[2].plot(lam, [r["root_force_mean"] for r in mine], marker="o", label=method)
+    for ax, label in zip(axes, ("episodic reward", "survive [%]", "planned root force [N] (mean)"), strict=True):
+        ax.set_xscale("symlog", linthresh=0.3)
+        ax.set_xlabel("root-force weight lambda")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def _ms(x: float | None) -> str:
     return "-" if x is None else f"{x:.2f}"
 
 
-def write_report(out: Path, meta: dict, episodes: list[dict], predictions: list[dict], horizons: list[dict]) -> None:
+def write_report(
+    out: Path, meta: dict, episodes: list[dict], predictions: list[dict], horizons: list[dict], root_force: list[dict]
+) -> None:
     lines = [
         "# Evaluation",
         "",
@@ -212,6 +252,21 @@ def write_report(out: Path, meta: dict, episodes: list[dict], predictions: list[
             lines.append(
                 f"| {r['method']} | {r['horizon']} | {_ms(r['planner_ms_median'])} | {_ms(r['tick_ms_median'])} | "
                 f"{r['return_mean']:.2f} +- {r['return_std']:.2f} | {r['survival']:.1%} |"
+            )
+    if root_force:
+        lines += [
+            "",
+            f"## Root-force penalty on {meta['horizons_terrain']} (`root_force.csv`, `root_force.png`)",
+            "",
+            "| method | lambda | episodic reward | survive | planned root force [N] | discarded samples |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in root_force:
+            share = "-" if r["discarded_share"] is None else f"{r['discarded_share']:.2%}"
+            force = "-" if r["root_force_mean"] is None else f"{r['root_force_mean']:.1f}"
+            lines.append(
+                f"| {r['method']} | {r['root_force_weight']:g} | {r['return_mean']:.2f} +- {r['return_std']:.2f} | "
+                f"{r['survival']:.1%} | {force} | {share} |"
             )
     if predictions:
         hs = sorted({r["horizon"] for r in predictions})
@@ -301,13 +356,13 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
 
-    def run(method, terrain, horizon=None, record_steps=0):
+    def run(method, terrain, horizon=None, record_steps=0, planner=planner):
         cfg = controller_config(method, planner, horizon, **guard)
         env_cfg = eval_env_config(trained.env_cfg, terrain, args.num_envs, args.seconds, device, args.seed)
         stats, latency = run_method(trained, cfg, env_cfg, record_steps=record_steps, progress=progress)
         return stats, latency, cfg.planner.horizon if cfg.planner is not None else None
 
-    episodes, predictions, horizons = [], [], []
+    episodes, predictions, horizons, root_force = [], [], [], []
     for terrain in args.terrains:
         for i, method in enumerate(args.methods):
             t0 = time.time()
@@ -333,10 +388,24 @@ def main(argv=None) -> int:
             write_csv(args.out / "horizons.csv", horizons)
             print(f"[evaluate] horizons {method.name} H = {h}: planner {_ms(latency['planner_ms_median'])} ms, "
                   f"reward {horizons[-1]['return_mean']:.2f}", flush=True)  # fmt: skip
+    inverse = [m for m in args.methods if m.variant in INVERSE_VARIANTS]
+    for method in inverse if args.root_force_weights else ():
+        for lam in sorted(set(args.root_force_weights)):
+            stats, latency, h = run(method, args.horizons_terrain, fixed_h,
+                                    planner=dataclasses.replace(planner, root_force_weight=lam))  # fmt: skip
+            row = episode_row(args.horizons_terrain, method, h, stats, latency)
+            root_force.append({"root_force_weight": lam, **row})
+            write_csv(args.out / "root_force.csv", root_force)
+            r = root_force[-1]
+            print(f"[evaluate] root force {method.name} lambda = {lam:g}: reward {r['return_mean']:.2f}, survive "
+                  f"{r['survival']:.1%}, planned root force {r['root_force_mean']} N, discarded {r['discarded_share']}",
+                  flush=True)  # fmt: skip
     if predictions:  # the CSVs are written as their rows come in (above)
         plot_predictions(predictions, args.out / "prediction_errors.png")
     if horizons:
         plot_horizons(horizons, args.out / "horizons.png", 1e3 * budget)
+    if root_force:
+        plot_root_force(root_force, args.out / "root_force.png")
     meta = {
         "checkpoint": str(args.checkpoint or SHIPPED_DIR),
         "iterations": trained.card.get("iterations", "?"),
@@ -350,13 +419,14 @@ def main(argv=None) -> int:
         "horizon": args.horizon,
         "horizons": args.horizons,
         "horizons_terrain": args.horizons_terrain,
+        "root_force_weights": args.root_force_weights,
         "planner": dataclasses.asdict(planner),
         "planner_horizon": fixed_h if fixed_h is not None else "per variant (pepc_warp.deploy.EVAL_HORIZONS)",
         "budget_ms": 1e3 * budget,
         "on_miss": "the policy's action" if args.fallback_on_miss else "the planner's action, counted",
     }
     (args.out / "settings.json").write_text(json.dumps(meta, indent=2))
-    write_report(args.out, meta, episodes, predictions, horizons)
+    write_report(args.out, meta, episodes, predictions, horizons, root_force)
     print(f"[evaluate] wrote {args.out}")
     return 0
 

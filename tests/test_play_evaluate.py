@@ -71,10 +71,11 @@ def test_evaluate_writes_tables_and_plots_with_finite_numbers(tiny_models, tmp_p
     out = tmp_path / "eval"
     args = ["--checkpoint", str(tiny_models[1]), "--terrains", "flat", "--methods", "policy", "mpc:ours",
             "--num-envs", "2", "--seconds", "0.1", "--horizon", "2", "--prediction-steps", "4",
-            "--horizons", "2", "3", "--device", "cpu", "--no-progress", "--out", str(out), *TINY_PLANNER]  # fmt: skip
+            "--horizons", "2", "3", "--root-force-weights", "0", "100", "--device", "cpu", "--no-progress",
+            "--out", str(out), *TINY_PLANNER]  # fmt: skip
     assert evaluate.main(args) == 0
     for name in ("README.md", "settings.json", "episodes.csv", "prediction_errors.csv", "prediction_errors.png",
-                 "horizons.csv", "horizons.png"):  # fmt: skip
+                 "horizons.csv", "horizons.png", "root_force.csv", "root_force.png"):  # fmt: skip
         assert (out / name).is_file(), name
     episodes = read_csv(out / "episodes.csv")
     assert [(r["terrain"], r["method"]) for r in episodes] == [("flat", "policy"), ("flat", "mpc:ours")]
@@ -86,8 +87,15 @@ def test_evaluate_writes_tables_and_plots_with_finite_numbers(tiny_models, tmp_p
     assert_finite(horizons)
     assert all(float(r["planner_ms_median"]) > 0 for r in horizons)
     assert_finite(read_csv(out / "prediction_errors.csv"))
+    study = read_csv(out / "root_force.csv")
+    assert [(r["method"], float(r["root_force_weight"])) for r in study] == [("mpc:ours", 0.0), ("mpc:ours", 100.0)]
+    assert_finite(study)
+    force = [float(r["root_force_mean"]) for r in study]
+    assert all(0 <= float(r["discarded_share"]) <= 1 for r in study)
+    assert 0 < force[1] < force[0], f"a heavy root-force penalty must plan a smaller root force: {force}"
     report = (out / "README.md").read_text()
     assert "Table II analog" in report and "| mpc:ours |" in report and "Fig. 6 analog" in report
+    assert "Root-force penalty" in report
     assert json.loads((out / "settings.json").read_text())["methods"] == ["policy", "mpc:ours"]
 
 
@@ -96,6 +104,8 @@ def test_evaluate_writes_tables_and_plots_with_finite_numbers(tiny_models, tmp_p
     [
         (["--methods", "mpc:nope"], "unknown method 'mpc:nope'"),
         (["--methods", "policy", "--horizons", "4"], "--horizons needs at least one mpc"),
+        (["--methods", "mpc:delan", "--root-force-weights", "1"], "needs an inverse-planner method"),
+        (["--methods", "mpc:ours", "--root-force-weights", "-1"], "must be finite and >= 0"),
     ],
 )
 def test_evaluate_rejects_bad_methods(tiny_models, tmp_path, extra, message, capsys):

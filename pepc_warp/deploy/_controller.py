@@ -16,6 +16,7 @@ counted (:attr:`Controller.log`).
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import torch
@@ -135,6 +136,10 @@ class Controller:
         start = watch.elapsed()
         target = self.planner.plan(to_heading_frame(z_hat, z_hat))
         self.log.planner_s.append(watch.elapsed() - start)
+        stats = self.planner.plan_stats()
+        if math.isfinite(stats["root_force"]):
+            self.log.root_force_n.append(stats["root_force"])
+        self.log.discarded_share.append(stats["discarded"])
         actions = (target - self.default_joint_pos) / self.models.action_scale
         unplanned = ~torch.isfinite(actions).all(1) & ~bad
         self.log.planner_fallback_robots += int(unplanned.sum())

@@ -36,10 +36,17 @@ class LatencyLog:
     """Robot-ticks with a non-finite observation (the policy acted on the last finite values)."""
     planner_fallback_robots: int = 0
     """Robot-ticks whose planned action was not finite (the policy acted instead)."""
+    root_force_n: list[float] = dataclasses.field(default_factory=list)
+    """Inverse planner, every MPC tick: mean over the robots of the first planned step's root-force norm [N]."""
+    discarded_share: list[float] = dataclasses.field(default_factory=list)
+    """Warp planners, every MPC tick: share of the last CEM iteration's samples that were discarded
+    (over the root-force limit, or a non-finite return)."""
 
     def clear(self) -> None:
         self.tick_s.clear()
         self.planner_s.clear()
+        self.root_force_n.clear()
+        self.discarded_share.clear()
         self.budget_misses = self.budget_fallback_robots = 0
         self.nan_fallback_robots = self.planner_fallback_robots = 0
 
@@ -65,6 +72,8 @@ class LatencyLog:
             "budget_fallback_robots": self.budget_fallback_robots,
             "nan_fallback_robots": self.nan_fallback_robots,
             "planner_fallback_robots": self.planner_fallback_robots,
+            "root_force_mean": statistics.fmean(self.root_force_n) if self.root_force_n else float("nan"),
+            "discarded_share": statistics.fmean(self.discarded_share) if self.discarded_share else float("nan"),
         }
 
 

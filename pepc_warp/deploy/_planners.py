@@ -42,6 +42,10 @@ class VariantPlanner(Protocol):
     def reset(self, robots: torch.Tensor) -> None:
         """Forget the previous solutions of ``robots``."""
 
+    def plan_stats(self) -> dict[str, float]:
+        """The last step's mean planned root-force norm [N] and share of discarded samples (NaN
+        where the planner has none)."""
+
 
 def warp_device(device: torch.device) -> str:
     """The Warp device of a torch device."""
@@ -72,6 +76,17 @@ class WarpPlanner:
         if self.inverse:
             self._reframe()
         return target
+
+    @torch.no_grad()
+    def plan_stats(self) -> dict[str, float]:
+        import warp as wp
+
+        from pepc_warp.kernels.cem import DISCARDED
+
+        returns = wp.to_torch(self.planner.returns)
+        discarded = float((returns <= 0.5 * DISCARDED).float().mean())
+        root = float(wp.to_torch(self.planner.root_cmd).norm(dim=1).mean()) if self.inverse else float("nan")
+        return {"root_force": root, "discarded": discarded}
 
     @torch.no_grad()
     def _reframe(self) -> None:

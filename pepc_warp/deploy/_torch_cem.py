@@ -74,6 +74,8 @@ class TorchForwardPlanner:
         """Best sampled return of each iteration of the last control step, (B, N)."""
         self.u_cmd = zeros(b, d)
         """Torque of the applied first action [N m], (B, 12)."""
+        self.returns = zeros(b, cfg.total_samples)
+        """Returns of the last CEM iteration's samples, (B, S)."""
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.action_scale = float(actuator.action_scale)
         self.q_default = torch.as_tensor(actuator.default_joint_pos, dtype=torch.float32, device=self.device)
@@ -109,12 +111,17 @@ class TorchForwardPlanner:
             samples = self._draw()
             returns = self._returns(z, samples)
             self._refit(samples, returns, it)
+        self.returns = returns
         a0 = self.mu[:, 0]
         self.u_cmd = self.actuator(z, a0)
         self.mu_prev = torch.cat([self.mu[:, 1:], self.mu[:, -1:]], dim=1)
         self.sigma_prev = torch.cat([self.sigma[:, 1:], self.sigma[:, -1:]], dim=1)
         self.has_prev.fill_(True)
         return self.q_default + self.action_scale * a0
+
+    def plan_stats(self) -> dict[str, float]:
+        """The last step's share of discarded (non-finite) samples; no root force (forward models)."""
+        return {"root_force": float("nan"), "discarded": float((self.returns <= 0.5 * DISCARDED).float().mean())}
 
     def _dreamer_rollout(self, z: torch.Tensor) -> torch.Tensor:
         """Algorithm 1's actions ``a_k = pi(z_k)``, ``z_{k+1} = step(z_k, u(z_k, a_k))``, (B, H, 12)."""
