@@ -48,3 +48,26 @@ def from_heading_frame(z: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
     out[..., _YAW] = z[..., _YAW] + yaw
     out[..., _NQ : _NQ + 2] = rotate_xy(z[..., _NQ : _NQ + 2], yaw)
     return out
+
+
+HEADING_COORDS = (0, 1, _YAW)
+"""Base x, y and yaw in q: 0 in every heading-frame state."""
+CLAMPED_STD = 1e-3
+"""The smallest ``in_std`` a fit normalization had before constant inputs were ignored."""
+
+
+@torch.no_grad()
+def ignore_heading_inputs(*modules: torch.nn.Module) -> int:
+    """Let the MLPs in ``modules`` (each one's inputs start with q) ignore base x, y and yaw where
+    they were fit on heading-frame data before :data:`~pepc_warp.models.mlp.IGNORED_INPUT_STD`
+    existed (``in_mean`` 0, ``in_std`` clamped to 1e-3); returns how many columns changed."""
+    from pepc_warp.models.mlp import IGNORED_INPUT_STD, MLP
+
+    changed = 0
+    for module in modules:
+        for net in (m for m in module.modules() if isinstance(m, MLP) and m.in_dim > _YAW):
+            for c in HEADING_COORDS:
+                if net.in_mean[c] == 0 and net.in_std[c] <= CLAMPED_STD:
+                    net.in_std[c] = IGNORED_INPUT_STD
+                    changed += 1
+    return changed

@@ -15,6 +15,11 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+IGNORED_INPUT_STD = 1.0e30
+"""``in_std`` of an input that was constant in the data its normalization was fit on: it carries no
+information (the Go1 models' base x, y and yaw, always 0 in the heading frame), so the network
+ignores it rather than amplify a later departure from that constant (a planner's rollout moves
+the base) by ``1 / min_std``."""
 ACTIVATIONS = ("tanh", "elu", "softplus", "relu", "silu")
 """Activation names an :class:`MLP` (and the Warp kernels) understand."""
 
@@ -60,11 +65,13 @@ class MLP(nn.Module):
 
     @torch.no_grad()
     def set_input_normalization(self, mean: torch.Tensor, std: torch.Tensor, min_std: float = 1e-3) -> None:
-        """Fix the input standardisation, e.g. from a data set's statistics."""
+        """Fix the input standardisation, e.g. from a data set's statistics; an input whose ``std`` is
+        0 (constant in the data) gets :data:`IGNORED_INPUT_STD`, others at least ``min_std``."""
         if mean.shape != (self.in_dim,) or std.shape != (self.in_dim,):
             raise ValueError(f"normalization needs shape ({self.in_dim},), got {tuple(mean.shape)}, {tuple(std.shape)}")
+        constant = std <= 1e-7 * mean.abs().clamp_min(1.0)
         self.in_mean.copy_(mean)
-        self.in_std.copy_(std.clamp_min(min_std))
+        self.in_std.copy_(torch.where(constant, torch.full_like(std, IGNORED_INPUT_STD), std.clamp_min(min_std)))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.shape[-1] != self.in_dim:

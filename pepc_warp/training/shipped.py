@@ -150,6 +150,7 @@ def load_trained(path: str | Path | None = None, device: str = "cpu") -> Trained
 
     from pepc_warp.config import from_dict
     from pepc_warp.envs import Go1EnvConfig
+    from pepc_warp.models.frames import ignore_heading_inputs
     from pepc_warp.training.dreamer_ppo import build_modules
     from pepc_warp.training.ppo_config import to_rsl_rl_dict
     from pepc_warp.training.runner import train_config_from_saved
@@ -183,6 +184,7 @@ def load_trained(path: str | Path | None = None, device: str = "cpu") -> Trained
             dreamer.load_state_dict(data["dreamer_state_dict"])
             extra.load_state_dict(data["extra_dynamics_state_dict"])
             dynamics = {train_cfg.dreamer.dynamics: dreamer.dynamics, **dict(extra.items())}
+            ignore_heading_inputs(dreamer, *extra.values())  # runs fit before constant inputs were ignored
     except (KeyError, RuntimeError) as err:
         raise ValueError(f"{path} does not match its config.json: {err}") from err
     card = json.loads((path / CARD).read_text()) if path.is_dir() else {"source": str(path), "obs_dims": dims}
