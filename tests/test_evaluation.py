@@ -244,6 +244,17 @@ def test_the_true_model_scores_zero_and_worse_models_more():
     assert errs["diverges"]["base"][1:] == [math.inf] * (H - 1)
 
 
+def test_planner_style_rollouts_step_in_the_first_frame():
+    """``reframe=False``: every step in the window's first frame, as the planners roll out; a model
+    exact only at x = y = yaw = 0 breaks after the first step there, the true one does not."""
+    log = synthetic_log(seed=int(np.random.default_rng().integers(1 << 30)))
+    models = {"true": LinearSystem(), "heading_frame_only": HeadingFrameOnly()}
+    errs = prediction_errors(models, log, H, reframe=False)
+    assert max(errs["true"]["state"] + errs["true"]["base"]) < 1e-9
+    assert errs["heading_frame_only"]["base"][0] < 1e-9
+    assert errs["heading_frame_only"]["base"][1:] == [math.inf] * (H - 1)
+
+
 def test_max_windows_takes_a_fixed_random_subset():
     log = synthetic_log()
     slow = {"slow": LinearSystem(a=0.5)}

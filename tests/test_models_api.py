@@ -280,3 +280,45 @@ def test_objective_both_is_the_sum_of_forward_and_inverse():
             LagrangianConfig(mass="full", hidden=SMALL, objective=objective)
         )
     torch.testing.assert_close(models["both"].loss(b), models["forward"].loss(b) + models["inverse"].loss(b))
+
+
+def test_inputs_constant_in_the_data_are_ignored():
+    """Heading-frame data has base x, y and yaw at 0: every variant's networks ignore those inputs
+    (a planner's rollout moves the base), and on the data itself nothing changes."""
+    from pepc_warp.models.frames import HEADING_COORDS
+    from pepc_warp.models.mlp import IGNORED_INPUT_STD
+
+    g = torch.Generator().manual_seed(int(np.random.default_rng().integers(1 << 30)))
+    n = 256
+    z = torch.randn(n, go1.NZ, generator=g)
+    z[:, list(HEADING_COORDS)] = 0.0
+    u = torch.randn(n, go1.NU, generator=g)
+    z_next = z + 0.01 * torch.randn(n, go1.NZ, generator=g)
+    moved = z.clone()
+    moved[:, list(HEADING_COORDS)] = 0.2 * torch.randn(n, len(HEADING_COORDS), generator=g)
+    for name in VARIANT_NAMES:
+        model = make_dynamics(name, hidden=(16,))
+        model.fit_normalization(z, u, z_next)
+        nets = [m for m in model.modules() if isinstance(m, MLP)]
+        assert all(float(m.in_std[c]) == np.float32(IGNORED_INPUT_STD) for m in nets for c in HEADING_COORDS), name
+        assert all(float(m.in_std[2]) < 10.0 for m in nets), f"{name}: the base height is an informative input"
+        with torch.no_grad():
+            expected, got = model.step(z, u), model.step(moved, u)
+        # the step's output moves with the base (x' = x + dt vx); what the networks add does not
+        delta = (got - moved) - (expected - z)
+        assert float(delta.abs().max()) < 1e-4, f"{name}: {float(delta.abs().max())}"
+
+
+def test_old_runs_get_their_heading_inputs_ignored_on_load():
+    from pepc_warp.models.frames import HEADING_COORDS, ignore_heading_inputs
+    from pepc_warp.models.mlp import IGNORED_INPUT_STD
+
+    net = MLP(go1.NZ, 4, (8,))
+    mean, std = torch.zeros(go1.NZ), torch.full((go1.NZ,), 0.5)
+    std[list(HEADING_COORDS)] = 1e-3  # how a fit clamped them before constant inputs were ignored
+    mean[1] = 0.3  # not a heading-frame column: kept
+    net.set_input_normalization(mean, std)
+    assert ignore_heading_inputs(net) == len(HEADING_COORDS) - 1
+    big, clamped = float(np.float32(IGNORED_INPUT_STD)), float(np.float32(1e-3))
+    assert [float(net.in_std[c]) for c in HEADING_COORDS] == [big, clamped, big]
+    assert ignore_heading_inputs(net) == 0

@@ -45,14 +45,20 @@ def windows(log: dict, horizon: int) -> tuple[torch.Tensor, torch.Tensor, torch.
 
 @torch.no_grad()
 def prediction_errors(
-    models: dict[str, nn.Module], log: dict, horizon: int, max_windows: int | None = 20000, seed: int = 0
+    models: dict[str, nn.Module],
+    log: dict,
+    horizon: int,
+    max_windows: int | None = 20000,
+    seed: int = 0,
+    reframe: bool = True,
 ) -> dict[str, dict[str, list[float]]]:
     """Normalized MSE per horizon 1..H (``{model: {"state": [...], "base": [...]}}``) of each model's
     open-loop rollout under the recorded torques.
 
     ``log`` is a transition log (:func:`~pepc_warp.training.transitions.collect_transitions`);
     ``max_windows`` caps the windows (a random subset, fixed by ``seed``). A rollout that turns
-    non-finite scores ``inf`` from there on.
+    non-finite scores ``inf`` from there on. ``reframe=False`` steps every model in the window's
+    first frame instead, as the planners roll out.
     """
     z0, us, truth = windows(log, horizon)
     if max_windows is not None and z0.shape[0] > max_windows:
@@ -69,7 +75,10 @@ def prediction_errors(
         var_base = flat[:, base].var(0).clamp(min=1e-8)
         errs: dict[str, list[float]] = {"state": [], "base": []}
         for k in range(horizon):
-            pred = from_heading_frame(model.step(to_heading_frame(pred, pred), u_d[:, k]), pred)
+            if reframe:
+                pred = from_heading_frame(model.step(to_heading_frame(pred, pred), u_d[:, k]), pred)
+            else:
+                pred = model.step(pred, u_d[:, k])
             if not bool(torch.isfinite(pred).all()):
                 for v in errs.values():
                     v.extend([math.inf] * (horizon - k))
