@@ -39,6 +39,8 @@ SURVIVAL_FAIL = 0.5
 LATENCY_KEYS = ("tick_ms_median", "planner_ms_median", "budget_misses", "budget_fallback_robots",
                 "nan_fallback_robots", "planner_fallback_robots", "root_force_mean", "discarded_share")  # fmt: skip
 """Columns of the controller's summary kept per row."""
+PLOT_CAP = 1e4
+"""Largest prediction error drawn in ``prediction_errors.png`` (the CSV keeps every value)."""
 INVERSE_VARIANTS = ("ours", "lnn_inverse")
 """Variants planned through the inverse dynamics, which plan a root force."""
 
@@ -131,11 +133,14 @@ def plot_predictions(rows: list[dict], path: Path) -> None:
         return
     terrains = list(dict.fromkeys(r["terrain"] for r in rows))
     variants = list(dict.fromkeys(r["variant"] for r in rows))
+    # a diverging variant would flatten the others: errors above PLOT_CAP are drawn at the cap
+    off = {r["variant"] for r in rows if not r["base_error"] <= PLOT_CAP}
     fig, axes = plt.subplots(1, len(terrains), figsize=(3.2 * len(terrains), 3.2), squeeze=False, sharey=True)
     for ax, terrain in zip(axes[0], terrains, strict=True):
         for v in variants:
-            pts = [(r["horizon"], r["base_error"]) for r in rows if r["terrain"] == terrain and r["variant"] == v]
-            ax.plot(*zip(*pts, strict=True), marker=".", label=v)
+            pts = [(r["horizon"], min(r["base_error"], PLOT_CAP)) for r in rows
+                   if r["terrain"] == terrain and r["variant"] == v]  # fmt: skip
+            ax.plot(*zip(*pts, strict=True), marker=".", label=f"{v} (capped)" if v in off else v)
         ax.set_title(terrain)
         ax.set_xlabel("horizon (steps of 20 ms)")
         ax.set_yscale("log")
