@@ -1,0 +1,85 @@
+#!/usr/bin/env python
+"""Does ``lnn_inverse``'s root block collapse, and does a forward-map term beside its inverse loss hold it?
+
+Rolls out the shipped policy (``--num-envs`` robots, ``--steps`` control steps, CPU or CUDA), trains
+``ours``, ``lnn_forward``, ``lnn_inverse`` and ``lnn_inverse`` with ``objective="both"`` (inverse
+plus forward loss) on the same heading-frame transitions of the first 75% of the robots, and prints
+each model's mean root-block diagonal of M (the Go1's true translational entries are its total
+mass, 12.74 kg) and its held-out H-step base-state error (``pepc_warp.evaluation.prediction_errors``).
+
+    python benchmarks/root_block_study.py --num-envs 128 --steps 200 --train-steps 1500
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import _bootstrap  # noqa: F401  (pepc_warp from the source tree)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--terrain", default="flat")
+    p.add_argument("--num-envs", type=int, default=128)
+    p.add_argument("--steps", type=int, default=200, help="recorded control steps per robot")
+    p.add_argument("--hidden", type=int, nargs="+", default=[64, 64])
+    p.add_argument("--train-steps", type=int, default=1500)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--seed", type=int, default=3)
+    args = p.parse_args(argv)
+    if min(args.num_envs, args.steps, args.train_steps) < 1 or args.num_envs < 4 or args.steps < 16:
+        p.error("need --num-envs >= 4, --steps >= 16 and --train-steps >= 1")
+
+    import numpy as np
+    import torch
+
+    from pepc_warp.evaluation import controller_config, eval_env_config, parse_method, prediction_errors, run_method
+    from pepc_warp.models.evaluation import train_dynamics
+    from pepc_warp.models.frames import to_heading_frame
+    from pepc_warp.models.lagrangian import LagrangianConfig, LagrangianDynamics
+    from pepc_warp.models.variants import make_dynamics
+    from pepc_warp.training.shipped import load_trained
+    from pepc_warp.warp_logging import quiet_warp
+
+    quiet_warp()
+    torch.manual_seed(args.seed)
+    trained = load_trained(None, device=args.device)
+    env_cfg = eval_env_config(trained.env_cfg, args.terrain, args.num_envs, args.steps * 0.02, args.device, args.seed)
+    policy = controller_config(parse_method("policy"))
+    stats, _ = run_method(trained, policy, env_cfg, record_steps=args.steps, progress=False)
+    log = {k: torch.as_tensor(v) for k, v in stats.log.items()}
+    cut = int(0.75 * log["z"].shape[1])
+    train, test = ({k: v[:, s] for k, v in log.items()} for s in (slice(0, cut), slice(cut, None)))
+    bad = train["done"].bool() | ~torch.isfinite(train["z_next"]).all(-1)
+    data = {"z": to_heading_frame(train["z"], train["z"]), "u": train["u"],
+            "z_next": to_heading_frame(train["z_next"], train["z"]), "done": bad.float()}  # fmt: skip
+    hidden = tuple(args.hidden)
+    models = {
+        "ours": make_dynamics("ours", hidden=hidden),
+        "lnn_forward": make_dynamics("lnn_forward", hidden=hidden),
+        "lnn_inverse": make_dynamics("lnn_inverse", hidden=hidden),
+        "lnn_inverse+forward": LagrangianDynamics(LagrangianConfig(mass="full", objective="both", hidden=hidden)),
+    }
+    print(f"{args.num_envs} robots x {args.steps} steps on {args.terrain}; trained on {cut} robots, held out "
+          f"{args.num_envs - cut}; hidden {hidden}, {args.train_steps} Adam steps of 1024")  # fmt: skip
+    for name, model in models.items():
+        t0 = time.time()
+        losses = train_dynamics(model, data, steps=args.train_steps, batch_size=1024, lr=1e-3, seed=args.seed)
+        with torch.no_grad():
+            q = data["z"].reshape(-1, data["z"].shape[-1])[:4096, : model.nq]
+            root = torch.diagonal(model.mass_matrix(q), dim1=-2, dim2=-1)[:, : model.nb].mean(0)
+        print(f"{name:20s} {time.time() - t0:5.0f} s, loss {np.mean(losses[-50:]):.4g}, root diag of M "
+              f"{' '.join(f'{float(x):.3g}' for x in root)}", flush=True)  # fmt: skip
+    errs = prediction_errors(models, {k: v.numpy() for k, v in test.items()}, 16)
+    for name, e in errs.items():
+        print(
+            f"{name:20s} held-out base error H = 1, 4, 8, 16: "
+            + " ".join(f"{e['base'][h - 1]:.3g}" for h in (1, 4, 8, 16))
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
