@@ -20,10 +20,15 @@ def run(script: str, *args: str) -> subprocess.CompletedProcess:
     )
 
 
-@pytest.mark.parametrize("script", ["eval_dynamics.py", "bench_models.py"])
+@pytest.mark.parametrize("script", ["eval_dynamics.py", "bench_models.py", "root_block_study.py"])
 def test_help(script):
     r = run(script, "--help")
     assert r.returncode == 0 and "usage" in r.stdout
+
+
+def test_root_block_study_rejects_too_few_robots():
+    r = run("root_block_study.py", "--num-envs", "2")
+    assert r.returncode == 2 and "--num-envs >= 4" in r.stderr
 
 
 def test_eval_on_npz_prints_a_table(tmp_path):
