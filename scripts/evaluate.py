@@ -41,12 +41,11 @@ LATENCY_KEYS = ("tick_ms_median", "planner_ms_median", "budget_misses", "budget_
 """Columns of the controller's summary kept per row."""
 PLOT_CAP = 1e4
 """Largest prediction error drawn in ``prediction_errors.png`` (the CSV keeps every value)."""
-INVERSE_VARIANTS = ("ours", "lnn_inverse")
-"""Variants planned through the inverse dynamics, which plan a root force."""
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    from pepc_warp.evaluation import parse_method
+    from pepc_warp.evaluation import Method, parse_method
+    from pepc_warp.models.variants import VARIANT_NAMES
     from pepc_warp.terrains import EVAL_TERRAINS
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -98,8 +97,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     if args.root_force_weights is not None:
         if not all(math.isfinite(w) and w >= 0 for w in args.root_force_weights):
             p.error("--root-force-weights must be finite and >= 0")
-        if not any(m.variant in INVERSE_VARIANTS for m in args.methods):
-            names = " or ".join(f"mpc:{v}" for v in INVERSE_VARIANTS)
+        if not any(m.plans_root_force for m in args.methods):
+            every = [Method("mpc", v) for v in VARIANT_NAMES]
+            names = " or ".join(m.name for m in every if m.plans_root_force)
             p.error(f"--root-force-weights needs an inverse-planner method in --methods: {names}")
     return args
 
@@ -393,7 +393,7 @@ def main(argv=None) -> int:
             write_csv(args.out / "horizons.csv", horizons)
             print(f"[evaluate] horizons {method.name} H = {h}: planner {_ms(latency['planner_ms_median'])} ms, "
                   f"reward {horizons[-1]['return_mean']:.2f}", flush=True)  # fmt: skip
-    inverse = [m for m in args.methods if m.variant in INVERSE_VARIANTS]
+    inverse = [m for m in args.methods if m.plans_root_force]
     for method in inverse if args.root_force_weights else ():
         for lam in sorted(set(args.root_force_weights)):
             stats, latency, h = run(method, args.horizons_terrain, fixed_h,
@@ -401,10 +401,9 @@ def main(argv=None) -> int:
             row = episode_row(args.horizons_terrain, method, h, stats, latency)
             root_force.append({"root_force_weight": lam, **row})
             write_csv(args.out / "root_force.csv", root_force)
-            r = root_force[-1]
-            print(f"[evaluate] root force {method.name} lambda = {lam:g}: reward {r['return_mean']:.2f}, survive "
-                  f"{r['survival']:.1%}, planned root force {r['root_force_mean']} N, discarded {r['discarded_share']}",
-                  flush=True)  # fmt: skip
+            print(f"[evaluate] root force {method.name} lambda = {lam:g}: reward {row['return_mean']:.2f}, survive "
+                  f"{row['survival']:.1%}, planned root force {row['root_force_mean']} N, discarded "
+                  f"{row['discarded_share']}", flush=True)  # fmt: skip
     if predictions:  # the CSVs are written as their rows come in (above)
         plot_predictions(predictions, args.out / "prediction_errors.png")
     if horizons:

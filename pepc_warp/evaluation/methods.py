@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from pepc_warp.models.variants import VARIANT_NAMES
+from pepc_warp.models.variants import VARIANT_NAMES, VARIANTS
 
 POLICY = "policy"
 MPC_PREFIX = "mpc:"
@@ -23,6 +23,11 @@ class Method:
     @property
     def name(self) -> str:
         return POLICY if self.mode == POLICY else f"{MPC_PREFIX}{self.variant}"
+
+    @property
+    def plans_root_force(self) -> bool:
+        """MPC through the inverse dynamics (``ours``, ``lnn_inverse``), which plans a root force."""
+        return self.mode == "mpc" and VARIANTS[self.variant].planner == "inverse"
 
 
 def parse_method(text: str) -> Method:
