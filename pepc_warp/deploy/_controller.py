@@ -16,7 +16,6 @@ counted (:attr:`Controller.log`).
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import torch
@@ -137,7 +136,7 @@ class Controller:
         target = self.planner.plan(to_heading_frame(z_hat, z_hat))
         self.log.planner_s.append(watch.elapsed() - start)
         stats = self.planner.plan_stats()
-        if math.isfinite(stats["root_force"]):
+        if stats["root_force"] is not None:
             self.log.root_force_n.append(stats["root_force"])
         self.log.discarded_share.append(stats["discarded"])
         actions = (target - self.default_joint_pos) / self.models.action_scale

@@ -36,11 +36,12 @@ class LatencyLog:
     """Robot-ticks with a non-finite observation (the policy acted on the last finite values)."""
     planner_fallback_robots: int = 0
     """Robot-ticks whose planned action was not finite (the policy acted instead)."""
-    root_force_n: list[float] = dataclasses.field(default_factory=list)
-    """Inverse planner, every MPC tick: mean over the robots of the first planned step's root-force norm [N]."""
-    discarded_share: list[float] = dataclasses.field(default_factory=list)
-    """Warp planners, every MPC tick: share of the last CEM iteration's samples that were discarded
-    (over the root-force limit, or a non-finite return)."""
+    root_force_n: list[torch.Tensor] = dataclasses.field(default_factory=list)
+    """Inverse planner, every MPC tick: mean over the robots of the first planned step's root-force
+    norm [N] (0-d tensors, kept on the device until :meth:`summary`)."""
+    discarded_share: list[torch.Tensor] = dataclasses.field(default_factory=list)
+    """Every MPC tick: share of the last CEM iteration's samples that were discarded (over the
+    root-force limit, or a non-finite return; 0-d tensors)."""
 
     def clear(self) -> None:
         self.tick_s.clear()
@@ -72,9 +73,14 @@ class LatencyLog:
             "budget_fallback_robots": self.budget_fallback_robots,
             "nan_fallback_robots": self.nan_fallback_robots,
             "planner_fallback_robots": self.planner_fallback_robots,
-            "root_force_mean": statistics.fmean(self.root_force_n) if self.root_force_n else float("nan"),
-            "discarded_share": statistics.fmean(self.discarded_share) if self.discarded_share else float("nan"),
+            "root_force_mean": _mean(self.root_force_n),
+            "discarded_share": _mean(self.discarded_share),
         }
+
+
+def _mean(values: list[torch.Tensor]) -> float:
+    """Mean of per-tick 0-d tensors (NaN for none), read back once."""
+    return float(torch.stack(values).double().mean()) if values else float("nan")
 
 
 class Stopwatch:

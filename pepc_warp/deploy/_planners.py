@@ -22,7 +22,7 @@ from pepc_warp.models.variants import VARIANT_NAMES, VARIANTS
 from pepc_warp.planning import ForwardDynamicsPlanner, InverseDynamicsPlanner, PlannerConfig, PlannerNetworks
 
 from ._latency import synchronize
-from ._torch_cem import TorchForwardPlanner
+from ._torch_cem import TorchForwardPlanner, discarded_share
 
 YAW = 5
 """Index of yaw in q."""
@@ -42,9 +42,9 @@ class VariantPlanner(Protocol):
     def reset(self, robots: torch.Tensor) -> None:
         """Forget the previous solutions of ``robots``."""
 
-    def plan_stats(self) -> dict[str, float]:
-        """The last step's mean planned root-force norm [N] and share of discarded samples (NaN
-        where the planner has none)."""
+    def plan_stats(self) -> dict[str, torch.Tensor | None]:
+        """The last step's mean planned root-force norm [N] (None where the planner plans none) and
+        share of discarded samples, as 0-d tensors on the planner's device (read without a sync)."""
 
 
 def warp_device(device: torch.device) -> str:
@@ -78,15 +78,11 @@ class WarpPlanner:
         return target
 
     @torch.no_grad()
-    def plan_stats(self) -> dict[str, float]:
+    def plan_stats(self) -> dict[str, torch.Tensor | None]:
         import warp as wp
 
-        from pepc_warp.kernels.cem import DISCARDED
-
-        returns = wp.to_torch(self.planner.returns)
-        discarded = float((returns <= 0.5 * DISCARDED).float().mean())
-        root = float(wp.to_torch(self.planner.root_cmd).norm(dim=1).mean()) if self.inverse else float("nan")
-        return {"root_force": root, "discarded": discarded}
+        root = wp.to_torch(self.planner.root_cmd).norm(dim=1).mean() if self.inverse else None
+        return {"root_force": root, "discarded": discarded_share(wp.to_torch(self.planner.returns))}
 
     @torch.no_grad()
     def _reframe(self) -> None:

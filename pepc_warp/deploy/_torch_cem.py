@@ -25,6 +25,11 @@ DISCARDED = -1.0e30
 """Return of a sample whose rollout is not finite (as the Warp kernels' discarded samples)."""
 
 
+def discarded_share(returns: torch.Tensor) -> torch.Tensor:
+    """Share of the samples whose return is :data:`DISCARDED` (0-d, on the returns' device: no sync)."""
+    return (returns <= 0.5 * DISCARDED).float().mean()
+
+
 class TorchForwardPlanner:
     """Batched CEM over action sequences through ``step(z, u)``, on torch tensors.
 
@@ -119,9 +124,9 @@ class TorchForwardPlanner:
         self.has_prev.fill_(True)
         return self.q_default + self.action_scale * a0
 
-    def plan_stats(self) -> dict[str, float]:
+    def plan_stats(self) -> dict[str, torch.Tensor | None]:
         """The last step's share of discarded (non-finite) samples; no root force (forward models)."""
-        return {"root_force": float("nan"), "discarded": float((self.returns <= 0.5 * DISCARDED).float().mean())}
+        return {"root_force": None, "discarded": discarded_share(self.returns)}
 
     def _dreamer_rollout(self, z: torch.Tensor) -> torch.Tensor:
         """Algorithm 1's actions ``a_k = pi(z_k)``, ``z_{k+1} = step(z_k, u(z_k, a_k))``, (B, H, 12)."""
