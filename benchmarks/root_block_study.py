@@ -29,7 +29,7 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=3)
     args = p.parse_args(argv)
-    if min(args.num_envs, args.steps, args.train_steps) < 1 or args.num_envs < 4 or args.steps < 16:
+    if args.num_envs < 4 or args.steps < 16 or args.train_steps < 1:
         p.error("need --num-envs >= 4, --steps >= 16 and --train-steps >= 1")
 
     import numpy as np

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import torch
 
+from pepc_warp.models.mlp import IGNORED_INPUT_STD, MIN_INPUT_STD, MLP
 from pepc_warp.robots import go1
 
 _NQ = go1.NQ
@@ -52,22 +53,19 @@ def from_heading_frame(z: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
 
 HEADING_COORDS = (0, 1, _YAW)
 """Base x, y and yaw in q: 0 in every heading-frame state."""
-CLAMPED_STD = 1e-3
-"""The smallest ``in_std`` a fit normalization had before constant inputs were ignored."""
 
 
 @torch.no_grad()
 def ignore_heading_inputs(*modules: torch.nn.Module) -> int:
     """Let the MLPs in ``modules`` (each one's inputs start with q) ignore base x, y and yaw where
     they were fit on heading-frame data before :data:`~pepc_warp.models.mlp.IGNORED_INPUT_STD`
-    existed (``in_mean`` 0, ``in_std`` clamped to 1e-3); returns how many columns changed."""
-    from pepc_warp.models.mlp import IGNORED_INPUT_STD, MLP
-
+    existed (``in_mean`` 0, ``in_std`` clamped to :data:`~pepc_warp.models.mlp.MIN_INPUT_STD`);
+    returns how many columns changed."""
     changed = 0
     for module in modules:
         for net in (m for m in module.modules() if isinstance(m, MLP) and m.in_dim > _YAW):
             for c in HEADING_COORDS:
-                if net.in_mean[c] == 0 and net.in_std[c] <= CLAMPED_STD:
+                if net.in_mean[c] == 0 and net.in_std[c] <= MIN_INPUT_STD:
                     net.in_std[c] = IGNORED_INPUT_STD
                     changed += 1
     return changed

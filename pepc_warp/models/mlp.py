@@ -15,6 +15,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+MIN_INPUT_STD = 1e-3
+"""Smallest ``in_std`` of an input that varied in the normalization data."""
 IGNORED_INPUT_STD = 1.0e30
 """``in_std`` of an input that was constant in the data its normalization was fit on: it carries no
 information (the Go1 models' base x, y and yaw, always 0 in the heading frame), so the network
@@ -64,7 +66,7 @@ class MLP(nn.Module):
         self.register_buffer("in_std", torch.ones(self.in_dim))
 
     @torch.no_grad()
-    def set_input_normalization(self, mean: torch.Tensor, std: torch.Tensor, min_std: float = 1e-3) -> None:
+    def set_input_normalization(self, mean: torch.Tensor, std: torch.Tensor, min_std: float = MIN_INPUT_STD) -> None:
         """Fix the input standardisation, e.g. from a data set's statistics; an input whose ``std`` is
         0 (constant in the data) gets :data:`IGNORED_INPUT_STD`, others at least ``min_std``."""
         if mean.shape != (self.in_dim,) or std.shape != (self.in_dim,):
