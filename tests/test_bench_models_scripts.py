@@ -20,7 +20,9 @@ def run(script: str, *args: str) -> subprocess.CompletedProcess:
     )
 
 
-@pytest.mark.parametrize("script", ["eval_dynamics.py", "bench_models.py", "root_block_study.py"])
+@pytest.mark.parametrize(
+    "script", ["eval_dynamics.py", "bench_models.py", "root_block_study.py", "dreamer_command_study.py"]
+)
 def test_help(script):
     r = run(script, "--help")
     assert r.returncode == 0 and "usage" in r.stdout
@@ -29,6 +31,41 @@ def test_help(script):
 def test_root_block_study_rejects_too_few_robots():
     r = run("root_block_study.py", "--num-envs", "2")
     assert r.returncode == 2 and "--num-envs >= 4" in r.stderr
+
+
+def test_dreamer_command_study_rejects_bad_settings():
+    r = run("dreamer_command_study.py", "--num-envs", "1", "--out", "unused")
+    assert r.returncode == 2 and "--num-envs must be >= 2" in r.stderr
+
+
+def test_dreamer_command_study_finds_a_command_the_state_does_not_reveal():
+    """Targets that depend on a command independent of the state: the fit with the command
+    explains them on held-out robots, the fit without it cannot."""
+    import torch
+
+    from _scripts import load
+
+    study_mod = load("benchmarks/dreamer_command_study.py")
+    g = torch.Generator().manual_seed(int(np.random.SeedSequence().entropy % 2**31))
+    t, n = 100, 16  # narrow stand-ins for z and u: the study does not depend on their widths
+    z, u = torch.randn(t, n, 4, generator=g), torch.randn(t, n, 2, generator=g)
+    command = torch.rand(t, n, 3, generator=g) * 2 - 1
+    data = {
+        "z": z,
+        "u": u,
+        "command": command,
+        "reward": torch.exp(-((z[..., 0] - command[..., 0]) ** 2)),
+        "action": z[..., :2] * 0.3 + command[..., 2:3],
+    }
+
+    class NoDreamer:
+        dreamer = None
+
+    rows, heads = study_mod.study(NoDreamer(), data, hidden=(32, 32), epochs=250, seed=0)
+    err = {(r["target"], r["inputs"]): r["heldout_fraction"] for r in rows}
+    assert err[("reward", "z+u+command")] < 0.2 * err[("reward", "z+u")]
+    assert err[("action", "z+command")] < 0.2 * err[("action", "z")]
+    assert set(heads) == {"z", "z+command"}
 
 
 def test_eval_on_npz_prints_a_table(tmp_path):
