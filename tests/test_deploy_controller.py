@@ -144,6 +144,22 @@ def test_mpc_gives_finite_actions_for_every_variant(trained, variant):
     assert controller.log.planner_fallback_robots == 0
 
 
+@pytest.mark.parametrize("variant", ["ours", "delan", "onn"])
+def test_given_first_action_is_the_policy_action_of_the_tick(trained, variant):
+    """With ``first_action="given"`` every backend's RL rollout starts from the expert's action."""
+    given = dataclasses.replace(TINY, first_action="given")
+    controller = Controller(trained, 2, ControllerConfig(mode="mpc", variant=variant, planner=given,
+                                                         budget_s=NO_BUDGET))  # fmt: skip
+    policy = Controller(trained, 2, ControllerConfig(mode="policy"))
+    for obs in observations(2, 3, seed=5):
+        controller.act(obs)
+        expert = policy.act(obs)
+        planner = controller.planner
+        a_rl = planner.a_rl if isinstance(planner, TorchForwardPlanner) else planner.planner.a_rl
+        a_rl = a_rl if isinstance(a_rl, torch.Tensor) else torch.as_tensor(a_rl.numpy())
+        torch.testing.assert_close(a_rl[:, 0], expert, rtol=1e-5, atol=1e-5)
+
+
 def test_bad_input_gives_clear_errors(trained):
     controller = Controller(trained, 2, ControllerConfig(mode="policy"))
     with pytest.raises(ValueError, match=r"shape \(2, 45\)"):

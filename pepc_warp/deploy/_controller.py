@@ -133,7 +133,8 @@ class Controller:
         """The planner's actions, the policy's where the observation or the plan was not finite or
         the tick ran over its budget."""
         start = watch.elapsed()
-        target = self.planner.plan(to_heading_frame(z_hat, z_hat))
+        given = policy_actions if self.planner.config.first_action == "given" else None
+        target = self.planner.plan(to_heading_frame(z_hat, z_hat), first_action=given)
         self.log.planner_s.append(watch.elapsed() - start)
         stats = self.planner.plan_stats()
         if stats["root_force"] is not None:

@@ -93,20 +93,33 @@ class TorchForwardPlanner:
             self.has_prev[torch.as_tensor(robots, device=self.device).long()] = False
 
     @torch.no_grad()
-    def plan(self, z: torch.Tensor) -> torch.Tensor:
-        """One control step from states ``z`` (B, 36); returns the joint targets (B, 12) [rad]."""
+    def plan(self, z: torch.Tensor, first_action: torch.Tensor | None = None) -> torch.Tensor:
+        """One control step from states ``z`` (B, 36); returns the joint targets (B, 12) [rad].
+        ``first_action`` (B, 12): the RL rollout's first action, exactly when
+        ``config.first_action == "given"`` (as the Warp planners)."""
         if tuple(z.shape) != (self.num_robots, go1.NZ):
             raise ValueError(f"z must have shape ({self.num_robots}, {go1.NZ}), got {tuple(z.shape)}")
+        given = self.config.first_action == "given"
+        if given != (first_action is not None):
+            raise ValueError(
+                "first_action must be passed exactly when config.first_action is 'given' "
+                f"(it is {self.config.first_action!r})"
+            )
+        if given and tuple(first_action.shape) != (self.num_robots, go1.NU):
+            raise ValueError(
+                f"first_action must have shape ({self.num_robots}, {go1.NU}), got {tuple(first_action.shape)}"
+            )
         checks = finite_checks_enabled()
         set_finite_checks(False)  # sampled rollouts may diverge: they are discarded, not raised
         try:
-            return self._control_step(z.to(self.device, torch.float32))
+            a0 = None if first_action is None else first_action.to(self.device, torch.float32)
+            return self._control_step(z.to(self.device, torch.float32), a0)
         finally:
             set_finite_checks(checks)
 
-    def _control_step(self, z: torch.Tensor) -> torch.Tensor:
+    def _control_step(self, z: torch.Tensor, first_action: torch.Tensor | None = None) -> torch.Tensor:
         cfg = self.config
-        self.a_rl = self._dreamer_rollout(z)
+        self.a_rl = self._dreamer_rollout(z, first_action)
         alpha = cfg.warm_start_alpha
         prev = self.has_prev[:, None, None]
         self.mu = torch.where(prev, alpha * self.mu_prev + (1 - alpha) * self.a_rl, self.a_rl)
@@ -128,11 +141,12 @@ class TorchForwardPlanner:
         """The last step's share of discarded (non-finite) samples; no root force (forward models)."""
         return {"root_force": None, "discarded": discarded_share(self.returns)}
 
-    def _dreamer_rollout(self, z: torch.Tensor) -> torch.Tensor:
-        """Algorithm 1's actions ``a_k = pi(z_k)``, ``z_{k+1} = step(z_k, u(z_k, a_k))``, (B, H, 12)."""
+    def _dreamer_rollout(self, z: torch.Tensor, first_action: torch.Tensor | None = None) -> torch.Tensor:
+        """Algorithm 1's actions ``a_k = pi(z_k)``, ``z_{k+1} = step(z_k, u(z_k, a_k))``, (B, H, 12);
+        ``a_0 = first_action`` where given."""
         actions = []
-        for _ in range(self.config.horizon):
-            a = self.policy(z)
+        for k in range(self.config.horizon):
+            a = first_action if k == 0 and first_action is not None else self.policy(z)
             z = self.step_fn(z, self.actuator(z, a))
             actions.append(a)
         return torch.nan_to_num(torch.stack(actions, dim=1), nan=0.0, posinf=0.0, neginf=0.0)

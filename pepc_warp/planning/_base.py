@@ -29,6 +29,21 @@ def network_inputs(rows: int, cols: int, config: PlannerConfig, device) -> wp.ar
     return dense_cublas.zero_padded_view(buf, rows, cols)
 
 
+def _assign(dst: wp.array, src, name: str) -> None:
+    """Copy ``src`` (Warp array, NumPy or torch) of ``dst``'s shape into ``dst``."""
+    if isinstance(src, wp.array):
+        if src.shape != dst.shape:
+            raise ValueError(f"{name} must have shape {dst.shape}, got {src.shape}")
+        wp.copy(dst, src)
+        return
+    if hasattr(src, "detach"):
+        src = src.detach().cpu().numpy()
+    src = np.asarray(src, dtype=np.float32)
+    if src.shape != dst.shape:
+        raise ValueError(f"{name} must have shape {dst.shape}, got {src.shape}")
+    dst.assign(src)
+
+
 class PlannerBase:
     """Buffers and the per-control-step pipeline; subclasses add the iterations and the command.
 
@@ -86,6 +101,8 @@ class PlannerBase:
         self._rq, self._rqd = zeros(b, NQ), zeros(b, NQ)
         self._ra, self._ru = zeros(b, NU), zeros(b, NU)
         self._rx = zeros(b, NZ)
+        self._a0 = zeros(b, NU)
+        """The given first action of the RL rollout (``config.first_action == "given"``), (B, 12)."""
         hidden = max(networks.max_hidden, 1)
         depth = max(len(n.layers) for n in (networks.policy, networks.reward, networks.value)) - 1
         self._small = LagrangianWorkspace(networks.dynamics, b, dev, hidden=hidden, depth=depth,
@@ -100,7 +117,9 @@ class PlannerBase:
             raise ValueError(f"dreamer_step='grid' takes 1..{dreamer_grid.MAX_ROBOTS} robots, layers up to "
                              f"{dreamer_grid.MAX_WIDTH} wide and a scalar potential")  # fmt: skip
         if cfg.dreamer_step == "grid" or (
-            cfg.dreamer_step == "auto" and dreamer_grid.use_grid(networks.dynamics, networks.policy, b, dev)
+            cfg.dreamer_step == "auto"
+            and cfg.first_action == "dreamer"
+            and dreamer_grid.use_grid(networks.dynamics, networks.policy, b, dev)
         ):
             self._grid = dreamer_grid.GridDreamerRollout(
                 networks.dynamics,
@@ -139,11 +158,21 @@ class PlannerBase:
         keep[ids] = 0
         self.has_prev.assign(keep)
 
-    def plan(self, z) -> wp.array2d[float]:
+    def plan(self, z, first_action=None) -> wp.array2d[float]:
         """One control step from full states ``z = [q, qdot]`` (B, 36) (Warp array, NumPy or
         torch); returns the joint targets ``self.target`` (B, 12) (also in ``self.u_cmd``: the
-        planned torques; ``self.mu``: the planned trajectory)."""
+        planned torques; ``self.mu``: the planned trajectory). ``first_action`` (B, 12), in the
+        policy's action units: the RL rollout's first action, required with
+        ``config.first_action == "given"`` and refused otherwise."""
+        given = self.config.first_action == "given"
+        if given != (first_action is not None):
+            raise ValueError(
+                "first_action must be passed exactly when config.first_action is 'given' "
+                f"(it is {self.config.first_action!r})"
+            )
         self._set_state(z)
+        if given:
+            _assign(self._a0, first_action, "first_action")
         use_graph = self.config.use_graph and self.device.is_cuda
         if use_graph and self._graph is None and self._steps > 0:
             # capture after one eager step, so that every module is compiled and loaded
@@ -163,17 +192,7 @@ class PlannerBase:
 
     # ---------------------------------------------------------------------------- internals
     def _set_state(self, z) -> None:
-        if isinstance(z, wp.array):
-            if z.shape != self.z.shape:
-                raise ValueError(f"z must have shape {self.z.shape}, got {z.shape}")
-            wp.copy(self.z, z)
-            return
-        if hasattr(z, "detach"):
-            z = z.detach().cpu().numpy()
-        z = np.asarray(z, dtype=np.float32)
-        if z.shape != self.z.shape:
-            raise ValueError(f"z must have shape {self.z.shape}, got {z.shape}")
-        self.z.assign(z)
+        _assign(self.z, z, "z")
 
     def _control_step(self) -> None:
         trajectory.split_state(self.z, self.q0, self.qdot0)
@@ -208,6 +227,8 @@ class PlannerBase:
         def policy(k):  # a_k, its torques and the record of (q_k, a_k): beside the dynamics networks
             trajectory.state_inputs(self._rq, self._rqd, nets.policy.in_mean, nets.policy.in_std, self._rx)
             mlp_forward(nets.policy, self._rx, self._ra, self._policy_scratch, precision=cfg.precision)
+            if k == 0 and cfg.first_action == "given":
+                wp.copy(self._ra, self._a0)
             trajectory.actuator_torques(self._ra, self._rq, self._rqd, q_default=self.q_default,
                                         limit=self.torque_limit, kp=cfg.kp, kd=cfg.kd, scale=go1.ACTION_SCALE,
                                         u=self._ru)  # fmt: skip

@@ -10,6 +10,7 @@ from pepc_warp.robots import go1
 
 WEIGHTINGS = ("elite", "mppi")
 DREAMER_STEPS = ("auto", "grid", "layers")
+FIRST_ACTIONS = ("dreamer", "given")
 COMMANDS = ("pd_inversion", "joint_position")
 
 
@@ -80,6 +81,11 @@ class PlannerConfig:
     :mod:`pepc_warp.kernels.dreamer_grid`), ``"layers"`` (a launch per layer, in the GEMM precision)
     or ``"auto"``: the grid rollout on CUDA where it takes the robots and networks, else the layers
     (measured: docs/planner_results.md)."""
+    first_action: str = "dreamer"
+    """The first action of the RL rollout that seeds the plan: ``"dreamer"`` (``pi(z_0)``, Algorithm
+    1) or ``"given"`` (the caller's, ``plan(z, first_action=a)``, e.g. the expert actor's action of
+    this tick, which the Dreamer's policy head only imitates); the later steps are ``pi``'s either
+    way. ``"given"`` rolls the Dreamer layer by layer (not ``dreamer_step="grid"``)."""
     concurrent: bool = True
     """CUDA: evaluate the mass, potential and force networks on three streams (concurrent branches
     of the graph); False runs them in turn on one stream."""
@@ -104,6 +110,10 @@ class PlannerConfig:
             raise ValueError(f"precision must be one of {PRECISIONS}")
         if self.dreamer_step not in DREAMER_STEPS:
             raise ValueError(f"dreamer_step must be one of {DREAMER_STEPS}")
+        if self.first_action not in FIRST_ACTIONS:
+            raise ValueError(f"first_action must be one of {FIRST_ACTIONS}")
+        if self.first_action == "given" and self.dreamer_step == "grid":
+            raise ValueError('first_action="given" rolls the Dreamer layer by layer: use dreamer_step "auto" or "layers"')
         if not 0.0 <= self.momentum <= 1.0 or not 0.0 <= self.warm_start_alpha <= 1.0:
             raise ValueError("momentum and warm_start_alpha must lie in [0, 1]")
         if not self.torque_limit_weight >= 0.0 or self.torque_limit_weight == float("inf"):
