@@ -113,7 +113,7 @@ class PlannerConfig:
         if self.first_action not in FIRST_ACTIONS:
             raise ValueError(f"first_action must be one of {FIRST_ACTIONS}")
         if self.first_action == "given" and self.dreamer_step == "grid":
-            raise ValueError('first_action="given" rolls the Dreamer layer by layer: use dreamer_step "auto" or "layers"')
+            raise ValueError('first_action="given" rolls the Dreamer layer by layer: dreamer_step "auto" or "layers"')
         if not 0.0 <= self.momentum <= 1.0 or not 0.0 <= self.warm_start_alpha <= 1.0:
             raise ValueError("momentum and warm_start_alpha must lie in [0, 1]")
         if not self.torque_limit_weight >= 0.0 or self.torque_limit_weight == float("inf"):
