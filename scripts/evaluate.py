@@ -189,8 +189,11 @@ def plot_root_force(rows: list[dict], path: Path) -> None:
                          capsize=3, label=method)  # fmt: skip
         axes[1].plot(lam, [100 * r["survival"] for r in mine], marker="o", label=method)
         axes[2].plot(lam, [r["root_force_mean"] for r in mine], marker="o", label=method)
+    # linear up to the smallest positive weight, logarithmic above: lambda = 0 and decades side by side
+    positive = [r["root_force_weight"] for r in rows if r["root_force_weight"] > 0]
+    linthresh = min(positive) if positive else 1.0
     for ax, label in zip(axes, ("episodic reward", "survive [%]", "planned root force [N] (mean)"), strict=True):
-        ax.set_xscale("symlog", linthresh=0.3)
+        ax.set_xscale("symlog", linthresh=linthresh)
         ax.set_xlabel("root-force weight lambda")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -306,6 +309,35 @@ def read_csv(path: Path) -> list[dict]:
     return rows
 
 
+def read_numbers(path: Path) -> list[dict]:
+    """A results CSV with every numeric field as a number (empty fields: None)."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        for k, v in r.items():
+            if k in ("terrain", "method"):
+                continue
+            try:
+                r[k] = float(v) if v != "" else None
+            except ValueError:
+                pass
+    return rows
+
+
+def replot(out: Path, budget_ms: float | None) -> None:
+    """Redraw every PNG of a results folder whose CSV is there (the tick budget: ``budget_ms``, else
+    the folder's ``settings.json``, else 20 ms)."""
+    if budget_ms is None:
+        settings = out / "settings.json"
+        budget_ms = json.loads(settings.read_text()).get("budget_ms", 20.0) if settings.exists() else 20.0
+    if (out / "prediction_errors.csv").exists():
+        plot_predictions(read_csv(out / "prediction_errors.csv"), out / "prediction_errors.png")
+    if (out / "horizons.csv").exists():
+        plot_horizons(read_numbers(out / "horizons.csv"), out / "horizons.png", budget_ms)
+    if (out / "root_force.csv").exists():
+        plot_root_force(read_numbers(out / "root_force.csv"), out / "root_force.png")
+
+
 def episode_row(terrain: str, method, horizon, stats, latency: dict) -> dict:
     """A row of ``episodes.csv``; a latency that was not measured (the policy's planner) is left empty."""
     measured = {k: None if isinstance(latency[k], float) and not math.isfinite(latency[k]) else latency[k]
@@ -325,16 +357,15 @@ def prediction_rows(terrain: str, errors: dict, horizon: int) -> list[dict]:
 def main(argv=None) -> int:
     args = parse_args(argv)
     if args.replot:
-        plot_predictions(read_csv(args.out / "prediction_errors.csv"), args.out / "prediction_errors.png")
+        replot(args.out, args.budget_ms)
         return 0
     commit = git_commit()  # the code that runs, read before a long run (the checkout may move on meanwhile)
     import torch
 
     from pepc_warp.config import apply_overrides
-    from pepc_warp.deploy import TICK_BUDGET_S, check_variant
+    from pepc_warp.deploy import DEPLOY_PLANNER, TICK_BUDGET_S, check_variant
     from pepc_warp.evaluation import controller_config, eval_env_config, prediction_errors, run_method
     from pepc_warp.models import set_finite_checks
-    from pepc_warp.planning import PlannerConfig
     from pepc_warp.training.shipped import SHIPPED_DIR, load_trained
     from pepc_warp.warp_logging import quiet_warp
 
@@ -351,7 +382,7 @@ def main(argv=None) -> int:
         for m in args.methods:
             if m.mode == "mpc":
                 check_variant(trained, m.variant)
-        planner = apply_overrides(PlannerConfig(), args.planner)
+        planner = apply_overrides(DEPLOY_PLANNER, args.planner)
     except (FileNotFoundError, ValueError, KeyError) as err:
         raise SystemExit(f"evaluate: {err}") from None
     fixed_h = planner.horizon if any(o.split("=", 1)[0].strip() == "horizon" for o in args.planner) else None

@@ -97,6 +97,12 @@ def test_evaluate_writes_tables_and_plots_with_finite_numbers(tiny_models, tmp_p
     assert "Table II analog" in report and "| mpc:ours |" in report and "Fig. 6 analog" in report
     assert "Root-force penalty" in report
     assert json.loads((out / "settings.json").read_text())["methods"] == ["policy", "mpc:ours"]
+    # --replot redraws every plot from its CSV
+    pngs = ("prediction_errors.png", "horizons.png", "root_force.png")
+    for name in pngs:
+        (out / name).unlink()
+    assert evaluate.main(["--out", str(out), "--replot"]) == 0
+    assert all((out / name).is_file() for name in pngs)
 
 
 @pytest.mark.parametrize(

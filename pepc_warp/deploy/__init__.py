@@ -1,7 +1,7 @@
 """Deployment: a controller that turns one proprioceptive observation per 50 Hz tick into joint
 actions, by the expert policy or by MPC with any dynamics variant, for a batch of robots."""
 
-from ._config import EVAL_HORIZONS, MODES, TICK_BUDGET_S, ControllerConfig, planner_config
+from ._config import DEPLOY_PLANNER, EVAL_HORIZONS, MODES, TICK_BUDGET_S, ControllerConfig, planner_config
 from ._controller import Controller
 from ._env import env_policy
 from ._history import ObservationHistory
@@ -14,6 +14,7 @@ from ._planners import VariantPlanner, check_variant, make_planner
 from ._torch_cem import TorchForwardPlanner
 
 __all__ = [
+    "DEPLOY_PLANNER",
     "EVAL_HORIZONS",
     "MODES",
     "ONNX_DEPLOY_FILE",

@@ -23,6 +23,12 @@ EVAL_HORIZONS: dict[str, int] = {
 H = 5; the LNN variants, absent from Table II, take H = 9). Table III's deployment default is H = 8
 (:class:`~pepc_warp.planning.PlannerConfig`)."""
 
+DEPLOY_PLANNER = PlannerConfig(first_action="given")
+"""The controller's planner defaults: Table III, with the RL rollout that seeds each plan starting
+from the expert actor's action of the tick instead of the Dreamer policy head's (Algorithm 1's,
+``first_action="dreamer"``); seeded so, MPC kept the policy's reward where the head's seed lost
+about half of it (measured: docs/results.md)."""
+
 TICK_BUDGET_S = go1.CONTROL_DT
 """The 50 Hz control tick [s]: a control step that takes longer misses its tick."""
 
@@ -37,8 +43,8 @@ class ControllerConfig:
     variant: str = "ours"
     """Dynamics variant the planner uses (:data:`~pepc_warp.models.VARIANT_NAMES`; mpc mode)."""
     planner: PlannerConfig | None = None
-    """Planner settings; None: Table III with the variant's :data:`EVAL_HORIZONS` horizon. The PD
-    gains are always taken from the Dreamer's actuator model."""
+    """Planner settings; None: :data:`DEPLOY_PLANNER` with the variant's :data:`EVAL_HORIZONS`
+    horizon. The PD gains are always taken from the Dreamer's actuator model."""
     budget_s: float = TICK_BUDGET_S
     """Latency budget of one tick [s]; a tick over it returns the policy's actions instead."""
     fallback_on_miss: bool = True
@@ -54,8 +60,9 @@ class ControllerConfig:
 
 
 def planner_config(variant: str, base: PlannerConfig | None = None, horizon: int | None = None) -> PlannerConfig:
-    """``base`` (default Table III) with the variant's evaluation horizon, or ``horizon`` if given."""
+    """``base`` (default :data:`DEPLOY_PLANNER`) with the variant's evaluation horizon, or ``horizon``
+    if given."""
     if variant not in EVAL_HORIZONS:
         raise ValueError(f"unknown dynamics variant {variant!r}; valid names: {', '.join(EVAL_HORIZONS)}")
-    base = PlannerConfig() if base is None else base
+    base = DEPLOY_PLANNER if base is None else base
     return dataclasses.replace(base, horizon=EVAL_HORIZONS[variant] if horizon is None else int(horizon))
