@@ -140,9 +140,8 @@ def closed_loop(trained, heads: dict, terrain: str, num_envs: int, seconds: floa
     its own heading frame, as the heads were fitted) and by the expert policy; EpisodeStats summaries."""
     import torch
 
-    from pepc_warp.deploy import Controller, ControllerConfig
+    from pepc_warp.deploy import Controller, ControllerConfig, env_policy
     from pepc_warp.envs import Go1Env
-    from pepc_warp.envs.observations import POLICY_OBS_DIM
     from pepc_warp.evaluation import eval_env_config, run_episodes
     from pepc_warp.models.frames import to_heading_frame
 
@@ -150,12 +149,10 @@ def closed_loop(trained, heads: dict, terrain: str, num_envs: int, seconds: floa
     for name, head in {"expert policy": None, **heads}.items():
         env = Go1Env(eval_env_config(trained.env_cfg, terrain, num_envs, seconds, device, seed))
         controller = Controller(trained, env.num_envs, ControllerConfig(mode="policy"))
+        expert_act = env_policy(controller, env)
 
-        def act(obs, head=head, name=name, env=env, controller=controller):
-            fresh = env.episode_length_buf == 0
-            if bool(fresh.any()):
-                controller.reset(fresh)
-            expert = controller.act(obs["policy"], history_obs=obs["critic"][:, :POLICY_OBS_DIM])
+        def act(obs, head=head, name=name, env=env, controller=controller, expert_act=expert_act):
+            expert = expert_act(obs)  # also the encoder's z_hat, in controller.last_groups
             if head is None:
                 return expert
             z = controller.last_groups["z_hat"]
@@ -184,13 +181,10 @@ def main(argv=None) -> int:
     if args.num_envs < 2 or args.epochs < 1 or args.seconds <= 0 or min(args.hidden) < 1:
         p.error("--num-envs must be >= 2, --epochs and --hidden >= 1, --seconds > 0")
 
-    import torch
-
     from pepc_warp.training.shipped import load_trained
     from pepc_warp.warp_logging import quiet_warp
 
     quiet_warp()
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     trained = load_trained(args.checkpoint, device=args.device)
     rows, loops = [], []
     for terrain in args.terrain:

@@ -302,21 +302,11 @@ def write_csv(path: Path, rows: list[dict]) -> None:
 
 
 def read_csv(path: Path) -> list[dict]:
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    for r in rows:
-        r.update({k: float(v) for k, v in r.items() if k.endswith("_error")}, horizon=int(r["horizon"]))
-    return rows
-
-
-def read_numbers(path: Path) -> list[dict]:
-    """A results CSV with every numeric field as a number (empty fields: None)."""
+    """A results CSV with every numeric field as a number (empty fields: None; names stay text)."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     for r in rows:
         for k, v in r.items():
-            if k in ("terrain", "method"):
-                continue
             try:
                 r[k] = float(v) if v != "" else None
             except ValueError:
@@ -333,9 +323,9 @@ def replot(out: Path, budget_ms: float | None) -> None:
     if (out / "prediction_errors.csv").exists():
         plot_predictions(read_csv(out / "prediction_errors.csv"), out / "prediction_errors.png")
     if (out / "horizons.csv").exists():
-        plot_horizons(read_numbers(out / "horizons.csv"), out / "horizons.png", budget_ms)
+        plot_horizons(read_csv(out / "horizons.csv"), out / "horizons.png", budget_ms)
     if (out / "root_force.csv").exists():
-        plot_root_force(read_numbers(out / "root_force.csv"), out / "root_force.png")
+        plot_root_force(read_csv(out / "root_force.csv"), out / "root_force.png")
 
 
 def episode_row(terrain: str, method, horizon, stats, latency: dict) -> dict:

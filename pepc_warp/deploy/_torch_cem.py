@@ -99,13 +99,8 @@ class TorchForwardPlanner:
         ``config.first_action == "given"`` (as the Warp planners)."""
         if tuple(z.shape) != (self.num_robots, go1.NZ):
             raise ValueError(f"z must have shape ({self.num_robots}, {go1.NZ}), got {tuple(z.shape)}")
-        given = self.config.first_action == "given"
-        if given != (first_action is not None):
-            raise ValueError(
-                "first_action must be passed exactly when config.first_action is 'given' "
-                f"(it is {self.config.first_action!r})"
-            )
-        if given and tuple(first_action.shape) != (self.num_robots, go1.NU):
+        self.config.check_first_action(first_action)
+        if first_action is not None and tuple(first_action.shape) != (self.num_robots, go1.NU):
             raise ValueError(
                 f"first_action must have shape ({self.num_robots}, {go1.NU}), got {tuple(first_action.shape)}"
             )

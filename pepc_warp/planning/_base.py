@@ -164,14 +164,9 @@ class PlannerBase:
         planned torques; ``self.mu``: the planned trajectory). ``first_action`` (B, 12), in the
         policy's action units: the RL rollout's first action, required with
         ``config.first_action == "given"`` and refused otherwise."""
-        given = self.config.first_action == "given"
-        if given != (first_action is not None):
-            raise ValueError(
-                "first_action must be passed exactly when config.first_action is 'given' "
-                f"(it is {self.config.first_action!r})"
-            )
+        self.config.check_first_action(first_action)
         self._set_state(z)
-        if given:
+        if first_action is not None:
             _assign(self._a0, first_action, "first_action")
         use_graph = self.config.use_graph and self.device.is_cuda
         if use_graph and self._graph is None and self._steps > 0:

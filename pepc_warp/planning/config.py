@@ -121,6 +121,14 @@ class PlannerConfig:
         if self.temperature <= 0 or self.sigma_min <= 0 or self.sigma_max < self.sigma_min:
             raise ValueError("need temperature > 0 and 0 < sigma_min <= sigma_max")
 
+    def check_first_action(self, first_action) -> None:
+        """Raise unless a planner's ``first_action`` argument is given exactly when
+        :attr:`first_action` is ``"given"``."""
+        if (self.first_action == "given") != (first_action is not None):
+            raise ValueError(
+                f"first_action must be passed exactly when config.first_action is 'given' (it is {self.first_action!r})"
+            )
+
     @property
     def total_samples(self) -> int:
         """S = M + M_pi."""
