@@ -65,6 +65,7 @@ def main(argv=None) -> int:
     p.add_argument("--warmup", type=int, default=3, help="iterations left out of the medians")
     p.add_argument("--variants", nargs="+", default=["none", "onn", "ours", "lnn_forward"])
     p.add_argument("--preset", default="paper")
+    p.add_argument("--num-steps-per-env", type=int, default=None, help="rollout length (default: the preset's)")
     p.add_argument("--device", default=None)
     p.add_argument("--out", type=Path, default=Path("bench_training"))
     args = p.parse_args(argv)
@@ -81,6 +82,8 @@ def main(argv=None) -> int:
             cli += ["--no-dreamer"] if variant == "none" else ["--dynamics", variant]
             if args.device:
                 cli += ["--device", args.device]
+            if args.num_steps_per_env:
+                cli += ["--num-steps-per-env", str(args.num_steps_per_env)]
             print(f"[bench_training] {variant}: {' '.join(cli)}", flush=True)
             try:
                 if train(cli) != 0:
@@ -91,7 +94,11 @@ def main(argv=None) -> int:
                 continue
             (run,) = Path(tmp).iterdir()
             rows.append({"variant": variant, "num_envs": args.num_envs, **medians(run, args.warmup)})
-        keys = write_csv(rows, args.out / "bench_training.csv")  # after every variant: a cut-off run keeps its rows
+        if rows:
+            keys = write_csv(rows, args.out / "bench_training.csv")  # after every variant: a cut-off run keeps its rows
+    if not rows:
+        print("[bench_training] no variant ran (errors above)", file=sys.stderr)
+        return 1
     print("| " + " | ".join(keys) + " |")
     print("|" + "---|" * len(keys))
     for r in rows:

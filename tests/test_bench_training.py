@@ -1,0 +1,44 @@
+"""The training benchmark times plain PPO and PPO + Dreamer end to end on the CPU and writes their ratio."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+from _scripts import load
+
+SCRIPT = "benchmarks/bench_training.py"
+
+
+def test_tiny_run_writes_both_rows_with_the_ratio(tmp_path, capsys):
+    bench = load(SCRIPT)
+    argv = ["--num-envs", "4", "--num-steps-per-env", "8", "--iterations", "3", "--warmup", "1"]
+    argv += ["--variants", "none", "onn", "--device", "cpu", "--out", str(tmp_path)]
+    assert bench.main(argv) == 0
+    rows = {r["variant"]: r for r in csv.DictReader(open(tmp_path / "bench_training.csv"))}
+    assert set(rows) == {"none", "onn"}
+    assert float(rows["none"]["vs_plain_ppo"]) == 1.0
+    for r in rows.values():
+        assert float(r["iteration_s"]) > 0 and float(r["env_steps_per_s"]) > 0
+    assert float(rows["onn"]["dreamer_s"]) > 0  # the Dreamer's update is timed on its own
+    ratio = float(rows["onn"]["iteration_s"]) / float(rows["none"]["iteration_s"])
+    assert math.isclose(float(rows["onn"]["vs_plain_ppo"]), ratio, rel_tol=1e-9)
+    assert "| variant |" in capsys.readouterr().out
+
+
+def test_a_run_where_every_variant_fails_returns_an_error(tmp_path, capsys):
+    bench = load(SCRIPT)  # 2 envs x 4 steps cannot fill the paper preset's 25 mini-batches
+    argv = ["--num-envs", "2", "--num-steps-per-env", "4", "--iterations", "2", "--warmup", "1"]
+    assert bench.main(argv + ["--variants", "none", "--device", "cpu", "--out", str(tmp_path)]) == 1
+    assert "no variant ran" in capsys.readouterr().err
+
+
+def test_iterations_must_exceed_warmup(tmp_path, capsys):
+    bench = load(SCRIPT)
+    try:
+        bench.main(["--iterations", "2", "--warmup", "3", "--out", str(tmp_path)])
+    except SystemExit as e:
+        assert e.code == 2
+    else:
+        raise AssertionError("accepted --iterations <= --warmup")
+    assert "--iterations must exceed --warmup" in capsys.readouterr().err
