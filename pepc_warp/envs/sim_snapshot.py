@@ -57,7 +57,7 @@ def restore(env, snapshot: dict[str, torch.Tensor]) -> None:
     for key, value in snapshot.items():
         group, name = key.split(".", 1)
         if group == "rng":
-            env._gen.set_state(value)
+            env._gen.set_state(value.cpu())  # a generator state is a CPU ByteTensor, whatever map_location did
             continue
         if group == "counter":
             env._seed_counter = int(value)

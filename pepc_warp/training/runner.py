@@ -68,9 +68,9 @@ class Go1Runner(OnPolicyRunner):
             if "env_state" in infos and hasattr(self.env, "load_state_dict"):
                 self.env.load_state_dict(infos["env_state"])
             if "torch_rng_state" in infos:
-                torch.set_rng_state(infos["torch_rng_state"])
+                torch.set_rng_state(infos["torch_rng_state"].cpu())  # map_location moved it; RNG states live on the CPU
             if "cuda_rng_state" in infos and str(self.device).startswith("cuda"):
-                torch.cuda.set_rng_state(infos["cuda_rng_state"], self.device)
+                torch.cuda.set_rng_state(infos["cuda_rng_state"].cpu(), self.device)
             if isinstance(self.env, DreamObservations) and hasattr(self.alg, "dreamer"):
                 self.env.attach(self.alg.encoder, self.alg.dreamer)  # observations from the loaded modules
         return infos
