@@ -4,7 +4,8 @@
 
 RUN is a run folder (its newest ``model_<it>.pt``) or one checkpoint. The card records the
 iteration, env steps, variants and file hashes, and from the run's TensorBoard events the wall
-time, the median seconds per iteration, the final mean terrain level and the final losses;
+time, the median seconds per iteration, and the final terrain level, reward and losses (each the
+median of the last 10 iterations, so that one batch with an exploded sim state does not set it);
 ``--card KEY=VALUE`` adds fields (device, commit, notes).
 """
 
@@ -29,18 +30,18 @@ def run_summary(run_dir: Path) -> dict:
     def values(tag: str) -> list[float]:
         return [e.value for e in acc.Scalars(tag)] if tag in tags else []
 
-    def last_mean(tag: str, n: int = 10) -> float | None:
+    def last_median(tag: str, n: int = 10) -> float | None:
         v = values(tag)[-n:]
-        return round(statistics.fmean(v), 6) if v else None
+        return round(statistics.median(v), 6) if v else None
 
     it_times = values("Perf/iteration_time")
     out = {
         "train_wall_time_s": round(sum(it_times), 1) if it_times else None,
         "seconds_per_iteration_median": round(statistics.median(it_times), 4) if it_times else None,
-        "terrain_level_final": last_mean("Episode/terrain_level"),
-        "mean_reward_final": last_mean("Train/mean_reward"),
-        "episode_length_final": last_mean("Train/mean_episode_length"),
-        "final_losses": {t.split("/", 1)[1]: last_mean(t) for t in sorted(tags) if t.startswith("Loss/")},
+        "terrain_level_final": last_median("Episode/terrain_level"),
+        "mean_reward_final": last_median("Train/mean_reward"),
+        "episode_length_final": last_median("Train/mean_episode_length"),
+        "final_losses": {t.split("/", 1)[1]: last_median(t) for t in sorted(tags) if t.startswith("Loss/")},
     }
     return {k: v for k, v in out.items() if v is not None}
 

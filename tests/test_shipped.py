@@ -231,3 +231,17 @@ def test_ship_checkpoint_script_fills_the_card_from_tensorboard(tiny_run, tmp_pa
     empty.mkdir()
     with pytest.raises(SystemExit, match="no model_"):
         script.main([str(empty), "--out", str(tmp_path / "none")])
+
+
+def test_card_losses_are_medians_that_one_exploded_batch_does_not_set(tmp_path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    script = load("scripts/ship_checkpoint.py")
+    losses = [0.1] * 8 + [2.7e6, 0.09]  # one batch with an exploded sim state among the last 10
+    with SummaryWriter(str(tmp_path)) as w:
+        for it, v in enumerate(losses):
+            w.add_scalar("Loss/dynamics_ours", v, it)
+            w.add_scalar("Perf/iteration_time", 1.0 + it, it)
+    summary = script.run_summary(tmp_path)
+    assert summary["final_losses"]["dynamics_ours"] == pytest.approx(0.1)
+    assert summary["train_wall_time_s"] == pytest.approx(sum(1.0 + it for it in range(10)))
