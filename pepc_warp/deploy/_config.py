@@ -49,6 +49,9 @@ class ControllerConfig:
     """Latency budget of one tick [s]; a tick over it returns the policy's actions instead."""
     fallback_on_miss: bool = True
     """Return the policy's actions for a tick that missed its budget (False: count it only)."""
+    cuda_graph: bool = True
+    """On CUDA, run the encoder and the actor's dream from a CUDA graph (PyTorch models only;
+    :mod:`pepc_warp.models.graphed`)."""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

@@ -60,7 +60,7 @@ class Controller:
         if int(num_robots) < 1:
             raise ValueError(f"num_robots must be >= 1, got {num_robots}")
         self.num_robots = int(num_robots)
-        self.models = _as_models(models, device)
+        self.models = _as_models(models, device, config.cuda_graph)
         self.device = self.models.device
         self.history = ObservationHistory(self.num_robots, self.models.history_length, POLICY_OBS_DIM, self.device)
         self._last_finite = torch.zeros(self.num_robots, POLICY_OBS_DIM, device=self.device)
@@ -187,14 +187,14 @@ class Controller:
         return ids
 
 
-def _as_models(models, device) -> ControllerModels:
+def _as_models(models, device, cuda_graph: bool = True) -> ControllerModels:
     """The controller's view of ``models`` (see :class:`Controller`)."""
     if models is None or isinstance(models, str | Path):
         from pepc_warp.training.shipped import load_trained
 
-        return TorchModels(load_trained(models, device=device))
+        return TorchModels(load_trained(models, device=device), cuda_graph)
     if all(hasattr(models, a) for a in ("actor", "encoder", "dreamer", "dynamics", "env_cfg", "train_cfg")):
-        return TorchModels(models)  # a TrainedGo1
+        return TorchModels(models, cuda_graph)  # a TrainedGo1
     missing = [a for a in MODEL_API if not hasattr(models, a)]
     if missing:
         raise TypeError(

@@ -8,7 +8,7 @@ from typing import Protocol
 import torch
 
 from pepc_warp.envs.observations import POLICY_OBS_DIM
-from pepc_warp.models.dreamer import actor_inputs
+from pepc_warp.models.graphed import GraphedActorInputs
 
 
 class ControllerModels(Protocol):
@@ -33,11 +33,17 @@ class ControllerModels(Protocol):
 class TorchModels:
     """The trained PyTorch modules of a :class:`~pepc_warp.training.shipped.TrainedGo1`."""
 
-    def __init__(self, trained):
+    def __init__(self, trained, cuda_graph: bool = True):
         self.trained = trained
         self.history_length = int(trained.env_cfg.history_length)
         self.has_dreamer = trained.dreamer is not None
         self.dream_horizon = int(trained.train_cfg.dreamer.horizon) if self.has_dreamer else 0
+        self.inputs = (
+            GraphedActorInputs(trained.encoder, trained.dreamer, self.dream_horizon, enabled=cuda_graph)
+            if self.has_dreamer
+            else None
+        )
+        """The encoder and the dream, from a CUDA graph on CUDA (:mod:`pepc_warp.models.graphed`)."""
         self.action_scale = float(trained.env_cfg.action_scale)
         self.device = next(trained.actor.parameters()).device
         self.obs_dim = POLICY_OBS_DIM
@@ -46,7 +52,7 @@ class TorchModels:
     def dream_groups(self, history: torch.Tensor) -> dict[str, torch.Tensor]:
         if not self.has_dreamer:
             return {}
-        z_hat, dream = actor_inputs(self.trained.encoder, self.trained.dreamer, history, self.dream_horizon)
+        z_hat, dream = self.inputs(history)
         return {"z_hat": z_hat, "dream": dream}
 
     @torch.no_grad()

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import torch
 
-from pepc_warp.models.dreamer import DREAM_CLIP, Dreamer, Encoder, actor_inputs
+from pepc_warp.models.dreamer import DREAM_CLIP, Dreamer, Encoder
+from pepc_warp.models.graphed import GraphedActorInputs
 from pepc_warp.robots import go1
 
 NZ = go1.NZ
@@ -23,13 +24,16 @@ class DreamObservations:
     attribute is the wrapped env's.
     """
 
-    def __init__(self, env, horizon: int):
+    def __init__(self, env, horizon: int, cuda_graph: bool = True):
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
         self.env = env
         self.horizon = int(horizon)
+        self.cuda_graph = bool(cuda_graph)
+        """Replay the encoder and the dream from a CUDA graph on a CUDA env (:mod:`pepc_warp.models.graphed`)."""
         self.encoder: Encoder | None = None
         self.dreamer: Dreamer | None = None
+        self.inputs: GraphedActorInputs | None = None
         self._obs = self._augment(env.get_observations())
 
     def __getattr__(self, name):  # everything else is the env's (num_envs, device, cfg, ...)
@@ -48,6 +52,7 @@ class DreamObservations:
     def attach(self, encoder: Encoder, dreamer: Dreamer) -> None:
         """Use these modules from now on (and recompute the current observations with them)."""
         self.encoder, self.dreamer = encoder, dreamer
+        self.inputs = GraphedActorInputs(encoder, dreamer, self.horizon, enabled=self.cuda_graph)
         self.refresh()
 
     def refresh(self):
@@ -59,10 +64,10 @@ class DreamObservations:
     def dream_inputs(self, history: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(z_hat (N, 36), dream (N, H*36))`` from flattened observation histories (N, M*45)."""
         n = history.shape[0]
-        if self.encoder is None or self.dreamer is None:
+        if self.inputs is None:
             zeros = history.new_zeros
             return zeros(n, NZ), zeros(n, self.horizon * NZ)
-        return actor_inputs(self.encoder, self.dreamer, history, self.horizon)
+        return self.inputs(history)
 
     def _augment(self, obs):
         obs["z_hat"], obs["dream"] = self.dream_inputs(obs["history"])

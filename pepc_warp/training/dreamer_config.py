@@ -32,6 +32,9 @@ class DreamerConfig:
     """Mini-batches per pass."""
     max_grad_norm: float | None = 1.0
     """Gradient-norm clip per module (None: off)."""
+    cuda_graph: bool = True
+    """On CUDA, compute the actor's Dreamer inputs (encoder + dream) from a CUDA graph while
+    collecting, instead of ~2,400 eager launches per env step (:mod:`pepc_warp.models.graphed`)."""
 
     def __post_init__(self) -> None:
         for name in (self.dynamics, *self.also_train):

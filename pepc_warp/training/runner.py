@@ -194,7 +194,7 @@ def make_runner(env, train_cfg, log_dir: str | None = None) -> Go1Runner:
     from pepc_warp.training.ppo_config import to_rsl_rl_dict
 
     if train_cfg.dreamer.enabled:
-        env = DreamObservations(env, train_cfg.dreamer.horizon)
+        env = DreamObservations(env, train_cfg.dreamer.horizon, cuda_graph=train_cfg.dreamer.cuda_graph)
     return Go1Runner(env, to_rsl_rl_dict(train_cfg, env.cfg), log_dir=log_dir, device=env.device)
 
 

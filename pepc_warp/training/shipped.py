@@ -92,7 +92,7 @@ class TrainedGo1:
         env = Go1Env(dataclasses.replace(env_cfg or self.env_cfg, **overrides))
         if self.dreamer is None:
             return env
-        wrapped = DreamObservations(env, self.train_cfg.dreamer.horizon)
+        wrapped = DreamObservations(env, self.train_cfg.dreamer.horizon, cuda_graph=self.train_cfg.dreamer.cuda_graph)
         wrapped.attach(self.encoder.to(env.device), self.dreamer.to(env.device))
         return wrapped
 
