@@ -7,6 +7,8 @@ Each variant trains a fresh run of ``scripts/train.py`` with the paper's preset 
 median over iterations after ``--warmup`` of the iteration time and its split into collection
 (env + actor + the dream fed to it), PPO's update and the Dreamer's update, and env steps/s.
 Writes ``<out>/bench_training.csv`` and prints the table with each variant's ratio to plain PPO.
+``--dream-graph both`` times each Dreamer variant with and without the CUDA graph of the actor's
+Dreamer inputs (:mod:`pepc_warp.models.graphed`).
 """
 
 from __future__ import annotations
@@ -66,6 +68,12 @@ def main(argv=None) -> int:
     p.add_argument("--variants", nargs="+", default=["none", "onn", "ours", "lnn_forward"])
     p.add_argument("--preset", default="paper")
     p.add_argument("--num-steps-per-env", type=int, default=None, help="rollout length (default: the preset's)")
+    p.add_argument(
+        "--dream-graph",
+        choices=["on", "off", "both"],
+        default="on",
+        help="the actor's Dreamer inputs from a CUDA graph (dreamer.cuda_graph); both: a row each",
+    )
     p.add_argument("--device", default=None)
     p.add_argument("--out", type=Path, default=Path("bench_training"))
     args = p.parse_args(argv)
@@ -75,11 +83,15 @@ def main(argv=None) -> int:
 
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for variant in args.variants:
+    graphs = {"on": [True], "off": [False], "both": [True, False]}[args.dream_graph]
+    runs = [(v, g) for v in args.variants for g in (graphs if v != "none" else [True])]
+    for variant, graph in runs:
         with tempfile.TemporaryDirectory() as tmp:
             cli = ["--num-envs", str(args.num_envs), "--max-iterations", str(args.iterations), "--preset", args.preset]
             cli += ["--log-dir", tmp, "--no-export", "--no-progress", "--train", "checkpoint_sim_state=False"]
             cli += ["--no-dreamer"] if variant == "none" else ["--dynamics", variant]
+            if not graph:
+                cli += ["--train", "dreamer.cuda_graph=False"]
             if args.device:
                 cli += ["--device", args.device]
             if args.num_steps_per_env:
@@ -93,7 +105,8 @@ def main(argv=None) -> int:
                 print(f"[bench_training] {variant} failed; going on with the others", flush=True)
                 continue
             (run,) = Path(tmp).iterdir()
-            rows.append({"variant": variant, "num_envs": args.num_envs, **medians(run, args.warmup)})
+            name = variant if graph or variant == "none" else f"{variant} (eager dream)"
+            rows.append({"variant": name, "num_envs": args.num_envs, **medians(run, args.warmup)})
         if rows:
             keys = write_csv(rows, args.out / "bench_training.csv")  # after every variant: a cut-off run keeps its rows
     if not rows:

@@ -44,7 +44,7 @@ PLOT_CAP = 1e4
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    from pepc_warp.evaluation import Method, parse_method
+    from pepc_warp.evaluation import START_STATES, Method, parse_method
     from pepc_warp.models.variants import VARIANT_NAMES
     from pepc_warp.terrains import EVAL_TERRAINS
 
@@ -74,6 +74,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="torch CPU threads (the controller's small batches stall on several threads of a busy CPU)",
     )
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--start", choices=START_STATES, default="trained",
+                   help="episode start: the training's reset distribution, or standing at rest")  # fmt: skip
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--replot", action="store_true", help="only redraw the PNGs of --out from its CSV files")
@@ -207,6 +209,13 @@ def _ms(x: float | None) -> str:
     return "-" if x is None else f"{x:.2f}"
 
 
+START_TEXT = {
+    "trained": "starting from the training's reset distribution",
+    "standing": "starting standing at rest",
+}
+"""How the report names each ``--start`` (:data:`~pepc_warp.evaluation.START_STATES`)."""
+
+
 def write_report(
     out: Path, meta: dict, episodes: list[dict], predictions: list[dict], horizons: list[dict], root_force: list[dict]
 ) -> None:
@@ -215,7 +224,8 @@ def write_report(
         "",
         f"Models: `{meta['checkpoint']}` ({meta['iterations']} iterations). Device: {meta['device']}. "
         f"Commit: {meta['commit']}. {meta['num_envs']} robots per terrain, one episode of {meta['seconds']:g} s "
-        f"each, random commands, no pushes, seed {meta['seed']}. A method fails a terrain when fewer than "
+        f"each, random commands, no pushes, {START_TEXT[meta.get('start', 'trained')]}, seed {meta['seed']}. "
+        f"A method fails a terrain when fewer than "
         f"{SURVIVAL_FAIL:.0%} of its robots survive. Latencies are medians per control step; the tick budget "
         f"is {meta['budget_ms']:g} ms (over it: {meta['on_miss']}).",
         "",
@@ -384,7 +394,7 @@ def main(argv=None) -> int:
 
     def run(method, terrain, horizon=None, record_steps=0, planner=planner):
         cfg = controller_config(method, planner, horizon, **guard)
-        env_cfg = eval_env_config(trained.env_cfg, terrain, args.num_envs, args.seconds, device, args.seed)
+        env_cfg = eval_env_config(trained.env_cfg, terrain, args.num_envs, args.seconds, device, args.seed, args.start)
         stats, latency = run_method(trained, cfg, env_cfg, record_steps=record_steps, progress=progress)
         return stats, latency, cfg.planner.horizon if cfg.planner is not None else None
 
@@ -439,6 +449,7 @@ def main(argv=None) -> int:
         "num_envs": args.num_envs,
         "seconds": args.seconds,
         "seed": args.seed,
+        "start": args.start,
         "terrains": args.terrains,
         "methods": [m.name for m in args.methods],
         "horizon": args.horizon,

@@ -40,6 +40,23 @@ def test_eval_env_config_keeps_the_run_settings_but_the_terrain_length_and_pushe
         eval_env_config(base, "lava", 2, 1.0, "cpu")
 
 
+def test_standing_start_begins_at_rest_in_the_default_pose():
+    from pepc_warp.envs.observations import Z_JOINT_POS
+
+    trained_cfg = eval_env_config(BASE, "flat", 4, 1.0, "cpu", seed=3)
+    standing_cfg = eval_env_config(BASE, "flat", 4, 1.0, "cpu", seed=3, start="standing")
+    assert trained_cfg.init == BASE.init, "the default start is the training's reset distribution"
+    standing = Go1Env(standing_cfg).get_observations()["state"]
+    randomized = Go1Env(trained_cfg).get_observations()["state"]
+    default = torch.as_tensor(go1.DEFAULT_JOINT_POS, dtype=standing.dtype)
+    assert torch.allclose(standing[:, Z_JOINT_POS], default.expand(4, -1), atol=1e-5)
+    assert float(standing[:, NQ:].abs().max()) < 1e-5, "at rest: every velocity zero"
+    assert float((randomized[:, Z_JOINT_POS] - default).abs().max()) > 0.05
+    assert float(randomized[:, NQ : NQ + 6].abs().max()) > 0.05
+    with pytest.raises(ValueError, match="unknown start"):
+        eval_env_config(BASE, "flat", 2, 1.0, "cpu", start="sitting")
+
+
 @pytest.fixture(scope="module")
 def flat_env():
     """Four robots on flat ground, episodes of 1 s (50 control steps), no pushes."""

@@ -72,7 +72,7 @@ def test_evaluate_writes_tables_and_plots_with_finite_numbers(tiny_models, tmp_p
     args = ["--checkpoint", str(tiny_models[1]), "--terrains", "flat", "--methods", "policy", "mpc:ours",
             "--num-envs", "2", "--seconds", "0.1", "--horizon", "2", "--prediction-steps", "4",
             "--horizons", "2", "3", "--root-force-weights", "0", "100", "--device", "cpu", "--no-progress",
-            "--out", str(out), *TINY_PLANNER]  # fmt: skip
+            "--start", "standing", "--out", str(out), *TINY_PLANNER]  # fmt: skip
     assert evaluate.main(args) == 0
     for name in ("README.md", "settings.json", "episodes.csv", "prediction_errors.csv", "prediction_errors.png",
                  "horizons.csv", "horizons.png", "root_force.csv", "root_force.png"):  # fmt: skip
@@ -96,7 +96,9 @@ def test_evaluate_writes_tables_and_plots_with_finite_numbers(tiny_models, tmp_p
     report = (out / "README.md").read_text()
     assert "Table II analog" in report and "| mpc:ours |" in report and "Fig. 6 analog" in report
     assert "Root-force penalty" in report
-    assert json.loads((out / "settings.json").read_text())["methods"] == ["policy", "mpc:ours"]
+    settings = json.loads((out / "settings.json").read_text())
+    assert settings["methods"] == ["policy", "mpc:ours"] and settings["start"] == "standing"
+    assert "starting standing at rest" in report
     # --replot redraws every plot from its CSV
     pngs = ("prediction_errors.png", "horizons.png", "root_force.png")
     for name in pngs:

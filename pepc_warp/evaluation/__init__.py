@@ -1,11 +1,12 @@
 """Evaluation of trained Go1 models on the paper's terrains: episodes of a controller (survival,
 episodic reward, tracking, latency) and the Dreamer variants' H-step prediction errors (Fig. 5 analog)."""
 
-from pepc_warp.evaluation.episodes import EpisodeStats, eval_env_config, run_episodes
+from pepc_warp.evaluation.episodes import START_STATES, EpisodeStats, eval_env_config, run_episodes
 from pepc_warp.evaluation.methods import Method, controller_config, parse_method, run_method
 from pepc_warp.evaluation.prediction import prediction_errors
 
 __all__ = [
+    "START_STATES",
     "EpisodeStats",
     "Method",
     "controller_config",

@@ -11,19 +11,33 @@ from tqdm import trange
 
 from pepc_warp.envs.observations import Z_BASE_XY
 
+START_STATES = ("trained", "standing")
+"""How evaluation episodes start: ``"trained"``, the training's reset distribution (joint angles
+scaled by 0.5-1.5, base velocities up to 0.5 m/s and rad/s per axis), or ``"standing"``, the default
+pose at rest. Both keep the spawn point's random xy offset."""
 
-def eval_env_config(env_cfg, terrain: str, num_envs: int, seconds: float, device: str, seed: int = 0):
+
+def eval_env_config(
+    env_cfg, terrain: str, num_envs: int, seconds: float, device: str, seed: int = 0, start: str = "trained"
+):
     """The run's env settings on the evaluation terrain ``terrain`` (any name of
     :func:`~pepc_warp.envs.go1_env.terrain_from_name`): ``num_envs`` robots, episodes of ``seconds``,
-    no pushes (observation noise and the other randomizations stay as trained)."""
+    no pushes, starting as ``start`` says (:data:`START_STATES`; observation noise and the other
+    randomizations stay as trained)."""
     from pepc_warp.envs.go1_env import terrain_from_name
 
+    if start not in START_STATES:
+        raise ValueError(f"unknown start {start!r}; expected one of {START_STATES}")
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
     if not (math.isfinite(seconds) and seconds > 0):
         raise ValueError(f"seconds must be > 0, got {seconds}")
+    init = env_cfg.init
+    if start == "standing":
+        init = dataclasses.replace(init, joint_pos_scale=(1.0, 1.0), base_vel=0.0)
     return dataclasses.replace(
         env_cfg,
+        init=init,
         num_envs=num_envs,
         device=device,
         seed=seed,
