@@ -8,6 +8,7 @@ import torch
 
 from pepc_warp.config import from_dict
 from pepc_warp.envs import POLICY_OBS_DIM, Go1Env, Go1EnvConfig
+from pepc_warp.envs.config import SimConfig
 from pepc_warp.envs.coords import omega_to_rpy_rates_np, quat_to_rpy_np, unwrap_yaw_np
 from pepc_warp.robots import go1
 
@@ -114,6 +115,20 @@ def test_nan_state_resets_only_that_env(env4):
     assert torch.isfinite(rew).all()
     obs, rew, dones, _ = env4.step(torch.zeros(4, 12))
     assert torch.isfinite(obs["state"]).all() and not dones.any()
+
+
+def test_exploded_state_resets_that_env_and_is_not_a_valid_transition(env4):
+    env4.reset()
+    env4.step(torch.zeros(4, 12))
+    env4.joint_qd[2, 10] = 1.0e6  # finite, but far beyond sim.max_state_speed after one control step
+    before = env4.nan_reset_count
+    obs, _, dones, extras = env4.step(torch.zeros(4, 12))
+    assert extras["nan_resets"] == 1 and env4.nan_reset_count == before + 1
+    assert extras["valid_next_state"].tolist() == [True, True, False, True]
+    assert dones[2] and not dones[[0, 1, 3]].any()
+    assert float(obs["state"][:, 18:].abs().max()) < env4.cfg.sim.max_state_speed
+    with pytest.raises(ValueError, match="max_state_speed"):
+        SimConfig(max_state_speed=0.0)
 
 
 def test_timeouts_are_flagged(env4):

@@ -46,6 +46,10 @@ class SimConfig:
     by less than this; the step ends when every world has stopped or hit ``solver_iterations``."""
     ls_tolerance: float = 0.01
     """Line-search tolerance (MuJoCo's default)."""
+    max_state_speed: float = 100.0
+    """A state with any velocity coordinate beyond this [m/s, rad/s] has exploded (the Go1's
+    joints reach about 30 rad/s, its base a few m/s): its env is reset like a non-finite one and
+    the transition stays out of the dynamics losses."""
     use_cuda_graph: bool = True
     """Capture the ``decimation`` physics substeps (actuator + solver) in one CUDA graph on GPU."""
     ground_friction: float = 0.05
@@ -74,6 +78,8 @@ class SimConfig:
             )
         if not 1 <= self.terrain_chunks <= 64:
             raise ValueError(f"sim.terrain_chunks must be in [1, 64], got {self.terrain_chunks}")
+        if not self.max_state_speed > 0:
+            raise ValueError(f"sim.max_state_speed must be > 0, got {self.max_state_speed}")
         if self.solver_iterations < 1 or self.ls_iterations < 1:
             raise ValueError(
                 f"sim.solver_iterations and sim.ls_iterations must be >= 1, got {self.solver_iterations}, "

@@ -108,8 +108,8 @@ class Go1Env:
     ``extras`` holds ``time_outs``, ``episode`` (per-term mean episode rewards, on resets),
     ``torques`` (u (N, 12), mean applied torque over the control step), ``terminal_state`` (z at
     the end of the step, before resets), ``valid_next_state`` (False where that state was not
-    finite) and ``nan_resets`` (envs reset because their state was not
-    finite).
+    finite or moved faster than ``sim.max_state_speed``) and ``nan_resets`` (envs reset because
+    their state was not valid).
     """
 
     def __init__(self, cfg: Go1EnvConfig):
@@ -401,6 +401,7 @@ class Go1Env:
             self.state_0.joint_q,
             self.state_0.joint_qd,
             self.trunk_com,
+            self.cfg.sim.max_state_speed,
             self._yaw_wp,
             self._z_wp,
             self._lin_wp,
@@ -421,7 +422,8 @@ class Go1Env:
 
     @property
     def nan_reset_count(self) -> int:
-        """Envs reset so far because their simulated state was not finite."""
+        """Envs reset so far because their simulated state was not finite or had exploded
+        (``sim.max_state_speed``)."""
         return int(self._nan_resets)
 
     def state_dict(self, sim: bool = False) -> dict:

@@ -1,7 +1,8 @@
 """Per-step Warp kernels of :class:`~pepc_warp.envs.Go1Env` with their typed launchers.
 
 - :func:`launch_base_state`: Newton's free-joint state -> the generalized state z, body-frame
-  base velocities, projected gravity and a finite-state flag, one thread per env.
+  base velocities, projected gravity and a valid-state flag (finite, no speed beyond a bound), one
+  thread per env.
 - :func:`launch_contact_flags`: MuJoCo-Warp's contact list -> per-env link and foot contact flags.
 """
 
@@ -19,6 +20,7 @@ def base_state_kernel(
     joint_q_in: wp.array[float],
     joint_qd_in: wp.array[float],
     trunk_com_in: wp.vec3,
+    max_speed: float,
     # outputs
     yaw_io: wp.array[float],
     z_out: wp.array2d[float],
@@ -55,6 +57,9 @@ def base_state_kernel(
     for k in range(36):
         if not wp.isfinite(z_out[env, k]):
             ok = 0
+    for k in range(18, 36):  # an exploded state is finite but moves absurdly fast
+        if wp.abs(z_out[env, k]) > max_speed:
+            ok = 0
     vb = wp.quat_rotate_inv(rot, v)
     wb = wp.quat_rotate_inv(rot, omega)
     gb = wp.quat_rotate_inv(rot, wp.vec3(0.0, 0.0, -1.0))
@@ -65,12 +70,15 @@ def base_state_kernel(
     finite_out[env] = ok
 
 
-def launch_base_state(layout, joint_q, joint_qd, trunk_com, yaw, z, lin_vel_b, ang_vel_b, gravity_b, finite, device):
-    """Fill z (N, 36), body-frame base velocities, projected gravity and ``finite`` (N,)."""
+def launch_base_state(
+    layout, joint_q, joint_qd, trunk_com, max_speed, yaw, z, lin_vel_b, ang_vel_b, gravity_b, finite, device
+):
+    """Fill z (N, 36), body-frame base velocities, projected gravity and ``finite`` (N,): 0 where z
+    is not finite or a velocity coordinate exceeds ``max_speed``."""
     wp.launch(
         base_state_kernel,
         dim=z.shape[0],
-        inputs=[layout, joint_q, joint_qd, trunk_com],
+        inputs=[layout, joint_q, joint_qd, trunk_com, float(max_speed)],
         outputs=[yaw, z, lin_vel_b, ang_vel_b, gravity_b, finite],
         device=device,
     )
