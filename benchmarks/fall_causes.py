@@ -41,6 +41,7 @@ def parse_args(argv=None):
     p.add_argument("--checkpoint", default=None, help="shipped folder or model_<it>.pt (default: the shipped models)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE", help="Go1EnvConfig override")
     p.add_argument("--out", type=Path, required=True, help="folder for falls.csv")
     args = p.parse_args(argv)
     if args.num_envs < 1 or not args.seconds > 0:
@@ -81,6 +82,7 @@ def causes(z_end: torch.Tensor, ground: torch.Tensor, touching: set[str], termin
 def main(argv=None) -> int:
     args = parse_args(argv)
     import pepc_warp.envs.go1_env as go1_env
+    from pepc_warp.config import apply_overrides
     from pepc_warp.deploy import Controller, env_policy
     from pepc_warp.evaluation import controller_config, eval_env_config, parse_method
     from pepc_warp.models import set_finite_checks
@@ -91,9 +93,11 @@ def main(argv=None) -> int:
     if args.device.startswith("cuda"):
         set_finite_checks(False)
     trained = load_trained(args.checkpoint, device=args.device)
-    cfg = eval_env_config(
-        trained.env_cfg, args.terrain, args.num_envs, args.seconds, args.device, args.seed, args.start
-    )
+    try:
+        env_cfg = apply_overrides(trained.env_cfg, args.env)
+    except ValueError as err:
+        raise SystemExit(f"fall_causes: {err}") from None
+    cfg = eval_env_config(env_cfg, args.terrain, args.num_envs, args.seconds, args.device, args.seed, args.start)
     cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, use_cuda_graph=False))  # contacts read per substep
     touching: dict[int, set[str]] = collections.defaultdict(set)
     names: dict[int, str] = {}

@@ -64,6 +64,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="root-force penalty weights of the root-force study (e.g. 0 0.3 1 3)")  # fmt: skip
     p.add_argument("--planner", action="append", default=[], metavar="KEY=VALUE",
                    help="PlannerConfig override for every MPC method (e.g. samples=64)")  # fmt: skip
+    p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
+                   help="Go1EnvConfig override, e.g. termination.head_contact=False")  # fmt: skip
     p.add_argument("--budget-ms", type=float, default=None, help="tick budget [ms] (default: 20)")
     p.add_argument("--fallback-on-miss", action="store_true", help="a tick over budget takes the policy's action")
     p.add_argument("--device", default=None)
@@ -383,6 +385,7 @@ def main(argv=None) -> int:
             if m.mode == "mpc":
                 check_variant(trained, m.variant)
         planner = apply_overrides(DEPLOY_PLANNER, args.planner)
+        base_env = apply_overrides(trained.env_cfg, args.env)
     except (FileNotFoundError, ValueError, KeyError) as err:
         raise SystemExit(f"evaluate: {err}") from None
     fixed_h = planner.horizon if any(o.split("=", 1)[0].strip() == "horizon" for o in args.planner) else None
@@ -394,7 +397,7 @@ def main(argv=None) -> int:
 
     def run(method, terrain, horizon=None, record_steps=0, planner=planner):
         cfg = controller_config(method, planner, horizon, **guard)
-        env_cfg = eval_env_config(trained.env_cfg, terrain, args.num_envs, args.seconds, device, args.seed, args.start)
+        env_cfg = eval_env_config(base_env, terrain, args.num_envs, args.seconds, device, args.seed, args.start)
         stats, latency = run_method(trained, cfg, env_cfg, record_steps=record_steps, progress=progress)
         return stats, latency, cfg.planner.horizon if cfg.planner is not None else None
 
@@ -450,6 +453,7 @@ def main(argv=None) -> int:
         "seconds": args.seconds,
         "seed": args.seed,
         "start": args.start,
+        "env_overrides": args.env,
         "terrains": args.terrains,
         "methods": [m.name for m in args.methods],
         "horizon": args.horizon,

@@ -131,6 +131,19 @@ def test_exploded_state_resets_that_env_and_is_not_a_valid_transition(env4):
         SimConfig(max_state_speed=0.0)
 
 
+def test_head_contact_off_leaves_only_the_trunk_body_geoms_on_the_trunk(env4):
+    import dataclasses
+
+    from pepc_warp.envs.config import TerminationConfig
+
+    trunk_geoms = int((env4.geom_link.numpy() == env4.trunk_link).sum())
+    cfg = dataclasses.replace(env4.cfg, num_envs=1, termination=TerminationConfig(head_contact=False))
+    body_only = Go1Env(cfg)
+    assert trunk_geoms == 3 + len(go1.HEAD_SHAPES), "box, two cylinders and the head's geoms"
+    assert int((body_only.geom_link.numpy() == body_only.trunk_link).sum()) == 3
+    assert (body_only.geom_foot.numpy() >= 0).sum() == 4, "the feet are unchanged"
+
+
 def test_timeouts_are_flagged(env4):
     env4.reset()
     env4.episode_length_buf = torch.full((4,), env4.max_episode_length - 1)

@@ -72,7 +72,8 @@ def test_evaluate_writes_tables_and_plots_with_finite_numbers(tiny_models, tmp_p
     args = ["--checkpoint", str(tiny_models[1]), "--terrains", "flat", "--methods", "policy", "mpc:ours",
             "--num-envs", "2", "--seconds", "0.1", "--horizon", "2", "--prediction-steps", "4",
             "--horizons", "2", "3", "--root-force-weights", "0", "100", "--device", "cpu", "--no-progress",
-            "--start", "standing", "--out", str(out), *TINY_PLANNER]  # fmt: skip
+            "--start", "standing", "--env", "termination.head_contact=False", "--out", str(out),
+            *TINY_PLANNER]  # fmt: skip
     assert evaluate.main(args) == 0
     for name in ("README.md", "settings.json", "episodes.csv", "prediction_errors.csv", "prediction_errors.png",
                  "horizons.csv", "horizons.png", "root_force.csv", "root_force.png"):  # fmt: skip
@@ -98,6 +99,7 @@ def test_evaluate_writes_tables_and_plots_with_finite_numbers(tiny_models, tmp_p
     assert "Root-force penalty" in report
     settings = json.loads((out / "settings.json").read_text())
     assert settings["methods"] == ["policy", "mpc:ours"] and settings["start"] == "standing"
+    assert settings["env_overrides"] == ["termination.head_contact=False"]
     assert "starting standing at rest" in report
     # --replot redraws every plot from its CSV
     pngs = ("prediction_errors.png", "horizons.png", "root_force.png")
@@ -121,6 +123,13 @@ def test_evaluate_rejects_bad_methods(tiny_models, tmp_path, extra, message, cap
     with pytest.raises(SystemExit):
         evaluate.main(["--checkpoint", str(tiny_models[1]), "--out", str(tmp_path), *extra])
     assert message in capsys.readouterr().err
+
+
+def test_evaluate_rejects_an_unknown_env_override(tiny_models, tmp_path):
+    evaluate = load("scripts/evaluate.py")
+    argv = ["--checkpoint", str(tiny_models[1]), "--out", str(tmp_path), "--env", "termination.no_such_rule=1"]
+    with pytest.raises(SystemExit, match="no_such_rule"):
+        evaluate.main([*argv, "--device", "cpu"])
 
 
 def test_evaluate_rejects_a_checkpoint_without_the_variant(tmp_path, tiny_models):

@@ -36,11 +36,11 @@
       <geom class="collision" type="box" size="0.125 0.04 0.057" pos="0 0 0" quat="1 0 0 0"/>
       <geom class="collision" type="cylinder" size="0.058 0.125" pos="0 -0.04 0" quat="0.707107 0 0.707107 0"/>
       <geom class="collision" type="cylinder" size="0.058 0.125" pos="0 0.04 0" quat="0.707107 0 0.707107 0"/>
-      <geom class="collision" type="box" size="0.005 0.06 0.05" pos="0.25 0 0" quat="1 0 0 0"/>
-      <geom class="collision" type="capsule" size="0.009 0.035" pos="0.25 0.06 -0.01" quat="1 0 0 0"/>
-      <geom class="collision" type="capsule" size="0.009 0.035" pos="0.25 -0.06 -0.01" quat="1 0 0 0"/>
-      <geom class="collision" type="capsule" size="0.01 0.06" pos="0.25 0 -0.05" quat="0.707107 0.707107 0 0"/>
-      <geom class="collision" type="capsule" size="0.021 0.052" pos="0.255 0 0.0355" quat="0.707107 0.707107 0 0"/>
+      <geom name="head_face" class="collision" type="box" size="0.005 0.06 0.05" pos="0.25 0 0" quat="1 0 0 0"/>
+      <geom name="head_eye_left" class="collision" type="capsule" size="0.009 0.035" pos="0.25 0.06 -0.01" quat="1 0 0 0"/>
+      <geom name="head_eye_right" class="collision" type="capsule" size="0.009 0.035" pos="0.25 -0.06 -0.01" quat="1 0 0 0"/>
+      <geom name="head_chin" class="collision" type="capsule" size="0.01 0.06" pos="0.25 0 -0.05" quat="0.707107 0.707107 0 0"/>
+      <geom name="head_top" class="collision" type="capsule" size="0.021 0.052" pos="0.255 0 0.0355" quat="0.707107 0.707107 0 0"/>
       <body name="FL_hip" pos="0.1881 0.04675 0" quat="1 0 0 0">
         <joint name="FL_hip_joint" class="hip" type="hinge" axis="1 0 0" range="-0.863 0.863"/>
         <inertial pos="-0.004917 -0.007626 -8.9e-05" quat="0.482891 0.495027 0.514169 0.507341" mass="0.68" diaginertia="0.000734 0.000468 0.000399"/>

@@ -225,6 +225,10 @@ class TerminationConfig:
 
     trunk_contact: bool = True
     """End on any trunk contact with the ground."""
+    head_contact: bool = True
+    """Count the head's geoms (:data:`~pepc_warp.robots.go1.HEAD_SHAPES`) as trunk contact. False
+    ends episodes only on the trunk's box and cylinders (legged_gym's Go1 base link has no head
+    geoms): a chin that brushes a stair edge is then not a fall."""
     max_tilt_cos: float = 0.5
     """End when the base z axis tilts so far that ``-projected_gravity_z`` < this (60 degrees)."""
     min_base_height: float = 0.12

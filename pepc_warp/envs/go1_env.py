@@ -195,6 +195,7 @@ class Go1Env:
         body_labels = [b.rsplit("/", 1)[-1] for b in self.model.body_label[: self.bodies_per_world]]
         geom_link = np.full(len(geom_body), -1, dtype=np.int32)
         geom_foot = np.full(len(geom_body), -1, dtype=np.int32)
+        heads = 0
         for g, b in enumerate(geom_body):
             if b > 0 and body_to_newton[b] >= 0:
                 geom_link[g] = int(body_to_newton[b]) % self.bodies_per_world
@@ -204,8 +205,13 @@ class Go1Env:
                 if name in go1.FOOT_SHAPES:  # feet sit on the calf bodies but are not calf collisions
                     geom_foot[g] = go1.FOOT_SHAPES.index(name)
                     geom_link[g] = -1
+                elif name in go1.HEAD_SHAPES and not self.cfg.termination.head_contact:
+                    geom_link[g] = -1  # the head's contacts end nothing
+                    heads += 1
         if sorted(geom_foot[geom_foot >= 0].tolist()) != [0, 1, 2, 3]:
             raise ValueError(f"robot model must have foot collision shapes named {go1.FOOT_SHAPES}")
+        if not self.cfg.termination.head_contact and heads == 0:
+            raise ValueError(f"termination.head_contact=False needs head collision shapes named {go1.HEAD_SHAPES}")
         self.geom_link = wp.array(geom_link, dtype=int, device=self.device)
         self.geom_foot = wp.array(geom_foot, dtype=int, device=self.device)
         self.link_names = tuple(body_labels)

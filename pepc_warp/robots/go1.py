@@ -67,6 +67,10 @@ NOMINAL_BASE_HEIGHT = 0.30
 TRUNK_BODY = "trunk"
 """Name of the floating base body."""
 
+HEAD_SHAPES = ("head_face", "head_eye_left", "head_eye_right", "head_chin", "head_top")
+"""The head's collision geoms on the trunk body, 25 cm ahead of its centre (Menagerie's Go1: a face
+box, two eye capsules, a chin capsule 5 cm below the trunk's axis and a top capsule)."""
+
 PENALIZED_CONTACT_BODIES = (
     "FL_thigh",
     "FR_thigh",
