@@ -365,7 +365,7 @@ def main(argv=None) -> int:
     import torch
 
     from pepc_warp.config import apply_overrides
-    from pepc_warp.deploy import DEPLOY_PLANNER, TICK_BUDGET_S, check_variant
+    from pepc_warp.deploy import DEPLOY_PLANNER, TICK_BUDGET_S, check_variant, deploy_planner
     from pepc_warp.evaluation import controller_config, eval_env_config, prediction_errors, run_method
     from pepc_warp.models import set_finite_checks
     from pepc_warp.training.shipped import SHIPPED_DIR, load_trained
@@ -384,7 +384,10 @@ def main(argv=None) -> int:
         for m in args.methods:
             if m.mode == "mpc":
                 check_variant(trained, m.variant)
-        planner = apply_overrides(DEPLOY_PLANNER, args.planner)
+        planner = apply_overrides(DEPLOY_PLANNER, args.planner)  # the overrides checked once, here
+        planners = {
+            m: apply_overrides(deploy_planner(m.variant), args.planner) for m in args.methods if m.mode == "mpc"
+        }
         base_env = apply_overrides(trained.env_cfg, args.env)
     except (FileNotFoundError, ValueError, KeyError) as err:
         raise SystemExit(f"evaluate: {err}") from None
@@ -395,7 +398,9 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
 
-    def run(method, terrain, horizon=None, record_steps=0, planner=planner):
+    def run(method, terrain, horizon=None, record_steps=0, planner=None):
+        if planner is None and method.mode == "mpc":
+            planner = planners[method]  # the variant's deployment planner with the --planner overrides
         cfg = controller_config(method, planner, horizon, **guard)
         env_cfg = eval_env_config(base_env, terrain, args.num_envs, args.seconds, device, args.seed, args.start)
         stats, latency = run_method(trained, cfg, env_cfg, record_steps=record_steps, progress=progress)
@@ -431,7 +436,7 @@ def main(argv=None) -> int:
     for method in inverse if args.root_force_weights else ():
         for lam in sorted(set(args.root_force_weights)):
             stats, latency, h = run(method, args.horizons_terrain, fixed_h,
-                                    planner=dataclasses.replace(planner, root_force_weight=lam))  # fmt: skip
+                                    planner=dataclasses.replace(planners[method], root_force_weight=lam))  # fmt: skip
             row = episode_row(args.horizons_terrain, method, h, stats, latency)
             root_force.append({"root_force_weight": lam, **row})
             write_csv(args.out / "root_force.csv", root_force)
@@ -460,7 +465,8 @@ def main(argv=None) -> int:
         "horizons": args.horizons,
         "horizons_terrain": args.horizons_terrain,
         "root_force_weights": args.root_force_weights,
-        "planner": dataclasses.asdict(planner),
+        "planner_overrides": args.planner,
+        "planners": {m.name: dataclasses.asdict(cfg) for m, cfg in planners.items()},
         "planner_horizon": fixed_h if fixed_h is not None else "per variant (pepc_warp.deploy.EVAL_HORIZONS)",
         "budget_ms": 1e3 * budget,
         "on_miss": "the policy's action" if args.fallback_on_miss else "the planner's action, counted",

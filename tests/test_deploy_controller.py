@@ -274,3 +274,33 @@ def test_onnx_controller_runs_without_the_training_code(onnx_dir):
         "assert not loaded, loaded\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_deploy_planner_per_variant():
+    from pepc_warp.deploy import DEPLOY_PLANNER, EVAL_HORIZONS, INVERSE_SIGMA_RL, deploy_planner, planner_config
+    from pepc_warp.models.variants import VARIANTS
+
+    assert INVERSE_SIGMA_RL == pytest.approx(DEPLOY_PLANNER.sigma_rl * go1.ACTION_SCALE)
+    for v in VARIANT_NAMES:
+        cfg = deploy_planner(v)
+        assert cfg.horizon == EVAL_HORIZONS[v] and cfg.first_action == "given"
+        inverse = VARIANTS[v].planner == "inverse"
+        assert cfg.sigma_rl == (INVERSE_SIGMA_RL if inverse else DEPLOY_PLANNER.sigma_rl), v
+        assert planner_config(v) == cfg, "the controller's default is the deployment planner"
+    assert planner_config("ours", horizon=4).horizon == 4
+    with pytest.raises(ValueError, match="unknown dynamics variant"):
+        deploy_planner("nope")
+
+
+def test_play_builds_the_deployment_planner_with_overrides():
+    import argparse
+
+    from pepc_warp.cli.play import controller_config
+    from pepc_warp.deploy import deploy_planner
+
+    from _scripts import ROOT  # noqa: F401  (benchmarks on sys.path, as the other script tests)
+
+    trained = argparse.Namespace(dreamer=None, train_cfg=None)
+    args = argparse.Namespace(controller="mpc", dynamics="ours", planner=["samples=64"], horizon=None, budget_ms=None)
+    cfg = controller_config(trained, args)
+    assert cfg.planner == dataclasses.replace(deploy_planner("ours"), samples=64)

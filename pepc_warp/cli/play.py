@@ -77,11 +77,10 @@ def play_env_config(trained_cfg, args, device: str):
 def controller_config(trained, args):
     """The controller's settings from the command line (mode, variant, planner, budget)."""
     from pepc_warp.config import apply_overrides
-    from pepc_warp.deploy import TICK_BUDGET_S, ControllerConfig, planner_config
-    from pepc_warp.planning import PlannerConfig
+    from pepc_warp.deploy import TICK_BUDGET_S, ControllerConfig, deploy_planner, planner_config
 
     variant = args.dynamics or (trained.train_cfg.dreamer.dynamics if trained.dreamer is not None else "ours")
-    base = apply_overrides(PlannerConfig(), args.planner)
+    base = apply_overrides(deploy_planner(variant), args.planner)
     horizon = args.horizon if args.horizon is not None else (base.horizon if _sets(args.planner, "horizon") else None)
     budget = TICK_BUDGET_S if args.budget_ms is None else args.budget_ms / 1e3
     return ControllerConfig(mode=args.controller, variant=variant, planner=planner_config(variant, base, horizon),

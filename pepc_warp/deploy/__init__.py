@@ -1,7 +1,16 @@
 """Deployment: a controller that turns one proprioceptive observation per 50 Hz tick into joint
 actions, by the expert policy or by MPC with any dynamics variant, for a batch of robots."""
 
-from ._config import DEPLOY_PLANNER, EVAL_HORIZONS, MODES, TICK_BUDGET_S, ControllerConfig, planner_config
+from ._config import (
+    DEPLOY_PLANNER,
+    EVAL_HORIZONS,
+    INVERSE_SIGMA_RL,
+    MODES,
+    TICK_BUDGET_S,
+    ControllerConfig,
+    deploy_planner,
+    planner_config,
+)
 from ._controller import Controller
 from ._env import env_policy
 from ._history import ObservationHistory
@@ -15,6 +24,7 @@ from ._torch_cem import TorchForwardPlanner
 
 __all__ = [
     "DEPLOY_PLANNER",
+    "INVERSE_SIGMA_RL",
     "EVAL_HORIZONS",
     "MODES",
     "ONNX_DEPLOY_FILE",
@@ -29,6 +39,7 @@ __all__ = [
     "TorchForwardPlanner",
     "TorchModels",
     "VariantPlanner",
+    "deploy_planner",
     "check_variant",
     "env_policy",
     "make_planner",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from pepc_warp.models.variants import VARIANT_NAMES
+from pepc_warp.models.variants import VARIANT_NAMES, VARIANTS
 from pepc_warp.planning import PlannerConfig
 from pepc_warp.robots import go1
 
@@ -29,6 +29,13 @@ from the expert actor's action of the tick instead of the Dreamer policy head's 
 ``first_action="dreamer"``); seeded so, MPC kept the policy's reward where the head's seed lost
 about half of it (measured: docs/results.md)."""
 
+INVERSE_SIGMA_RL = 0.05 * go1.ACTION_SCALE
+"""The inverse planner's sample std around the RL rollout [rad, m] in deployment: the forward
+planner's spread of joint targets (``sigma_rl`` = 0.05 action units times the action scale) in the
+joint angles the inverse planner samples. At 0.05 rad, each sampled angle moves the finite-difference
+accelerations, and so the applied torques, far more than the forward planner's samples move its
+actions, and MPC with ``ours`` lost a fifth of the policy's reward (measured: docs/results.md)."""
+
 TICK_BUDGET_S = go1.CONTROL_DT
 """The 50 Hz control tick [s]: a control step that takes longer misses its tick."""
 
@@ -43,8 +50,9 @@ class ControllerConfig:
     variant: str = "ours"
     """Dynamics variant the planner uses (:data:`~pepc_warp.models.VARIANT_NAMES`; mpc mode)."""
     planner: PlannerConfig | None = None
-    """Planner settings; None: :data:`DEPLOY_PLANNER` with the variant's :data:`EVAL_HORIZONS`
-    horizon. The PD gains are always taken from the Dreamer's actuator model."""
+    """Planner settings; None: :func:`deploy_planner` (:data:`DEPLOY_PLANNER` with the variant's
+    :data:`EVAL_HORIZONS` horizon and, for the inverse planners, :data:`INVERSE_SIGMA_RL`). The PD
+    gains are always taken from the Dreamer's actuator model."""
     budget_s: float = TICK_BUDGET_S
     """Latency budget of one tick [s]; a tick over it returns the policy's actions instead."""
     fallback_on_miss: bool = True
@@ -62,10 +70,19 @@ class ControllerConfig:
             raise ValueError(f"budget_s must be > 0, got {self.budget_s}")
 
 
+def deploy_planner(variant: str) -> PlannerConfig:
+    """The controller's planner for ``variant``: :data:`DEPLOY_PLANNER` at the variant's evaluation
+    horizon, with :data:`INVERSE_SIGMA_RL` for the inverse planners (``ours``, ``lnn_inverse``)."""
+    if variant not in EVAL_HORIZONS:
+        raise ValueError(f"unknown dynamics variant {variant!r}; valid names: {', '.join(EVAL_HORIZONS)}")
+    cfg = dataclasses.replace(DEPLOY_PLANNER, horizon=EVAL_HORIZONS[variant])
+    return dataclasses.replace(cfg, sigma_rl=INVERSE_SIGMA_RL) if VARIANTS[variant].planner == "inverse" else cfg
+
+
 def planner_config(variant: str, base: PlannerConfig | None = None, horizon: int | None = None) -> PlannerConfig:
-    """``base`` (default :data:`DEPLOY_PLANNER`) with the variant's evaluation horizon, or ``horizon``
+    """``base`` (default :func:`deploy_planner`) with the variant's evaluation horizon, or ``horizon``
     if given."""
     if variant not in EVAL_HORIZONS:
         raise ValueError(f"unknown dynamics variant {variant!r}; valid names: {', '.join(EVAL_HORIZONS)}")
-    base = DEPLOY_PLANNER if base is None else base
+    base = deploy_planner(variant) if base is None else base
     return dataclasses.replace(base, horizon=EVAL_HORIZONS[variant] if horizon is None else int(horizon))
