@@ -53,7 +53,17 @@ def time_calls(fn, history, warmup: int, repeats: int, cuda: bool) -> float:
 
 
 def main(argv=None) -> int:
-    args = parse_args(argv)
+    from pepc_warp.models import set_finite_checks
+    from pepc_warp.models._checks import finite_checks_enabled
+
+    checks = finite_checks_enabled()
+    try:
+        return run(parse_args(argv))
+    finally:
+        set_finite_checks(checks)  # a caller's (a test's) setting is left as it was
+
+
+def run(args) -> int:
     from pepc_warp.models import set_finite_checks
     from pepc_warp.models.graphed import GraphedActorInputs
     from pepc_warp.training.shipped import load_trained

@@ -19,6 +19,9 @@ def test_cpu_run_writes_eager_rows(tiny_models, tmp_path, capsys):
     assert [int(r["robots"]) for r in rows] == [1, 3]
     assert all(float(r["eager_ms"]) > 0 for r in rows)
     assert "=== actor inputs" in capsys.readouterr().out
+    from pepc_warp.models._checks import finite_checks_enabled
+
+    assert finite_checks_enabled(), "the benchmark turns the finiteness checks off for its own run only"
 
 
 def test_rejects_zero_robots(tmp_path):

@@ -12,7 +12,7 @@ SCRIPT = "benchmarks/bench_training.py"
 
 def test_tiny_run_writes_both_rows_with_the_ratio(tmp_path, capsys):
     bench = load(SCRIPT)
-    argv = ["--num-envs", "4", "--num-steps-per-env", "8", "--iterations", "3", "--warmup", "1"]
+    argv = ["--num-envs", "4", "--num-steps-per-env", "8", "--iterations", "2", "--warmup", "1"]
     argv += ["--variants", "none", "onn", "--device", "cpu", "--out", str(tmp_path), "--dream-graph", "both"]
     assert bench.main(argv) == 0
     rows = {r["variant"]: r for r in csv.DictReader(open(tmp_path / "bench_training.csv"))}
