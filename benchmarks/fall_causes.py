@@ -25,6 +25,8 @@ import _bootstrap  # noqa: F401  (pepc_warp from a source tree where it is not i
 import numpy as np
 import torch
 
+from pepc_warp.robots import go1
+
 GEOM_TYPES = {2: "sphere", 3: "capsule", 5: "cylinder", 6: "box"}
 """MuJoCo geom type ids of the Go1's collision primitives."""
 
@@ -50,31 +52,39 @@ def parse_args(argv=None):
 
 
 def trunk_geom_names(env) -> dict[int, str]:
-    """MuJoCo geom id -> a readable name (type and position in the trunk frame) of each trunk geom."""
+    """MuJoCo geom id -> the name of each trunk geom: its shape label where it has one (the head's,
+    :data:`~pepc_warp.robots.go1.HEAD_SHAPES`), else its type and position in the trunk frame."""
     m = env.solver.mjw_model
     body = m.geom_bodyid.numpy()
     to_newton = env.solver.mjc_body_to_newton.numpy()[0]
-    kinds, size, pos = m.geom_type.numpy(), m.geom_size.numpy(), m.geom_pos.numpy()
-    size, pos = size.reshape(-1, size.shape[-2], 3)[0], pos.reshape(-1, pos.shape[-2], 3)[0]
+    to_shape = env.solver.mjc_geom_to_newton_shape.numpy()[0]
+    kinds, pos = m.geom_type.numpy(), m.geom_pos.numpy()
+    pos = pos.reshape(-1, pos.shape[-2], 3)[0]
     names = {}
     for g, b in enumerate(body):
         if b > 0 and to_newton[b] >= 0 and int(to_newton[b]) % env.bodies_per_world == env.trunk_link:
+            label = env.model.shape_label[int(to_shape[g])].rsplit("/", 1)[-1] if to_shape[g] >= 0 else ""
             x, _, zc = (float(v) for v in pos[g])
-            names[g] = f"{GEOM_TYPES.get(int(kinds[g]), int(kinds[g]))} at x={x:+.3f} z={zc:+.3f}"
+            names[g] = (
+                label
+                if label in go1.HEAD_SHAPES
+                else f"{GEOM_TYPES.get(int(kinds[g]), int(kinds[g]))} at x={x:+.3f} z={zc:+.3f}"
+            )
     return names
 
 
 def causes(z_end: torch.Tensor, ground: torch.Tensor, touching: set[str], termination) -> list[str]:
     """The termination rules that a robot's end state ``z_end`` (36,) meets: ``tilt``, ``low_base``
-    and ``trunk_contact`` (when ``touching`` names trunk geoms); ``other`` when none does (a
-    non-finite or exploded state, or a contact in an earlier substep than the one read)."""
+    and ``trunk_contact`` (when ``touching`` names trunk geoms that end episodes: the head's only
+    with ``termination.head_contact``); ``other`` when none does (a non-finite or exploded state)."""
     out = []
     roll, pitch = float(z_end[3]), float(z_end[4])
     if math.cos(roll) * math.cos(pitch) < termination.max_tilt_cos:
         out.append("tilt")
     if float(z_end[2]) - float(ground) < termination.min_base_height:
         out.append("low_base")
-    if touching and termination.trunk_contact:
+    ending = touching if termination.head_contact else touching - set(go1.HEAD_SHAPES)
+    if ending and termination.trunk_contact:
         out.append("trunk_contact")
     return out or ["other"]
 

@@ -25,7 +25,10 @@ def test_causes_name_each_rule():
     assert causes(state(), 0.0, set(), rules) == ["other"]
     assert causes(state(roll=1.2), 0.0, set(), rules) == ["tilt"]
     assert causes(state(height=0.25), 0.16, set(), rules) == ["low_base"], "height is over the ground under the base"
-    assert causes(state(height=-0.7), -1.0, {"capsule at x=+0.250 z=-0.050"}, rules) == ["trunk_contact"]
+    assert causes(state(height=-0.7), -1.0, {"head_chin"}, rules) == ["trunk_contact"]
+    body_only = TerminationConfig(head_contact=False)
+    assert causes(state(height=-0.7), -1.0, {"head_chin"}, body_only) == ["other"], "the chin ends nothing then"
+    assert causes(state(height=-0.7), -1.0, {"head_chin", "box at x=+0.000 z=+0.000"}, body_only) == ["trunk_contact"]
     assert causes(state(0.05, pitch=1.3), 0.0, {"box"}, rules) == ["tilt", "low_base", "trunk_contact"]
 
 
