@@ -105,7 +105,7 @@ def main(argv=None) -> int:
                 print(f"[bench_training] {variant} failed; going on with the others", flush=True)
                 continue
             (run,) = Path(tmp).iterdir()
-            name = variant if graph or variant == "none" else f"{variant} (eager dream)"
+            name = variant if graph else f"{variant} (eager dream)"  # plain PPO always runs with graph=True
             rows.append({"variant": name, "num_envs": args.num_envs, **medians(run, args.warmup)})
         if rows:
             keys = write_csv(rows, args.out / "bench_training.csv")  # after every variant: a cut-off run keeps its rows

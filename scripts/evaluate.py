@@ -384,7 +384,7 @@ def main(argv=None) -> int:
         for m in args.methods:
             if m.mode == "mpc":
                 check_variant(trained, m.variant)
-        planner = apply_overrides(DEPLOY_PLANNER, args.planner)  # the overrides checked once, here
+        planner = apply_overrides(DEPLOY_PLANNER, args.planner)  # checked without an MPC method too; fixed_h reads it
         planners = {
             m: apply_overrides(deploy_planner(m.variant), args.planner) for m in args.methods if m.mode == "mpc"
         }

@@ -131,6 +131,5 @@ class TerrainCurriculum:
         self.levels = levels.clone()
         self.types = torch.as_tensor(state["types"], device=self.device, dtype=torch.long).clone()
         if "generator" in state:
-            self._generator.set_state(
-                torch.as_tensor(state["generator"]).cpu()
-            )  # a ByteTensor on the CPU, wherever it was loaded
+            # set_state takes a CPU ByteTensor, wherever map_location put the checkpoint's
+            self._generator.set_state(torch.as_tensor(state["generator"]).cpu())
