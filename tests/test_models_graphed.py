@@ -3,9 +3,13 @@ recaptured when a parameter is replaced."""
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
+from pepc_warp.models._checks import finite_checks_enabled, set_finite_checks
 from pepc_warp.models.dreamer import actor_inputs
 from pepc_warp.models.graphed import GraphedActorInputs
 from pepc_warp.training.shipped import load_trained
@@ -45,6 +49,40 @@ def test_pointers_change_only_when_a_tensor_is_replaced(trained):
         assert inputs.tensor_pointers() != before
     finally:
         param.data = old
+
+
+class HostTensorSpy(TorchDispatchMode):
+    """Records every op that reads a CPU tensor (a host-to-device copy, once the models live elsewhere)."""
+
+    def __init__(self):
+        super().__init__()
+        self.ops: list[str] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        leaves = torch.utils._pytree.tree_leaves((args, kwargs))
+        if any(isinstance(a, torch.Tensor) and a.device.type == "cpu" for a in leaves):
+            self.ops.append(str(func))
+        return func(*args, **kwargs)
+
+
+def test_actor_inputs_make_no_host_copy_once_the_models_are_moved(trained):
+    """A CUDA graph capture fails on any host-to-device copy: on the meta device (shapes only), the
+    encoder and the dream must read no CPU tensor after the first call."""
+    encoder, dreamer = copy.deepcopy(trained.encoder).to("meta"), copy.deepcopy(trained.dreamer).to("meta")
+    horizon = trained.train_cfg.dreamer.horizon
+    history = torch.empty(3, encoder.net.in_dim, device="meta")
+    checks = finite_checks_enabled()
+    set_finite_checks(False)  # as during a capture (the check reads a value back)
+    try:
+        actor_inputs(encoder, dreamer, history, horizon)  # constants may be moved once, before a capture
+        spy = HostTensorSpy()
+        with spy:
+            z_hat, dream = actor_inputs(encoder, dreamer, history, horizon)
+    finally:
+        set_finite_checks(checks)
+    assert spy.ops == []
+    assert z_hat.shape == (3, 36) and dream.shape == (3, horizon * 36)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")

@@ -56,14 +56,23 @@ class PDTorqueModel:
         self.nq = int(nq)
         if not 0 < self.nu <= self.nq:
             raise ValueError(f"need 0 < joints ({self.nu}) <= nq ({self.nq})")
+        self._constants: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, torch.Tensor]] = {}
+        """``(q0, limit)`` per device and dtype: copied once, so that a call makes no host-to-device
+        copy (which a CUDA graph capture forbids)."""
+
+    def constants_like(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The default joint positions and torque limits on ``z``'s device, in its dtype."""
+        key = (z.device, z.dtype)
+        if key not in self._constants:
+            self._constants[key] = (self.default_joint_pos.to(z), self.torque_limit.to(z))
+        return self._constants[key]
 
     def __call__(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         check_input(z, "z", 2 * self.nq)
         check_input(a, "a", self.nu)
         q_j = z[..., self.nq - self.nu : self.nq]
         qd_j = z[..., 2 * self.nq - self.nu :]
-        q0 = self.default_joint_pos.to(z)
-        lim = self.torque_limit.to(z)
+        q0, lim = self.constants_like(z)
         u = self.kp * (q0 + self.action_scale * a - q_j) - self.kd * qd_j
         return torch.maximum(torch.minimum(u, lim), -lim)
 
