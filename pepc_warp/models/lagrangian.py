@@ -72,6 +72,15 @@ class LagrangianConfig:
     force_reg: float = 0.0
     """Weight of a penalty on the scaled external force ``H``, ``mean((H / tau scale)^2)``, added to
     either loss: it makes the model explain what it can through ``M`` and ``V`` (0: off)."""
+    total_mass: float | None = None
+    """The system's known total mass [kg], for the mass prior (Go1: ``go1.TOTAL_MASS``)."""
+    mass_prior_weight: float = 0.0
+    """Weight of the mass prior added to either loss: the mean squared relative deviation of the
+    translational block of M from ``total_mass * I`` (exact for world-frame base coordinates, where
+    that block is the total mass whatever the joints do). It fixes the scale of the unactuated rows,
+    which the inverse loss alone leaves free (0: off)."""
+    translational: int = 3
+    """Leading coordinates of ``q`` that are the base's world-frame position (the prior's block)."""
 
     def __post_init__(self) -> None:
         if self.mass not in MASS_STRUCTURES:
@@ -82,6 +91,14 @@ class LagrangianConfig:
             raise ValueError(f"need nq > 0 and 0 <= nu <= nq, got nq={self.nq}, nu={self.nu}")
         if self.eps <= 0 or self.dt <= 0:
             raise ValueError(f"eps and dt must be positive, got eps={self.eps}, dt={self.dt}")
+        if not 0.0 <= self.mass_prior_weight < math.inf:
+            raise ValueError(f"mass_prior_weight must be finite and >= 0, got {self.mass_prior_weight}")
+        if self.mass_prior_weight > 0.0:
+            if self.total_mass is None or not 0.0 < self.total_mass < math.inf:
+                raise ValueError(f"a mass_prior_weight needs a finite total_mass > 0 [kg], got {self.total_mass}")
+            if not 0 < self.translational <= self.nq - self.nu:
+                raise ValueError(f"the mass prior's translational block must be 1..{self.nq - self.nu} unactuated "
+                                 f"coordinates, got {self.translational}")  # fmt: skip
 
 
 def positions_to_rates(
@@ -277,14 +294,31 @@ class LagrangianDynamics(nn.Module):
         """``qddot = (qdot_next - qdot) / dt``, the acceleration eq. 3 implies for a transition."""
         return (z_next[..., self.nq :] - z[..., self.nq :]) / self.cfg.dt
 
+    def mass_prior(self, q: torch.Tensor) -> torch.Tensor:
+        """Per-sample mass prior, ``mean_ij ((M_ij(q) - total_mass delta_ij) / total_mass)^2`` over the
+        translational block (its diagonal for diagonal M), shape (N,)."""
+        if self.cfg.total_mass is None:
+            raise ValueError("mass_prior needs LagrangianConfig.total_mass")
+        check_input(q, "q", self.nq)
+        lead, (qf,) = self._flatten(q)
+        mass, _, _, _ = self._mass_parts(qf, None)
+        t, m = self.cfg.translational, float(self.cfg.total_mass)
+        if self.cfg.mass == "diagonal":
+            dev = mass[:, :t] / m - 1.0
+        else:
+            block = self._dense(mass)[:, :t, :t] / m
+            dev = (block - torch.eye(t, dtype=block.dtype, device=block.device)).flatten(1)
+        return dev.pow(2).mean(-1).reshape(lead)
+
     # ------------------------------------------------------------------ training
     def loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Training loss on a batch (keys ``z``, ``torques``, ``z_next``, optional ``dones``).
 
         ``objective="forward"``: scaled MSE of ``step(z, u)`` against ``z_next``.
         ``objective="inverse"``: scaled MSE of the joint part of ``inverse`` against the torques plus
-        ``root_weight`` times the scaled squared root force. ``"both"``: the sum. Done transitions
-        are masked out.
+        ``root_weight`` times the scaled squared root force. ``"both"``: the sum. The force
+        regulariser and the mass prior are added where their weights are > 0. Done transitions are
+        masked out.
         """
         require_keys(batch, ("z", "torques", "z_next"), type(self).__name__ + ".loss")
         z, u, z_next, dones = batch["z"], batch["torques"], batch["z_next"], batch.get("dones")
@@ -305,6 +339,8 @@ class LagrangianDynamics(nn.Module):
         if self.cfg.force_reg > 0:
             scale = torch.cat([self.root_scale, self.torque_scale])
             per = per + self.cfg.force_reg * (H.reshape(per.shape + H.shape[-1:]) / scale).pow(2).mean(-1)
+        if self.cfg.mass_prior_weight > 0:
+            per = per + self.cfg.mass_prior_weight * self.mass_prior(z[..., : self.nq])
         return masked_mean(per, dones)
 
     @torch.no_grad()

@@ -9,6 +9,8 @@ with the right M, V, H therefore reproduces the transitions exactly.
   ``M = diag(I0 + m r^2, m)`` (configuration-dependent but diagonal, so both mass structures are
   well specified), ``V = m g r sin(theta)``, viscous joint friction ``H = -b qdot``.
 * :class:`TwoLinkArm`: the classic planar 2-link arm with a coupled (non-diagonal) mass matrix.
+* :class:`CartPendulum`: a pendulum driven at its pivot on a free, unactuated cart, ``q = (x,
+  theta)``: underactuated like the Go1's floating base, with ``M_xx`` the total mass.
 """
 
 from __future__ import annotations
@@ -135,7 +137,69 @@ class TwoLinkArm:
         return self.gravity_force(z[..., : self.nq]) + rng.uniform(-2.0, 2.0, size=(*z.shape[:-1], self.nu))
 
 
-SYSTEMS = {"polar_arm": PolarArm, "two_link_arm": TwoLinkArm}
+@dataclass(frozen=True)
+class CartPendulum:
+    """A pendulum (mass ``mass`` at ``length``, inertia ``inertia`` about its centre of mass) on a cart
+    that slides freely on a horizontal rail. Only the pivot is driven (``u`` acts on theta, the angle
+    from hanging down); the cart moves by the reaction, as the Go1's base does. ``M = [[m_c + m,
+    m l cos theta], [m l cos theta, m l^2 + I]]``, so ``M_xx`` is the total mass."""
+
+    cart_mass: float = 1.0
+    """m_c [kg]."""
+    mass: float = 0.5
+    """m, the pendulum's mass [kg]."""
+    length: float = 0.5
+    """l, pivot to the pendulum's centre of mass [m]."""
+    inertia: float = 0.01
+    """I, the pendulum's inertia about its centre of mass [kg m^2]."""
+    gravity: float = 9.81
+    damping: tuple[float, float] = (0.1, 0.05)
+    """Viscous friction of the rail and the pivot."""
+    dt: float = 0.02
+    nq: int = 2
+    nu: int = 1
+
+    @property
+    def total_mass(self) -> float:
+        return self.cart_mass + self.mass
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        ml_cos = self.mass * self.length * np.cos(q[..., 1])
+        m = np.empty((*q.shape[:-1], 2, 2))
+        m[..., 0, 0] = self.total_mass
+        m[..., 0, 1] = m[..., 1, 0] = ml_cos
+        m[..., 1, 1] = self.mass * self.length**2 + self.inertia
+        return m
+
+    def coriolis(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+        """``c = C(q, qdot) qdot = (-m l sin(theta) thetadot^2, 0)``."""
+        c0 = -self.mass * self.length * np.sin(q[..., 1]) * qdot[..., 1] ** 2
+        return np.stack([c0, np.zeros_like(c0)], -1)
+
+    def gravity_force(self, q: np.ndarray) -> np.ndarray:
+        g1 = self.mass * self.gravity * self.length * np.sin(q[..., 1])
+        return np.stack([np.zeros_like(g1), g1], -1)
+
+    external_force = PolarArm.external_force
+    inverse = PolarArm.inverse
+    step = PolarArm.step
+
+    def actuation(self, u: np.ndarray) -> np.ndarray:
+        """``B u``: the pivot torque on theta, nothing on the cart."""
+        return np.concatenate([np.zeros_like(u), u], -1)
+
+    def accel(self, q: np.ndarray, qdot: np.ndarray, u: np.ndarray) -> np.ndarray:
+        rhs = self.actuation(u) + self.external_force(q, qdot) - self.coriolis(q, qdot) - self.gravity_force(q)
+        return np.linalg.solve(self.mass_matrix(q), rhs[..., None])[..., 0]
+
+    def sample_states(self, rng: np.random.Generator, n: int, spread: float = 1.0) -> np.ndarray:
+        return _uniform_box(rng, n, [-1.0, -np.pi, -1.0, -3.0], [1.0, np.pi, 1.0, 3.0], spread)
+
+    def sample_torques(self, rng: np.random.Generator, z: np.ndarray) -> np.ndarray:
+        return rng.uniform(-2.0, 2.0, size=(*z.shape[:-1], self.nu))
+
+
+SYSTEMS = {"polar_arm": PolarArm, "two_link_arm": TwoLinkArm, "cart_pendulum": CartPendulum}
 
 
 def simulate_episodes(system, n_episodes: int, steps: int, seed: int = 0, spread: float = 1.0) -> dict[str, np.ndarray]:
