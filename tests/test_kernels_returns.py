@@ -173,3 +173,147 @@ def test_feature_returns_torque_limit_penalty(dtype):
     for bad in ({"root_penalty": "abs"}, {"root_limit": 0.0}, {"root_weight": float("nan")}):
         with pytest.raises(ValueError, match="ReturnTerms"):
             ReturnTerms(h, gamma, **bad)
+
+
+# ------------------------------------------------------------------------------------------
+# The command-tracking reward (ReturnTerms.tracking) against the reference on fresh inputs.
+
+
+def tracking_cfg(lin: float, ang: float, sigma: float):
+    from pepc_warp.planning import PlannerConfig
+
+    return PlannerConfig(tracking_lin_weight=lin, tracking_ang_weight=ang, tracking_sigma=sigma)
+
+
+def walking_trajectories(rng, b, s, h, dt):
+    """Joint-space trajectories whose base moves at velocities near the commands' range, with yaws
+    all round: q0 (B, 18) and q_{1:H} (B, S, H, 18)."""
+    q0 = rng.standard_normal((b, 18)).astype(np.float32)
+    q0[:, 5] = rng.uniform(-np.pi, np.pi, b)
+    rates = rng.uniform(-1.5, 1.5, (b, s, h, 18))
+    samples = q0[:, None, None, :] + dt * np.cumsum(rates, axis=2)
+    return q0, samples.astype(np.float32)
+
+
+def test_feature_returns_add_the_tracking_reward_of_each_step_end():
+    """With tracking weights the returns gain ``sum_k gamma^k r_track(z_{k+1})`` of the sampled
+    trajectories (the reference's, on the env's legged_gym terms), on fresh inputs; the weights 0
+    give the returns without the term bit for bit."""
+    from pepc_warp.planning import reference as ref
+
+    rng = np.random.default_rng()
+    b, s, h, wr, wv, dt = 3, 5, 4, 40, 24, 0.02
+    p = h * b * s
+    torch.manual_seed(int(rng.integers(1 << 30)))
+    reward_net = mlp_weights_from_torch(MLP(48, 1, [wr]), DEV)
+    value_net = mlp_weights_from_torch(MLP(36, 1, [wv]), DEV)
+    feat_r = rng.uniform(-1, 1, (p, wr)).astype(np.float32)
+    feat_v = rng.uniform(-1, 1, (b * s, wv)).astype(np.float32)
+    tau = (3.0 * rng.standard_normal((p, 18))).astype(np.float32)
+    q0, samples = walking_trajectories(rng, b, s, h, dt)
+    command = rng.uniform(-1.0, 1.0, (b, 3)).astype(np.float32)
+    lin, ang, sigma = float(rng.uniform(0.5, 2.0)), float(rng.uniform(0.5, 2.0)), float(rng.uniform(0.2, 1.0))
+    gamma, lam = 0.95, 0.3
+    sampled = returns.SampledTrajectories(warr(samples), warr(q0), warr(command), dt)
+    ret = wp.zeros((b, s), dtype=float, device=DEV)
+
+    def run(tracking, given=sampled):
+        terms = ReturnTerms(h, gamma, lam, tracking=tracking)
+        returns.feature_returns(warr(feat_r), reward_net, warr(feat_v), value_net, warr(tau), terms, ret,
+                                sampled=given)  # fmt: skip
+        return ret.numpy().astype(np.float64).copy()
+
+    plain = run(None, None)
+    tracked = run(returns.TrackingWeights(lin, ang, sigma))
+    full = np.concatenate([np.broadcast_to(q0[:, None, None], (b, s, 1, 18)), samples], axis=2).astype(np.float64)
+    q_end, qdot_end = torch.as_tensor(full[:, :, 1:]), torch.as_tensor((full[:, :, 1:] - full[:, :, :-1]) / dt)
+    r = ref.tracking_reward(q_end, qdot_end, torch.as_tensor(command, dtype=torch.float64)[:, None, None],
+                            tracking_cfg(lin, ang, sigma)).numpy()  # fmt: skip
+    want = (r * gamma ** np.arange(h)).sum(-1)
+    assert r.min() < 0.5 * (lin + ang) < r.max()  # the exponentials are neither all 0 nor all 1
+    assert rel_err(tracked - plain, want) < TOL
+    np.testing.assert_array_equal(run(returns.TrackingWeights(0.0, 0.0, sigma)), plain)
+    with pytest.raises(ValueError, match="tracking needs the sampled trajectories"):
+        run(returns.TrackingWeights(lin, ang, sigma), None)
+    bad = returns.SampledTrajectories(warr(samples), warr(q0), warr(command[:, :2]), dt)
+    with pytest.raises(ValueError, match=r"command must be a float32 \(3, 3\) array"):
+        run(returns.TrackingWeights(lin, ang, sigma), bad)
+    bad = returns.SampledTrajectories(warr(samples[:, :, :-1]), warr(q0), warr(command), dt)
+    with pytest.raises(ValueError, match="sampled trajectories must be"):
+        run(returns.TrackingWeights(lin, ang, sigma), bad)
+
+
+def test_tracking_rewards_and_discounted_returns_match_the_reference():
+    """The forward planner's path: one launch per step writes the tracking rewards of the rollout
+    states, the returns kernel discounts them with the rewards; weights 0 change nothing."""
+    from pepc_warp.planning import reference as ref
+
+    rng = np.random.default_rng()
+    b, s, h = 2, 6, 3
+    bs = b * s
+    q = rng.standard_normal((h, bs, 18)).astype(np.float32)
+    q[..., 5] = rng.uniform(-np.pi, np.pi, (h, bs))
+    qd = rng.uniform(-1.5, 1.5, (h, bs, 18)).astype(np.float32)
+    command = rng.uniform(-1.0, 1.0, (b, 3)).astype(np.float32)
+    lin, ang, sigma = float(rng.uniform(0.5, 2.0)), float(rng.uniform(0.5, 2.0)), float(rng.uniform(0.2, 1.0))
+    weights = returns.TrackingWeights(lin, ang, sigma)
+    track = wp.zeros(h * bs, dtype=float, device=DEV)
+    for k in range(h):
+        returns.tracking_rewards(warr(q[k]), warr(qd[k]), warr(command), weights, k * bs, track)
+    cmd_rows = torch.as_tensor(np.repeat(command, s, axis=0), dtype=torch.float64)  # row b * S + s: robot b
+    want = ref.tracking_reward(torch.as_tensor(q, dtype=torch.float64), torch.as_tensor(qd, dtype=torch.float64),
+                               cmd_rows[None], tracking_cfg(lin, ang, sigma)).numpy()  # fmt: skip
+    assert rel_err(track.numpy(), want.reshape(-1)) < TOL
+    reward = rng.standard_normal((h * bs, 1)).astype(np.float32)
+    value = rng.standard_normal((bs, 1)).astype(np.float32)
+    root = np.abs(rng.standard_normal(h * bs)).astype(np.float32)
+    gamma = 0.9
+    ret = wp.zeros((b, s), dtype=float, device=DEV)
+
+    def run(tracking, t=track):
+        returns.discounted_returns(warr(reward), warr(root), warr(value), ReturnTerms(h, gamma, 0.2, tracking=tracking),
+                                   ret, t)  # fmt: skip
+        return ret.numpy().astype(np.float64).copy()
+
+    plain = run(None, None)
+    disc = gamma ** np.arange(h)[:, None]
+    assert rel_err(run(weights) - plain, (disc * want).sum(0).reshape(b, s)) < TOL
+    np.testing.assert_array_equal(run(returns.TrackingWeights(0.0, 0.0, sigma)), plain)
+    with pytest.raises(ValueError, match="tracking needs the step-major tracking rewards"):
+        run(weights, None)
+    with pytest.raises(ValueError, match=r"command must be a float32 \(2, 3\) array"):
+        returns.tracking_rewards(warr(q[0]), warr(qd[0]), warr(command[:, :2]), weights, 0, track)
+    with pytest.raises(ValueError, match="past the output"):
+        returns.tracking_rewards(warr(q[0]), warr(qd[0]), warr(command), weights, h * bs, track)
+    for bad in ((-1.0, 1.0, 0.25), (1.0, float("inf"), 0.25), (1.0, 1.0, 0.0), (1.0, 1.0, float("nan"))):
+        with pytest.raises(ValueError, match="TrackingWeights"):
+            returns.TrackingWeights(*bad)
+
+
+def test_reference_tracking_is_the_env_reward_at_zero_roll_and_pitch():
+    """The reference's tracking reward is the env's ``tracking_lin_vel`` / ``tracking_ang_vel``
+    terms (with the env's scales and sigma) of the body-frame linear and angular velocities, got
+    from q and qdot by the env's own rotation and Euler-rate maps, where roll and pitch are 0."""
+    from pepc_warp.envs import RewardScales
+    from pepc_warp.envs import rewards as env_rewards
+    from pepc_warp.envs.coords import omega_to_rpy_rates_np, rpy_to_matrix_np
+    from pepc_warp.planning import reference as ref
+
+    rng = np.random.default_rng()
+    n = 16
+    q = np.zeros((n, 18))
+    q[:, 5] = rng.uniform(-np.pi, np.pi, n)
+    qd = rng.uniform(-1.5, 1.5, (n, 18))
+    cmd = rng.uniform(-1.0, 1.0, (n, 3))
+    rot = rpy_to_matrix_np(q[:, 3:6])  # body to world
+    v_body = np.einsum("nji,nj->ni", rot, qd[:, 0:3])
+    rates_of = np.stack([omega_to_rpy_rates_np(q[:, 3:6], np.broadcast_to(e, (n, 3))) for e in np.eye(3)], -1)
+    omega_world = np.linalg.solve(rates_of, qd[:, 3:6, None])[..., 0]  # the Euler rates' world angular velocity
+    omega_body = np.einsum("nji,nj->ni", rot, omega_world)
+    scales = RewardScales()
+    cfg = tracking_cfg(scales.tracking_lin_vel, scales.tracking_ang_vel, scales.tracking_sigma)
+    assert cfg.tracking_sigma == scales.tracking_sigma  # the default is the env's
+    t = torch.as_tensor
+    want = scales.tracking_lin_vel * env_rewards.tracking_lin_vel(t(cmd), t(v_body), scales.tracking_sigma)
+    want += scales.tracking_ang_vel * env_rewards.tracking_ang_vel(t(cmd), t(omega_body), scales.tracking_sigma)
+    torch.testing.assert_close(ref.tracking_reward(t(q), t(qd), t(cmd), cfg), want)

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
+from pepc_warp.envs.config import RewardScales
 from pepc_warp.kernels.mlp import PRECISIONS
-from pepc_warp.kernels.returns import PENALTIES
+from pepc_warp.kernels.returns import PENALTIES, TrackingWeights
 from pepc_warp.robots import go1
 
 WEIGHTINGS = ("elite", "mppi")
@@ -46,6 +48,24 @@ class PlannerConfig:
     paper) leaves it out. A learned inverse model can plan torques the PD cannot apply; this steers
     the plan back into range (measured: docs/planner_results.md). The forward planner's torques
     come from the clipped PD and never exceed the limits."""
+    tracking_lin_weight: float = 0.0
+    """w_lin, weight of the analytic linear-velocity tracking reward added to each planned step k,
+    ``gamma^k w_lin exp(-|cmd_xy - v_xy(z_{k+1})|^2 / tracking_sigma)`` [return per step], with
+    ``v_xy`` the base's world xy velocity rotated by minus its yaw (the heading frame) of the state
+    the step ends in (whose velocities the env's reward of that step reads, as the learned reward
+    ``r(z_k, u_k)`` predicts it). The learned reward never sees the velocity command; this term
+    does (``plan(z, command=...)``). 0 (the paper) leaves it out. The env's own term is
+    ``RewardScales.tracking_lin_vel`` times the control step ``dt`` per step
+    (:class:`~pepc_warp.kernels.returns.TrackingWeights`)."""
+    tracking_ang_weight: float = 0.0
+    """w_ang, weight of the yaw-rate tracking reward ``w_ang exp(-(cmd_yaw - yawdot(z_{k+1}))^2 /
+    tracking_sigma)`` per planned step (discounted as :attr:`tracking_lin_weight`) [return per
+    step], with the yaw Euler rate ``qdot[5]`` for the yaw rate (the heading-frame approximation of
+    the body's, exact at zero roll and pitch). 0 leaves it out. The env's own term is
+    ``RewardScales.tracking_ang_vel`` times ``dt``."""
+    tracking_sigma: float = RewardScales.tracking_sigma
+    """Width of both tracking exponentials [(m/s)^2 and (rad/s)^2]; default the env's
+    (:attr:`~pepc_warp.envs.RewardScales.tracking_sigma`)."""
     weighting: str = "elite"
     """``"elite"``: uniform refit over the top M_elite; ``"mppi"``: weights ``exp((R - R_best) / T)``
     over them."""
@@ -118,6 +138,11 @@ class PlannerConfig:
             raise ValueError("momentum and warm_start_alpha must lie in [0, 1]")
         if not self.torque_limit_weight >= 0.0 or self.torque_limit_weight == float("inf"):
             raise ValueError(f"torque_limit_weight must be finite and >= 0, got {self.torque_limit_weight}")
+        for name in ("tracking_lin_weight", "tracking_ang_weight"):
+            if not 0.0 <= getattr(self, name) < math.inf:
+                raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)}")
+        if not 0.0 < self.tracking_sigma < math.inf:
+            raise ValueError(f"tracking_sigma must be finite and > 0, got {self.tracking_sigma}")
         if self.temperature <= 0 or self.sigma_min <= 0 or self.sigma_max < self.sigma_min:
             raise ValueError("need temperature > 0 and 0 < sigma_min <= sigma_max")
 
@@ -128,6 +153,18 @@ class PlannerConfig:
             raise ValueError(
                 f"first_action must be passed exactly when config.first_action is 'given' (it is {self.first_action!r})"
             )
+
+    @property
+    def tracks(self) -> bool:
+        """Whether the returns have the command-tracking term (a tracking weight > 0), for which
+        a planner's ``plan`` needs the robots' commands."""
+        return self.tracking_lin_weight > 0.0 or self.tracking_ang_weight > 0.0
+
+    def tracking(self) -> TrackingWeights | None:
+        """The tracking term's weights for the return kernels, or None without one."""
+        if not self.tracks:
+            return None
+        return TrackingWeights(self.tracking_lin_weight, self.tracking_ang_weight, self.tracking_sigma)
 
     @property
     def total_samples(self) -> int:

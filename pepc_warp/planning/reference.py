@@ -11,6 +11,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from pepc_warp.envs import rewards as env_rewards
+from pepc_warp.models.frames import rotate_xy
 from pepc_warp.robots import go1
 
 from .config import PlannerConfig
@@ -18,6 +20,8 @@ from .networks import PlannerNetworks
 
 NQ, NU = go1.NQ, go1.NU
 NROOT = NQ - NU
+YAW = 5
+"""Index of yaw in q (and of its rate in qdot)."""
 
 
 def mass_matrix(nets: PlannerNetworks, q: torch.Tensor) -> torch.Tensor:
@@ -92,8 +96,26 @@ def dreamer_rollout(nets: PlannerNetworks, q, qdot, horizon: int, kp=go1.DEFAULT
     return torch.stack(qs, 1), torch.stack(acts, 1)
 
 
-def inverse_returns(nets: PlannerNetworks, cfg: PlannerConfig, traj, q0, qdot0):
-    """Returns (B, S) of joint-space trajectories ``traj`` (B, S, H, 18) from (q0, qdot0) (B, 18)."""
+def tracking_reward(q: torch.Tensor, qdot: torch.Tensor, command: torch.Tensor, cfg: PlannerConfig) -> torch.Tensor:
+    """The command-tracking reward (:attr:`PlannerConfig.tracking_lin_weight`) of states (q, qdot)
+    (..., 18) for heading-frame commands ``[v_x, v_y, yaw rate]`` (..., 3) (broadcast against the
+    states' leading dimensions), shape (...): the env's legged_gym terms
+    (:mod:`pepc_warp.envs.rewards`) on the world xy velocity rotated by minus the yaw and on the
+    yaw Euler rate (the heading-frame approximation of the body frame's)."""
+    lead = torch.broadcast_shapes(q.shape[:-1], qdot.shape[:-1], command.shape[:-1])
+    v_xy = rotate_xy(qdot[..., 0:2], -q[..., YAW])
+    vel = torch.cat([v_xy, qdot[..., YAW : YAW + 1]], dim=-1).expand(*lead, 3).reshape(-1, 3)
+    cmd = command.expand(*lead, 3).reshape(-1, 3)
+    sigma = cfg.tracking_sigma
+    lin = env_rewards.tracking_lin_vel(cmd, vel, sigma)  # reads vel[:, :2]
+    ang = env_rewards.tracking_ang_vel(cmd, vel, sigma)  # reads vel[:, 2]
+    return (cfg.tracking_lin_weight * lin + cfg.tracking_ang_weight * ang).reshape(lead)
+
+
+def inverse_returns(nets: PlannerNetworks, cfg: PlannerConfig, traj, q0, qdot0, command=None):
+    """Returns (B, S) of joint-space trajectories ``traj`` (B, S, H, 18) from (q0, qdot0) (B, 18);
+    with ``cfg.tracks`` plus ``sum_k gamma^k`` :func:`tracking_reward` of the state each step ends
+    in, ``z_{k+1} = (q_{k+1}, (q_{k+1} - q_k) / dt)``, for the robots' commands (B, 3)."""
     b, s, h, _ = traj.shape
     dt = nets.dt
     q0e = q0[:, None, None, :].expand(b, s, 1, NQ)
@@ -110,6 +132,12 @@ def inverse_returns(nets: PlannerNetworks, cfg: PlannerConfig, traj, q0, qdot0):
     disc = cfg.gamma ** torch.arange(h, dtype=traj.dtype, device=traj.device)
     z_h = torch.cat([full[:, :, -1], (full[:, :, -1] - full[:, :, -2]) / dt], dim=-1)
     ret = (r * disc).sum(-1) - cfg.root_force_weight * pen.sum(-1) + cfg.gamma**h * nets.value_net(z_h)[..., 0]
+    if cfg.tracks:
+        if command is None or tuple(command.shape) != (b, 3):
+            raise ValueError(f"inverse_returns: tracking needs the commands ({b}, 3)")
+        q_end, qdot_end = full[:, :, 2:], (full[:, :, 2:] - full[:, :, 1:-1]) / dt  # z_1 .. z_H
+        track = tracking_reward(q_end, qdot_end, command[:, None, None, :].to(traj.dtype), cfg)
+        ret = ret + (track * disc).sum(-1)
     if cfg.torque_limit_weight:
         limit = torch.as_tensor(go1.TORQUE_LIMIT, dtype=tau.dtype, device=tau.device)
         excess = (tau[..., NROOT:].abs() - limit).clamp(min=0.0).sum((-1, -2))
@@ -132,8 +160,9 @@ class TorchInversePlanner:
         self.mu_prev = self.sigma_prev = None
 
     @torch.no_grad()
-    def plan(self, z: torch.Tensor) -> torch.Tensor:
-        """Joint targets (B, 12) for states z (B, 36)."""
+    def plan(self, z: torch.Tensor, command: torch.Tensor | None = None) -> torch.Tensor:
+        """Joint targets (B, 12) for states z (B, 36); ``command`` (B, 3): the robots' commands
+        where ``config.tracks``."""
         cfg, nets = self.config, self.nets
         q0, qdot0 = z[:, :NQ], z[:, NQ:]
         b, h = z.shape[0], cfg.horizon
@@ -154,7 +183,7 @@ class TorchInversePlanner:
                 if cfg.policy_samples:
                     pol[:, 0] = mu_rl
             traj = torch.cat([main, pol], dim=1)
-            ret, _ = inverse_returns(nets, cfg, traj, q0, qdot0)
+            ret, _ = inverse_returns(nets, cfg, traj, q0, qdot0, command)
             top_r, top_i = ret.topk(cfg.elites, dim=1)
             elites = torch.gather(traj, 1, top_i[:, :, None, None].expand(-1, -1, h, NQ))
             if cfg.weighting == "mppi":
@@ -275,4 +304,5 @@ __all__ = [
     "inverse_returns",
     "mass_matrix",
     "mlp_flops",
+    "tracking_reward",
 ]
