@@ -12,6 +12,7 @@ from pepc_warp.kernels import cem, dense_cublas, dreamer_grid, trajectory
 from pepc_warp.kernels.forward_dynamics import forward_step
 from pepc_warp.kernels.lagrangian import NQ, NU, LagrangianWorkspace
 from pepc_warp.kernels.mlp import Scratch, hidden_dtype, mlp_forward, on_cublas
+from pepc_warp.kernels.returns import COMMAND_DIM
 from pepc_warp.robots import go1
 
 from .config import PlannerConfig
@@ -42,6 +43,28 @@ def _assign(dst: wp.array, src, name: str) -> None:
     if src.shape != dst.shape:
         raise ValueError(f"{name} must have shape {dst.shape}, got {src.shape}")
     dst.assign(src)
+
+
+def _assign_command(dst: wp.array2d[float], command) -> None:
+    """Copy the robots' commands (B, 3) (Warp array, NumPy or torch) into ``dst``, after checking
+    that they are given, of ``dst``'s shape and finite."""
+    b = dst.shape[0]
+    if command is None:
+        raise ValueError(
+            f"command ({b}, {COMMAND_DIM}) [v_x m/s, v_y m/s, yaw rate rad/s] must be passed to plan() when "
+            "config.tracking_lin_weight or config.tracking_ang_weight > 0"
+        )
+    if isinstance(command, wp.array):
+        command = command.numpy()
+    elif hasattr(command, "detach"):
+        command = command.detach().cpu().numpy()
+    command = np.asarray(command, dtype=np.float32)
+    if command.shape != dst.shape:
+        raise ValueError(f"command must have shape {dst.shape} ([v_x, v_y, yaw rate] per robot), got {command.shape}")
+    if not np.isfinite(command).all():
+        bad = np.flatnonzero(~np.isfinite(command).all(1))
+        raise ValueError(f"command must be finite; robots {bad.tolist()[:8]} have non-finite commands")
+    dst.assign(command)
 
 
 class PlannerBase:
@@ -103,6 +126,9 @@ class PlannerBase:
         self._rx = zeros(b, NZ)
         self._a0 = zeros(b, NU)
         """The given first action of the RL rollout (``config.first_action == "given"``), (B, 12)."""
+        self.command = zeros(b, COMMAND_DIM)
+        """The robots' heading-frame velocity commands of the last control step that tracked
+        (``config.tracks``): ``[v_x [m/s], v_y [m/s], yaw rate [rad/s]]``, (B, 3)."""
         hidden = max(networks.max_hidden, 1)
         depth = max(len(n.layers) for n in (networks.policy, networks.reward, networks.value)) - 1
         self._small = LagrangianWorkspace(networks.dynamics, b, dev, hidden=hidden, depth=depth,
@@ -158,16 +184,22 @@ class PlannerBase:
         keep[ids] = 0
         self.has_prev.assign(keep)
 
-    def plan(self, z, first_action=None) -> wp.array2d[float]:
+    def plan(self, z, first_action=None, command=None) -> wp.array2d[float]:
         """One control step from full states ``z = [q, qdot]`` (B, 36) (Warp array, NumPy or
         torch); returns the joint targets ``self.target`` (B, 12) (also in ``self.u_cmd``: the
         planned torques; ``self.mu``: the planned trajectory). ``first_action`` (B, 12), in the
         policy's action units: the RL rollout's first action, required with
-        ``config.first_action == "given"`` and refused otherwise."""
+        ``config.first_action == "given"`` and refused otherwise. ``command`` (B, 3): the robots'
+        velocity commands ``[v_x [m/s], v_y [m/s], yaw rate [rad/s]]`` in the heading frame of
+        ``z`` (unscaled, as the env samples them), required where a tracking weight is > 0
+        (``config.tracks``; a ValueError names a missing, misshapen or non-finite one) and not read
+        otherwise."""
         self.config.check_first_action(first_action)
         self._set_state(z)
         if first_action is not None:
             _assign(self._a0, first_action, "first_action")
+        if self.config.tracks:
+            _assign_command(self.command, command)
         use_graph = self.config.use_graph and self.device.is_cuda
         if use_graph and self._graph is None and self._steps > 0:
             # capture after one eager step, so that every module is compiled and loaded

@@ -43,16 +43,18 @@ class ForwardDynamicsPlanner(PlannerBase):
         depth = max(len(n.layers) for n in (nets.reward, nets.value)) - 1
         self._ws = LagrangianWorkspace(nets.dynamics, bs, dev, hidden=nets.max_hidden, depth=depth,
                                       concurrent=self.config.concurrent)  # fmt: skip
-        self.return_terms = returns.ReturnTerms(horizon=h, gamma=self.config.gamma)
-        """The return's terms: the discounted rewards and value alone. The forward model applies no
-        root force (its root norms are zero) and its torques come from the clipped PD, so the
-        root-force and torque-limit terms would be zero."""
+        self.return_terms = returns.ReturnTerms(horizon=h, gamma=self.config.gamma, tracking=self.config.tracking())
+        """The return's terms: the discounted rewards and value, and the tracking reward where
+        ``config.tracks``. The forward model applies no root force (its root norms are zero) and
+        its torques come from the clipped PD, so the root-force and torque-limit terms would be zero."""
 
         def zeros(*shape):
             return wp.zeros(shape, dtype=float, device=dev)
 
         self._fq, self._fqd, self._fu = zeros(bs, NQ), zeros(bs, NQ), zeros(bs, NU)
         self._reward, self._root, self._value = zeros(h * bs, 1), zeros(h * bs), zeros(bs, 1)
+        self._track = zeros(h * bs) if self.config.tracks else None
+        """Tracking rewards of the states each step ends in (step-major, H*B*S), where ``config.tracks``."""
         self._x_reward = network_inputs(bs, NZ + NU, self.config, dev)
         self._x_value = network_inputs(bs, NZ, self.config, dev)
         # the reward of a step runs beside that step's dynamics networks, in a scratch of its own
@@ -77,9 +79,13 @@ class ForwardDynamicsPlanner(PlannerBase):
 
             forward_step(self._ws, self._fq, self._fqd, self._fu, self.dt, self._fq, self._fqd,
                          precision=cfg.precision, beside=reward)  # fmt: skip
+            if self._track is not None:  # r_track(z_{k+1}): the state step k ends in
+                returns.tracking_rewards(self._fq, self._fqd, self.command, self.return_terms.tracking, k * bs,
+                                         self._track)  # fmt: skip
         trajectory.state_inputs(self._fq, self._fqd, nets.value.in_mean, nets.value.in_std, self._x_value)
         mlp_forward(nets.value, self._x_value, self._value, self._ws.scratch, precision=cfg.precision)
-        returns.discounted_returns(self._reward, self._root, self._value, self.return_terms, self.returns)
+        returns.discounted_returns(self._reward, self._root, self._value, self.return_terms, self.returns,
+                                   self._track)  # fmt: skip
 
     def _command(self) -> None:
         cfg = self.config

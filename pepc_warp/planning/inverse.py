@@ -22,7 +22,8 @@ def _join(device, stream) -> None:
 class InverseDynamicsPlanner(PlannerBase):
     """Samples joint-space trajectories ``q_{1:H}``, gets ``qdot``/``qddot`` by finite differences
     and the torques by the learned inverse dynamics, scores them with the learned reward and value
-    (minus the root-force penalty) and refits a Gaussian to the elites.
+    (minus the root-force penalty, plus the command-tracking reward where ``config.tracks``) and
+    refits a Gaussian to the elites.
 
     Every control step (:meth:`plan`) is one CUDA graph on CUDA devices after the first call.
     """
@@ -55,8 +56,12 @@ class InverseDynamicsPlanner(PlannerBase):
             root_limit=cfg.root_force_limit,
             torque_weight=cfg.torque_limit_weight,
             torque_limit=self.torque_limit,
+            tracking=cfg.tracking(),
         )
-        """The return's root-force and torque-limit terms (:class:`~pepc_warp.kernels.returns.ReturnTerms`)."""
+        """The return's root-force, torque-limit and tracking terms
+        (:class:`~pepc_warp.kernels.returns.ReturnTerms`)."""
+        self._sampled = returns.SampledTrajectories(self.samples, self.q0, self.command, self.dt)
+        """What the returns kernel reads the tracking rewards off (where ``config.tracks``)."""
 
         def zeros(*shape):
             return wp.zeros(shape, dtype=float, device=dev)
@@ -101,7 +106,8 @@ class InverseDynamicsPlanner(PlannerBase):
         first layer; the torques with that layer's torque part (one launch), the rest of the reward
         network up to its last hidden layer,
         then one launch for the reward and value heads and the discounted returns (on the cuBLAS
-        path it also adds both networks' last hidden bias and activation to their products)."""
+        path it also adds both networks' last hidden bias and activation to their products; with
+        ``config.tracks`` it also adds the samples' tracking rewards)."""
         cfg, nets = self.config, self.nets
         trajectory.finite_differences(self.samples, self.q0, self.qdot0, self.dt, self._q, self._qd, self._qdd,
                                       self._inputs, draw)  # fmt: skip
@@ -124,7 +130,7 @@ class InverseDynamicsPlanner(PlannerBase):
         _join(self.device, self._value_stream)
         value_h, value_pending = self._value_features
         returns.feature_returns(reward_h, nets.reward, value_h, nets.value, tau, self.return_terms, self.returns,
-                                reward_pending, value_pending)  # fmt: skip
+                                reward_pending, value_pending, self._sampled)  # fmt: skip
 
     def _command(self) -> None:
         cfg = self.config
