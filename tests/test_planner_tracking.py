@@ -1,6 +1,6 @@
 """The command-tracking term of the planners' returns (``PlannerConfig.tracking_*``): the Warp
-inverse and forward planners against the float64 reference with it, the candidate that tracks the
-command better ranked first, and the command's checks."""
+inverse and forward planners and the PyTorch CEM against the float64 reference with it, the
+candidate that tracks the command better ranked first, and the command's checks."""
 
 import dataclasses
 import math
@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import torch
 
+from pepc_warp.deploy._torch_cem import TorchForwardPlanner
+from pepc_warp.models.dreamer import PDTorqueModel
 from pepc_warp.models.mlp import MLP
 from pepc_warp.planning import (
     ForwardDynamicsPlanner,
@@ -99,6 +101,32 @@ def test_forward_returns_match_the_reference_with_tracking():
     plain = forward_returns(n64, dataclasses.replace(cfg, tracking_lin_weight=0.0, tracking_ang_weight=0.0),
                             actions, zt[:, :18], zt[:, 18:], ct)  # fmt: skip
     assert (want - plain).abs().max() > 0.5 * plain.abs().max()
+
+
+def test_torch_cem_scores_like_the_warp_forward_planner_with_tracking():
+    """The PyTorch CEM's returns with the tracking term equal the Warp forward planner's on its samples."""
+    nets = random_networks(hidden=(16, 16), mass_kind="diagonal", seed=13)
+    rng = np.random.default_rng()
+    z, cmd = states(2, rng), commands(2, rng)
+    cfg = dataclasses.replace(TRACK, sigma_rl=0.3, iterations=1)
+    warp_planner = ForwardDynamicsPlanner(warp_networks(nets, DEV), cfg, num_robots=2, device=DEV)
+    warp_planner.plan(z, command=cmd)
+    act = PDTorqueModel(kp=cfg.kp, kd=cfg.kd)
+
+    def step(zz, u):
+        q, qd = ref.forward_step(nets, zz[:, :18], zz[:, 18:], u)
+        return torch.cat([q, qd], -1)
+
+    def reward(zz, u):
+        return nets.reward_net(torch.cat([zz, u], -1))[:, 0]
+
+    planner = TorchForwardPlanner(step, nets.policy_net, reward, lambda zz: nets.value_net(zz)[:, 0], act, cfg, 2)
+    samples = torch.as_tensor(warp_planner.samples.numpy())
+    with torch.no_grad():
+        got = planner._returns(torch.as_tensor(z), samples, torch.as_tensor(cmd))
+    torch.testing.assert_close(got, torch.as_tensor(warp_planner.returns.numpy()), rtol=1e-4, atol=1e-4)
+    target = planner.plan(torch.as_tensor(z), command=torch.as_tensor(cmd))
+    assert bool(torch.isfinite(target).all())
 
 
 def zero_mlp(i, o):
@@ -205,6 +233,27 @@ def test_command_is_checked(nets, cls):
     untracked = cls(warp_networks(nets, DEV), SMALL, num_robots=2, device=DEV)
     untracked.plan(z, command=bad)  # not read without a tracking weight
     np.testing.assert_array_equal(untracked.command.numpy(), 0.0)
+
+
+def test_torch_cem_checks_the_command(nets):
+    rng = np.random.default_rng()
+    z, cmd = torch.as_tensor(states(2, rng)), torch.as_tensor(commands(2, rng))
+    act = PDTorqueModel(nq=18)
+
+    def step(zz, u):
+        return zz + 0.01 * torch.cat([zz[:, 18:], torch.zeros_like(zz[:, :6]), u], dim=1)
+
+    planner = TorchForwardPlanner(step, nets.policy_net, lambda zz, u: -zz.pow(2).sum(-1), lambda zz: zz[:, 0], act,
+                                  TRACK, 2)  # fmt: skip
+    with pytest.raises(ValueError, match=r"command \(2, 3\).*must be passed to plan\(\) when"):
+        planner.plan(z)
+    with pytest.raises(ValueError, match=r"command must have shape \(2, 3\)"):
+        planner.plan(z, command=cmd[:, :2])
+    bad = cmd.clone()
+    bad[0, 0] = float("inf")
+    with pytest.raises(ValueError, match=r"command must be finite; robots \[0\]"):
+        planner.plan(z, command=bad)
+    assert bool(torch.isfinite(planner.plan(z, command=cmd)).all())
 
 
 def test_config_checks_the_tracking_fields():

@@ -8,7 +8,9 @@ with the same :class:`~pepc_warp.planning.PlannerConfig` fields, over any model'
 around the mean and M_pi around the rollout, rolls every sample out through the actuator model and
 ``step``, scores it with the learned reward and value, and refits the Gaussian to the elites with
 momentum beta. The applied target is ``q_default + action_scale a_0`` of the final mean. Samples
-whose rollout is not finite are discarded.
+whose rollout is not finite are discarded. With a tracking weight (``config.tracks``) each step
+also earns the command-tracking reward of the state it ends in
+(:func:`~pepc_warp.planning.reference.tracking_reward`, as the Warp planners).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import torch
 
 from pepc_warp.models._checks import finite_checks_enabled, set_finite_checks
 from pepc_warp.planning import PlannerConfig
+from pepc_warp.planning.reference import tracking_reward
 from pepc_warp.robots import go1
 
 DISCARDED = -1.0e30
@@ -81,6 +84,9 @@ class TorchForwardPlanner:
         """Torque of the applied first action [N m], (B, 12)."""
         self.returns = zeros(b, cfg.total_samples)
         """Returns of the last CEM iteration's samples, (B, S)."""
+        self.command = zeros(b, 3)
+        """The robots' heading-frame commands of the last control step that tracked
+        (``config.tracks``): ``[v_x [m/s], v_y [m/s], yaw rate [rad/s]]``, (B, 3)."""
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.action_scale = float(actuator.action_scale)
         self.q_default = torch.as_tensor(actuator.default_joint_pos, dtype=torch.float32, device=self.device)
@@ -93,10 +99,14 @@ class TorchForwardPlanner:
             self.has_prev[torch.as_tensor(robots, device=self.device).long()] = False
 
     @torch.no_grad()
-    def plan(self, z: torch.Tensor, first_action: torch.Tensor | None = None) -> torch.Tensor:
+    def plan(
+        self, z: torch.Tensor, first_action: torch.Tensor | None = None, command: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """One control step from states ``z`` (B, 36); returns the joint targets (B, 12) [rad].
         ``first_action`` (B, 12): the RL rollout's first action, exactly when
-        ``config.first_action == "given"`` (as the Warp planners)."""
+        ``config.first_action == "given"`` (as the Warp planners). ``command`` (B, 3): the robots'
+        heading-frame commands ``[v_x [m/s], v_y [m/s], yaw rate [rad/s]]``, required where
+        ``config.tracks`` and not read otherwise (as the Warp planners)."""
         if tuple(z.shape) != (self.num_robots, go1.NZ):
             raise ValueError(f"z must have shape ({self.num_robots}, {go1.NZ}), got {tuple(z.shape)}")
         self.config.check_first_action(first_action)
@@ -104,15 +114,38 @@ class TorchForwardPlanner:
             raise ValueError(
                 f"first_action must have shape ({self.num_robots}, {go1.NU}), got {tuple(first_action.shape)}"
             )
+        cmd = None
+        if self.config.tracks:
+            cmd = self.command = self._check_command(command)
         checks = finite_checks_enabled()
         set_finite_checks(False)  # sampled rollouts may diverge: they are discarded, not raised
         try:
             a0 = None if first_action is None else first_action.to(self.device, torch.float32)
-            return self._control_step(z.to(self.device, torch.float32), a0)
+            return self._control_step(z.to(self.device, torch.float32), a0, cmd)
         finally:
             set_finite_checks(checks)
 
-    def _control_step(self, z: torch.Tensor, first_action: torch.Tensor | None = None) -> torch.Tensor:
+    def _check_command(self, command) -> torch.Tensor:
+        """The commands (B, 3) on the planner's device, or a ValueError naming what is wrong."""
+        b = self.num_robots
+        if command is None:
+            raise ValueError(
+                f"command ({b}, 3) [v_x m/s, v_y m/s, yaw rate rad/s] must be passed to plan() when "
+                "config.tracking_lin_weight or config.tracking_ang_weight > 0"
+            )
+        command = torch.as_tensor(command, dtype=torch.float32, device=self.device)
+        if tuple(command.shape) != (b, 3):
+            raise ValueError(f"command must have shape ({b}, 3) ([v_x, v_y, yaw rate] per robot), got "
+                             f"{tuple(command.shape)}")  # fmt: skip
+        finite = torch.isfinite(command).all(1)
+        if not bool(finite.all()):
+            bad = torch.nonzero(~finite).flatten().tolist()
+            raise ValueError(f"command must be finite; robots {bad[:8]} have non-finite commands")
+        return command
+
+    def _control_step(
+        self, z: torch.Tensor, first_action: torch.Tensor | None = None, command: torch.Tensor | None = None
+    ) -> torch.Tensor:
         cfg = self.config
         self.a_rl = self._dreamer_rollout(z, first_action)
         alpha = cfg.warm_start_alpha
@@ -122,7 +155,7 @@ class TorchForwardPlanner:
                                  torch.full_like(self.sigma, cfg.sigma_rl))  # fmt: skip
         for it in range(cfg.iterations):
             samples = self._draw()
-            returns = self._returns(z, samples)
+            returns = self._returns(z, samples, command)
             self._refit(samples, returns, it)
         self.returns = returns
         a0 = self.mu[:, 0]
@@ -160,17 +193,21 @@ class TorchForwardPlanner:
         around_rl = self.a_rl[:, None] + cfg.sigma_rl * noise[:, cfg.samples :]
         return torch.cat([main, around_rl], dim=1)
 
-    def _returns(self, z: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
-        """Discounted learned rewards plus the terminal value of every sample, (B, S)."""
+    def _returns(self, z: torch.Tensor, samples: torch.Tensor, command: torch.Tensor | None = None) -> torch.Tensor:
+        """Discounted learned rewards plus the terminal value of every sample, (B, S); with
+        ``command`` (B, 3) also the discounted tracking rewards of the states the steps end in."""
         cfg = self.config
         b, s, h, d = samples.shape
         zk = z[:, None].expand(b, s, z.shape[-1]).reshape(b * s, -1)
         flat = samples.reshape(b * s, h, d)
+        cmd = None if command is None else command.repeat_interleave(s, dim=0)  # row b * S + s: robot b's
         ret = torch.zeros(b * s, device=self.device)
         for k in range(h):
             u = self.actuator(zk, flat[:, k])
             ret = ret + cfg.gamma**k * self.reward(zk, u)
             zk = self.step_fn(zk, u)
+            if cmd is not None:
+                ret = ret + cfg.gamma**k * tracking_reward(zk[:, : go1.NQ], zk[:, go1.NQ :], cmd, cfg)
         ret = ret + cfg.gamma**h * self.value(zk)
         ret = torch.where(torch.isfinite(ret), ret, torch.full_like(ret, DISCARDED))
         return ret.reshape(b, s)
