@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from pepc_warp.deploy import Controller, ControllerConfig, OnnxModels, TorchForwardPlanner, env_policy, make_planner
-from pepc_warp.envs.observations import OBS_GRAVITY, POLICY_OBS_DIM
+from pepc_warp.envs.observations import OBS_COMMANDS, OBS_GRAVITY, POLICY_OBS_DIM
 from pepc_warp.models import VARIANT_NAMES
 from pepc_warp.models.frames import rotate_xy
 from pepc_warp.planning import PlannerConfig
@@ -160,6 +160,27 @@ def test_given_first_action_is_the_policy_action_of_the_tick(trained, variant):
         torch.testing.assert_close(a_rl[:, 0], expert, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("variant", ["ours", "delan", "onn"])
+def test_mpc_tracks_the_unscaled_command_of_the_observation(trained, variant):
+    """With tracking weights every backend plans for the command that the observation holds,
+    divided by the trained env's observation scales; without them the command is not read."""
+    tracking = dataclasses.replace(TINY, tracking_lin_weight=0.02, tracking_ang_weight=0.01)
+    scales = trained.env_cfg.obs_scales
+    scale = torch.tensor([scales.lin_vel, scales.lin_vel, scales.ang_vel])
+    for cfg in (tracking, TINY):
+        controller = Controller(trained, 2, ControllerConfig(mode="mpc", variant=variant, planner=cfg,
+                                                             budget_s=NO_BUDGET))  # fmt: skip
+        for obs in observations(2, 2, seed=6):
+            actions = controller.act(obs)
+            assert bool(torch.isfinite(actions).all())
+            planner = controller.planner
+            command = planner.command if isinstance(planner, TorchForwardPlanner) else planner.planner.command
+            command = command if isinstance(command, torch.Tensor) else torch.as_tensor(command.numpy())
+            want = obs[:, OBS_COMMANDS] / scale if cfg.tracks else torch.zeros(2, 3)
+            torch.testing.assert_close(command, want)
+        assert controller.log.planner_fallback_robots == 0
+
+
 def test_bad_input_gives_clear_errors(trained):
     controller = Controller(trained, 2, ControllerConfig(mode="policy"))
     with pytest.raises(ValueError, match=r"shape \(2, 45\)"):
@@ -304,3 +325,6 @@ def test_play_builds_the_deployment_planner_with_overrides():
     args = argparse.Namespace(controller="mpc", dynamics="ours", planner=["samples=64"], horizon=None, budget_ms=None)
     cfg = controller_config(trained, args)
     assert cfg.planner == dataclasses.replace(deploy_planner("ours"), samples=64)
+    args.planner = ["tracking_lin_weight=0.02", "tracking_ang_weight=0.01"]  # the tracking term's weights
+    cfg = controller_config(trained, args).planner
+    assert (cfg.tracking_lin_weight, cfg.tracking_ang_weight, cfg.tracks) == (0.02, 0.01, True)

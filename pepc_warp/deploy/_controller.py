@@ -5,8 +5,9 @@ layout of Go1Env's ``history`` group), the encoder estimates the state ``z_hat``
 the simulator's state), Algorithm 1 dreams from ``z_hat``, and either the expert actor acts on
 proprioception + ``z_hat`` + dream (``policy`` mode, exactly the training inputs) or the planner
 of a dynamics variant plans from ``z_hat`` in its heading frame, warm-started by the Dreamer
-(``mpc`` mode). The actions are in the policy's units (joint target = default pose + action_scale
-* action), so an env steps them as it steps the policy's.
+(``mpc`` mode), for the velocity command that the observation holds (unscaled; read by the
+planner where its tracking weights are > 0). The actions are in the policy's units (joint target
+= default pose + action_scale * action), so an env steps them as it steps the policy's.
 
 Guards: the policy's actions are computed every tick, and they replace the plan for a tick that
 misses its latency budget, for robots whose observation is not finite (the history keeps their
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from pepc_warp.envs.observations import POLICY_OBS_DIM
+from pepc_warp.envs.observations import OBS_COMMANDS, POLICY_OBS_DIM, command_scale
 from pepc_warp.models._checks import finite_checks_enabled, set_finite_checks
 from pepc_warp.models.frames import to_heading_frame
 from pepc_warp.robots import go1
@@ -72,6 +73,8 @@ class Controller:
             check_variant(trained, config.variant)
             planner_cfg = config.planner if config.planner is not None else planner_config(config.variant)
             self.planner = make_planner(trained, config.variant, planner_cfg, self.num_robots)
+            self._command_scale = torch.tensor(command_scale(trained.env_cfg.obs_scales), device=self.device)
+            """What the observation's command columns are scaled by (the trained env's)."""
         self.default_joint_pos = torch.as_tensor(go1.DEFAULT_JOINT_POS, device=self.device)
         self.log = LatencyLog(config.budget_s)
         """Latencies and fallback counts since construction (``log.summary()``)."""
@@ -122,19 +125,28 @@ class Controller:
             self.last_groups = groups
             actions = self.models.act(groups)
             if self.planner is not None:
-                actions = self._plan(groups["z_hat"], actions, bad, watch)
+                actions = self._plan(groups["z_hat"], self._commands(obs), actions, bad, watch)
         finally:
             set_finite_checks(checks)
         self.log.tick_s.append(watch.elapsed())
         return actions
 
     # ------------------------------------------------------------------ internals
-    def _plan(self, z_hat: torch.Tensor, policy_actions: torch.Tensor, bad: torch.Tensor, watch) -> torch.Tensor:
-        """The planner's actions, the policy's where the observation or the plan was not finite or
-        the tick ran over its budget."""
+    def _commands(self, obs: torch.Tensor) -> torch.Tensor:
+        """The velocity commands ``[v_x [m/s], v_y [m/s], yaw rate [rad/s]]`` (B, 3) in the robots'
+        heading frames that observations ``obs`` (B, 45) hold, unscaled by the observation scales
+        of the env the models were trained in (mpc mode)."""
+        return obs[:, OBS_COMMANDS] / self._command_scale
+
+    def _plan(
+        self, z_hat: torch.Tensor, command: torch.Tensor, policy_actions: torch.Tensor, bad: torch.Tensor, watch
+    ) -> torch.Tensor:
+        """The planner's actions for the robots' commands (B, 3), the policy's where the
+        observation or the plan was not finite or the tick ran over its budget."""
         start = watch.elapsed()
         given = policy_actions if self.planner.config.first_action == "given" else None
-        target = self.planner.plan(to_heading_frame(z_hat, z_hat), first_action=given)
+        tracked = command if self.planner.config.tracks else None
+        target = self.planner.plan(to_heading_frame(z_hat, z_hat), first_action=given, command=tracked)
         self.log.planner_s.append(watch.elapsed() - start)
         stats = self.planner.plan_stats()
         if stats["root_force"] is not None:

@@ -36,9 +36,13 @@ class VariantPlanner(Protocol):
     """``"warp_inverse"``, ``"warp_forward"`` or ``"torch_forward"`` (the PyTorch path)."""
     config: PlannerConfig
 
-    def plan(self, z: torch.Tensor, first_action: torch.Tensor | None = None) -> torch.Tensor:
+    def plan(
+        self, z: torch.Tensor, first_action: torch.Tensor | None = None, command: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Joint targets (B, 12) [rad] from heading-frame states (B, 36); ``first_action`` (B, 12):
-        the RL rollout's first action, exactly when ``config.first_action == "given"``."""
+        the RL rollout's first action, exactly when ``config.first_action == "given"``; ``command``
+        (B, 3): the robots' heading-frame commands ``[v_x [m/s], v_y [m/s], yaw rate [rad/s]]``,
+        required where ``config.tracks`` (a tracking weight > 0) and not read otherwise."""
 
     def reset(self, robots: torch.Tensor) -> None:
         """Forget the previous solutions of ``robots``."""
@@ -66,13 +70,15 @@ class WarpPlanner:
     def reset(self, robots: torch.Tensor) -> None:
         self.planner.reset(robots.detach().cpu().numpy())
 
-    def plan(self, z: torch.Tensor, first_action: torch.Tensor | None = None) -> torch.Tensor:
+    def plan(
+        self, z: torch.Tensor, first_action: torch.Tensor | None = None, command: torch.Tensor | None = None
+    ) -> torch.Tensor:
         import warp as wp
 
         # torch's and Warp's streams may differ: each side's work is complete before the other reads it
         synchronize(self.device)
         a0 = None if first_action is None else wp.from_torch(first_action.contiguous().float())
-        self.planner.plan(wp.from_torch(z.contiguous().float()), first_action=a0)
+        self.planner.plan(wp.from_torch(z.contiguous().float()), first_action=a0, command=command)
         synchronize(self.device)
         target = wp.to_torch(self.planner.target).clone()
         if self.inverse:

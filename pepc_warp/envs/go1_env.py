@@ -329,7 +329,7 @@ class Go1Env:
             sc.clip,
         )
         op.noise = wp.from_torch(noise)
-        op.command_scale = wp.vec3(sc.lin_vel, sc.lin_vel, sc.ang_vel)
+        op.command_scale = wp.vec3(*obs.command_scale(sc))
         op.default_joint_pos = wp.from_torch(self.default_joint_pos)
         self._obs_params = op
         init = self.cfg.init

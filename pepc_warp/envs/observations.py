@@ -21,7 +21,7 @@ OBS_ANG_VEL = slice(0, 3)
 OBS_GRAVITY = slice(3, 6)
 """Gravity's direction in the body frame."""
 OBS_COMMANDS = slice(6, 9)
-"""Commanded forward and lateral velocity and yaw rate, scaled."""
+"""Commanded forward and lateral velocity and yaw rate, scaled (:func:`command_scale`)."""
 OBS_JOINT_POS = slice(9, 21)
 """Joint angles less the default pose, scaled."""
 OBS_JOINT_VEL = slice(21, 33)
@@ -40,6 +40,14 @@ CRITIC_FOOT_CONTACT = slice(52, 56)
 CRITIC_MOTOR_STRENGTH = slice(56, 68)
 CRITIC_BASE_DIM = 68
 """Critic columns before the height scan."""
+
+
+def command_scale(scales) -> tuple[float, float, float]:
+    """What the observation's :data:`OBS_COMMANDS` columns multiply the command ``[v_x [m/s],
+    v_y [m/s], yaw rate [rad/s]]`` by, for the env's :class:`~pepc_warp.envs.ObsScales`
+    ``scales``: ``(lin_vel, lin_vel, ang_vel)`` (noise-free: the commands get no noise)."""
+    return (float(scales.lin_vel), float(scales.lin_vel), float(scales.ang_vel))
+
 
 # First columns for the Warp kernels.
 Z_BASE_HEIGHT_AT = wp.constant(Z_BASE_HEIGHT)
