@@ -18,7 +18,8 @@ Flat modules by pipeline stage, each kernel beside its typed launcher:
   inputs, the Dreamer rollout's records, commands;
 - :mod:`.torque_layer`: the reward's first layer split into its state and torque parts, the
   torque part fused with the inverse dynamics' last launch;
-- :mod:`.returns`: discounted returns with the root-force penalty (with the reward and value heads).
+- :mod:`.returns`: discounted returns with the root-force penalty (with the reward and value heads)
+  and the optional command-tracking reward.
 """
 
 from .cem import rank_elites, refit, refit_elites, sample, shift, warm_start
@@ -50,7 +51,14 @@ from .mlp import (
     mlp_weights_from_torch,
     standardize,
 )
-from .returns import ReturnTerms, discounted_returns, feature_returns
+from .returns import (
+    ReturnTerms,
+    SampledTrajectories,
+    TrackingWeights,
+    discounted_returns,
+    feature_returns,
+    tracking_rewards,
+)
 from .torque_layer import SplitInputLayer, head_torque_layer, split_input_layer
 from .trajectory import (
     actuator_torques,
@@ -78,8 +86,10 @@ __all__ = [
     "LagrangianWorkspace",
     "MLPWeights",
     "ReturnTerms",
+    "SampledTrajectories",
     "Scratch",
     "SplitInputLayer",
+    "TrackingWeights",
     "actuator_torques",
     "broadcast_state",
     "dense_dual",
@@ -115,5 +125,6 @@ __all__ = [
     "split_state",
     "standardize",
     "state_inputs",
+    "tracking_rewards",
     "warm_start",
 ]
