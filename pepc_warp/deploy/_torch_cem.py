@@ -19,6 +19,7 @@ from collections.abc import Callable
 
 import torch
 
+from pepc_warp.kernels.returns import COMMAND_DIM
 from pepc_warp.models._checks import finite_checks_enabled, set_finite_checks
 from pepc_warp.planning import PlannerConfig
 from pepc_warp.planning.reference import tracking_reward
@@ -84,7 +85,7 @@ class TorchForwardPlanner:
         """Torque of the applied first action [N m], (B, 12)."""
         self.returns = zeros(b, cfg.total_samples)
         """Returns of the last CEM iteration's samples, (B, S)."""
-        self.command = zeros(b, 3)
+        self.command = zeros(b, COMMAND_DIM)
         """The robots' heading-frame commands of the last control step that tracked
         (``config.tracks``): ``[v_x [m/s], v_y [m/s], yaw rate [rad/s]]``, (B, 3)."""
         self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
@@ -130,12 +131,12 @@ class TorchForwardPlanner:
         b = self.num_robots
         if command is None:
             raise ValueError(
-                f"command ({b}, 3) [v_x m/s, v_y m/s, yaw rate rad/s] must be passed to plan() when "
+                f"command ({b}, {COMMAND_DIM}) [v_x m/s, v_y m/s, yaw rate rad/s] must be passed to plan() when "
                 "config.tracking_lin_weight or config.tracking_ang_weight > 0"
             )
         command = torch.as_tensor(command, dtype=torch.float32, device=self.device)
-        if tuple(command.shape) != (b, 3):
-            raise ValueError(f"command must have shape ({b}, 3) ([v_x, v_y, yaw rate] per robot), got "
+        if tuple(command.shape) != (b, COMMAND_DIM):
+            raise ValueError(f"command must have shape ({b}, {COMMAND_DIM}) ([v_x, v_y, yaw rate] per robot), got "
                              f"{tuple(command.shape)}")  # fmt: skip
         finite = torch.isfinite(command).all(1)
         if not bool(finite.all()):

@@ -12,6 +12,7 @@ import torch
 from torch import nn
 
 from pepc_warp.envs import rewards as env_rewards
+from pepc_warp.kernels.returns import COMMAND_DIM
 from pepc_warp.models.frames import rotate_xy
 from pepc_warp.robots import go1
 
@@ -104,8 +105,8 @@ def tracking_reward(q: torch.Tensor, qdot: torch.Tensor, command: torch.Tensor, 
     yaw Euler rate (the heading-frame approximation of the body frame's)."""
     lead = torch.broadcast_shapes(q.shape[:-1], qdot.shape[:-1], command.shape[:-1])
     v_xy = rotate_xy(qdot[..., 0:2], -q[..., YAW])
-    vel = torch.cat([v_xy, qdot[..., YAW : YAW + 1]], dim=-1).expand(*lead, 3).reshape(-1, 3)
-    cmd = command.expand(*lead, 3).reshape(-1, 3)
+    vel = torch.cat([v_xy, qdot[..., YAW : YAW + 1]], dim=-1)  # [v_x, v_y, yaw rate], as the command
+    vel, cmd = (x.expand(*lead, COMMAND_DIM).reshape(-1, COMMAND_DIM) for x in (vel, command))
     sigma = cfg.tracking_sigma
     lin = env_rewards.tracking_lin_vel(cmd, vel, sigma)  # reads vel[:, :2]
     ang = env_rewards.tracking_ang_vel(cmd, vel, sigma)  # reads vel[:, 2]
@@ -133,8 +134,8 @@ def inverse_returns(nets: PlannerNetworks, cfg: PlannerConfig, traj, q0, qdot0, 
     z_h = torch.cat([full[:, :, -1], (full[:, :, -1] - full[:, :, -2]) / dt], dim=-1)
     ret = (r * disc).sum(-1) - cfg.root_force_weight * pen.sum(-1) + cfg.gamma**h * nets.value_net(z_h)[..., 0]
     if cfg.tracks:
-        if command is None or tuple(command.shape) != (b, 3):
-            raise ValueError(f"inverse_returns: tracking needs the commands ({b}, 3)")
+        if command is None or tuple(command.shape) != (b, COMMAND_DIM):
+            raise ValueError(f"inverse_returns: tracking needs the commands ({b}, {COMMAND_DIM})")
         q_end, qdot_end = full[:, :, 2:], (full[:, :, 2:] - full[:, :, 1:-1]) / dt  # z_1 .. z_H
         track = tracking_reward(q_end, qdot_end, command[:, None, None, :].to(traj.dtype), cfg)
         ret = ret + (track * disc).sum(-1)
