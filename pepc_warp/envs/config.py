@@ -154,7 +154,7 @@ class RewardScales:
     collision: float = -1.0
     dof_pos_limits: float = -10.0
     termination: float = 0.0
-    tracking_sigma: float = 0.25
+    tracking_sigma: float = go1.TRACKING_SIGMA
     """Width of the exp(-err^2 / sigma) tracking kernels."""
     feet_air_time_target: float = 0.5
     """Air time [s] above which a step is rewarded."""

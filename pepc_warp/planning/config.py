@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from pepc_warp.envs.config import RewardScales
 from pepc_warp.kernels.mlp import PRECISIONS
 from pepc_warp.kernels.returns import PENALTIES, TrackingWeights
 from pepc_warp.robots import go1
@@ -63,7 +62,7 @@ class PlannerConfig:
     step], with the yaw Euler rate ``qdot[5]`` for the yaw rate (the heading-frame approximation of
     the body's, exact at zero roll and pitch). 0 leaves it out. The env's own term is
     ``RewardScales.tracking_ang_vel`` times ``dt``."""
-    tracking_sigma: float = RewardScales.tracking_sigma
+    tracking_sigma: float = go1.TRACKING_SIGMA
     """Width of both tracking exponentials [(m/s)^2 and (rad/s)^2]; default the env's
     (:attr:`~pepc_warp.envs.RewardScales.tracking_sigma`)."""
     weighting: str = "elite"

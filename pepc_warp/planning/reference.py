@@ -11,7 +11,6 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from pepc_warp.envs import rewards as env_rewards
 from pepc_warp.kernels.returns import COMMAND_DIM
 from pepc_warp.models.frames import rotate_xy
 from pepc_warp.robots import go1
@@ -103,6 +102,8 @@ def tracking_reward(q: torch.Tensor, qdot: torch.Tensor, command: torch.Tensor, 
     states' leading dimensions), shape (...): the env's legged_gym terms
     (:mod:`pepc_warp.envs.rewards`) on the world xy velocity rotated by minus the yaw and on the
     yaw Euler rate (the heading-frame approximation of the body frame's)."""
+    from pepc_warp.envs import rewards as env_rewards  # here: pepc_warp.envs imports newton (seconds)
+
     lead = torch.broadcast_shapes(q.shape[:-1], qdot.shape[:-1], command.shape[:-1])
     v_xy = rotate_xy(qdot[..., 0:2], -q[..., YAW])
     vel = torch.cat([v_xy, qdot[..., YAW : YAW + 1]], dim=-1)  # [v_x, v_y, yaw rate], as the command

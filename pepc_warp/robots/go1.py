@@ -90,5 +90,9 @@ DEFAULT_KD = 1.0
 ACTION_SCALE = 0.25
 """Joint target = DEFAULT_JOINT_POS + ACTION_SCALE * action."""
 
+TRACKING_SIGMA = 0.25
+"""Width of legged_gym's velocity-tracking rewards ``exp(-err^2 / sigma)`` [(m/s)^2, (rad/s)^2]: the
+env's reward and the planners' command-tracking term."""
+
 CONTROL_DT = 0.02
 """Policy / planner step [s] (sim dt 0.005 x decimation 4)."""
