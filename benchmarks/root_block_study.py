@@ -1,9 +1,10 @@
 #!/usr/bin/env python
-"""Does ``lnn_inverse``'s root block collapse, and does a forward-map term beside its inverse loss hold it?
+"""Does ``lnn_inverse``'s root block collapse, and does a forward-map term or the total-mass prior hold it?
 
 Rolls out the shipped policy (``--num-envs`` robots, ``--steps`` control steps, CPU or CUDA), trains
 ``ours``, ``lnn_forward``, ``lnn_inverse`` and ``lnn_inverse`` with ``objective="both"`` (inverse
-plus forward loss) on the same heading-frame transitions of the first 75% of the robots, and prints
+plus forward loss), and ``lnn_inverse`` and ``ours`` with the total-mass prior
+(``LagrangianConfig.mass_prior_weight``, the Go1's ``go1.TOTAL_MASS``) on the same heading-frame transitions of the first 75% of the robots, and prints
 each model's mean root-block diagonal of M (the Go1's true translational entries are its total
 mass, 12.74 kg) and its held-out H-step base-state error (``pepc_warp.evaluation.prediction_errors``).
 
@@ -28,9 +29,10 @@ def main(argv=None) -> int:
     p.add_argument("--train-steps", type=int, default=1500)
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=3)
+    p.add_argument("--mass-prior-weight", type=float, default=1.0, help="weight of the total-mass prior rows")
     args = p.parse_args(argv)
-    if args.num_envs < 4 or args.steps < 16 or args.train_steps < 1:
-        p.error("need --num-envs >= 4, --steps >= 16 and --train-steps >= 1")
+    if args.num_envs < 4 or args.steps < 16 or args.train_steps < 1 or not args.mass_prior_weight > 0:
+        p.error("need --num-envs >= 4, --steps >= 16, --train-steps >= 1 and --mass-prior-weight > 0")
 
     import numpy as np
     import torch
@@ -40,6 +42,7 @@ def main(argv=None) -> int:
     from pepc_warp.models.frames import to_heading_frame
     from pepc_warp.models.lagrangian import LagrangianConfig, LagrangianDynamics
     from pepc_warp.models.variants import make_dynamics
+    from pepc_warp.robots import go1
     from pepc_warp.training.shipped import load_trained
     from pepc_warp.warp_logging import quiet_warp
 
@@ -62,6 +65,9 @@ def main(argv=None) -> int:
         "lnn_inverse": make_dynamics("lnn_inverse", hidden=hidden),
         "lnn_inverse+forward": LagrangianDynamics(LagrangianConfig(mass="full", objective="both", hidden=hidden)),
     }
+    prior = {"total_mass": go1.TOTAL_MASS, "mass_prior_weight": args.mass_prior_weight}
+    models["lnn_inverse+mass prior"] = make_dynamics("lnn_inverse", hidden=hidden, **prior)
+    models["ours+mass prior"] = make_dynamics("ours", hidden=hidden, **prior)
     print(f"{args.num_envs} robots x {args.steps} steps on {args.terrain}; trained on {cut} robots, held out "
           f"{args.num_envs - cut}; hidden {hidden}, {args.train_steps} Adam steps of 1024")  # fmt: skip
     for name, model in models.items():

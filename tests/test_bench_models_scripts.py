@@ -21,7 +21,8 @@ def run(script: str, *args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize(
-    "script", ["eval_dynamics.py", "bench_models.py", "root_block_study.py", "dreamer_command_study.py"]
+    "script",
+    ["eval_dynamics.py", "bench_models.py", "root_block_study.py", "dreamer_command_study.py", "mass_prior_study.py"],
 )
 def test_help(script):
     r = run(script, "--help")
@@ -31,6 +32,17 @@ def test_help(script):
 def test_root_block_study_rejects_too_few_robots():
     r = run("root_block_study.py", "--num-envs", "2")
     assert r.returncode == 2 and "--num-envs >= 4" in r.stderr
+
+
+def test_mass_prior_study_writes_every_row(tmp_path):
+    out = tmp_path / "rows.csv"
+    r = run("mass_prior_study.py", "--out", str(out), "--episodes", "4", "--episode-steps", "12", "--hidden", "8",
+            "--train-steps", "3", "--horizon", "4")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    rows = out.read_text().splitlines()
+    assert len(rows) == 1 + 8 and rows[0].startswith("mass,objective,prior_weight,cart_mass")
+    r = run("mass_prior_study.py", "--out", str(out), "--prior-weight", "0")
+    assert r.returncode == 2 and "--prior-weight > 0" in r.stderr
 
 
 def test_dreamer_command_study_rejects_bad_settings():
