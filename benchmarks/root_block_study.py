@@ -1,14 +1,17 @@
 #!/usr/bin/env python
-"""Does ``lnn_inverse``'s root block collapse, and does a forward-map term or the total-mass prior hold it?
+"""Does ``lnn_inverse``'s root block collapse, and what holds it: a forward-map term, the total-mass
+prior, or a force network that reads the torques?
 
-Rolls out the shipped policy (``--num-envs`` robots, ``--steps`` control steps, CPU or CUDA), trains
-``ours``, ``lnn_forward``, ``lnn_inverse`` and ``lnn_inverse`` with ``objective="both"`` (inverse
-plus forward loss), and ``lnn_inverse`` and ``ours`` with the total-mass prior
-(``LagrangianConfig.mass_prior_weight``, the Go1's ``go1.TOTAL_MASS``) on the same heading-frame transitions of the first 75% of the robots, and prints
-each model's mean root-block diagonal of M (the Go1's true translational entries are its total
-mass, 12.74 kg) and its held-out H-step base-state error (``pepc_warp.evaluation.prediction_errors``).
+Rolls out the shipped policy (``--num-envs`` robots, ``--steps`` control steps, CPU or CUDA) and
+trains, on the same heading-frame transitions of the first 75% of the robots: ``ours``,
+``lnn_forward``, ``lnn_inverse``; ``lnn_inverse`` with ``objective="both"`` (inverse plus forward
+loss); ``lnn_inverse`` and ``ours`` with the total-mass prior (``LagrangianConfig.mass_prior_weight``,
+the Go1's ``go1.TOTAL_MASS``); and with a force network of (q, qdot, u) (``force_sees_torques``).
+Prints each model's mean root-block diagonal of M (the Go1's true translational entries are its
+total mass, 12.74 kg) and its held-out H-step base-state error (``pepc_warp.evaluation.prediction_errors``).
 
     python benchmarks/root_block_study.py --num-envs 128 --steps 200 --train-steps 1500
+    python benchmarks/root_block_study.py --models lnn_inverse "lnn_inverse+H(u)"
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--mass-prior-weight", type=float, default=1.0, help="weight of the total-mass prior rows")
+    p.add_argument("--models", nargs="+", default=None, help="rows to train (default: all; names as printed)")
     args = p.parse_args(argv)
     if args.num_envs < 4 or args.steps < 16 or args.train_steps < 1 or not args.mass_prior_weight > 0:
         p.error("need --num-envs >= 4, --steps >= 16, --train-steps >= 1 and --mass-prior-weight > 0")
@@ -68,6 +72,15 @@ def main(argv=None) -> int:
     prior = {"total_mass": go1.TOTAL_MASS, "mass_prior_weight": args.mass_prior_weight}
     models["lnn_inverse+mass prior"] = make_dynamics("lnn_inverse", hidden=hidden, **prior)
     models["ours+mass prior"] = make_dynamics("ours", hidden=hidden, **prior)
+    sees = {"force_sees_torques": True}  # H(q, qdot, u): the contact forces from what the legs push with
+    models["lnn_inverse+H(u)"] = make_dynamics("lnn_inverse", hidden=hidden, **sees)
+    models["lnn_inverse+H(u)+mass prior"] = make_dynamics("lnn_inverse", hidden=hidden, **sees, **prior)
+    models["ours+H(u)"] = make_dynamics("ours", hidden=hidden, **sees)
+    if args.models:
+        unknown = sorted(set(args.models) - set(models))
+        if unknown:
+            raise SystemExit(f"root_block_study: unknown --models {unknown}; known: {sorted(models)}")
+        models = {k: v for k, v in models.items() if k in args.models}
     print(f"{args.num_envs} robots x {args.steps} steps on {args.terrain}; trained on {cut} robots, held out "
           f"{args.num_envs - cut}; hidden {hidden}, {args.train_steps} Adam steps of 1024")  # fmt: skip
     for name, model in models.items():

@@ -189,7 +189,8 @@ def torque_error(model: nn.Module, data: dict) -> tuple[float, float]:
     z, z_next, u = batch["z"][keep], batch["z_next"][keep], batch["torques"][keep]
     nq = z.shape[-1] // 2
     qddot = (z_next[:, nq:] - z[:, nq:]) / model.cfg.dt
-    tau = model.inverse(z[:, :nq], z[:, nq:], qddot)
+    sees_torques = getattr(getattr(model, "cfg", None), "force_sees_torques", False)
+    tau = model.inverse(z[:, :nq], z[:, nq:], qddot, u) if sees_torques else model.inverse(z[:, :nq], z[:, nq:], qddot)
     root = model.root_force(tau)
     root_ms = float(root.pow(2).mean()) if root.shape[-1] else 0.0
     return float((model.joint_torques(tau) - u).pow(2).mean()), root_ms

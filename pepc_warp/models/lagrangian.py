@@ -81,6 +81,11 @@ class LagrangianConfig:
     which the inverse loss alone leaves free (0: off)."""
     translational: int = 3
     """Leading coordinates of ``q`` that are the base's world-frame position (the prior's block)."""
+    force_sees_torques: bool = False
+    """The force network reads ``(q, qdot, u)`` instead of ``(q, qdot)``: ground-contact forces on a
+    legged robot's base follow from what the legs push with, which the state alone does not tell.
+    The inverse map then needs the torques too (teacher-forced in the inverse loss); the Warp
+    planners do not support it."""
 
     def __post_init__(self) -> None:
         if self.mass not in MASS_STRUCTURES:
@@ -137,7 +142,7 @@ class LagrangianDynamics(nn.Module):
         n_mass = nq if cfg.mass == "diagonal" else nq + nq * (nq - 1) // 2
         self.mass_net = MLP(nq, n_mass, cfg.hidden, cfg.activation)
         self.potential_net = MLP(nq, 1, cfg.hidden, cfg.activation)
-        self.force_net = MLP(2 * nq, nq, cfg.hidden, cfg.activation)
+        self.force_net = MLP(2 * nq + (cfg.nu if cfg.force_sees_torques else 0), nq, cfg.hidden, cfg.activation)
         rows, cols = torch.tril_indices(nq, nq, offset=-1)
         self.register_buffer("_tril_flat", rows * nq + cols, persistent=False)
         self.register_buffer("_diag_flat", torch.arange(nq) * (nq + 1), persistent=False)
@@ -196,7 +201,14 @@ class LagrangianDynamics(nn.Module):
         mass, _, _, _ = self._mass_parts(qf, None)
         return self._dense(mass).reshape(*lead, self.nq, self.nq)
 
-    def _terms_compact(self, q: torch.Tensor, qdot: torch.Tensor):
+    def _external_force(self, q: torch.Tensor, qdot: torch.Tensor, u: torch.Tensor | None) -> torch.Tensor:
+        if not self.cfg.force_sees_torques:
+            return self.force_net(torch.cat([q, qdot], dim=-1))
+        if u is None:
+            raise ValueError("this model's force network reads the torques (force_sees_torques): pass u")
+        return self.force_net(torch.cat([q, qdot, u], dim=-1))
+
+    def _terms_compact(self, q: torch.Tensor, qdot: torch.Tensor, u: torch.Tensor | None = None):
         nq = self.nq
         mass, mass_dot, out, derivs = self._mass_parts(q, qdot)
         if self.cfg.mass == "diagonal":
@@ -214,14 +226,16 @@ class LagrangianDynamics(nn.Module):
         c = mdot_qdot - dke_dq
         v, _, v_derivs = mlp_jvp(self.potential_net, q)
         G = mlp_vjp(self.potential_net, v_derivs, torch.ones_like(v))
-        H = self.force_net(torch.cat([q, qdot], dim=-1))
+        H = self._external_force(q, qdot, u)
         return mass, c, G, H
 
-    def terms(self, q: torch.Tensor, qdot: torch.Tensor):
-        """``(M, c, G, H)``: dense M (N, nq, nq), ``c = C(q, qdot) qdot``, ``G = dV/dq``, ``H`` (N, nq)."""
+    def terms(self, q: torch.Tensor, qdot: torch.Tensor, u: torch.Tensor | None = None):
+        """``(M, c, G, H)``: dense M (N, nq, nq), ``c = C(q, qdot) qdot``, ``G = dV/dq``, ``H`` (N, nq)
+        (``u`` (N, nu) only where the force network reads the torques)."""
         self._check_q_qdot(q, qdot)
         lead, (qf, qdf) = self._flatten(q, qdot)
-        mass, c, G, H = self._terms_compact(qf, qdf)
+        uf = None if u is None else u.reshape(-1, u.shape[-1])
+        mass, c, G, H = self._terms_compact(qf, qdf, uf)
         nq = self.nq
         M = self._dense(mass).reshape(*lead, nq, nq)
         return M, c.reshape(*lead, nq), G.reshape(*lead, nq), H.reshape(*lead, nq)
@@ -244,7 +258,7 @@ class LagrangianDynamics(nn.Module):
         return self._accel(qf, qdf, uf)[0].reshape(*lead, self.nq)
 
     def _accel(self, q, qdot, u):
-        mass, c, G, H = self._terms_compact(q, qdot)
+        mass, c, G, H = self._terms_compact(q, qdot, u)
         rhs = self.actuation(u) + H - c - G
         if self.cfg.mass == "diagonal":
             return rhs / mass, H
@@ -270,16 +284,23 @@ class LagrangianDynamics(nn.Module):
     def forward(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return self.step(z, u)
 
-    def inverse(self, q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor) -> torch.Tensor:
-        """The inverse map g: generalized force ``tau = B u = M qddot + c + G - H``, shape (N, nq)."""
+    def inverse(
+        self, q: torch.Tensor, qdot: torch.Tensor, qddot: torch.Tensor, u: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The inverse map g: generalized force ``tau = B u = M qddot + c + G - H``, shape (N, nq).
+        Where the force network reads the torques, ``u`` (N, nu) goes into ``H``."""
         self._check_q_qdot(q, qdot)
         check_input(qddot, "qddot", self.nq)
         check_same_batch(q=q, qddot=qddot)
-        return self._inverse(q, qdot, qddot)[0]
+        if u is not None:
+            check_input(u, "u", self.nu)
+            check_same_batch(q=q, u=u)
+        return self._inverse(q, qdot, qddot, u)[0]
 
-    def _inverse(self, q, qdot, qddot):
+    def _inverse(self, q, qdot, qddot, u=None):
         lead, (qf, qdf, qddf) = self._flatten(q, qdot, qddot)
-        mass, c, G, H = self._terms_compact(qf, qdf)
+        uf = None if u is None else u.reshape(-1, u.shape[-1])
+        mass, c, G, H = self._terms_compact(qf, qdf, uf)
         return (self._mass_times(mass, qddf) + c + G - H).reshape(*lead, self.nq), H
 
     def root_force(self, tau: torch.Tensor) -> torch.Tensor:
@@ -332,7 +353,7 @@ class LagrangianDynamics(nn.Module):
             per = per + ((pred - z_next) / self.z_scale).pow(2).mean(-1)
         if self.cfg.objective in ("inverse", "both"):
             qddot = self.accelerations_from_transition(z, z_next)
-            tau, H = self._inverse(z[..., : self.nq], z[..., self.nq :], qddot)
+            tau, H = self._inverse(z[..., : self.nq], z[..., self.nq :], qddot, u)
             per = per + ((self.joint_torques(tau) - u) / self.torque_scale).pow(2).mean(-1)
             if self.nb > 0:
                 per = per + self.cfg.root_weight * (self.root_force(tau) / self.root_scale).pow(2).mean(-1)
@@ -355,7 +376,10 @@ class LagrangianDynamics(nn.Module):
         mean, std = z.mean(0), z.std(0)
         self.mass_net.set_input_normalization(mean[: self.nq], std[: self.nq])
         self.potential_net.set_input_normalization(mean[: self.nq], std[: self.nq])
-        self.force_net.set_input_normalization(mean, std)
+        if self.cfg.force_sees_torques:
+            self.force_net.set_input_normalization(torch.cat([mean, u.mean(0)]), torch.cat([std, u.std(0)]))
+        else:
+            self.force_net.set_input_normalization(mean, std)
         self.z_scale.copy_((z_next - z).std(0).clamp_min(1e-6))
         t_std = u.std(0).clamp_min(1e-3)
         self.torque_scale.copy_(t_std)

@@ -55,6 +55,9 @@ class PlannerNetworks:
     def from_models(cls, dynamics: nn.Module, policy_net, reward_net, value_net) -> PlannerNetworks:
         """From a :class:`pepc_warp.models.lagrangian.LagrangianDynamics` and the Dreamer networks."""
         cfg = dynamics.cfg
+        if getattr(cfg, "force_sees_torques", False):
+            raise ValueError("the Warp planners take force networks of (q, qdot): this model's reads the torques too "
+                             "(LagrangianConfig.force_sees_torques)")  # fmt: skip
         return cls(
             mass_net=dynamics.mass_net,
             potential_net=dynamics.potential_net,
