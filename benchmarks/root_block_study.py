@@ -6,7 +6,8 @@ Rolls out the shipped policy (``--num-envs`` robots, ``--steps`` control steps, 
 trains, on the same heading-frame transitions of the first 75% of the robots: ``ours``,
 ``lnn_forward``, ``lnn_inverse``; ``lnn_inverse`` with ``objective="both"`` (inverse plus forward
 loss); ``lnn_inverse`` and ``ours`` with the total-mass prior (``LagrangianConfig.mass_prior_weight``,
-the Go1's ``go1.TOTAL_MASS``); and with a force network of (q, qdot, u) (``force_sees_torques``).
+the Go1's ``go1.TOTAL_MASS``); with a force network of (q, qdot, u) (``force_sees_torques``); and
+``lnn_inverse`` with the scale-free root-force term (``root_loss="relative"``).
 Prints each model's mean root-block diagonal of M (the Go1's true translational entries are its
 total mass, 12.74 kg) and its held-out H-step base-state error (``pepc_warp.evaluation.prediction_errors``).
 
@@ -76,6 +77,9 @@ def main(argv=None) -> int:
     models["lnn_inverse+H(u)"] = make_dynamics("lnn_inverse", hidden=hidden, **sees)
     models["lnn_inverse+H(u)+mass prior"] = make_dynamics("lnn_inverse", hidden=hidden, **sees, **prior)
     models["ours+H(u)"] = make_dynamics("ours", hidden=hidden, **sees)
+    relative = {"root_loss": "relative"}  # a root-force term that shrinking the root rows does not lower
+    models["lnn_inverse+relative root"] = make_dynamics("lnn_inverse", hidden=hidden, **relative)
+    models["lnn_inverse+relative root+mass prior"] = make_dynamics("lnn_inverse", hidden=hidden, **relative, **prior)
     if args.models:
         unknown = sorted(set(args.models) - set(models))
         if unknown:

@@ -102,3 +102,24 @@ def test_cart_pendulum_is_consistent():
     np.testing.assert_allclose(tau[..., 1], data["u"][..., 0], rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(tau[..., 0], 0.0, atol=1e-9)
     assert np.allclose(system.mass_matrix(z[..., :2])[..., 0, 0], system.total_mass)
+
+
+def test_relative_root_term_matches_its_formula_and_is_bounded():
+    """``root_loss="relative"``: |f_r|^2 / (|M_r qddot|^2 + |c_r|^2 + |G_r|^2 + |H_r|^2) from the
+    model's own (M, c, G, H), at most 4 (the squared norm of a sum of four terms)."""
+    torch.manual_seed(0)
+    cfg = LagrangianConfig(mass="full", objective="inverse", hidden=(16, 16), root_loss="relative")
+    model = LagrangianDynamics(cfg).double()
+    gen = torch.Generator().manual_seed(int(torch.seed() % 2**31))
+    z, qddot = (torch.randn(9, n, generator=gen, dtype=torch.float64) for n in (36, 18))
+    u = torch.randn(9, 12, generator=gen, dtype=torch.float64)
+    tau, _, term = model._inverse_relative_root(z, qddot, u)
+    M, c, G, H = model.terms(z[:, :18], z[:, 18:])
+    m_qddot = torch.einsum("nij,nj->ni", M, qddot)
+    r = slice(0, 6)
+    want = (m_qddot + c + G - H)[:, r].pow(2).sum(-1) / sum(t[:, r].pow(2).sum(-1) for t in (m_qddot, c, G, H))
+    torch.testing.assert_close(term, want, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(tau, model.inverse(z[:, :18], z[:, 18:], qddot), rtol=1e-10, atol=1e-10)
+    assert bool((term <= 4.0).all())
+    with pytest.raises(ValueError, match="root_loss must be one of"):
+        LagrangianConfig(root_loss="cubic")

@@ -43,6 +43,7 @@ from pepc_warp.models.derivatives import mlp_jvp, mlp_vjp
 from pepc_warp.models.mlp import MLP
 
 MASS_STRUCTURES = ("full", "diagonal")
+ROOT_LOSSES = ("squared", "relative")
 OBJECTIVES = ("forward", "inverse", "both")
 
 
@@ -69,6 +70,11 @@ class LagrangianConfig:
     through g) or ``"both"`` (their sum; no paper variant uses it)."""
     root_weight: float = 1.0
     """Weight of the root-force term of the inverse loss."""
+    root_loss: Literal["squared", "relative"] = "squared"
+    """The inverse loss's root-force term: ``"squared"``, ``mean((f_root / root scale)^2)``; or
+    ``"relative"``, ``|f_root|^2 / (|M_r qddot|^2 + |c_r|^2 + |G_r|^2 + |H_r|^2)`` over the root rows,
+    which scaling those rows of M, V and H together leaves unchanged, so that shrinking them (the
+    root-block collapse) no longer lowers it."""
     force_reg: float = 0.0
     """Weight of a penalty on the scaled external force ``H``, ``mean((H / tau scale)^2)``, added to
     either loss: it makes the model explain what it can through ``M`` and ``V`` (0: off)."""
@@ -90,6 +96,8 @@ class LagrangianConfig:
     def __post_init__(self) -> None:
         if self.mass not in MASS_STRUCTURES:
             raise ValueError(f"mass must be one of {MASS_STRUCTURES}, got {self.mass!r}")
+        if self.root_loss not in ROOT_LOSSES:
+            raise ValueError(f"root_loss must be one of {ROOT_LOSSES}, got {self.root_loss!r}")
         if self.objective not in OBJECTIVES:
             raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
         if self.nq <= 0 or not 0 <= self.nu <= self.nq:
@@ -353,16 +361,32 @@ class LagrangianDynamics(nn.Module):
             per = per + ((pred - z_next) / self.z_scale).pow(2).mean(-1)
         if self.cfg.objective in ("inverse", "both"):
             qddot = self.accelerations_from_transition(z, z_next)
-            tau, H = self._inverse(z[..., : self.nq], z[..., self.nq :], qddot, u)
+            if self.cfg.root_loss == "relative":
+                tau, H, root_term = self._inverse_relative_root(z, qddot, u)
+            else:
+                tau, H = self._inverse(z[..., : self.nq], z[..., self.nq :], qddot, u)
+                root_term = (self.root_force(tau) / self.root_scale).pow(2).mean(-1)
             per = per + ((self.joint_torques(tau) - u) / self.torque_scale).pow(2).mean(-1)
             if self.nb > 0:
-                per = per + self.cfg.root_weight * (self.root_force(tau) / self.root_scale).pow(2).mean(-1)
+                per = per + self.cfg.root_weight * root_term
         if self.cfg.force_reg > 0:
             scale = torch.cat([self.root_scale, self.torque_scale])
             per = per + self.cfg.force_reg * (H.reshape(per.shape + H.shape[-1:]) / scale).pow(2).mean(-1)
         if self.cfg.mass_prior_weight > 0:
             per = per + self.cfg.mass_prior_weight * self.mass_prior(z[..., : self.nq])
         return masked_mean(per, dones)
+
+    def _inverse_relative_root(self, z: torch.Tensor, qddot: torch.Tensor, u: torch.Tensor):
+        """``(tau, H, relative root term)`` of :attr:`LagrangianConfig.root_loss` ``"relative"``."""
+        lead, (qf, qdf, qddf, uf) = self._flatten(z[..., : self.nq], z[..., self.nq :], qddot, u)
+        mass, c, G, H = self._terms_compact(qf, qdf, uf)
+        m_qddot = self._mass_times(mass, qddf)
+        tau = m_qddot + c + G - H
+        r = slice(0, self.nb)
+        parts = sum(t[:, r].pow(2).sum(-1) for t in (m_qddot, c, G, H))
+        tiny = torch.finfo(parts.dtype).tiny  # 0/0 only where every root term is exactly 0
+        term = tau[:, r].pow(2).sum(-1) / (parts + tiny)
+        return tau.reshape(*lead, self.nq), H.reshape(*lead, self.nq), term.reshape(lead)
 
     @torch.no_grad()
     def fit_normalization(self, z: torch.Tensor, u: torch.Tensor, z_next: torch.Tensor) -> None:
