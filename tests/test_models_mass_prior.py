@@ -113,7 +113,9 @@ def test_relative_root_term_matches_its_formula_and_is_bounded():
     gen = torch.Generator().manual_seed(int(torch.seed() % 2**31))
     z, qddot = (torch.randn(9, n, generator=gen, dtype=torch.float64) for n in (36, 18))
     u = torch.randn(9, 12, generator=gen, dtype=torch.float64)
-    tau, _, term = model._inverse_relative_root(z, qddot, u)
+    _, parts = model._inverse_parts(z[:, :18], z[:, 18:], qddot, u)
+    term = model._relative_root_term(parts)
+    tau = parts[0] + parts[1] + parts[2] - parts[3]
     M, c, G, H = model.terms(z[:, :18], z[:, 18:])
     m_qddot = torch.einsum("nij,nj->ni", M, qddot)
     r = slice(0, 6)

@@ -306,10 +306,15 @@ class LagrangianDynamics(nn.Module):
         return self._inverse(q, qdot, qddot, u)[0]
 
     def _inverse(self, q, qdot, qddot, u=None):
+        lead, (m_qddot, c, G, H) = self._inverse_parts(q, qdot, qddot, u)
+        return (m_qddot + c + G - H).reshape(*lead, self.nq), H
+
+    def _inverse_parts(self, q, qdot, qddot, u=None):
+        """``lead`` and the flat terms ``(M qddot, c, G, H)`` (N, nq) whose ``M qddot + c + G - H`` is tau."""
         lead, (qf, qdf, qddf) = self._flatten(q, qdot, qddot)
         uf = None if u is None else u.reshape(-1, u.shape[-1])
         mass, c, G, H = self._terms_compact(qf, qdf, uf)
-        return (self._mass_times(mass, qddf) + c + G - H).reshape(*lead, self.nq), H
+        return lead, (self._mass_times(mass, qddf), c, G, H)
 
     def root_force(self, tau: torch.Tensor) -> torch.Tensor:
         """The unactuated (root / base) part of a generalized force, ``tau[..., :nq - nu]``."""
@@ -361,10 +366,12 @@ class LagrangianDynamics(nn.Module):
             per = per + ((pred - z_next) / self.z_scale).pow(2).mean(-1)
         if self.cfg.objective in ("inverse", "both"):
             qddot = self.accelerations_from_transition(z, z_next)
+            lead, parts = self._inverse_parts(z[..., : self.nq], z[..., self.nq :], qddot, u)
+            m_qddot, c, G, H = parts
+            tau = (m_qddot + c + G - H).reshape(*lead, self.nq)
             if self.cfg.root_loss == "relative":
-                tau, H, root_term = self._inverse_relative_root(z, qddot, u)
+                root_term = self._relative_root_term(parts).reshape(lead)
             else:
-                tau, H = self._inverse(z[..., : self.nq], z[..., self.nq :], qddot, u)
                 root_term = (self.root_force(tau) / self.root_scale).pow(2).mean(-1)
             per = per + ((self.joint_torques(tau) - u) / self.torque_scale).pow(2).mean(-1)
             if self.nb > 0:
@@ -376,17 +383,13 @@ class LagrangianDynamics(nn.Module):
             per = per + self.cfg.mass_prior_weight * self.mass_prior(z[..., : self.nq])
         return masked_mean(per, dones)
 
-    def _inverse_relative_root(self, z: torch.Tensor, qddot: torch.Tensor, u: torch.Tensor):
-        """``(tau, H, relative root term)`` of :attr:`LagrangianConfig.root_loss` ``"relative"``."""
-        lead, (qf, qdf, qddf, uf) = self._flatten(z[..., : self.nq], z[..., self.nq :], qddot, u)
-        mass, c, G, H = self._terms_compact(qf, qdf, uf)
-        m_qddot = self._mass_times(mass, qddf)
-        tau = m_qddot + c + G - H
-        r = slice(0, self.nb)
-        parts = sum(t[:, r].pow(2).sum(-1) for t in (m_qddot, c, G, H))
-        tiny = torch.finfo(parts.dtype).tiny  # 0/0 only where every root term is exactly 0
-        term = tau[:, r].pow(2).sum(-1) / (parts + tiny)
-        return tau.reshape(*lead, self.nq), H.reshape(*lead, self.nq), term.reshape(lead)
+    def _relative_root_term(self, parts: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """The root-force term of :attr:`LagrangianConfig.root_loss` ``"relative"``, (N,), from the
+        flat terms ``(M qddot, c, G, H)`` of :meth:`_inverse_parts`."""
+        m_qddot, c, G, H = (t[:, : self.nb] for t in parts)
+        scale = sum(t.pow(2).sum(-1) for t in (m_qddot, c, G, H))
+        tiny = torch.finfo(scale.dtype).tiny  # 0/0 only where every root term is exactly 0
+        return (m_qddot + c + G - H).pow(2).sum(-1) / (scale + tiny)
 
     @torch.no_grad()
     def fit_normalization(self, z: torch.Tensor, u: torch.Tensor, z_next: torch.Tensor) -> None:

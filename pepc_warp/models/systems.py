@@ -61,8 +61,12 @@ class PolarArm:
     def external_force(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
         return -np.asarray(self.damping) * qdot
 
+    def actuation(self, u: np.ndarray) -> np.ndarray:
+        """``B u``: every joint is driven (``B = I``)."""
+        return u
+
     def accel(self, q: np.ndarray, qdot: np.ndarray, u: np.ndarray) -> np.ndarray:
-        rhs = u + self.external_force(q, qdot) - self.coriolis(q, qdot) - self.gravity_force(q)
+        rhs = self.actuation(u) + self.external_force(q, qdot) - self.coriolis(q, qdot) - self.gravity_force(q)
         return np.linalg.solve(self.mass_matrix(q), rhs[..., None])[..., 0]
 
     def inverse(self, q: np.ndarray, qdot: np.ndarray, qddot: np.ndarray) -> np.ndarray:
@@ -126,6 +130,7 @@ class TwoLinkArm:
         return np.stack([(self.m1 * self.lc1 + self.m2 * self.l1) * g * c1 + g2, g2], -1)
 
     external_force = PolarArm.external_force
+    actuation = PolarArm.actuation
     accel = PolarArm.accel
     inverse = PolarArm.inverse
     step = PolarArm.step
@@ -181,16 +186,13 @@ class CartPendulum:
         return np.stack([np.zeros_like(g1), g1], -1)
 
     external_force = PolarArm.external_force
+    accel = PolarArm.accel
     inverse = PolarArm.inverse
     step = PolarArm.step
 
     def actuation(self, u: np.ndarray) -> np.ndarray:
         """``B u``: the pivot torque on theta, nothing on the cart."""
         return np.concatenate([np.zeros_like(u), u], -1)
-
-    def accel(self, q: np.ndarray, qdot: np.ndarray, u: np.ndarray) -> np.ndarray:
-        rhs = self.actuation(u) + self.external_force(q, qdot) - self.coriolis(q, qdot) - self.gravity_force(q)
-        return np.linalg.solve(self.mass_matrix(q), rhs[..., None])[..., 0]
 
     def sample_states(self, rng: np.random.Generator, n: int, spread: float = 1.0) -> np.ndarray:
         return _uniform_box(rng, n, [-1.0, -np.pi, -1.0, -3.0], [1.0, np.pi, 1.0, 3.0], spread)
