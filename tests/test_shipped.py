@@ -245,3 +245,77 @@ def test_card_losses_are_medians_that_one_exploded_batch_does_not_set(tmp_path):
     summary = script.run_summary(tmp_path)
     assert summary["final_losses"]["dynamics_ours"] == pytest.approx(0.1)
     assert summary["train_wall_time_s"] == pytest.approx(sum(1.0 + it for it in range(10)))
+
+
+def test_init_from_starts_a_new_run_from_the_shipped_weights(tiny_run, shipped, tmp_path):
+    """``train.py --init-from``: a new run (iteration 0, own folder, fresh optimizers) whose modules
+    start as the source's, with this command's overrides applied to the source's config."""
+    from pepc_warp.cli.train import main as train_main
+
+    out, card = shipped
+    logs = tmp_path / "logs"
+    args = ["--init-from", str(out), "--device", "cpu", "--num-envs", "3", "--max-iterations", "1"]
+    args += ["--log-dir", str(logs), "--no-progress", "--no-export", "--env", "terrain_max_init_level=2"]
+    assert train_main(args) == 0
+    (run,) = logs.iterdir()
+    config = json.loads((run / "config.json").read_text())
+    source = json.loads((out / "config.json").read_text())
+    want = {"path": str(out), "source_iterations": card["iterations"], "source_env_steps": card["env_steps"]}
+    assert config["init_from"] == want
+    assert config["env"]["num_envs"] == 3 and config["env"]["terrain_max_init_level"] == 2
+    assert config["train"]["dreamer"] == source["train"]["dreamer"]
+    assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt"]
+    ckpt = load_checkpoint_file(run / "model_0.pt")
+    assert ckpt["iter"] == 0
+    # the runner's own loader, before any update: every module is the source's, no optimizer state
+    src = load_trained(out)
+    from pepc_warp.config import from_dict
+    from pepc_warp.envs import Go1Env, Go1EnvConfig
+    from pepc_warp.training.shipped import config_of
+
+    env = Go1Env(from_dict(Go1EnvConfig, {**config_of(out)["env"], "num_envs": 2, "device": "cpu"}))
+    runner = make_runner(env, train_config_from_saved(source["train"]))
+    fresh = {k: v.clone() for k, v in runner.alg.encoder.state_dict().items()}
+    info = runner.init_from(out)
+    assert info == config["init_from"] and runner.current_learning_iteration == 0
+    assert not runner.alg.optimizer.state_dict()["state"], "the PPO optimizer starts fresh"
+    for mine, theirs in (
+        (runner.alg.actor, src.actor),
+        (runner.alg.critic, src.critic),
+        (runner.alg.encoder, src.encoder),
+        (runner.alg.dreamer, src.dreamer),
+        (runner.alg.extra_dynamics["onn"], src.dynamics["onn"]),
+    ):
+        own = mine.state_dict()
+        assert all(torch.equal(own[k].cpu(), v) for k, v in theirs.state_dict().items())
+    assert any(not torch.equal(fresh[k], v) for k, v in runner.alg.encoder.state_dict().items())
+    # one update moved the weights away from the source's
+    trained = load_trained(run / "model_0.pt")
+    assert any(not torch.equal(p, q) for p, q in zip(trained.actor.parameters(), src.actor.parameters(), strict=True))
+    # shipped again, the card says where the run started
+    assert ship_checkpoint(run / "model_0.pt", tmp_path / "reshipped")["init_from"] == want
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--preset", "paper"], "drop --preset"),
+        (["--dynamics", "delan", "--no-dreamer"], "drop --dynamics --no-dreamer"),
+        (["--resume", "RUN"], "name only one"),
+    ],
+)
+def test_init_from_rejects_settings_of_the_modules(tiny_run, shipped, extra, message, capsys):
+    from pepc_warp.cli.train import main as train_main
+
+    extra = [str(tiny_run / "model_1.pt") if a == "RUN" else a for a in extra]
+    with pytest.raises(SystemExit) as exc:
+        train_main(["--init-from", str(shipped[0]), *extra])
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_init_from_names_a_folder_that_is_not_shipped(tmp_path, capsys):
+    from pepc_warp.cli.train import main as train_main
+
+    with pytest.raises(SystemExit) as exc:
+        train_main(["--init-from", str(tmp_path)])
+    assert exc.value.code == 2 and "without card.json and config.json" in capsys.readouterr().err

@@ -3,11 +3,14 @@
     python scripts/train.py --num-envs 4096 --dynamics ours --also-train delan onn
     python scripts/train.py --preset paper --max-iterations 1500
     python scripts/train.py --resume logs/go1_flat/<run>/model_200.pt --max-iterations 300
+    python scripts/train.py --init-from pepc_warp/assets/checkpoints/go1 --terrain curriculum --max-iterations 500
 
 Without a GPU it runs on the CPU with a small env count (and says so). The run folder
 ``--log-dir/<timestamp>`` holds ``config.json``, TensorBoard events, ``train.log`` (rsl-rl's
 console), checkpoints ``model_<it>.pt`` with every module and optimizer, and at the end ONNX
 exports in ``onnx/``. ``--resume`` continues that run in its own folder, with its config.
+``--init-from`` starts a new run from trained weights (a shipped folder or a checkpoint): the source
+run's config with this command's overrides, every module's weights and normalizers, fresh optimizers.
 """
 
 from __future__ import annotations
@@ -60,6 +63,18 @@ def _checkpoint(text: str) -> Path:
     return Path(text)
 
 
+def _init_source(text: str) -> Path:
+    """A shipped folder (with ``card.json``) or a ``model_<it>.pt`` beside its ``config.json``."""
+    path = Path(text)
+    if path.is_dir():
+        if not (path / "card.json").is_file() or not (path / "config.json").is_file():
+            raise argparse.ArgumentTypeError(
+                f"{text} is a folder without card.json and config.json: not shipped models"
+            )
+        return path
+    return _checkpoint(text)
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     from pepc_warp.training import PRESETS
 
@@ -78,8 +93,12 @@ def parse_args(argv=None) -> argparse.Namespace:
         help=f"PPO iterations (default {GPU_DEFAULT_ITERATIONS}; {CPU_DEFAULT_ITERATIONS} on CPU; with --resume: more)",
     )
     p.add_argument("--num-steps-per-env", type=_positive, default=None, help="rollout length per iteration")
-    p.add_argument("--preset", choices=PRESETS, default="legged_gym", help="PPO/network settings (paper: Table III)")
-    p.add_argument("--dynamics", choices=VARIANT_NAMES, default="ours", help="the Dreamer's dynamics variant")
+    p.add_argument(
+        "--preset", choices=PRESETS, default=None, help="PPO/network settings (default legged_gym; paper: Table III)"
+    )
+    p.add_argument(
+        "--dynamics", choices=VARIANT_NAMES, default=None, help="the Dreamer's dynamics variant (default ours)"
+    )
     p.add_argument(
         "--also-train",
         nargs="+",
@@ -93,6 +112,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--log-dir", default="logs/go1_flat", help="parent folder of the run folder")
     p.add_argument("--run-name", default="", help="suffix of the run folder")
     p.add_argument("--resume", type=_checkpoint, default=None, help="checkpoint (model_<it>.pt) to continue from")
+    p.add_argument(
+        "--init-from",
+        type=_init_source,
+        default=None,
+        metavar="PATH",
+        help="a new run from these trained weights (shipped folder or model_<it>.pt), with fresh optimizers",
+    )
     p.add_argument("--no-export", action="store_true", help="skip the ONNX exports at the end")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -104,8 +130,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     p.add_argument(
         "--terrain",
-        default="flat",
-        help="flat, curriculum (legged_gym grid with curriculum) or an evaluation terrain, e.g. stairs_14",
+        default=None,
+        help="flat (default), curriculum (legged_gym grid with curriculum) or an evaluation terrain, e.g. stairs_14",
     )
     p.add_argument(
         "--env",
@@ -122,6 +148,23 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="TrainConfig override, e.g. --train algorithm.entropy_coef=0.005 (repeatable)",
     )
     args = p.parse_args(argv)
+    if args.init_from is not None:
+        if args.resume is not None:
+            p.error("--init-from starts a new run and --resume continues one: name only one")
+        given = [
+            f
+            for f, v in (
+                ("--preset", args.preset),
+                ("--dynamics", args.dynamics),
+                ("--also-train", args.also_train),
+                ("--no-dreamer", args.no_dreamer),
+            )
+            if v
+        ]
+        if given:
+            p.error(f"--init-from takes the modules' settings from its source run: drop {' '.join(given)}")
+    args.preset = args.preset or "legged_gym"
+    args.dynamics = args.dynamics or "ours"
     if args.dynamics in args.also_train or len(set(args.also_train)) != len(args.also_train):
         p.error(f"--also-train {' '.join(args.also_train)} repeats a variant or the Dreamer's {args.dynamics}")
     if args.no_dreamer and args.also_train:
@@ -136,23 +179,32 @@ def build_configs(args: argparse.Namespace, on_cpu: bool, device: str):
     from pepc_warp.envs.go1_env import terrain_from_name
     from pepc_warp.training import preset, train_config_from_saved
 
+    iterations = CPU_DEFAULT_ITERATIONS if on_cpu else GPU_DEFAULT_ITERATIONS
     if args.resume is not None:
         saved = json.loads((args.resume.parent / "config.json").read_text())
         env_cfg = from_dict(Go1EnvConfig, {**saved["env"], "device": device})
         train_cfg = train_config_from_saved(saved["train"])
+    elif args.init_from is not None:
+        from pepc_warp.training.shipped import config_of
+
+        saved = config_of(args.init_from)
+        env_cfg = from_dict(Go1EnvConfig, {**saved["env"], "device": device, "seed": args.seed})
+        if args.terrain is not None:
+            env_cfg = dataclasses.replace(env_cfg, terrain=terrain_from_name(args.terrain))
+        train_cfg = train_config_from_saved(saved["train"])
+        train_cfg = dataclasses.replace(train_cfg, max_iterations=iterations, run_name=args.run_name)
     else:
         default_envs = CPU_DEFAULT_NUM_ENVS if on_cpu else GPU_DEFAULT_NUM_ENVS
         env_cfg = Go1EnvConfig(
             num_envs=args.num_envs or default_envs,
             device=device,
             seed=args.seed,
-            terrain=terrain_from_name(args.terrain),
+            terrain=terrain_from_name(args.terrain or "flat"),
         )
         train_cfg = preset(args.preset)
         dreamer = dataclasses.replace(
             train_cfg.dreamer, enabled=not args.no_dreamer, dynamics=args.dynamics, also_train=tuple(args.also_train)
         )
-        iterations = CPU_DEFAULT_ITERATIONS if on_cpu else GPU_DEFAULT_ITERATIONS
         train_cfg = dataclasses.replace(train_cfg, dreamer=dreamer, max_iterations=iterations, run_name=args.run_name)
     if args.num_envs is not None:
         env_cfg = dataclasses.replace(env_cfg, num_envs=args.num_envs)
@@ -209,6 +261,9 @@ def main(argv=None) -> int:
             print(f"[pepc-warp] resumed {args.resume} at iteration {runner.current_learning_iteration}", flush=True)
         else:
             config = {"env": to_dict(env_cfg), "train": to_dict(train_cfg)}
+            if args.init_from is not None:
+                config["init_from"] = runner.init_from(args.init_from)
+                print(f"[pepc-warp] weights from {args.init_from} ({config['init_from']})", flush=True)
             (run_dir / "config.json").write_text(json.dumps(config, indent=2))
     except BaseException:
         if created:  # a run that fails before training leaves no empty folder behind

@@ -4,6 +4,7 @@ modules attached to the actor's observations, a progress bar, split timings and 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import sys
 import time
@@ -74,6 +75,36 @@ class Go1Runner(OnPolicyRunner):
             if isinstance(self.env, DreamObservations) and hasattr(self.alg, "dreamer"):
                 self.env.attach(self.alg.encoder, self.alg.dreamer)  # observations from the loaded modules
         return infos
+
+    def init_from(self, path: str | Path) -> dict:
+        """Every module's weights and normalizers from a shipped folder or a checkpoint, for a new run
+        (fresh optimizers, iteration 0, the env's own state); returns what was loaded, for the config."""
+        from pepc_warp.models.frames import ignore_heading_inputs
+        from pepc_warp.training.shipped import CARD, read_checkpoint
+
+        path = Path(path)
+        data = read_checkpoint(path)
+        parts = {"actor": True, "critic": True, "optimizer": False, "iteration": False}
+        with_dreamer = hasattr(self.alg, "dreamer")
+        if with_dreamer != ("encoder_state_dict" in data):
+            raise ValueError(
+                f"{path}: a {'Dreamer' if with_dreamer else 'plain PPO'} run cannot start from "
+                f"{'plain PPO' if with_dreamer else 'Dreamer'} weights"
+            )
+        try:
+            self.alg.load({k: v for k, v in data.items() if k != "infos"}, {**parts, "dreamer": with_dreamer}, True)
+        except (KeyError, RuntimeError) as err:
+            raise ValueError(f"{path} does not fit this run's modules: {err}") from err
+        if with_dreamer:
+            ignore_heading_inputs(self.alg.dreamer, *self.alg.extra_dynamics.values())
+            if isinstance(self.env, DreamObservations):
+                self.env.attach(self.alg.encoder, self.alg.dreamer)
+        if path.is_dir():
+            card = json.loads((path / CARD).read_text())
+            iterations, env_steps = card.get("iterations"), card.get("env_steps")
+        else:
+            iterations, env_steps = int(data.get("iter", -1)) + 1, None
+        return {"path": str(path), "source_iterations": iterations, "source_env_steps": env_steps}
 
     def learn(
         self,

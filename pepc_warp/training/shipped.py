@@ -103,14 +103,15 @@ class TrainedGo1:
         return self
 
 
-def _config_of(path: Path) -> dict:
+def config_of(path: Path) -> dict:
+    """The run's ``config.json`` beside a checkpoint or in a shipped folder."""
     cfg_file = path / "config.json" if path.is_dir() else path.parent / "config.json"
     if not cfg_file.is_file():
         raise FileNotFoundError(f"{cfg_file} not found: the models need their run's config.json")
     return json.loads(cfg_file.read_text())
 
 
-def _read_checkpoint(path: Path) -> dict:
+def read_checkpoint(path: Path) -> dict:
     """The module state dicts of a shipped folder or of a training checkpoint, as one dict."""
     from pepc_warp.training.runner import load_checkpoint_file
 
@@ -158,11 +159,11 @@ def load_trained(path: str | Path | None = None, device: str = "cpu") -> Trained
     path = Path(path) if path is not None else SHIPPED_DIR
     if not path.exists():
         raise FileNotFoundError(f"trained models {path} do not exist")
-    saved = _config_of(path)
+    saved = config_of(path)
     env_cfg = from_dict(Go1EnvConfig, {**saved["env"], "device": device})
     train_cfg = train_config_from_saved(saved["train"])
     rsl = to_rsl_rl_dict(train_cfg, env_cfg)
-    data = _read_checkpoint(path)
+    data = read_checkpoint(path)
     dims = _obs_dims(data, rsl, env_cfg.history_length)
     obs = TensorDict({k: torch.zeros(1, d) for k, d in dims.items()}, batch_size=[1])
 
@@ -206,7 +207,7 @@ def ship_checkpoint(checkpoint: str | Path, out_dir: str | Path, card: dict | No
 
     checkpoint, out = Path(checkpoint), Path(out_dir)
     data = load_checkpoint_file(checkpoint)
-    saved = _config_of(checkpoint)
+    saved = config_of(checkpoint)
     train_cfg = train_config_from_saved(saved["train"])
     from pepc_warp.config import from_dict
     from pepc_warp.envs import Go1EnvConfig
@@ -240,6 +241,7 @@ def ship_checkpoint(checkpoint: str | Path, out_dir: str | Path, card: dict | No
         "variants": variants,
         "obs_dims": _obs_dims(data, rsl, env_cfg.history_length),
         "source_checkpoint": checkpoint.name,
+        **({"init_from": saved["init_from"]} if "init_from" in saved else {}),
         "shipped": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
         **(card or {}),
         "files": written,
