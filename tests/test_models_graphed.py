@@ -85,6 +85,43 @@ def test_actor_inputs_make_no_host_copy_once_the_models_are_moved(trained):
     assert z_hat.shape == (3, 36) and dream.shape == (3, horizon * 36)
 
 
+SYNCING_OPS = ("aten._local_scalar_dense", "aten._linalg_check_errors", "aten.nonzero", "aten.is_nonzero")
+"""Ops that read a value back to the host: each one aborts a CUDA-graph capture."""
+
+
+class HostSyncSpy(TorchDispatchMode):
+    """Records every op that would synchronize with the host on a CUDA device."""
+
+    def __init__(self):
+        super().__init__()
+        self.ops: list[str] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if str(func).startswith(SYNCING_OPS):
+            self.ops.append(str(func))
+        return func(*args, **(kwargs or {}))
+
+
+@pytest.mark.parametrize("variant", ["ours", "delan", "onn", "lnn_forward", "lnn_inverse", "com_lnn"])
+def test_the_dream_of_every_variant_reads_nothing_back(trained, variant):
+    """Every variant's dream must be capturable (the full mass matrix's Cholesky factor once
+    checked its result on the host, and the training loop's capture with ``lnn_forward`` failed)."""
+    dreamer = copy.deepcopy(trained.dreamer)
+    dreamer.dynamics = copy.deepcopy(trained.dynamics[variant])
+    horizon = trained.train_cfg.dreamer.horizon
+    history = histories(trained, 3, seed=int(torch.seed() % 2**31))
+    checks = finite_checks_enabled()
+    set_finite_checks(False)  # as during a capture
+    try:
+        spy = HostSyncSpy()
+        with spy, torch.no_grad():
+            z_hat, dream = actor_inputs(trained.encoder, dreamer, history, horizon)
+    finally:
+        set_finite_checks(checks)
+    assert spy.ops == [], variant
+    assert bool(torch.isfinite(dream).all()) and dream.shape == (3, horizon * z_hat.shape[1])
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")
 def test_cuda_replay_matches_eager_and_recaptures(trained):
     trained.to("cuda")

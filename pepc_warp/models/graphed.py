@@ -9,6 +9,7 @@ is replaced rather than updated in place (optimizers and ``fit_normalization`` u
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import warnings
 
@@ -23,6 +24,19 @@ CHECK_RTOL = 1e-4
 """Relative tolerance of the one-time check of a capture against the eager result."""
 CHECK_ATOL = 1e-5
 """Absolute tolerance of that check (the outputs are states of order 1)."""
+
+
+@contextlib.contextmanager
+def _syncs_raise():
+    """Make host-synchronizing CUDA ops raise: such an op invalidates a capture, and an aborted capture
+    can leave the CUDA generator unusable for the rest of the process (``Offset increment outside
+    graph capture``), so the eager warm-up must catch it first."""
+    previous = torch.cuda.get_sync_debug_mode()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        yield
+    finally:
+        torch.cuda.set_sync_debug_mode(previous)
 
 
 class GraphedActorInputs:
@@ -77,8 +91,9 @@ class GraphedActorInputs:
                 side = torch.cuda.Stream(device=history.device)
                 side.wait_stream(torch.cuda.current_stream(history.device))
                 with torch.cuda.stream(side):
-                    for _ in range(WARMUP_CALLS):
-                        actor_inputs(self.encoder, self.dreamer, static, self.horizon)
+                    for i in range(WARMUP_CALLS):  # the last as the capture will see it: a host sync raises here
+                        with _syncs_raise() if i == WARMUP_CALLS - 1 else contextlib.nullcontext():
+                            actor_inputs(self.encoder, self.dreamer, static, self.horizon)
                 torch.cuda.current_stream(history.device).wait_stream(side)
                 graph = torch.cuda.CUDAGraph()
                 with torch.cuda.graph(graph):

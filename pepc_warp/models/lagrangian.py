@@ -270,11 +270,16 @@ class LagrangianDynamics(nn.Module):
         rhs = self.actuation(u) + H - c - G
         if self.cfg.mass == "diagonal":
             return rhs / mass, H
-        chol = torch.linalg.cholesky(self._dense(mass))
-        return torch.cholesky_solve(rhs[..., None], chol)[..., 0], H
+        # M = L L^T + eps I is positive definite by construction: cholesky_ex skips the info check (a
+        # read back to the host), and two triangular solves replace cholesky_solve (MAGMA on batched
+        # CUDA input, which allocates): both would break a CUDA-graph capture of the dream
+        chol = torch.linalg.cholesky_ex(self._dense(mass)).L
+        y = torch.linalg.solve_triangular(chol, rhs[..., None], upper=False)
+        return torch.linalg.solve_triangular(chol.mT, y, upper=True)[..., 0], H
 
     def step(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """The forward map f (paper eq. 3): ``z_next`` (N, 2 nq) from ``z`` (N, 2 nq) and ``u`` (N, nu)."""
+        """The forward map f: ``z_next`` (N, 2 nq) from ``z`` (N, 2 nq) and ``u`` (N, nu), by paper eq. 3
+        or the configured ``integrator`` and ``substeps``."""
         return self._step(z, u)[0]
 
     def _step(self, z: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
