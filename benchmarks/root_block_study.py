@@ -41,28 +41,19 @@ def main(argv=None) -> int:
 
     import numpy as np
     import torch
+    from _go1_transitions import shipped_policy_transitions
 
-    from pepc_warp.evaluation import controller_config, eval_env_config, parse_method, prediction_errors, run_method
+    from pepc_warp.evaluation import prediction_errors
     from pepc_warp.models.evaluation import train_dynamics
-    from pepc_warp.models.frames import to_heading_frame
     from pepc_warp.models.lagrangian import LagrangianConfig, LagrangianDynamics
     from pepc_warp.models.variants import make_dynamics
     from pepc_warp.robots import go1
-    from pepc_warp.training.shipped import load_trained
     from pepc_warp.warp_logging import quiet_warp
 
     quiet_warp()
     torch.manual_seed(args.seed)
-    trained = load_trained(None, device=args.device)
-    env_cfg = eval_env_config(trained.env_cfg, args.terrain, args.num_envs, args.steps * 0.02, args.device, args.seed)
-    policy = controller_config(parse_method("policy"))
-    stats, _ = run_method(trained, policy, env_cfg, record_steps=args.steps, progress=False)
-    log = {k: torch.as_tensor(v) for k, v in stats.log.items()}
-    cut = int(0.75 * log["z"].shape[1])
-    train, test = ({k: v[:, s] for k, v in log.items()} for s in (slice(0, cut), slice(cut, None)))
-    bad = train["done"].bool() | ~torch.isfinite(train["z_next"]).all(-1)
-    data = {"z": to_heading_frame(train["z"], train["z"]), "u": train["u"],
-            "z_next": to_heading_frame(train["z_next"], train["z"]), "done": bad.float()}  # fmt: skip
+    data, test = shipped_policy_transitions(args.terrain, args.num_envs, args.steps, args.device, args.seed)
+    cut = data["z"].shape[1]
     hidden = tuple(args.hidden)
     models = {
         "ours": make_dynamics("ours", hidden=hidden),
@@ -95,7 +86,7 @@ def main(argv=None) -> int:
             root = torch.diagonal(model.mass_matrix(q), dim1=-2, dim2=-1)[:, : model.nb].mean(0)
         print(f"{name:20s} {time.time() - t0:5.0f} s, loss {np.mean(losses[-50:]):.4g}, root diag of M "
               f"{' '.join(f'{float(x):.3g}' for x in root)}", flush=True)  # fmt: skip
-    errs = prediction_errors(models, {k: v.numpy() for k, v in test.items()}, 16)
+    errs = prediction_errors(models, test, 16)
     for name, e in errs.items():
         print(
             f"{name:20s} held-out base error H = 1, 4, 8, 16: "

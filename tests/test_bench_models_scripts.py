@@ -22,7 +22,14 @@ def run(script: str, *args: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize(
     "script",
-    ["eval_dynamics.py", "bench_models.py", "root_block_study.py", "dreamer_command_study.py", "mass_prior_study.py"],
+    [
+        "eval_dynamics.py",
+        "bench_models.py",
+        "root_block_study.py",
+        "dreamer_command_study.py",
+        "mass_prior_study.py",
+        "integration_study.py",
+    ],
 )
 def test_help(script):
     r = run(script, "--help")
@@ -43,6 +50,32 @@ def test_mass_prior_study_writes_every_row(tmp_path):
     assert len(rows) == 1 + 8 and rows[0].startswith("mass,objective,prior_weight,cart_mass")
     r = run("mass_prior_study.py", "--out", str(out), "--prior-weight", "0")
     assert r.returncode == 2 and "--prior-weight > 0" in r.stderr
+
+
+def test_integration_study_writes_every_row(tmp_path):
+    out = tmp_path / "rows.csv"
+    r = run("integration_study.py", "--out", str(out), "--episodes", "2", "--episode-steps", "4", "--hidden", "8",
+            "--train-steps", "2", "--horizon", "4", "--truth-substeps", "2")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    rows = out.read_text().splitlines()
+    assert len(rows) == 1 + 2 * 5 + 1 and rows[0] == "model,scheme,train_s,nmse_h1,nmse_h2,nmse_h3,nmse_h4"
+    r = run("integration_study.py", "--out", str(out), "--truth-substeps", "0")
+    assert r.returncode == 2 and "--truth-substeps >= 1" in r.stderr
+
+
+def test_integration_study_on_go1_rollouts_writes_state_and_base_errors(tmp_path):
+    out = tmp_path / "go1.csv"
+    r = run("integration_study.py", "--go1", "--out", str(out), "--num-envs", "4", "--steps", "8", "--hidden", "8",
+            "--train-steps", "2", "--horizon", "3")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    lines = out.read_text().splitlines()
+    head = "model,scheme,train_s,nmse_h1,nmse_h2,nmse_h3,base_h1,base_h2,base_h3"
+    assert lines[0] == head and [line.split(",")[:2] for line in lines[1:]] == [
+        ["lnn_forward", "euler x1"], ["lnn_forward", "euler x2"], ["lnn_forward", "midpoint x1"], ["onn", "-"]
+    ]  # fmt: skip
+    assert all(float(v) >= 0 for line in lines[1:] for v in line.split(",")[3:])
+    r = run("integration_study.py", "--go1", "--out", str(out), "--steps", "2")
+    assert r.returncode == 2 and "--steps >= --horizon" in r.stderr
 
 
 def test_dreamer_command_study_rejects_bad_settings():

@@ -188,7 +188,7 @@ def torque_error(model: nn.Module, data: dict) -> tuple[float, float]:
     keep = batch["dones"] == 0
     z, z_next, u = batch["z"][keep], batch["z_next"][keep], batch["torques"][keep]
     nq = z.shape[-1] // 2
-    qddot = (z_next[:, nq:] - z[:, nq:]) / model.cfg.dt
+    qddot = model.accelerations_from_transition(z, z_next)
     sees_torques = getattr(getattr(model, "cfg", None), "force_sees_torques", False)
     tau = model.inverse(z[:, :nq], z[:, nq:], qddot, u) if sees_torques else model.inverse(z[:, :nq], z[:, nq:], qddot)
     root = model.root_force(tau)

@@ -27,6 +27,9 @@ Discrete update (paper eq. 3, semi-implicit Euler)::
 
 so that ``qdot' = (q' - q) / dt`` and, with ``q_prev = q - qdot dt``, the planner's finite
 differences (:func:`positions_to_rates`) recover exactly the ``qddot`` of :meth:`LagrangianDynamics.step`.
+That is the default; ``LagrangianConfig.substeps`` and ``.integrator`` split the control step into
+smaller steps of that or a second-order scheme (:mod:`pepc_warp.models.integration`), the torque held.
+Those have no closed-form inverse, so the inverse objective and the planners refuse them.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from torch import nn
 
 from pepc_warp.models._checks import check_input, check_same_batch, masked_mean, require_keys
 from pepc_warp.models.derivatives import mlp_jvp, mlp_vjp
+from pepc_warp.models.integration import check_integration, integrate, is_single_euler_step
 from pepc_warp.models.mlp import MLP
 
 MASS_STRUCTURES = ("full", "diagonal")
@@ -92,6 +96,14 @@ class LagrangianConfig:
     legged robot's base follow from what the legs push with, which the state alone does not tell.
     The inverse map then needs the torques too (teacher-forced in the inverse loss); the Warp
     planners do not support it."""
+    integrator: Literal["euler", "midpoint"] = "euler"
+    """Scheme of the forward map inside the control step (:mod:`pepc_warp.models.integration`):
+    ``"euler"``, semi-implicit Euler (paper eq. 3), or ``"midpoint"``, the explicit midpoint rule
+    (second order, two accelerations per substep)."""
+    substeps: int = 1
+    """Steps of ``dt / substeps`` each inside one control step ``dt``, the torque held. Anything but
+    one ``"euler"`` step has no closed-form inverse: the inverse objective and the Warp planners
+    refuse it."""
 
     def __post_init__(self) -> None:
         if self.mass not in MASS_STRUCTURES:
@@ -104,6 +116,11 @@ class LagrangianConfig:
             raise ValueError(f"need nq > 0 and 0 <= nu <= nq, got nq={self.nq}, nu={self.nu}")
         if self.eps <= 0 or self.dt <= 0:
             raise ValueError(f"eps and dt must be positive, got eps={self.eps}, dt={self.dt}")
+        check_integration(self.integrator, self.substeps)
+        if self.objective != "forward" and not self.single_euler_step:
+            raise ValueError(f"objective={self.objective!r} inverts one semi-implicit Euler step in closed form; it "
+                             f"needs integrator='euler' and substeps=1, got integrator={self.integrator!r}, "
+                             f"substeps={self.substeps} (LagrangianConfig.integrator / .substeps)")  # fmt: skip
         if not 0.0 <= self.mass_prior_weight < math.inf:
             raise ValueError(f"mass_prior_weight must be finite and >= 0, got {self.mass_prior_weight}")
         if self.mass_prior_weight > 0.0:
@@ -112,6 +129,11 @@ class LagrangianConfig:
             if not 0 < self.translational <= self.nq - self.nu:
                 raise ValueError(f"the mass prior's translational block must be 1..{self.nq - self.nu} unactuated "
                                  f"coordinates, got {self.translational}")  # fmt: skip
+
+    @property
+    def single_euler_step(self) -> bool:
+        """Whether the forward map is one semi-implicit Euler step (paper eq. 3, the default)."""
+        return is_single_euler_step(self.integrator, self.substeps)
 
 
 def positions_to_rates(
@@ -288,10 +310,14 @@ class LagrangianDynamics(nn.Module):
         check_same_batch(z=z, u=u)
         lead, (zf, uf) = self._flatten(z, u)
         q, qdot = zf[:, : self.nq], zf[:, self.nq :]
-        qddot, H = self._accel(q, qdot, uf)
-        dt = self.cfg.dt
-        qdot_next = qdot + qddot * dt
-        z_next = torch.cat([q + qdot_next * dt, qdot_next], dim=-1)
+        qddot, H = self._accel(q, qdot, uf)  # H at the start: the force regulariser's
+
+        def accel(q_k: torch.Tensor, qdot_k: torch.Tensor) -> torch.Tensor:
+            return self._accel(q_k, qdot_k, uf)[0]
+
+        cfg = self.cfg
+        q_next, qdot_next = integrate(accel, q, qdot, cfg.dt, cfg.substeps, cfg.integrator, qddot0=qddot)
+        z_next = torch.cat([q_next, qdot_next], dim=-1)
         return z_next.reshape(*lead, self.nz), H
 
     def forward(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -330,7 +356,12 @@ class LagrangianDynamics(nn.Module):
         return tau[..., self.nb :]
 
     def accelerations_from_transition(self, z: torch.Tensor, z_next: torch.Tensor) -> torch.Tensor:
-        """``qddot = (qdot_next - qdot) / dt``, the acceleration eq. 3 implies for a transition."""
+        """``qddot = (qdot_next - qdot) / dt``, the acceleration eq. 3 implies for a transition (only
+        one Euler step implies one acceleration: other integration raises ``ValueError``)."""
+        if not self.cfg.single_euler_step:
+            raise ValueError(f"a transition implies one acceleration only for one semi-implicit Euler step; this "
+                             f"model integrates with integrator={self.cfg.integrator!r}, "
+                             f"substeps={self.cfg.substeps} (LagrangianConfig.integrator / .substeps)")  # fmt: skip
         return (z_next[..., self.nq :] - z[..., self.nq :]) / self.cfg.dt
 
     def mass_prior(self, q: torch.Tensor) -> torch.Tensor:

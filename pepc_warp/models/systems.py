@@ -1,8 +1,11 @@
 """Small mechanical systems with known dynamics, simulated with NumPy, for testing the models.
 
-Both integrate with semi-implicit Euler at the model step ``dt``, which is exactly the paper's
-discrete update (eq. 3): ``qdot' = qdot + qddot dt``, ``q' = q + qdot' dt``. A Lagrangian model
-with the right M, V, H therefore reproduces the transitions exactly.
+Each integrates with semi-implicit Euler at the model step ``dt`` by default, which is exactly the
+paper's discrete update (eq. 3): ``qdot' = qdot + qddot dt``, ``q' = q + qdot' dt``. A Lagrangian
+model with the right M, V, H therefore reproduces the transitions exactly. The keyword-only fields
+``substeps`` and ``integrator`` (as :class:`~pepc_warp.models.lagrangian.LagrangianConfig`'s)
+integrate more finely inside ``dt``: with many substeps the transitions follow the continuous-time
+motion.
 
 * :class:`PolarArm`: a revolute-prismatic (polar) arm in a vertical plane: a rod of inertia
   ``I0`` about the pivot, carrying a point mass ``m`` at radius ``r`` along it. ``q = (theta, r)``,
@@ -15,9 +18,11 @@ with the right M, V, H therefore reproduces the transitions exactly.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import KW_ONLY, dataclass
 
 import numpy as np
+
+from pepc_warp.models.integration import check_integration, integrate
 
 
 def _uniform_box(rng: np.random.Generator, n: int, lo, hi, spread: float) -> np.ndarray:
@@ -27,7 +32,29 @@ def _uniform_box(rng: np.random.Generator, n: int, lo, hi, spread: float) -> np.
 
 
 @dataclass(frozen=True)
-class PolarArm:
+class _Integrated:
+    """The integration fields and ``step`` of the systems below, keyword-only."""
+
+    _: KW_ONLY
+    substeps: int = 1
+    """Integration steps inside ``dt``, the torque held."""
+    integrator: str = "euler"
+    """``"euler"`` (semi-implicit) or ``"midpoint"`` (:mod:`pepc_warp.models.integration`)."""
+
+    def __post_init__(self) -> None:
+        check_integration(self.integrator, self.substeps)
+
+    def step(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``z_next`` after ``dt`` under the torques ``u``, by ``substeps`` steps of ``integrator``."""
+        q, qdot = z[..., : self.nq], z[..., self.nq :]
+        q_next, qdot_next = integrate(
+            lambda q_k, qdot_k: self.accel(q_k, qdot_k, u), q, qdot, self.dt, self.substeps, self.integrator
+        )
+        return np.concatenate([q_next, qdot_next], -1)
+
+
+@dataclass(frozen=True)
+class PolarArm(_Integrated):
     """Revolute-prismatic arm; see the module docstring. Angles from the horizontal."""
 
     inertia: float = 0.3
@@ -74,11 +101,6 @@ class PolarArm:
         mq = np.einsum("...ij,...j->...i", self.mass_matrix(q), qddot)
         return mq + self.coriolis(q, qdot) + self.gravity_force(q) - self.external_force(q, qdot)
 
-    def step(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
-        q, qdot = z[..., : self.nq], z[..., self.nq :]
-        qdot_next = qdot + self.accel(q, qdot, u) * self.dt
-        return np.concatenate([q + qdot_next * self.dt, qdot_next], -1)
-
     def sample_states(self, rng: np.random.Generator, n: int, spread: float = 1.0) -> np.ndarray:
         """Uniform initial states; ``spread`` scales the box about its centre."""
         return _uniform_box(rng, n, [-np.pi, 0.5, -2.0, -1.0], [np.pi, 1.5, 2.0, 1.0], spread)
@@ -89,7 +111,7 @@ class PolarArm:
 
 
 @dataclass(frozen=True)
-class TwoLinkArm:
+class TwoLinkArm(_Integrated):
     """Planar 2-link arm in a vertical plane (angles from the horizontal, relative elbow)."""
 
     m1: float = 1.0
@@ -133,7 +155,6 @@ class TwoLinkArm:
     actuation = PolarArm.actuation
     accel = PolarArm.accel
     inverse = PolarArm.inverse
-    step = PolarArm.step
 
     def sample_states(self, rng: np.random.Generator, n: int, spread: float = 1.0) -> np.ndarray:
         return _uniform_box(rng, n, [-np.pi, -2.5, -2.0, -2.0], [np.pi, 2.5, 2.0, 2.0], spread)
@@ -143,7 +164,7 @@ class TwoLinkArm:
 
 
 @dataclass(frozen=True)
-class CartPendulum:
+class CartPendulum(_Integrated):
     """A pendulum (mass ``mass`` at ``length``, inertia ``inertia`` about its centre of mass) on a cart
     that slides freely on a horizontal rail. Only the pivot is driven (``u`` acts on theta, the angle
     from hanging down); the cart moves by the reaction, as the Go1's base does. ``M = [[m_c + m,
@@ -188,7 +209,6 @@ class CartPendulum:
     external_force = PolarArm.external_force
     accel = PolarArm.accel
     inverse = PolarArm.inverse
-    step = PolarArm.step
 
     def actuation(self, u: np.ndarray) -> np.ndarray:
         """``B u``: the pivot torque on theta, nothing on the cart."""

@@ -58,6 +58,10 @@ class PlannerNetworks:
         if getattr(cfg, "force_sees_torques", False):
             raise ValueError("the Warp planners take force networks of (q, qdot): this model's reads the torques too "
                              "(LagrangianConfig.force_sees_torques)")  # fmt: skip
+        if not cfg.single_euler_step:
+            raise ValueError("the Warp planners and kernels integrate one semi-implicit Euler step per control step: "
+                             f"this model has integrator={cfg.integrator!r}, substeps={cfg.substeps} "
+                             "(LagrangianConfig.integrator / .substeps)")  # fmt: skip
         return cls(
             mass_net=dynamics.mass_net,
             potential_net=dynamics.potential_net,
