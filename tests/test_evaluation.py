@@ -225,6 +225,11 @@ def test_windows_never_cross_a_reset_or_a_non_finite_state():
         windows(every, H)
 
 
+EXACT_NMSE = 1e-7
+"""Largest normalized error of a model that is exact up to float32 round-off (seen: 2.2e-9 on 3 of
+150 random logs); the wrong models score above 1e-3."""
+
+
 def test_the_true_model_scores_zero_and_worse_models_more():
     log = synthetic_log()
     truth = windows(log, H)[2].reshape(-1, NZ)
@@ -240,16 +245,16 @@ def test_the_true_model_scores_zero_and_worse_models_more():
     errs = prediction_errors(models, log, H)
     assert set(errs) == set(models)
     assert all(len(e["state"]) == len(e["base"]) == H for e in errs.values())
-    assert max(errs["true"]["state"] + errs["true"]["base"]) < 1e-9
+    assert max(errs["true"]["state"] + errs["true"]["base"]) < EXACT_NMSE
     for k in range(H):
         assert errs["slow"]["state"][k] > 1e-3 and errs["slow"]["base"][k] > 1e-3
     assert errs["slow"]["base"] == sorted(errs["slow"]["base"]), "open-loop errors grow with the horizon"
     # the base does not feel the torques: a model without them is exact there, wrong on the joints
-    assert max(errs["no_torque"]["base"]) < 1e-9 and min(errs["no_torque"]["state"]) > 1e-3
+    assert max(errs["no_torque"]["base"]) < EXACT_NMSE and min(errs["no_torque"]["state"]) > 1e-3
     assert errs["base_only"]["state"] == pytest.approx(errs["base_only"]["base"], rel=1e-6)
     assert errs["base_only"]["base"] == pytest.approx(errs["slow"]["base"], rel=1e-6)
     # each step is taken in the heading frame of the state it starts from, as the Dreamer dreams
-    assert max(errs["heading_frame_only"]["state"] + errs["heading_frame_only"]["base"]) < 1e-9
+    assert max(errs["heading_frame_only"]["state"] + errs["heading_frame_only"]["base"]) < EXACT_NMSE
     # the normalization: squared errors over each coordinate's variance of the windows' states
     z0, _, truth_h = windows(log, H)
     var = truth.var(0).clamp(min=1e-8)
@@ -257,7 +262,7 @@ def test_the_true_model_scores_zero_and_worse_models_more():
         expected = float(((z0 - truth_h[:, k]).pow(2) / var).mean())
         assert errs["no_change"]["state"][k] == pytest.approx(expected, rel=1e-4)
         assert errs["no_change"]["state"][k] > 1e-3
-    assert errs["diverges"]["state"][0] < 1e-9 and errs["diverges"]["state"][1:] == [math.inf] * (H - 1)
+    assert errs["diverges"]["state"][0] < EXACT_NMSE and errs["diverges"]["state"][1:] == [math.inf] * (H - 1)
     assert errs["diverges"]["base"][1:] == [math.inf] * (H - 1)
 
 
@@ -267,8 +272,8 @@ def test_planner_style_rollouts_step_in_the_first_frame():
     log = synthetic_log(seed=int(np.random.default_rng().integers(1 << 30)))
     models = {"true": LinearSystem(), "heading_frame_only": HeadingFrameOnly()}
     errs = prediction_errors(models, log, H, reframe=False)
-    assert max(errs["true"]["state"] + errs["true"]["base"]) < 1e-9
-    assert errs["heading_frame_only"]["base"][0] < 1e-9
+    assert max(errs["true"]["state"] + errs["true"]["base"]) < EXACT_NMSE
+    assert errs["heading_frame_only"]["base"][0] < EXACT_NMSE
     assert errs["heading_frame_only"]["base"][1:] == [math.inf] * (H - 1)
 
 
