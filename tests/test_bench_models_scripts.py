@@ -29,6 +29,7 @@ def run(script: str, *args: str) -> subprocess.CompletedProcess:
         "dreamer_command_study.py",
         "mass_prior_study.py",
         "integration_study.py",
+        "mass_structure_study.py",
     ],
 )
 def test_help(script):
@@ -76,6 +77,20 @@ def test_integration_study_on_go1_rollouts_writes_state_and_base_errors(tmp_path
     assert all(float(v) >= 0 for line in lines[1:] for v in line.split(",")[3:])
     r = run("integration_study.py", "--go1", "--out", str(out), "--steps", "2")
     assert r.returncode == 2 and "--steps >= --horizon" in r.stderr
+
+
+def test_mass_structure_study_writes_errors_and_costs(tmp_path):
+    out = tmp_path / "mass.csv"
+    r = run("mass_structure_study.py", "--out", str(out), "--num-envs", "4", "--steps", "8", "--hidden", "8",
+            "--train-steps", "2", "--horizon", "3", "--cost-batch", "8", "--cost-repeats", "1")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    lines = [line.split(",") for line in out.read_text().splitlines()]
+    assert lines[0][:5] == ["step_ms", "inverse_ms", "model", "scheme", "train_s"]
+    assert [line[2] for line in lines[1:]] == ["delan", "arrow", "lnn_forward", "onn"]
+    assert all(float(v) > 0 for line in lines[1:4] for v in line[:2]) and lines[4][:2] == ["", ""]
+    assert all(float(v) >= 0 for line in lines[1:] for v in line[5:])
+    r = run("mass_structure_study.py", "--out", str(out), "--num-envs", "2")
+    assert r.returncode == 2 and "--num-envs >= 4" in r.stderr
 
 
 def test_dreamer_command_study_rejects_bad_settings():

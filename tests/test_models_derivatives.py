@@ -140,7 +140,7 @@ def test_mlp_analytic_derivatives_match_autograd(gen, activation):
     torch.testing.assert_close(mlp_vjp(net, derivs, gy), vjp(gy)[0], atol=1e-12, rtol=0)
 
 
-@pytest.mark.parametrize("mass", ["full", "diagonal"])
+@pytest.mark.parametrize("mass", ["full", "diagonal", "arrow"])
 def test_model_terms_match_autograd_reference_and_fd(gen, mass):
     m = _random_model(mass)
     q = torch.randn(10, 5, generator=gen, dtype=DT)
@@ -162,7 +162,7 @@ def test_model_terms_match_autograd_reference_and_fd(gen, mass):
     assert c.abs().max() > 1e-2 and G.abs().max() > 1e-2
 
 
-@pytest.mark.parametrize("mass", ["full", "diagonal"])
+@pytest.mark.parametrize("mass", ["full", "diagonal", "arrow"])
 def test_mass_matrix_is_spd_and_follows_the_contract(gen, mass):
     m = _random_model(mass, nq=18, nu=12)
     q = torch.randn(32, 18, generator=gen, dtype=DT) * 3
@@ -174,15 +174,26 @@ def test_mass_matrix_is_spd_and_follows_the_contract(gen, mass):
     if mass == "diagonal":
         assert out.shape[-1] == 18
         torch.testing.assert_close(M, torch.diag_embed(sp(out) + m.cfg.eps))
-    else:
+    elif mass == "full":
         assert out.shape[-1] == 18 + 18 * 17 // 2
         L = torch.diag_embed(sp(out[:, :18]))
         r, c = torch.tril_indices(18, 18, offset=-1)
         L[:, r, c] = out[:, 18:]
         torch.testing.assert_close(M, L @ L.transpose(-1, -2) + m.cfg.eps * torch.eye(18, dtype=DT))
+    else:  # arrow: L = [[S, W], [0, diag(l)]], outputs diag, S's strictly-lower entries, W row by row
+        assert out.shape[-1] == 18 + 15 + 6 * 12
+        L = torch.diag_embed(sp(out[:, :18]))
+        r, c = torch.tril_indices(6, 6, offset=-1)
+        L[:, r, c] = out[:, 18:33]
+        L[:, :6, 6:] = out[:, 33:].reshape(-1, 6, 12)
+        torch.testing.assert_close(M, L @ L.transpose(-1, -2) + m.cfg.eps * torch.eye(18, dtype=DT))
+        joints = M[:, 6:, 6:]
+        diagonal = torch.diag_embed(torch.diagonal(joints, dim1=-2, dim2=-1))
+        assert bool((joints == diagonal).all()), "diagonal joint block"
+        assert M[:, :6, 6:].abs().min() > 0, "dense root-joint coupling"
 
 
-@pytest.mark.parametrize("mass", ["full", "diagonal"])
+@pytest.mark.parametrize("mass", ["full", "diagonal", "arrow"])
 def test_inverse_recovers_torques_of_forward(gen, mass):
     """g(f(z, u)) = B u: joint torques recovered, root forces zero (float tolerance)."""
     m = _random_model(mass, nq=18, nu=12)
@@ -210,7 +221,7 @@ def test_float32_forward_inverse_consistency(gen):
     torch.testing.assert_close(m.joint_torques(tau), u, atol=1e-3, rtol=1e-4)
 
 
-@pytest.mark.parametrize("mass", ["full", "diagonal"])
+@pytest.mark.parametrize("mass", ["full", "diagonal", "arrow"])
 def test_step_is_eq3_and_consistent_with_finite_differences(gen, mass):
     m = _random_model(mass, nq=18, nu=12)
     z = torch.randn(20, 36, generator=gen, dtype=DT)

@@ -15,6 +15,13 @@ Mass structures (the ``mass`` field of :class:`LagrangianConfig`):
   diagonal of a lower-triangular ``L`` through ``softplus``, the rest its strictly-lower entries
   in ``torch.tril_indices(nq, nq, offset=-1)`` order; ``M = L L^T + eps I``.
 * ``"diagonal"``: ``mass_net`` has ``nq`` outputs, ``M = diag(softplus(out) + eps)``.
+* ``"arrow"``: dense rows and columns for the ``nb = nq - nu`` root coordinates, a diagonal joint
+  block: ``M = L L^T + eps I`` with ``L = [[S, W], [0, diag(l)]]`` (``S`` lower-triangular nb x nb,
+  ``W`` nb x nu). ``mass_net`` has ``nq + nb (nb - 1) / 2 + nb nu`` outputs: the diagonal of ``L``
+  through ``softplus`` (``S``'s, then ``l``), ``S``'s strictly-lower entries, then ``W`` row by row.
+  It keeps the coupling of base and legs (zero in ``"diagonal"``, where joint torques cannot move
+  the base within a step) at near-diagonal cost: ``M^-1`` is a solve with the nb x nb Schur
+  complement.
 
 The Coriolis term ``c = C qdot = Mdot qdot - 1/2 d/dq (qdot^T M qdot)`` and ``G`` come from analytic
 layer-by-layer derivatives of the MLPs (:mod:`pepc_warp.models.derivatives`): one forward-mode
@@ -46,7 +53,7 @@ from pepc_warp.models.derivatives import mlp_jvp, mlp_vjp
 from pepc_warp.models.integration import check_integration, integrate, is_single_euler_step
 from pepc_warp.models.mlp import MLP
 
-MASS_STRUCTURES = ("full", "diagonal")
+MASS_STRUCTURES = ("full", "diagonal", "arrow")
 ROOT_LOSSES = ("squared", "relative")
 OBJECTIVES = ("forward", "inverse", "both")
 
@@ -55,8 +62,9 @@ OBJECTIVES = ("forward", "inverse", "both")
 class LagrangianConfig:
     """Configuration of a :class:`LagrangianDynamics`."""
 
-    mass: Literal["full", "diagonal"] = "diagonal"
-    """Mass-matrix structure: ``"full"`` (``L L^T + eps I``) or ``"diagonal"`` (DeLaN-diagonal)."""
+    mass: Literal["full", "diagonal", "arrow"] = "diagonal"
+    """Mass-matrix structure: ``"full"`` (``L L^T + eps I``), ``"diagonal"`` (DeLaN-diagonal) or
+    ``"arrow"`` (dense root rows and columns, diagonal joint block; see the module docstring)."""
     hidden: tuple[int, ...] = (256, 256)
     """Hidden widths of the three networks (paper: Dreamer MLP [256, 256])."""
     activation: str = "tanh"
@@ -143,6 +151,20 @@ def positions_to_rates(
     return (q - q_prev) / dt, (q_next - 2.0 * q + q_prev) / (dt * dt)
 
 
+def _off_diagonal_flat(mass: str, nq: int, nb: int) -> torch.Tensor:
+    """Flat (row-major) positions in ``L`` (nq x nq) of the mass network's off-diagonal outputs: every
+    strictly-lower entry for ``"full"``; for ``"arrow"`` those of the root block, then the root rows'
+    joint columns (``W``); none for ``"diagonal"``."""
+    if mass == "diagonal":
+        return torch.zeros(0, dtype=torch.long)
+    if mass == "full":
+        rows, cols = torch.tril_indices(nq, nq, offset=-1)
+        return rows * nq + cols
+    rows, cols = torch.tril_indices(nb, nb, offset=-1)
+    w_rows, w_cols = torch.meshgrid(torch.arange(nb), torch.arange(nb, nq), indexing="ij")
+    return torch.cat([rows * nq + cols, (w_rows * nq + w_cols).flatten()])
+
+
 def _inv_softplus(y: float) -> float:
     return y + math.log(-math.expm1(-y))
 
@@ -169,12 +191,11 @@ class LagrangianDynamics(nn.Module):
         self.name = f"lagrangian_{cfg.mass}"
         self.planner = "forward"
         nq = cfg.nq
-        n_mass = nq if cfg.mass == "diagonal" else nq + nq * (nq - 1) // 2
-        self.mass_net = MLP(nq, n_mass, cfg.hidden, cfg.activation)
+        off_flat = _off_diagonal_flat(cfg.mass, nq, self.nb)
+        self.mass_net = MLP(nq, nq + off_flat.numel(), cfg.hidden, cfg.activation)
         self.potential_net = MLP(nq, 1, cfg.hidden, cfg.activation)
         self.force_net = MLP(2 * nq + (cfg.nu if cfg.force_sees_torques else 0), nq, cfg.hidden, cfg.activation)
-        rows, cols = torch.tril_indices(nq, nq, offset=-1)
-        self.register_buffer("_tril_flat", rows * nq + cols, persistent=False)
+        self.register_buffer("_off_flat", off_flat, persistent=False)
         self.register_buffer("_diag_flat", torch.arange(nq) * (nq + 1), persistent=False)
         self.register_buffer("z_scale", torch.ones(2 * nq))
         self.register_buffer("torque_scale", torch.ones(cfg.nu))
@@ -183,10 +204,11 @@ class LagrangianDynamics(nn.Module):
             self.mass_net.layers[-1].bias[:nq].fill_(_inv_softplus(1.0))
 
     # ------------------------------------------------------------------ mass matrix pieces
-    def _tril(self, diag: torch.Tensor, lower: torch.Tensor) -> torch.Tensor:
+    def _factor(self, diag: torch.Tensor, off: torch.Tensor) -> torch.Tensor:
+        """``L`` (N, nq, nq) of ``M = L L^T + eps I`` from its diagonal and its off-diagonal entries."""
         n, nq = diag.shape[0], self.nq
         L = diag.new_zeros(n, nq * nq)
-        L = L.index_copy(1, self._diag_flat, diag).index_copy(1, self._tril_flat, lower)
+        L = L.index_copy(1, self._diag_flat, diag).index_copy(1, self._off_flat, off)
         return L.view(n, nq, nq)
 
     def _mass_parts(self, q: torch.Tensor, qdot: torch.Tensor | None):
@@ -198,10 +220,10 @@ class LagrangianDynamics(nn.Module):
             mdot = None if dout is None else torch.sigmoid(out) * dout
             return m, mdot, out, derivs
         diag = nn.functional.softplus(out[:, :nq])
-        L = self._tril(diag, out[:, nq:])
+        L = self._factor(diag, out[:, nq:])
         Ldot = None
         if dout is not None:
-            Ldot = self._tril(torch.sigmoid(out[:, :nq]) * dout[:, :nq], dout[:, nq:])
+            Ldot = self._factor(torch.sigmoid(out[:, :nq]) * dout[:, :nq], dout[:, nq:])
         return L, Ldot, out, derivs
 
     def _mass_times(self, mass: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -251,7 +273,7 @@ class LagrangianDynamics(nn.Module):
             mdot_qdot = torch.einsum("nij,nj->ni", Ldot, w) + torch.einsum("nij,nj->ni", L, wdot)
             outer = (qdot[:, :, None] * w[:, None, :]).reshape(-1, nq * nq)  # dKE/dL_ij = qdot_i w_j
             g_diag = outer[:, self._diag_flat] * torch.sigmoid(out[:, :nq])
-            g_out = torch.cat([g_diag, outer[:, self._tril_flat]], dim=-1)
+            g_out = torch.cat([g_diag, outer[:, self._off_flat]], dim=-1)
         dke_dq = mlp_vjp(self.mass_net, derivs, g_out)
         c = mdot_qdot - dke_dq
         v, _, v_derivs = mlp_jvp(self.potential_net, q)
@@ -292,12 +314,33 @@ class LagrangianDynamics(nn.Module):
         rhs = self.actuation(u) + H - c - G
         if self.cfg.mass == "diagonal":
             return rhs / mass, H
+        if self.cfg.mass == "arrow":
+            return self._arrow_solve(mass, rhs), H
         # M = L L^T + eps I is positive definite by construction: cholesky_ex skips the info check (a
         # read back to the host), and two triangular solves replace cholesky_solve (MAGMA on batched
         # CUDA input, which allocates): both would break a CUDA-graph capture of the dream
         chol = torch.linalg.cholesky_ex(self._dense(mass)).L
         y = torch.linalg.solve_triangular(chol, rhs[..., None], upper=False)
         return torch.linalg.solve_triangular(chol.mT, y, upper=True)[..., 0], H
+
+    def _arrow_solve(self, L: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+        """``M^-1 rhs`` for arrow M through its nb x nb Schur complement: with ``M = [[A, C], [C^T, D]]``,
+        ``D = diag(l^2) + eps``, ``x_r = (A - C D^-1 C^T)^-1 (r_r - C D^-1 r_j)``, ``x_j = D^-1 (r_j - C^T x_r)``."""
+        nb, eps = self.nb, self.cfg.eps
+        if nb == 0:
+            return rhs / (torch.diagonal(L, dim1=-2, dim2=-1).pow(2) + eps)
+        S, W, l = L[:, :nb, :nb], L[:, :nb, nb:], torch.diagonal(L[:, nb:, nb:], dim1=-2, dim2=-1)
+        d = l * l + eps  # the joint block's diagonal
+        # A - C D^-1 C^T = S S^T + eps I + W diag(eps / d) W^T, with C = W diag(l)
+        schur = S @ S.mT + (W * (eps / d)[:, None, :]) @ W.mT
+        schur = 0.5 * (schur + schur.mT) + eps * torch.eye(nb, dtype=L.dtype, device=L.device)
+        r_r, r_j = rhs[:, :nb], rhs[:, nb:]
+        b = r_r - torch.einsum("nij,nj->ni", W, l * r_j / d)
+        chol = torch.linalg.cholesky_ex(schur).L  # as in _accel: no host read, no MAGMA solve
+        y = torch.linalg.solve_triangular(chol, b[..., None], upper=False)
+        x_r = torch.linalg.solve_triangular(chol.mT, y, upper=True)[..., 0]
+        x_j = (r_j - l * torch.einsum("nji,nj->ni", W, x_r)) / d
+        return torch.cat([x_r, x_j], dim=-1)
 
     def step(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """The forward map f: ``z_next`` (N, 2 nq) from ``z`` (N, 2 nq) and ``u`` (N, nu), by paper eq. 3

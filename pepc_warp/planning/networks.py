@@ -58,6 +58,9 @@ class PlannerNetworks:
         if getattr(cfg, "force_sees_torques", False):
             raise ValueError("the Warp planners take force networks of (q, qdot): this model's reads the torques too "
                              "(LagrangianConfig.force_sees_torques)")  # fmt: skip
+        if cfg.mass not in ("full", "diagonal"):
+            raise ValueError(f"the Warp planners and kernels take a full or a diagonal mass matrix: this model's is "
+                             f"{cfg.mass!r} (LagrangianConfig.mass)")  # fmt: skip
         if not cfg.single_euler_step:
             raise ValueError("the Warp planners and kernels integrate one semi-implicit Euler step per control step: "
                              f"this model has integrator={cfg.integrator!r}, substeps={cfg.substeps} "
