@@ -4,6 +4,7 @@
     python scripts/train.py --preset paper --max-iterations 1500
     python scripts/train.py --resume logs/go1_flat/<run>/model_200.pt --max-iterations 300
     python scripts/train.py --init-from pepc_warp/assets/checkpoints/go1 --terrain curriculum --max-iterations 500
+    torchrun --nproc_per_node=4 scripts/train.py --distributed --num-envs 4096 --terrain curriculum
 
 Without a GPU it runs on the CPU with a small env count (and says so). The run folder
 ``--log-dir/<timestamp>`` holds ``config.json``, TensorBoard events, ``train.log`` (rsl-rl's
@@ -11,6 +12,8 @@ console), checkpoints ``model_<it>.pt`` with every module and optimizer, and at 
 exports in ``onnx/``. ``--resume`` continues that run in its own folder, with its config.
 ``--init-from`` starts a new run from trained weights (a shipped folder or a checkpoint): the source
 run's config with this command's overrides, every module's weights and normalizers, fresh optimizers.
+``--distributed`` (under ``torchrun``) runs one process per GPU, ``--num-envs`` each, rank ``r`` on
+``cuda:LOCAL_RANK`` with seed ``--seed + r``; rank 0 alone writes the run folder.
 """
 
 from __future__ import annotations
@@ -75,6 +78,23 @@ def _init_source(text: str) -> Path:
     return _checkpoint(text)
 
 
+def _rank_info(distributed: bool):
+    """This process's :class:`~pepc_warp.training.distributed.RankInfo` with ``--distributed``, else None;
+    a torchrun job of several processes without ``--distributed`` is refused (it would need NCCL)."""
+    import os
+
+    from pepc_warp.training.distributed import RankInfo
+
+    if not distributed:
+        if int(os.environ.get("WORLD_SIZE", "1") or 1) > 1:
+            raise SystemExit("WORLD_SIZE > 1 (torchrun): add --distributed, or start one process without torchrun")
+        return None
+    try:
+        return RankInfo.from_env()
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     from pepc_warp.training import PRESETS
 
@@ -118,6 +138,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         default=None,
         metavar="PATH",
         help="a new run from these trained weights (shipped folder or model_<it>.pt), with fresh optimizers",
+    )
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help="one process per GPU under torchrun (NCCL); --num-envs per GPU, rank 0 logs and saves",
     )
     p.add_argument("--no-export", action="store_true", help="skip the ONNX exports at the end")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -223,11 +248,19 @@ def main(argv=None) -> int:
     from pepc_warp.envs import Go1Env
     from pepc_warp.models import set_finite_checks
     from pepc_warp.training import make_runner
+    from pepc_warp.training.distributed import rank_device, rank_seed
     from pepc_warp.training.export import export_run
     from pepc_warp.warp_logging import quiet_warp
 
     quiet_warp()
-    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    rank = _rank_info(args.distributed)
+    if rank is not None:
+        try:
+            device = rank_device(rank, args.device)
+        except ValueError as err:
+            raise SystemExit(str(err)) from None
+    else:
+        device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise SystemExit(f"--device {device}: torch sees no CUDA device here (use --device cpu)")
     on_cpu = device == "cpu"
@@ -235,6 +268,11 @@ def main(argv=None) -> int:
         env_cfg, train_cfg = build_configs(args, on_cpu, device)
     except (KeyError, ValueError, TypeError) as err:
         raise SystemExit(f"bad configuration: {err}") from None
+    main_rank = rank is None or rank.is_main
+    seed, run_seed = args.seed, env_cfg.seed
+    if rank is not None:  # every rank its own episodes; config.json keeps the run's seed (rank 0's)
+        seed = rank_seed(run_seed, rank.rank)
+        env_cfg = dataclasses.replace(env_cfg, seed=seed)
     if on_cpu:
         print(
             f"[pepc-warp] no GPU in use: training on the CPU with {env_cfg.num_envs} envs "
@@ -243,28 +281,35 @@ def main(argv=None) -> int:
         )
     if not on_cpu:
         set_finite_checks(False)  # the models' NaN checks read back from the GPU at every call
-    torch.manual_seed(args.seed)
+    torch.manual_seed(seed)
 
+    created = False
     if args.resume is not None:
-        run_dir, created = args.resume.parent, False
-    else:
+        run_dir = args.resume.parent
+    elif main_rank:
         stamp = time.strftime("%Y-%m-%d_%H-%M-%S") + (f"_{args.run_name}" if args.run_name else "")
         run_dir, created = Path(args.log_dir) / stamp, True
         run_dir.mkdir(parents=True, exist_ok=False)
+    else:
+        run_dir = None
     try:
         t0 = time.time()
         env = Go1Env(env_cfg)
         print(f"[pepc-warp] {env.num_envs} Go1 envs on {env.device} ready in {time.time() - t0:.1f} s", flush=True)
-        runner = make_runner(env, train_cfg, log_dir=str(run_dir))
+        runner = make_runner(env, train_cfg, log_dir=str(run_dir) if main_rank else None)
         if args.resume is not None:
-            runner.load(str(args.resume))
+            # the other ranks keep their own episodes and random streams (the checkpoint holds rank 0's)
+            runner.load(str(args.resume), load_env_state=main_rank)
             print(f"[pepc-warp] resumed {args.resume} at iteration {runner.current_learning_iteration}", flush=True)
         else:
-            config = {"env": to_dict(env_cfg), "train": to_dict(train_cfg)}
+            config = {"env": {**to_dict(env_cfg), "seed": run_seed}, "train": to_dict(train_cfg)}
+            if rank is not None:
+                config["distributed"] = {"world_size": rank.world_size, "envs_per_rank": env_cfg.num_envs}
             if args.init_from is not None:
                 config["init_from"] = runner.init_from(args.init_from)
                 print(f"[pepc-warp] weights from {args.init_from} ({config['init_from']})", flush=True)
-            (run_dir / "config.json").write_text(json.dumps(config, indent=2))
+            if main_rank:
+                (run_dir / "config.json").write_text(json.dumps(config, indent=2))
     except BaseException:
         if created:  # a run that fails before training leaves no empty folder behind
             shutil.rmtree(run_dir, ignore_errors=True)
@@ -277,6 +322,13 @@ def main(argv=None) -> int:
     )
     if runner.interrupted:
         return 130
+    if runner.rank_checksums:
+        if len(set(runner.rank_checksums)) != 1:
+            raise SystemExit(f"[pepc-warp] rank {rank.rank}: the ranks' modules differ: {runner.rank_checksums}")
+        print(f"[pepc-warp] rank {rank.rank}: modules identical on all {rank.world_size} ranks "
+              f"(sha256 {runner.rank_checksums[0][:16]})", flush=True)  # fmt: skip
+    if not main_rank:
+        return 0
     if runner.out_of_time:
         last = run_dir / f"model_{runner.current_learning_iteration}.pt"
         print(f"[pepc-warp] time limit of {args.time_limit:g} s reached: saved {last}; continue with --resume {last}")

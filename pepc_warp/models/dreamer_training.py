@@ -11,7 +11,7 @@ does not follow from ``z``: masked out of the dynamics loss).
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import torch
@@ -40,14 +40,19 @@ def optimizer_step(
     loss: torch.Tensor,
     params: Iterable[nn.Parameter],
     max_grad_norm: float | None,
+    reduce_gradients: Callable[[list[nn.Parameter]], None] | None = None,
 ) -> float:
-    """One optimiser step on ``loss``; returns its value. Raises on a non-finite loss."""
+    """One optimiser step on ``loss``; returns its value. Raises on a non-finite loss.
+    ``reduce_gradients`` runs between the backward pass and the clipping (multi-GPU: the average)."""
     if not bool(torch.isfinite(loss)):
         raise FloatingPointError(f"non-finite training loss {float(loss)}")
+    params = list(params)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
+    if reduce_gradients is not None:
+        reduce_gradients(params)
     if max_grad_norm is not None:
-        nn.utils.clip_grad_norm_(list(params), max_grad_norm)
+        nn.utils.clip_grad_norm_(params, max_grad_norm)
     optimizer.step()
     return float(loss.detach())
 
@@ -77,6 +82,8 @@ class DreamerTrainer:
             k: torch.optim.Adam(m.parameters(), lr=(cfg.dynamics_lr or cfg.lr) if k == "dynamics" else cfg.lr)
             for k, m in self.modules.items()
         }
+        self.reduce_gradients: Callable[[list[nn.Parameter]], None] | None = None
+        """Called on each module's parameters after its backward pass (multi-GPU: their average)."""
 
     def losses(self, batch: dict[str, torch.Tensor], names: Iterable[str] | None = None) -> dict[str, torch.Tensor]:
         """The loss of each module in ``names`` (default: all) on the batch (with graphs, for :meth:`update`)."""
@@ -99,7 +106,9 @@ class DreamerTrainer:
         """One optimiser step per module in ``names`` (default: all); returns the losses (before the step)."""
         losses = self.losses(batch, names)
         return {
-            k: optimizer_step(self.optimizers[k], loss, self.modules[k].parameters(), self.cfg.max_grad_norm)
+            k: optimizer_step(
+                self.optimizers[k], loss, self.modules[k].parameters(), self.cfg.max_grad_norm, self.reduce_gradients
+            )
             for k, loss in losses.items()
         }
 

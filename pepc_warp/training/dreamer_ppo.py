@@ -5,7 +5,8 @@ storage lacks into pre-allocated buffers (applied torques, raw rewards, the stat
 any reset, whether that state is finite, the expert's mean action); after PPO's update it trains
 the encoder, the Dreamer's dynamics, policy, reward and value networks and any extra dynamics
 variants, each with its own optimizer, on supervised targets: no gradient crosses modules or
-reaches PPO (paper eq. L_Dreamer).
+reaches PPO (paper eq. L_Dreamer). Under ``torchrun`` these modules are broadcast from rank 0 and
+their gradients averaged over the ranks, as rsl-rl does for the actor and critic.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from pepc_warp.models.dreamer_training import DreamerTrainConfig, DreamerTrainer
 from pepc_warp.models.frames import to_heading_frame
 from pepc_warp.models.variants import make_dynamics
 from pepc_warp.robots import go1
+from pepc_warp.training.distributed import average_gradients, broadcast_modules
 from pepc_warp.training.dreamer_config import DreamerConfig
 
 NZ, NU = go1.NZ, go1.NU
@@ -91,6 +93,11 @@ class DreamerPPO(PPO):
         self.extra_optimizers = {
             v: torch.optim.Adam(m.parameters(), lr=cfg.learning_rate) for v, m in self.extra_dynamics.items()
         }
+        self.reduce_gradients = None
+        """Averages a module's gradients over the ranks (multi-GPU), else None."""
+        if self.is_multi_gpu:
+            self.reduce_gradients = lambda params: average_gradients(params, self.gpu_world_size)
+            self.dreamer_trainer.reduce_gradients = self.reduce_gradients
         self.transitions = TransitionBuffer(storage.num_transitions_per_env, storage.num_envs, self.device)
         self.normalization_fitted = False
         """Whether the modules' input standardisations were fixed (from the first rollout)."""
@@ -147,6 +154,8 @@ class DreamerPPO(PPO):
             self.dreamer_trainer.fit_normalization(fit)
             for model in self.extra_dynamics.values():
                 model.fit_normalization(fit["z"], fit["torques"], fit["z_next"])
+            if self.is_multi_gpu:  # each rank fitted its own rollout: every rank takes rank 0's
+                broadcast_modules(self.dreamer_modules())
             self.normalization_fitted = True
         cfg = self.dreamer_cfg
         n = batch["z"].shape[0]
@@ -166,7 +175,7 @@ class DreamerPPO(PPO):
                 for name, (model, opt) in dynamics.items():
                     t0 = time.perf_counter()  # optimizer_step reads the loss back: the time includes the work
                     step[f"dynamics_{name}"] = optimizer_step(
-                        opt, model.loss(mb), model.parameters(), cfg.max_grad_norm
+                        opt, model.loss(mb), model.parameters(), cfg.max_grad_norm, self.reduce_gradients
                     )
                     seconds[name] += time.perf_counter() - t0
                 for k, v in step.items():
@@ -175,6 +184,15 @@ class DreamerPPO(PPO):
         self.timings.update({f"dynamics_{k}": v for k, v in seconds.items()})
         names = {"encoder": "encoder", "policy": "dreamer_policy", "reward": "dreamer_reward", "value": "dreamer_value"}
         return {names.get(k, k): v / count for k, v in sums.items()}
+
+    # ------------------------------------------------------------------ multi-GPU
+    def dreamer_modules(self) -> list[nn.Module]:
+        """The modules beside rsl-rl's actor and critic: encoder, Dreamer, extra dynamics variants."""
+        return [self.encoder, self.dreamer, self.extra_dynamics]
+
+    def broadcast_parameters(self) -> None:
+        super().broadcast_parameters()
+        broadcast_modules(self.dreamer_modules())
 
     # ------------------------------------------------------------------ modes, checkpoints
     def train_mode(self) -> None:

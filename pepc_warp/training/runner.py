@@ -1,5 +1,6 @@
 """The rsl-rl runner for pepc-warp: ``OnPolicyRunner`` plus env state in checkpoints, the Dreamer's
-modules attached to the actor's observations, a progress bar, split timings and Ctrl-C handling."""
+modules attached to the actor's observations, a progress bar, split timings, Ctrl-C handling and
+``torchrun`` jobs whose ranks stop together and end with the same modules."""
 
 from __future__ import annotations
 
@@ -15,7 +16,11 @@ from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils import check_nan
 from tqdm import tqdm
 
+from pepc_warp.training.distributed import RankInfo, any_rank, modules_checksum, ranks_agree
 from pepc_warp.training.dream_observations import DreamObservations
+
+BACKENDS = ("nccl", "gloo")
+"""``torch.distributed`` backends of a multi-process run: NCCL on CUDA devices, gloo on the CPU."""
 
 
 class Go1Runner(OnPolicyRunner):
@@ -24,9 +29,18 @@ class Go1Runner(OnPolicyRunner):
     With a :class:`~pepc_warp.training.dreamer_ppo.DreamerPPO` algorithm and a
     :class:`~pepc_warp.training.dream_observations.DreamObservations` env, the env's Dreamer groups
     are computed by the algorithm's encoder and Dreamer.
+
+    Under ``torchrun`` (``WORLD_SIZE`` > 1) it joins the process group with ``backend``: ``"nccl"``
+    (the default; ``device`` must be ``cuda:<LOCAL_RANK>``) or ``"gloo"`` (CPU tensors, for testing the
+    synchronisation without GPUs).
     """
 
-    def __init__(self, env, train_cfg: dict, log_dir: str | None = None, device: str = "cpu"):
+    def __init__(self, env, train_cfg: dict, log_dir: str | None = None, device: str = "cpu", backend: str = "nccl"):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        self.backend = backend  # read by _configure_multi_gpu inside OnPolicyRunner.__init__
+        self.rank_checksums: list[str] = []
+        """After a multi-process :meth:`learn`: every rank's :meth:`modules_checksum` (all equal)."""
         super().__init__(env, train_cfg, log_dir, device)
         if isinstance(env, DreamObservations) and hasattr(self.alg, "dreamer"):
             env.attach(self.alg.encoder, self.alg.dreamer)
@@ -34,6 +48,32 @@ class Go1Runner(OnPolicyRunner):
         """Whether the last :meth:`learn` stopped on Ctrl-C (after saving a checkpoint)."""
         self.out_of_time = False
         """Whether the last :meth:`learn` stopped at its ``time_limit`` (after saving a checkpoint)."""
+
+    def _configure_multi_gpu(self) -> None:
+        """rsl-rl's set-up with clear errors, the backend of :attr:`backend`, and an existing group reused."""
+        self.gpu_world_size = int(os.getenv("WORLD_SIZE", "1"))
+        self.is_distributed = self.gpu_world_size > 1
+        if not self.is_distributed:
+            self.gpu_local_rank = self.gpu_global_rank = 0
+            self.cfg["multi_gpu"] = None
+            return
+        info = RankInfo.from_env()
+        self.gpu_local_rank, self.gpu_global_rank = info.local_rank, info.rank
+        self.cfg["multi_gpu"] = {"global_rank": info.rank, "local_rank": info.local_rank, "world_size": info.world_size}
+        expected = f"cuda:{info.local_rank}" if self.backend == "nccl" else "cpu"
+        if str(self.device) != expected:
+            raise ValueError(f"rank {info.rank} with the {self.backend} backend runs on {expected}, not {self.device}")
+        if not torch.distributed.is_initialized():
+            torch.distributed.init_process_group(backend=self.backend, rank=info.rank, world_size=info.world_size)
+        if self.backend == "nccl":
+            torch.cuda.set_device(info.local_rank)
+
+    def modules_checksum(self) -> str:
+        """SHA-256 of every trained module (actor, critic, and the Dreamer's where present)."""
+        modules = {"actor": self.alg.actor, "critic": self.alg.critic}
+        if hasattr(self.alg, "dreamer_modules"):
+            modules.update(zip(("encoder", "dreamer", "extra_dynamics"), self.alg.dreamer_modules(), strict=True))
+        return modules_checksum(modules)
 
     def save(self, path: str, infos: dict | None = None) -> None:
         infos = dict(infos or {})
@@ -141,9 +181,11 @@ class Go1Runner(OnPolicyRunner):
         t_begin, slowest = time.time(), 0.0
         try:
             for it in range(start_it, total_it):
-                if time_limit is not None and it > start_it and time.time() - t_begin + slowest > time_limit:
-                    self.out_of_time = True
-                    break
+                if time_limit is not None and it > start_it:
+                    late = time.time() - t_begin + slowest > time_limit
+                    if any_rank(late, self.device) if self.is_distributed else late:  # ranks stop together
+                        self.out_of_time = True
+                        break
                 start = time.time()
                 if isinstance(self.env, DreamObservations):  # dream with the modules the last update left
                     obs = self.env.refresh().to(self.device)
@@ -196,6 +238,8 @@ class Go1Runner(OnPolicyRunner):
             if console:
                 console.close()
         self.logger.stop_logging_writer()
+        if self.is_distributed and not self.interrupted:
+            self.rank_checksums = ranks_agree(self.modules_checksum(), self.gpu_world_size)
 
     def _log_timings(self, it: int, collect_time: float, learn_time: float, steps: int) -> None:
         writer = self.logger.writer
@@ -218,15 +262,16 @@ class Go1Runner(OnPolicyRunner):
         return post
 
 
-def make_runner(env, train_cfg, log_dir: str | None = None) -> Go1Runner:
+def make_runner(env, train_cfg, log_dir: str | None = None, backend: str = "nccl") -> Go1Runner:
     """A :class:`Go1Runner` for ``env`` (a :class:`~pepc_warp.envs.Go1Env`) and a
     :class:`~pepc_warp.training.TrainConfig`; with the Dreamer on, the env is wrapped in
-    :class:`~pepc_warp.training.dream_observations.DreamObservations` first."""
+    :class:`~pepc_warp.training.dream_observations.DreamObservations` first. ``backend``: that of a
+    ``torchrun`` job (see :class:`Go1Runner`)."""
     from pepc_warp.training.ppo_config import to_rsl_rl_dict
 
     if train_cfg.dreamer.enabled:
         env = DreamObservations(env, train_cfg.dreamer.horizon, cuda_graph=train_cfg.dreamer.cuda_graph)
-    return Go1Runner(env, to_rsl_rl_dict(train_cfg, env.cfg), log_dir=log_dir, device=env.device)
+    return Go1Runner(env, to_rsl_rl_dict(train_cfg, env.cfg), log_dir=log_dir, device=env.device, backend=backend)
 
 
 def train_config_from_saved(saved: dict):
