@@ -165,6 +165,20 @@ def _off_diagonal_flat(mass: str, nq: int, nb: int) -> torch.Tensor:
     return torch.cat([rows * nq + cols, (w_rows * nq + w_cols).flatten()])
 
 
+def _arrow_t_times(blocks, x: torch.Tensor, nb: int) -> torch.Tensor:
+    """``L^T x`` for the arrow factor ``L = [[S, W], [0, diag(l)]]`` given as ``blocks = (S, W, l)``."""
+    S, W, l = blocks
+    x_r = x[:, :nb]
+    return torch.cat([torch.einsum("nji,nj->ni", S, x_r), torch.einsum("nji,nj->ni", W, x_r) + l * x[:, nb:]], -1)
+
+
+def _arrow_times(blocks, x: torch.Tensor, nb: int) -> torch.Tensor:
+    """``L x`` for the arrow factor ``L = [[S, W], [0, diag(l)]]`` given as ``blocks = (S, W, l)``."""
+    S, W, l = blocks
+    x_j = x[:, nb:]
+    return torch.cat([torch.einsum("nij,nj->ni", S, x[:, :nb]) + torch.einsum("nij,nj->ni", W, x_j), l * x_j], -1)
+
+
 def _inv_softplus(y: float) -> float:
     return y + math.log(-math.expm1(-y))
 
@@ -196,6 +210,9 @@ class LagrangianDynamics(nn.Module):
         self.potential_net = MLP(nq, 1, cfg.hidden, cfg.activation)
         self.force_net = MLP(2 * nq + (cfg.nu if cfg.force_sees_torques else 0), nq, cfg.hidden, cfg.activation)
         self.register_buffer("_off_flat", off_flat, persistent=False)
+        rows, cols = torch.tril_indices(self.nb, self.nb, offset=-1)
+        self.register_buffer("_root_low_flat", rows * self.nb + cols, persistent=False)
+        self.register_buffer("_root_diag_flat", torch.arange(self.nb) * (self.nb + 1), persistent=False)
         self.register_buffer("_diag_flat", torch.arange(nq) * (nq + 1), persistent=False)
         self.register_buffer("z_scale", torch.ones(2 * nq))
         self.register_buffer("torque_scale", torch.ones(cfg.nu))
@@ -211,14 +228,29 @@ class LagrangianDynamics(nn.Module):
         L = L.index_copy(1, self._diag_flat, diag).index_copy(1, self._off_flat, off)
         return L.view(n, nq, nq)
 
+    def _arrow_blocks(self, out: torch.Tensor, raw: torch.Tensor | None = None):
+        """``(S (N, nb, nb), W (N, nb, nu), l (N, nu))`` of an arrow factor from the mass outputs; with
+        ``raw`` (the outputs) ``out`` is their tangent and the blocks are the factor's tangent."""
+        nq, nb, nu = self.nq, self.nb, self.nu
+        diag = nn.functional.softplus(out[:, :nq]) if raw is None else torch.sigmoid(raw[:, :nq]) * out[:, :nq]
+        n_low = self._root_low_flat.numel()
+        S = diag.new_zeros(out.shape[0], nb * nb)
+        S = S.index_copy(1, self._root_diag_flat, diag[:, :nb])
+        S = S.index_copy(1, self._root_low_flat, out[:, nq : nq + n_low])
+        n = out.shape[0]
+        return S.view(n, nb, nb), out[:, nq + n_low :].reshape(n, nb, nu), diag[:, nb:]
+
     def _mass_parts(self, q: torch.Tensor, qdot: torch.Tensor | None):
-        """Compact mass representation: (M-or-L, Mdot-or-Ldot, raw outputs, derivs)."""
+        """Compact mass representation: (M-or-L, Mdot-or-Ldot, raw outputs, derivs); for arrow M the
+        factor's blocks ``(S, W, l)`` and their tangents."""
         nq = self.nq
         out, dout, derivs = mlp_jvp(self.mass_net, q, qdot)
         if self.cfg.mass == "diagonal":
             m = nn.functional.softplus(out) + self.cfg.eps
             mdot = None if dout is None else torch.sigmoid(out) * dout
             return m, mdot, out, derivs
+        if self.cfg.mass == "arrow":
+            return self._arrow_blocks(out), None if dout is None else self._arrow_blocks(dout, out), out, derivs
         diag = nn.functional.softplus(out[:, :nq])
         L = self._factor(diag, out[:, nq:])
         Ldot = None
@@ -230,12 +262,19 @@ class LagrangianDynamics(nn.Module):
         """``M x`` from the compact representation."""
         if self.cfg.mass == "diagonal":
             return mass * x
+        if self.cfg.mass == "arrow":
+            return _arrow_times(mass, _arrow_t_times(mass, x, self.nb), self.nb) + self.cfg.eps * x
         Ltx = torch.einsum("nji,nj->ni", mass, x)
         return torch.einsum("nij,nj->ni", mass, Ltx) + self.cfg.eps * x
 
     def _dense(self, mass: torch.Tensor) -> torch.Tensor:
         if self.cfg.mass == "diagonal":
             return torch.diag_embed(mass)
+        if self.cfg.mass == "arrow":
+            S, W, l = mass
+            top = torch.cat([S, W], dim=-1)
+            bottom = torch.cat([torch.zeros_like(W.mT), torch.diag_embed(l)], dim=-1)
+            mass = torch.cat([top, bottom], dim=-2)  # the dense factor L
         eye = torch.eye(self.nq, dtype=mass.dtype, device=mass.device)
         llt = mass @ mass.transpose(-1, -2)
         # L L^T from a BLAS product need not be bitwise symmetric; the mean with its transpose is
@@ -266,6 +305,16 @@ class LagrangianDynamics(nn.Module):
         if self.cfg.mass == "diagonal":
             mdot_qdot = mass_dot * qdot
             g_out = 0.5 * qdot * qdot * torch.sigmoid(out)  # d(1/2 qdot^T M qdot)/d out
+        elif self.cfg.mass == "arrow":  # the full branch below, on the factor's blocks
+            nb = self.nb
+            y, ydot = _arrow_t_times(mass, qdot, nb), _arrow_t_times(mass_dot, qdot, nb)  # L^T qdot, Ldot^T qdot
+            mdot_qdot = _arrow_times(mass_dot, y, nb) + _arrow_times(mass, ydot, nb)
+            v, y_r, y_j = qdot[:, :nb], y[:, :nb], y[:, nb:]
+            d_s = v[:, :, None] * y_r[:, None, :]  # dKE/dS_ij = v_i y_i
+            g_diag = torch.cat([torch.diagonal(d_s, dim1=-2, dim2=-1), qdot[:, nb:] * y_j], dim=-1)
+            g_diag = g_diag * torch.sigmoid(out[:, :nq])
+            d_w = (v[:, :, None] * y_j[:, None, :]).flatten(1)  # dKE/dW_ij = v_i y_j
+            g_out = torch.cat([g_diag, d_s.flatten(1)[:, self._root_low_flat], d_w], dim=-1)
         else:
             L, Ldot = mass, mass_dot
             w = torch.einsum("nji,nj->ni", L, qdot)  # L^T qdot
@@ -315,7 +364,7 @@ class LagrangianDynamics(nn.Module):
         if self.cfg.mass == "diagonal":
             return rhs / mass, H
         if self.cfg.mass == "arrow":
-            return self._arrow_solve(mass, rhs), H
+            return self._arrow_solve(*mass, rhs), H
         # M = L L^T + eps I is positive definite by construction: cholesky_ex skips the info check (a
         # read back to the host), and two triangular solves replace cholesky_solve (MAGMA on batched
         # CUDA input, which allocates): both would break a CUDA-graph capture of the dream
@@ -323,17 +372,16 @@ class LagrangianDynamics(nn.Module):
         y = torch.linalg.solve_triangular(chol, rhs[..., None], upper=False)
         return torch.linalg.solve_triangular(chol.mT, y, upper=True)[..., 0], H
 
-    def _arrow_solve(self, L: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+    def _arrow_solve(self, S: torch.Tensor, W: torch.Tensor, l: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
         """``M^-1 rhs`` for arrow M through its nb x nb Schur complement: with ``M = [[A, C], [C^T, D]]``,
         ``D = diag(l^2) + eps``, ``x_r = (A - C D^-1 C^T)^-1 (r_r - C D^-1 r_j)``, ``x_j = D^-1 (r_j - C^T x_r)``."""
         nb, eps = self.nb, self.cfg.eps
+        d = l * l + eps
         if nb == 0:
-            return rhs / (torch.diagonal(L, dim1=-2, dim2=-1).pow(2) + eps)
-        S, W, l = L[:, :nb, :nb], L[:, :nb, nb:], torch.diagonal(L[:, nb:, nb:], dim1=-2, dim2=-1)
-        d = l * l + eps  # the joint block's diagonal
+            return rhs / d  # the joint block's diagonal
         # A - C D^-1 C^T = S S^T + eps I + W diag(eps / d) W^T, with C = W diag(l)
         schur = S @ S.mT + (W * (eps / d)[:, None, :]) @ W.mT
-        schur = 0.5 * (schur + schur.mT) + eps * torch.eye(nb, dtype=L.dtype, device=L.device)
+        schur = 0.5 * (schur + schur.mT) + eps * torch.eye(nb, dtype=S.dtype, device=S.device)
         r_r, r_j = rhs[:, :nb], rhs[:, nb:]
         b = r_r - torch.einsum("nij,nj->ni", W, l * r_j / d)
         chol = torch.linalg.cholesky_ex(schur).L  # as in _accel: no host read, no MAGMA solve
