@@ -42,3 +42,24 @@ def test_iterations_must_exceed_warmup(tmp_path, capsys):
     else:
         raise AssertionError("accepted --iterations <= --warmup")
     assert "--iterations must exceed --warmup" in capsys.readouterr().err
+
+
+def test_distributed_bench_times_one_process_and_refuses_missing_gpus(tmp_path, capsys):
+    """The one-process row runs here (on the CPU); rows of several GPUs need that many CUDA devices."""
+    import torch
+
+    bench = load("benchmarks/bench_distributed.py")
+    tiny = ["--train", "actor.hidden_dims=(32, 32)", "--train", "critic.hidden_dims=(32, 32)",
+            "--train", "dreamer.hidden=(32, 32)", "--train", "dreamer.encoder_hidden=(32, 32)"]  # fmt: skip
+    argv = ["--gpus", "1", "--device", "cpu", "--num-envs", "4", "--iterations", "3", "--warmup", "1", *tiny]
+    assert bench.main([*argv, "--out", str(tmp_path)]) == 0
+    (row,) = csv.DictReader(open(tmp_path / "bench_distributed.csv"))
+    assert row["gpus"] == "1" and float(row["env_steps_per_s"]) > 0 and float(row["scaling"]) == 1.0
+    assert row["modules_identical"] == "True" and "| gpus |" in capsys.readouterr().out
+    if torch.cuda.device_count() < 2:
+        try:
+            bench.main(["--gpus", "1", "2", "--out", str(tmp_path)])
+        except SystemExit as e:
+            assert e.code == 2 and "needs that many CUDA GPUs" in capsys.readouterr().err
+        else:
+            raise AssertionError("accepted --gpus 2 without two GPUs")

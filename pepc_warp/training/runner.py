@@ -175,7 +175,7 @@ class Go1Runner(OnPolicyRunner):
         log_dir = self.logger.log_dir
         console = open(os.path.join(log_dir, "train.log"), "a") if log_dir else None  # noqa: SIM115
         bar = tqdm(total=num_learning_iterations, desc="train", unit="it", disable=not progress, file=sys.stderr)
-        steps = self.cfg["num_steps_per_env"] * self.env.num_envs
+        steps = self.cfg["num_steps_per_env"] * self.env.num_envs * self.gpu_world_size  # env steps of the job
         self.interrupted = self.out_of_time = False
         it = start_it
         t_begin, slowest = time.time(), 0.0
