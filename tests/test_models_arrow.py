@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import pytest
 import torch
-from torch.utils._python_dispatch import TorchDispatchMode
 
 from pepc_warp.models._checks import set_finite_checks
 from pepc_warp.models.lagrangian import LagrangianConfig, LagrangianDynamics
 from pepc_warp.planning.networks import PlannerNetworks
+
+from _host_sync import HostSyncSpy
 
 DT = torch.float64
 
@@ -53,21 +54,6 @@ def test_without_unactuated_coordinates_arrow_is_diagonal():
     u = torch.randn(5, 4, dtype=DT)
     qdd = m.forward_accel(q, torch.zeros_like(q), u)
     torch.testing.assert_close(m.inverse(q, torch.zeros_like(q), qdd), u, atol=1e-9, rtol=1e-9)
-
-
-class HostSyncSpy(TorchDispatchMode):
-    """Records ops that read a value back to the host (each one aborts a CUDA-graph capture)."""
-
-    SYNCING = ("aten._local_scalar_dense", "aten._linalg_check_errors", "aten.nonzero", "aten.is_nonzero")
-
-    def __init__(self):
-        super().__init__()
-        self.ops: list[str] = []
-
-    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-        if str(func).startswith(self.SYNCING):
-            self.ops.append(str(func))
-        return func(*args, **(kwargs or {}))
 
 
 def test_the_arrow_step_reads_nothing_back():

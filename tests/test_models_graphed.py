@@ -14,6 +14,8 @@ from pepc_warp.models.dreamer import actor_inputs
 from pepc_warp.models.graphed import GraphedActorInputs
 from pepc_warp.training.shipped import load_trained
 
+from _host_sync import HostSyncSpy
+
 
 @pytest.fixture(scope="module")
 def trained(tiny_models):
@@ -83,23 +85,6 @@ def test_actor_inputs_make_no_host_copy_once_the_models_are_moved(trained):
         set_finite_checks(checks)
     assert spy.ops == []
     assert z_hat.shape == (3, 36) and dream.shape == (3, horizon * 36)
-
-
-SYNCING_OPS = ("aten._local_scalar_dense", "aten._linalg_check_errors", "aten.nonzero", "aten.is_nonzero")
-"""Ops that read a value back to the host: each one aborts a CUDA-graph capture."""
-
-
-class HostSyncSpy(TorchDispatchMode):
-    """Records every op that would synchronize with the host on a CUDA device."""
-
-    def __init__(self):
-        super().__init__()
-        self.ops: list[str] = []
-
-    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-        if str(func).startswith(SYNCING_OPS):
-            self.ops.append(str(func))
-        return func(*args, **(kwargs or {}))
 
 
 @pytest.mark.parametrize("variant", ["ours", "delan", "onn", "lnn_forward", "lnn_inverse", "com_lnn"])
