@@ -3,6 +3,8 @@
 Methods:
   inverse_warp         InverseDynamicsPlanner (Warp kernels, one CUDA graph per control step)
   inverse_torch        the same algorithm in plain eager PyTorch (autograd for C qdot and G)
+  inverse_torch_graph  that PyTorch step replayed from one CUDA graph (GraphedTorchInversePlanner; CUDA)
+  inverse_torch_compile  that PyTorch step through torch.compile (not in the default methods: slow to build)
   forward_delan        ForwardDynamicsPlanner, diagonal mass matrix (DeLaN)
   forward_lnn_forward  ForwardDynamicsPlanner, full mass matrix, Cholesky solves (LNN-Forward)
 
@@ -35,6 +37,7 @@ import warp as wp
 from pepc_warp.kernels.mlp import PRECISIONS
 from pepc_warp.planning import (
     ForwardDynamicsPlanner,
+    GraphedTorchInversePlanner,
     InverseDynamicsPlanner,
     PlannerConfig,
     TorchInversePlanner,
@@ -45,7 +48,12 @@ from pepc_warp.planning import reference as ref
 from pepc_warp.robots import go1
 from pepc_warp.warp_logging import quiet_warp
 
-METHODS = ("inverse_warp", "inverse_torch", "forward_delan", "forward_lnn_forward")
+METHODS = ("inverse_warp", "inverse_torch", "inverse_torch_graph", "forward_delan", "forward_lnn_forward",
+           "inverse_torch_compile")  # fmt: skip
+DEFAULT_METHODS = METHODS[:-1]
+"""What a run times unless ``--methods`` says otherwise (torch.compile rebuilds for every shape)."""
+TORCH_METHODS = ("inverse_torch", "inverse_torch_graph", "inverse_torch_compile")
+"""The PyTorch baselines (skipped above ``--torch-max-robots``)."""
 
 FP32_PEAK = {"H100": 67e12, "H200": 67e12, "A100": 19.5e12, "L40": 90e12, "4090": 82e12}
 """Dense FP32 peaks (SXM parts) [FLOP/s], by a substring of the device name."""
@@ -153,13 +161,13 @@ def parse_args(argv=None):
     p.add_argument("--out", required=True, type=Path, help="folder for latency.csv and latency.png")
     p.add_argument("--horizons", type=int, nargs="+", default=[4, 8, 12, 16, 20])
     p.add_argument("--robots", type=int, nargs="+", default=[1, 64, 1024, 4096])
-    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=METHODS)
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--repeats", type=int, default=50, help="timed steps where cheap (fewer where slow)")
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--budget-s", type=float, default=2.0, help="timed seconds per configuration at most")
     p.add_argument("--max-points", type=int, default=1 << 19, help="H*B*S cap per iteration")
-    p.add_argument("--torch-max-robots", type=int, default=64, help="skip inverse_torch above this B")
+    p.add_argument("--torch-max-robots", type=int, default=64, help="skip the PyTorch baselines above this B")
     p.add_argument("--precision", default=PlannerConfig.precision, choices=PRECISIONS)
     p.add_argument("--inverse-mass", default="full", choices=["full", "diagonal"])
     p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
@@ -247,8 +255,14 @@ def time_control_step(method: str, cfg: PlannerConfig, nets, warp_nets, robots: 
     """(median ms, control steps timed, whether the step ran as a CUDA graph) of ``method``'s
     planner at ``cfg`` for ``robots`` standing robots."""
     z = standing_states(robots)
-    if method == "inverse_torch":
+    if method in TORCH_METHODS:
         planner = TorchInversePlanner(nets.to(torch_device), cfg, robots)
+        if method == "inverse_torch_graph":
+            if not device.is_cuda:
+                raise ValueError("inverse_torch_graph replays a CUDA graph: it needs a CUDA device")
+            planner = GraphedTorchInversePlanner(planner)
+        elif method == "inverse_torch_compile":
+            planner.plan = torch.compile(planner.plan)
         state = torch.as_tensor(z, device=torch_device)
         timer = DeviceTimer("torch_cuda" if device.is_cuda else "cpu", device)
     else:
@@ -257,7 +271,7 @@ def time_control_step(method: str, cfg: PlannerConfig, nets, warp_nets, robots: 
         state = wp.array(z, dtype=float, device=device)
         timer = DeviceTimer("warp_cuda" if device.is_cuda else "warp_cpu", device)
     ms, n = median_time(lambda: planner.plan(state), timer, args.warmup, args.repeats, args.budget_s)
-    return ms, n, getattr(planner, "_graph", None) is not None
+    return ms, n, getattr(planner, "_graph", None) is not None or getattr(planner, "graph", None) is not None
 
 
 def latency_row(method, device_name, cfg, robots, ms, repeats, flops_per_point, peaks, point_bytes, hbm) -> dict:
@@ -322,7 +336,7 @@ def main(argv=None) -> int:
         for method in args.methods:
             mass = method_mass(method, args.inverse_mass)
             for robots in args.robots:
-                if method == "inverse_torch" and robots > args.torch_max_robots:
+                if method in TORCH_METHODS and robots > args.torch_max_robots:
                     print(f"skip {method} B={robots} (> --torch-max-robots {args.torch_max_robots})")
                     continue
                 for horizon in args.horizons:
@@ -346,7 +360,11 @@ def main(argv=None) -> int:
                     print(
                         f"{method:20s} H={horizon:2d} B={robots:5d} S={cfg.total_samples:4d} "
                         f"median {ms:9.3f} ms over {n:3d} ({time.time() - t_start:6.1f} s)"
-                        + ("" if graph or not device.is_cuda or method == "inverse_torch" else " NO GRAPH"),
+                        + (
+                            ""
+                            if graph or not device.is_cuda or method in ("inverse_torch", "inverse_torch_compile")
+                            else " NO GRAPH"
+                        ),
                         flush=True,
                     )
     plot(results, args.out / "latency.png", name)
@@ -394,8 +412,9 @@ def plot(results, path: Path, device_name: str) -> None:
 
 
 def summary(results: list[dict], device_name: str) -> None:
-    """The latency grid per robot count, then the targets: B=1 H=16 within 2 ms, 4x over LNN-Forward
-    and 20x over eager PyTorch, and B=4096 H=8 within 20 ms."""
+    """The latency grid per robot count, then the targets: B=1 H=16 within 1.5 ms, 4x over LNN-Forward,
+    the ratios over eager and CUDA-graph PyTorch (and torch.compile where timed), and B=4096 H=8
+    within 20 ms, each with its FLOP and byte floors."""
 
     def get(method, h, b):
         return next((r for r in results if r["method"] == method and r["horizon"] == h and r["robots"] == b), None)
@@ -412,16 +431,20 @@ def summary(results: list[dict], device_name: str) -> None:
             cells = [get(m, h, b) for h in hs]
             print("  " + m.ljust(24) + "".join(f"{c['median_ms']:<10.3f}" if c else "-".ljust(10) for c in cells))
     inv, big = get("inverse_warp", 16, 1), get("inverse_warp", 8, 4096)
-    tor, lnn = get("inverse_torch", 16, 1), get("forward_lnn_forward", 16, 1)
+    lnn = get("forward_lnn_forward", 16, 1)
     print("targets:")
     if inv:
-        print(f"  inverse_warp H=16 B=1: {inv['median_ms']:.3f} ms (target <= 2 ms); FLOP floor fp32 "
+        print(f"  inverse_warp H=16 B=1: {inv['median_ms']:.3f} ms (target <= 1.5 ms); FLOP floor fp32 "
               f"{inv['floor_fp32_ms']} ms, tf32 {inv['floor_tf32_ms']} ms, fp16 {inv['floor_fp16_ms']} ms; "
               f"byte floor of the dense passes {inv['floor_hbm_ms']} ms")  # fmt: skip
     if inv and lnn:
         print(f"    vs forward_lnn_forward: {lnn['median_ms'] / inv['median_ms']:.1f}x (target >= 4x)")
-    if inv and tor:
-        print(f"    vs inverse_torch: {tor['median_ms'] / inv['median_ms']:.1f}x (target >= 20x)")
+    baselines = {"inverse_torch": " (eager; issue 5's target >= 20x)", "inverse_torch_graph": " (CUDA graph)",
+                 "inverse_torch_compile": " (torch.compile)"}  # fmt: skip
+    for method, note in baselines.items():
+        tor = get(method, 16, 1)
+        if inv and tor:
+            print(f"    vs {method}: {tor['median_ms'] / inv['median_ms']:.1f}x{note}")
     if big:
         print(f"  inverse_warp H=8 B=4096 (S={big['samples'] + big['policy_samples']}): {big['median_ms']:.3f} ms "
               f"(target <= 20 ms); floor fp32 {big['floor_fp32_ms']} ms, tf32 {big['floor_tf32_ms']} ms, "

@@ -11,6 +11,7 @@ import warp as wp
 from pepc_warp.kernels.cem import DISCARDED
 from pepc_warp.models.mlp import MLP
 from pepc_warp.planning import (
+    GraphedTorchInversePlanner,
     InverseDynamicsPlanner,
     PlannerConfig,
     PlannerNetworks,
@@ -175,6 +176,28 @@ def test_torch_planner_finds_the_same_optimum():
     planner = TorchInversePlanner(nets, QUAD_CFG, num_robots=2)
     planner.plan(z)
     assert (planner.mu - torch.as_tensor(Q_STAR, dtype=torch.float64)).abs().max() < 0.05 * 0.17
+
+
+def test_graphed_torch_planner_needs_cuda_and_steps_eagerly_first():
+    """The graph needs CUDA; there, the first step makes the warm start eagerly, as the plain planner's."""
+    nets = quadratic_networks("pose").to(torch.float64)
+    z = torch.as_tensor(states(2), dtype=torch.float64)
+    if not torch.cuda.is_available():
+        graphed = GraphedTorchInversePlanner(TorchInversePlanner(nets, QUAD_CFG, num_robots=2))
+        with pytest.raises(ValueError, match="CUDA graph: the state is on cpu"):
+            graphed.plan(z)
+        return
+    nets, z = nets.to("cuda"), z.to("cuda")
+    torch.manual_seed(0)
+    plain = TorchInversePlanner(nets, QUAD_CFG, num_robots=2).plan(z)
+    torch.manual_seed(0)
+    graphed = GraphedTorchInversePlanner(TorchInversePlanner(nets, QUAD_CFG, num_robots=2))
+    torch.testing.assert_close(graphed.plan(z), plain, rtol=0, atol=0)
+    for _ in range(3):  # capture, replays
+        target = graphed.plan(z)
+    assert graphed.graph is not None and bool(torch.isfinite(target).all())
+    q_star = torch.as_tensor(Q_STAR, dtype=torch.float64, device="cuda")
+    assert (graphed.planner.mu - q_star).abs().max() < 0.05 * 0.17
 
 
 # ------------------------------------------------------------------------------------------

@@ -6,12 +6,13 @@ from .config import COMMANDS, WEIGHTINGS, PlannerConfig
 from .forward import ForwardDynamicsPlanner
 from .inverse import InverseDynamicsPlanner
 from .networks import PlannerNetworks, WarpNetworks, random_networks, warp_networks
-from .reference import TorchInversePlanner
+from .reference import GraphedTorchInversePlanner, TorchInversePlanner
 
 __all__ = [
     "COMMANDS",
     "WEIGHTINGS",
     "ForwardDynamicsPlanner",
+    "GraphedTorchInversePlanner",
     "InverseDynamicsPlanner",
     "PlannerConfig",
     "PlannerNetworks",

@@ -212,6 +212,66 @@ class TorchInversePlanner:
         return target
 
 
+class GraphedTorchInversePlanner:
+    """A :class:`TorchInversePlanner` whose control step replays one CUDA graph: what a PyTorch user
+    would do for speed, and so the fair baseline of the Warp planner (the benchmark's).
+
+    The first :meth:`plan` runs eagerly (it creates the warm start), the next captures the step with
+    the warm start in static tensors that every replay advances; later calls copy the state in and
+    replay. Needs CUDA tensors.
+    """
+
+    WARMUP_STEPS = 3
+    """Eager steps on a side stream before the capture (cuBLAS and allocator set-up)."""
+
+    def __init__(self, planner: TorchInversePlanner):
+        self.planner = planner
+        self.graph = None
+        self._static: dict[str, torch.Tensor | None] = {}
+
+    def reset(self) -> None:
+        self.planner.reset()
+        self.graph = None
+        self._static = {}
+
+    def plan(self, z: torch.Tensor, command: torch.Tensor | None = None) -> torch.Tensor:
+        if not z.is_cuda:
+            raise ValueError(f"GraphedTorchInversePlanner replays a CUDA graph: the state is on {z.device}, not CUDA")
+        p, s = self.planner, self._static
+        if p.mu_prev is None:
+            return p.plan(z, command)  # the first step has no warm start yet
+        if self.graph is None:
+            self._capture(z, command)
+        s["z"].copy_(z)
+        if command is not None:
+            s["command"].copy_(command)
+        self.graph.replay()
+        return s["target"]
+
+    def _step(self) -> torch.Tensor:
+        """One step on the static tensors, the warm start written back into them."""
+        p, s = self.planner, self._static
+        p.mu_prev, p.sigma_prev = s["mu_prev"], s["sigma_prev"]
+        target = p.plan(s["z"], s["command"])
+        s["mu_prev"].copy_(p.mu_prev)
+        s["sigma_prev"].copy_(p.sigma_prev)
+        return target
+
+    def _capture(self, z: torch.Tensor, command: torch.Tensor | None) -> None:
+        p = self.planner
+        self._static = {"z": z.clone(), "command": None if command is None else command.clone(),
+                        "mu_prev": p.mu_prev.clone(), "sigma_prev": p.sigma_prev.clone()}  # fmt: skip
+        side = torch.cuda.Stream(device=z.device)
+        side.wait_stream(torch.cuda.current_stream(z.device))
+        with torch.cuda.stream(side):
+            for _ in range(self.WARMUP_STEPS):
+                self._step()
+        torch.cuda.current_stream(z.device).wait_stream(side)
+        self.graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(self.graph):
+            self._static["target"] = self._step()
+
+
 def mlp_flops(dims) -> int:
     """Multiply-adds x 2 of one MLP forward pass."""
     return 2 * sum(a * b for a, b in zip(dims[:-1], dims[1:], strict=True))
