@@ -107,12 +107,19 @@ def _train_rank(rank: int, world: int, port: int, out: str) -> None:
     rollout = float(runner.alg.storage.observations["state"].sum())
     result = {"before": before, "after": runner.modules_checksum(), "gathered": runner.rank_checksums,
               "rollout": rollout, "fitted": runner.alg.normalization_fitted}  # fmt: skip
-    # resume as train.py does: every rank loads rank 0's checkpoint, only rank 0 its env state
-    checkpoint = os.path.join(out, "model.pt")
-    if rank == 0:
-        runner.save(checkpoint)
+    # resume as train.py does: rank 0 writes every rank's env state, each rank loads its own back
+    runner.logger.log_dir = out if rank == 0 else None
+    runner.logger.writer = object() if rank == 0 else None  # checkpoint() writes where a writer logs
+    runner.checkpoint(2)
+    runner.logger.writer = None
+    saved_sim = runner.env.state_dict(sim=True)["sim"]
+    runner.env.reset()  # forget the episodes, so that only the checkpoint can bring them back
     torch.distributed.barrier()
-    runner.load(checkpoint, load_env_state=rank == 0)
+    runner.load(os.path.join(out, "model_2.pt"))
+    restored = runner.env.state_dict(sim=True)["sim"]
+    # (the Dreamer's observation groups are recomputed by the loaded modules)
+    sim_keys = [k for k in saved_sim if k not in ("obs.z_hat", "obs.dream")]
+    result["own_episodes"] = all(torch.equal(saved_sim[k], restored[k]) for k in sim_keys)
     result["loaded"] = runner.modules_checksum()
     runner.learn(1, progress=False)
     result.update(resumed=runner.modules_checksum(), iteration=runner.current_learning_iteration)
@@ -129,4 +136,5 @@ def test_two_gloo_ranks_train_different_robots_into_the_same_modules(tmp_path):
     assert r0["after"] != r0["before"] and r0["fitted"], "the modules trained"
     assert r0["after"] == r1["after"] == r0["gathered"][0] == r0["gathered"][1], "the modules agree after training"
     assert r0["loaded"] == r1["loaded"] == r0["after"], "both ranks resume rank 0's checkpoint"
+    assert r0["own_episodes"] and r1["own_episodes"], "each rank resumes its own episodes"
     assert r0["resumed"] == r1["resumed"] != r0["after"] and r0["iteration"] == r1["iteration"] == 3

@@ -298,8 +298,7 @@ def main(argv=None) -> int:
         print(f"[pepc-warp] {env.num_envs} Go1 envs on {env.device} ready in {time.time() - t0:.1f} s", flush=True)
         runner = make_runner(env, train_cfg, log_dir=str(run_dir) if main_rank else None)
         if args.resume is not None:
-            # the other ranks keep their own episodes and random streams (the checkpoint holds rank 0's)
-            runner.load(str(args.resume), load_env_state=main_rank)
+            runner.load(str(args.resume))  # each rank its own episodes and random streams, where saved
             print(f"[pepc-warp] resumed {args.resume} at iteration {runner.current_learning_iteration}", flush=True)
         else:
             config = {"env": {**to_dict(env_cfg), "seed": run_seed}, "train": to_dict(train_cfg)}

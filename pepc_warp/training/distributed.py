@@ -112,6 +112,24 @@ def ranks_agree(checksum: str, world_size: int) -> list[str]:
     return [str(c) for c in gathered]
 
 
+def gather_to_main(obj, rank: int, world_size: int) -> list | None:
+    """Every rank's ``obj`` (picklable, CPU tensors) on rank 0, in rank order; None on the others."""
+    gathered = [None] * world_size if rank == 0 else None
+    torch.distributed.gather_object(obj, gathered, dst=0)
+    return gathered
+
+
+def to_cpu(obj):
+    """``obj`` with every tensor in its dicts, lists and tuples moved to the CPU (for pickling)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(to_cpu(v) for v in obj)
+    return obj
+
+
 def any_rank(flag: bool, device: str) -> bool:
     """Whether ``flag`` holds on some rank: ranks must take the same decisions (stop, save) in step."""
     t = torch.tensor([1.0 if flag else 0.0], device=device)

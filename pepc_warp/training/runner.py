@@ -16,7 +16,7 @@ from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils import check_nan
 from tqdm import tqdm
 
-from pepc_warp.training.distributed import RankInfo, any_rank, modules_checksum, ranks_agree
+from pepc_warp.training.distributed import RankInfo, any_rank, gather_to_main, modules_checksum, ranks_agree, to_cpu
 from pepc_warp.training.dream_observations import DreamObservations
 
 BACKENDS = ("nccl", "gloo")
@@ -76,14 +76,31 @@ class Go1Runner(OnPolicyRunner):
         return modules_checksum(modules)
 
     def save(self, path: str, infos: dict | None = None) -> None:
-        infos = dict(infos or {})
-        if hasattr(self.env, "state_dict"):
-            infos["env_state"] = self.env.state_dict(sim=bool(self.cfg.get("checkpoint_sim_state", False)))
+        """Write a checkpoint with this process's env state and random streams (``infos`` may add
+        ``rank_states``: those of the other ranks of a multi-process run, see :meth:`checkpoint`)."""
+        infos = {**(infos or {}), **self._rank_state()}
         infos["obs_dims"] = {k: int(v.shape[-1]) for k, v in self.env.get_observations().items()}
-        infos["torch_rng_state"] = torch.get_rng_state()
-        if torch.cuda.is_available() and str(self.device).startswith("cuda"):
-            infos["cuda_rng_state"] = torch.cuda.get_rng_state(self.device)
         super().save(path, infos)
+
+    def _rank_state(self) -> dict:
+        """This process's env state and random streams, as a checkpoint stores them."""
+        state = {"torch_rng_state": torch.get_rng_state()}
+        if hasattr(self.env, "state_dict"):
+            state["env_state"] = self.env.state_dict(sim=bool(self.cfg.get("checkpoint_sim_state", False)))
+        if torch.cuda.is_available() and str(self.device).startswith("cuda"):
+            state["cuda_rng_state"] = torch.cuda.get_rng_state(self.device)
+        return state
+
+    def checkpoint(self, it: int) -> None:
+        """``model_<it>.pt`` in the run folder, written by the process that logs. In a multi-process
+        run every rank must call it at the same iterations: the other ranks' env states and random
+        streams go into it too (``infos["rank_states"]``, ranks 1..K-1), so that each resumes its own."""
+        infos = None
+        if self.is_distributed:
+            gathered = gather_to_main(to_cpu(self._rank_state()), self.gpu_global_rank, self.gpu_world_size)
+            infos = None if gathered is None else {"rank_states": gathered[1:]}
+        if self.logger.writer is not None:
+            self.save(os.path.join(self.logger.log_dir, f"model_{it}.pt"), infos)
 
     def load(
         self,
@@ -106,12 +123,16 @@ class Go1Runner(OnPolicyRunner):
         if load_cfg is None or load_cfg.get("iteration"):
             self.current_learning_iteration += 1  # the checkpoint's iteration is done: continue after it
         if load_env_state and isinstance(infos, dict):
-            if "env_state" in infos and hasattr(self.env, "load_state_dict"):
-                self.env.load_state_dict(infos["env_state"])
-            if "torch_rng_state" in infos:
-                torch.set_rng_state(infos["torch_rng_state"].cpu())  # map_location moved it; RNG states live on the CPU
-            if "cuda_rng_state" in infos and str(self.device).startswith("cuda"):
-                torch.cuda.set_rng_state(infos["cuda_rng_state"].cpu(), self.device)
+            own = infos
+            if self.is_distributed and self.gpu_global_rank > 0:  # this rank's entry, if the run had as many
+                others = infos.get("rank_states") or []
+                own = others[self.gpu_global_rank - 1] if len(others) == self.gpu_world_size - 1 else {}
+            if "env_state" in own and hasattr(self.env, "load_state_dict"):
+                self.env.load_state_dict(own["env_state"])
+            if "torch_rng_state" in own:
+                torch.set_rng_state(own["torch_rng_state"].cpu())  # map_location moved it; RNG states live on the CPU
+            if "cuda_rng_state" in own and str(self.device).startswith("cuda"):
+                torch.cuda.set_rng_state(own["cuda_rng_state"].cpu(), self.device)
             if isinstance(self.env, DreamObservations) and hasattr(self.alg, "dreamer"):
                 self.env.attach(self.alg.encoder, self.alg.dreamer)  # observations from the loaded modules
         return infos
@@ -220,13 +241,12 @@ class Go1Runner(OnPolicyRunner):
                 bar.set_postfix(self._postfix(loss_dict, collect_time + learn_time), refresh=False)
                 bar.update(1)
                 slowest = max(slowest, collect_time + learn_time)
-                if self.logger.writer is not None and it % self.cfg["save_interval"] == 0:
-                    self.save(os.path.join(log_dir, f"model_{it}.pt"))
-            if self.logger.writer is not None:
-                self.save(os.path.join(log_dir, f"model_{self.current_learning_iteration}.pt"))
+                if it % self.cfg["save_interval"] == 0:
+                    self.checkpoint(it)
+            self.checkpoint(self.current_learning_iteration)
         except KeyboardInterrupt:
             self.interrupted = True
-            if self.logger.writer is not None:
+            if self.logger.writer is not None:  # no collective here: the other ranks may be anywhere
                 path = os.path.join(log_dir, f"model_{self.current_learning_iteration}.pt")
                 self.save(path)
                 print(f"\n[pepc-warp] interrupted: saved {path}", file=sys.stderr)
