@@ -4,6 +4,7 @@ import csv
 import json
 import math
 
+import numpy as np
 import pytest
 
 from pepc_warp.cli.play import main as play_main
@@ -28,6 +29,27 @@ def test_play_mpc_runs_headless_and_records_a_usd_that_pxr_opens(tiny_models, tm
     assert "falls =" in out and "budget 20 ms missed" in out
     stage = Usd.Stage.Open(str(usd))
     assert stage is not None and stage.GetEndTimeCode() > stage.GetStartTimeCode()
+
+
+def test_play_writes_an_animation_of_env_0(tiny_models, tmp_path, capsys):
+    from PIL import Image
+
+    gif = tmp_path / "go1.gif"
+    args = [str(tiny_models[0]), "--terrain", "stairs_16", "--num-envs", "2", "--seconds", "0.2", "--device", "cpu",
+            "--animation", str(gif)]  # fmt: skip
+    assert play_main(args) == 0
+    assert "animation" in capsys.readouterr().out
+    with Image.open(gif) as image:  # 10 control steps, a frame every 2nd
+        assert image.n_frames == 5 and image.size[0] > 100
+        first = np.asarray(image.convert("L"), dtype=float)
+        image.seek(image.n_frames - 1)
+        assert np.abs(np.asarray(image.convert("L"), dtype=float) - first).mean() > 0, "the robot moves"
+
+
+def test_play_refuses_an_animation_format_it_cannot_write(capsys):
+    with pytest.raises(SystemExit):
+        play_main(["--animation", "go1.avi"])
+    assert "must end in one of ['.gif', '.mp4']" in capsys.readouterr().err
 
 
 def test_play_policy_on_a_run_checkpoint(tiny_models, capsys):

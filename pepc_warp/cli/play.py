@@ -3,6 +3,7 @@
     python scripts/play.py                                   # the shipped models, policy, 64 robots
     python scripts/play.py --controller mpc --dynamics ours --terrain stairs_16 --num-envs 16
     python scripts/play.py logs/go1_flat/<run>/model_1499.pt --command 0.8 0 0 --record go1.usda
+    python scripts/play.py --terrain stairs_16 --num-envs 4 --seconds 8 --animation go1.gif
 
 CHECKPOINT is a shipped folder or a run's ``model_<it>.pt`` (its ``config.json`` beside it; default:
 the shipped models). The robots run on the run's env settings (``--terrain`` replaces the ground by
@@ -10,7 +11,8 @@ an evaluation terrain) with observation noise off unless ``--noise``, under rand
 fixed ``--command``. Control goes through :class:`~pepc_warp.deploy.Controller`: it keeps its own
 observation history and estimates the state with the encoder. Every ``--print-every`` steps it
 prints the controller's latency (and the planner's), the tracking errors and the falls so far;
-``--record`` writes env 0's rollout as a time-sampled USD stage.
+``--record`` writes env 0's rollout as a time-sampled USD stage, ``--animation`` as a GIF or MP4 of
+its links over the terrain (matplotlib: no OpenGL needed).
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ def parse_args(argv=None):
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--noise", action="store_true", help="keep observation noise on")
     p.add_argument("--record", default=None, help="USD file for env 0's rollout")
+    p.add_argument("--animation", default=None, metavar="FILE",
+                   help="GIF or MP4 of env 0's rollout (a stick figure over the terrain)")  # fmt: skip
     p.add_argument("--print-every", type=int, default=50, help="steps between progress lines")
     p.add_argument("--horizon", type=int, default=None, help="planning horizon (default: the paper's for the variant)")
     p.add_argument("--budget-ms", type=float, default=None, help="tick budget [ms] (default: 20)")
@@ -54,6 +58,13 @@ def parse_args(argv=None):
         p.error("--num-envs, --print-every and --torch-threads must be >= 1")
     if not args.seconds > 0:
         p.error("--seconds must be > 0")
+    if args.animation is not None:
+        from pepc_warp.envs.animation import check_movie_path
+
+        try:
+            check_movie_path(args.animation)
+        except ValueError as err:
+            p.error(str(err))
     return args
 
 
@@ -117,6 +128,11 @@ def main(argv=None) -> int:
     what = "policy" if planner is None else f"mpc ({planner.variant}, {planner.backend}, H = {planner.config.horizon})"
     print(f"[play] {env.num_envs} robots, {what}, {device}", flush=True)
     viewer = newton_viewer(args.record, env) if args.record else None
+    movie = None
+    if args.animation:
+        from pepc_warp.envs.animation import RolloutAnimation
+
+        movie = RolloutAnimation(env)
     act = env_policy(controller, env)
     obs = env.get_observations()
     steps = max(1, int(round(args.seconds / env.dt)))
@@ -131,6 +147,8 @@ def main(argv=None) -> int:
             totals["yaw"] += yaw
             totals["falls"] += int((dones & ~extras["time_outs"]).sum())
             window = {"lin": window["lin"] + lin, "yaw": window["yaw"] + yaw, "n": window["n"] + 1}
+            if movie is not None:
+                movie.capture()
             if viewer is not None:
                 viewer.begin_frame(t * env.dt)
                 viewer.log_state(env.state_0)
@@ -141,6 +159,12 @@ def main(argv=None) -> int:
     if viewer is not None:
         viewer.close()
         print(f"recorded {args.record}")
+    if movie is not None:
+        try:
+            movie.save(args.animation, title=what)
+        except ValueError as err:
+            raise SystemExit(f"play: {err}") from None
+        print(f"animation {args.animation} ({len(movie.frames)} frames)")
     s = controller.log.summary()
     print(
         f"{env.num_envs} envs x {steps * env.dt:g} s: mean |v_cmd - v| = {totals['lin'] / steps:.3f} m/s, "
