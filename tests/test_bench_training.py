@@ -63,3 +63,13 @@ def test_distributed_bench_times_one_process_and_refuses_missing_gpus(tmp_path, 
             assert e.code == 2 and "needs that many CUDA GPUs" in capsys.readouterr().err
         else:
             raise AssertionError("accepted --gpus 2 without two GPUs")
+
+
+def test_gpu_session_script_parses_and_names_its_commands():
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "gpu_session.sh"
+    assert subprocess.run(["bash", "-n", str(script)], capture_output=True).returncode == 0
+    r = subprocess.run(["bash", str(script), "nonsense"], capture_output=True, text=True)
+    assert r.returncode == 2 and "pack|run" in r.stderr
