@@ -7,7 +7,8 @@ trains, on the same heading-frame transitions of the first 75% of the robots: ``
 ``lnn_forward``, ``lnn_inverse``; ``lnn_inverse`` with ``objective="both"`` (inverse plus forward
 loss); ``lnn_inverse`` and ``ours`` with the total-mass prior (``LagrangianConfig.mass_prior_weight``,
 the Go1's ``go1.TOTAL_MASS``); with a force network of (q, qdot, u) (``force_sees_torques``); and
-``lnn_inverse`` with the scale-free root-force term (``root_loss="relative"``).
+``lnn_inverse`` with the scale-free root-force term (``root_loss="relative"``); and the arrow mass
+matrix (``LagrangianConfig.mass="arrow"``) trained through g, with and without the prior, and through f.
 Prints each model's mean root-block diagonal of M (the Go1's true translational entries are its
 total mass, 12.74 kg) and its held-out H-step base-state error (``pepc_warp.evaluation.prediction_errors``).
 
@@ -71,6 +72,10 @@ def main(argv=None) -> int:
     relative = {"root_loss": "relative"}  # a root-force term that shrinking the root rows does not lower
     models["lnn_inverse+relative root"] = make_dynamics("lnn_inverse", hidden=hidden, **relative)
     models["lnn_inverse+relative root+mass prior"] = make_dynamics("lnn_inverse", hidden=hidden, **relative, **prior)
+    arrow = {"mass": "arrow", "hidden": hidden}  # dense root rows and columns, diagonal joint block
+    models["arrow inverse"] = LagrangianDynamics(LagrangianConfig(objective="inverse", **arrow))
+    models["arrow inverse+mass prior"] = LagrangianDynamics(LagrangianConfig(objective="inverse", **arrow, **prior))
+    models["arrow forward"] = LagrangianDynamics(LagrangianConfig(objective="forward", **arrow))
     if args.models:
         unknown = sorted(set(args.models) - set(models))
         if unknown:
