@@ -52,7 +52,7 @@ def test_each_rank_has_its_own_seed_and_gpu():
         ({}, ["--distributed"], "WORLD_SIZE, RANK, LOCAL_RANK in the environment"),
         (TORCHRUN, ["--distributed", "--device", "cpu"], "--device cpu is not one"),
         (TORCHRUN, ["--distributed"] if not torch.cuda.is_available() else None, "sees no CUDA device"),
-        (TORCHRUN, [], "add --distributed"),
+        (TORCHRUN, [], "WORLD_SIZE=2 (torchrun): add --distributed"),
     ],
 )
 def test_the_cli_refuses_what_cannot_run_distributed(environ, args, message, monkeypatch, tmp_path, capsys):

@@ -86,8 +86,9 @@ def _rank_info(distributed: bool):
     from pepc_warp.training.distributed import RankInfo
 
     if not distributed:
-        if int(os.environ.get("WORLD_SIZE", "1") or 1) > 1:
-            raise SystemExit("WORLD_SIZE > 1 (torchrun): add --distributed, or start one process without torchrun")
+        world = os.environ.get("WORLD_SIZE", "1").strip() or "1"
+        if world != "1":
+            raise SystemExit(f"WORLD_SIZE={world} (torchrun): add --distributed, or start one process without torchrun")
         return None
     try:
         return RankInfo.from_env()
