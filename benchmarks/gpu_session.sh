@@ -94,7 +94,8 @@ run)
     step "ev$i" "${B[@]}" scripts/evaluate.py ${a//@LAST/$last} --no-progress --out "$OUT/ev$i"
   done
   if [ -n "${DIST:-}" ]; then
-    NCCL_NVLS_ENABLE=0 step dist "${B[@]}" benchmarks/bench_distributed.py --gpus $DIST --out "$OUT/dist"
+    export NCCL_NVLS_ENABLE=0  # NVLink multicast stays off
+    step dist "${B[@]}" benchmarks/bench_distributed.py --gpus $DIST --out "$OUT/dist"
   fi
   if [ -n "${PLANNER:-}" ]; then
     step planner "${B[@]}" scripts/bench_planner.py --out "$OUT/planner" ${PLANNER_ARGS:-}
