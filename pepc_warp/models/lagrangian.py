@@ -151,18 +151,18 @@ def positions_to_rates(
     return (q - q_prev) / dt, (q_next - 2.0 * q + q_prev) / (dt * dt)
 
 
-def _off_diagonal_flat(mass: str, nq: int, nb: int) -> torch.Tensor:
-    """Flat (row-major) positions in ``L`` (nq x nq) of the mass network's off-diagonal outputs: every
-    strictly-lower entry for ``"full"``; for ``"arrow"`` those of the root block, then the root rows'
-    joint columns (``W``); none for ``"diagonal"``."""
-    if mass == "diagonal":
-        return torch.zeros(0, dtype=torch.long)
-    if mass == "full":
-        rows, cols = torch.tril_indices(nq, nq, offset=-1)
-        return rows * nq + cols
-    rows, cols = torch.tril_indices(nb, nb, offset=-1)
-    w_rows, w_cols = torch.meshgrid(torch.arange(nb), torch.arange(nb, nq), indexing="ij")
-    return torch.cat([rows * nq + cols, (w_rows * nq + w_cols).flatten()])
+def _mass_outputs(mass: str, nq: int, nb: int) -> int:
+    """Outputs of the mass network for each structure (see the module docstring)."""
+    return {"diagonal": nq, "full": nq + nq * (nq - 1) // 2, "arrow": nq + nb * (nb - 1) // 2 + nb * (nq - nb)}[mass]
+
+
+def _spd_solve(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``A^-1 b`` for SPD ``A`` (N, n, n), ``b`` (N, n). ``cholesky_ex`` skips the info check (a read
+    back to the host), and two triangular solves replace ``cholesky_solve`` (MAGMA on batched CUDA
+    input, which allocates): both would break a CUDA-graph capture of the dream."""
+    chol = torch.linalg.cholesky_ex(A).L
+    y = torch.linalg.solve_triangular(chol, b[..., None], upper=False)
+    return torch.linalg.solve_triangular(chol.mT, y, upper=True)[..., 0]
 
 
 def _arrow_t_times(blocks, x: torch.Tensor, nb: int) -> torch.Tensor:
@@ -205,11 +205,11 @@ class LagrangianDynamics(nn.Module):
         self.name = f"lagrangian_{cfg.mass}"
         self.planner = "forward"
         nq = cfg.nq
-        off_flat = _off_diagonal_flat(cfg.mass, nq, self.nb)
-        self.mass_net = MLP(nq, nq + off_flat.numel(), cfg.hidden, cfg.activation)
+        self.mass_net = MLP(nq, _mass_outputs(cfg.mass, nq, self.nb), cfg.hidden, cfg.activation)
         self.potential_net = MLP(nq, 1, cfg.hidden, cfg.activation)
         self.force_net = MLP(2 * nq + (cfg.nu if cfg.force_sees_torques else 0), nq, cfg.hidden, cfg.activation)
-        self.register_buffer("_off_flat", off_flat, persistent=False)
+        rows, cols = torch.tril_indices(nq, nq, offset=-1)
+        self.register_buffer("_tril_flat", rows * nq + cols, persistent=False)
         rows, cols = torch.tril_indices(self.nb, self.nb, offset=-1)
         self.register_buffer("_root_low_flat", rows * self.nb + cols, persistent=False)
         self.register_buffer("_root_diag_flat", torch.arange(self.nb) * (self.nb + 1), persistent=False)
@@ -221,11 +221,10 @@ class LagrangianDynamics(nn.Module):
             self.mass_net.layers[-1].bias[:nq].fill_(_inv_softplus(1.0))
 
     # ------------------------------------------------------------------ mass matrix pieces
-    def _factor(self, diag: torch.Tensor, off: torch.Tensor) -> torch.Tensor:
-        """``L`` (N, nq, nq) of ``M = L L^T + eps I`` from its diagonal and its off-diagonal entries."""
+    def _tril(self, diag: torch.Tensor, lower: torch.Tensor) -> torch.Tensor:
         n, nq = diag.shape[0], self.nq
         L = diag.new_zeros(n, nq * nq)
-        L = L.index_copy(1, self._diag_flat, diag).index_copy(1, self._off_flat, off)
+        L = L.index_copy(1, self._diag_flat, diag).index_copy(1, self._tril_flat, lower)
         return L.view(n, nq, nq)
 
     def _arrow_blocks(self, out: torch.Tensor, raw: torch.Tensor | None = None):
@@ -233,11 +232,10 @@ class LagrangianDynamics(nn.Module):
         ``raw`` (the outputs) ``out`` is their tangent and the blocks are the factor's tangent."""
         nq, nb, nu = self.nq, self.nb, self.nu
         diag = nn.functional.softplus(out[:, :nq]) if raw is None else torch.sigmoid(raw[:, :nq]) * out[:, :nq]
-        n_low = self._root_low_flat.numel()
-        S = diag.new_zeros(out.shape[0], nb * nb)
+        n, n_low = out.shape[0], self._root_low_flat.numel()
+        S = diag.new_zeros(n, nb * nb)
         S = S.index_copy(1, self._root_diag_flat, diag[:, :nb])
         S = S.index_copy(1, self._root_low_flat, out[:, nq : nq + n_low])
-        n = out.shape[0]
         return S.view(n, nb, nb), out[:, nq + n_low :].reshape(n, nb, nu), diag[:, nb:]
 
     def _mass_parts(self, q: torch.Tensor, qdot: torch.Tensor | None):
@@ -252,10 +250,10 @@ class LagrangianDynamics(nn.Module):
         if self.cfg.mass == "arrow":
             return self._arrow_blocks(out), None if dout is None else self._arrow_blocks(dout, out), out, derivs
         diag = nn.functional.softplus(out[:, :nq])
-        L = self._factor(diag, out[:, nq:])
+        L = self._tril(diag, out[:, nq:])
         Ldot = None
         if dout is not None:
-            Ldot = self._factor(torch.sigmoid(out[:, :nq]) * dout[:, :nq], dout[:, nq:])
+            Ldot = self._tril(torch.sigmoid(out[:, :nq]) * dout[:, :nq], dout[:, nq:])
         return L, Ldot, out, derivs
 
     def _mass_times(self, mass: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -322,7 +320,7 @@ class LagrangianDynamics(nn.Module):
             mdot_qdot = torch.einsum("nij,nj->ni", Ldot, w) + torch.einsum("nij,nj->ni", L, wdot)
             outer = (qdot[:, :, None] * w[:, None, :]).reshape(-1, nq * nq)  # dKE/dL_ij = qdot_i w_j
             g_diag = outer[:, self._diag_flat] * torch.sigmoid(out[:, :nq])
-            g_out = torch.cat([g_diag, outer[:, self._off_flat]], dim=-1)
+            g_out = torch.cat([g_diag, outer[:, self._tril_flat]], dim=-1)
         dke_dq = mlp_vjp(self.mass_net, derivs, g_out)
         c = mdot_qdot - dke_dq
         v, _, v_derivs = mlp_jvp(self.potential_net, q)
@@ -365,12 +363,7 @@ class LagrangianDynamics(nn.Module):
             return rhs / mass, H
         if self.cfg.mass == "arrow":
             return self._arrow_solve(*mass, rhs), H
-        # M = L L^T + eps I is positive definite by construction: cholesky_ex skips the info check (a
-        # read back to the host), and two triangular solves replace cholesky_solve (MAGMA on batched
-        # CUDA input, which allocates): both would break a CUDA-graph capture of the dream
-        chol = torch.linalg.cholesky_ex(self._dense(mass)).L
-        y = torch.linalg.solve_triangular(chol, rhs[..., None], upper=False)
-        return torch.linalg.solve_triangular(chol.mT, y, upper=True)[..., 0], H
+        return _spd_solve(self._dense(mass), rhs), H  # M = L L^T + eps I is SPD by construction
 
     def _arrow_solve(self, S: torch.Tensor, W: torch.Tensor, l: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
         """``M^-1 rhs`` for arrow M through its nb x nb Schur complement: with ``M = [[A, C], [C^T, D]]``,
@@ -384,9 +377,7 @@ class LagrangianDynamics(nn.Module):
         schur = 0.5 * (schur + schur.mT) + eps * torch.eye(nb, dtype=S.dtype, device=S.device)
         r_r, r_j = rhs[:, :nb], rhs[:, nb:]
         b = r_r - torch.einsum("nij,nj->ni", W, l * r_j / d)
-        chol = torch.linalg.cholesky_ex(schur).L  # as in _accel: no host read, no MAGMA solve
-        y = torch.linalg.solve_triangular(chol, b[..., None], upper=False)
-        x_r = torch.linalg.solve_triangular(chol.mT, y, upper=True)[..., 0]
+        x_r = _spd_solve(schur, b)
         x_j = (r_j - l * torch.einsum("nji,nj->ni", W, x_r)) / d
         return torch.cat([x_r, x_j], dim=-1)
 
