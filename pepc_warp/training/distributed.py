@@ -2,7 +2,8 @@
 synchronisation for the modules rsl-rl does not know (encoder, Dreamer, extra dynamics variants).
 
 rsl-rl broadcasts the actor and critic from rank 0 and averages their gradients; this module does
-the same for the Dreamer's modules (:func:`broadcast_modules`, :func:`average_gradients`) and checks
+the same for the Dreamer's modules (:func:`broadcast_modules`; the gradients through rsl-rl's
+``reduce_gradients_in_buckets``, see :class:`~pepc_warp.training.dreamer_ppo.DreamerPPO`) and checks
 at the end that every rank holds the same modules (:func:`modules_checksum`, :func:`ranks_agree`).
 """
 
@@ -15,9 +16,6 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
-
-GRAD_BUCKET_MB = 64.0
-"""Largest packed buffer of one gradient all-reduce [MB] (rsl-rl's default bucket size)."""
 
 
 @dataclass(frozen=True)
@@ -86,13 +84,6 @@ def broadcast_modules(modules: Iterable[nn.Module], src: int = 0) -> None:
     for module in modules:
         for tensor in module.state_dict().values():
             torch.distributed.broadcast(tensor, src=src)
-
-
-def average_gradients(params: Iterable[nn.Parameter], world_size: int) -> None:
-    """Average the gradients of ``params`` over the ranks (rsl-rl's bucketed all-reduce)."""
-    from rsl_rl.utils.utils import reduce_gradients_in_buckets
-
-    reduce_gradients_in_buckets(params, world_size, GRAD_BUCKET_MB)
 
 
 def modules_checksum(modules: Mapping[str, nn.Module]) -> str:

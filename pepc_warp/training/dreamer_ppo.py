@@ -15,6 +15,7 @@ import time
 
 import torch
 from rsl_rl.algorithms import PPO
+from rsl_rl.utils.utils import reduce_gradients_in_buckets
 from torch import nn
 
 from pepc_warp.config import from_dict, to_dict
@@ -23,7 +24,7 @@ from pepc_warp.models.dreamer_training import DreamerTrainConfig, DreamerTrainer
 from pepc_warp.models.frames import to_heading_frame
 from pepc_warp.models.variants import make_dynamics
 from pepc_warp.robots import go1
-from pepc_warp.training.distributed import average_gradients, broadcast_modules
+from pepc_warp.training.distributed import broadcast_modules
 from pepc_warp.training.dreamer_config import DreamerConfig
 
 NZ, NU = go1.NZ, go1.NU
@@ -96,7 +97,10 @@ class DreamerPPO(PPO):
         self.reduce_gradients = None
         """Averages a module's gradients over the ranks (multi-GPU), else None."""
         if self.is_multi_gpu:
-            self.reduce_gradients = lambda params: average_gradients(params, self.gpu_world_size)
+            # averaged as PPO's own gradients are, in buckets of PPO's size
+            self.reduce_gradients = lambda params: reduce_gradients_in_buckets(
+                params, self.gpu_world_size, self.grad_reduce_bucket_mb
+            )
             self.dreamer_trainer.reduce_gradients = self.reduce_gradients
         self.transitions = TransitionBuffer(storage.num_transitions_per_env, storage.num_envs, self.device)
         self.normalization_fitted = False
