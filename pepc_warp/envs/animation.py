@@ -61,7 +61,7 @@ class RolloutAnimation:
     def capture(self) -> None:
         """Call once per control step; keeps every ``every``-th state."""
         if self._calls % self.every == 0:
-            body_q = self.env.state_0.body_q.numpy()[self._first : self._first + self.env.bodies_per_world]
+            body_q = self.env.state_0.body_q[self._first : self._first + self.env.bodies_per_world].numpy()
             chains = np.asarray(self._chains)
             pos, quat = body_q[chains, :3], body_q[chains, 3:]  # (4 legs, 3 links, 3 / 4)
             foot = pos[:, 2] + _rotate(quat[:, 2], np.asarray(go1.CALF_TO_FOOT, dtype=np.float32))
