@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-import _bootstrap  # noqa: F401  (pepc_warp from the source tree)
+import _bootstrap  # pepc_warp from the source tree; the planner benchmark's timer
 from integration_study import print_table, row, write_rows
 
 STRUCTURES = (("delan", "diagonal"), ("arrow", "arrow"), ("lnn_forward", "full"))
@@ -44,18 +44,11 @@ def step_costs(mass: str, batch: int, repeats: int, device: str) -> tuple[float,
     z = torch.randn(batch, 36, device=device)
     u = torch.randn(batch, 12, device=device)
 
+    timer = _bootstrap.bench_planner().DeviceTimer("torch_cuda" if device.startswith("cuda") else "cpu")
+
     def timed(fn) -> float:
-        times = []
-        for i in range(repeats + 1):
-            if device.startswith("cuda"):
-                torch.cuda.synchronize()
-            t0 = time.perf_counter()
-            fn()
-            if device.startswith("cuda"):
-                torch.cuda.synchronize()
-            if i:  # the first call warms up
-                times.append(time.perf_counter() - t0)
-        return statistics.median(times)
+        times = [timer(fn) for _ in range(repeats + 1)][1:]  # the first call warms up
+        return 1e-3 * statistics.median(times)
 
     with torch.no_grad():
         return timed(lambda: model.step(z, u)), timed(lambda: model.inverse(z[:, :18], z[:, 18:], z[:, 18:]))
