@@ -22,6 +22,8 @@ from pepc_warp.planning import (
 from pepc_warp.planning import reference as ref
 from pepc_warp.robots import go1
 
+from _host_sync import HostSyncSpy
+
 DEV = "cpu"
 TOL = 1e-4
 
@@ -204,6 +206,21 @@ def test_graphed_torch_planner_needs_cuda_and_steps_eagerly_first():
 # Random networks: the Warp evaluation matches the float64 reference on the planner's own samples.
 
 SMALL = PlannerConfig(horizon=3, iterations=2, samples=24, policy_samples=6, elites=6)
+
+
+def test_torch_planner_step_is_capturable():
+    """After its first step, the plain planner's step (warm start, tracking, torque limits) neither
+    reads back to the host nor makes a tensor from host data: either aborts the graph's capture."""
+    nets = random_networks(hidden=(16, 16), mass_kind="full", seed=5)
+    cfg = dataclasses.replace(SMALL, tracking_lin_weight=1.0, tracking_ang_weight=0.5, torque_limit_weight=0.1)
+    planner = TorchInversePlanner(nets, cfg, num_robots=2)
+    z = torch.as_tensor(states(2), dtype=torch.float32)
+    command = torch.tensor([[0.5, 0.0, 0.2], [-0.3, 0.4, 0.0]])
+    planner.plan(z, command)  # the warm start and the cached constants
+    with HostSyncSpy() as spy:
+        target = planner.plan(z, command)
+    assert spy.ops == [] and spy.host_data == []
+    assert bool(torch.isfinite(target).all())
 
 
 @pytest.fixture(scope="module")

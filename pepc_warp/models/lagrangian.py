@@ -156,7 +156,7 @@ def _mass_outputs(mass: str, nq: int, nb: int) -> int:
     return {"diagonal": nq, "full": nq + nq * (nq - 1) // 2, "arrow": nq + nb * (nb - 1) // 2 + nb * (nq - nb)}[mass]
 
 
-def _spd_solve(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def spd_solve(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """``A^-1 b`` for SPD ``A`` (N, n, n), ``b`` (N, n). ``cholesky_ex`` skips the info check (a read
     back to the host), and two triangular solves replace ``cholesky_solve`` (MAGMA on batched CUDA
     input, which allocates): both would break a CUDA-graph capture of the dream."""
@@ -363,7 +363,7 @@ class LagrangianDynamics(nn.Module):
             return rhs / mass, H
         if self.cfg.mass == "arrow":
             return self._arrow_solve(*mass, rhs), H
-        return _spd_solve(self._dense(mass), rhs), H  # M = L L^T + eps I is SPD by construction
+        return spd_solve(self._dense(mass), rhs), H  # M = L L^T + eps I is SPD by construction
 
     def _arrow_solve(self, S: torch.Tensor, W: torch.Tensor, l: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
         """``M^-1 rhs`` for arrow M through its nb x nb Schur complement: with ``M = [[A, C], [C^T, D]]``,
@@ -377,7 +377,7 @@ class LagrangianDynamics(nn.Module):
         schur = 0.5 * (schur + schur.mT) + eps * torch.eye(nb, dtype=S.dtype, device=S.device)
         r_r, r_j = rhs[:, :nb], rhs[:, nb:]
         b = r_r - torch.einsum("nij,nj->ni", W, l * r_j / d)
-        x_r = _spd_solve(schur, b)
+        x_r = spd_solve(schur, b)
         x_j = (r_j - l * torch.einsum("nji,nj->ni", W, x_r)) / d
         return torch.cat([x_r, x_j], dim=-1)
 

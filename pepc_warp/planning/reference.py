@@ -8,11 +8,14 @@ well as float32) and the "obvious" batched PyTorch implementation the benchmark 
 
 from __future__ import annotations
 
+import functools
+
 import torch
 from torch import nn
 
 from pepc_warp.kernels.returns import COMMAND_DIM
 from pepc_warp.models.frames import rotate_xy
+from pepc_warp.models.lagrangian import spd_solve
 from pepc_warp.robots import go1
 
 from .config import PlannerConfig
@@ -64,10 +67,9 @@ def inverse_dynamics(nets: PlannerNetworks, q, qdot, qddot) -> torch.Tensor:
 
 
 def forward_accel(nets: PlannerNetworks, q, qdot, u) -> torch.Tensor:
-    """``qddot = M^-1 (B u + H - c - G)`` by a Cholesky solve."""
+    """``qddot = M^-1 (B u + H - c - G)`` by a Cholesky solve (one that a CUDA graph can capture)."""
     M, c, G, H = dynamics_terms(nets, q, qdot)
-    rhs = nn.functional.pad(u, (NROOT, 0)) + H - c - G
-    return torch.cholesky_solve(rhs[:, :, None], torch.linalg.cholesky(M))[:, :, 0]
+    return spd_solve(M, nn.functional.pad(u, (NROOT, 0)) + H - c - G)
 
 
 def forward_step(nets: PlannerNetworks, q, qdot, u):
@@ -77,10 +79,17 @@ def forward_step(nets: PlannerNetworks, q, qdot, u):
     return q + qdot * dt + qdd * dt * dt, qdot + qdd * dt
 
 
+@functools.cache
+def _go1_constant(name: str, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """``go1.<name>`` as a tensor, made once per dtype and device: a host-to-device copy inside the
+    planner's step would abort its CUDA-graph capture (:class:`GraphedTorchInversePlanner`)."""
+    return torch.as_tensor(getattr(go1, name), dtype=dtype, device=device)
+
+
 def actuator(a, q, qdot, kp: float = go1.DEFAULT_KP, kd: float = go1.DEFAULT_KD):
     """``u = clip(Kp (q_default + 0.25 a - q_j) - Kd qdot_j, +-limit)`` on joint slices."""
-    qd = torch.as_tensor(go1.DEFAULT_JOINT_POS, dtype=a.dtype, device=a.device)
-    lim = torch.as_tensor(go1.TORQUE_LIMIT, dtype=a.dtype, device=a.device)
+    qd = _go1_constant("DEFAULT_JOINT_POS", a.dtype, a.device)
+    lim = _go1_constant("TORQUE_LIMIT", a.dtype, a.device)
     u = kp * (qd + go1.ACTION_SCALE * a - q[:, NROOT:]) - kd * qdot[:, NROOT:]
     return torch.maximum(torch.minimum(u, lim), -lim)
 
@@ -141,7 +150,7 @@ def inverse_returns(nets: PlannerNetworks, cfg: PlannerConfig, traj, q0, qdot0, 
         track = tracking_reward(q_end, qdot_end, command[:, None, None, :].to(traj.dtype), cfg)
         ret = ret + (track * disc).sum(-1)
     if cfg.torque_limit_weight:
-        limit = torch.as_tensor(go1.TORQUE_LIMIT, dtype=tau.dtype, device=tau.device)
+        limit = _go1_constant("TORQUE_LIMIT", tau.dtype, tau.device)
         excess = (tau[..., NROOT:].abs() - limit).clamp(min=0.0).sum((-1, -2))
         ret = ret - cfg.torque_limit_weight * excess
     if cfg.root_force_limit is not None:
