@@ -262,7 +262,7 @@ def time_control_step(method: str, cfg: PlannerConfig, nets, warp_nets, robots: 
                 raise ValueError("inverse_torch_graph replays a CUDA graph: it needs a CUDA device")
             planner = GraphedTorchInversePlanner(planner)
         elif method == "inverse_torch_compile":
-            planner.plan = torch.compile(planner.plan)
+            planner.plan = torch.compile(planner.plan, dynamic=False)  # symbolic shapes fail in the jvp
         state = torch.as_tensor(z, device=torch_device)
         timer = DeviceTimer("torch_cuda" if device.is_cuda else "cpu", device)
     else:
@@ -367,6 +367,9 @@ def main(argv=None) -> int:
                         ),
                         flush=True,
                     )
+    if not results:
+        print("bench_planner: no configuration ran (each failed or was skipped; see above)", file=sys.stderr)
+        return 1
     plot(results, args.out / "latency.png", name)
     summary(results, name)
     return 0

@@ -246,11 +246,12 @@ class GraphedTorchInversePlanner:
     def plan(self, z: torch.Tensor, command: torch.Tensor | None = None) -> torch.Tensor:
         if not z.is_cuda:
             raise ValueError(f"GraphedTorchInversePlanner replays a CUDA graph: the state is on {z.device}, not CUDA")
-        p, s = self.planner, self._static
+        p = self.planner
         if p.mu_prev is None:
             return p.plan(z, command)  # the first step has no warm start yet
         if self.graph is None:
             self._capture(z, command)
+        s = self._static  # made by the capture
         s["z"].copy_(z)
         if command is not None:
             s["command"].copy_(command)
