@@ -251,6 +251,13 @@ def method_mass(method: str, inverse_mass: str) -> str:
     return "diagonal" if method.startswith("forward_delan") else "full"
 
 
+def torch_matmul_precision(precision: str) -> str:
+    """``torch.set_float32_matmul_precision`` of the PyTorch planners for the Warp planner's
+    ``precision``: float32 GEMMs for "float32", TF32 ("high") otherwise (PyTorch's float32 planner
+    has no float16 storage; TF32 is its nearest)."""
+    return "highest" if precision == "float32" else "high"
+
+
 def time_control_step(method: str, cfg: PlannerConfig, nets, warp_nets, robots: int, device, torch_device, args):
     """(median ms, control steps timed, whether the step ran as a CUDA graph) of ``method``'s
     planner at ``cfg`` for ``robots`` standing robots."""
@@ -270,7 +277,13 @@ def time_control_step(method: str, cfg: PlannerConfig, nets, warp_nets, robots: 
         planner = cls(warp_nets, cfg, robots, device)
         state = wp.array(z, dtype=float, device=device)
         timer = DeviceTimer("warp_cuda" if device.is_cuda else "warp_cpu", device)
-    ms, n = median_time(lambda: planner.plan(state), timer, args.warmup, args.repeats, args.budget_s)
+    before = torch.get_float32_matmul_precision()
+    if method in TORCH_METHODS:  # PyTorch's GEMMs at the Warp planner's precision, as a PyTorch user would set them
+        torch.set_float32_matmul_precision(torch_matmul_precision(cfg.precision))
+    try:
+        ms, n = median_time(lambda: planner.plan(state), timer, args.warmup, args.repeats, args.budget_s)
+    finally:
+        torch.set_float32_matmul_precision(before)
     return ms, n, getattr(planner, "_graph", None) is not None or getattr(planner, "graph", None) is not None
 
 
@@ -324,7 +337,10 @@ def main(argv=None) -> int:
     bytes_pt = ref.inverse_point_bytes(nets[args.inverse_mass])
     bytes_pt_half = ref.inverse_point_bytes(nets[args.inverse_mass], hidden_bytes=2)  # float16 storage
     print(f"device: {name} ({device}); torch {torch.__version__} on {torch_device}; warp {wp.__version__}")
-    print(f"networks: hidden {hidden} tanh; inverse mass {args.inverse_mass}; precision {args.precision}")
+    print(
+        f"networks: hidden {hidden} tanh; inverse mass {args.inverse_mass}; precision {args.precision}; "
+        f"PyTorch planners' float32 matmul precision {torch_matmul_precision(args.precision)}"
+    )
     peaks = {kind: peak_for(name, table) for kind, table in (("fp32", FP32_PEAK), ("tf32", TF32_PEAK),
                                                              ("fp16", FP16_PEAK))}  # fmt: skip
     hbm = peak_for(name, HBM)

@@ -135,3 +135,27 @@ def test_median_time_repeats_within_the_budget(script):
         script.DeviceTimer("gpu")
     assert script.peak_for("NVIDIA H100 80GB HBM3", {"A100": 1.0, "H100": 2.0}) == 2.0
     assert script.peak_for("cpu", {"H100": 2.0}) is None
+
+
+def test_torch_planners_time_at_the_warp_planners_precision(script, monkeypatch):
+    """The PyTorch planners' GEMMs run in TF32 beside a TF32 or float16 Warp planner and in float32
+    beside a float32 one; the global setting comes back afterwards."""
+    import argparse
+
+    import torch
+    import warp as wp
+
+    from pepc_warp.planning import random_networks
+
+    seen = []
+    monkeypatch.setattr(
+        script, "median_time", lambda *a, **k: (seen.append(torch.get_float32_matmul_precision()), (1.0, 5))[1]
+    )
+    nets = random_networks(hidden=(4,), seed=0)
+    args = argparse.Namespace(warmup=0, repeats=5, budget_s=1.0)
+    before = torch.get_float32_matmul_precision()
+    for precision in ("tf32", "float16", "float32"):
+        cfg = PlannerConfig(horizon=2, iterations=1, samples=4, policy_samples=1, elites=2, precision=precision)
+        script.time_control_step("inverse_torch", cfg, nets, None, 1, wp.get_device("cpu"), "cpu", args)
+    assert seen == ["high", "high", "highest"]
+    assert torch.get_float32_matmul_precision() == before
