@@ -1,6 +1,7 @@
 """The paper's training loop: PPO with the encoder and the Dreamer (pepc_warp.training.dreamer_ppo)."""
 
 import json
+import math
 
 import pytest
 import torch
@@ -138,6 +139,38 @@ def test_no_transition_across_a_reset_reaches_the_dynamics_loss(env4, monkeypatc
     dyn = alg.dreamer.dynamics
     with torch.no_grad():
         torch.testing.assert_close(dyn.loss(batch), dyn.loss({k: v[keep] for k, v in batch.items()}))
+
+
+def test_rollout_loss_trains_the_forward_variants_on_reset_free_windows(env4, monkeypatch):
+    """``dreamer.rollout_horizon`` = 3: the forward-trained variants (``ours``, ``onn``) get the 3-step
+    rollout loss on the rollout's windows, none across a reset; ``lnn_inverse`` keeps its one-step loss."""
+    import pepc_warp.training.dreamer_ppo as dreamer_ppo
+
+    runner = make_runner(env4, tiny_cfg(steps=6, rollout_horizon=3, also_train=("onn", "lnn_inverse")))
+    env4.episode_length_buf = torch.full_like(env4.episode_length_buf, env4.max_episode_length - 3)
+    runner.learn(1, progress=False)  # every env times out at step 2 of the 6
+    alg = runner.alg
+    assert int(alg.transitions.resets.sum()) == 4 and bool(alg.transitions.resets[2].all())
+    z0, us, truth = alg.rollout_windows(3)
+    assert z0.shape[0] == 4, "only the windows starting at step 3 miss the reset"  # 16 if resets were ignored
+    world = alg.storage.observations["state"][3]
+    torch.testing.assert_close(z0, to_heading_frame(world, world))
+    torch.testing.assert_close(truth[:, 2], to_heading_frame(alg.transitions.z_next[5], world))
+    calls, original = [], dreamer_ppo.rollout_loss
+
+    def spy(model, *window):
+        calls.append(model.name)
+        return original(model, *window)
+
+    monkeypatch.setattr(dreamer_ppo, "rollout_loss", spy)
+    losses = alg.update_dreamer(alg.rollout_batch())
+    minis = alg.dreamer_cfg.num_mini_batches
+    assert sorted(calls) == sorted(["ours", "onn"] * minis)
+    assert all(math.isfinite(v) for v in losses.values()) and "dynamics_lnn_inverse" in losses
+    with pytest.raises(ValueError, match="rollout_horizon=7 exceeds the rollout's 6 steps"):
+        make_runner(env4, tiny_cfg(steps=6, rollout_horizon=7))
+    with pytest.raises(ValueError, match="rollout_horizon must be >= 1"):
+        DreamerConfig(rollout_horizon=0)
 
 
 def test_checkpoint_round_trip_restores_every_module_and_optimizer(env4, tmp_path):

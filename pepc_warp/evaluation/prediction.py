@@ -19,28 +19,11 @@ from torch import nn
 from pepc_warp.envs.observations import Z_BASE_YAW
 from pepc_warp.models.evaluation import scored_state, wrap_angle
 from pepc_warp.models.frames import from_heading_frame, to_heading_frame
+from pepc_warp.models.multistep import windows
 from pepc_warp.robots import go1
 
 BASE_COORDS = (*range(go1.NROOT), *range(go1.NQ, go1.NQ + go1.NROOT))
 """Indices into z of the floating base's positions and velocities."""
-
-
-def windows(log: dict, horizon: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Every ``horizon``-step window of a transition log without a done or non-finite state:
-    ``(z0 (W, 36), u (W, H, 12), truth (W, H, 36))``, the states in the heading frame of z0."""
-    z, u, z_next, done = (torch.as_tensor(log[k]) for k in ("z", "u", "z_next", "done"))
-    t = z.shape[0]
-    if horizon < 1 or t < horizon:
-        raise ValueError(f"need 1 <= horizon <= {t} recorded steps, got horizon {horizon}")
-    bad = done.bool() | ~torch.isfinite(z_next).all(-1) | ~torch.isfinite(z).all(-1)
-    starts = range(t - horizon + 1)
-    ok = torch.stack([~bad[s : s + horizon].any(0) for s in starts])  # (S, E)
-    if not bool(ok.any()):
-        raise ValueError(f"no {horizon}-step window without a reset in the log")
-    z0 = torch.stack([z[s] for s in starts])[ok]
-    us = torch.stack([u[s : s + horizon] for s in starts]).permute(0, 2, 1, 3)[ok]
-    truth = torch.stack([z_next[s : s + horizon] for s in starts]).permute(0, 2, 1, 3)[ok]
-    return to_heading_frame(z0, z0), us, to_heading_frame(truth, z0[:, None])
 
 
 @torch.no_grad()

@@ -16,8 +16,8 @@ from pepc_warp.models.mlp import IGNORED_INPUT_STD, MIN_INPUT_STD, MLP
 from pepc_warp.robots import go1
 
 _NQ = go1.NQ
-_YAW = 5
-"""Index of yaw in q."""
+YAW = 5
+"""Index of the base yaw in q (and in z)."""
 
 
 def rotate_xy(xy: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
@@ -31,10 +31,10 @@ def to_heading_frame(z: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
     """``z`` (..., 36) in the heading frame of ``ref`` (..., 36); ``to_heading_frame(z, z)`` has x = y = yaw = 0."""
     if z.shape[-1] != 2 * _NQ or ref.shape[-1] != 2 * _NQ:
         raise ValueError(f"states must have shape (..., {2 * _NQ}), got {tuple(z.shape)} and {tuple(ref.shape)}")
-    yaw = ref[..., _YAW]
+    yaw = ref[..., YAW]
     out = z.clone()
     out[..., 0:2] = rotate_xy(z[..., 0:2] - ref[..., 0:2], -yaw)
-    out[..., _YAW] = z[..., _YAW] - yaw
+    out[..., YAW] = z[..., YAW] - yaw
     out[..., _NQ : _NQ + 2] = rotate_xy(z[..., _NQ : _NQ + 2], -yaw)
     return out
 
@@ -43,15 +43,15 @@ def from_heading_frame(z: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
     """The inverse of :func:`to_heading_frame`: a state given in ``ref``'s heading frame, back in the world."""
     if z.shape[-1] != 2 * _NQ or ref.shape[-1] != 2 * _NQ:
         raise ValueError(f"states must have shape (..., {2 * _NQ}), got {tuple(z.shape)} and {tuple(ref.shape)}")
-    yaw = ref[..., _YAW]
+    yaw = ref[..., YAW]
     out = z.clone()
     out[..., 0:2] = rotate_xy(z[..., 0:2], yaw) + ref[..., 0:2]
-    out[..., _YAW] = z[..., _YAW] + yaw
+    out[..., YAW] = z[..., YAW] + yaw
     out[..., _NQ : _NQ + 2] = rotate_xy(z[..., _NQ : _NQ + 2], yaw)
     return out
 
 
-HEADING_COORDS = (0, 1, _YAW)
+HEADING_COORDS = (0, 1, YAW)
 """Base x, y and yaw in q: 0 in every heading-frame state."""
 
 
@@ -63,7 +63,7 @@ def ignore_heading_inputs(*modules: torch.nn.Module) -> int:
     returns how many columns changed."""
     changed = 0
     for module in modules:
-        for net in (m for m in module.modules() if isinstance(m, MLP) and m.in_dim > _YAW):
+        for net in (m for m in module.modules() if isinstance(m, MLP) and m.in_dim > YAW):
             for c in HEADING_COORDS:
                 if net.in_mean[c] == 0 and net.in_std[c] <= MIN_INPUT_STD:
                     net.in_std[c] = IGNORED_INPUT_STD

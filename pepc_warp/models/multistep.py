@@ -4,7 +4,7 @@ The one-step loss of :meth:`loss` scores each transition alone; a model that is 
 still drift over the 16 steps that the planners and Fig. 5 roll out. :func:`rollout_loss` rolls the
 model ``H`` steps from each window's first state, as :func:`pepc_warp.evaluation.prediction_errors`
 scores it (each step in the heading frame of the state it starts from), and backpropagates through
-the whole rollout. Windows come from :func:`pepc_warp.evaluation.prediction.windows`.
+the whole rollout, on the reset-free windows of a transition log (:func:`windows`).
 """
 
 from __future__ import annotations
@@ -12,9 +12,35 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from pepc_warp.envs.observations import Z_BASE_YAW
 from pepc_warp.models.evaluation import wrap_angle
-from pepc_warp.models.frames import from_heading_frame, to_heading_frame
+from pepc_warp.models.frames import YAW, from_heading_frame, to_heading_frame
+
+
+def windows(log: dict, horizon: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Every ``horizon``-step window of a transition log without a done or non-finite state:
+    ``(z0 (W, 36), u (W, H, 12), truth (W, H, 36))``, the states in the heading frame of z0."""
+    z, u, z_next, done = (torch.as_tensor(log[k]) for k in ("z", "u", "z_next", "done"))
+    t = z.shape[0]
+    if horizon < 1 or t < horizon:
+        raise ValueError(f"need 1 <= horizon <= {t} recorded steps, got horizon {horizon}")
+    bad = done.bool() | ~torch.isfinite(z_next).all(-1) | ~torch.isfinite(z).all(-1)
+    starts = range(t - horizon + 1)
+    ok = torch.stack([~bad[s : s + horizon].any(0) for s in starts])  # (S, E)
+    if not bool(ok.any()):
+        raise ValueError(f"no {horizon}-step window without a reset in the log")
+    z0 = torch.stack([z[s] for s in starts])[ok]
+    us = torch.stack([u[s : s + horizon] for s in starts]).permute(0, 2, 1, 3)[ok]
+    truth = torch.stack([z_next[s : s + horizon] for s in starts]).permute(0, 2, 1, 3)[ok]
+    return to_heading_frame(z0, z0), us, to_heading_frame(truth, z0[:, None])
+
+
+def supports_rollout_loss(model: nn.Module) -> bool:
+    """Whether ``model`` trains through its forward map on the whole state (``onn``, ``delan``,
+    ``ours``, ``lnn_forward``), so that :func:`rollout_loss` applies; ``lnn_inverse`` (inverse
+    objective) and ``com_lnn`` (a reduced state) keep their one-step loss."""
+    scale = getattr(model, "z_scale", None)
+    objective = getattr(getattr(model, "cfg", None), "objective", "forward")
+    return isinstance(scale, torch.Tensor) and scale.ndim == 1 and objective == "forward"
 
 
 def rollout_loss(model: nn.Module, z0: torch.Tensor, us: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
@@ -35,8 +61,8 @@ def rollout_loss(model: nn.Module, z0: torch.Tensor, us: torch.Tensor, truth: to
     for k in range(horizon):
         pred = from_heading_frame(model.step(to_heading_frame(pred, pred), us[:, k]), pred)
         diff = pred - truth[:, k]
-        diff = torch.cat([diff[:, :Z_BASE_YAW], wrap_angle(diff[:, Z_BASE_YAW : Z_BASE_YAW + 1]),
-                          diff[:, Z_BASE_YAW + 1 :]], dim=-1)  # fmt: skip
+        diff = torch.cat([diff[:, :YAW], wrap_angle(diff[:, YAW : YAW + 1]),
+                          diff[:, YAW + 1 :]], dim=-1)  # fmt: skip
         total = total + (diff / ((k + 1) * scale)).pow(2).mean()
     return total / horizon
 

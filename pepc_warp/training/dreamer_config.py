@@ -32,6 +32,13 @@ class DreamerConfig:
     """Mini-batches per pass."""
     max_grad_norm: float | None = 1.0
     """Gradient-norm clip per module (None: off)."""
+    rollout_horizon: int = 1
+    """Steps of the dynamics loss: 1 is the one-step loss of the paper; k > 1 trains the
+    forward-trained variants (``onn``, ``delan``, ``ours``, ``lnn_forward``) on their k-step
+    open-loop rollouts over each rollout's reset-free windows
+    (:func:`pepc_warp.models.multistep.rollout_loss`), with the one-step loss's number of model
+    steps per mini-batch; ``lnn_inverse`` and ``com_lnn`` keep the one-step loss. At most the
+    rollout's steps per env."""
     cuda_graph: bool = True
     """On CUDA, compute the actor's Dreamer inputs (encoder + dream) from a CUDA graph while
     collecting, instead of ~2,400 eager launches per env step (:mod:`pepc_warp.models.graphed`)."""
@@ -44,8 +51,8 @@ class DreamerConfig:
             raise ValueError(
                 f"also_train {self.also_train} must not repeat a variant or the Dreamer's {self.dynamics!r}"
             )
-        if self.horizon < 1 or self.num_learning_epochs < 1 or self.num_mini_batches < 1:
-            raise ValueError("horizon, num_learning_epochs and num_mini_batches must be >= 1")
+        if self.horizon < 1 or self.num_learning_epochs < 1 or self.num_mini_batches < 1 or self.rollout_horizon < 1:
+            raise ValueError("horizon, num_learning_epochs, num_mini_batches and rollout_horizon must be >= 1")
         if self.learning_rate <= 0:
             raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
 

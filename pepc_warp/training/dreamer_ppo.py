@@ -22,6 +22,7 @@ from pepc_warp.config import from_dict, to_dict
 from pepc_warp.models.dreamer import Dreamer, Encoder, PDTorqueModel
 from pepc_warp.models.dreamer_training import DreamerTrainConfig, DreamerTrainer, optimizer_step
 from pepc_warp.models.frames import to_heading_frame
+from pepc_warp.models.multistep import rollout_loss, supports_rollout_loss, windows
 from pepc_warp.models.variants import make_dynamics
 from pepc_warp.robots import go1
 from pepc_warp.training.distributed import broadcast_modules
@@ -66,13 +67,16 @@ class TransitionBuffer:
         """False where z_{t+1} was not finite (such transitions stay out of the dynamics loss)."""
         self.expert_actions = zeros(NU)
         """The expert actor's mean action at z_t."""
+        self.resets = zeros(dtype=torch.bool)
+        """True where the env reset after step t: PPO's next observed state starts a new episode."""
 
-    def add(self, step: int, torques, rewards, z_next, valid, expert_actions) -> None:
+    def add(self, step: int, torques, rewards, z_next, valid, expert_actions, resets) -> None:
         self.torques[step].copy_(torques)
         self.rewards[step].copy_(rewards.reshape(-1))
         self.z_next[step].copy_(z_next)
         self.valid[step].copy_(valid.reshape(-1))
         self.expert_actions[step].copy_(expert_actions)
+        self.resets[step].copy_(resets.reshape(-1).bool())
 
 
 class DreamerPPO(PPO):
@@ -103,6 +107,11 @@ class DreamerPPO(PPO):
             )
             self.dreamer_trainer.reduce_gradients = self.reduce_gradients
         self.transitions = TransitionBuffer(storage.num_transitions_per_env, storage.num_envs, self.device)
+        if cfg.rollout_horizon > storage.num_transitions_per_env:
+            raise ValueError(
+                f"dreamer.rollout_horizon={cfg.rollout_horizon} exceeds the rollout's "
+                f"{storage.num_transitions_per_env} steps per env"
+            )
         self.normalization_fitted = False
         """Whether the modules' input standardisations were fixed (from the first rollout)."""
         self.timings: dict[str, float] = {}
@@ -119,7 +128,8 @@ class DreamerPPO(PPO):
         valid = extras.get("valid_next_state")
         if valid is None:
             valid = torch.ones_like(dones, dtype=torch.bool)
-        self.transitions.add(step, extras["torques"], rewards, extras["terminal_state"], valid, self._expert_mean)
+        tr = (extras["torques"], rewards, extras["terminal_state"], valid, self._expert_mean, dones)
+        self.transitions.add(step, *tr)
         super().process_env_step(obs, rewards, dones, extras)
 
     # ------------------------------------------------------------------ update
@@ -138,6 +148,17 @@ class DreamerPPO(PPO):
             "dones": (~tr.valid).float(),
         }
         return {k: v.reshape(-1, *v.shape[2:]) for k, v in batch.items()}
+
+    def rollout_windows(self, horizon: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+        """The last rollout's ``horizon``-step windows without a reset or a non-finite state
+        (:func:`~pepc_warp.models.multistep.windows`), or None where it has none."""
+        tr = self.transitions
+        log = {"z": self.storage.observations["state"], "u": tr.torques, "z_next": tr.z_next,
+               "done": (tr.resets | ~tr.valid).float()}  # fmt: skip
+        try:
+            return windows(log, horizon)
+        except ValueError:  # every env reset within ``horizon`` steps: the one-step loss this update
+            return None
 
     def update(self) -> dict[str, float]:
         t0 = time.perf_counter()
@@ -167,19 +188,29 @@ class DreamerPPO(PPO):
         others = [k for k in self.dreamer_trainer.modules if k != "dynamics"]
         dynamics = {cfg.dynamics: (self.dreamer.dynamics, self.dreamer_trainer.optimizers["dynamics"])}
         dynamics.update({k: (m, self.extra_optimizers[k]) for k, m in self.extra_dynamics.items()})
+        horizon = cfg.rollout_horizon
+        rolled = {name for name, (m, _) in dynamics.items() if horizon > 1 and supports_rollout_loss(m)}
+        win = self.rollout_windows(horizon) if rolled else None
+        if win is not None:  # as many model steps per mini-batch as the one-step loss, no window twice per pass
+            w_size = max(min(size // horizon, win[0].shape[0] // cfg.num_mini_batches), 1)
         sums: dict[str, float] = {}
         seconds = dict.fromkeys(dynamics, 0.0)
         count = 0
         for _ in range(cfg.num_learning_epochs):
             order = torch.randperm(n, device=self.device)
-            for start in range(0, size * cfg.num_mini_batches, size):
+            w_order = torch.randperm(win[0].shape[0], device=self.device) if win is not None else None
+            for j, start in enumerate(range(0, size * cfg.num_mini_batches, size)):
                 idx = order[start : start + size]
                 mb = {k: v[idx] for k, v in batch.items()}
+                if win is not None:
+                    w_idx = w_order[(j * w_size) % win[0].shape[0] :][:w_size]
+                    w_mb = tuple(t[w_idx] for t in win)
                 step = self.dreamer_trainer.update(mb, others)
                 for name, (model, opt) in dynamics.items():
                     t0 = time.perf_counter()  # optimizer_step reads the loss back: the time includes the work
+                    loss = rollout_loss(model, *w_mb) if win is not None and name in rolled else model.loss(mb)
                     step[f"dynamics_{name}"] = optimizer_step(
-                        opt, model.loss(mb), model.parameters(), cfg.max_grad_norm, self.reduce_gradients
+                        opt, loss, model.parameters(), cfg.max_grad_norm, self.reduce_gradients
                     )
                     seconds[name] += time.perf_counter() - t0
                 for k, v in step.items():
