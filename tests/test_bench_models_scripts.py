@@ -30,6 +30,7 @@ def run(script: str, *args: str) -> subprocess.CompletedProcess:
         "mass_prior_study.py",
         "integration_study.py",
         "mass_structure_study.py",
+        "multistep_study.py",
     ],
 )
 def test_help(script):
@@ -91,6 +92,22 @@ def test_mass_structure_study_writes_errors_and_costs(tmp_path):
     assert all(float(v) >= 0 for line in lines[1:] for v in line[5:])
     r = run("mass_structure_study.py", "--out", str(out), "--num-envs", "2")
     assert r.returncode == 2 and "--num-envs >= 4" in r.stderr
+
+
+def test_multistep_study_writes_a_row_per_variant_and_horizon(tmp_path):
+    out = tmp_path / "multistep.csv"
+    r = run("multistep_study.py", "--out", str(out), "--num-envs", "4", "--steps", "8", "--hidden", "8",
+            "--train-steps", "2", "--horizon", "3", "--train-horizons", "1", "3")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    lines = [line.split(",") for line in out.read_text().splitlines()]
+    assert lines[0][:3] == ["model", "scheme", "train_s"] and "base_h3" in lines[0]
+    assert [line[:2] for line in lines[1:]] == [["delan", "train H=1"], ["delan", "train H=3"],
+                                                ["onn", "train H=1"], ["onn", "train H=3"]]  # fmt: skip
+    assert all(float(v) >= 0 for line in lines[1:] for v in line[2:])
+    r = run("multistep_study.py", "--out", str(out), "--variants", "lnn_inverse")
+    assert r.returncode == 2 and "forward-trained variants" in r.stderr
+    r = run("multistep_study.py", "--out", str(out), "--train-horizons", "0")
+    assert r.returncode == 2 and "--train-horizons" in r.stderr
 
 
 def test_dreamer_command_study_rejects_bad_settings():
