@@ -34,6 +34,12 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=200, help="recorded control steps per robot")
     p.add_argument("--variants", nargs="+", default=["delan", "onn"], help="forward-trained variants to fit")
     p.add_argument("--train-horizons", type=int, nargs="+", default=[1, 8], help="rollout lengths of the loss")
+    p.add_argument(
+        "--ramp-steps",
+        type=int,
+        default=0,
+        help="Adam steps over which the rollout length grows from 1 (0: full length from the start)",
+    )
     p.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="widths of the fitted networks")
     p.add_argument("--train-steps", type=int, default=1500, help="Adam steps per model")
     p.add_argument("--horizon", type=int, default=16, help="scored prediction horizon")
@@ -42,6 +48,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.num_envs < 4 or args.steps < max(args.horizon, *args.train_horizons) or args.train_steps < 1:
         p.error("need --num-envs >= 4, --steps >= every horizon and --train-steps >= 1")
+    if args.ramp_steps < 0:
+        p.error("--ramp-steps must be >= 0")
     if min(args.train_horizons) < 1 or max(args.train_horizons) > BATCH_STEPS:
         p.error(f"--train-horizons must lie in [1, {BATCH_STEPS}]")
 
@@ -79,7 +87,7 @@ def main(argv=None) -> int:
             else:
                 z0, us, truth = (t.to(args.device) for t in windows(train_log, h))
                 train_dynamics_rollouts(model, z0, us, truth, steps=args.train_steps, batch_size=BATCH_STEPS // h,
-                                        lr=1e-3, seed=args.seed)  # fmt: skip
+                                        lr=1e-3, seed=args.seed, ramp_steps=args.ramp_steps)  # fmt: skip
             seconds[key] = time.perf_counter() - t0
             models[key] = model
             fits.append((name, f"train H={h}", key))

@@ -7,7 +7,7 @@ import torch
 from pepc_warp.evaluation import prediction_errors
 from pepc_warp.evaluation.prediction import windows
 from pepc_warp.models.frames import from_heading_frame, to_heading_frame
-from pepc_warp.models.multistep import rollout_loss, train_dynamics_rollouts
+from pepc_warp.models.multistep import ramped_horizon, rollout_loss, train_dynamics_rollouts
 from pepc_warp.models.variants import make_dynamics
 
 NZ, NU = 36, 12
@@ -72,3 +72,8 @@ def test_bad_input_is_refused():
         train_dynamics_rollouts(model, z0, us, bad, steps=1)
     with pytest.raises(ValueError, match="steps and batch_size"):
         train_dynamics_rollouts(model, z0, us, truth, steps=0)
+
+
+def test_ramped_horizon_grows_from_one_step():
+    assert [ramped_horizon(i, 16, 10) for i in (0, 1, 5, 9, 10, 100)] == [1, 2, 8, 14, 16, 16]
+    assert ramped_horizon(0, 16, 0) == 16 and ramped_horizon(3, 1, 10) == 1

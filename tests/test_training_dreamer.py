@@ -146,7 +146,7 @@ def test_rollout_loss_trains_the_forward_variants_on_reset_free_windows(env4, mo
     rollout loss on the rollout's windows, none across a reset; ``lnn_inverse`` keeps its one-step loss."""
     import pepc_warp.training.dreamer_ppo as dreamer_ppo
 
-    runner = make_runner(env4, tiny_cfg(steps=6, rollout_horizon=3, also_train=("onn", "lnn_inverse")))
+    runner = make_runner(env4, tiny_cfg(steps=6, rollout_horizon=3, rollout_ramp=0, also_train=("onn", "lnn_inverse")))
     env4.episode_length_buf = torch.full_like(env4.episode_length_buf, env4.max_episode_length - 3)
     runner.learn(1, progress=False)  # every env times out at step 2 of the 6
     alg = runner.alg
@@ -171,6 +171,16 @@ def test_rollout_loss_trains_the_forward_variants_on_reset_free_windows(env4, mo
         make_runner(env4, tiny_cfg(steps=6, rollout_horizon=7))
     with pytest.raises(ValueError, match="rollout_horizon must be >= 1"):
         DreamerConfig(rollout_horizon=0)
+    with pytest.raises(ValueError, match="rollout_ramp must be >= 0"):
+        DreamerConfig(rollout_ramp=-1)
+    # with a ramp the first update is one-step, and the count survives a checkpoint
+    calls.clear()
+    ramped = make_runner(env4, tiny_cfg(steps=6, rollout_horizon=3, rollout_ramp=4, also_train=("onn",)))
+    ramped.learn(1, progress=False)
+    assert calls == [] and ramped.alg.dreamer_updates == 1
+    restored = make_runner(env4, tiny_cfg(steps=6, rollout_horizon=3, rollout_ramp=4, also_train=("onn",)))
+    restored.alg.load(ramped.alg.save(), None, True)
+    assert restored.alg.dreamer_updates == 1
 
 
 def test_checkpoint_round_trip_restores_every_module_and_optimizer(env4, tmp_path):

@@ -43,6 +43,15 @@ def supports_rollout_loss(model: nn.Module) -> bool:
     return isinstance(scale, torch.Tensor) and scale.ndim == 1 and objective == "forward"
 
 
+def ramped_horizon(step: int, horizon: int, ramp_steps: int) -> int:
+    """Rollout length at training step ``step``: 1 at the start, growing linearly to ``horizon`` over
+    ``ramp_steps`` steps (0: ``horizon`` from the start). An untrained full-M model's long rollouts
+    diverge, and its training with them."""
+    if ramp_steps <= 0:
+        return horizon
+    return min(horizon, 1 + (horizon - 1) * step // ramp_steps)
+
+
 def rollout_loss(model: nn.Module, z0: torch.Tensor, us: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
     """Mean over the steps k = 1..H of the squared error of the k-step prediction, per coordinate
     divided by ``k * model.z_scale`` (the spread of one-step changes, so k = 1 is the one-step loss
@@ -77,10 +86,12 @@ def train_dynamics_rollouts(
     lr: float = 1e-3,
     seed: int = 0,
     max_grad_norm: float | None = 10.0,
+    ramp_steps: int = 0,
 ) -> list[float]:
     """Fit the model's normalisation on the windows' transitions and train it on
     :func:`rollout_loss` with Adam (cosine schedule, as :func:`~pepc_warp.models.evaluation.train_dynamics`)
-    for ``steps`` minibatches of ``batch_size`` windows. Returns the training losses."""
+    for ``steps`` minibatches of ``batch_size`` windows, the first :func:`ramped_horizon` steps of
+    each window over the first ``ramp_steps``. Returns the training losses."""
     if steps < 1 or batch_size < 1:
         raise ValueError(f"train_dynamics_rollouts: steps and batch_size must be >= 1, got {steps}, {batch_size}")
     if not all(bool(torch.isfinite(t).all()) for t in (z0, us, truth)):
@@ -96,9 +107,11 @@ def train_dynamics_rollouts(
     n = z0.shape[0]
     losses = []
     model.train()
-    for _ in range(steps):
+    horizon = us.shape[1]
+    for i in range(steps):
         idx = torch.randint(0, n, (min(batch_size, n),), generator=gen).to(z0.device)
-        loss = rollout_loss(model, z0[idx], us[idx], truth[idx])
+        k = ramped_horizon(i, horizon, ramp_steps)
+        loss = rollout_loss(model, z0[idx], us[idx, :k], truth[idx, :k])
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if max_grad_norm is not None:

@@ -39,6 +39,10 @@ class DreamerConfig:
     (:func:`pepc_warp.models.multistep.rollout_loss`), with the one-step loss's number of model
     steps per mini-batch; ``lnn_inverse`` and ``com_lnn`` keep the one-step loss. At most the
     rollout's steps per env."""
+    rollout_ramp: int = 100
+    """Dreamer updates (one per PPO iteration) over which the rollout loss's length grows linearly
+    from 1 to :attr:`rollout_horizon` (:func:`~pepc_warp.models.multistep.ramped_horizon`): long
+    rollouts of untrained models diverge. 0: the full length from the start."""
     cuda_graph: bool = True
     """On CUDA, compute the actor's Dreamer inputs (encoder + dream) from a CUDA graph while
     collecting, instead of ~2,400 eager launches per env step (:mod:`pepc_warp.models.graphed`)."""
@@ -53,6 +57,8 @@ class DreamerConfig:
             )
         if self.horizon < 1 or self.num_learning_epochs < 1 or self.num_mini_batches < 1 or self.rollout_horizon < 1:
             raise ValueError("horizon, num_learning_epochs, num_mini_batches and rollout_horizon must be >= 1")
+        if self.rollout_ramp < 0:
+            raise ValueError(f"rollout_ramp must be >= 0, got {self.rollout_ramp}")
         if self.learning_rate <= 0:
             raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
 

@@ -22,7 +22,7 @@ from pepc_warp.config import from_dict, to_dict
 from pepc_warp.models.dreamer import Dreamer, Encoder, PDTorqueModel
 from pepc_warp.models.dreamer_training import DreamerTrainConfig, DreamerTrainer, optimizer_step
 from pepc_warp.models.frames import to_heading_frame
-from pepc_warp.models.multistep import rollout_loss, supports_rollout_loss, windows
+from pepc_warp.models.multistep import ramped_horizon, rollout_loss, supports_rollout_loss, windows
 from pepc_warp.models.variants import make_dynamics
 from pepc_warp.robots import go1
 from pepc_warp.training.distributed import broadcast_modules
@@ -114,6 +114,8 @@ class DreamerPPO(PPO):
             )
         self.normalization_fitted = False
         """Whether the modules' input standardisations were fixed (from the first rollout)."""
+        self.dreamer_updates = 0
+        """Dreamer updates so far (the rollout loss's ramp; checkpointed)."""
         self.timings: dict[str, float] = {}
         """Seconds of the last update: ``ppo``, ``dreamer`` and each variant's ``dynamics_<name>`` part of it."""
 
@@ -188,7 +190,8 @@ class DreamerPPO(PPO):
         others = [k for k in self.dreamer_trainer.modules if k != "dynamics"]
         dynamics = {cfg.dynamics: (self.dreamer.dynamics, self.dreamer_trainer.optimizers["dynamics"])}
         dynamics.update({k: (m, self.extra_optimizers[k]) for k, m in self.extra_dynamics.items()})
-        horizon = cfg.rollout_horizon
+        horizon = ramped_horizon(self.dreamer_updates, cfg.rollout_horizon, cfg.rollout_ramp)
+        self.dreamer_updates += 1
         rolled = {name for name, (m, _) in dynamics.items() if horizon > 1 and supports_rollout_loss(m)}
         win = self.rollout_windows(horizon) if rolled else None
         if win is not None:  # as many model steps per mini-batch as the one-step loss, no window twice per pass
@@ -249,6 +252,7 @@ class DreamerPPO(PPO):
         saved["extra_optimizer_state_dict"] = {k: o.state_dict() for k, o in self.extra_optimizers.items()}
         saved["dreamer_config"] = to_dict(self.dreamer_cfg)
         saved["normalization_fitted"] = self.normalization_fitted
+        saved["dreamer_updates"] = self.dreamer_updates
         return saved
 
     def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
@@ -274,4 +278,5 @@ class DreamerPPO(PPO):
             for k, o in self.extra_optimizers.items():
                 o.load_state_dict(loaded_dict["extra_optimizer_state_dict"][k])
         self.normalization_fitted = bool(loaded_dict.get("normalization_fitted", True))
+        self.dreamer_updates = int(loaded_dict.get("dreamer_updates", 0))
         return iteration
