@@ -19,9 +19,9 @@ import argparse
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import _bootstrap  # pepc_warp from the source tree; the planner benchmark's timer
+from _go1_transitions import add_rollout_arguments
 from integration_study import print_table, row, write_rows
 
 STRUCTURES = (("delan", "diagonal"), ("arrow", "arrow"), ("lnn_forward", "full"))
@@ -56,11 +56,7 @@ def step_costs(mass: str, batch: int, repeats: int, device: str) -> tuple[float,
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", type=Path, required=True, help="CSV of the rows")
-    p.add_argument("--terrain", default="flat", help="evaluation terrain of the rollouts")
-    p.add_argument("--num-envs", type=int, default=64, help="robots rolled out (a quarter held out)")
-    p.add_argument("--steps", type=int, default=200, help="recorded control steps per robot")
-    p.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="widths of the fitted networks")
+    add_rollout_arguments(p)
     p.add_argument("--train-steps", type=int, default=1500, help="Adam steps of 1,024 transitions per model")
     p.add_argument("--horizon", type=int, default=16)
     p.add_argument("--midpoint", action="store_true", help="also fit arrow M with one midpoint step")

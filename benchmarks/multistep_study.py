@@ -17,9 +17,9 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import _bootstrap  # noqa: F401  (pepc_warp from a source tree where it is not installed)
+from _go1_transitions import add_rollout_arguments
 from integration_study import print_table, row, write_rows
 
 BATCH_STEPS = 1024
@@ -28,10 +28,7 @@ BATCH_STEPS = 1024
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", type=Path, required=True, help="CSV of the rows")
-    p.add_argument("--terrain", default="flat", help="evaluation terrain of the rollouts")
-    p.add_argument("--num-envs", type=int, default=64, help="robots rolled out (a quarter held out)")
-    p.add_argument("--steps", type=int, default=200, help="recorded control steps per robot")
+    add_rollout_arguments(p)
     p.add_argument("--variants", nargs="+", default=["delan", "onn"], help="forward-trained variants to fit")
     p.add_argument("--train-horizons", type=int, nargs="+", default=[1, 8], help="rollout lengths of the loss")
     p.add_argument(
@@ -40,7 +37,6 @@ def main(argv=None) -> int:
         default=0,
         help="Adam steps over which the rollout length grows from 1 (0: full length from the start)",
     )
-    p.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="widths of the fitted networks")
     p.add_argument("--train-steps", type=int, default=1500, help="Adam steps per model")
     p.add_argument("--horizon", type=int, default=16, help="scored prediction horizon")
     p.add_argument("--device", default="cpu")
@@ -54,12 +50,11 @@ def main(argv=None) -> int:
         p.error(f"--train-horizons must lie in [1, {BATCH_STEPS}]")
 
     import torch
-    from _go1_transitions import shipped_policy_logs
+    from _go1_transitions import heading_transitions, shipped_policy_logs
 
     from pepc_warp.evaluation import prediction_errors
     from pepc_warp.evaluation.prediction import windows
     from pepc_warp.models.evaluation import train_dynamics
-    from pepc_warp.models.frames import to_heading_frame
     from pepc_warp.models.multistep import train_dynamics_rollouts
     from pepc_warp.models.variants import VARIANT_NAMES, make_dynamics
     from pepc_warp.warp_logging import quiet_warp
@@ -70,9 +65,7 @@ def main(argv=None) -> int:
     quiet_warp()
     train_log, test_log = shipped_policy_logs(args.terrain, args.num_envs, args.steps, args.device, args.seed)
     test_log = {k: v.numpy() for k, v in test_log.items()}
-    bad = train_log["done"].bool() | ~torch.isfinite(train_log["z_next"]).all(-1)
-    one_step = {"z": to_heading_frame(train_log["z"], train_log["z"]), "u": train_log["u"],
-                "z_next": to_heading_frame(train_log["z_next"], train_log["z"]), "done": bad.float()}  # fmt: skip
+    one_step = heading_transitions(train_log)
     if args.device == "cpu":
         torch.set_num_threads(1)  # small networks: more threads only contend
     models, seconds, fits = {}, {}, []

@@ -9,6 +9,7 @@ within an episode; ``done[t, e] = 1`` marks a transition whose ``z_next`` does n
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -91,6 +92,36 @@ def flat_batch(data: dict) -> dict[str, torch.Tensor]:
     }
 
 
+def adam_fit(
+    model: nn.Module,
+    steps: int,
+    loss_at: Callable[[int], torch.Tensor],
+    lr: float = 1e-3,
+    max_grad_norm: float | None = 10.0,
+    log_every: int = 0,
+) -> list[float]:
+    """``steps`` Adam steps on ``loss_at(i)`` (the loss of step ``i``), the learning rate annealed by a
+    cosine to 5% of ``lr``, gradients clipped to ``max_grad_norm``; the model trains in train mode and
+    ends in eval mode. Returns the losses."""
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(steps, 1), eta_min=lr * 0.05)
+    losses = []
+    model.train()
+    for i in range(steps):
+        loss = loss_at(i)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if max_grad_norm is not None:
+            nn.utils.clip_grad_norm_(model.parameters(), max_grad_norm)
+        opt.step()
+        sched.step()
+        losses.append(float(loss.detach()))
+        if log_every and (i + 1) % log_every == 0:
+            print(f"  step {i + 1}/{steps} loss {losses[-1]:.4g}", flush=True)
+    model.eval()
+    return losses
+
+
 def train_dynamics(
     model: nn.Module,
     data: dict,
@@ -107,30 +138,16 @@ def train_dynamics(
     """
     batch = flat_batch(data)
     model.fit_normalization(batch["z"], batch["torques"], batch["z_next"])
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(steps, 1), eta_min=lr * 0.05)
     gen = torch.Generator(device="cpu").manual_seed(seed)
     n = batch["z"].shape[0]
-    losses = []
-    model.train()
-    for i in range(steps):
+
+    def loss_at(_: int) -> torch.Tensor:
         if batch_size is None or batch_size >= n:
-            mb = batch
-        else:
-            idx = torch.randint(0, n, (batch_size,), generator=gen).to(batch["z"].device)
-            mb = {k: v[idx] for k, v in batch.items()}
-        loss = model.loss(mb)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if max_grad_norm is not None:
-            nn.utils.clip_grad_norm_(model.parameters(), max_grad_norm)
-        opt.step()
-        sched.step()
-        losses.append(float(loss.detach()))
-        if log_every and (i + 1) % log_every == 0:
-            print(f"  step {i + 1}/{steps} loss {losses[-1]:.4g}", flush=True)
-    model.eval()
-    return losses
+            return model.loss(batch)
+        idx = torch.randint(0, n, (batch_size,), generator=gen).to(batch["z"].device)
+        return model.loss({k: v[idx] for k, v in batch.items()})
+
+    return adam_fit(model, steps, loss_at, lr, max_grad_norm, log_every)
 
 
 def scored_state(model: nn.Module, z: torch.Tensor) -> torch.Tensor:

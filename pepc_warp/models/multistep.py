@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from pepc_warp.models.evaluation import wrap_angle
+from pepc_warp.models.evaluation import adam_fit, wrap_angle
 from pepc_warp.models.frames import YAW, from_heading_frame, to_heading_frame
 
 
@@ -89,7 +89,7 @@ def train_dynamics_rollouts(
     ramp_steps: int = 0,
 ) -> list[float]:
     """Fit the model's normalisation on the windows' transitions and train it on
-    :func:`rollout_loss` with Adam (cosine schedule, as :func:`~pepc_warp.models.evaluation.train_dynamics`)
+    :func:`rollout_loss` with Adam (:func:`~pepc_warp.models.evaluation.adam_fit`)
     for ``steps`` minibatches of ``batch_size`` windows, the first :func:`ramped_horizon` steps of
     each window over the first ``ramp_steps``. Returns the training losses."""
     if steps < 1 or batch_size < 1:
@@ -101,23 +101,12 @@ def train_dynamics_rollouts(
     model.fit_normalization(
         to_heading_frame(ref, ref), us.reshape(-1, us.shape[-1]), to_heading_frame(truth.reshape(ref.shape), ref)
     )
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps, eta_min=lr * 0.05)
     gen = torch.Generator(device="cpu").manual_seed(seed)
-    n = z0.shape[0]
-    losses = []
-    model.train()
-    horizon = us.shape[1]
-    for i in range(steps):
+    n, horizon = z0.shape[0], us.shape[1]
+
+    def loss_at(i: int) -> torch.Tensor:
         idx = torch.randint(0, n, (min(batch_size, n),), generator=gen).to(z0.device)
         k = ramped_horizon(i, horizon, ramp_steps)
-        loss = rollout_loss(model, z0[idx], us[idx, :k], truth[idx, :k])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if max_grad_norm is not None:
-            nn.utils.clip_grad_norm_(model.parameters(), max_grad_norm)
-        opt.step()
-        sched.step()
-        losses.append(float(loss.detach()))
-    model.eval()
-    return losses
+        return rollout_loss(model, z0[idx], us[idx, :k], truth[idx, :k])
+
+    return adam_fit(model, steps, loss_at, lr, max_grad_norm)
