@@ -3,21 +3,26 @@
 # (see ../shared/tools/device-wheels.sh and the device tool's README for how such a machine is fed).
 #
 # Here (CPU, in the project root; .ab/ and .whl/ are ignored by git):
-#   bash benchmarks/gpu_ab.sh pack-warp                 # warp-lang without its CPU compiler, xz, 2 parts:
-#                                                    #   .whl/m1 (50 MB) and .whl/m2 (31 MB, + install_min.sh):
-#                                                    #   m1 and the tracked tree must fit one carry (64 MiB)
+#   bash benchmarks/gpu_ab.sh pack-warp                 # warp-lang without its CPU compiler, xz, 3 parts:
+#                                                    #   .whl/m1, m2 (28 MB each), m3 (+ install_min.sh):
+#                                                    #   each part, .ab and the tracked tree (20 MB) must fit
+#                                                    #   one carry (64 MiB)
 #   bash benchmarks/gpu_ab.sh prepare 07a03cb fef3203   # source trees .ab/t_<commit> (baselines, in order)
 #   bash benchmarks/gpu_ab.sh aot                       # optional: sm_90 cubins of HEAD's and the trees'
 #                                                    #   kernels into .ab/wc.tgz (benchmarks/aot_cache.py)
-# There, two calls in quick succession (the machine keeps /tmp while warm):
+# There, three calls in quick succession (the machine keeps /tmp while warm):
 #   1. mkdir -p /tmp/w && cp .whl/m1/* /tmp/w/                        carry [".whl/m1"]
-#   2. cp .whl/m2/* /tmp/w/ && bash /tmp/w/install_min.sh && LIMIT=540 bash benchmarks/gpu_ab.sh run
-#                                                                     carry [".whl/m2", ".ab"]
+#   2. cp .whl/m2/* /tmp/w/                                           carry [".whl/m2"]
+#   3. cp .whl/m3/* /tmp/w/ && bash /tmp/w/install_min.sh && LIMIT=540 bash benchmarks/gpu_ab.sh run
+#                                                                     carry [".whl/m3", ".ab"]
 # `run` times, in priority order and only while LIMIT seconds allow (a step that finished in an
 # earlier call on the same machine is skipped): HEAD's Dreamer rollout (B = 1, 16; H = 16; with its
 # difference from the layer path); the B = 1 planner step (H = 8, 16; float16 on cuBLAS) of HEAD and
 # the first baseline, alternated twice, with the last baseline's rollout after the first pair; the issue's three B = 1 targets in one run; CUPTI traces; the
 # evaluation kernels; B = 4096, H = 8 of HEAD and the first baseline; the rollout's phase stamps.
+# ONLY="name ..." runs just the named steps (in this order), e.g. ONLY="planner_head_1 planner_base_1 grid_f16
+# grid_tf32": the A/B pair, then HEAD's targets grid (B = 1, 4096; H = 8, 16; Warp, CUDA-graph and eager
+# PyTorch, forward lnn_forward) at float16 storage and at TF32.
 # Logs, CSVs and summary.txt go to $OUT (the device tool returns it), with the kernel cache as
 # wc.tgz to carry back as .ab/wc.tgz next time.
 set -u
@@ -35,10 +40,10 @@ pack-warp)
   ( cd "$tmp" && python3 -m zipfile -e ./*.whl x && cd x \
       && rm -rf warp/bin/warp-clang.so warp/examples warp/tests \
       && tar cf - warp warp_lang-*.dist-info | xz -T0 -6 > ../warp_min.tar.xz ) || exit 1
-  rm -rf .whl/m1 .whl/m2 && mkdir -p .whl/m1 .whl/m2
-  split -b 50M -d -a 2 "$tmp/warp_min.tar.xz" "$tmp/wmin_"
-  mv "$tmp/wmin_00" .whl/m1/ && mv "$tmp"/wmin_0[1-9] .whl/m2/
-  cat > .whl/m2/install_min.sh <<'EOF'
+  rm -rf .whl/m1 .whl/m2 .whl/m3 && mkdir -p .whl/m1 .whl/m2 .whl/m3
+  split -b 28M -d -a 2 "$tmp/warp_min.tar.xz" "$tmp/wmin_"
+  mv "$tmp/wmin_00" .whl/m1/ && mv "$tmp/wmin_01" .whl/m2/ && mv "$tmp"/wmin_0[2-9] .whl/m3/
+  cat > .whl/m3/install_min.sh <<'EOF'
 set -e
 cd /tmp/w
 mkdir -p /tmp/site
@@ -46,7 +51,7 @@ cat wmin_* | xz -d -T0 | tar x -C /tmp/site && rm -f wmin_*
 echo "installed into /tmp/site: $(ls /tmp/site | tr '\n' ' ')"
 EOF
   rm -rf "$tmp"
-  du -sh .whl/m1 .whl/m2
+  du -sh .whl/m1 .whl/m2 .whl/m3
   ;;
 prepare)
   [ $# -gt 0 ] || { echo "prepare: name at least one commit" >&2; exit 2; }
@@ -66,9 +71,11 @@ aot)
         --repeats 1 --warmup 0 || exit 1
     python benchmarks/aot_cache.py --tree "$t" bench_planner.py --horizons 8 --robots 1 \
         --methods inverse_warp forward_lnn_forward --precision float16 --repeats 1 --warmup 0 \
-        --budget-s 0.1 || exit 1
+        --budget-s 0.1 --max-points 4240 || exit 1  # H * S of B = 1, H = 8: earlier trees' side studies stay small
   done
-  tar czf "$AB/wc.tgz" -C "$AB/wc" . && du -sh "$AB/wc.tgz"
+  python benchmarks/aot_cache.py bench_planner.py --horizons 8 --robots 1 --methods inverse_warp forward_lnn_forward \
+      --precision tf32 --repeats 1 --warmup 0 --budget-s 0.1 || exit 1
+  tar czf "$AB/wc.tgz" --exclude="*.o" --exclude="*.cpp" -C "$AB/wc" . && du -sh "$AB/wc.tgz"  # the cubins alone
   ;;
 run)
   export PYTHONPATH=/tmp/site${PYTHONPATH:+:$PYTHONPATH}
@@ -89,6 +96,7 @@ run)
     local run=(python "benchmarks/_bootstrap.py")  # a tree without it (earlier commits) bootstraps in each script
     [ -f "$tree/benchmarks/_bootstrap.py" ] || run=(python)
     if [ -f "$tree/benchmarks/$script" ]; then script=benchmarks/$script; else script=scripts/$script; fi
+    if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]]; then return; fi
     if [ -f "/tmp/ab_done/$name" ]; then echo "done before: $name" | tee -a "$SUMMARY"; return; fi
     local left=$(( LIMIT - ($(date +%s) - T0) ))
     if [ "$left" -lt "$need" ]; then echo "skip $name ($left s left)" | tee -a "$SUMMARY"; return; fi
@@ -119,6 +127,10 @@ print('warp', wp.config.version, 'on', wp.get_cuda_device().name)" 2>&1 | tail -
     step "planner_base_$k" 50 240 "$FIRST" bench_planner.py --out "$OUT/planner_base_$k" "${PL[@]}"
     [ "$k" -eq 1 ] && step dreamer_base 60 240 "$LAST" bench_dreamer.py --out "$OUT/dreamer_base" "${DR[@]}"
   done
+  GR=(--horizons 8 16 --robots 1 4096 --methods inverse_warp inverse_torch_graph inverse_torch forward_lnn_forward
+      --torch-max-robots 4096)
+  step grid_f16 120 300 "$R" bench_planner.py --out "$OUT/grid_f16" "${GR[@]}" --precision float16
+  step grid_tf32 120 300 "$R" bench_planner.py --out "$OUT/grid_tf32" "${GR[@]}" --precision tf32
   step targets 90 240 "$R" bench_planner.py --out "$OUT/targets" --horizons 16 --robots 1 \
       --methods inverse_warp inverse_torch forward_lnn_forward --precision float16
   step trace_b1 45 120 "$R" trace_planner.py --out "$OUT/trace_b1" --robots 1 --horizon 16
