@@ -73,3 +73,19 @@ def test_gpu_session_script_parses_and_names_its_commands():
     assert subprocess.run(["bash", "-n", str(script)], capture_output=True).returncode == 0
     r = subprocess.run(["bash", str(script), "nonsense"], capture_output=True, text=True)
     assert r.returncode == 2 and "pack|run" in r.stderr
+
+
+def test_gpu_ab_script_parses_and_its_only_steps_exist():
+    import re
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "gpu_ab.sh"
+    assert subprocess.run(["bash", "-n", str(script)], capture_output=True).returncode == 0
+    r = subprocess.run(["bash", str(script), "nonsense"], capture_output=True, text=True)
+    assert r.returncode == 2 and "pack-warp" in r.stderr
+    text = script.read_text()
+    steps = set(re.findall(r'^\s*step "?([a-z0-9_]+)', text, flags=re.M))
+    steps |= {f"{s}_{k}" for s in re.findall(r'step "([a-z_]+)_\$k"', text) for k in (1, 2)}
+    example = re.search(r'e\.g\. ONLY="([^"]+)"', text.replace("\n# ", " ")).group(1).split()
+    assert example and set(example) <= steps, set(example) - steps
