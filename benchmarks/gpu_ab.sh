@@ -20,7 +20,7 @@
 # difference from the layer path); the B = 1 planner step (H = 8, 16; float16 on cuBLAS) of HEAD and
 # the first baseline, alternated twice, with the last baseline's rollout after the first pair; the issue's three B = 1 targets in one run; CUPTI traces; the
 # evaluation kernels; B = 4096, H = 8 of HEAD and the first baseline; the rollout's phase stamps.
-# ONLY="name ..." runs just the named steps (in this order), e.g. ONLY="planner_head_1 planner_base_1 grid_f16
+# ONLY="name ..." runs just the named steps (in the script's order), e.g. ONLY="planner_head_1 planner_base_1 grid_f16
 # grid_tf32": the A/B pair, then HEAD's targets grid (B = 1, 4096; H = 8, 16; Warp, CUDA-graph and eager
 # PyTorch, forward lnn_forward) at float16 storage and at TF32.
 # Logs, CSVs and summary.txt go to $OUT (the device tool returns it), with the kernel cache as
