@@ -21,8 +21,10 @@
 #   TRAIN_S=SECONDS    one chunk of scripts/train_chunk.py (the run's state in /tmp/state, carried
 #                      back as $OUT/chunk); ITERS (total iterations), TRAIN_ARGS (train.py
 #                      arguments of a new run)
+#   FT="ARGS"          scripts/finetune_dynamics.py ARGS --out /tmp/ft (the new models in /tmp/ft/models,
+#                      kept while the machine is warm; its results and planner files in $OUT/ft.tgz)
 #   EV1, EV2, EV3      scripts/evaluate.py arguments, each run in turn (@LAST: the newest checkpoint
-#                      of the chunk's run); results in $OUT/ev1..3
+#                      of the chunk's run; @FT: /tmp/ft/models); results in $OUT/ev1..3
 #   DIST="1 2"         benchmarks/bench_distributed.py --gpus $DIST (multi-GPU kinds)
 #   PLANNER=1          scripts/bench_planner.py ${PLANNER_ARGS}
 set -u
@@ -49,8 +51,8 @@ EOF
   mkdir -p .aot && rm -rf .aot/wc
   WARP_CACHE_PATH=$PWD/.aot/wc python benchmarks/aot_cache.py bench_training.py --num-envs 4 --iterations 2 \
       --warmup 1 --num-steps-per-env 8 --variants none ours || exit 1
-  WARP_CACHE_PATH=$PWD/.aot/wc python benchmarks/aot_cache.py evaluate.py --methods policy --num-envs 2 \
-      --seconds 0.2 --prediction-steps 5 --horizon 2 || exit 1
+  WARP_CACHE_PATH=$PWD/.aot/wc python benchmarks/aot_cache.py evaluate.py --methods policy mpc:ours --num-envs 2 \
+      --seconds 0.2 --prediction-steps 5 --horizon 2 --terrains flat stairs_16 || exit 1
   ( cd .aot/wc && find . -type f ! -name '*.o' ! -name '*.cpp' -print0 | tar cf - --null -T - ) | xz -T0 -6 \
       > .aot/wc.tar.xz
   du -sh .whl/q1 .whl/q2 .whl/q3 .aot/wc.tar.xz
@@ -87,11 +89,17 @@ run)
       rm -rf /tmp/state/* && cp "$OUT"/chunk/* /tmp/state/
     fi
   fi
+  if [ -n "${FT:-}" ]; then
+    rm -rf /tmp/ft
+    step ft "${B[@]}" scripts/finetune_dynamics.py $FT --out /tmp/ft
+    ( cd /tmp/ft && tar czf "$OUT/ft.tgz" --exclude='models/[!cp]*' --exclude='models/policy.pt' . )
+  fi
   for i in 1 2 3; do
     v=EV$i; a=${!v:-}
     [ -n "$a" ] || continue
     last=$(ls -t /tmp/pepc_chunk/*/model_*.pt 2>/dev/null | head -n 1)
-    step "ev$i" "${B[@]}" scripts/evaluate.py ${a//@LAST/$last} --no-progress --out "$OUT/ev$i"
+    a=${a//@LAST/$last}
+    step "ev$i" "${B[@]}" scripts/evaluate.py ${a//@FT//tmp/ft/models} --no-progress --out "$OUT/ev$i"
   done
   if [ -n "${DIST:-}" ]; then
     export NCCL_NVLS_ENABLE=0  # NVLink multicast stays off

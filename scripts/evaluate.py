@@ -421,7 +421,8 @@ def main(argv=None) -> int:
             )
             write_csv(args.out / "episodes.csv", episodes)  # after every row: a cut-off run keeps what it measured
             if i == 0:
-                errors = prediction_errors(trained.dynamics, stats.log, args.horizon, args.max_windows, args.seed)
+                planned = {v: trained.planning_dynamics(v) for v in trained.dynamics}  # the models the planners use
+                errors = prediction_errors(planned, stats.log, args.horizon, args.max_windows, args.seed)
                 predictions += prediction_rows(terrain, errors, args.horizon)
                 if predictions:
                     write_csv(args.out / "prediction_errors.csv", predictions)

@@ -119,9 +119,11 @@ def check_variant(trained, variant: str) -> None:
 def make_planner(trained, variant: str, config: PlannerConfig, num_robots: int) -> VariantPlanner:
     """The planner of ``variant`` over a :class:`~pepc_warp.training.shipped.TrainedGo1`'s modules
     (its dynamics, the Dreamer's policy, reward and value), for ``num_robots`` robots on the
-    modules' device; the PD gains come from the Dreamer's actuator model."""
+    modules' device (the variant's planner model where the checkpoint has one:
+    :meth:`~pepc_warp.training.shipped.TrainedGo1.planning_dynamics`); the PD gains come from the
+    Dreamer's actuator model."""
     check_variant(trained, variant)
-    dreamer, dynamics = trained.dreamer, trained.dynamics[variant]
+    dreamer, dynamics = trained.dreamer, trained.planning_dynamics(variant)
     device = next(dreamer.parameters()).device
     act = dreamer.actuator
     config = dataclasses.replace(config, kp=float(act.kp), kd=float(act.kd))

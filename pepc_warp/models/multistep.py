@@ -87,20 +87,25 @@ def train_dynamics_rollouts(
     seed: int = 0,
     max_grad_norm: float | None = 10.0,
     ramp_steps: int = 0,
+    fit_normalization: bool = True,
+    log_every: int = 0,
 ) -> list[float]:
-    """Fit the model's normalisation on the windows' transitions and train it on
+    """Fit the model's normalisation on the windows' transitions (unless ``fit_normalization`` is
+    False: a trained model keeps the one its weights were fitted with) and train it on
     :func:`rollout_loss` with Adam (:func:`~pepc_warp.models.evaluation.adam_fit`)
     for ``steps`` minibatches of ``batch_size`` windows, the first :func:`ramped_horizon` steps of
-    each window over the first ``ramp_steps``. Returns the training losses."""
+    each window over the first ``ramp_steps``, the loss printed every ``log_every`` steps (0: never).
+    Returns the training losses."""
     if steps < 1 or batch_size < 1:
         raise ValueError(f"train_dynamics_rollouts: steps and batch_size must be >= 1, got {steps}, {batch_size}")
     if not all(bool(torch.isfinite(t).all()) for t in (z0, us, truth)):
         raise ValueError("train_dynamics_rollouts: the windows hold non-finite values")
-    starts = torch.cat([z0[:, None], truth[:, :-1]], dim=1)  # each step's start, in z0's frame
-    ref = starts.reshape(-1, starts.shape[-1])
-    model.fit_normalization(
-        to_heading_frame(ref, ref), us.reshape(-1, us.shape[-1]), to_heading_frame(truth.reshape(ref.shape), ref)
-    )
+    if fit_normalization:
+        starts = torch.cat([z0[:, None], truth[:, :-1]], dim=1)  # each step's start, in z0's frame
+        ref = starts.reshape(-1, starts.shape[-1])
+        model.fit_normalization(
+            to_heading_frame(ref, ref), us.reshape(-1, us.shape[-1]), to_heading_frame(truth.reshape(ref.shape), ref)
+        )
     gen = torch.Generator(device="cpu").manual_seed(seed)
     n, horizon = z0.shape[0], us.shape[1]
 
@@ -109,4 +114,4 @@ def train_dynamics_rollouts(
         k = ramped_horizon(i, horizon, ramp_steps)
         return rollout_loss(model, z0[idx], us[idx, :k], truth[idx, :k])
 
-    return adam_fit(model, steps, loss_at, lr, max_grad_norm)
+    return adam_fit(model, steps, loss_at, lr, max_grad_norm, log_every)

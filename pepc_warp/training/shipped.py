@@ -10,6 +10,7 @@ the checkpoint shipped in the package.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -77,10 +78,18 @@ class TrainedGo1:
     """The :class:`~pepc_warp.models.dreamer.Dreamer` whose dreams fed the actor (``None``: plain PPO)."""
     dynamics: dict[str, nn.Module]
     """Every trained dynamics variant by name, the Dreamer's own first."""
+    planner_dynamics: dict[str, nn.Module] = dataclasses.field(default_factory=dict)
+    """Models the planners use in place of ``dynamics[v]``: trained further apart from the Dreamer,
+    whose dream feeds the actor and so stays as the actor was trained with it
+    (``scripts/finetune_dynamics.py``); empty for a training run's models."""
 
     @property
     def variants(self) -> tuple[str, ...]:
         return tuple(self.dynamics)
+
+    def planning_dynamics(self, variant: str) -> nn.Module:
+        """The model the planner of ``variant`` rolls out and inverts."""
+        return self.planner_dynamics.get(variant, self.dynamics[variant])
 
     def make_env(self, env_cfg=None, **overrides):
         """A :class:`~pepc_warp.envs.Go1Env` of ``env_cfg`` (default: the run's settings; ``overrides``
@@ -97,7 +106,8 @@ class TrainedGo1:
         return wrapped
 
     def to(self, device) -> TrainedGo1:
-        for m in (self.actor, self.critic, self.encoder, self.dreamer, *self.dynamics.values()):
+        for m in (self.actor, self.critic, self.encoder, self.dreamer, *self.dynamics.values(),
+                  *self.planner_dynamics.values()):  # fmt: skip
             if m is not None:
                 m.to(device)
         return self
@@ -142,7 +152,13 @@ def read_checkpoint(path: Path) -> dict:
         data["extra_dynamics_state_dict"] = {
             f"{v}.{k}": t for v in card["variants"][1:] for k, t in read(f"dynamics_{v}.pt").items()
         }
+        data["planner_dynamics_state_dict"] = {v: read(planner_file(v)) for v in card.get("planner_dynamics", [])}
     return data
+
+
+def planner_file(variant: str) -> str:
+    """The shipped file of ``variant``'s planner model (:attr:`TrainedGo1.planner_dynamics`)."""
+    return f"planner_{variant}.pt"
 
 
 def load_trained(path: str | Path | None = None, device: str = "cpu") -> TrainedGo1:
@@ -179,6 +195,7 @@ def load_trained(path: str | Path | None = None, device: str = "cpu") -> Trained
         critic.load_state_dict(data["critic_state_dict"])
         encoder = dreamer = None
         dynamics: dict[str, nn.Module] = {}
+        planner_dynamics: dict[str, nn.Module] = {}
         if train_cfg.dreamer.enabled:
             encoder, dreamer, extra = build_modules(rsl["algorithm"]["dreamer"], dims["history"])
             encoder.load_state_dict(data["encoder_state_dict"])
@@ -186,11 +203,17 @@ def load_trained(path: str | Path | None = None, device: str = "cpu") -> Trained
             extra.load_state_dict(data["extra_dynamics_state_dict"])
             dynamics = {train_cfg.dreamer.dynamics: dreamer.dynamics, **dict(extra.items())}
             ignore_heading_inputs(dreamer, *extra.values())  # runs fit before constant inputs were ignored
+            for v, state in data.get("planner_dynamics_state_dict", {}).items():
+                if v not in dynamics:
+                    raise KeyError(f"a planner model for {v!r}, which the run did not train")
+                planner_dynamics[v] = copy.deepcopy(dynamics[v])
+                planner_dynamics[v].load_state_dict(state)
     except (KeyError, RuntimeError) as err:
         raise ValueError(f"{path} does not match its config.json: {err}") from err
     card = json.loads((path / CARD).read_text()) if path.is_dir() else {"source": str(path), "obs_dims": dims}
-    trained = TrainedGo1(card, env_cfg, train_cfg, actor, critic, encoder, dreamer, dynamics).to(device)
-    for m in (actor, critic, encoder, dreamer, *dynamics.values()):
+    trained = TrainedGo1(card, env_cfg, train_cfg, actor, critic, encoder, dreamer, dynamics, planner_dynamics)
+    trained.to(device)
+    for m in (actor, critic, encoder, dreamer, *dynamics.values(), *planner_dynamics.values()):
         if m is not None:
             m.eval()
     return trained
@@ -246,5 +269,42 @@ def ship_checkpoint(checkpoint: str | Path, out_dir: str | Path, card: dict | No
         **(card or {}),
         "files": written,
     }
+    (out / CARD).write_text(json.dumps(full, indent=2))
+    return full
+
+
+def save_trained(
+    trained: TrainedGo1, out_dir: str | Path, source: str | Path | None = None, card: dict | None = None
+) -> dict:
+    """Write ``trained``'s modules as a shipped folder (the files of :func:`ship_checkpoint`); returns the card.
+
+    ``source`` is the folder or checkpoint the models were loaded from (its ``config.json`` is
+    copied; default: the shipped models). The card keeps ``trained.card``'s fields, adds
+    ``card`` (e.g. what was changed and how) and records each written file's size and SHA-256.
+    """
+    out = Path(out_dir)
+    src = Path(source) if source is not None else SHIPPED_DIR
+    saved = config_of(src)
+    if out.resolve() == (src if src.is_dir() else src.parent).resolve():
+        raise ValueError(f"save_trained: {out} is the source folder; write the models elsewhere")
+    out.mkdir(parents=True, exist_ok=True)
+    files = {POLICY_FILE: {"actor_state_dict": _float32_cpu(trained.actor.state_dict()),
+                           "critic_state_dict": _float32_cpu(trained.critic.state_dict())}}  # fmt: skip
+    variants = list(trained.dynamics) if trained.dreamer is not None else []
+    if trained.dreamer is not None:
+        files[ENCODER_FILE] = _float32_cpu(trained.encoder.state_dict())
+        files[DREAMER_FILE] = _float32_cpu(trained.dreamer.state_dict())
+        for v in variants[1:]:
+            files[f"dynamics_{v}.pt"] = _float32_cpu(trained.dynamics[v].state_dict())
+        for v, model in trained.planner_dynamics.items():
+            files[planner_file(v)] = _float32_cpu(model.state_dict())
+    written = {}
+    for name, state in files.items():
+        torch.save(state, out / name)
+        blob = (out / name).read_bytes()
+        written[name] = {"bytes": len(blob), "sha256": hashlib.sha256(blob).hexdigest()}
+    (out / "config.json").write_text(json.dumps(saved, indent=2))
+    full = {**{k: v for k, v in trained.card.items() if k != "files"}, "variants": variants, **(card or {}),
+            "planner_dynamics": list(trained.planner_dynamics), "files": written}  # fmt: skip
     (out / CARD).write_text(json.dumps(full, indent=2))
     return full

@@ -1,0 +1,211 @@
+"""Fine-tune trained dynamics variants on multi-step rollouts of the trained policy; write new models.
+
+    python scripts/finetune_dynamics.py --out results/ft16                   # the shipped models
+    python scripts/finetune_dynamics.py --out results/ft1 --rollout-horizon 1 # the one-step control
+    python scripts/evaluate.py --checkpoint results/ft16/models --methods policy mpc:ours --out ...
+
+The trained policy (``--checkpoint``, default the shipped models) runs ``--num-envs`` robots for
+``--steps`` control steps on ``--train-terrain`` (default the training curriculum's grid, robots over
+all its rows), and every ``--variants`` model, starting from its trained weights and input
+standardisation, takes ``--train-steps`` Adam steps on the open-loop ``--rollout-horizon``-step
+rollout loss (:func:`pepc_warp.models.multistep.rollout_loss`, the length ramped up from one step
+over ``--ramp-steps``; ``--rollout-horizon 1`` is the one-step loss the training loop uses). The
+policy, encoder and the Dreamer's other heads are not touched, so the new folder differs from the
+source in those variants only. The 1..``--horizon``-step prediction errors of every variant, before
+and after, are scored on fresh rollouts of the same policy on each evaluation terrain
+(``--test-terrains``; other robots, another seed): ``errors.csv``, ``errors.png``, ``summary.md``;
+the models go to ``<out>/models`` (a shipped folder that every script takes as ``--checkpoint``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+FINETUNED_VARIANTS = ("ours", "delan", "lnn_forward", "onn")
+"""Variants trained through their forward map on the whole state: those the rollout loss applies to."""
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    from pepc_warp.terrains import EVAL_TERRAINS
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", default=None, help="a shipped folder or model_<it>.pt (default: the shipped models)")
+    p.add_argument("--out", type=Path, required=True, help="results folder (the models go to <out>/models)")
+    p.add_argument("--variants", nargs="+", default=["ours"], choices=FINETUNED_VARIANTS)
+    p.add_argument("--rollout-horizon", type=int, default=16, help="steps of the open-loop rollout loss")
+    p.add_argument("--ramp-steps", type=int, default=500, help="Adam steps over which the rollout length ramps up")
+    p.add_argument("--train-steps", type=int, default=1500, help="Adam steps per variant")
+    p.add_argument("--batch-steps", type=int, default=1024, help="model steps per Adam step (windows x horizon)")
+    p.add_argument("--lr", type=float, default=3e-4, help="Adam's learning rate (cosine-annealed to 5%%)")
+    p.add_argument("--train-terrain", default="curriculum", help="'curriculum', 'flat' or an evaluation terrain")
+    p.add_argument("--num-envs", type=int, default=256, help="robots whose rollouts train the models")
+    p.add_argument("--steps", type=int, default=200, help="control steps recorded per training robot")
+    p.add_argument("--test-terrains", nargs="+", default=list(EVAL_TERRAINS), choices=list(EVAL_TERRAINS))
+    p.add_argument("--test-envs", type=int, default=32, help="robots per evaluation terrain for the errors")
+    p.add_argument("--test-steps", type=int, default=200, help="control steps recorded per test robot")
+    p.add_argument("--horizon", type=int, default=16, help="largest scored prediction horizon")
+    p.add_argument("--device", default=None, help="torch/Warp device (default: cuda if available, else cpu)")
+    p.add_argument("--seed", type=int, default=0, help="training rollouts' seed (the test rollouts take seed + 1)")
+    args = p.parse_args(argv)
+    if args.rollout_horizon < 1 or args.horizon < 1 or args.train_steps < 1 or args.ramp_steps < 0:
+        p.error("--rollout-horizon, --horizon and --train-steps must be >= 1, --ramp-steps >= 0")
+    if args.steps < args.rollout_horizon or args.test_steps < args.horizon:
+        p.error("--steps must be >= --rollout-horizon and --test-steps >= --horizon")
+    if args.num_envs < 1 or args.test_envs < 1 or not (args.lr > 0 and math.isfinite(args.lr)):
+        p.error("--num-envs and --test-envs must be >= 1, --lr > 0")
+    if args.batch_steps < args.rollout_horizon:
+        p.error("--batch-steps must be >= --rollout-horizon")
+    return args
+
+
+def policy_log(trained, terrain: str, num_envs: int, steps: int, device: str, seed: int) -> dict:
+    """The transition log (T, robots, ...) of the trained policy on ``terrain`` (robots of the
+    curriculum grid spread over all its rows)."""
+    import dataclasses
+
+    import torch
+
+    from pepc_warp.evaluation import controller_config, eval_env_config, parse_method, run_method
+    from pepc_warp.robots import go1
+
+    env_cfg = eval_env_config(trained.env_cfg, terrain, num_envs, steps * go1.CONTROL_DT, device, seed)
+    if terrain == "curriculum":
+        env_cfg = dataclasses.replace(env_cfg, terrain_max_init_level=env_cfg.terrain.num_rows - 1)
+    stats, _ = run_method(trained, controller_config(parse_method("policy")), env_cfg, record_steps=steps,
+                          progress=False)  # fmt: skip
+    return {k: torch.as_tensor(v) for k, v in stats.log.items()}
+
+
+def error_rows(errs: dict, terrain: str, stage: str) -> list[dict]:
+    rows = []
+    for variant, e in errs.items():
+        row = {"terrain": terrain, "variant": variant, "stage": stage}
+        row.update({f"state_h{h}": float(v) for h, v in enumerate(e["state"], start=1)})
+        row.update({f"base_h{h}": float(v) for h, v in enumerate(e["base"], start=1)})
+        rows.append(row)
+    return rows
+
+
+def plot(rows: list[dict], horizon: int, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    terrains = list(dict.fromkeys(r["terrain"] for r in rows))
+    fig, axes = plt.subplots(1, len(terrains), figsize=(3.2 * len(terrains), 3.2), squeeze=False, sharey=True)
+    hs = list(range(1, horizon + 1))
+    for ax, terrain in zip(axes[0], terrains, strict=True):
+        for r in (r for r in rows if r["terrain"] == terrain):
+            ys = [min(r[f"state_h{h}"], 1e4) for h in hs]
+            ax.plot(hs, ys, "-" if r["stage"] == "after" else "--", label=f"{r['variant']} {r['stage']}")
+        ax.set_title(terrain)
+        ax.set_xlabel("prediction steps")
+        ax.set_yscale("log")
+        ax.grid(True, alpha=0.3)
+    axes[0][0].set_ylabel("normalized MSE of the state")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).parent, check=True).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import torch
+
+    from pepc_warp.envs.go1_env import terrain_from_name
+    from pepc_warp.evaluation import prediction_errors
+    from pepc_warp.models.multistep import train_dynamics_rollouts, windows
+    from pepc_warp.training.shipped import SHIPPED_DIR, load_trained, save_trained
+    from pepc_warp.warp_logging import quiet_warp
+
+    terrain_from_name(args.train_terrain)  # a clear error for an unknown name before any work
+    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    quiet_warp()
+    source = Path(args.checkpoint) if args.checkpoint else SHIPPED_DIR
+    trained = load_trained(source, device=device)
+    missing = [v for v in args.variants if v not in trained.dynamics]
+    if missing:
+        raise SystemExit(f"the checkpoint has no {missing} dynamics; it has {', '.join(trained.dynamics)}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    print(f"rollouts: {args.num_envs} robots x {args.steps} steps on {args.train_terrain}", flush=True)
+    train_log = policy_log(trained, args.train_terrain, args.num_envs, args.steps, device, args.seed)
+    z0, us, truth = (t.to(device) for t in windows(train_log, args.rollout_horizon))
+    tests = {}
+    for terrain in args.test_terrains:
+        print(f"held-out rollouts: {args.test_envs} robots x {args.test_steps} steps on {terrain}", flush=True)
+        log = policy_log(trained, terrain, args.test_envs, args.test_steps, device, args.seed + 1)
+        tests[terrain] = {k: v.numpy() for k, v in log.items()}
+    collect_s = time.perf_counter() - t0
+    models = {v: copy.deepcopy(trained.dynamics[v]) for v in args.variants}  # the dream's own model stays
+    rows = []
+    for terrain, log in tests.items():
+        rows += error_rows(prediction_errors(models, log, args.horizon), terrain, "before")
+    losses, train_s = {}, {}
+    batch = max(args.batch_steps // args.rollout_horizon, 1)
+    for v, model in models.items():
+        print(f"{v}: {args.train_steps} Adam steps of {batch} windows ({z0.shape[0]} windows of "
+              f"{args.rollout_horizon} steps)", flush=True)  # fmt: skip
+        torch.manual_seed(args.seed)
+        t1 = time.perf_counter()
+        with torch.enable_grad():
+            losses[v] = train_dynamics_rollouts(
+                model, z0, us, truth, steps=args.train_steps, batch_size=batch, lr=args.lr, seed=args.seed,
+                ramp_steps=args.ramp_steps, fit_normalization=False, log_every=max(args.train_steps // 10, 1),
+            )  # fmt: skip
+        train_s[v] = time.perf_counter() - t1
+        if not all(math.isfinite(x) for x in losses[v][-10:]):
+            raise SystemExit(f"{v}: the rollout loss is not finite at the end of training; nothing written")
+    for terrain, log in tests.items():
+        rows += error_rows(prediction_errors(models, log, args.horizon), terrain, "after")
+    trained.planner_dynamics.update(models)
+    with (args.out / "errors.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    plot(rows, args.horizon, args.out / "errors.png")
+    settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    device_name = torch.cuda.get_device_name() if device.startswith("cuda") else "cpu"
+    final = {v: float(torch.tensor(ls[-10:]).median()) for v, ls in losses.items()}
+    card = {"finetune": {"variants": args.variants, "source": str(source), "settings": settings,
+                         "windows": int(z0.shape[0]), "final_rollout_losses": final, "train_s": train_s,
+                         "device": device_name, "commit": commit()}}  # fmt: skip
+    save_trained(trained, args.out / "models", source, card)
+    lines = [f"# Dynamics fine-tune ({device_name}, commit {card['finetune']['commit']})", "",
+             f"Settings: `{json.dumps(settings)}`", "",
+             f"{z0.shape[0]} training windows; rollouts {collect_s:.0f} s; training "
+             + ", ".join(f"{v} {s:.0f} s (final loss {final[v]:.4g})" for v, s in train_s.items()), "",
+             f"| terrain | variant | state H=1 before / after | H={args.horizon} before / after | "
+             f"base H={args.horizon} before / after |", "|---|---|---|---|---|"]  # fmt: skip
+    key = {(r["terrain"], r["variant"], r["stage"]): r for r in rows}
+    h = args.horizon
+    for terrain in tests:
+        for v in args.variants:
+            b, a = key[(terrain, v, "before")], key[(terrain, v, "after")]
+            cells = [f"{b[c]:.3g} / {a[c]:.3g}" for c in ("state_h1", f"state_h{h}", f"base_h{h}")]
+            lines.append(f"| {terrain} | {v} | " + " | ".join(cells) + " |")
+    (args.out / "summary.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
