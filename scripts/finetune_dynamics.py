@@ -5,8 +5,8 @@
     python scripts/evaluate.py --checkpoint results/ft16/models --methods policy mpc:ours --out ...
 
 The trained policy (``--checkpoint``, default the shipped models) runs ``--num-envs`` robots for
-``--steps`` control steps on ``--train-terrain`` (default the training curriculum's grid, robots over
-all its rows), and every ``--variants`` model, starting from its trained weights and input
+``--steps`` control steps on each of ``--train-terrains`` (default the training curriculum's grid,
+robots over all its rows), and every ``--variants`` model, starting from its trained weights and input
 standardisation, takes ``--train-steps`` Adam steps on the open-loop ``--rollout-horizon``-step
 rollout loss (:func:`pepc_warp.models.multistep.rollout_loss`, the length ramped up from one step
 over ``--ramp-steps``; ``--rollout-horizon 1`` is the one-step loss the training loop uses). The
@@ -45,8 +45,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--train-steps", type=int, default=1500, help="Adam steps per variant")
     p.add_argument("--batch-steps", type=int, default=1024, help="model steps per Adam step (windows x horizon)")
     p.add_argument("--lr", type=float, default=3e-4, help="Adam's learning rate (cosine-annealed to 5%%)")
-    p.add_argument("--train-terrain", default="curriculum", help="'curriculum', 'flat' or an evaluation terrain")
-    p.add_argument("--num-envs", type=int, default=256, help="robots whose rollouts train the models")
+    p.add_argument(
+        "--train-terrains",
+        nargs="+",
+        default=["curriculum"],
+        help="'curriculum', 'flat' or evaluation terrains: where the training rollouts run",
+    )
+    p.add_argument("--num-envs", type=int, default=256, help="robots per training terrain")
     p.add_argument("--steps", type=int, default=200, help="control steps recorded per training robot")
     p.add_argument("--test-terrains", nargs="+", default=list(EVAL_TERRAINS), choices=list(EVAL_TERRAINS))
     p.add_argument("--test-envs", type=int, default=32, help="robots per evaluation terrain for the errors")
@@ -84,14 +89,41 @@ def policy_log(trained, terrain: str, num_envs: int, steps: int, device: str, se
     return {k: torch.as_tensor(v) for k, v in stats.log.items()}
 
 
-def error_rows(errs: dict, terrain: str, stage: str) -> list[dict]:
+def error_rows(errs: dict, terrain: str, stage: str, models: dict, log: dict) -> list[dict]:
+    """One CSV row per variant: its prediction errors ``errs`` on ``log`` and its inverse map's."""
     rows = []
     for variant, e in errs.items():
-        row = {"terrain": terrain, "variant": variant, "stage": stage}
+        inv = inverse_errors(models[variant], log) or {"torque_rel_rmse": math.nan, "root_force_rms": math.nan}
+        row = {"terrain": terrain, "variant": variant, "stage": stage, **inv}
         row.update({f"state_h{h}": float(v) for h, v in enumerate(e["state"], start=1)})
         row.update({f"base_h{h}": float(v) for h, v in enumerate(e["base"], start=1)})
         rows.append(row)
     return rows
+
+
+def inverse_errors(model, log: dict) -> dict[str, float] | None:
+    """How well a Lagrangian model's inverse map g, which the inverse planner applies, gives back the
+    recorded torques of ``log``'s valid transitions: the joint torques' RMS error over the RMS
+    torque, and the RMS root force it needs (0 for a consistent model); None for other models."""
+    import torch
+
+    from pepc_warp.models.frames import to_heading_frame
+
+    if not hasattr(model, "accelerations_from_transition"):
+        return None
+    z, u, z_next, done = (torch.as_tensor(log[k]).reshape(-1, torch.as_tensor(log[k]).shape[-1]) if k != "done"
+                          else torch.as_tensor(log[k]).reshape(-1) for k in ("z", "u", "z_next", "done"))  # fmt: skip
+    ok = (done < 0.5) & torch.isfinite(z).all(-1) & torch.isfinite(z_next).all(-1)
+    z, u, z_next = z[ok], u[ok], z_next[ok]
+    device = next(model.parameters()).device
+    zh, zh_next = to_heading_frame(z, z).to(device), to_heading_frame(z_next, z).to(device)
+    nq = zh.shape[-1] // 2
+    with torch.no_grad():
+        qddot = model.accelerations_from_transition(zh, zh_next)
+        tau = model.inverse(zh[:, :nq], zh[:, nq:], qddot)
+    err = model.joint_torques(tau) - u.to(device)
+    return {"torque_rel_rmse": float(err.pow(2).mean().sqrt() / u.pow(2).mean().sqrt()),
+            "root_force_rms": float(model.root_force(tau)[:, :3].pow(2).sum(-1).mean().sqrt())}  # fmt: skip
 
 
 def plot(rows: list[dict], horizon: int, path: Path) -> None:
@@ -101,9 +133,13 @@ def plot(rows: list[dict], horizon: int, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     terrains = list(dict.fromkeys(r["terrain"] for r in rows))
-    fig, axes = plt.subplots(1, len(terrains), figsize=(3.2 * len(terrains), 3.2), squeeze=False, sharey=True)
+    cols = min(len(terrains), 3)
+    grid = (math.ceil(len(terrains) / cols), cols)
+    fig, axes = plt.subplots(*grid, figsize=(3.6 * cols, 3.0 * grid[0]), squeeze=False, sharey=True)
     hs = list(range(1, horizon + 1))
-    for ax, terrain in zip(axes[0], terrains, strict=True):
+    for ax in axes.flat[len(terrains) :]:
+        ax.set_visible(False)
+    for ax, terrain in zip(axes.flat, terrains, strict=False):
         for r in (r for r in rows if r["terrain"] == terrain):
             ys = [min(r[f"state_h{h}"], 1e4) for h in hs]
             ax.plot(hs, ys, "-" if r["stage"] == "after" else "--", label=f"{r['variant']} {r['stage']}")
@@ -111,8 +147,9 @@ def plot(rows: list[dict], horizon: int, path: Path) -> None:
         ax.set_xlabel("prediction steps")
         ax.set_yscale("log")
         ax.grid(True, alpha=0.3)
-    axes[0][0].set_ylabel("normalized MSE of the state")
-    axes[0][-1].legend(fontsize=7)
+    for row in axes:
+        row[0].set_ylabel("normalized MSE of the state")
+    axes.flat[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -136,7 +173,8 @@ def main(argv=None) -> int:
     from pepc_warp.training.shipped import SHIPPED_DIR, load_trained, save_trained
     from pepc_warp.warp_logging import quiet_warp
 
-    terrain_from_name(args.train_terrain)  # a clear error for an unknown name before any work
+    for name in args.train_terrains:
+        terrain_from_name(name)  # a clear error for an unknown name before any work
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     quiet_warp()
     source = Path(args.checkpoint) if args.checkpoint else SHIPPED_DIR
@@ -146,9 +184,12 @@ def main(argv=None) -> int:
         raise SystemExit(f"the checkpoint has no {missing} dynamics; it has {', '.join(trained.dynamics)}")
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    print(f"rollouts: {args.num_envs} robots x {args.steps} steps on {args.train_terrain}", flush=True)
-    train_log = policy_log(trained, args.train_terrain, args.num_envs, args.steps, device, args.seed)
-    z0, us, truth = (t.to(device) for t in windows(train_log, args.rollout_horizon))
+    parts = []
+    for terrain in args.train_terrains:
+        print(f"rollouts: {args.num_envs} robots x {args.steps} steps on {terrain}", flush=True)
+        parts.append(windows(policy_log(trained, terrain, args.num_envs, args.steps, device, args.seed),
+                             args.rollout_horizon))  # fmt: skip
+    z0, us, truth = (torch.cat(t).to(device) for t in zip(*parts, strict=True))
     tests = {}
     for terrain in args.test_terrains:
         print(f"held-out rollouts: {args.test_envs} robots x {args.test_steps} steps on {terrain}", flush=True)
@@ -158,7 +199,7 @@ def main(argv=None) -> int:
     models = {v: copy.deepcopy(trained.dynamics[v]) for v in args.variants}  # the dream's own model stays
     rows = []
     for terrain, log in tests.items():
-        rows += error_rows(prediction_errors(models, log, args.horizon), terrain, "before")
+        rows += error_rows(prediction_errors(models, log, args.horizon), terrain, "before", models, log)
     losses, train_s = {}, {}
     batch = max(args.batch_steps // args.rollout_horizon, 1)
     for v, model in models.items():
@@ -175,7 +216,7 @@ def main(argv=None) -> int:
         if not all(math.isfinite(x) for x in losses[v][-10:]):
             raise SystemExit(f"{v}: the rollout loss is not finite at the end of training; nothing written")
     for terrain, log in tests.items():
-        rows += error_rows(prediction_errors(models, log, args.horizon), terrain, "after")
+        rows += error_rows(prediction_errors(models, log, args.horizon), terrain, "after", models, log)
     trained.planner_dynamics.update(models)
     with (args.out / "errors.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -194,13 +235,15 @@ def main(argv=None) -> int:
              f"{z0.shape[0]} training windows; rollouts {collect_s:.0f} s; training "
              + ", ".join(f"{v} {s:.0f} s (final loss {final[v]:.4g})" for v, s in train_s.items()), "",
              f"| terrain | variant | state H=1 before / after | H={args.horizon} before / after | "
-             f"base H={args.horizon} before / after |", "|---|---|---|---|---|"]  # fmt: skip
+             f"base H={args.horizon} before / after | inverse map: torque error (of RMS) | root force RMS [N] |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
     key = {(r["terrain"], r["variant"], r["stage"]): r for r in rows}
     h = args.horizon
     for terrain in tests:
         for v in args.variants:
             b, a = key[(terrain, v, "before")], key[(terrain, v, "after")]
-            cells = [f"{b[c]:.3g} / {a[c]:.3g}" for c in ("state_h1", f"state_h{h}", f"base_h{h}")]
+            cols = ("state_h1", f"state_h{h}", f"base_h{h}", "torque_rel_rmse", "root_force_rms")
+            cells = [f"{b[c]:.3g} / {a[c]:.3g}" for c in cols]
             lines.append(f"| {terrain} | {v} | " + " | ".join(cells) + " |")
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

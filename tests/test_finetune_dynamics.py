@@ -76,7 +76,7 @@ def test_finetune_dynamics_lowers_held_out_multistep_errors(tiny_models, tmp_pat
     args = ["--checkpoint", str(tiny_models[1]), "--out", str(out), "--variants", "ours", "delan",
             "--num-envs", "4", "--steps", "24", "--test-terrains", "flat", "--test-envs", "2", "--test-steps", "20",
             "--train-steps", "30", "--ramp-steps", "10", "--rollout-horizon", "8", "--horizon", "6",
-            "--lr", "1e-3", "--train-terrain", "flat", "--device", "cpu"]  # fmt: skip
+            "--lr", "1e-3", "--train-terrains", "flat", "--device", "cpu"]  # fmt: skip
     assert script.main(args) == 0
     for name in ("errors.csv", "errors.png", "summary.md", "models/card.json", "models/planner_ours.pt"):
         assert (out / name).is_file(), name
@@ -113,4 +113,4 @@ def test_finetune_dynamics_rejects_bad_arguments(extra, message, tmp_path, capsy
 def test_finetune_dynamics_rejects_an_unknown_terrain(tmp_path):
     script = load("scripts/finetune_dynamics.py")
     with pytest.raises(ValueError, match="unknown terrain 'moon'"):
-        script.main(["--out", str(tmp_path / "ft"), "--train-terrain", "moon", "--device", "cpu"])
+        script.main(["--out", str(tmp_path / "ft"), "--train-terrains", "flat", "moon", "--device", "cpu"])
