@@ -5,7 +5,8 @@ beside it) as ``policy.pt`` (actor, critic, their normalizers), ``encoder.pt``, 
 (the Dreamer: dynamics, policy, reward, value), ``dynamics_<variant>.pt`` for every extra variant,
 ``config.json`` and ``card.json``, without optimizer state. :func:`load_trained` builds every
 module from either form (a shipped file must match its SHA-256 on the card); with no path it loads
-the checkpoint shipped in the package.
+the checkpoint shipped in the package. :func:`save_trained` writes loaded (and changed) modules in
+the same form, with ``planner_<variant>.pt`` for each planner model trained apart from the dream.
 """
 
 from __future__ import annotations
