@@ -12,17 +12,10 @@ TRAIN_SHARE = 0.75
 def shipped_policy_logs(terrain: str, num_envs: int, steps: int, device: str, seed: int):
     """``(train, test)``: the raw transition logs (world frame, torch, (T, robots, ...)) of the first
     :data:`TRAIN_SHARE` of the robots and of the rest, from the shipped policy on ``terrain``."""
-    import torch
-
-    from pepc_warp.evaluation import controller_config, eval_env_config, parse_method, run_method
-    from pepc_warp.robots import go1
+    from pepc_warp.evaluation import policy_log
     from pepc_warp.training.shipped import load_trained
 
-    trained = load_trained(None, device=device)
-    env_cfg = eval_env_config(trained.env_cfg, terrain, num_envs, steps * go1.CONTROL_DT, device, seed)
-    stats, _ = run_method(trained, controller_config(parse_method("policy")), env_cfg, record_steps=steps,
-                          progress=False)  # fmt: skip
-    log = {k: torch.as_tensor(v) for k, v in stats.log.items()}
+    log = policy_log(load_trained(None, device=device), terrain, num_envs, steps, device, seed)
     cut = int(TRAIN_SHARE * log["z"].shape[1])
     return tuple({k: v[:, s] for k, v in log.items()} for s in (slice(0, cut), slice(cut, None)))
 

@@ -71,24 +71,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
-def policy_log(trained, terrain: str, num_envs: int, steps: int, device: str, seed: int) -> dict:
-    """The transition log (T, robots, ...) of the trained policy on ``terrain`` (robots of the
-    curriculum grid spread over all its rows)."""
-    import dataclasses
-
-    import torch
-
-    from pepc_warp.evaluation import controller_config, eval_env_config, parse_method, run_method
-    from pepc_warp.robots import go1
-
-    env_cfg = eval_env_config(trained.env_cfg, terrain, num_envs, steps * go1.CONTROL_DT, device, seed)
-    if terrain == "curriculum":
-        env_cfg = dataclasses.replace(env_cfg, terrain_max_init_level=env_cfg.terrain.num_rows - 1)
-    stats, _ = run_method(trained, controller_config(parse_method("policy")), env_cfg, record_steps=steps,
-                          progress=False)  # fmt: skip
-    return {k: torch.as_tensor(v) for k, v in stats.log.items()}
-
-
 def error_rows(errs: dict, terrain: str, stage: str, models: dict, log: dict) -> list[dict]:
     """One CSV row per variant: its prediction errors ``errs`` on ``log`` and its inverse map's."""
     rows = []
@@ -111,8 +93,7 @@ def inverse_errors(model, log: dict) -> dict[str, float] | None:
 
     if not hasattr(model, "accelerations_from_transition"):
         return None
-    z, u, z_next, done = (torch.as_tensor(log[k]).reshape(-1, torch.as_tensor(log[k]).shape[-1]) if k != "done"
-                          else torch.as_tensor(log[k]).reshape(-1) for k in ("z", "u", "z_next", "done"))  # fmt: skip
+    z, u, z_next, done = (torch.as_tensor(log[k]).flatten(0, 1) for k in ("z", "u", "z_next", "done"))
     ok = (done < 0.5) & torch.isfinite(z).all(-1) & torch.isfinite(z_next).all(-1)
     z, u, z_next = z[ok], u[ok], z_next[ok]
     device = next(model.parameters()).device
@@ -168,7 +149,7 @@ def main(argv=None) -> int:
     import torch
 
     from pepc_warp.envs.go1_env import terrain_from_name
-    from pepc_warp.evaluation import prediction_errors
+    from pepc_warp.evaluation import policy_log, prediction_errors
     from pepc_warp.models.multistep import train_dynamics_rollouts, windows
     from pepc_warp.training.shipped import SHIPPED_DIR, load_trained, save_trained
     from pepc_warp.warp_logging import quiet_warp

@@ -2,7 +2,7 @@
 episodic reward, tracking, latency) and the Dreamer variants' H-step prediction errors (Fig. 5 analog)."""
 
 from pepc_warp.evaluation.episodes import START_STATES, EpisodeStats, eval_env_config, run_episodes
-from pepc_warp.evaluation.methods import Method, controller_config, parse_method, run_method
+from pepc_warp.evaluation.methods import Method, controller_config, parse_method, policy_log, run_method
 from pepc_warp.evaluation.prediction import prediction_errors
 
 __all__ = [
@@ -12,6 +12,7 @@ __all__ = [
     "controller_config",
     "eval_env_config",
     "parse_method",
+    "policy_log",
     "prediction_errors",
     "run_episodes",
     "run_method",

@@ -67,3 +67,21 @@ def run_method(trained, controller_cfg, env_cfg, record_steps: int = 0, progress
     controller = Controller(trained, env.num_envs, controller_cfg)
     stats = run_episodes(env, env_policy(controller, env), record_steps=record_steps, progress=progress)
     return stats, controller.log.summary()
+
+
+def policy_log(trained, terrain: str, num_envs: int, steps: int, device: str, seed: int) -> dict:
+    """The transition log (``z``, ``u``, ``z_next``, ``done``: torch, (T, robots, ...)) of
+    ``trained``'s policy on ``terrain`` (``"curriculum"``: robots spread over all the grid's rows),
+    one episode of ``steps`` control steps per robot."""
+    import torch
+
+    from pepc_warp.robots import go1
+
+    from .episodes import eval_env_config
+
+    env_cfg = eval_env_config(trained.env_cfg, terrain, num_envs, steps * go1.CONTROL_DT, device, seed)
+    if terrain == "curriculum":
+        env_cfg = dataclasses.replace(env_cfg, terrain_max_init_level=env_cfg.terrain.num_rows - 1)
+    stats, _ = run_method(trained, controller_config(Method(POLICY)), env_cfg, record_steps=steps,
+                          progress=False)  # fmt: skip
+    return {k: torch.as_tensor(v) for k, v in stats.log.items()}

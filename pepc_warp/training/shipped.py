@@ -220,6 +220,18 @@ def load_trained(path: str | Path | None = None, device: str = "cpu") -> Trained
     return trained
 
 
+def _write_files(out: Path, files: dict[str, dict], saved: dict) -> dict[str, dict]:
+    """Save each state dict of ``files`` under its name in ``out`` and the run's config as
+    ``config.json``; returns each file's size and SHA-256 for the card."""
+    written = {}
+    for name, state in files.items():
+        torch.save(state, out / name)
+        blob = (out / name).read_bytes()
+        written[name] = {"bytes": len(blob), "sha256": hashlib.sha256(blob).hexdigest()}
+    (out / "config.json").write_text(json.dumps(saved, indent=2))
+    return written
+
+
 def ship_checkpoint(checkpoint: str | Path, out_dir: str | Path, card: dict | None = None) -> dict:
     """Write ``checkpoint`` (a training ``model_<it>.pt``) as shipped files in ``out_dir``; returns the card.
 
@@ -249,12 +261,7 @@ def ship_checkpoint(checkpoint: str | Path, out_dir: str | Path, card: dict | No
         for v in variants[1:]:
             own = {k[len(v) + 1 :]: t for k, t in extra.items() if k.startswith(v + ".")}
             files[f"dynamics_{v}.pt"] = _float32_cpu(own)
-    written = {}
-    for name, state in files.items():
-        torch.save(state, out / name)
-        blob = (out / name).read_bytes()
-        written[name] = {"bytes": len(blob), "sha256": hashlib.sha256(blob).hexdigest()}
-    (out / "config.json").write_text(json.dumps(saved, indent=2))
+    written = _write_files(out, files, saved)
     iteration = int(data.get("iter", 0))
     full = {
         "robot": "go1",
@@ -299,12 +306,7 @@ def save_trained(
             files[f"dynamics_{v}.pt"] = _float32_cpu(trained.dynamics[v].state_dict())
         for v, model in trained.planner_dynamics.items():
             files[planner_file(v)] = _float32_cpu(model.state_dict())
-    written = {}
-    for name, state in files.items():
-        torch.save(state, out / name)
-        blob = (out / name).read_bytes()
-        written[name] = {"bytes": len(blob), "sha256": hashlib.sha256(blob).hexdigest()}
-    (out / "config.json").write_text(json.dumps(saved, indent=2))
+    written = _write_files(out, files, saved)
     full = {**{k: v for k, v in trained.card.items() if k != "files"}, "variants": variants, **(card or {}),
             "planner_dynamics": list(trained.planner_dynamics), "files": written}  # fmt: skip
     (out / CARD).write_text(json.dumps(full, indent=2))
