@@ -21,10 +21,13 @@
 #   TRAIN_S=SECONDS    one chunk of scripts/train_chunk.py (the run's state in /tmp/state, carried
 #                      back as $OUT/chunk); ITERS (total iterations), TRAIN_ARGS (train.py
 #                      arguments of a new run)
-#   FT="ARGS"          scripts/finetune_dynamics.py ARGS --out /tmp/ft (the new models in /tmp/ft/models,
-#                      kept while the machine is warm; its results and planner files in $OUT/ft.tgz)
+#   FT="ARGS"          scripts/finetune_dynamics.py ARGS --out /tmp/ft --rollouts /tmp/ft_rollouts.pt
+#                      (the new models in /tmp/ft/models, kept while the machine is warm; its results
+#                      and planner files in $OUT/ft.tgz)
+#   FT2="ARGS"         the same into /tmp/ft2 ($OUT/ft2.tgz), reusing FT's rollouts where the settings match
 #   EV1, EV2, EV3      scripts/evaluate.py arguments, each run in turn (@LAST: the newest checkpoint
-#                      of the chunk's run; @FT: /tmp/ft/models); results in $OUT/ev1..3
+#                      of the chunk's run; @FT, @FT2: /tmp/ft/models, /tmp/ft2/models); results in
+#                      $OUT/ev1..3
 #   DIST="1 2"         benchmarks/bench_distributed.py --gpus $DIST (multi-GPU kinds)
 #   PLANNER=1          scripts/bench_planner.py ${PLANNER_ARGS}
 set -u
@@ -89,16 +92,20 @@ run)
       rm -rf /tmp/state/* && cp "$OUT"/chunk/* /tmp/state/
     fi
   fi
-  if [ -n "${FT:-}" ]; then
-    rm -rf /tmp/ft
-    step ft "${B[@]}" scripts/finetune_dynamics.py $FT --out /tmp/ft
-    ( cd /tmp/ft && tar czf "$OUT/ft.tgz" --exclude='models/[!cp]*' --exclude='models/policy.pt' . )
-  fi
+  for f in ft ft2; do
+    v=${f^^}; a=${!v:-}
+    [ -n "$a" ] || continue
+    rm -rf "/tmp/$f"
+    [ "$f" = ft ] && rm -f /tmp/ft_rollouts.pt  # FT records afresh; FT2 reuses its rollouts
+    step "$f" "${B[@]}" scripts/finetune_dynamics.py $a --out "/tmp/$f" --rollouts /tmp/ft_rollouts.pt
+    ( cd "/tmp/$f" && tar czf "$OUT/$f.tgz" --exclude='models/[!cp]*' --exclude='models/policy.pt' . )
+  done
   for i in 1 2 3; do
     v=EV$i; a=${!v:-}
     [ -n "$a" ] || continue
     last=$(ls -t /tmp/pepc_chunk/*/model_*.pt 2>/dev/null | head -n 1)
     a=${a//@LAST/$last}
+    a=${a//@FT2//tmp/ft2/models}
     step "ev$i" "${B[@]}" scripts/evaluate.py ${a//@FT//tmp/ft/models} --no-progress --out "$OUT/ev$i"
   done
   if [ -n "${DIST:-}" ]; then

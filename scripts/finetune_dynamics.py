@@ -9,7 +9,11 @@ The trained policy (``--checkpoint``, default the shipped models) runs ``--num-e
 robots over all its rows), and every ``--variants`` model, starting from its trained weights and input
 standardisation, takes ``--train-steps`` Adam steps on the open-loop ``--rollout-horizon``-step
 rollout loss (:func:`pepc_warp.models.multistep.rollout_loss`, the length ramped up from one step
-over ``--ramp-steps``; ``--rollout-horizon 1`` is the one-step loss the training loop uses). The
+over ``--ramp-steps``; ``--rollout-horizon 1`` is the one-step loss the training loop uses), plus
+``--inverse-weight`` times the inverse objective on the same windows (the joint torques through g,
+which the inverse planner applies, and ``--inverse-root-weight`` times its root force;
+:func:`~pepc_warp.models.multistep.window_inverse_loss`). ``--rollouts FILE`` keeps the recorded
+rollouts for a later run with other losses. The
 policy, encoder and the Dreamer's other heads are not touched, so the new folder differs from the
 source in those variants only. The 1..``--horizon``-step prediction errors of every variant, before
 and after, are scored on fresh rollouts of the same policy on each evaluation terrain
@@ -44,6 +48,28 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--ramp-steps", type=int, default=500, help="Adam steps over which the rollout length ramps up")
     p.add_argument("--train-steps", type=int, default=1500, help="Adam steps per variant")
     p.add_argument("--batch-steps", type=int, default=1024, help="model steps per Adam step (windows x horizon)")
+    p.add_argument(
+        "--inverse-weight",
+        type=float,
+        default=0.0,
+        help="weight of the inverse objective (the joint torques through g) beside the rollout loss; it keeps "
+        "the inverse map that the inverse planner applies (0: off; Lagrangian variants only)",
+    )
+    p.add_argument(
+        "--inverse-root-weight",
+        type=float,
+        default=0.0,
+        help="weight of the root-force term inside the inverse objective (0: joint torques only; a root term "
+        "lets the root rows of M and the force network shrink together, which cuts the root force and "
+        "spoils the forward map)",
+    )
+    p.add_argument(
+        "--rollouts",
+        type=Path,
+        default=None,
+        help="file of the recorded rollouts: written after recording, reused by a later run with the same "
+        "checkpoint and rollout settings (other --variants, losses or training steps)",
+    )
     p.add_argument("--lr", type=float, default=3e-4, help="Adam's learning rate (cosine-annealed to 5%%)")
     p.add_argument(
         "--train-terrains",
@@ -66,6 +92,12 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error("--steps must be >= --rollout-horizon and --test-steps >= --horizon")
     if args.num_envs < 1 or args.test_envs < 1 or not (args.lr > 0 and math.isfinite(args.lr)):
         p.error("--num-envs and --test-envs must be >= 1, --lr > 0")
+    if not (args.inverse_weight >= 0 and math.isfinite(args.inverse_weight)):
+        p.error("--inverse-weight must be finite and >= 0")
+    if not (args.inverse_root_weight >= 0 and math.isfinite(args.inverse_root_weight)):
+        p.error("--inverse-root-weight must be finite and >= 0")
+    if args.inverse_weight > 0 and "onn" in args.variants:
+        p.error("--inverse-weight needs Lagrangian variants; onn has no inverse map")
     if args.batch_steps < args.rollout_horizon:
         p.error("--batch-steps must be >= --rollout-horizon")
     return args
@@ -144,13 +176,59 @@ def commit() -> str:
         return "unknown"
 
 
+ROLLOUT_KEYS = ("train_terrains", "num_envs", "steps", "rollout_horizon", "test_terrains", "test_envs", "test_steps",
+                "seed")  # fmt: skip
+"""The settings that decide the recorded rollouts (with the checkpoint): a ``--rollouts`` file is reused
+only where they match."""
+
+
+def collect_rollouts(args, trained, source: Path, device: str):
+    """The training windows ``(z0, us, truth)`` on ``device`` and the held-out logs per test terrain:
+    recorded with the policy, or read from ``--rollouts`` when that file holds the same settings (a new
+    file is written there after recording)."""
+    import torch
+
+    from pepc_warp.evaluation import policy_log
+    from pepc_warp.models.multistep import windows
+
+    key = {"checkpoint": str(source.resolve()), **{k: getattr(args, k) for k in ROLLOUT_KEYS}}
+    if args.rollouts is not None and args.rollouts.is_file():
+        try:
+            saved = torch.load(args.rollouts, map_location="cpu", weights_only=True)
+        except Exception as e:
+            raise SystemExit(f"--rollouts {args.rollouts}: not a rollout file of this script ({e})") from e
+        if not isinstance(saved, dict) or saved.get("settings") != key:
+            found = saved.get("settings") if isinstance(saved, dict) else None
+            raise SystemExit(f"--rollouts {args.rollouts} was recorded with other settings: {found}, need {key}")
+        print(f"rollouts: read from {args.rollouts}", flush=True)
+        tests = {t: {k: v.numpy() for k, v in log.items()} for t, log in saved["tests"].items()}
+        return (*(saved[k].to(device) for k in ("z0", "us", "truth")), tests)
+    parts = []
+    for terrain in args.train_terrains:
+        print(f"rollouts: {args.num_envs} robots x {args.steps} steps on {terrain}", flush=True)
+        parts.append(windows(policy_log(trained, terrain, args.num_envs, args.steps, device, args.seed),
+                             args.rollout_horizon))  # fmt: skip
+    z0, us, truth = (torch.cat(t) for t in zip(*parts, strict=True))
+    tests = {}
+    for terrain in args.test_terrains:
+        print(f"held-out rollouts: {args.test_envs} robots x {args.test_steps} steps on {terrain}", flush=True)
+        tests[terrain] = policy_log(trained, terrain, args.test_envs, args.test_steps, device, args.seed + 1)
+    if args.rollouts is not None:
+        args.rollouts.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"settings": key, "z0": z0.cpu(), "us": us.cpu(), "truth": truth.cpu(),
+                    "tests": {t: {k: v.cpu() for k, v in log.items()} for t, log in tests.items()}},
+                   args.rollouts)  # fmt: skip
+    tests = {t: {k: v.cpu().numpy() for k, v in log.items()} for t, log in tests.items()}
+    return z0.to(device), us.to(device), truth.to(device), tests
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
 
     from pepc_warp.envs.go1_env import terrain_from_name
-    from pepc_warp.evaluation import policy_log, prediction_errors
-    from pepc_warp.models.multistep import train_dynamics_rollouts, windows
+    from pepc_warp.evaluation import prediction_errors
+    from pepc_warp.models.multistep import train_dynamics_rollouts
     from pepc_warp.training.shipped import SHIPPED_DIR, load_trained, save_trained
     from pepc_warp.warp_logging import quiet_warp
 
@@ -165,17 +243,7 @@ def main(argv=None) -> int:
         raise SystemExit(f"the checkpoint has no {missing} dynamics; it has {', '.join(trained.dynamics)}")
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    parts = []
-    for terrain in args.train_terrains:
-        print(f"rollouts: {args.num_envs} robots x {args.steps} steps on {terrain}", flush=True)
-        parts.append(windows(policy_log(trained, terrain, args.num_envs, args.steps, device, args.seed),
-                             args.rollout_horizon))  # fmt: skip
-    z0, us, truth = (torch.cat(t).to(device) for t in zip(*parts, strict=True))
-    tests = {}
-    for terrain in args.test_terrains:
-        print(f"held-out rollouts: {args.test_envs} robots x {args.test_steps} steps on {terrain}", flush=True)
-        log = policy_log(trained, terrain, args.test_envs, args.test_steps, device, args.seed + 1)
-        tests[terrain] = {k: v.numpy() for k, v in log.items()}
+    z0, us, truth, tests = collect_rollouts(args, trained, source, device)
     collect_s = time.perf_counter() - t0
     models = {v: copy.deepcopy(trained.dynamics[v]) for v in args.variants}  # the dream's own model stays
     rows = []
@@ -192,6 +260,7 @@ def main(argv=None) -> int:
             losses[v] = train_dynamics_rollouts(
                 model, z0, us, truth, steps=args.train_steps, batch_size=batch, lr=args.lr, seed=args.seed,
                 ramp_steps=args.ramp_steps, fit_normalization=False, log_every=max(args.train_steps // 10, 1),
+                inverse_weight=args.inverse_weight, inverse_root_weight=args.inverse_root_weight,
             )  # fmt: skip
         train_s[v] = time.perf_counter() - t1
         if not all(math.isfinite(x) for x in losses[v][-10:]):

@@ -70,13 +70,14 @@ def test_save_trained_refuses_its_source_and_a_tampered_planner_file(tiny_models
         load_trained(tmp_path / "out")
 
 
-def test_finetune_dynamics_lowers_held_out_multistep_errors(tiny_models, tmp_path):
+def test_finetune_dynamics_lowers_held_out_multistep_errors(tiny_models, tmp_path, capsys):
     script = load("scripts/finetune_dynamics.py")
     out = tmp_path / "ft"
     args = ["--checkpoint", str(tiny_models[1]), "--out", str(out), "--variants", "ours", "delan",
             "--num-envs", "4", "--steps", "24", "--test-terrains", "flat", "--test-envs", "2", "--test-steps", "20",
             "--train-steps", "30", "--ramp-steps", "10", "--rollout-horizon", "8", "--horizon", "6",
-            "--lr", "1e-3", "--train-terrains", "flat", "--device", "cpu"]  # fmt: skip
+            "--lr", "1e-3", "--train-terrains", "flat", "--device", "cpu",
+            "--rollouts", str(tmp_path / "rollouts.pt")]  # fmt: skip
     assert script.main(args) == 0
     for name in ("errors.csv", "errors.png", "summary.md", "models/card.json", "models/planner_ours.pt"):
         assert (out / name).is_file(), name
@@ -94,6 +95,19 @@ def test_finetune_dynamics_lowers_held_out_multistep_errors(tiny_models, tmp_pat
     assert states_equal(trained.dynamics["delan"], base.dynamics["delan"])
     assert not states_equal(trained.planning_dynamics("delan"), base.dynamics["delan"])
 
+    # the same rollouts, read back, for another loss: the "before" rows are the first run's
+    again = tmp_path / "ft_inverse"
+    rerun = [again if a == str(out) else a for a in args] + ["--inverse-weight", "0.5", "--train-steps", "3"]
+    assert script.main([str(a) for a in rerun]) == 0
+    assert "rollouts: read from" in capsys.readouterr().out
+    before = [r for r in csv.DictReader((again / "errors.csv").open()) if r["stage"] == "before"]
+    assert before == [r for r in rows if r["stage"] == "before"]
+    assert json.loads((again / "models" / "card.json").read_text())["finetune"]["settings"]["inverse_weight"] == 0.5
+    other = [str(a) for a in rerun]
+    other[other.index("--num-envs") + 1] = "3"
+    with pytest.raises(SystemExit, match="recorded with other settings"):
+        script.main(other)
+
 
 @pytest.mark.parametrize(
     ("extra", "message"),
@@ -101,6 +115,8 @@ def test_finetune_dynamics_lowers_held_out_multistep_errors(tiny_models, tmp_pat
         (["--variants", "lnn_inverse"], "invalid choice: 'lnn_inverse'"),
         (["--rollout-horizon", "0"], "--rollout-horizon, --horizon and --train-steps must be >= 1"),
         (["--steps", "4"], "--steps must be >= --rollout-horizon"),
+        (["--inverse-weight", "-1"], "--inverse-weight must be finite and >= 0"),
+        (["--inverse-weight", "1", "--variants", "ours", "onn"], "onn has no inverse map"),
     ],
 )
 def test_finetune_dynamics_rejects_bad_arguments(extra, message, tmp_path, capsys):

@@ -483,23 +483,52 @@ class LagrangianDynamics(nn.Module):
             pred, H = self._step(z, u)
             per = per + ((pred - z_next) / self.z_scale).pow(2).mean(-1)
         if self.cfg.objective in ("inverse", "both"):
-            qddot = self.accelerations_from_transition(z, z_next)
-            lead, parts = self._inverse_parts(z[..., : self.nq], z[..., self.nq :], qddot, u)
-            m_qddot, c, G, H = parts
-            tau = (m_qddot + c + G - H).reshape(*lead, self.nq)
-            if self.cfg.root_loss == "relative":
-                root_term = self._relative_root_term(parts).reshape(lead)
-            else:
-                root_term = (self.root_force(tau) / self.root_scale).pow(2).mean(-1)
-            per = per + ((self.joint_torques(tau) - u) / self.torque_scale).pow(2).mean(-1)
-            if self.nb > 0:
-                per = per + self.cfg.root_weight * root_term
+            inverse_per, H = self._inverse_loss(z, u, z_next)
+            per = per + inverse_per
         if self.cfg.force_reg > 0:
             scale = torch.cat([self.root_scale, self.torque_scale])
             per = per + self.cfg.force_reg * (H.reshape(per.shape + H.shape[-1:]) / scale).pow(2).mean(-1)
         if self.cfg.mass_prior_weight > 0:
             per = per + self.cfg.mass_prior_weight * self.mass_prior(z[..., : self.nq])
         return masked_mean(per, dones)
+
+    def inverse_loss(
+        self,
+        z: torch.Tensor,
+        u: torch.Tensor,
+        z_next: torch.Tensor,
+        root_weight: float | None = None,
+        root_loss: str | None = None,
+    ) -> torch.Tensor:
+        """Per-transition inverse objective, shape (N,): the scaled squared error of g's joint torques
+        against ``u`` plus ``root_weight`` times the ``root_loss`` term (default: the config's
+        :attr:`~LagrangianConfig.root_weight` / :attr:`~LagrangianConfig.root_loss`), whatever objective
+        the model trains with (one Euler step only)."""
+        check_input(z, "z", self.nz)
+        check_input(u, "u", self.nu)
+        check_input(z_next, "z_next", self.nz)
+        check_same_batch(z=z, u=u, z_next=z_next)
+        if root_loss is not None and root_loss not in ROOT_LOSSES:
+            raise ValueError(f"root_loss must be one of {ROOT_LOSSES}, got {root_loss!r}")
+        if root_weight is not None and not 0.0 <= root_weight < math.inf:
+            raise ValueError(f"root_weight must be finite and >= 0, got {root_weight}")
+        return self._inverse_loss(z, u, z_next, root_weight, root_loss)[0]
+
+    def _inverse_loss(self, z, u, z_next, root_weight=None, root_loss=None):
+        root_weight = self.cfg.root_weight if root_weight is None else root_weight
+        root_loss = self.cfg.root_loss if root_loss is None else root_loss
+        qddot = self.accelerations_from_transition(z, z_next)
+        lead, parts = self._inverse_parts(z[..., : self.nq], z[..., self.nq :], qddot, u)
+        m_qddot, c, G, H = parts
+        tau = (m_qddot + c + G - H).reshape(*lead, self.nq)
+        per = ((self.joint_torques(tau) - u) / self.torque_scale).pow(2).mean(-1)
+        if self.nb > 0 and root_weight > 0.0:
+            if root_loss == "relative":
+                root_term = self._relative_root_term(parts).reshape(lead)
+            else:
+                root_term = (self.root_force(tau) / self.root_scale).pow(2).mean(-1)
+            per = per + root_weight * root_term
+        return per, H
 
     def _relative_root_term(self, parts: tuple[torch.Tensor, ...]) -> torch.Tensor:
         """The root-force term of :attr:`LagrangianConfig.root_loss` ``"relative"``, (N,), from the

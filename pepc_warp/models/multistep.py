@@ -9,6 +9,8 @@ the whole rollout, on the reset-free windows of a transition log (:func:`windows
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -76,6 +78,20 @@ def rollout_loss(model: nn.Module, z0: torch.Tensor, us: torch.Tensor, truth: to
     return total / horizon
 
 
+def window_inverse_loss(
+    model: nn.Module, z0: torch.Tensor, us: torch.Tensor, truth: torch.Tensor, **root
+) -> torch.Tensor:
+    """Mean of the model's :meth:`inverse_loss` over the recorded transitions of the windows (each
+    in the heading frame of the state it starts from; ``root``: its ``root_weight`` / ``root_loss``):
+    what keeps the inverse map ``g`` that the inverse planner applies consistent while the forward
+    map trains on its rollouts."""
+    if not hasattr(model, "inverse_loss"):
+        raise ValueError(f"window_inverse_loss: {type(model).__name__} has no inverse map")
+    starts = torch.cat([z0[:, None], truth[:, :-1]], dim=1)
+    z, z_next = to_heading_frame(starts, starts), to_heading_frame(truth, starts)
+    return model.inverse_loss(z.flatten(0, 1), us.flatten(0, 1), z_next.flatten(0, 1), **root).mean()
+
+
 def train_dynamics_rollouts(
     model: nn.Module,
     z0: torch.Tensor,
@@ -89,15 +105,24 @@ def train_dynamics_rollouts(
     ramp_steps: int = 0,
     fit_normalization: bool = True,
     log_every: int = 0,
+    inverse_weight: float = 0.0,
+    inverse_root_weight: float | None = None,
 ) -> list[float]:
     """Fit the model's normalisation on the windows' transitions (unless ``fit_normalization`` is
     False: a trained model keeps the one its weights were fitted with) and train it on
     :func:`rollout_loss` with Adam (:func:`~pepc_warp.models.evaluation.adam_fit`)
     for ``steps`` minibatches of ``batch_size`` windows, the first :func:`ramped_horizon` steps of
-    each window over the first ``ramp_steps``, the loss printed every ``log_every`` steps (0: never).
+    each window over the first ``ramp_steps``, the loss printed every ``log_every`` steps (0: never),
+    plus ``inverse_weight`` times :func:`window_inverse_loss` on the same windows (0: off; its root
+    term weighted by ``inverse_root_weight``, None: the model's ``root_weight``).
     Returns the training losses."""
     if steps < 1 or batch_size < 1:
         raise ValueError(f"train_dynamics_rollouts: steps and batch_size must be >= 1, got {steps}, {batch_size}")
+    if not 0.0 <= inverse_weight < math.inf:
+        raise ValueError(f"train_dynamics_rollouts: inverse_weight must be finite and >= 0, got {inverse_weight}")
+    if inverse_weight > 0.0 and not hasattr(model, "inverse_loss"):
+        raise ValueError(f"train_dynamics_rollouts: an inverse_weight needs a model with an inverse map, "
+                         f"not {type(model).__name__}")  # fmt: skip
     if not all(bool(torch.isfinite(t).all()) for t in (z0, us, truth)):
         raise ValueError("train_dynamics_rollouts: the windows hold non-finite values")
     if fit_normalization:
@@ -112,6 +137,11 @@ def train_dynamics_rollouts(
     def loss_at(i: int) -> torch.Tensor:
         idx = torch.randint(0, n, (min(batch_size, n),), generator=gen).to(z0.device)
         k = ramped_horizon(i, horizon, ramp_steps)
-        return rollout_loss(model, z0[idx], us[idx, :k], truth[idx, :k])
+        loss = rollout_loss(model, z0[idx], us[idx, :k], truth[idx, :k])
+        if inverse_weight > 0.0:
+            loss = loss + inverse_weight * window_inverse_loss(
+                model, z0[idx], us[idx, :k], truth[idx, :k], root_weight=inverse_root_weight
+            )
+        return loss
 
     return adam_fit(model, steps, loss_at, lr, max_grad_norm, log_every)
