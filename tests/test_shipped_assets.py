@@ -59,3 +59,20 @@ def test_every_shipped_variant_plans_one_step(shipped, variant):
     actions = controller.act(obs)
     assert actions.shape == (2, 12) and bool(torch.isfinite(actions).all())
     assert controller.log.summary()["planner_fallback_robots"] == 0
+
+
+def test_the_shipped_planner_model_beats_the_dream_model_it_came_from(shipped):
+    """``planner_ours.pt`` (the card's ``finetune``) against the dream's ``ours`` on fresh rollouts of the
+    shipped policy: a lower 16-step error and a lower joint-torque error of its inverse map."""
+    from pepc_warp.evaluation import policy_log, prediction_errors
+
+    from _scripts import load
+
+    assert shipped.card["planner_dynamics"] == ["ours"] and "finetune" in shipped.card
+    planner, dream = shipped.planning_dynamics("ours"), shipped.dynamics["ours"]
+    assert planner is not dream
+    log = {k: v.numpy() for k, v in policy_log(shipped, "flat", 8, 60, "cpu", seed=7).items()}
+    errors = prediction_errors({"planner": planner, "dream": dream}, log, 16)
+    assert errors["planner"]["state"][-1] < 0.7 * errors["dream"]["state"][-1], errors
+    inverse = load("scripts/finetune_dynamics.py").inverse_errors
+    assert inverse(planner, log)["torque_rel_rmse"] < inverse(dream, log)["torque_rel_rmse"]
