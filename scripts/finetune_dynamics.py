@@ -201,24 +201,23 @@ def collect_rollouts(args, trained, source: Path, device: str):
             found = saved.get("settings") if isinstance(saved, dict) else None
             raise SystemExit(f"--rollouts {args.rollouts} was recorded with other settings: {found}, need {key}")
         print(f"rollouts: read from {args.rollouts}", flush=True)
-        tests = {t: {k: v.numpy() for k, v in log.items()} for t, log in saved["tests"].items()}
-        return (*(saved[k].to(device) for k in ("z0", "us", "truth")), tests)
-    parts = []
-    for terrain in args.train_terrains:
-        print(f"rollouts: {args.num_envs} robots x {args.steps} steps on {terrain}", flush=True)
-        parts.append(windows(policy_log(trained, terrain, args.num_envs, args.steps, device, args.seed),
-                             args.rollout_horizon))  # fmt: skip
-    z0, us, truth = (torch.cat(t) for t in zip(*parts, strict=True))
-    tests = {}
-    for terrain in args.test_terrains:
-        print(f"held-out rollouts: {args.test_envs} robots x {args.test_steps} steps on {terrain}", flush=True)
-        tests[terrain] = policy_log(trained, terrain, args.test_envs, args.test_steps, device, args.seed + 1)
-    if args.rollouts is not None:
-        args.rollouts.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"settings": key, "z0": z0.cpu(), "us": us.cpu(), "truth": truth.cpu(),
-                    "tests": {t: {k: v.cpu() for k, v in log.items()} for t, log in tests.items()}},
-                   args.rollouts)  # fmt: skip
-    tests = {t: {k: v.cpu().numpy() for k, v in log.items()} for t, log in tests.items()}
+        z0, us, truth, tests = (saved[k] for k in ("z0", "us", "truth", "tests"))
+    else:
+        parts = []
+        for terrain in args.train_terrains:
+            print(f"rollouts: {args.num_envs} robots x {args.steps} steps on {terrain}", flush=True)
+            parts.append(windows(policy_log(trained, terrain, args.num_envs, args.steps, device, args.seed),
+                                 args.rollout_horizon))  # fmt: skip
+        z0, us, truth = (torch.cat(t).cpu() for t in zip(*parts, strict=True))
+        tests = {}
+        for terrain in args.test_terrains:
+            print(f"held-out rollouts: {args.test_envs} robots x {args.test_steps} steps on {terrain}", flush=True)
+            log = policy_log(trained, terrain, args.test_envs, args.test_steps, device, args.seed + 1)
+            tests[terrain] = {k: v.cpu() for k, v in log.items()}
+        if args.rollouts is not None:
+            args.rollouts.parent.mkdir(parents=True, exist_ok=True)
+            torch.save({"settings": key, "z0": z0, "us": us, "truth": truth, "tests": tests}, args.rollouts)
+    tests = {t: {k: v.numpy() for k, v in log.items()} for t, log in tests.items()}
     return z0.to(device), us.to(device), truth.to(device), tests
 
 

@@ -14,26 +14,31 @@ from pepc_warp.models.variants import make_dynamics
 NZ, NU = 36, 12
 
 
-def teacher_log(steps: int, robots: int, seed: int) -> dict:
-    """Rollouts (T, robots, ...) of a fixed random stable linear system under random torques, stepped
-    in each state's heading frame, with one reset flagged in the middle of robot 0's log."""
-    gen = torch.Generator().manual_seed(1234)  # the same system for every log
-    A = -0.5 * torch.eye(NZ) + 0.1 * torch.randn(NZ, NZ, generator=gen)
-    B = 0.3 * torch.randn(NZ, NU, generator=gen)
+def heading_frame_log(step, steps: int, robots: int, seed: int, reset_at: int | None = None) -> dict:
+    """Rollouts (T, robots, ...) of ``step(zh, u) -> zh_next`` under random torques, stepped in each
+    state's heading frame; robot 0's transition ``reset_at`` is flagged done (None: no reset)."""
     gen = torch.Generator().manual_seed(seed)
     z = 0.3 * torch.randn(robots, NZ, generator=gen)
     log = {k: [] for k in ("z", "u", "z_next", "done")}
     for t in range(steps):
         u = torch.randn(robots, NU, generator=gen)
-        zh = to_heading_frame(z, z)
-        z_next = from_heading_frame(zh + 0.05 * (zh @ A.T + u @ B.T), z)
+        z_next = from_heading_frame(step(to_heading_frame(z, z), u), z)
         done = torch.zeros(robots)
-        if t == steps // 2:
+        if t == reset_at:
             done[0] = 1.0
         for k, v in zip(log, (z, u, z_next, done), strict=True):
             log[k].append(v)
         z = z_next
     return {k: torch.stack(v) for k, v in log.items()}
+
+
+def teacher_log(steps: int, robots: int, seed: int) -> dict:
+    """Rollouts of a fixed random stable linear system, with one reset flagged in the middle of robot
+    0's log (:func:`heading_frame_log`)."""
+    gen = torch.Generator().manual_seed(1234)  # the same system for every log
+    A = -0.5 * torch.eye(NZ) + 0.1 * torch.randn(NZ, NZ, generator=gen)
+    B = 0.3 * torch.randn(NZ, NU, generator=gen)
+    return heading_frame_log(lambda zh, u: zh + 0.05 * (zh @ A.T + u @ B.T), steps, robots, seed, steps // 2)
 
 
 def test_one_step_rollout_loss_is_the_one_step_loss():
@@ -113,19 +118,13 @@ def mechanical_log(steps: int, robots: int, seed: int) -> dict:
     nq = NZ // 2
     A = torch.cat([-4.0 * torch.eye(nq), -1.0 * torch.eye(nq)], dim=1) + 0.3 * torch.randn(nq, NZ, generator=gen)
     gain = 2.0 + torch.rand(NU, generator=gen)  # joint acceleration per unit torque, M^-1 = diag(gain)
-    gen = torch.Generator().manual_seed(seed)
-    z = 0.3 * torch.randn(robots, NZ, generator=gen)
-    log = {k: [] for k in ("z", "u", "z_next", "done")}
-    for _ in range(steps):
-        u = torch.randn(robots, NU, generator=gen)
-        zh = to_heading_frame(z, z)
-        qddot = zh @ A.T + torch.cat([torch.zeros(robots, nq - NU), gain * u], dim=1)
+
+    def step(zh: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        qddot = zh @ A.T + torch.cat([torch.zeros(u.shape[0], nq - NU), gain * u], dim=1)
         qdot = zh[:, nq:] + 0.02 * qddot
-        z_next = from_heading_frame(torch.cat([zh[:, :nq] + 0.02 * qdot, qdot], dim=1), z)
-        for k, v in zip(log, (z, u, z_next, torch.zeros(robots)), strict=True):
-            log[k].append(v)
-        z = z_next
-    return {k: torch.stack(v) for k, v in log.items()}
+        return torch.cat([zh[:, :nq] + 0.02 * qdot, qdot], dim=1)
+
+    return heading_frame_log(step, steps, robots, seed)
 
 
 def fine_tuned(start, z0, us, truth, weight: float, seed: int):

@@ -78,6 +78,16 @@ def rollout_loss(model: nn.Module, z0: torch.Tensor, us: torch.Tensor, truth: to
     return total / horizon
 
 
+def window_transitions(
+    z0: torch.Tensor, us: torch.Tensor, truth: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The windows' recorded transitions, flat: ``(z, u, z_next)`` of shape (W * H, ...), each in the
+    heading frame of the state it starts from (as the models are trained and rolled out)."""
+    starts = torch.cat([z0[:, None], truth[:, :-1]], dim=1)  # each step's start, in z0's frame
+    z, z_next = to_heading_frame(starts, starts), to_heading_frame(truth, starts)
+    return z.flatten(0, 1), us.flatten(0, 1), z_next.flatten(0, 1)
+
+
 def window_inverse_loss(
     model: nn.Module, z0: torch.Tensor, us: torch.Tensor, truth: torch.Tensor, **root
 ) -> torch.Tensor:
@@ -87,9 +97,7 @@ def window_inverse_loss(
     map trains on its rollouts."""
     if not hasattr(model, "inverse_loss"):
         raise ValueError(f"window_inverse_loss: {type(model).__name__} has no inverse map")
-    starts = torch.cat([z0[:, None], truth[:, :-1]], dim=1)
-    z, z_next = to_heading_frame(starts, starts), to_heading_frame(truth, starts)
-    return model.inverse_loss(z.flatten(0, 1), us.flatten(0, 1), z_next.flatten(0, 1), **root).mean()
+    return model.inverse_loss(*window_transitions(z0, us, truth), **root).mean()
 
 
 def train_dynamics_rollouts(
@@ -126,11 +134,7 @@ def train_dynamics_rollouts(
     if not all(bool(torch.isfinite(t).all()) for t in (z0, us, truth)):
         raise ValueError("train_dynamics_rollouts: the windows hold non-finite values")
     if fit_normalization:
-        starts = torch.cat([z0[:, None], truth[:, :-1]], dim=1)  # each step's start, in z0's frame
-        ref = starts.reshape(-1, starts.shape[-1])
-        model.fit_normalization(
-            to_heading_frame(ref, ref), us.reshape(-1, us.shape[-1]), to_heading_frame(truth.reshape(ref.shape), ref)
-        )
+        model.fit_normalization(*window_transitions(z0, us, truth))
     gen = torch.Generator(device="cpu").manual_seed(seed)
     n, horizon = z0.shape[0], us.shape[1]
 
