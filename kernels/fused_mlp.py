@@ -1,0 +1,389 @@
+"""A two-hidden-layer MLP's forward pass in one launch, its activations kept in shared memory
+(issue 31's fused evaluation, measured by ``benchmarks/bench_fused_mlp.py``).
+
+A block takes ``rows`` points. Each layer multiplies the block's activations, a float16 shared
+tile, by ``chunk`` output columns of the transposed weight at a time (``wp.tile_matmul``: cuBLASDx
+on CUDA, float32 sums), adds the bias, applies the activation and writes the chunk back as float16
+into the next shared tile. Only the inputs and the outputs touch global memory, where the
+layer-by-layer path of :mod:`.mlp` writes and reads every hidden activation. The planner does not
+use it yet.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+import numpy as np
+import warp as wp
+
+from .mlp import MLPWeights
+
+SHARED_LIMIT = 227 * 1024
+"""Shared memory a block may take on sm_90 (H100, H200) [bytes]."""
+
+
+def _padded(n: int, multiple: int) -> int:
+    return -(-n // multiple) * multiple
+
+
+@dataclasses.dataclass(frozen=True)
+class FusedShape:
+    """Tile sizes of :func:`fused_forward_kernel`; every width is padded to a multiple of ``chunk``
+    except the input's, padded to 16."""
+
+    rows: int = 64
+    """Points per block."""
+    chunk: int = 64
+    """Output columns per tile product."""
+    block_dim: int = 256
+    """Threads per block."""
+
+    def __post_init__(self):
+        for name in ("rows", "chunk"):
+            v = getattr(self, name)
+            if v < 8 or v % 8:
+                raise ValueError(f"FusedShape.{name} must be a multiple of 8 >= 8, got {v}")
+        if self.block_dim < 1:
+            raise ValueError(f"FusedShape.block_dim must be >= 1, got {self.block_dim}")
+
+
+@wp.func
+def _tanh_half(x: float, b: float) -> wp.float16:
+    return wp.float16(wp.tanh(x + b))
+
+
+@wp.func
+def _linear(x: float, b: float) -> float:
+    return x + b
+
+
+@wp.func
+def _tanh_tangent_half(t: float, h: wp.float16) -> wp.float16:
+    hf = float(h)
+    return wp.float16(t * (1.0 - hf * hf))
+
+
+@functools.cache
+def fused_forward_kernel(k_in: int, hidden: int, k_out: int, rows: int, chunk: int):
+    """The kernel for padded widths ``k_in -> hidden -> hidden -> k_out`` and tanh hidden layers."""
+    if hidden % chunk or k_out % chunk:
+        raise ValueError(f"hidden={hidden} and k_out={k_out} must be multiples of chunk={chunk}")
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def fused_mlp_forward(
+        x_in: wp.array2d[wp.float16],
+        w0_in: wp.array2d[wp.float16],
+        b0_in: wp.array[float],
+        w1_in: wp.array2d[wp.float16],
+        b1_in: wp.array[float],
+        w2_in: wp.array2d[wp.float16],
+        b2_in: wp.array[float],
+        # outputs
+        y_out: wp.array2d[float],
+    ):
+        r0 = wp.tid() * rows
+        a0 = wp.tile_load(x_in, shape=(rows, k_in), offset=(r0, 0), storage="shared")
+        a1 = wp.tile_empty(shape=(rows, hidden), dtype=wp.float16, storage="shared")
+        a2 = wp.tile_empty(shape=(rows, hidden), dtype=wp.float16, storage="shared")
+        for n in range(hidden // chunk):
+            acc = wp.tile_zeros(shape=(rows, chunk), dtype=float, storage="shared")
+            wp.tile_matmul(a0, wp.tile_load(w0_in, shape=(k_in, chunk), offset=(0, n * chunk), storage="shared"), acc)
+            bias = wp.tile_broadcast(wp.tile_load(b0_in, shape=(chunk,), offset=(n * chunk,)), shape=(rows, chunk))
+            wp.tile_assign(a1, wp.tile_map(_tanh_half, acc, bias), offset=(0, n * chunk))
+        for n in range(hidden // chunk):
+            acc = wp.tile_zeros(shape=(rows, chunk), dtype=float, storage="shared")
+            wp.tile_matmul(a1, wp.tile_load(w1_in, shape=(hidden, chunk), offset=(0, n * chunk), storage="shared"), acc)
+            bias = wp.tile_broadcast(wp.tile_load(b1_in, shape=(chunk,), offset=(n * chunk,)), shape=(rows, chunk))
+            wp.tile_assign(a2, wp.tile_map(_tanh_half, acc, bias), offset=(0, n * chunk))
+        for n in range(k_out // chunk):
+            acc = wp.tile_zeros(shape=(rows, chunk), dtype=float, storage="shared")
+            wp.tile_matmul(a2, wp.tile_load(w2_in, shape=(hidden, chunk), offset=(0, n * chunk), storage="shared"), acc)
+            bias = wp.tile_broadcast(wp.tile_load(b2_in, shape=(chunk,), offset=(n * chunk,)), shape=(rows, chunk))
+            wp.tile_store(y_out, wp.tile_map(_linear, acc, bias), offset=(r0, n * chunk))
+
+    return fused_mlp_forward
+
+
+@functools.cache
+def fused_dual_kernel(k_in: int, hidden: int, k_out: int, rows: int, chunk: int):
+    """The forward-mode kernel: ``y = net(x)`` and the tangent ``t_y = J(x) t`` for the same widths.
+
+    The block's points and their tangents are stacked into one (2 rows, width) shared tile, so each
+    tile product multiplies both by the weight at once, as the layer path's dual products do."""
+    if hidden % chunk or k_out % chunk:
+        raise ValueError(f"hidden={hidden} and k_out={k_out} must be multiples of chunk={chunk}")
+    stacked = 2 * rows
+
+    @wp.func
+    def dual_chunk(acc: Any, bias_in: wp.array[float], n0: int, a_out: Any):
+        """The chunk's activations and tangents from its stacked products, into ``a_out``."""
+        bias = wp.tile_broadcast(wp.tile_load(bias_in, shape=(chunk,), offset=(n0,)), shape=(rows, chunk))
+        h = wp.tile_map(_tanh_half, wp.tile_view(acc, offset=(0, 0), shape=(rows, chunk)), bias)
+        wp.tile_assign(a_out, h, offset=(0, n0))
+        h_s = wp.tile_view(a_out, offset=(0, n0), shape=(rows, chunk))
+        t = wp.tile_map(_tanh_tangent_half, wp.tile_view(acc, offset=(rows, 0), shape=(rows, chunk)), h_s)
+        wp.tile_assign(a_out, t, offset=(rows, n0))
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def fused_mlp_dual(
+        x_in: wp.array2d[wp.float16],
+        t_in: wp.array2d[wp.float16],
+        w0_in: wp.array2d[wp.float16],
+        b0_in: wp.array[float],
+        w1_in: wp.array2d[wp.float16],
+        b1_in: wp.array[float],
+        w2_in: wp.array2d[wp.float16],
+        b2_in: wp.array[float],
+        # outputs
+        y_out: wp.array2d[float],
+        ty_out: wp.array2d[float],
+    ):
+        r0 = wp.tid() * rows
+        a0 = wp.tile_empty(shape=(stacked, k_in), dtype=wp.float16, storage="shared")
+        wp.tile_assign(a0, wp.tile_load(x_in, shape=(rows, k_in), offset=(r0, 0)), offset=(0, 0))
+        wp.tile_assign(a0, wp.tile_load(t_in, shape=(rows, k_in), offset=(r0, 0)), offset=(rows, 0))
+        a1 = wp.tile_empty(shape=(stacked, hidden), dtype=wp.float16, storage="shared")
+        a2 = wp.tile_empty(shape=(stacked, hidden), dtype=wp.float16, storage="shared")
+        for n in range(hidden // chunk):
+            acc = wp.tile_zeros(shape=(stacked, chunk), dtype=float, storage="shared")
+            wp.tile_matmul(a0, wp.tile_load(w0_in, shape=(k_in, chunk), offset=(0, n * chunk), storage="shared"), acc)
+            dual_chunk(acc, b0_in, n * chunk, a1)
+        for n in range(hidden // chunk):
+            acc = wp.tile_zeros(shape=(stacked, chunk), dtype=float, storage="shared")
+            wp.tile_matmul(a1, wp.tile_load(w1_in, shape=(hidden, chunk), offset=(0, n * chunk), storage="shared"), acc)
+            dual_chunk(acc, b1_in, n * chunk, a2)
+        for n in range(k_out // chunk):
+            acc = wp.tile_zeros(shape=(stacked, chunk), dtype=float, storage="shared")
+            wp.tile_matmul(a2, wp.tile_load(w2_in, shape=(hidden, chunk), offset=(0, n * chunk), storage="shared"), acc)
+            bias = wp.tile_broadcast(wp.tile_load(b2_in, shape=(chunk,), offset=(n * chunk,)), shape=(rows, chunk))
+            y = wp.tile_map(_linear, wp.tile_view(acc, offset=(0, 0), shape=(rows, chunk)), bias)
+            wp.tile_store(y_out, y, offset=(r0, n * chunk))
+            wp.tile_store(ty_out, wp.tile_view(acc, offset=(rows, 0), shape=(rows, chunk)), offset=(r0, n * chunk))
+
+    return fused_mlp_dual
+
+
+@wp.func
+def _tanh_adjoint_half(g: float, h: wp.float16) -> wp.float16:
+    hf = float(h)
+    return wp.float16(g * (1.0 - hf * hf))
+
+
+@functools.cache
+def fused_vjp_kernel(k_in: int, hidden: int, k_out: int, rows: int, chunk: int):
+    """The reverse-mode kernel: ``y = net(x)`` and ``g_x = g_y J(x)`` for the same widths. The
+    forward activations stay in shared memory for the adjoint layers, which multiply by the
+    untransposed weights."""
+    if hidden % chunk or k_out % chunk:
+        raise ValueError(f"hidden={hidden} and k_out={k_out} must be multiples of chunk={chunk}")
+
+    @wp.func
+    def forward_chunk(acc: Any, bias_in: wp.array[float], n0: int, a_out: Any):
+        bias = wp.tile_broadcast(wp.tile_load(bias_in, shape=(chunk,), offset=(n0,)), shape=(rows, chunk))
+        wp.tile_assign(a_out, wp.tile_map(_tanh_half, acc, bias), offset=(0, n0))
+
+    @wp.func
+    def adjoint_chunk(acc: Any, a_in: Any, n0: int, g_out: Any):
+        h = wp.tile_view(a_in, offset=(0, n0), shape=(rows, chunk))
+        wp.tile_assign(g_out, wp.tile_map(_tanh_adjoint_half, acc, h), offset=(0, n0))
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def fused_mlp_vjp(
+        x_in: wp.array2d[wp.float16],
+        gy_in: wp.array2d[wp.float16],
+        w0t_in: wp.array2d[wp.float16],
+        b0_in: wp.array[float],
+        w1t_in: wp.array2d[wp.float16],
+        b1_in: wp.array[float],
+        w2t_in: wp.array2d[wp.float16],
+        b2_in: wp.array[float],
+        w1_in: wp.array2d[wp.float16],
+        w2_in: wp.array2d[wp.float16],
+        w0_in: wp.array2d[wp.float16],
+        # outputs
+        y_out: wp.array2d[float],
+        gx_out: wp.array2d[float],
+    ):
+        r0 = wp.tid() * rows
+        a0 = wp.tile_load(x_in, shape=(rows, k_in), offset=(r0, 0), storage="shared")
+        a1 = wp.tile_empty(shape=(rows, hidden), dtype=wp.float16, storage="shared")
+        a2 = wp.tile_empty(shape=(rows, hidden), dtype=wp.float16, storage="shared")
+        g1 = wp.tile_empty(shape=(rows, hidden), dtype=wp.float16, storage="shared")
+        g2 = wp.tile_empty(shape=(rows, hidden), dtype=wp.float16, storage="shared")
+        for n in range(hidden // chunk):
+            acc = wp.tile_zeros(shape=(rows, chunk), dtype=float, storage="shared")
+            wp.tile_matmul(a0, wp.tile_load(w0t_in, shape=(k_in, chunk), offset=(0, n * chunk), storage="shared"), acc)
+            forward_chunk(acc, b0_in, n * chunk, a1)
+        for n in range(hidden // chunk):
+            acc = wp.tile_zeros(shape=(rows, chunk), dtype=float, storage="shared")
+            wp.tile_matmul(
+                a1, wp.tile_load(w1t_in, shape=(hidden, chunk), offset=(0, n * chunk), storage="shared"), acc
+            )
+            forward_chunk(acc, b1_in, n * chunk, a2)
+        for n in range(k_out // chunk):
+            acc = wp.tile_zeros(shape=(rows, chunk), dtype=float, storage="shared")
+            wp.tile_matmul(
+                a2, wp.tile_load(w2t_in, shape=(hidden, chunk), offset=(0, n * chunk), storage="shared"), acc
+            )
+            bias = wp.tile_broadcast(wp.tile_load(b2_in, shape=(chunk,), offset=(n * chunk,)), shape=(rows, chunk))
+            wp.tile_store(y_out, wp.tile_map(_linear, acc, bias), offset=(r0, n * chunk))
+        gy = wp.tile_load(gy_in, shape=(rows, k_out), offset=(r0, 0), storage="shared")
+        for n in range(hidden // chunk):
+            acc = wp.tile_zeros(shape=(rows, chunk), dtype=float, storage="shared")
+            wp.tile_matmul(gy, wp.tile_load(w2_in, shape=(k_out, chunk), offset=(0, n * chunk), storage="shared"), acc)
+            adjoint_chunk(acc, a2, n * chunk, g2)
+        for n in range(hidden // chunk):
+            acc = wp.tile_zeros(shape=(rows, chunk), dtype=float, storage="shared")
+            wp.tile_matmul(g2, wp.tile_load(w1_in, shape=(hidden, chunk), offset=(0, n * chunk), storage="shared"), acc)
+            adjoint_chunk(acc, a1, n * chunk, g1)
+        gx = wp.tile_zeros(shape=(rows, k_in), dtype=float, storage="shared")
+        wp.tile_matmul(g1, wp.tile_load(w0_in, shape=(hidden, k_in), storage="shared"), gx)
+        wp.tile_store(gx_out, gx, offset=(r0, 0))
+
+    return fused_mlp_vjp
+
+
+class FusedMLP:
+    """One ``in -> hidden -> hidden -> out`` tanh MLP (of :func:`~.mlp.mlp_weights_from_torch`)
+    packed for :func:`fused_forward_kernel`: transposed float16 weights, zero-padded widths.
+
+    Args:
+        net: The network; two hidden layers of one width, tanh.
+        shape: Tile sizes.
+    """
+
+    def __init__(self, net: MLPWeights, shape: FusedShape = FusedShape()):
+        if len(net.layers) != 3 or net.dims[1] != net.dims[2] or net.activation != "tanh":
+            raise ValueError(f"FusedMLP takes in -> h -> h -> out tanh networks, got dims {net.dims} "
+                             f"with {net.activation!r}")  # fmt: skip
+        self.net, self.shape = net, shape
+        self.dims = net.dims
+        c = shape.chunk
+        self.k_in = _padded(net.dims[0], 16)
+        self.hidden = _padded(net.dims[1], c)
+        self.k_out = _padded(net.dims[3], c)
+        widths = (self.k_in, self.hidden, self.hidden, self.k_out)
+        device = net.in_mean.device
+        self.weights, untransposed = [], []
+        for i, layer in enumerate(net.layers):
+            wt = np.zeros((widths[i], widths[i + 1]), np.float16)
+            w = layer.weight.numpy()
+            wt[: w.shape[1], : w.shape[0]] = w.T
+            b = np.zeros(widths[i + 1], np.float32)
+            b[: w.shape[0]] = layer.bias.numpy()
+            self.weights += [wp.array(wt, dtype=wp.float16, device=device), wp.array(b, dtype=float, device=device)]
+            untransposed.append(wp.array(np.ascontiguousarray(wt.T), dtype=wp.float16, device=device))
+        # the adjoint layers' operands, in the order the vjp kernel takes them
+        self.adjoint_weights = [untransposed[1], untransposed[2], untransposed[0]]
+        self.kernel = fused_forward_kernel(self.k_in, self.hidden, self.k_out, shape.rows, c)
+        self.dual_kernel = fused_dual_kernel(self.k_in, self.hidden, self.k_out, shape.rows, c)
+        self.vjp_kernel = fused_vjp_kernel(self.k_in, self.hidden, self.k_out, shape.rows, c)
+        self.device = device
+
+    def shared_bytes(self, mode: str = "forward") -> int:
+        """Shared memory of one block of ``mode`` (``"forward"``, ``"dual"`` or ``"vjp"``): the
+        activation (and adjoint) tiles, one product and one weight tile."""
+        rows, c = self.shape.rows * (2 if mode == "dual" else 1), self.shape.chunk
+        tiles = rows * (self.k_in + 2 * self.hidden) * 2 + rows * c * 4 + self.hidden * c * 2 + c * 4
+        if mode == "vjp":
+            tiles += rows * (2 * self.hidden + self.k_out) * 2 + rows * self.k_in * 4
+        return tiles
+
+    def padded_rows(self, points: int) -> int:
+        """Rows of the input and output arrays for ``points`` points (a whole number of blocks)."""
+        return _padded(points, self.shape.rows)
+
+    def inputs(self, x: np.ndarray) -> wp.array2d[wp.float16]:
+        """Standardised inputs ``x`` (P, in) as the kernel's zero-padded float16 array."""
+        x = np.asarray(x)
+        if x.ndim != 2 or x.shape[1] != self.dims[0]:
+            raise ValueError(f"inputs must have shape (P, {self.dims[0]}), got {x.shape}")
+        if not np.isfinite(x).all():
+            raise ValueError("inputs hold NaN or inf")
+        xp = np.zeros((self.padded_rows(len(x)), self.k_in), np.float16)
+        xp[: len(x), : x.shape[1]] = x
+        return wp.array(xp, dtype=wp.float16, device=self.device)
+
+    def output(self, points: int) -> wp.array2d[float]:
+        """An output array for ``points`` points (padded rows and columns)."""
+        return wp.zeros((self.padded_rows(points), self.k_out), dtype=float, device=self.device)
+
+    def _check(self, x, *outputs) -> None:
+        rows = self.shape.rows
+        if x.shape[1] != self.k_in or x.shape[0] % rows or x.dtype != wp.float16:
+            raise ValueError(f"x must be float16 (k*{rows}, {self.k_in}), got {x.dtype.__name__} {x.shape}")
+        for y in outputs:
+            if y.shape != (x.shape[0], self.k_out):
+                raise ValueError(f"y must have shape {(x.shape[0], self.k_out)}, got {y.shape}")
+
+    def forward(self, x: wp.array2d[wp.float16], y: wp.array2d[float]) -> None:
+        """``y = net(x)`` on the padded arrays of :meth:`inputs` and :meth:`output`."""
+        self._check(x, y)
+        wp.launch_tiled(self.kernel, dim=(x.shape[0] // self.shape.rows,), inputs=[x, *self.weights], outputs=[y],
+                        block_dim=self.shape.block_dim, device=self.device)  # fmt: skip
+
+    def dual(self, x: wp.array2d[wp.float16], t: wp.array2d[wp.float16], y: wp.array2d[float],
+             ty: wp.array2d[float]) -> None:  # fmt: skip
+        """``y = net(x)`` and ``ty = J(x) t`` (forward mode) on padded arrays."""
+        self._check(x, y, ty)
+        if t.shape != x.shape or t.dtype != wp.float16:
+            raise ValueError(f"t must be float16 {x.shape}, got {t.dtype.__name__} {t.shape}")
+        wp.launch_tiled(self.dual_kernel, dim=(x.shape[0] // self.shape.rows,), inputs=[x, t, *self.weights],
+                        outputs=[y, ty], block_dim=self.shape.block_dim, device=self.device)  # fmt: skip
+
+    def seeds(self, gy: np.ndarray) -> wp.array2d[wp.float16]:
+        """Output adjoints ``gy`` (P, out) as the kernel's zero-padded float16 array."""
+        gy = np.asarray(gy)
+        if gy.ndim != 2 or gy.shape[1] != self.dims[-1]:
+            raise ValueError(f"seeds must have shape (P, {self.dims[-1]}), got {gy.shape}")
+        out = np.zeros((self.padded_rows(len(gy)), self.k_out), np.float16)
+        out[: len(gy), : gy.shape[1]] = gy
+        return wp.array(out, dtype=wp.float16, device=self.device)
+
+    def vjp(self, x: wp.array2d[wp.float16], gy: wp.array2d[wp.float16], y: wp.array2d[float],
+            gx: wp.array2d[float]) -> None:  # fmt: skip
+        """``y = net(x)`` and ``gx = gy J(x)`` (reverse mode); ``gx`` is (rows, padded inputs)."""
+        self._check(x, y)
+        if gy.shape != (x.shape[0], self.k_out) or gy.dtype != wp.float16:
+            raise ValueError(f"gy must be float16 {(x.shape[0], self.k_out)}, got {gy.dtype.__name__} {gy.shape}")
+        if gx.shape != x.shape or gx.dtype != wp.float32:
+            raise ValueError(f"gx must be float32 {x.shape}, got {gx.dtype.__name__} {gx.shape}")
+        wp.launch_tiled(self.vjp_kernel, dim=(x.shape[0] // self.shape.rows,),
+                        inputs=[x, gy, *self.weights, *self.adjoint_weights], outputs=[y, gx],
+                        block_dim=self.shape.block_dim, device=self.device)  # fmt: skip
+
+
+def vjp_reference(net: MLPWeights, x: np.ndarray, gy: np.ndarray):
+    """The network on ``x`` and the vector-Jacobian product ``gy J(x)`` in float64 NumPy."""
+    hs = [np.asarray(x, np.float64)]
+    for i, layer in enumerate(net.layers):
+        h = hs[-1] @ layer.weight.numpy().astype(np.float64).T + layer.bias.numpy()
+        hs.append(np.tanh(h) if i < len(net.layers) - 1 else h)
+    g = np.asarray(gy, np.float64)
+    for i in range(len(net.layers) - 1, -1, -1):
+        g = g @ net.layers[i].weight.numpy().astype(np.float64)
+        if i > 0:
+            g = g * (1.0 - hs[i] ** 2)
+    return hs[-1], g
+
+
+def dual_reference(net: MLPWeights, x: np.ndarray, t: np.ndarray | None = None):
+    """The network on ``x`` and, with ``t``, its tangent ``J(x) t``, in float64 NumPy (the tests'
+    and the benchmark's reference)."""
+    h = np.asarray(x, np.float64)
+    th = None if t is None else np.asarray(t, np.float64)
+    for i, layer in enumerate(net.layers):
+        w = layer.weight.numpy().astype(np.float64)
+        h = h @ w.T + layer.bias.numpy()
+        th = None if th is None else th @ w.T
+        if i < len(net.layers) - 1:
+            h = np.tanh(h)
+            th = None if th is None else th * (1.0 - h * h)
+    return h, th
+
+
+def forward_reference(net: MLPWeights, x: np.ndarray) -> np.ndarray:
+    """The network on ``x`` in float64 NumPy."""
+    return dual_reference(net, x)[0]
