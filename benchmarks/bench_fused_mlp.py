@@ -176,6 +176,7 @@ def bench_network(name: str, points: int, hidden: int, shapes, rng, device, time
         work = gflop * (1 if pass_ == "forward" else 2)
         rows.append({"network": name, "points": points, "pass": pass_, "variant": variant, "ms": ms,
                      "tflops": work / ms, "check": check})  # fmt: skip
+        print(f"  ({name}, {points} points, {pass_}) {variant}: {ms:.4f} ms {check}", flush=True)  # as it goes
 
     # the layer-by-layer path, inputs in zero-padded rows as the planner writes them
     buf = wp.zeros((2 * points, aligned_width(n_in, wp.float32)), dtype=float, device=device)
