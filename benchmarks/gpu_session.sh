@@ -30,6 +30,7 @@
 #                      $OUT/ev1..3
 #   DIST="1 2"         benchmarks/bench_distributed.py --gpus $DIST (multi-GPU kinds)
 #   PLANNER=1          scripts/bench_planner.py ${PLANNER_ARGS}
+#   FUSED="ARGS"       benchmarks/bench_fused_mlp.py ARGS (the fused MLP passes against the layer path)
 set -u
 cd "$(dirname "$0")/.."
 cmd=${1:-}
@@ -114,6 +115,9 @@ run)
   fi
   if [ -n "${PLANNER:-}" ]; then
     step planner "${B[@]}" scripts/bench_planner.py --out "$OUT/planner" ${PLANNER_ARGS:-}
+  fi
+  if [ -n "${FUSED:-}" ]; then
+    step fused "${B[@]}" benchmarks/bench_fused_mlp.py --out "$OUT/fused" $FUSED
   fi
   tar czf "$OUT/logs.tgz" -C /tmp logs
   echo "total $(( $(date +%s) - T0 )) s"
