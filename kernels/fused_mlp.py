@@ -1,5 +1,6 @@
-"""A two-hidden-layer MLP's forward pass in one launch, its activations kept in shared memory
-(issue 31's fused evaluation, measured by ``benchmarks/bench_fused_mlp.py``).
+"""A two-hidden-layer MLP's forward pass, forward mode and reverse mode, each in one launch, the
+activations kept in shared memory (issue 31's fused evaluation, measured by
+``benchmarks/bench_fused_mlp.py``).
 
 A block takes ``rows`` points. Each layer multiplies the block's activations, a float16 shared
 tile, by ``chunk`` output columns of the transposed weight at a time (``wp.tile_matmul``: cuBLASDx
@@ -30,7 +31,7 @@ def _padded(n: int, multiple: int) -> int:
 
 @dataclasses.dataclass(frozen=True)
 class FusedShape:
-    """Tile sizes of :func:`fused_forward_kernel`; every width is padded to a multiple of ``chunk``
+    """Tile sizes of the fused kernels; every width is padded to a multiple of ``chunk``
     except the input's, padded to 16."""
 
     rows: int = 64
@@ -60,16 +61,41 @@ def _linear(x: float, b: float) -> float:
 
 
 @wp.func
-def _tanh_tangent_half(t: float, h: wp.float16) -> wp.float16:
+def _times_tanh_derivative_half(g: float, h: wp.float16) -> wp.float16:
+    """``g * tanh'`` at the activation ``h = tanh(z)``: a tangent's or an adjoint's chunk."""
     hf = float(h)
-    return wp.float16(t * (1.0 - hf * hf))
+    return wp.float16(g * (1.0 - hf * hf))
+
+
+@functools.cache
+def _chunk_funcs(hidden: int, k_out: int, rows: int, chunk: int):
+    """The epilogues of a chunk's tile product for ``rows`` points, shared by the kernels (the
+    products stay in the kernels' bodies, where cuBLASDx sees their shared tiles' alignment)."""
+    if hidden % chunk or k_out % chunk:
+        raise ValueError(f"hidden={hidden} and k_out={k_out} must be multiples of chunk={chunk}")
+
+    @wp.func
+    def bias_chunk(bias_in: wp.array[float], n0: int):
+        return wp.tile_broadcast(wp.tile_load(bias_in, shape=(chunk,), offset=(n0,)), shape=(rows, chunk))
+
+    @wp.func
+    def forward_chunk(acc: Any, bias_in: wp.array[float], n0: int, a_out: Any):
+        """``tanh(acc + b)`` into columns ``n0..`` of the float16 activations ``a_out``."""
+        wp.tile_assign(a_out, wp.tile_map(_tanh_half, acc, bias_chunk(bias_in, n0)), offset=(0, n0))
+
+    @wp.func
+    def adjoint_chunk(acc: Any, a_in: Any, n0: int, g_out: Any):
+        """``acc * tanh'`` at the activations ``a_in`` into columns ``n0..`` of ``g_out``."""
+        h = wp.tile_view(a_in, offset=(0, n0), shape=(rows, chunk))
+        wp.tile_assign(g_out, wp.tile_map(_times_tanh_derivative_half, acc, h), offset=(0, n0))
+
+    return bias_chunk, forward_chunk, adjoint_chunk
 
 
 @functools.cache
 def fused_forward_kernel(k_in: int, hidden: int, k_out: int, rows: int, chunk: int):
     """The kernel for padded widths ``k_in -> hidden -> hidden -> k_out`` and tanh hidden layers."""
-    if hidden % chunk or k_out % chunk:
-        raise ValueError(f"hidden={hidden} and k_out={k_out} must be multiples of chunk={chunk}")
+    bias_chunk, forward_chunk, _ = _chunk_funcs(hidden, k_out, rows, chunk)
 
     @wp.kernel(enable_backward=False, module="unique")
     def fused_mlp_forward(
@@ -90,18 +116,15 @@ def fused_forward_kernel(k_in: int, hidden: int, k_out: int, rows: int, chunk: i
         for n in range(hidden // chunk):
             acc = wp.tile_zeros(shape=(rows, chunk), dtype=float, storage="shared")
             wp.tile_matmul(a0, wp.tile_load(w0_in, shape=(k_in, chunk), offset=(0, n * chunk), storage="shared"), acc)
-            bias = wp.tile_broadcast(wp.tile_load(b0_in, shape=(chunk,), offset=(n * chunk,)), shape=(rows, chunk))
-            wp.tile_assign(a1, wp.tile_map(_tanh_half, acc, bias), offset=(0, n * chunk))
+            forward_chunk(acc, b0_in, n * chunk, a1)
         for n in range(hidden // chunk):
             acc = wp.tile_zeros(shape=(rows, chunk), dtype=float, storage="shared")
             wp.tile_matmul(a1, wp.tile_load(w1_in, shape=(hidden, chunk), offset=(0, n * chunk), storage="shared"), acc)
-            bias = wp.tile_broadcast(wp.tile_load(b1_in, shape=(chunk,), offset=(n * chunk,)), shape=(rows, chunk))
-            wp.tile_assign(a2, wp.tile_map(_tanh_half, acc, bias), offset=(0, n * chunk))
+            forward_chunk(acc, b1_in, n * chunk, a2)
         for n in range(k_out // chunk):
             acc = wp.tile_zeros(shape=(rows, chunk), dtype=float, storage="shared")
             wp.tile_matmul(a2, wp.tile_load(w2_in, shape=(hidden, chunk), offset=(0, n * chunk), storage="shared"), acc)
-            bias = wp.tile_broadcast(wp.tile_load(b2_in, shape=(chunk,), offset=(n * chunk,)), shape=(rows, chunk))
-            wp.tile_store(y_out, wp.tile_map(_linear, acc, bias), offset=(r0, n * chunk))
+            wp.tile_store(y_out, wp.tile_map(_linear, acc, bias_chunk(b2_in, n * chunk)), offset=(r0, n * chunk))
 
     return fused_mlp_forward
 
@@ -112,18 +135,16 @@ def fused_dual_kernel(k_in: int, hidden: int, k_out: int, rows: int, chunk: int)
 
     The block's points and their tangents are stacked into one (2 rows, width) shared tile, so each
     tile product multiplies both by the weight at once, as the layer path's dual products do."""
-    if hidden % chunk or k_out % chunk:
-        raise ValueError(f"hidden={hidden} and k_out={k_out} must be multiples of chunk={chunk}")
+    bias_chunk, _, _ = _chunk_funcs(hidden, k_out, rows, chunk)
     stacked = 2 * rows
 
     @wp.func
     def dual_chunk(acc: Any, bias_in: wp.array[float], n0: int, a_out: Any):
         """The chunk's activations and tangents from its stacked products, into ``a_out``."""
-        bias = wp.tile_broadcast(wp.tile_load(bias_in, shape=(chunk,), offset=(n0,)), shape=(rows, chunk))
-        h = wp.tile_map(_tanh_half, wp.tile_view(acc, offset=(0, 0), shape=(rows, chunk)), bias)
+        h = wp.tile_map(_tanh_half, wp.tile_view(acc, offset=(0, 0), shape=(rows, chunk)), bias_chunk(bias_in, n0))
         wp.tile_assign(a_out, h, offset=(0, n0))
         h_s = wp.tile_view(a_out, offset=(0, n0), shape=(rows, chunk))
-        t = wp.tile_map(_tanh_tangent_half, wp.tile_view(acc, offset=(rows, 0), shape=(rows, chunk)), h_s)
+        t = wp.tile_map(_times_tanh_derivative_half, wp.tile_view(acc, offset=(rows, 0), shape=(rows, chunk)), h_s)
         wp.tile_assign(a_out, t, offset=(rows, n0))
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -157,18 +178,13 @@ def fused_dual_kernel(k_in: int, hidden: int, k_out: int, rows: int, chunk: int)
         for n in range(k_out // chunk):
             acc = wp.tile_zeros(shape=(stacked, chunk), dtype=float, storage="shared")
             wp.tile_matmul(a2, wp.tile_load(w2_in, shape=(hidden, chunk), offset=(0, n * chunk), storage="shared"), acc)
-            bias = wp.tile_broadcast(wp.tile_load(b2_in, shape=(chunk,), offset=(n * chunk,)), shape=(rows, chunk))
-            y = wp.tile_map(_linear, wp.tile_view(acc, offset=(0, 0), shape=(rows, chunk)), bias)
+            y = wp.tile_map(
+                _linear, wp.tile_view(acc, offset=(0, 0), shape=(rows, chunk)), bias_chunk(b2_in, n * chunk)
+            )
             wp.tile_store(y_out, y, offset=(r0, n * chunk))
             wp.tile_store(ty_out, wp.tile_view(acc, offset=(rows, 0), shape=(rows, chunk)), offset=(r0, n * chunk))
 
     return fused_mlp_dual
-
-
-@wp.func
-def _tanh_adjoint_half(g: float, h: wp.float16) -> wp.float16:
-    hf = float(h)
-    return wp.float16(g * (1.0 - hf * hf))
 
 
 @functools.cache
@@ -176,18 +192,7 @@ def fused_vjp_kernel(k_in: int, hidden: int, k_out: int, rows: int, chunk: int):
     """The reverse-mode kernel: ``y = net(x)`` and ``g_x = g_y J(x)`` for the same widths. The
     forward activations stay in shared memory for the adjoint layers, which multiply by the
     untransposed weights."""
-    if hidden % chunk or k_out % chunk:
-        raise ValueError(f"hidden={hidden} and k_out={k_out} must be multiples of chunk={chunk}")
-
-    @wp.func
-    def forward_chunk(acc: Any, bias_in: wp.array[float], n0: int, a_out: Any):
-        bias = wp.tile_broadcast(wp.tile_load(bias_in, shape=(chunk,), offset=(n0,)), shape=(rows, chunk))
-        wp.tile_assign(a_out, wp.tile_map(_tanh_half, acc, bias), offset=(0, n0))
-
-    @wp.func
-    def adjoint_chunk(acc: Any, a_in: Any, n0: int, g_out: Any):
-        h = wp.tile_view(a_in, offset=(0, n0), shape=(rows, chunk))
-        wp.tile_assign(g_out, wp.tile_map(_tanh_adjoint_half, acc, h), offset=(0, n0))
+    bias_chunk, forward_chunk, adjoint_chunk = _chunk_funcs(hidden, k_out, rows, chunk)
 
     @wp.kernel(enable_backward=False, module="unique")
     def fused_mlp_vjp(
@@ -227,8 +232,7 @@ def fused_vjp_kernel(k_in: int, hidden: int, k_out: int, rows: int, chunk: int):
             wp.tile_matmul(
                 a2, wp.tile_load(w2t_in, shape=(hidden, chunk), offset=(0, n * chunk), storage="shared"), acc
             )
-            bias = wp.tile_broadcast(wp.tile_load(b2_in, shape=(chunk,), offset=(n * chunk,)), shape=(rows, chunk))
-            wp.tile_store(y_out, wp.tile_map(_linear, acc, bias), offset=(r0, n * chunk))
+            wp.tile_store(y_out, wp.tile_map(_linear, acc, bias_chunk(b2_in, n * chunk)), offset=(r0, n * chunk))
         gy = wp.tile_load(gy_in, shape=(rows, k_out), offset=(r0, 0), storage="shared")
         for n in range(hidden // chunk):
             acc = wp.tile_zeros(shape=(rows, chunk), dtype=float, storage="shared")
@@ -258,7 +262,7 @@ class FusedMLP:
         if len(net.layers) != 3 or net.dims[1] != net.dims[2] or net.activation != "tanh":
             raise ValueError(f"FusedMLP takes in -> h -> h -> out tanh networks, got dims {net.dims} "
                              f"with {net.activation!r}")  # fmt: skip
-        self.net, self.shape = net, shape
+        self.shape = shape
         self.dims = net.dims
         c = shape.chunk
         self.k_in = _padded(net.dims[0], 16)
@@ -295,16 +299,20 @@ class FusedMLP:
         """Rows of the input and output arrays for ``points`` points (a whole number of blocks)."""
         return _padded(points, self.shape.rows)
 
+    def _half_rows(self, a: np.ndarray, cols: int, width: int, what: str) -> wp.array2d[wp.float16]:
+        """``a`` (P, cols) as a zero-padded (rows, width) float16 array on the device."""
+        a = np.asarray(a)
+        if a.ndim != 2 or a.shape[1] != cols:
+            raise ValueError(f"{what} must have shape (P, {cols}), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"{what} hold NaN or inf")
+        out = np.zeros((self.padded_rows(len(a)), width), np.float16)
+        out[: len(a), :cols] = a
+        return wp.array(out, dtype=wp.float16, device=self.device)
+
     def inputs(self, x: np.ndarray) -> wp.array2d[wp.float16]:
         """Standardised inputs ``x`` (P, in) as the kernel's zero-padded float16 array."""
-        x = np.asarray(x)
-        if x.ndim != 2 or x.shape[1] != self.dims[0]:
-            raise ValueError(f"inputs must have shape (P, {self.dims[0]}), got {x.shape}")
-        if not np.isfinite(x).all():
-            raise ValueError("inputs hold NaN or inf")
-        xp = np.zeros((self.padded_rows(len(x)), self.k_in), np.float16)
-        xp[: len(x), : x.shape[1]] = x
-        return wp.array(xp, dtype=wp.float16, device=self.device)
+        return self._half_rows(x, self.dims[0], self.k_in, "inputs")
 
     def output(self, points: int) -> wp.array2d[float]:
         """An output array for ``points`` points (padded rows and columns)."""
@@ -335,12 +343,7 @@ class FusedMLP:
 
     def seeds(self, gy: np.ndarray) -> wp.array2d[wp.float16]:
         """Output adjoints ``gy`` (P, out) as the kernel's zero-padded float16 array."""
-        gy = np.asarray(gy)
-        if gy.ndim != 2 or gy.shape[1] != self.dims[-1]:
-            raise ValueError(f"seeds must have shape (P, {self.dims[-1]}), got {gy.shape}")
-        out = np.zeros((self.padded_rows(len(gy)), self.k_out), np.float16)
-        out[: len(gy), : gy.shape[1]] = gy
-        return wp.array(out, dtype=wp.float16, device=self.device)
+        return self._half_rows(gy, self.dims[-1], self.k_out, "seeds")
 
     def vjp(self, x: wp.array2d[wp.float16], gy: wp.array2d[wp.float16], y: wp.array2d[float],
             gx: wp.array2d[float]) -> None:  # fmt: skip
@@ -355,35 +358,39 @@ class FusedMLP:
                         block_dim=self.shape.block_dim, device=self.device)  # fmt: skip
 
 
-def vjp_reference(net: MLPWeights, x: np.ndarray, gy: np.ndarray):
-    """The network on ``x`` and the vector-Jacobian product ``gy J(x)`` in float64 NumPy."""
+def _weights64(net: MLPWeights) -> list[np.ndarray]:
+    return [layer.weight.numpy().astype(np.float64) for layer in net.layers]
+
+
+def _activations(net: MLPWeights, x: np.ndarray) -> list[np.ndarray]:
+    """The input and every layer's output (tanh hidden, linear last) in float64."""
     hs = [np.asarray(x, np.float64)]
-    for i, layer in enumerate(net.layers):
-        h = hs[-1] @ layer.weight.numpy().astype(np.float64).T + layer.bias.numpy()
+    for i, (w, layer) in enumerate(zip(_weights64(net), net.layers, strict=True)):
+        h = hs[-1] @ w.T + layer.bias.numpy()
         hs.append(np.tanh(h) if i < len(net.layers) - 1 else h)
-    g = np.asarray(gy, np.float64)
-    for i in range(len(net.layers) - 1, -1, -1):
-        g = g @ net.layers[i].weight.numpy().astype(np.float64)
-        if i > 0:
-            g = g * (1.0 - hs[i] ** 2)
-    return hs[-1], g
-
-
-def dual_reference(net: MLPWeights, x: np.ndarray, t: np.ndarray | None = None):
-    """The network on ``x`` and, with ``t``, its tangent ``J(x) t``, in float64 NumPy (the tests'
-    and the benchmark's reference)."""
-    h = np.asarray(x, np.float64)
-    th = None if t is None else np.asarray(t, np.float64)
-    for i, layer in enumerate(net.layers):
-        w = layer.weight.numpy().astype(np.float64)
-        h = h @ w.T + layer.bias.numpy()
-        th = None if th is None else th @ w.T
-        if i < len(net.layers) - 1:
-            h = np.tanh(h)
-            th = None if th is None else th * (1.0 - h * h)
-    return h, th
+    return hs
 
 
 def forward_reference(net: MLPWeights, x: np.ndarray) -> np.ndarray:
-    """The network on ``x`` in float64 NumPy."""
-    return dual_reference(net, x)[0]
+    """The network on ``x`` in float64 NumPy (the tests' and the benchmark's reference, as below)."""
+    return _activations(net, x)[-1]
+
+
+def dual_reference(net: MLPWeights, x: np.ndarray, t: np.ndarray):
+    """The network on ``x`` and its tangent ``J(x) t`` in float64 NumPy."""
+    hs, th = _activations(net, x), np.asarray(t, np.float64)
+    for i, w in enumerate(_weights64(net)):
+        th = th @ w.T
+        if i < len(net.layers) - 1:
+            th = th * (1.0 - hs[i + 1] ** 2)
+    return hs[-1], th
+
+
+def vjp_reference(net: MLPWeights, x: np.ndarray, gy: np.ndarray):
+    """The network on ``x`` and the vector-Jacobian product ``gy J(x)`` in float64 NumPy."""
+    hs, g = _activations(net, x), np.asarray(gy, np.float64)
+    for i, w in reversed(list(enumerate(_weights64(net)))):
+        g = g @ w
+        if i > 0:
+            g = g * (1.0 - hs[i] ** 2)
+    return hs[-1], g
