@@ -68,6 +68,25 @@ def parse_args(argv=None):
     return args
 
 
+def open_device(name: str | None, script: str):
+    """The Warp device ``name`` (default: cuda:0 if present, else the CPU); exits naming ``script``
+    and the device when there is none."""
+    name = name or ("cuda:0" if wp.get_cuda_device_count() > 0 else "cpu")
+    try:
+        return wp.get_device(name)
+    except (RuntimeError, ValueError) as exc:
+        raise SystemExit(f"{script}: no device {name!r} ({exc})") from exc
+
+
+def write_table(path: Path, device, rows: list[dict]) -> None:
+    """``rows`` as a CSV file, the device's name first on every line."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["device", *rows[0]])
+        w.writeheader()
+        w.writerows({"device": device.name, **r} for r in rows)
+
+
 def timer(device):
     """``time(fn) -> us``: device events on CUDA, wall time on the CPU."""
 
@@ -163,11 +182,7 @@ def bench_feature_returns(steps: int, trajs: int, width: int, rng, device, timed
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    name = args.device or ("cuda:0" if wp.get_cuda_device_count() > 0 else "cpu")
-    try:
-        device = wp.get_device(name)
-    except (RuntimeError, ValueError) as exc:
-        raise SystemExit(f"bench_eval_kernels: no device {name!r} ({exc})") from exc
+    device = open_device(args.device, "bench_eval_kernels")
     sizes = QUICK_SIZES if args.quick else SIZES
     repeats = 2 if args.quick else args.repeats
     rng = np.random.default_rng(args.seed)
@@ -177,11 +192,7 @@ def main(argv=None) -> int:
         for row in bench_head_torque_layer(steps * trajs, args.points, args.hidden, rng, device, timed, repeats):
             rows.append({"size": label, **row})
         rows.append({"size": label, **bench_feature_returns(steps, trajs, args.hidden, rng, device, timed, repeats)})
-    args.out.mkdir(parents=True, exist_ok=True)
-    with open(args.out / "eval_kernels.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["device", *rows[0]])
-        w.writeheader()
-        w.writerows({"device": device.name, **r} for r in rows)
+    write_table(args.out / "eval_kernels.csv", device, rows)
     print(f"=== evaluation kernels, median us ({device.name}, width {args.hidden}) ===")
     for r in rows:
         what = f"{r['size']:11s} {r['points']:7d} pts  {r['kernel']:28s} {r['variant']:26s}"

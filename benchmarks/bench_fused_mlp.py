@@ -26,7 +26,6 @@ exits 1 if a check fails.
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 from pathlib import Path
 
@@ -34,7 +33,7 @@ import _bootstrap  # noqa: F401  (pepc_warp from a source tree where it is not i
 import numpy as np
 import torch
 import warp as wp
-from bench_eval_kernels import timer
+from bench_eval_kernels import open_device, timer, write_table
 
 from pepc_warp.kernels.dense_cublas import aligned_width, zero_padded_view
 from pepc_warp.kernels.fused_mlp import SHARED_LIMIT, FusedMLP, FusedShape, dual_reference, vjp_reference
@@ -158,7 +157,8 @@ def fits(f: FusedMLP, mode: str, device) -> bool:
 
 
 def bench_network(name: str, points: int, hidden: int, shapes, rng, device, timed, repeats) -> list[dict]:
-    """The rows of the table for network ``name`` over ``points`` points: forward, then forward mode."""
+    """The rows of the table for network ``name`` over ``points`` points: forward, forward mode,
+    then reverse mode."""
     n_in, n_out = NETWORKS[name]
     torch.manual_seed(int(rng.integers(1 << 30)))
     model = MLP(n_in, n_out, (hidden, hidden), "tanh")
@@ -241,15 +241,11 @@ def bench_network(name: str, points: int, hidden: int, shapes, rng, device, time
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    name = args.device or ("cuda:0" if wp.get_cuda_device_count() > 0 else "cpu")
-    try:
-        device = wp.get_device(name)
-    except (RuntimeError, ValueError) as exc:
-        raise SystemExit(f"bench_fused_mlp: no device {name!r} ({exc})") from exc
+    device = open_device(args.device, "bench_fused_mlp")
     sizes = QUICK_SIZES if args.quick else SIZES
     hidden = 32 if args.quick else args.hidden
     repeats = 2 if args.quick else args.repeats
-    shapes = [FusedShape(16, 16, 1 if not device.is_cuda else 64)] if args.quick else args.shapes
+    shapes = [FusedShape(16, 16, 64)] if args.quick else args.shapes
     if not device.is_cuda:  # a CPU block is one thread
         shapes = [FusedShape(s.rows, s.chunk, 1) for s in shapes]
     rng = np.random.default_rng(args.seed)
@@ -260,12 +256,8 @@ def main(argv=None) -> int:
             for net in args.networks:
                 rows += [{"size": label, **r} for r in bench_network(net, points, hidden, shapes, rng, device, timed,
                                                                       repeats)]  # fmt: skip
-    args.out.mkdir(parents=True, exist_ok=True)
-    with open(args.out / "fused_mlp.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["device", *rows[0]])
-        w.writeheader()
-        w.writerows({"device": device.name, **r} for r in rows)
-    print(f"=== MLP forward, median ms ({device.name}, [{hidden}, {hidden}] tanh) ===")
+    write_table(args.out / "fused_mlp.csv", device, rows)
+    print(f"=== MLP passes, median ms ({device.name}, [{hidden}, {hidden}] tanh) ===")
     for r in rows:
         what = f"{r['size']:11s} {r['network']:6s} {r['pass']:7s} {r['variant']:20s}"
         print(f"  {what} {r['ms']:9.4f} ms {r['tflops']:7.2f} TFLOP/s {r['speedup']:6.2f}x  {r['check']}")
