@@ -65,13 +65,10 @@ CHECK_ROWS = 2048
 
 
 def parse_shape(text: str) -> FusedShape:
-    """``RxC/T`` (rows per block, columns per product, threads per block) as a :class:`FusedShape`."""
     try:
-        rc, threads = text.split("/")
-        rows, chunk = rc.split("x")
-        return FusedShape(rows=int(rows), chunk=int(chunk), block_dim=int(threads))
+        return FusedShape.parse(text)
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"shape {text!r} is not RxC/T with valid sizes ({exc})") from exc
+        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 def parse_args(argv=None):
@@ -206,7 +203,7 @@ def bench_network(name: str, points: int, hidden: int, shapes, rng, device, time
     for f in fused:
         xf, yf = f.inputs(x), f.output(points)
         ms = timed(lambda f=f, a=xf, b=yf: f.forward(a, b), repeats) / 1e3
-        row(f"fused {f.shape.rows}x{f.shape.chunk}/{f.shape.block_dim}", ms, rel_err(yf.numpy(), ref))
+        row(f"fused {f.shape}", ms, rel_err(yf.numpy(), ref))
     dual = layers_dual(net, xv, tv, scratch)
     ms = timed(dual, repeats) / 1e3
     y, ty = dual()
@@ -217,7 +214,7 @@ def bench_network(name: str, points: int, hidden: int, shapes, rng, device, time
         xf, tf, yf, tyf = f.inputs(x), f.inputs(t), f.output(points), f.output(points)
         ms = timed(lambda f=f, a=(xf, tf, yf, tyf): f.dual(*a), repeats) / 1e3
         err = max(rel_err(yf.numpy(), ref), rel_err(tyf.numpy(), t_ref))
-        row(f"fused {f.shape.rows}x{f.shape.chunk}/{f.shape.block_dim}", ms, err, "dual")
+        row(f"fused {f.shape}", ms, err, "dual")
     gbuf = wp.zeros((points, aligned_width(n_out, wp.float32)), dtype=float, device=device)
     gv = zero_padded_view(gbuf, points, n_out)
     gv.assign(wp.array(gy, dtype=float, device=device))
@@ -232,7 +229,7 @@ def bench_network(name: str, points: int, hidden: int, shapes, rng, device, time
         gxf = wp.zeros(xf.shape, dtype=float, device=device)
         ms = timed(lambda f=f, a=(xf, gf, yf, gxf): f.vjp(*a), repeats) / 1e3
         err = max(rel_err(yf.numpy(), ref), rel_err(gxf.numpy(), g_ref))
-        row(f"fused {f.shape.rows}x{f.shape.chunk}/{f.shape.block_dim}", ms, err, "vjp")
+        row(f"fused {f.shape}", ms, err, "vjp")
     for r in rows:
         base = next(b for b in rows if b["pass"] == r["pass"])["ms"]
         r["speedup"] = base / r["ms"]
@@ -246,8 +243,7 @@ def main(argv=None) -> int:
     hidden = 32 if args.quick else args.hidden
     repeats = 2 if args.quick else args.repeats
     shapes = [FusedShape(16, 16, 64)] if args.quick else args.shapes
-    if not device.is_cuda:  # a CPU block is one thread
-        shapes = [FusedShape(s.rows, s.chunk, 1) for s in shapes]
+    shapes = [s.on(device) for s in shapes]
     rng = np.random.default_rng(args.seed)
     timed = timer(device)
     rows = []

@@ -6,8 +6,8 @@ A block takes ``rows`` points. Each layer multiplies the block's activations, a 
 tile, by ``chunk`` output columns of the transposed weight at a time (``wp.tile_matmul``: cuBLASDx
 on CUDA, float32 sums), adds the bias, applies the activation and writes the chunk back as float16
 into the next shared tile. Only the inputs and the outputs touch global memory, where the
-layer-by-layer path of :mod:`.mlp` writes and reads every hidden activation. The planner does not
-use it yet.
+layer-by-layer path of :mod:`.mlp` writes and reads every hidden activation. The Lagrangian
+networks run on it with ``LagrangianWorkspace(fused=...)`` (the planners' ``PlannerConfig.fused``).
 """
 
 from __future__ import annotations
@@ -48,6 +48,24 @@ class FusedShape:
                 raise ValueError(f"FusedShape.{name} must be a multiple of 8 >= 8, got {v}")
         if self.block_dim < 1:
             raise ValueError(f"FusedShape.block_dim must be >= 1, got {self.block_dim}")
+
+    @classmethod
+    def parse(cls, text: str) -> FusedShape:
+        """``"RxC/T"`` (rows per block, columns per product, threads per block), e.g. ``"64x64/256"``."""
+        try:
+            rc, threads = text.split("/")
+            rows, chunk = rc.split("x")
+            return cls(rows=int(rows), chunk=int(chunk), block_dim=int(threads))
+        except ValueError as exc:
+            raise ValueError(f"fused tile shape {text!r} is not RxC/T with valid sizes ({exc})") from exc
+
+    def __str__(self) -> str:
+        return f"{self.rows}x{self.chunk}/{self.block_dim}"
+
+    def on(self, device) -> FusedShape:
+        """This shape as launched on ``device``: one thread per block on the CPU, whose tile
+        kernels run a block serially."""
+        return self if wp.get_device(device).is_cuda else dataclasses.replace(self, block_dim=1)
 
 
 @wp.func

@@ -28,6 +28,7 @@ import warp as wp
 from pepc_warp.robots import go1
 
 from . import dense_cublas
+from .fused_mlp import FusedMLP, FusedShape
 from .mlp import (
     MLPWeights,
     Scratch,
@@ -388,6 +389,36 @@ class _Slots:
         return self.pairs.pair(layer % 2, rows, cols, dtype)[1]
 
 
+class FusedBuffers:
+    """The three networks as :class:`~.fused_mlp.FusedMLP` s and the arrays their kernels read
+    and write: float16 inputs, float32 outputs, float16 seeds, all with rows padded to whole
+    blocks and widths to the kernels' (the padding stays zero)."""
+
+    def __init__(self, weights: LagrangianWeights, rows: int, shape: FusedShape, device):
+        shape = shape.on(device)
+        try:
+            self.mass, self.potential, self.force = (FusedMLP(n, shape) for n in (weights.mass, weights.potential,
+                                                                                   weights.force))  # fmt: skip
+        except ValueError as exc:
+            raise ValueError(f"the fused path takes mass, potential and force networks of two equal tanh hidden "
+                             f"layers: {exc}") from exc  # fmt: skip
+        padded = self.mass.padded_rows(rows)
+
+        def z(cols, dtype=float):
+            return wp.zeros((padded, cols), dtype=dtype, device=device)
+
+        self.x_mass, self.t_mass = z(self.mass.k_in, wp.float16), z(self.mass.k_in, wp.float16)
+        self.x_pot, self.x_force = z(self.potential.k_in, wp.float16), z(self.force.k_in, wp.float16)
+        self.o, self.do, self.y_mass = z(self.mass.k_out), z(self.mass.k_out), z(self.mass.k_out)
+        self.seed = z(self.mass.k_out, wp.float16)
+        self.ones, self.y_pot = z(self.potential.k_out, wp.float16), z(self.potential.k_out)
+        self.ones[:, :1].fill_(1.0)
+        self.gk, self.gv, self.h = z(self.mass.k_in), z(self.potential.k_in), z(self.force.k_out)
+
+    def padded_rows(self, rows: int) -> int:
+        return self.mass.padded_rows(rows)
+
+
 class LagrangianWorkspace:
     """Buffers for evaluating the Lagrangian terms on up to ``rows`` points.
 
@@ -398,6 +429,11 @@ class LagrangianWorkspace:
     own scratch and streams, so that :func:`lagrangian_terms` runs the three networks as
     concurrent branches (of the CUDA graph when captured); on the CPU they share one scratch and
     run in turn.
+
+    With ``fused`` (a :class:`~.fused_mlp.FusedShape`) each network is one launch of the fused
+    kernels (:class:`FusedBuffers`, float16 activations in shared memory, float32 sums) whatever
+    the ``precision``; the attributes below are then views of their padded arrays (``seed``
+    float16).
 
     Attributes (shape (rows, ...), float32): ``o``/``do`` mass network output and tangent,
     ``seed`` adjoint seed on the mass outputs (divided by :func:`seed_scale`), ``mdv`` = Mdot qdot,
@@ -414,6 +450,7 @@ class LagrangianWorkspace:
         hidden: int = 0,
         depth: int = 0,
         concurrent: bool = True,
+        fused: FusedShape | None = None,
     ):
         self.rows = int(rows)
         self.weights = weights
@@ -455,6 +492,12 @@ class LagrangianWorkspace:
         """The three networks' input standardisation (:class:`InputStats`)."""
         self._system = None  # (M, rhs) of the block solve, allocated on first use
         self._padded_buffers = {}  # (name, dtype) -> zero buffer with 16-byte rows (see _padded)
+        self.fused = None if fused is None else FusedBuffers(weights, self.rows, fused, device)
+        """The fused path's networks and arrays (:class:`FusedBuffers`), or None."""
+        if self.fused is not None:  # the terms as views of the fused kernels' arrays
+            f, r = self.fused, self.rows
+            self.o, self.do, self.seed = f.o[:r, :n_out], f.do[:r, :n_out], f.seed[:r, :n_out]
+            self.gk, self.gv, self.h = f.gk[:r, :NQ], f.gv[:r, :NQ], f.h[:r, :NQ]
 
     def seed_view(self, rows: int, dtype, padded: bool = False):
         """``seed[:rows]`` as ``dtype`` (float16 unpadded: the first half of the buffer's bytes);
@@ -515,7 +558,11 @@ class LagrangianWorkspace:
 
     def point_inputs(self, rows: int, precision: str):
         """The :meth:`inputs` that :func:`lagrangian_terms` reads for ``rows`` points at this
-        precision (where a caller writes them itself, see ``inputs_ready``)."""
+        precision (where a caller writes them itself, see ``inputs_ready``); on the fused path
+        float16 views of :class:`FusedBuffers`' inputs."""
+        if self.fused is not None:
+            f = self.fused
+            return f.x_mass[:rows, :NQ], f.t_mass[:rows, :NQ], f.x_pot[:rows, :NQ], f.x_force[:rows, : 2 * NQ]
         return self.inputs(rows, hidden_dtype(precision, rows), on_cublas(rows))
 
     def system(self, rows: int):
@@ -562,11 +609,14 @@ def lagrangian_terms(
     :meth:`LagrangianWorkspace.point_inputs` (as :func:`store_inputs` does), so that no launch
     here does. ``hidden_adjoints``: ``dK/dx`` and ``dV/dx`` stay in the hidden dtype (half on the
     float16 cuBLAS path, in zero-padded rows that the last GEMMs write in place; otherwise
-    ``ws.gk``/``ws.gv``). Returns the ``(gk, gv)`` views written."""
+    ``ws.gk``/``ws.gv``). Returns the ``(gk, gv)`` views written. On the fused path
+    (:class:`FusedBuffers`) ``precision`` and ``hidden_adjoints`` do not apply."""
     w = ws.weights
     rows = q.shape[0]
     if rows > ws.rows or q.shape[1] != NQ or qdot.shape != q.shape:
         raise ValueError(f"q, qdot must be (P <= {ws.rows}, {NQ}); got {q.shape}, {qdot.shape}")
+    if ws.fused is not None:
+        return _fused_terms(ws, q, qdot, qddot, inputs_ready)
     hd = hidden_dtype(precision, rows)  # hidden activations, tangents and adjoints
     padded = on_cublas(rows)  # inputs and seeds in zero-padded rows, read by the first GEMMs as they are
     x_mass, t_mass, x_pot, x_force = ws.point_inputs(rows, precision)
@@ -613,24 +663,56 @@ def lagrangian_terms(
             dense_dual(layer, dims, net.activation, h, t, hn, sn, tn, precision=precision, temps=slots.scratch)
             h, t = hn, tn
     seed_h = ws.seed_view(rows, hd, padded)  # the seed in the hidden dtype: the adjoint's first GEMM reads it as is
-    if full:
+    _mass_tangents(ws, o_src, do_src, bias, qdot, qddot, seed_h)
+    _reverse(net, slots, seed_h, gk, precision, hd)
+    _join_branches(ws)
+    return gk, gv
+
+
+def _mass_tangents(ws: LagrangianWorkspace, o, do, bias, qdot, qddot, seed) -> None:
+    """From the mass network's output ``o + bias`` and tangent ``do``: ``ws.mdv`` (and with
+    ``qddot`` and the full mass ``ws.mq``), the adjoint ``seed`` and ``ws.gk_scale``."""
+    rows, dev = qdot.shape[0], qdot.device
+    if ws.weights.mass_kind == "full":
         wv, wdv, y = ws.w[:rows], ws.wd[:rows], ws.y[:rows]
         with_qddot = int(qddot is not None)
         qdd = qdot if qddot is None else qddot  # (an unread stand-in without qddot)
-        wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o_src, do_src, bias, qdot, qdd, with_qddot],
-                  outputs=[wv, wdv, y, seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
+        wp.launch(mass_tangent_w_kernel, dim=(rows, NQ), inputs=[o, do, bias, qdot, qdd, with_qddot],
+                  outputs=[wv, wdv, y, seed, ws.gk_scale[:rows]], device=dev)  # fmt: skip
         # Mdot qdot and M qddot on the force branch (done by now), beside the adjoint, which needs only the seed
-        with StreamBranch(force_stream):
+        with StreamBranch(ws.streams[1] if ws.streams else None):
             wp.launch(mass_tangent_full_kernel, dim=(rows, NQ),
-                      inputs=[o_src, do_src, bias, wv, wdv, y, qdd, with_qddot, w.eps],
-                      outputs=[ws.mdv[:rows], ws.mq[:rows]], device=q.device)  # fmt: skip
+                      inputs=[o, do, bias, wv, wdv, y, qdd, with_qddot, ws.weights.eps],
+                      outputs=[ws.mdv[:rows], ws.mq[:rows]], device=dev)  # fmt: skip
     else:
         wp.launch(mass_tangent_diagonal_kernel, dim=(rows, NQ), inputs=[o, do, qdot],
-                  outputs=[ws.mdv[:rows], seed_h, ws.gk_scale[:rows]], device=q.device)  # fmt: skip
-    _reverse(net, slots, seed_h, gk, precision, hd)
-    for stream in ws.streams:  # join the branches
+                  outputs=[ws.mdv[:rows], seed, ws.gk_scale[:rows]], device=dev)  # fmt: skip
+
+
+def _join_branches(ws: LagrangianWorkspace) -> None:
+    for stream in ws.streams:
         wp.get_stream(ws._device).wait_stream(stream)
-    return gk, gv
+
+
+def _fused_terms(ws: LagrangianWorkspace, q, qdot, qddot, inputs_ready: bool):
+    """:func:`lagrangian_terms` on the fused kernels: the potential's reverse mode and the force
+    network's forward pass on their branches, the mass network's forward mode, the tangent
+    kernels, then its reverse mode from their seed (which recomputes its forward pass)."""
+    f, rows = ws.fused, q.shape[0]
+    p = f.padded_rows(rows)
+    if not inputs_ready:
+        wp.launch(lagrangian_inputs_kernel, dim=(rows, NQ), inputs=[q, qdot, ws.stats],
+                  outputs=list(ws.point_inputs(rows, "float16")), device=q.device)  # fmt: skip
+    pot_stream, force_stream = ws.streams if ws.streams else (None, None)
+    with StreamBranch(pot_stream):
+        f.potential.vjp(f.x_pot[:p], f.ones[:p], f.y_pot[:p], f.gv[:p])
+    with StreamBranch(force_stream):
+        f.force.forward(f.x_force[:p], f.h[:p])
+    f.mass.dual(f.x_mass[:p], f.t_mass[:p], f.o[:p], f.do[:p])
+    _mass_tangents(ws, ws.o[:rows], ws.do[:rows], ws.zero_bias, qdot, qddot, ws.seed[:rows])
+    f.mass.vjp(f.x_mass[:p], f.seed[:p], f.y_mass[:p], f.gk[:p])
+    _join_branches(ws)
+    return ws.gk[:rows], ws.gv[:rows]
 
 
 def _reverse(net: MLPWeights, slots: _Slots, seed, g_x, precision: str, dtype) -> None:

@@ -2,6 +2,7 @@
 
 Methods:
   inverse_warp         InverseDynamicsPlanner (Warp kernels, one CUDA graph per control step)
+  inverse_warp_fused   the same with the Lagrangian networks on the fused kernels (PlannerConfig.fused = --fused)
   inverse_torch        the same algorithm in plain eager PyTorch (autograd for C qdot and G)
   inverse_torch_graph  that PyTorch step replayed from one CUDA graph (GraphedTorchInversePlanner; CUDA)
   inverse_torch_compile  that PyTorch step through torch.compile (not in the default methods: slow to build)
@@ -34,6 +35,7 @@ import numpy as np
 import torch
 import warp as wp
 
+from pepc_warp.kernels.fused_mlp import FusedShape
 from pepc_warp.kernels.mlp import PRECISIONS
 from pepc_warp.planning import (
     ForwardDynamicsPlanner,
@@ -48,8 +50,8 @@ from pepc_warp.planning import reference as ref
 from pepc_warp.robots import go1
 from pepc_warp.warp_logging import quiet_warp
 
-METHODS = ("inverse_warp", "inverse_torch", "inverse_torch_graph", "forward_delan", "forward_lnn_forward",
-           "inverse_torch_compile")  # fmt: skip
+METHODS = ("inverse_warp", "inverse_warp_fused", "inverse_torch", "inverse_torch_graph", "forward_delan",
+           "forward_lnn_forward", "inverse_torch_compile")  # fmt: skip
 DEFAULT_METHODS = METHODS[:-1]
 """What a run times unless ``--methods`` says otherwise (torch.compile rebuilds for every shape)."""
 TORCH_METHODS = ("inverse_torch", "inverse_torch_graph", "inverse_torch_compile")
@@ -169,6 +171,7 @@ def parse_args(argv=None):
     p.add_argument("--max-points", type=int, default=1 << 19, help="H*B*S cap per iteration")
     p.add_argument("--torch-max-robots", type=int, default=64, help="skip the PyTorch baselines above this B")
     p.add_argument("--precision", default=PlannerConfig.precision, choices=PRECISIONS)
+    p.add_argument("--fused", default="64x64/256", help="tile shape RxC/T of inverse_warp_fused (PlannerConfig.fused)")
     p.add_argument("--inverse-mass", default="full", choices=["full", "diagonal"])
     p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
     p.add_argument("--no-graph", action="store_true", help="disable CUDA graph capture")
@@ -181,8 +184,13 @@ def parse_args(argv=None):
             p.error(f"{flag} must be positive, got {values}")
     if args.repeats < 1 or args.warmup < 0 or args.budget_s <= 0 or args.max_points < 1:
         p.error("need --repeats >= 1, --warmup >= 0, --budget-s > 0 and --max-points >= 1")
+    try:
+        FusedShape.parse(args.fused)
+    except ValueError as exc:
+        p.error(str(exc))
     if args.quick:
         args.hidden = [32, 32]
+        args.fused = "16x16/64"
         args.horizons = [h for h in args.horizons if h <= 8] or [4]
         args.robots = [b for b in args.robots if b <= 4] or [1]
         args.repeats, args.warmup, args.budget_s = 3, 1, 0.5
@@ -359,6 +367,8 @@ def main(argv=None) -> int:
                     cfg = capped_config(base, horizon, robots, args.max_points)
                     if method.startswith("forward"):
                         cfg = forward_sampling(cfg)
+                    if method == "inverse_warp_fused":
+                        cfg = dataclasses.replace(cfg, fused=args.fused)
                     try:
                         ms, n, graph = time_control_step(method, cfg, nets[mass], warp_nets[mass], robots, device,
                                                          torch_device, args)  # fmt: skip
@@ -368,8 +378,9 @@ def main(argv=None) -> int:
                             torch.cuda.empty_cache()
                         continue
                     point_bytes = bytes_pt_half if cfg.precision == "float16" else bytes_pt
+                    layered = method.startswith("inverse") and not cfg.fused  # the byte floor of layer-by-layer passes
                     row = latency_row(method, name, cfg, robots, ms, n, flops_pt[mass], peaks,
-                                      point_bytes if hbm and method.startswith("inverse") else None, hbm)  # fmt: skip
+                                      point_bytes if hbm and layered else None, hbm)  # fmt: skip
                     writer.writerow(row)
                     f.flush()
                     results.append(row)
@@ -449,25 +460,26 @@ def summary(results: list[dict], device_name: str) -> None:
         for m in methods:
             cells = [get(m, h, b) for h in hs]
             print("  " + m.ljust(24) + "".join(f"{c['median_ms']:<10.3f}" if c else "-".ljust(10) for c in cells))
-    inv, big = get("inverse_warp", 16, 1), get("inverse_warp", 8, 4096)
     lnn = get("forward_lnn_forward", 16, 1)
     print("targets:")
-    if inv:
-        print(f"  inverse_warp H=16 B=1: {inv['median_ms']:.3f} ms (target <= 1.5 ms); FLOP floor fp32 "
-              f"{inv['floor_fp32_ms']} ms, tf32 {inv['floor_tf32_ms']} ms, fp16 {inv['floor_fp16_ms']} ms; "
-              f"byte floor of the dense passes {inv['floor_hbm_ms']} ms")  # fmt: skip
-    if inv and lnn:
-        print(f"    vs forward_lnn_forward: {lnn['median_ms'] / inv['median_ms']:.1f}x (target >= 4x)")
-    baselines = {"inverse_torch": " (eager; issue 5's target >= 20x)", "inverse_torch_graph": " (CUDA graph)",
-                 "inverse_torch_compile": " (torch.compile)"}  # fmt: skip
-    for method, note in baselines.items():
-        tor = get(method, 16, 1)
-        if inv and tor:
-            print(f"    vs {method}: {tor['median_ms'] / inv['median_ms']:.1f}x{note}")
-    if big:
-        print(f"  inverse_warp H=8 B=4096 (S={big['samples'] + big['policy_samples']}): {big['median_ms']:.3f} ms "
-              f"(target <= 20 ms); floor fp32 {big['floor_fp32_ms']} ms, tf32 {big['floor_tf32_ms']} ms, "
-              f"bytes {big['floor_hbm_ms']} ms")  # fmt: skip
+    for name in ("inverse_warp", "inverse_warp_fused"):
+        inv, big = get(name, 16, 1), get(name, 8, 4096)
+        if inv:
+            print(f"  {name} H=16 B=1: {inv['median_ms']:.3f} ms (target <= 1.5 ms); FLOP floor fp32 "
+                  f"{inv['floor_fp32_ms']} ms, tf32 {inv['floor_tf32_ms']} ms, fp16 {inv['floor_fp16_ms']} ms; "
+                  f"byte floor of the dense passes {inv['floor_hbm_ms']} ms")  # fmt: skip
+        if inv and lnn:
+            print(f"    vs forward_lnn_forward: {lnn['median_ms'] / inv['median_ms']:.1f}x (target >= 4x)")
+        baselines = {"inverse_torch": " (eager; issue 5's target >= 20x)", "inverse_torch_graph": " (CUDA graph)",
+                     "inverse_torch_compile": " (torch.compile)"}  # fmt: skip
+        for method, note in baselines.items():
+            tor = get(method, 16, 1)
+            if inv and tor:
+                print(f"    vs {method}: {tor['median_ms'] / inv['median_ms']:.1f}x{note}")
+        if big:
+            print(f"  {name} H=8 B=4096 (S={big['samples'] + big['policy_samples']}): {big['median_ms']:.3f} ms "
+                  f"(target <= 20 ms); floor fp32 {big['floor_fp32_ms']} ms, tf32 {big['floor_tf32_ms']} ms, "
+                  f"bytes {big['floor_hbm_ms']} ms")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ def quick_run(script, tmp_path_factory):
 
 def test_quick_run_times_every_method_at_every_size(quick_run):
     rows = read(quick_run / "latency.csv")
-    methods = ["inverse_warp", "inverse_torch", "forward_delan", "forward_lnn_forward"]
+    methods = ["inverse_warp", "inverse_warp_fused", "inverse_torch", "forward_delan", "forward_lnn_forward"]
     assert [r["method"] for r in rows] == [m for m in methods for _ in (4, 8)]
     assert [int(r["horizon"]) for r in rows] == [4, 8] * len(methods)
     for r in rows:

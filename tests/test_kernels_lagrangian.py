@@ -10,6 +10,7 @@ import warp as wp
 from lagrangian_cases import DEV, ROWS, TOL, f32, random_setup, random_state, rel_err, rounded
 
 from pepc_warp.kernels.forward_dynamics import forward_step
+from pepc_warp.kernels.fused_mlp import FusedShape
 from pepc_warp.kernels.lagrangian import (
     LagrangianWorkspace,
     inverse_dynamics,
@@ -178,3 +179,68 @@ def test_float16_survives_fast_joints():
     assert rel_err(tau32, tau_ref) < TOL
     assert np.isfinite(tau16).all() and rel_err(tau16, tau_ref) < 1e-2
     assert np.all(scale >= 1.0 + (qd.numpy() ** 2).sum(1) - 1e-3) and np.all(np.log2(scale) % 1 == 0)
+
+
+FUSED = FusedShape(16, 16, 64)
+"""Tile shape of the fused-path tests (the planner tests' too, so that they share kernels)."""
+
+
+@pytest.mark.parametrize("mass_kind", ["full", "diagonal"])
+def test_fused_terms_within_half_precision(mass_kind):
+    """The fused kernels (float16 activations in shared memory) give every term, the inverse
+    dynamics and the forward step within half precision of float64, and differ from float32;
+    the padding of their arrays stays zero."""
+    rows = 37  # a partial last block
+    nets = random_networks(hidden=(16, 16), mass_kind=mass_kind, activation="tanh", seed=12)
+    n64 = nets.to(torch.float64)
+    wn = warp_networks(nets, DEV).dynamics
+    ws = LagrangianWorkspace(wn, rows, DEV, fused=FUSED)
+    ws32 = LagrangianWorkspace(wn, rows, DEV)
+    g = torch.Generator().manual_seed(int(np.random.SeedSequence().entropy % 2**31))
+    q = rounded(0.5 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
+    qd = rounded(torch.randn(rows, 18, generator=g, dtype=torch.float64))
+    qdd = rounded(3.0 * torch.randn(rows, 18, generator=g, dtype=torch.float64))
+    lagrangian_terms(ws, f32(q), f32(qd))
+    lagrangian_terms(ws32, f32(q), f32(qd), precision="float32")
+    for name in ("do", "mdv", "gk", "gv", "h"):
+        a, b = getattr(ws, name).numpy(), getattr(ws32, name).numpy()
+        assert 1e-6 < rel_err(a, b) < 1e-2, name
+    M, c, G, H = ref.dynamics_terms(n64, q, qd)
+    c_w = ws.mdv.numpy() - ws.gk.numpy() * ws.gk_scale.numpy()[:, None] / n64.mass_net.in_std.numpy()
+    assert rel_err(c_w, c.detach()) < 1e-2
+    assert rel_err(ws.gv.numpy() / n64.potential_net.in_std.numpy(), G.detach()) < 1e-2
+    tau = inverse_dynamics(ws, f32(q), f32(qd), f32(qdd)).numpy()
+    tau_ref = ref.inverse_dynamics(n64, q, qd, qdd).detach()
+    assert 1e-6 < rel_err(tau, tau_ref) < 1e-2
+    f = ws.fused
+    assert f.o.shape[0] == 48 and not np.any(f.o.numpy()[:, ws.o.shape[1] :]) and not np.any(f.gk.numpy()[:, 18:])
+    u = rounded(torch.randn(rows, 12, generator=g, dtype=torch.float64))
+    q_out, qd_out = wp.zeros((rows, 18), dtype=float, device=DEV), wp.zeros((rows, 18), dtype=float, device=DEV)
+    forward_step(ws, f32(q), f32(qd), f32(u), nets.dt, q_out, qd_out)
+    q_ref, qd_ref = ref.forward_step(n64, q, qd, u)
+    assert rel_err(q_out.numpy(), q_ref.detach()) < 1e-2
+    assert rel_err(qd_out.numpy(), qd_ref.detach()) < 1e-2
+
+
+def test_fused_reads_the_callers_inputs():
+    """On the fused path ``point_inputs`` are the kernels' float16 inputs, which ``inputs_ready``
+    leaves as the caller wrote them."""
+    nets = random_networks(hidden=(16, 16), mass_kind="full", activation="tanh", seed=3)
+    ws = LagrangianWorkspace(warp_networks(nets, DEV).dynamics, ROWS, DEV, fused=FUSED)
+    q, qd = random_state(8)
+    qdd = rounded(torch.randn(ROWS, 18, dtype=torch.float64))
+    tau_ref = ref.inverse_dynamics(nets.to(torch.float64), q, qd, qdd).detach().numpy()
+    inputs = ws.point_inputs(ROWS, "tf32")
+    assert all(a.dtype == wp.float16 for a in inputs)
+    for a in inputs:
+        a.zero_()
+    assert rel_err(inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), inputs_ready=True).numpy(), tau_ref) > 1e-2
+    wp.launch(lagrangian_inputs_kernel, dim=(ROWS, 18), inputs=[f32(q), f32(qd), ws.stats], outputs=list(inputs),
+              device=DEV)  # fmt: skip
+    assert rel_err(inverse_dynamics(ws, f32(q), f32(qd), f32(qdd), inputs_ready=True).numpy(), tau_ref) < 1e-2
+
+
+def test_fused_refuses_networks_it_cannot_run():
+    nets = random_networks(hidden=(24, 20), mass_kind="full", activation="tanh", seed=0)
+    with pytest.raises(ValueError, match="two equal tanh hidden layers"):
+        LagrangianWorkspace(warp_networks(nets, DEV).dynamics, ROWS, DEV, fused=FUSED)

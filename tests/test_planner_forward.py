@@ -74,6 +74,24 @@ def test_forward_planner_improves_over_iterations():
     assert best[-1] >= best.max() - 0.1 * (best.max() - best[0])
 
 
+def test_forward_planner_on_fused_networks_matches_reference():
+    """The fused kernels' float16 activations leave the rollouts' returns within half precision of
+    float64 and the elites in place."""
+    nets = random_networks(hidden=(16, 16), mass_kind="diagonal", seed=6)
+    planner = ForwardDynamicsPlanner(warp_networks(nets, DEV), dataclasses.replace(CFG, fused="16x16/64"),
+                                     num_robots=2, device=DEV)  # fmt: skip
+    z = states(2, seed=2)
+    planner.plan(z)
+    zt = torch.as_tensor(z, dtype=torch.float64)
+    actions = torch.as_tensor(planner.samples.numpy(), dtype=torch.float64)
+    ret_ref = forward_returns(nets.to(torch.float64), CFG, actions, zt[:, :18], zt[:, 18:]).numpy()
+    ret = planner.returns.numpy()
+    assert 1e-7 < rel_err(ret, ret_ref) < 1e-2
+    k = CFG.elites
+    for a, b in zip(np.argsort(-ret, axis=1)[:, :k], np.argsort(-ret_ref, axis=1)[:, :k], strict=True):
+        assert len(set(a) & set(b)) >= 0.8 * k
+
+
 def test_dreamer_rollout_matches_models_dreamer():
     """Weights from ``pepc_warp.models.dreamer.Dreamer``: the planners' RL rollout is its Algorithm 1."""
     dreamer_mod = pytest.importorskip("pepc_warp.models.dreamer")

@@ -401,6 +401,29 @@ def test_float16_gemms_rank_like_float32(rand_nets):
         assert len(set(a) & set(b)) >= 0.8 * k
 
 
+def test_fused_networks_rank_like_float32(rand_nets):
+    """On the fused kernels (float16 activations in shared memory) the returns move by far less
+    than their spread and the elites stay; a bad tile shape is refused."""
+    _, wn = rand_nets
+    z = states(2, seed=5)
+    exact = InverseDynamicsPlanner(wn, SMALL, num_robots=2, device=DEV)
+    fused = InverseDynamicsPlanner(wn, dataclasses.replace(SMALL, fused="16x16/64"), num_robots=2, device=DEV)
+    assert fused._ws.fused is not None and exact._ws.fused is None
+    exact.plan(z)
+    fused.plan(z)
+    wp.copy(fused.samples, exact.samples)
+    exact._evaluate()
+    fused._evaluate()
+    r32, r16 = exact.returns.numpy(), fused.returns.numpy()
+    assert 0.0 < np.abs(r16 - r32).max() < 1e-2 * r32.std()
+    k = SMALL.elites
+    for a, b in zip(np.argsort(-r32, axis=1)[:, :k], np.argsort(-r16, axis=1)[:, :k], strict=True):
+        assert len(set(a) & set(b)) >= 0.8 * k
+    for bad in ("64x64", "12x64/256", "64x64/0"):
+        with pytest.raises(ValueError, match="fused tile shape|FusedShape"):
+            PlannerConfig(fused=bad)
+
+
 def test_dense_pass_byte_count_by_hand():
     """The byte floor's model on small nets, counted pass by pass: float32 (4 B everywhere) and
     float16 storage (2 B hidden and network inputs, float32 unit seed and outputs converted)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from pepc_warp.kernels.fused_mlp import FusedShape
 from pepc_warp.kernels.mlp import PRECISIONS
 from pepc_warp.kernels.returns import PENALTIES, TrackingWeights
 from pepc_warp.robots import go1
@@ -94,6 +95,12 @@ class PlannerConfig:
     operands, products and hidden activations, float32 sums). TF32 is the default: float16 is
     faster but overflows half's range on states far outside the data, where those trajectories are
     discarded (measured: docs/planner_results.md). Small batches run float32 whatever this says."""
+    fused: str = ""
+    """The Lagrangian networks' passes on the fused kernels (:mod:`pepc_warp.kernels.fused_mlp`:
+    one launch per network and pass, float16 activations kept in shared memory, float32 sums, for
+    networks of two equal tanh hidden layers) with this tile shape ``"RxC/T"`` (rows per block,
+    columns per tile product, threads per block; e.g. ``"64x64/256"``); ``""`` runs them layer by
+    layer in :attr:`precision`."""
     dreamer_step: str = "auto"
     """How the Dreamer rollout advances: ``"grid"`` (the whole rollout of up to
     :data:`~pepc_warp.kernels.dreamer_grid.MAX_ROBOTS` robots in one launch, float32;
@@ -127,6 +134,8 @@ class PlannerConfig:
             raise ValueError(f"command must be one of {COMMANDS}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}")
+        if self.fused:
+            FusedShape.parse(self.fused)
         if self.dreamer_step not in DREAMER_STEPS:
             raise ValueError(f"dreamer_step must be one of {DREAMER_STEPS}")
         if self.first_action not in FIRST_ACTIONS:
@@ -164,6 +173,10 @@ class PlannerConfig:
         if not self.tracks:
             return None
         return TrackingWeights(self.tracking_lin_weight, self.tracking_ang_weight, self.tracking_sigma)
+
+    def fused_shape(self) -> FusedShape | None:
+        """:attr:`fused` as a :class:`~pepc_warp.kernels.fused_mlp.FusedShape`, or None."""
+        return FusedShape.parse(self.fused) if self.fused else None
 
     @property
     def total_samples(self) -> int:

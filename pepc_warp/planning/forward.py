@@ -42,7 +42,7 @@ class ForwardDynamicsPlanner(PlannerBase):
         nets = self.nets
         depth = max(len(n.layers) for n in (nets.reward, nets.value)) - 1
         self._ws = LagrangianWorkspace(nets.dynamics, bs, dev, hidden=nets.max_hidden, depth=depth,
-                                      concurrent=self.config.concurrent)  # fmt: skip
+                                      concurrent=self.config.concurrent, fused=self.config.fused_shape())  # fmt: skip
         self.return_terms = returns.ReturnTerms(horizon=h, gamma=self.config.gamma, tracking=self.config.tracking())
         """The return's terms: the discounted rewards and value, and the tracking reward where
         ``config.tracks``. The forward model applies no root force (its root norms are zero) and

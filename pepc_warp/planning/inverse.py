@@ -47,7 +47,7 @@ class InverseDynamicsPlanner(PlannerBase):
                 raise ValueError(f"the {name} network must have a hidden layer and one output, got dims {net.dims}")
         depth = max(len(n.layers) for n in (nets.reward, nets.value)) - 1
         self._ws = LagrangianWorkspace(nets.dynamics, rows, dev, hidden=nets.max_hidden, depth=depth,
-                                      concurrent=cfg.concurrent)  # fmt: skip
+                                      concurrent=cfg.concurrent, fused=cfg.fused_shape())  # fmt: skip
         self.return_terms = returns.ReturnTerms(
             horizon=cfg.horizon,
             gamma=cfg.gamma,
