@@ -36,7 +36,7 @@ import warp as wp
 from bench_eval_kernels import open_device, timer, write_table
 
 from pepc_warp.kernels.dense_cublas import aligned_width, zero_padded_view
-from pepc_warp.kernels.fused_mlp import SHARED_LIMIT, FusedMLP, FusedShape, dual_reference, vjp_reference
+from pepc_warp.kernels.fused_mlp import FusedMLP, FusedShape, dual_reference, vjp_reference
 from pepc_warp.kernels.mlp import (
     Scratch,
     dense_dual,
@@ -76,7 +76,7 @@ def parse_args(argv=None):
     p.add_argument("--out", required=True, type=Path, help="folder for fused_mlp.csv")
     p.add_argument("--networks", nargs="+", default=list(NETWORKS), choices=list(NETWORKS))
     p.add_argument("--shapes", nargs="+", type=parse_shape, default=[parse_shape(s) for s in
-                   ("32x64/128", "64x64/128", "64x64/256", "128x64/256")], help="fused tile shapes RxC/T")  # fmt: skip
+                   ("16x32/128", "32x32/128", "16x64/128", "32x64/128")], help="fused tile shapes RxC/T")  # fmt: skip
     p.add_argument("--hidden", type=int, default=256)
     p.add_argument("--repeats", type=int, default=30)
     p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present, else cpu)")
@@ -145,9 +145,9 @@ def layers_vjp(net, x, gy, scratch: Scratch):
     return run
 
 
-def fits(f: FusedMLP, mode: str, device) -> bool:
-    """Whether a block of ``f`` in ``mode`` fits the shared memory of a CUDA block (else skipped)."""
-    if device.is_cuda and f.shared_bytes(mode) > SHARED_LIMIT:
+def fits(f: FusedMLP, mode: str) -> bool:
+    """Whether a block of ``f`` in ``mode`` fits its device's shared memory (else skipped)."""
+    if not f.fits(mode):
         print(f"  skipped: {mode} {f.shape} needs {f.shared_bytes(mode) // 1024} KiB of shared memory")
         return False
     return True
@@ -201,6 +201,8 @@ def bench_network(name: str, points: int, hidden: int, shapes, rng, device, time
             row("torch float16", timed(torch_forward, repeats) / 1e3)
     fused = [FusedMLP(net, shape) for shape in shapes]
     for f in fused:
+        if not fits(f, "forward"):
+            continue
         xf, yf = f.inputs(x), f.output(points)
         ms = timed(lambda f=f, a=xf, b=yf: f.forward(a, b), repeats) / 1e3
         row(f"fused {f.shape}", ms, rel_err(yf.numpy(), ref))
@@ -209,7 +211,7 @@ def bench_network(name: str, points: int, hidden: int, shapes, rng, device, time
     y, ty = dual()
     row("layers float16", ms, max(rel_err(y.numpy(), ref), rel_err(ty.numpy(), t_ref)), "dual")
     for f in fused:
-        if not fits(f, "dual", device):
+        if not fits(f, "dual"):
             continue
         xf, tf, yf, tyf = f.inputs(x), f.inputs(t), f.output(points), f.output(points)
         ms = timed(lambda f=f, a=(xf, tf, yf, tyf): f.dual(*a), repeats) / 1e3
@@ -223,7 +225,7 @@ def bench_network(name: str, points: int, hidden: int, shapes, rng, device, time
     y, gx = vjp()
     row("layers float16", ms, max(rel_err(y.numpy(), ref), rel_err(gx.numpy(), g_ref)), "vjp")
     for f in fused:
-        if not fits(f, "vjp", device):
+        if not fits(f, "vjp"):
             continue
         xf, gf, yf = f.inputs(x), f.seeds(gy), f.output(points)
         gxf = wp.zeros(xf.shape, dtype=float, device=device)

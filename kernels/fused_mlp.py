@@ -23,6 +23,27 @@ from .mlp import MLPWeights
 
 SHARED_LIMIT = 227 * 1024
 """Shared memory a block may take on sm_90 (H100, H200) [bytes]."""
+CPU_SHARED_LIMIT = 256 * 1024
+"""The arena of a CPU tile block (Warp's ``WP_MAX_CPU_SHARED``) [bytes]; beyond it the kernel aborts."""
+MODES = ("forward", "dual", "vjp")
+
+
+def required_shared(kernel, block_dim: int) -> int:
+    """Shared memory one block of ``kernel`` takes [bytes], as Warp's code generator counts it
+    (every tile expression gets its own storage, live or not; the same count for CUDA and the CPU
+    arena). Runs the Python code generation only, no compiler."""
+    from warp._src import context  # Warp exposes this count only through its module builder
+
+    module = kernel.module
+    options = module.resolve_options(wp.config, block_dim=block_dim) | {"output_arch": None, "block_dim": block_dim}
+    context.ModuleBuilder(module, options, target="cpu")
+    return int(kernel.adj.get_total_required_shared())
+
+
+def shared_limit(device) -> int:
+    """The shared memory a tile block may take on ``device`` [bytes]."""
+    device = wp.get_device(device)
+    return device.max_shared_memory_per_block if device.is_cuda else CPU_SHARED_LIMIT
 
 
 def _padded(n: int, multiple: int) -> int:
@@ -303,15 +324,32 @@ class FusedMLP:
         self.dual_kernel = fused_dual_kernel(self.k_in, self.hidden, self.k_out, shape.rows, c)
         self.vjp_kernel = fused_vjp_kernel(self.k_in, self.hidden, self.k_out, shape.rows, c)
         self.device = device
+        self._shared = {}  # mode -> bytes (shared_bytes)
 
     def shared_bytes(self, mode: str = "forward") -> int:
-        """Shared memory of one block of ``mode`` (``"forward"``, ``"dual"`` or ``"vjp"``): the
-        activation (and adjoint) tiles, one product and one weight tile."""
-        rows, c = self.shape.rows * (2 if mode == "dual" else 1), self.shape.chunk
-        tiles = rows * (self.k_in + 2 * self.hidden) * 2 + rows * c * 4 + self.hidden * c * 2 + c * 4
-        if mode == "vjp":
-            tiles += rows * (2 * self.hidden + self.k_out) * 2 + rows * self.k_in * 4
-        return tiles
+        """Shared memory of one block of ``mode`` (``"forward"``, ``"dual"`` or ``"vjp"``) [bytes]
+        (:func:`required_shared`)."""
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if mode not in self._shared:
+            kernel = {"forward": self.kernel, "dual": self.dual_kernel, "vjp": self.vjp_kernel}[mode]
+            self._shared[mode] = required_shared(kernel, self.shape.block_dim)
+        return self._shared[mode]
+
+    def fits(self, mode: str) -> bool:
+        """Whether a block of ``mode`` fits the shared memory of this network's device."""
+        return self.shared_bytes(mode) <= shared_limit(self.device)
+
+    def check_fits(self, *modes: str) -> None:
+        """Raise a ValueError naming the shape unless every one of ``modes`` fits (:meth:`fits`);
+        a CPU block over its arena would abort the process, a CUDA one fail to launch."""
+        for mode in modes:
+            if not self.fits(mode):
+                raise ValueError(
+                    f"fused tile shape {self.shape} for {self.dims} takes {self.shared_bytes(mode)} bytes of shared "
+                    f"memory in {mode} mode, over {shared_limit(self.device)} on {self.device}: use fewer rows or "
+                    f"columns per block (e.g. 32x32/128)"
+                )
 
     def padded_rows(self, points: int) -> int:
         """Rows of the input and output arrays for ``points`` points (a whole number of blocks)."""
@@ -347,6 +385,7 @@ class FusedMLP:
     def forward(self, x: wp.array2d[wp.float16], y: wp.array2d[float]) -> None:
         """``y = net(x)`` on the padded arrays of :meth:`inputs` and :meth:`output`."""
         self._check(x, y)
+        self.check_fits("forward")
         wp.launch_tiled(self.kernel, dim=(x.shape[0] // self.shape.rows,), inputs=[x, *self.weights], outputs=[y],
                         block_dim=self.shape.block_dim, device=self.device)  # fmt: skip
 
@@ -354,6 +393,7 @@ class FusedMLP:
              ty: wp.array2d[float]) -> None:  # fmt: skip
         """``y = net(x)`` and ``ty = J(x) t`` (forward mode) on padded arrays."""
         self._check(x, y, ty)
+        self.check_fits("dual")
         if t.shape != x.shape or t.dtype != wp.float16:
             raise ValueError(f"t must be float16 {x.shape}, got {t.dtype.__name__} {t.shape}")
         wp.launch_tiled(self.dual_kernel, dim=(x.shape[0] // self.shape.rows,), inputs=[x, t, *self.weights],
@@ -367,6 +407,7 @@ class FusedMLP:
             gx: wp.array2d[float]) -> None:  # fmt: skip
         """``y = net(x)`` and ``gx = gy J(x)`` (reverse mode); ``gx`` is (rows, padded inputs)."""
         self._check(x, y)
+        self.check_fits("vjp")
         if gy.shape != (x.shape[0], self.k_out) or gy.dtype != wp.float16:
             raise ValueError(f"gy must be float16 {(x.shape[0], self.k_out)}, got {gy.dtype.__name__} {gy.shape}")
         if gx.shape != x.shape or gx.dtype != wp.float32:

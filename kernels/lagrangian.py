@@ -402,6 +402,9 @@ class FusedBuffers:
         except ValueError as exc:
             raise ValueError(f"the fused path takes mass, potential and force networks of two equal tanh hidden "
                              f"layers: {exc}") from exc  # fmt: skip
+        self.mass.check_fits("dual", "vjp")
+        self.potential.check_fits("vjp")
+        self.force.check_fits("forward")
         padded = self.mass.padded_rows(rows)
 
         def z(cols, dtype=float):

@@ -171,7 +171,7 @@ def parse_args(argv=None):
     p.add_argument("--max-points", type=int, default=1 << 19, help="H*B*S cap per iteration")
     p.add_argument("--torch-max-robots", type=int, default=64, help="skip the PyTorch baselines above this B")
     p.add_argument("--precision", default=PlannerConfig.precision, choices=PRECISIONS)
-    p.add_argument("--fused", default="64x64/256", help="tile shape RxC/T of inverse_warp_fused (PlannerConfig.fused)")
+    p.add_argument("--fused", default="32x32/128", help="tile shape RxC/T of inverse_warp_fused (PlannerConfig.fused)")
     p.add_argument("--inverse-mass", default="full", choices=["full", "diagonal"])
     p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
     p.add_argument("--no-graph", action="store_true", help="disable CUDA graph capture")

@@ -96,3 +96,22 @@ def test_benchmark_runs_and_checks(tmp_path):
     assert all(float(r["ms"]) > 0 and "rel err" in r["check"] and "MISMATCH" not in r["check"] for r in table)
     with pytest.raises(SystemExit):
         script.parse_args(["--out", "x", "--shapes", "12x64/128"])
+
+
+def test_shared_memory_is_warps_count_and_a_block_over_it_is_refused():
+    """The count grows with the tile sizes; on the CPU a block over the 256 KiB arena (which would
+    abort the process) is refused by name before the launch, and one under it runs."""
+    from pepc_warp.kernels.fused_mlp import CPU_SHARED_LIMIT
+
+    net = _net(18, 171, 256, 2)
+    small, big = FusedMLP(net, FusedShape(16, 32, 1)), FusedMLP(net, FusedShape(64, 64, 1))
+    for mode in ("forward", "dual", "vjp"):
+        assert 0 < small.shared_bytes(mode) < big.shared_bytes(mode)
+    assert small.shared_bytes("forward") < small.shared_bytes("dual") < small.shared_bytes("vjp")
+    assert big.shared_bytes("vjp") > CPU_SHARED_LIMIT and not big.fits("vjp")
+    x = big.inputs(np.zeros((5, 18), np.float32))
+    with pytest.raises(ValueError, match=r"64x64/1 .* vjp mode, over 262144"):
+        big.vjp(x, big.seeds(np.zeros((5, 171), np.float32)), big.output(5), wp.zeros(x.shape, dtype=float))
+    with pytest.raises(ValueError, match="mode must be one of"):
+        small.shared_bytes("backward")
+    assert small.fits("vjp")

@@ -244,3 +244,6 @@ def test_fused_refuses_networks_it_cannot_run():
     nets = random_networks(hidden=(24, 20), mass_kind="full", activation="tanh", seed=0)
     with pytest.raises(ValueError, match="two equal tanh hidden layers"):
         LagrangianWorkspace(warp_networks(nets, DEV).dynamics, ROWS, DEV, fused=FUSED)
+    wide = random_networks(hidden=(256, 256), mass_kind="full", activation="tanh", seed=0)
+    with pytest.raises(ValueError, match=r"fused tile shape 64x64/1 .* dual mode"):  # over the CPU's tile arena
+        LagrangianWorkspace(warp_networks(wide, DEV).dynamics, ROWS, DEV, fused=FusedShape(64, 64, 256))

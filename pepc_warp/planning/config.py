@@ -99,7 +99,8 @@ class PlannerConfig:
     """The Lagrangian networks' passes on the fused kernels (:mod:`pepc_warp.kernels.fused_mlp`:
     one launch per network and pass, float16 activations kept in shared memory, float32 sums, for
     networks of two equal tanh hidden layers) with this tile shape ``"RxC/T"`` (rows per block,
-    columns per tile product, threads per block; e.g. ``"64x64/256"``); ``""`` runs them layer by
+    columns per tile product, threads per block; e.g. ``"32x32/128"``, which fits the shared memory of
+    sm_90 and of a CPU block at [256, 256]); ``""`` runs them layer by
     layer in :attr:`precision`."""
     dreamer_step: str = "auto"
     """How the Dreamer rollout advances: ``"grid"`` (the whole rollout of up to
