@@ -233,6 +233,8 @@ def read_results(path: Path) -> list[dict]:
 LATENCY_FIELDS = [
     "method",
     "device",
+    "precision",
+    "fused",
     "horizon",
     "robots",
     "samples",
@@ -304,6 +306,8 @@ def latency_row(method, device_name, cfg, robots, ms, repeats, flops_per_point, 
     row = {
         "method": method,
         "device": device_name,
+        "precision": cfg.precision,
+        "fused": cfg.fused,
         "horizon": cfg.horizon,
         "robots": robots,
         "samples": cfg.samples,

@@ -100,8 +100,9 @@ class PlannerConfig:
     one launch per network and pass, float16 activations kept in shared memory, float32 sums, for
     networks of two equal tanh hidden layers) with this tile shape ``"RxC/T"`` (rows per block,
     columns per tile product, threads per block; e.g. ``"32x32/128"``, which fits the shared memory of
-    sm_90 and of a CPU block at [256, 256]); ``""`` runs them layer by
-    layer in :attr:`precision`."""
+    sm_90 and of a CPU block at [256, 256]); ``""`` (the default) runs them layer by
+    layer in :attr:`precision`, which was faster at every measured size (measured:
+    docs/planner_results.md)."""
     dreamer_step: str = "auto"
     """How the Dreamer rollout advances: ``"grid"`` (the whole rollout of up to
     :data:`~pepc_warp.kernels.dreamer_grid.MAX_ROBOTS` robots in one launch, float32;
