@@ -21,8 +21,6 @@ import warp as wp
 
 from .mlp import MLPWeights
 
-SHARED_LIMIT = 227 * 1024
-"""Shared memory a block may take on sm_90 (H100, H200) [bytes]."""
 CPU_SHARED_LIMIT = 256 * 1024
 """The arena of a CPU tile block (Warp's ``WP_MAX_CPU_SHARED``) [bytes]; beyond it the kernel aborts."""
 MODES = ("forward", "dual", "vjp")

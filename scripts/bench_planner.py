@@ -465,6 +465,8 @@ def summary(results: list[dict], device_name: str) -> None:
             cells = [get(m, h, b) for h in hs]
             print("  " + m.ljust(24) + "".join(f"{c['median_ms']:<10.3f}" if c else "-".ljust(10) for c in cells))
     lnn = get("forward_lnn_forward", 16, 1)
+    baselines = {"inverse_torch": " (eager; issue 5's target >= 20x)", "inverse_torch_graph": " (CUDA graph)",
+                 "inverse_torch_compile": " (torch.compile)"}  # fmt: skip
     print("targets:")
     for name in ("inverse_warp", "inverse_warp_fused"):
         inv, big = get(name, 16, 1), get(name, 8, 4096)
@@ -474,8 +476,6 @@ def summary(results: list[dict], device_name: str) -> None:
                   f"byte floor of the dense passes {inv['floor_hbm_ms']} ms")  # fmt: skip
         if inv and lnn:
             print(f"    vs forward_lnn_forward: {lnn['median_ms'] / inv['median_ms']:.1f}x (target >= 4x)")
-        baselines = {"inverse_torch": " (eager; issue 5's target >= 20x)", "inverse_torch_graph": " (CUDA graph)",
-                     "inverse_torch_compile": " (torch.compile)"}  # fmt: skip
         for method, note in baselines.items():
             tor = get(method, 16, 1)
             if inv and tor:

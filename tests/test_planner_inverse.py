@@ -382,43 +382,35 @@ def test_config_validation():
         )
 
 
-def test_float16_gemms_rank_like_float32(rand_nets):
-    """Half-precision GEMM operands change the returns by far less than their spread, so the
-    same trajectories become elites."""
-    _, wn = rand_nets
-    z = states(2, seed=4)
+def assert_ranks_like_float32(wn, cfg: PlannerConfig, seed: int):
+    """The planner at ``cfg``, on the samples of the planner at ``SMALL``, changes the returns by
+    far less than their spread, so the same trajectories become elites; returns both planners."""
+    z = states(2, seed=seed)
     exact = InverseDynamicsPlanner(wn, SMALL, num_robots=2, device=DEV)
-    half = InverseDynamicsPlanner(wn, dataclasses.replace(SMALL, precision="float16"), num_robots=2, device=DEV)
+    other = InverseDynamicsPlanner(wn, cfg, num_robots=2, device=DEV)
     exact.plan(z)
-    half.plan(z)
-    wp.copy(half.samples, exact.samples)
+    other.plan(z)
+    wp.copy(other.samples, exact.samples)
     exact._evaluate()
-    half._evaluate()
-    r32, r16 = exact.returns.numpy(), half.returns.numpy()
+    other._evaluate()
+    r32, r16 = exact.returns.numpy(), other.returns.numpy()
     assert 0.0 < np.abs(r16 - r32).max() < 1e-2 * r32.std()
     k = SMALL.elites
     for a, b in zip(np.argsort(-r32, axis=1)[:, :k], np.argsort(-r16, axis=1)[:, :k], strict=True):
         assert len(set(a) & set(b)) >= 0.8 * k
+    return exact, other
+
+
+def test_float16_gemms_rank_like_float32(rand_nets):
+    """Half-precision GEMM operands rank the samples as float32 does."""
+    assert_ranks_like_float32(rand_nets[1], dataclasses.replace(SMALL, precision="float16"), seed=4)
 
 
 def test_fused_networks_rank_like_float32(rand_nets):
-    """On the fused kernels (float16 activations in shared memory) the returns move by far less
-    than their spread and the elites stay; a bad tile shape is refused."""
-    _, wn = rand_nets
-    z = states(2, seed=5)
-    exact = InverseDynamicsPlanner(wn, SMALL, num_robots=2, device=DEV)
-    fused = InverseDynamicsPlanner(wn, dataclasses.replace(SMALL, fused="16x16/64"), num_robots=2, device=DEV)
+    """On the fused kernels (float16 activations in shared memory) the samples rank as in float32;
+    a bad tile shape is refused."""
+    exact, fused = assert_ranks_like_float32(rand_nets[1], dataclasses.replace(SMALL, fused="16x16/64"), seed=5)
     assert fused._ws.fused is not None and exact._ws.fused is None
-    exact.plan(z)
-    fused.plan(z)
-    wp.copy(fused.samples, exact.samples)
-    exact._evaluate()
-    fused._evaluate()
-    r32, r16 = exact.returns.numpy(), fused.returns.numpy()
-    assert 0.0 < np.abs(r16 - r32).max() < 1e-2 * r32.std()
-    k = SMALL.elites
-    for a, b in zip(np.argsort(-r32, axis=1)[:, :k], np.argsort(-r16, axis=1)[:, :k], strict=True):
-        assert len(set(a) & set(b)) >= 0.8 * k
     for bad in ("64x64", "12x64/256", "64x64/0"):
         with pytest.raises(ValueError, match="fused tile shape|FusedShape"):
             PlannerConfig(fused=bad)
