@@ -4,6 +4,7 @@ Decision variables are trajectories of ``D`` values over ``H`` steps (joint-spac
 D = 18, for the inverse planner; actions ``a_{0:H-1}``, D = 12, for the forward planner).
 Shapes: mean/std ``(B, H, D)``; samples ``(B, S, H, D)`` with ``S = M + M_pi``: the first ``M``
 around the current mean, the last ``M_pi`` around the Dreamer (RL) rollout; returns ``(B, S)``.
+The noise is white along the horizon, or integrated once or twice over it (:data:`INTEGRATIONS`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,13 @@ import warp as wp
 
 DISCARDED = -1.0e30
 """Return given to trajectories that are discarded (root force over the limit)."""
+
+INTEGRATIONS = (0, 1, 2)
+"""How often the white noise of a sample is summed along the horizon before it is scaled by sigma:
+0 white (the paper), 1 a random walk (white in the first difference), 2 white in the second
+difference (for joint-space samples, in acceleration); each normalised to unit variance per step,
+so that sigma stays the per-step std that the refit estimates. The reference is
+:func:`pepc_warp.planning.reference.integrated_noise`."""
 
 
 @wp.struct
@@ -31,22 +39,44 @@ class GaussianDraw:
     include_mean: int
     """With it the first sample of each group is its mean itself."""
     seed_offset: int
+    integrations: int
+    """:data:`INTEGRATIONS` of the noise along the horizon."""
+
+
+@wp.func
+def _white(g: GaussianDraw, b: int, s: int, k: int, d: int) -> float:
+    """The standard normal draw of value ``(b, s, k, d)``: one counter-based draw per value."""
+    counter = ((b * g.n_samples + s) * g.mu.shape[1] + k) * g.mu.shape[2] + d
+    return wp.randn(wp.rand_init(g.seed[0] + g.seed_offset, counter))
+
+
+@wp.func
+def _unit_noise(g: GaussianDraw, b: int, s: int, k: int, d: int) -> float:
+    """Unit-variance noise of step ``k``: the white draw, or ``sum_j c_kj w_j / sqrt(sum_j c_kj^2)``
+    over the white draws ``w_j`` of steps ``j <= k`` with ``c_kj = 1`` (one integration) or
+    ``k - j + 1`` (two)."""
+    if g.integrations == 0:
+        return _white(g, b, s, k, d)
+    acc = wp.float32(0.0)
+    norm = wp.float32(0.0)
+    for j in range(k + 1):
+        c = wp.float32(1.0)
+        if g.integrations == 2:
+            c = wp.float32(k - j + 1)
+        acc += c * _white(g, b, s, j, d)
+        norm += c * c
+    return acc / wp.sqrt(norm)
 
 
 @wp.func
 def draw_sample(g: GaussianDraw, b: int, s: int, k: int, d: int) -> float:
-    """Sample ``s`` of robot ``b`` at step ``k``, coordinate ``d``: one counter-based draw per
-    value, so that any kernel can draw the values it reads (and get the same ones)."""
-    n_h = g.mu.shape[1]
-    n_d = g.mu.shape[2]
-    rng = wp.rand_init(g.seed[0] + g.seed_offset, ((b * g.n_samples + s) * n_h + k) * n_d + d)
-    n = wp.randn(rng)
+    """Sample ``s`` of robot ``b`` at step ``k``, coordinate ``d``, from counter-based draws, so that
+    any kernel can draw the values it reads (and get the same ones)."""
+    n = wp.float32(0.0)
+    if not (g.include_mean != 0 and (s == 0 or s == g.n_main)):
+        n = _unit_noise(g, b, s, k, d)
     if s < g.n_main:
-        if g.include_mean != 0 and s == 0:
-            n = 0.0
         return g.mu[b, k, d] + g.sigma[b, k, d] * n
-    if g.include_mean != 0 and s == g.n_main:
-        n = 0.0
     return g.mu_rl[b, k, d] + g.sigma_rl * n
 
 
@@ -305,19 +335,22 @@ def gaussian_draw(
     include_mean: bool,
     n_samples: int,
     seed_offset: int = 0,
+    integrations: int = 0,
 ) -> GaussianDraw:
     """The :class:`GaussianDraw` of ``n_samples`` samples per robot (the first ``n_main`` around
-    ``mu``), checking the shapes."""
+    ``mu``), with noise integrated ``integrations`` times along the horizon, checking the shapes."""
     if mu.ndim != 3 or sigma.shape != mu.shape or mu_rl.shape != mu.shape:
         raise ValueError(f"mu, sigma, mu_rl must be equal (B, H, D); got {mu.shape}, {sigma.shape}, {mu_rl.shape}")
     if seed.shape != (1,) or seed.dtype != wp.int32:
         raise ValueError(f"seed must be a (1,) int32 array, got {seed.shape} {seed.dtype.__name__}")
     if not 0 <= n_main <= n_samples:
         raise ValueError(f"n_main must be in [0, n_samples={n_samples}], got {n_main}")
+    if integrations not in INTEGRATIONS:
+        raise ValueError(f"integrations must be one of {INTEGRATIONS}, got {integrations!r}")
     g = GaussianDraw()
     g.seed, g.mu, g.sigma, g.mu_rl = seed, mu, sigma, mu_rl
     g.sigma_rl, g.n_main, g.n_samples = float(sigma_rl), int(n_main), int(n_samples)
-    g.include_mean, g.seed_offset = int(include_mean), int(seed_offset)
+    g.include_mean, g.seed_offset, g.integrations = int(include_mean), int(seed_offset), int(integrations)
     return g
 
 
@@ -332,15 +365,17 @@ def sample(
     samples: wp.array4d[float],
     seed_offset: int = 0,
     advance: bool = True,
+    integrations: int = 0,
 ) -> None:
-    """Draw ``samples`` (B, S, H, D) from the device-side seed plus ``seed_offset`` and, with
-    ``advance``, add one to the seed (graph-safe). A loop of N draws may pass offsets 0..N-1
-    without advancing and :func:`advance_seed` by N once: the same distinct seeds, N launches
-    fewer."""
+    """Draw ``samples`` (B, S, H, D) from the device-side seed plus ``seed_offset`` (noise
+    integrated ``integrations`` times along the horizon) and, with ``advance``, add one to the seed
+    (graph-safe). A loop of N draws may pass offsets 0..N-1 without advancing and
+    :func:`advance_seed` by N once: the same distinct seeds, N launches fewer."""
     b, s, h, d = samples.shape
     if mu.shape != (b, h, d):
         raise ValueError(f"mu, sigma, mu_rl must be {(b, h, d)}; got {mu.shape}, {sigma.shape}, {mu_rl.shape}")
-    draw_samples(gaussian_draw(seed, mu, sigma, mu_rl, sigma_rl, n_main, include_mean, s, seed_offset), samples)
+    draw_samples(gaussian_draw(seed, mu, sigma, mu_rl, sigma_rl, n_main, include_mean, s, seed_offset, integrations),
+                 samples)  # fmt: skip
     if advance:
         advance_seed(seed, 1)
 

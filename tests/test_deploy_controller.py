@@ -5,6 +5,7 @@ import dataclasses
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -252,6 +253,18 @@ def test_torch_forward_planner_improves_over_iterations(trained):
     best = planner.best[0]
     assert best[-1] >= best[0] and bool(torch.isfinite(target).all())
     torch.testing.assert_close(target, planner.q_default + go1.ACTION_SCALE * planner.mu[:, 0])
+
+
+def test_torch_forward_planner_draws_integrated_noise(trained):
+    """``noise_integrations=2``: sigma per step kept, second differences far below white noise's."""
+    d = trained.dreamer
+    cfg = PlannerConfig(horizon=6, iterations=1, samples=2000, policy_samples=0, elites=8, noise_integrations=2,
+                        include_means=False)  # fmt: skip
+    planner = TorchForwardPlanner(trained.dynamics["onn"].step, d.policy, d.reward, d.value, d.actuator, cfg, 1)
+    planner.sigma = torch.full_like(planner.sigma, 0.5)
+    noise = ((planner._draw() - planner.mu[:, None]) / 0.5).numpy()
+    assert abs(noise.std() - 1) < 0.03
+    assert np.diff(noise, n=2, axis=2).std() < 0.15 * np.sqrt(6.0)  # white noise: sqrt(6)
 
 
 @pytest.fixture(scope="module")

@@ -6,6 +6,7 @@ import torch
 import warp as wp
 
 from pepc_warp.kernels import cem
+from pepc_warp.planning.reference import integrated_noise
 
 DEV = "cpu"
 TOL = 1e-4
@@ -51,6 +52,45 @@ def test_sample_statistics_and_groups():
     assert seed5.numpy()[0] == 5
     cem.advance_seed(seed5, 6)
     assert seed5.numpy()[0] == 11
+
+
+@pytest.mark.parametrize("integrations", [1, 2])
+def test_integrated_noise_matches_reference(integrations):
+    """Integrated draws are the reference's integration of the white draws of the same seed, with unit
+    variance per step and the reference's correlation along the horizon."""
+    rng = np.random.default_rng()
+    b, m, m_pi, h, d = 2, 1500, 500, 6, 3
+    zero, one = np.zeros((b, h, d), np.float32), np.ones((b, h, d), np.float32)
+    mu = rng.standard_normal((b, h, d)).astype(np.float32)
+    sigma = (0.1 + rng.random((b, h, d))).astype(np.float32)
+    mu_rl = rng.standard_normal((b, h, d)).astype(np.float32)
+    seed0 = int(rng.integers(1 << 20))
+
+    def draw(mean, std, mean_rl, sigma_rl, order):
+        out = wp.zeros((b, m + m_pi, h, d), dtype=float, device=DEV)
+        cem.sample(warr([seed0], dtype=int), warr(mean), warr(std), warr(mean_rl), sigma_rl, m, True, out,
+                   integrations=order)  # fmt: skip
+        return out.numpy()
+
+    white = torch.as_tensor(draw(zero, one, zero, 1.0, 0), dtype=torch.float64)
+    unit = integrated_noise(white, integrations).numpy()
+    x = draw(mu, sigma, mu_rl, 0.3, integrations)
+    ref = np.concatenate([mu[:, None] + sigma[:, None] * unit[:, :m], mu_rl[:, None] + 0.3 * unit[:, m:]], axis=1)
+    assert rel_err(x, ref) < TOL
+    np.testing.assert_array_equal(x[:, 0], mu)  # the means themselves
+    np.testing.assert_array_equal(x[:, m], mu_rl)
+    noise = unit[:, 1:m].reshape(-1, h, d)
+    assert np.abs(noise.std(0) - 1).max() < 0.08
+    # the correlation along the horizon: c_kj (1 or k - j + 1) for j <= k, normalised
+    c = np.tril(np.ones((h, h))) if integrations == 1 else np.tril(np.arange(h)[:, None] - np.arange(h)[None] + 1.0)
+    c /= np.linalg.norm(c, axis=1, keepdims=True)
+    corr = np.mean([np.corrcoef(noise[:, :, j].T) for j in range(d)], axis=0)
+    assert np.abs(corr - c @ c.T).max() < 0.06
+    # smoother: the second differences shrink
+    second = np.diff(noise, n=2, axis=1).std()
+    assert second < (0.45 if integrations == 1 else 0.15) * np.sqrt(6.0)  # white: sqrt(6)
+    with pytest.raises(ValueError, match="integrations must be one of"):
+        draw(mu, sigma, mu_rl, 0.3, 3)
 
 
 @pytest.mark.parametrize("split", [0, 1], ids=["thread_per_item", "split_lanes"])

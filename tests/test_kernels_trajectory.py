@@ -80,9 +80,10 @@ def test_finite_differences_layout_and_network_inputs():
                                       dataclasses.replace(inputs, value_x=x_reward))  # fmt: skip
 
 
-def test_finite_differences_draw_their_samples_as_the_sampler_does():
-    """F with a draw: the same samples as :func:`cem.sample` (bit for bit, written back) and the
-    same points and inputs as F on those samples; the seed is left alone."""
+@pytest.mark.parametrize("integrations", [0, 2])
+def test_finite_differences_draw_their_samples_as_the_sampler_does(integrations):
+    """F with a draw (white or integrated noise): the same samples as :func:`cem.sample` (bit for
+    bit, written back) and the same points and inputs as F on those samples; the seed is left alone."""
     rng = np.random.default_rng()
     b, s, m, h, dt = 2, 7, 5, 3, 0.02
     nets = warp_networks(random_networks(hidden=(8,), seed=int(rng.integers(1 << 30))), DEV)
@@ -102,7 +103,8 @@ def test_finite_differences_draw_their_samples_as_the_sampler_does():
         lag = tuple(zeros(p, c) for c in (18, 18, 18, 36))
         inputs = trajectory.PointInputs(input_stats(nets.dynamics), lag, nets.reward, zeros(p, 36), nets.value,
                                         zeros(b * s, 36))  # fmt: skip
-        g = cem.gaussian_draw(seed, warr(mu), warr(sigma), warr(mu_rl), 0.3, m, True, n_samples, seed_offset=3)
+        g = cem.gaussian_draw(seed, warr(mu), warr(sigma), warr(mu_rl), 0.3, m, True, n_samples, seed_offset=3,
+                              integrations=integrations)  # fmt: skip
         if not draw:
             cem.draw_samples(g, samples)
         trajectory.finite_differences(samples, warr(q0), warr(qd0), dt, *outs, inputs, g if draw else None)

@@ -171,6 +171,31 @@ def test_dynamics_quadratic_improves():
     assert np.abs(planner.mu.numpy() - q_star).max() < np.abs(planner.q_rl.numpy() - q_star).max()
 
 
+@pytest.mark.parametrize("integrations", [1, 2])
+def test_integrated_noise_smooths_the_sampled_accelerations(integrations):
+    """``noise_integrations``: the Warp and torch planners' samples keep sigma per step while their
+    finite-difference accelerations (second differences) spread far less than white noise's."""
+    nets = quadratic_networks("accel")
+    cfg = dataclasses.replace(QUAD_CFG, horizon=6, iterations=1, samples=3000, elites=40, momentum=0.0,
+                              noise_integrations=integrations)  # fmt: skip
+    z = states(2)
+    planner = InverseDynamicsPlanner(warp_networks(nets, DEV), cfg, num_robots=2, device=DEV)
+    planner.plan(z)
+    noise = (planner.samples.numpy()[:, 1:] - planner.q_rl.numpy()[:, None]) / cfg.sigma_rl
+    torch.manual_seed(int(np.random.default_rng().integers(1 << 30)))
+    torch_planner = TorchInversePlanner(nets.to(torch.float64), dataclasses.replace(cfg, include_means=False), 2)
+    zt = torch.as_tensor(z, dtype=torch.float64)
+    mu_rl, _ = ref.dreamer_rollout(torch_planner.nets, zt[:, :18], zt[:, 18:], cfg.horizon)
+    torch_planner.plan(zt)
+    torch_noise = ((torch_planner.samples - mu_rl[:, None]) / cfg.sigma_rl).detach().numpy()
+    limit = (0.45 if integrations == 1 else 0.15) * math.sqrt(6.0)  # white noise: sqrt(6)
+    for x in (noise, torch_noise):
+        assert np.abs(x.std(axis=(0, 1, 3)) - 1).max() < 0.05
+        assert np.diff(x, n=2, axis=2).std() < limit
+    with pytest.raises(ValueError, match="noise_integrations"):
+        dataclasses.replace(cfg, noise_integrations=3)
+
+
 def test_torch_planner_finds_the_same_optimum():
     nets = quadratic_networks("pose").to(torch.float64)
     z = torch.as_tensor(states(2), dtype=torch.float64)

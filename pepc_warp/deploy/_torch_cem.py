@@ -22,7 +22,7 @@ import torch
 from pepc_warp.kernels.returns import COMMAND_DIM
 from pepc_warp.models._checks import finite_checks_enabled, set_finite_checks
 from pepc_warp.planning import PlannerConfig
-from pepc_warp.planning.reference import tracking_reward
+from pepc_warp.planning.reference import integrated_noise, tracking_reward
 from pepc_warp.robots import go1
 
 DISCARDED = -1.0e30
@@ -182,10 +182,11 @@ class TorchForwardPlanner:
 
     def _draw(self) -> torch.Tensor:
         """Samples (B, S, H, 12): M around the mean, M_pi around the rollout (each group's first is
-        its mean itself with ``include_means``)."""
+        its mean itself with ``include_means``), the noise integrated ``noise_integrations`` times."""
         cfg = self.config
         b, s, h, d = self.shape
-        noise = torch.randn(b, s, h, d, generator=self.generator, device=self.device)
+        white = torch.randn(b, s, h, d, generator=self.generator, device=self.device)
+        noise = integrated_noise(white, cfg.noise_integrations)
         if cfg.include_means:
             noise[:, 0] = 0.0
             if cfg.policy_samples > 0:

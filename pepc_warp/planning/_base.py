@@ -284,7 +284,7 @@ class PlannerBase:
         cfg = self.config
         return cem.gaussian_draw(self.seed, self.mu, self.sigma, self._rl_mean(), sigma_rl=cfg.sigma_rl,
                                  n_main=cfg.samples, include_mean=cfg.include_means, n_samples=self.samples.shape[1],
-                                 seed_offset=iteration)  # fmt: skip
+                                 seed_offset=iteration, integrations=cfg.noise_integrations)  # fmt: skip
 
     def _sample_and_evaluate(self, draw: cem.GaussianDraw) -> None:
         """Draw ``self.samples`` and their ``self.returns`` (a planner may draw them inside its

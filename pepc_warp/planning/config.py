@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from pepc_warp.kernels.cem import INTEGRATIONS
 from pepc_warp.kernels.fused_mlp import FusedShape
 from pepc_warp.kernels.mlp import PRECISIONS
 from pepc_warp.kernels.returns import PENALTIES, TrackingWeights
@@ -74,6 +75,13 @@ class PlannerConfig:
     sigma_rl: float = 0.05
     """Std of the samples around the RL rollout and of the RL part of the warm start (rad or m for the
     inverse planner; action units for the forward planner)."""
+    noise_integrations: int = 0
+    """How often the samples' white noise is summed along the horizon before sigma scales it
+    (:data:`~pepc_warp.kernels.cem.INTEGRATIONS`): 0 (the paper) draws each step independently;
+    1 a random walk; 2 noise white in the second difference, which for the inverse planner's
+    joint-space samples is the acceleration that its finite differences and inverse model read
+    (white noise of std sigma moves those by about sqrt(6) sigma / dt^2). Each step keeps unit
+    variance, so sigma is the per-step std either way."""
     sigma_min: float = 0.005
     """Lower clip of the refitted std."""
     sigma_max: float = 2.0
@@ -132,6 +140,8 @@ class PlannerConfig:
             raise ValueError(f"root_force_penalty must be one of {PENALTIES}")
         if self.weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {WEIGHTINGS}")
+        if self.noise_integrations not in INTEGRATIONS:
+            raise ValueError(f"noise_integrations must be one of {INTEGRATIONS}, got {self.noise_integrations!r}")
         if self.command not in COMMANDS:
             raise ValueError(f"command must be one of {COMMANDS}")
         if self.precision not in PRECISIONS:

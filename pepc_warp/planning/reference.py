@@ -27,6 +27,20 @@ YAW = 5
 """Index of yaw in q (and of its rate in qdot)."""
 
 
+def integrated_noise(white: torch.Tensor, integrations: int) -> torch.Tensor:
+    """Noise (..., H, D) of the sampler (:data:`~pepc_warp.kernels.cem.INTEGRATIONS`): the white
+    ``white`` summed ``integrations`` times along the horizon (dim -2), each step normalised to unit
+    variance."""
+    if integrations not in (0, 1, 2):
+        raise ValueError(f"integrations must be 0, 1 or 2, got {integrations!r}")
+    if integrations == 0:
+        return white
+    steps = torch.arange(1, white.shape[-2] + 1, dtype=white.dtype, device=white.device)[:, None]
+    if integrations == 1:
+        return white.cumsum(-2) / steps.sqrt()
+    return white.cumsum(-2).cumsum(-2) / (steps * (steps + 1) * (2 * steps + 1) / 6).sqrt()
+
+
 def mass_matrix(nets: PlannerNetworks, q: torch.Tensor) -> torch.Tensor:
     """``M(q)``, (N, 18, 18)."""
     out = nets.mass_net(q)
@@ -166,6 +180,8 @@ class TorchInversePlanner:
         self.mu_prev = None
         self.sigma_prev = None
         self.generator = None
+        self.samples = None
+        """The last CEM iteration's samples (B, S, H, 18)."""
 
     def reset(self) -> None:
         self.mu_prev = self.sigma_prev = None
@@ -185,15 +201,15 @@ class TorchInversePlanner:
             a = cfg.warm_start_alpha
             mu, sigma = a * self.mu_prev + (1 - a) * mu_rl, a * self.sigma_prev + (1 - a) * sig_rl
         for _ in range(cfg.iterations):
-            main = mu[:, None] + sigma[:, None] * torch.randn(b, cfg.samples, h, NQ, dtype=z.dtype, device=z.device)
-            pol = mu_rl[:, None] + cfg.sigma_rl * torch.randn(
-                b, cfg.policy_samples, h, NQ, dtype=z.dtype, device=z.device
-            )
+            noise = integrated_noise(torch.randn(b, cfg.total_samples, h, NQ, dtype=z.dtype, device=z.device),
+                                     cfg.noise_integrations)  # fmt: skip
+            main = mu[:, None] + sigma[:, None] * noise[:, : cfg.samples]
+            pol = mu_rl[:, None] + cfg.sigma_rl * noise[:, cfg.samples :]
             if cfg.include_means:
                 main[:, 0] = mu
                 if cfg.policy_samples:
                     pol[:, 0] = mu_rl
-            traj = torch.cat([main, pol], dim=1)
+            traj = self.samples = torch.cat([main, pol], dim=1)
             ret, _ = inverse_returns(nets, cfg, traj, q0, qdot0, command)
             top_r, top_i = ret.topk(cfg.elites, dim=1)
             elites = torch.gather(traj, 1, top_i[:, :, None, None].expand(-1, -1, h, NQ))
