@@ -35,6 +35,7 @@ import numpy as np
 import torch
 import warp as wp
 
+from pepc_warp.config import apply_overrides
 from pepc_warp.kernels.fused_mlp import FusedShape
 from pepc_warp.kernels.mlp import PRECISIONS
 from pepc_warp.planning import (
@@ -173,6 +174,7 @@ def parse_args(argv=None):
     p.add_argument("--precision", default=PlannerConfig.precision, choices=PRECISIONS)
     p.add_argument("--fused", default="32x32/128", help="tile shape RxC/T of inverse_warp_fused (PlannerConfig.fused)")
     p.add_argument("--inverse-mass", default="full", choices=["full", "diagonal"])
+    p.add_argument("--planner", action="append", default=[], metavar="KEY=VALUE", help="PlannerConfig override")
     p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
     p.add_argument("--no-graph", action="store_true", help="disable CUDA graph capture")
     p.add_argument("--sequential", action="store_true", help="CUDA: run the three dynamics networks on one stream")
@@ -186,6 +188,7 @@ def parse_args(argv=None):
         p.error("need --repeats >= 1, --warmup >= 0, --budget-s > 0 and --max-points >= 1")
     try:
         FusedShape.parse(args.fused)
+        base_config(args)
     except ValueError as exc:
         p.error(str(exc))
     if args.quick:
@@ -198,11 +201,12 @@ def parse_args(argv=None):
 
 
 def base_config(args) -> PlannerConfig:
-    """The planners' configuration before the sizes: the flags, or the tiny one of --quick."""
+    """The planners' configuration before the sizes: the flags, or the tiny one of --quick, with the
+    ``--planner`` overrides."""
     base = PlannerConfig(precision=args.precision, use_graph=not args.no_graph, concurrent=not args.sequential)
     if args.quick:
         base = dataclasses.replace(base, samples=40, policy_samples=8, elites=8, iterations=3)
-    return base
+    return apply_overrides(base, args.planner)
 
 
 def open_device(name: str | None):
@@ -235,6 +239,7 @@ LATENCY_FIELDS = [
     "device",
     "precision",
     "fused",
+    "noise_integrations",
     "horizon",
     "robots",
     "samples",
@@ -308,6 +313,7 @@ def latency_row(method, device_name, cfg, robots, ms, repeats, flops_per_point, 
         "device": device_name,
         "precision": cfg.precision,
         "fused": cfg.fused,
+        "noise_integrations": cfg.noise_integrations,
         "horizon": cfg.horizon,
         "robots": robots,
         "samples": cfg.samples,

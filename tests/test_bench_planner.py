@@ -79,8 +79,21 @@ def test_bad_arguments_and_devices_fail_clearly(script, capsys):
     with pytest.raises(SystemExit):
         script.parse_args(["--out", "x", "--repeats", "0"])
     assert "--repeats >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        script.parse_args(["--out", "x", "--planner", "noise_integrations=5"])
+    assert "noise_integrations must be one of" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="no device 'cuda:7'"):
         script.main(["--out", "x", "--device", "cuda:7", "--quick"])
+
+
+def test_planner_overrides_reach_every_configuration_and_its_row(script):
+    args = script.parse_args(["--out", "x", "--quick", "--planner", "noise_integrations=2", "--planner", "gamma=0.9"])
+    base = script.base_config(args)
+    assert (base.noise_integrations, base.gamma, base.samples) == (2, 0.9, 40)  # over --quick's sizes
+    cfg = script.capped_config(base, 8, 4096, 1 << 19)
+    assert cfg.noise_integrations == 2
+    row = script.latency_row("inverse_warp", "cpu", cfg, 4096, 1.0, 3, 1e6, {}, None, None)
+    assert row["noise_integrations"] == 2 and set(row) <= set(script.LATENCY_FIELDS)
 
 
 def test_latency_row_floors(script):
