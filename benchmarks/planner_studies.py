@@ -217,9 +217,14 @@ def parse_args(argv=None):
     p.add_argument("--inverse-mass", default="full", choices=["full", "diagonal"])
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--device", default=None, help="Warp device (default: cuda:0 if present)")
+    p.add_argument("--planner", action="append", default=[], metavar="KEY=VALUE", help="PlannerConfig override")
     p.add_argument("--quick", action="store_true", help="tiny nets and sizes (CPU smoke test)")
     args = p.parse_args(argv)
     args.no_graph, args.sequential = False, False
+    try:
+        bp.base_config(args)
+    except ValueError as exc:
+        p.error(str(exc))
     if args.quick:
         args.hidden = [32, 32]
     return args

@@ -51,33 +51,64 @@ def _white(g: GaussianDraw, b: int, s: int, k: int, d: int) -> float:
 
 
 @wp.func
-def _unit_noise(g: GaussianDraw, b: int, s: int, k: int, d: int) -> float:
-    """Unit-variance noise of step ``k``: the white draw, or ``sum_j c_kj w_j / sqrt(sum_j c_kj^2)``
-    over the white draws ``w_j`` of steps ``j <= k`` with ``c_kj = 1`` (one integration) or
-    ``k - j + 1`` (two)."""
+def _unit_noise3(g: GaussianDraw, b: int, s: int, k: int, d: int) -> wp.vec3:
+    """Unit-variance noise of steps ``k - 2``, ``k - 1`` and ``k`` (0 for negative steps), in one
+    pass over the white draws ``w_j`` of steps ``j <= k``: the white draw itself, or
+    ``sum_j c_tj w_j / sqrt(sum_j c_tj^2)`` with ``c_tj = 1`` (one integration) or ``t - j + 1``
+    (two) for ``j <= t``."""
+    out = wp.vec3(0.0)
     if g.integrations == 0:
-        return _white(g, b, s, k, d)
-    acc = wp.float32(0.0)
-    norm = wp.float32(0.0)
+        for i in range(3):
+            if k - 2 + i >= 0:
+                out[i] = _white(g, b, s, k - 2 + i, d)
+        return out
     for j in range(k + 1):
-        c = wp.float32(1.0)
+        w = _white(g, b, s, j, d)
+        for i in range(3):
+            t = k - 2 + i
+            if j <= t:
+                c = wp.float32(1.0)
+                if g.integrations == 2:
+                    c = wp.float32(t - j + 1)
+                out[i] = out[i] + c * w
+    for i in range(3):
+        n = wp.float32(k - 1 + i)  # t + 1 terms
         if g.integrations == 2:
-            c = wp.float32(k - j + 1)
-        acc += c * _white(g, b, s, j, d)
-        norm += c * c
-    return acc / wp.sqrt(norm)
+            n = n * (n + 1.0) * (2.0 * n + 1.0) / 6.0  # sum of their squared weights, 1^2 + ... + (t + 1)^2
+        if n > 0.0:
+            out[i] = out[i] / wp.sqrt(n)
+    return out
+
+
+@wp.func
+def _place(g: GaussianDraw, b: int, s: int, k: int, d: int, noise: float) -> float:
+    """Sample ``s`` at step ``k`` from its unit noise: around ``mu`` for ``s < n_main``, else around
+    the RL rollout; a group's first is its mean itself with ``include_mean``."""
+    n = noise
+    if g.include_mean != 0 and (s == 0 or s == g.n_main):
+        n = 0.0
+    if s < g.n_main:
+        return g.mu[b, k, d] + g.sigma[b, k, d] * n
+    return g.mu_rl[b, k, d] + g.sigma_rl * n
 
 
 @wp.func
 def draw_sample(g: GaussianDraw, b: int, s: int, k: int, d: int) -> float:
     """Sample ``s`` of robot ``b`` at step ``k``, coordinate ``d``, from counter-based draws, so that
     any kernel can draw the values it reads (and get the same ones)."""
-    n = wp.float32(0.0)
-    if not (g.include_mean != 0 and (s == 0 or s == g.n_main)):
-        n = _unit_noise(g, b, s, k, d)
-    if s < g.n_main:
-        return g.mu[b, k, d] + g.sigma[b, k, d] * n
-    return g.mu_rl[b, k, d] + g.sigma_rl * n
+    return _place(g, b, s, k, d, _unit_noise3(g, b, s, k, d)[2])
+
+
+@wp.func
+def draw_window(g: GaussianDraw, b: int, s: int, k: int, d: int) -> wp.vec3:
+    """The samples of steps ``k - 2``, ``k - 1`` and ``k`` (0 for negative steps), equal to
+    :func:`draw_sample`'s, from one pass over the white draws."""
+    noise = _unit_noise3(g, b, s, k, d)
+    out = wp.vec3(0.0)
+    for i in range(3):
+        if k - 2 + i >= 0:
+            out[i] = _place(g, b, s, k - 2 + i, d, noise[i])
+    return out
 
 
 @wp.kernel(enable_backward=False)

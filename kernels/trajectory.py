@@ -14,17 +14,22 @@ from typing import Any
 
 import warp as wp
 
-from .cem import GaussianDraw, draw_sample
+from .cem import GaussianDraw, draw_window
 from .lagrangian import NQ, NROOT, NU, InputStats, store_inputs
 from .mlp import MLPWeights
 
 
 @wp.func
-def _sample_at(samples_in: wp.array4d[float], g: GaussianDraw, drawn: int, b: int, s: int, k: int, d: int) -> float:
-    """``q_{k+1}`` of sample ``s``: read, or with ``drawn`` drawn here (:func:`~.cem.draw_sample`)."""
+def _samples_to(samples_in: wp.array4d[float], g: GaussianDraw, drawn: int, b: int, s: int, k: int, d: int):
+    """``(q_{k-1}, q_k, q_{k+1})`` of sample ``s`` (entries of steps before 1 are 0): read, or with
+    ``drawn`` drawn here (:func:`~.cem.draw_window`)."""
     if drawn != 0:
-        return draw_sample(g, b, s, k, d)
-    return samples_in[b, s, k, d]
+        return draw_window(g, b, s, k, d)
+    out = wp.vec3(0.0)
+    for i in range(3):
+        if k - 2 + i >= 0:
+            out[i] = samples_in[b, s, k - 2 + i, d]
+    return out
 
 
 @wp.kernel(enable_backward=False)
@@ -60,7 +65,8 @@ def inverse_points_kernel(
     goes, standardised, to the value's input ``x_value_out`` (B*S, 36). One thread per (robot,
     sample, step, coordinate), so that neighbouring threads touch neighbouring floats. With
     ``drawn`` the samples are not read but drawn from ``g`` (each thread draws the three it
-    needs) and written to ``samples_out``, which saves the sampling launch."""
+    needs, in one pass over their white draws) and written to ``samples_out``, which saves the
+    sampling launch."""
     b, s, k, d = wp.tid()
     n_s = samples_in.shape[1]
     n_h = samples_in.shape[2]
@@ -68,14 +74,15 @@ def inverse_points_kernel(
     p = k * (samples_in.shape[0] * n_s) + j
     inv_dt = 1.0 / dt
     q0 = q0_in[b, d]
+    window = _samples_to(samples_in, g, drawn, b, s, k, d)
     qk = q0
     qm = q0 - dt * qdot0_in[b, d]
     if k >= 1:
-        qk = _sample_at(samples_in, g, drawn, b, s, k - 1, d)
+        qk = window[1]
         qm = q0
     if k >= 2:
-        qm = _sample_at(samples_in, g, drawn, b, s, k - 2, d)
-    qn = _sample_at(samples_in, g, drawn, b, s, k, d)
+        qm = window[0]
+    qn = window[2]
     if drawn != 0:
         samples_out[b, s, k, d] = qn
     vk = (qk - qm) * inv_dt

@@ -80,12 +80,12 @@ def test_finite_differences_layout_and_network_inputs():
                                       dataclasses.replace(inputs, value_x=x_reward))  # fmt: skip
 
 
-@pytest.mark.parametrize("integrations", [0, 2])
+@pytest.mark.parametrize("integrations", [0, 1, 2])
 def test_finite_differences_draw_their_samples_as_the_sampler_does(integrations):
     """F with a draw (white or integrated noise): the same samples as :func:`cem.sample` (bit for
     bit, written back) and the same points and inputs as F on those samples; the seed is left alone."""
     rng = np.random.default_rng()
-    b, s, m, h, dt = 2, 7, 5, 3, 0.02
+    b, s, m, h, dt = 2, 7, 5, 6, 0.02
     nets = warp_networks(random_networks(hidden=(8,), seed=int(rng.integers(1 << 30))), DEV)
     mu, mu_rl = (0.2 * rng.standard_normal((2, b, h, 18))).astype(np.float32)
     sigma = (0.05 + 0.1 * rng.random((b, h, 18))).astype(np.float32)
