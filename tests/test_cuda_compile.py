@@ -17,6 +17,7 @@ import pytest
 import warp as wp
 
 from pepc_warp.kernels import (
+    cem,
     dense_epilogue,
     dreamer_grid,
     forward_dynamics,
@@ -73,10 +74,11 @@ def test_grid_rollout_kernels_compile_for_sm90(tmp_path):
 
 
 def test_evaluation_modules_compile_for_sm90(overloads, tmp_path):
-    """The evaluation's modules with the overloads the planner launches, the torque kernels over
-    blocks of points (shared torque rows) and the half-vector epilogues among them."""
+    """The evaluation's modules with the overloads the planner launches, the sampler and the elite
+    kernels, the torque kernels over blocks of points (shared torque rows) and the half-vector
+    epilogues among them."""
     assert torque_layer.head_torque_points_kernel.overloads, "the CPU runs made no overload of the points kernel"
-    for module in (trajectory, torque_layer, returns, dense_epilogue, lagrangian):
+    for module in (cem, trajectory, torque_layer, returns, dense_epilogue, lagrangian):
         _compile(module, tmp_path)
 
 
