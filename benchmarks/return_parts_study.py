@@ -48,8 +48,9 @@ def return_parts(nets, cfg, samples, z, command) -> dict[str, np.ndarray]:
     """The returns (B, S) of ``samples`` and their parts, from the reference with the weights of
     the other parts set to zero."""
     from pepc_warp.planning import reference as ref
+    from pepc_warp.robots import go1
 
-    q0, qdot0 = z[:, :18], z[:, 18:]
+    q0, qdot0 = z[:, : go1.NQ], z[:, go1.NQ :]
 
     def returns(**fields):
         r, _ = ref.inverse_returns(nets, dataclasses.replace(cfg, **fields), samples, q0, qdot0, command)

@@ -51,27 +51,28 @@ def _white(g: GaussianDraw, b: int, s: int, k: int, d: int) -> float:
 
 
 @wp.func
-def _unit_noise3(g: GaussianDraw, b: int, s: int, k: int, d: int) -> wp.vec3:
-    """Unit-variance noise of steps ``k - 2``, ``k - 1`` and ``k`` (0 for negative steps), in one
-    pass over the white draws ``w_j`` of steps ``j <= k``: the white draw itself, or
-    ``sum_j c_tj w_j / sqrt(sum_j c_tj^2)`` with ``c_tj = 1`` (one integration) or ``t - j + 1``
-    (two) for ``j <= t``."""
+def _unit_noise3(g: GaussianDraw, b: int, s: int, k: int, d: int, first: int) -> wp.vec3:
+    """Unit-variance noise of steps ``k - 2``, ``k - 1`` and ``k`` (0 for negative steps and for the
+    entries below ``first``, which are skipped), in one pass over the white draws ``w_j`` of steps
+    ``j <= k``: the white draw itself, or ``sum_j c_tj w_j / sqrt(sum_j c_tj^2)`` with ``c_tj = 1``
+    (one integration) or ``t - j + 1`` (two) for ``j <= t``. Each entry is summed in the same order
+    whichever entries are computed, so a window and a single value agree bit for bit."""
     out = wp.vec3(0.0)
     if g.integrations == 0:
-        for i in range(3):
+        for i in range(first, 3):
             if k - 2 + i >= 0:
                 out[i] = _white(g, b, s, k - 2 + i, d)
         return out
     for j in range(k + 1):
         w = _white(g, b, s, j, d)
-        for i in range(3):
+        for i in range(first, 3):
             t = k - 2 + i
             if j <= t:
                 c = wp.float32(1.0)
                 if g.integrations == 2:
                     c = wp.float32(t - j + 1)
                 out[i] = out[i] + c * w
-    for i in range(3):
+    for i in range(first, 3):
         n = wp.float32(k - 1 + i)  # t + 1 terms
         if g.integrations == 2:
             n = n * (n + 1.0) * (2.0 * n + 1.0) / 6.0  # sum of their squared weights, 1^2 + ... + (t + 1)^2
@@ -96,14 +97,14 @@ def _place(g: GaussianDraw, b: int, s: int, k: int, d: int, noise: float) -> flo
 def draw_sample(g: GaussianDraw, b: int, s: int, k: int, d: int) -> float:
     """Sample ``s`` of robot ``b`` at step ``k``, coordinate ``d``, from counter-based draws, so that
     any kernel can draw the values it reads (and get the same ones)."""
-    return _place(g, b, s, k, d, _unit_noise3(g, b, s, k, d)[2])
+    return _place(g, b, s, k, d, _unit_noise3(g, b, s, k, d, 2)[2])
 
 
 @wp.func
 def draw_window(g: GaussianDraw, b: int, s: int, k: int, d: int) -> wp.vec3:
     """The samples of steps ``k - 2``, ``k - 1`` and ``k`` (0 for negative steps), equal to
     :func:`draw_sample`'s, from one pass over the white draws."""
-    noise = _unit_noise3(g, b, s, k, d)
+    noise = _unit_noise3(g, b, s, k, d, 0)
     out = wp.vec3(0.0)
     for i in range(3):
         if k - 2 + i >= 0:

@@ -13,6 +13,7 @@ import functools
 import torch
 from torch import nn
 
+from pepc_warp.kernels.cem import INTEGRATIONS
 from pepc_warp.kernels.returns import COMMAND_DIM
 from pepc_warp.models.frames import rotate_xy
 from pepc_warp.models.lagrangian import spd_solve
@@ -31,8 +32,8 @@ def integrated_noise(white: torch.Tensor, integrations: int) -> torch.Tensor:
     """Noise (..., H, D) of the sampler (:data:`~pepc_warp.kernels.cem.INTEGRATIONS`): the white
     ``white`` summed ``integrations`` times along the horizon (dim -2), each step normalised to unit
     variance."""
-    if integrations not in (0, 1, 2):
-        raise ValueError(f"integrations must be 0, 1 or 2, got {integrations!r}")
+    if integrations not in INTEGRATIONS:
+        raise ValueError(f"integrations must be one of {INTEGRATIONS}, got {integrations!r}")
     if integrations == 0:
         return white
     steps = torch.arange(1, white.shape[-2] + 1, dtype=white.dtype, device=white.device)[:, None]
