@@ -126,6 +126,71 @@ def test_rewards_kernel_matches_torch_reference():
     assert torch.equal(io[1], act) and torch.equal(io[2], z[:, 24:36])
 
 
+def test_termination_penalty_is_added_after_the_positive_clip():
+    """With only_positive, the other terms' total is clipped at 0 and the termination term added after."""
+    g = torch.Generator().manual_seed(int(np.random.default_rng().integers(1 << 30)))
+    scales = torch.randn(NUM_TERMS, generator=g)
+    scales[REWARD_TERMS.index("lin_vel_z")] = -1e4  # some totals below zero, so that the clip acts
+    scales[REWARD_TERMS.index("termination")] = -5.0
+    p, *_ = _params(g, scales)
+    p.only_positive = 1
+    z = torch.randn(N, 36, generator=g)
+    z[:, 2] = 0.1 + 0.3 * torch.rand(N, generator=g)
+    grav = torch.nn.functional.normalize(torch.randn(N, 3, generator=g), dim=1)
+    ins = [
+        z,
+        torch.randn(N, 3, generator=g),
+        torch.randn(N, 3, generator=g),
+        grav,
+        (torch.rand(N, generator=g) > 0.05).int(),
+        0.05 * torch.rand(N, generator=g),
+        torch.randn(N, 3, generator=g),
+        torch.randn(N, 12, generator=g),
+        10 * torch.randn(N, 12, generator=g),
+        (torch.rand(N, L, generator=g) < 0.2).int(),
+        (torch.rand(N, 4, generator=g) < 0.5).int(),
+    ]
+    io = [
+        torch.zeros(N, dtype=torch.int64),
+        torch.zeros(N, 12),
+        torch.zeros(N, 12),
+        torch.rand(N, 4, generator=g),
+        torch.zeros(N, 4, dtype=torch.int32),
+        torch.zeros(N, NUM_TERMS),
+    ]
+    terms, rew = torch.zeros(N, NUM_TERMS), torch.zeros(N)
+    term_o, to_o = torch.zeros(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool)
+    int_ins = {4, 9, 10}
+    wp.launch(
+        rewards_kernel,
+        dim=N,
+        device="cpu",
+        inputs=[p] + [_wp(t, wp.int32) if i in int_ins else _wp(t) for i, t in enumerate(ins)],
+        outputs=[
+            _wp(io[0], wp.int64),
+            _wp(io[1]),
+            _wp(io[2]),
+            _wp(io[3]),
+            _wp(io[4], wp.int32),
+            _wp(io[5]),
+            _wp(terms),
+            _wp(rew),
+            _wp(term_o, wp.bool),
+            _wp(to_o, wp.bool),
+        ],
+    )
+    k = REWARD_TERMS.index("termination")
+    others = torch.cat([terms[:, :k], terms[:, k + 1 :]], dim=1).sum(1)
+    expected = others.clamp(min=0.0) + terms[:, k]
+    torch.testing.assert_close(rew, expected, rtol=1e-5, atol=1e-6)
+    assert term_o.any() and (~term_o).any()
+    torch.testing.assert_close(terms[:, k], -5.0 * term_o.float())
+    clipped = term_o & (others < 0)
+    assert clipped.sum() > 5, "the inputs must clip some terminated robots' totals"
+    assert (rew[clipped] == -5.0).all(), "the penalty must survive the clip"
+    assert (rew[~term_o] >= 0).all()
+
+
 def test_resample_commands_kernel():
     g = torch.Generator().manual_seed(1)
     p, *_ = _params(g, torch.ones(NUM_TERMS))

@@ -154,6 +154,7 @@ class RewardScales:
     collision: float = -1.0
     dof_pos_limits: float = -10.0
     termination: float = 0.0
+    """Per termination that is not a time-out; added after ``only_positive``'s clip, as legged_gym does."""
     tracking_sigma: float = go1.TRACKING_SIGMA
     """Width of the exp(-err^2 / sigma) tracking kernels."""
     feet_air_time_target: float = 0.5
@@ -161,7 +162,7 @@ class RewardScales:
     soft_dof_pos_limit: float = 0.9
     """Fraction of the joint range inside which no limit penalty applies."""
     only_positive: bool = True
-    """Clip negative total rewards to zero (legged_gym's ``only_positive_rewards``)."""
+    """Clip negative totals of the other terms to zero (legged_gym's ``only_positive_rewards``)."""
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,8 @@ REWARD_TERMS = (
 )
 """Reward terms, in the column order of the per-term arrays."""
 NUM_TERMS = len(REWARD_TERMS)
+TERM_TERMINATION = wp.constant(REWARD_TERMS.index("termination"))
+"""Column of the termination term, the one added after ``only_positive``'s clip."""
 
 
 @wp.struct
@@ -206,10 +208,12 @@ def rewards_kernel(
         v = finite_or_zero(values[k]) * p.scales[k]
         terms_out[env, k] = v
         episode_sums_io[env, k] = episode_sums_io[env, k] + v
-        total += v
+        if k != TERM_TERMINATION:
+            total += v
     if p.only_positive != 0:
         total = wp.max(total, 0.0)
-    reward_out[env] = total
+    # legged_gym adds the termination term after the clip, so that a termination penalty still acts
+    reward_out[env] = total + terms_out[env, TERM_TERMINATION]
 
 
 @wp.struct
