@@ -105,38 +105,16 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def error_rows(errs: dict, terrain: str, stage: str, models: dict, log: dict) -> list[dict]:
     """One CSV row per variant: its prediction errors ``errs`` on ``log`` and its inverse map's."""
+    from pepc_warp.evaluation import inverse_map_errors
+
     rows = []
     for variant, e in errs.items():
-        inv = inverse_errors(models[variant], log) or {"torque_rel_rmse": math.nan, "root_force_rms": math.nan}
+        inv = inverse_map_errors(models[variant], log) or {"torque_rel_rmse": math.nan, "root_force_rms": math.nan}
         row = {"terrain": terrain, "variant": variant, "stage": stage, **inv}
         row.update({f"state_h{h}": float(v) for h, v in enumerate(e["state"], start=1)})
         row.update({f"base_h{h}": float(v) for h, v in enumerate(e["base"], start=1)})
         rows.append(row)
     return rows
-
-
-def inverse_errors(model, log: dict) -> dict[str, float] | None:
-    """How well a Lagrangian model's inverse map g, which the inverse planner applies, gives back the
-    recorded torques of ``log``'s valid transitions: the joint torques' RMS error over the RMS
-    torque, and the RMS root force it needs (0 for a consistent model); None for other models."""
-    import torch
-
-    from pepc_warp.models.frames import to_heading_frame
-
-    if not hasattr(model, "accelerations_from_transition"):
-        return None
-    z, u, z_next, done = (torch.as_tensor(log[k]).flatten(0, 1) for k in ("z", "u", "z_next", "done"))
-    ok = (done < 0.5) & torch.isfinite(z).all(-1) & torch.isfinite(z_next).all(-1)
-    z, u, z_next = z[ok], u[ok], z_next[ok]
-    device = next(model.parameters()).device
-    zh, zh_next = to_heading_frame(z, z).to(device), to_heading_frame(z_next, z).to(device)
-    nq = zh.shape[-1] // 2
-    with torch.no_grad():
-        qddot = model.accelerations_from_transition(zh, zh_next)
-        tau = model.inverse(zh[:, :nq], zh[:, nq:], qddot)
-    err = model.joint_torques(tau) - u.to(device)
-    return {"torque_rel_rmse": float(err.pow(2).mean().sqrt() / u.pow(2).mean().sqrt()),
-            "root_force_rms": float(model.root_force(tau)[:, :3].pow(2).sum(-1).mean().sqrt())}  # fmt: skip
 
 
 def plot(rows: list[dict], horizon: int, path: Path) -> None:

@@ -64,9 +64,7 @@ def test_every_shipped_variant_plans_one_step(shipped, variant):
 def test_the_shipped_planner_model_beats_the_dream_model_it_came_from(shipped):
     """``planner_ours.pt`` (the card's ``finetune``) against the dream's ``ours`` on fresh rollouts of the
     shipped policy: a lower 16-step error and a lower joint-torque error of its inverse map."""
-    from pepc_warp.evaluation import policy_log, prediction_errors
-
-    from _scripts import load
+    from pepc_warp.evaluation import inverse_map_errors, policy_log, prediction_errors
 
     assert shipped.card["planner_dynamics"] == ["ours"] and "finetune" in shipped.card
     planner, dream = shipped.planning_dynamics("ours"), shipped.dynamics["ours"]
@@ -74,5 +72,4 @@ def test_the_shipped_planner_model_beats_the_dream_model_it_came_from(shipped):
     log = {k: v.numpy() for k, v in policy_log(shipped, "flat", 8, 60, "cpu", seed=7).items()}
     errors = prediction_errors({"planner": planner, "dream": dream}, log, 16)
     assert errors["planner"]["state"][-1] < 0.7 * errors["dream"]["state"][-1], errors
-    inverse = load("scripts/finetune_dynamics.py").inverse_errors
-    assert inverse(planner, log)["torque_rel_rmse"] < inverse(dream, log)["torque_rel_rmse"]
+    assert inverse_map_errors(planner, log)["torque_rel_rmse"] < inverse_map_errors(dream, log)["torque_rel_rmse"]

@@ -72,3 +72,23 @@ def prediction_errors(
             errs["base"].append(float((diff[:, base].pow(2) / var_base).mean()))
         out[name] = errs
     return out
+
+
+def inverse_map_errors(model, log: dict) -> dict[str, float] | None:
+    """How well a Lagrangian model's inverse map g, which the inverse planner applies, gives back the
+    recorded torques of ``log``'s valid transitions: the joint torques' RMS error over the RMS
+    torque, and the RMS root force it needs (0 for a consistent model); None for other models."""
+    if not hasattr(model, "accelerations_from_transition"):
+        return None
+    z, u, z_next, done = (torch.as_tensor(log[k]).flatten(0, 1) for k in ("z", "u", "z_next", "done"))
+    ok = (done < 0.5) & torch.isfinite(z).all(-1) & torch.isfinite(z_next).all(-1)
+    z, u, z_next = z[ok], u[ok], z_next[ok]
+    device = next(model.parameters()).device
+    zh, zh_next = to_heading_frame(z, z).to(device), to_heading_frame(z_next, z).to(device)
+    nq = zh.shape[-1] // 2
+    with torch.no_grad():
+        qddot = model.accelerations_from_transition(zh, zh_next)
+        tau = model.inverse(zh[:, :nq], zh[:, nq:], qddot)
+    err = model.joint_torques(tau) - u.to(device)
+    return {"torque_rel_rmse": float(err.pow(2).mean().sqrt() / u.pow(2).mean().sqrt()),
+            "root_force_rms": float(model.root_force(tau)[:, :3].pow(2).sum(-1).mean().sqrt())}  # fmt: skip
