@@ -78,6 +78,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", choices=START_STATES, default="trained",
                    help="episode start: the training's reset distribution, or standing at rest")  # fmt: skip
+    p.add_argument("--cell-size", type=float, default=None, metavar="M",
+                   help="heightfield spacing of the evaluation terrains [m] (default: the grid's 0.1; a stair's "
+                   "riser is a ramp one cell wide, so smaller cells give steeper risers); flat ignores it")  # fmt: skip
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--replot", action="store_true", help="only redraw the PNGs of --out from its CSV files")
@@ -87,6 +90,8 @@ def parse_args(argv=None) -> argparse.Namespace:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if not args.seconds > 0:
         p.error("--seconds must be > 0")
+    if args.cell_size is not None and not (math.isfinite(args.cell_size) and args.cell_size > 0):
+        p.error("--cell-size must be a finite number of metres > 0")
     if args.prediction_steps < args.horizon:
         p.error("--prediction-steps must be >= --horizon")
     try:
@@ -227,7 +232,8 @@ def write_report(
         f"Models: `{meta['checkpoint']}` ({meta['iterations']} iterations). Device: {meta['device']}. "
         f"Commit: {meta['commit']}. {meta['num_envs']} robots per terrain, one episode of {meta['seconds']:g} s "
         f"each, random commands, no pushes, {START_TEXT[meta.get('start', 'trained')]}, seed {meta['seed']}. "
-        f"A method fails a terrain when fewer than "
+        + (f"Heightfield cells of {meta['cell_size']:g} m. " if meta.get("cell_size") else "")
+        + f"A method fails a terrain when fewer than "
         f"{SURVIVAL_FAIL:.0%} of its robots survive. Latencies are medians per control step; the tick budget "
         f"is {meta['budget_ms']:g} ms (over it: {meta['on_miss']}).",
         "",
@@ -389,6 +395,8 @@ def main(argv=None) -> int:
             m: apply_overrides(deploy_planner(m.variant), args.planner) for m in args.methods if m.mode == "mpc"
         }
         base_env = apply_overrides(trained.env_cfg, args.env)
+        for terrain in args.terrains:  # a cell size that does not divide the tiles fails here, not mid-run
+            eval_env_config(base_env, terrain, 1, 1.0, device, args.seed, args.start, args.cell_size)
     except (FileNotFoundError, ValueError, KeyError) as err:
         raise SystemExit(f"evaluate: {err}") from None
     fixed_h = planner.horizon if any(o.split("=", 1)[0].strip() == "horizon" for o in args.planner) else None
@@ -402,7 +410,9 @@ def main(argv=None) -> int:
         if planner is None and method.mode == "mpc":
             planner = planners[method]  # the variant's deployment planner with the --planner overrides
         cfg = controller_config(method, planner, horizon, **guard)
-        env_cfg = eval_env_config(base_env, terrain, args.num_envs, args.seconds, device, args.seed, args.start)
+        env_cfg = eval_env_config(
+            base_env, terrain, args.num_envs, args.seconds, device, args.seed, args.start, args.cell_size
+        )
         stats, latency = run_method(trained, cfg, env_cfg, record_steps=record_steps, progress=progress)
         return stats, latency, cfg.planner.horizon if cfg.planner is not None else None
 
@@ -459,6 +469,7 @@ def main(argv=None) -> int:
         "seconds": args.seconds,
         "seed": args.seed,
         "start": args.start,
+        "cell_size": args.cell_size,
         "env_overrides": args.env,
         "terrains": args.terrains,
         "methods": [m.name for m in args.methods],

@@ -40,6 +40,28 @@ def test_eval_env_config_keeps_the_run_settings_but_the_terrain_length_and_pushe
         eval_env_config(base, "lava", 2, 1.0, "cpu")
 
 
+def test_eval_env_config_sets_the_heightfield_cell_size():
+    cfg = eval_env_config(BASE, "stairs_16", 2, 1.0, "cpu", cell_size=0.05)
+    assert cfg.terrain.cell_size == 0.05 and terrain_from_name("stairs_16").cell_size == 0.1
+    assert cfg.terrain.tiles == terrain_from_name("stairs_16").tiles
+    assert eval_env_config(BASE, "flat", 2, 1.0, "cpu", cell_size=0.05).terrain is None  # a plane
+    with pytest.raises(ValueError, match="whole number of cells"):
+        eval_env_config(BASE, "stairs_16", 2, 1.0, "cpu", cell_size=0.07)
+
+
+def test_finer_cells_give_steeper_risers():
+    """A riser is a ramp one cell wide: at 2.5 cm cells the 16 cm step rises within 2.5 cm."""
+    from pepc_warp.terrains import TerrainGrid
+
+    for cell in (0.1, 0.025):
+        grid = TerrainGrid.from_config(eval_env_config(BASE, "stairs_16", 2, 1.0, "cpu", cell_size=cell).terrain)
+        row = grid.heights[round((grid.border + 0.5 * grid.tile_size) / cell)]  # through the first tiles' centres
+        rises = np.abs(np.diff(row))
+        assert rises.max() == pytest.approx(0.16, abs=1e-5), "one step per cell at most"
+        steps = np.flatnonzero(rises > 1e-6)
+        assert len(steps) > 0 and np.all(np.diff(steps) * cell > 0.25), "treads of about 0.3 m between risers"
+
+
 def test_standing_start_begins_at_rest_in_the_default_pose():
     from pepc_warp.envs.observations import Z_JOINT_POS
 

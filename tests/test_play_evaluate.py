@@ -147,6 +147,15 @@ def test_evaluate_rejects_bad_methods(tiny_models, tmp_path, extra, message, cap
     assert message in capsys.readouterr().err
 
 
+def test_evaluate_rejects_a_cell_size_that_does_not_divide_the_tiles(tiny_models, tmp_path):
+    evaluate = load("scripts/evaluate.py")
+    argv = ["--checkpoint", str(tiny_models[1]), "--out", str(tmp_path), "--terrains", "stairs_12"]
+    with pytest.raises(SystemExit, match="whole number of cells"):
+        evaluate.main([*argv, "--device", "cpu", "--cell-size", "0.07"])
+    with pytest.raises(SystemExit):
+        evaluate.main([*argv, "--cell-size", "-0.1"])
+
+
 def test_evaluate_rejects_an_unknown_env_override(tiny_models, tmp_path):
     evaluate = load("scripts/evaluate.py")
     argv = ["--checkpoint", str(tiny_models[1]), "--out", str(tmp_path), "--env", "termination.no_such_rule=1"]

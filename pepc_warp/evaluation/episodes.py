@@ -18,12 +18,20 @@ pose at rest. Both keep the spawn point's random xy offset."""
 
 
 def eval_env_config(
-    env_cfg, terrain: str, num_envs: int, seconds: float, device: str, seed: int = 0, start: str = "trained"
+    env_cfg,
+    terrain: str,
+    num_envs: int,
+    seconds: float,
+    device: str,
+    seed: int = 0,
+    start: str = "trained",
+    cell_size: float | None = None,
 ):
     """The run's env settings on the evaluation terrain ``terrain`` (any name of
     :func:`~pepc_warp.envs.go1_env.terrain_from_name`): ``num_envs`` robots, episodes of ``seconds``,
     no pushes, starting as ``start`` says (:data:`START_STATES`; observation noise and the other
-    randomizations stay as trained)."""
+    randomizations stay as trained). ``cell_size`` [m] replaces the heightfield's spacing (a stair's
+    riser is a ramp one cell wide); ``flat`` is a plane and ignores it."""
     from pepc_warp.envs.go1_env import terrain_from_name
 
     if start not in START_STATES:
@@ -32,6 +40,9 @@ def eval_env_config(
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
     if not (math.isfinite(seconds) and seconds > 0):
         raise ValueError(f"seconds must be > 0, got {seconds}")
+    grid = terrain_from_name(terrain)
+    if cell_size is not None and grid is not None:
+        grid = dataclasses.replace(grid, cell_size=cell_size)  # the grid config checks whole cells
     init = env_cfg.init
     if start == "standing":
         init = dataclasses.replace(init, joint_pos_scale=(1.0, 1.0), base_vel=0.0)
@@ -41,7 +52,7 @@ def eval_env_config(
         num_envs=num_envs,
         device=device,
         seed=seed,
-        terrain=terrain_from_name(terrain),
+        terrain=grid,
         sim=dataclasses.replace(env_cfg.sim, episode_length_s=seconds),
         domain_rand=dataclasses.replace(env_cfg.domain_rand, push_interval_s=0.0),
     )
