@@ -253,15 +253,22 @@ def write_report(
         "",
         "## Every episode row (`episodes.csv`)",
         "",
-        "| terrain | method | H | survive | episodic reward | lin-vel error [m/s] | yaw-rate error [rad/s] | "
-        "travel [m] | tick [ms] | planner [ms] | missed ticks | failed |",
+        "Survival with its 95% Wilson interval; reward as mean +- std over the robots, with the standard "
+        "error of the mean (a difference of two such means has about sqrt(2) times it).",
+        "",
+        "| terrain | method | H | survive (95% interval) | episodic reward (s.e.) | lin-vel error [m/s] | "
+        "yaw-rate error [rad/s] | travel [m] | tick [ms] | planner [ms] | missed ticks | failed |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in episodes:
         failed = "yes" if r["survival"] < SURVIVAL_FAIL else "no"
+        ci = f" ({r['survival_ci95_low']:.0%}-{r['survival_ci95_high']:.0%})" if "survival_ci95_low" in r else ""
+        sem = r.get("return_sem")
+        sem = f" ({sem:.2f})" if sem is not None and math.isfinite(sem) else ""
         lines.append(
-            f"| {r['terrain']} | {r['method']} | {r['horizon'] or '-'} | {r['survival']:.1%} | "
-            f"{r['return_mean']:.2f} +- {r['return_std']:.2f} | {r['lin_vel_error']:.3f} | {r['yaw_rate_error']:.3f} | "
+            f"| {r['terrain']} | {r['method']} | {r['horizon'] or '-'} | {r['survival']:.1%}{ci} | "
+            f"{r['return_mean']:.2f} +- {r['return_std']:.2f}{sem} | {r['lin_vel_error']:.3f} | "
+            f"{r['yaw_rate_error']:.3f} | "
             f"{r['travel_m']:.2f} | {_ms(r['tick_ms_median'])} | {_ms(r['planner_ms_median'])} | "
             f"{r['budget_misses']} | {failed} |"
         )

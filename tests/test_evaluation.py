@@ -62,6 +62,33 @@ def test_finer_cells_give_steeper_risers():
         assert len(steps) > 0 and np.all(np.diff(steps) * cell > 0.25), "treads of about 0.3 m between risers"
 
 
+def test_wilson_interval_matches_known_values_and_covers():
+    from pepc_warp.evaluation.episodes import wilson_interval
+
+    for (k, n), (lo, hi) in {(5, 10): (0.2366, 0.7634), (0, 10): (0.0, 0.2775), (10, 10): (0.7225, 1.0)}.items():
+        got = wilson_interval(k, n)
+        assert got == pytest.approx((lo, hi), abs=1e-4), (k, n, got)
+    rng = np.random.default_rng()
+    n, p = 64, float(rng.uniform(0.55, 0.85))
+    draws = rng.binomial(n, p, size=4000)
+    covered = np.mean([lo <= p <= hi for lo, hi in (wilson_interval(int(k), n) for k in draws)])
+    assert 0.92 < covered < 0.975, (p, covered)
+    for bad in ((3, 2), (-1, 4), (0, 0)):
+        with pytest.raises(ValueError, match="successes"):
+            wilson_interval(*bad)
+
+
+def test_summary_reports_the_survival_interval_and_the_return_standard_error():
+    g = torch.Generator().manual_seed(int(np.random.default_rng().integers(1 << 30)))
+    n = 50
+    survived = torch.rand(n, generator=g) < 0.7
+    returns = torch.randn(n, generator=g) * 3 + 5
+    z = torch.zeros(n)
+    s = EpisodeStats(survived, returns, z, z, z + 10, z).summary()
+    assert s["survival_ci95_low"] <= s["survival"] <= s["survival_ci95_high"]
+    assert s["return_sem"] == pytest.approx(float(returns.double().std() / math.sqrt(n)), rel=1e-9)
+
+
 def test_standing_start_begins_at_rest_in_the_default_pose():
     from pepc_warp.envs.observations import Z_JOINT_POS
 

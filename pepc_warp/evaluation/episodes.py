@@ -58,6 +58,22 @@ def eval_env_config(
     )
 
 
+Z95 = 1.959963984540054
+"""The standard normal's two-sided 95% quantile."""
+
+
+def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial share (95% by default): unlike share +- z * se, it stays in
+    [0, 1] and is not empty at 0% or 100%, which survival over a few dozen robots often is."""
+    if trials < 1 or not 0 <= successes <= trials:
+        raise ValueError(f"need 0 <= successes <= trials and trials >= 1, got {successes} of {trials}")
+    p = successes / trials
+    denom = 1.0 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denom
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 @dataclasses.dataclass
 class EpisodeStats:
     """Per-robot results of each robot's first episode (tensors on the CPU, shape (N,))."""
@@ -80,13 +96,19 @@ class EpisodeStats:
     ``z``, ``u``, ``z_next``, ``done`` as NumPy arrays (T, N, ...), for prediction errors."""
 
     def summary(self) -> dict[str, float]:
-        """Survival share, mean and std of the returns, mean tracking errors and episode length."""
+        """Survival share (with its 95% Wilson interval), mean, std and standard error of the returns,
+        mean tracking errors and episode length."""
         r = self.returns.double()
+        n = int(r.numel())
+        low, high = wilson_interval(int(self.survived.sum()), n)
         return {
-            "robots": int(r.numel()),
+            "robots": n,
             "survival": float(self.survived.double().mean()),
+            "survival_ci95_low": low,
+            "survival_ci95_high": high,
             "return_mean": float(r.mean()),
             "return_std": float(r.std(unbiased=False)),
+            "return_sem": float(r.std(unbiased=True) / math.sqrt(n)) if n > 1 else math.nan,
             "lin_vel_error": float(self.lin_vel_error.double().mean()),
             "yaw_rate_error": float(self.yaw_rate_error.double().mean()),
             "episode_steps": float(self.steps.double().mean()),
