@@ -78,6 +78,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", choices=START_STATES, default="trained",
                    help="episode start: the training's reset distribution, or standing at rest")  # fmt: skip
+    p.add_argument("--planner-models", choices=("shipped", "dream"), default="shipped",
+                   help="what the planners roll out: the checkpoint's planner models where it ships them "
+                   "(planner_<variant>.pt), or every variant's dream model (as trained in the loop)")  # fmt: skip
     p.add_argument("--cell-size", type=float, default=None, metavar="M",
                    help="heightfield spacing of the evaluation terrains [m] (default: the grid's 0.1; a stair's "
                    "riser is a ramp one cell wide, so smaller cells give steeper risers); flat ignores it")  # fmt: skip
@@ -233,6 +236,11 @@ def write_report(
         f"Commit: {meta['commit']}. {meta['num_envs']} robots per terrain, one episode of {meta['seconds']:g} s "
         f"each, random commands, no pushes, {START_TEXT[meta.get('start', 'trained')]}, seed {meta['seed']}. "
         + (f"Heightfield cells of {meta['cell_size']:g} m. " if meta.get("cell_size") else "")
+        + (
+            f"Planner models (not the dream's) for {', '.join(meta['planner_model_variants'])}. "
+            if meta.get("planner_model_variants")
+            else ""
+        )
         + f"A method fails a terrain when fewer than "
         f"{SURVIVAL_FAIL:.0%} of its robots survive. Latencies are medians per control step; the tick budget "
         f"is {meta['budget_ms']:g} ms (over it: {meta['on_miss']}).",
@@ -319,6 +327,16 @@ def write_report(
     (out / "README.md").write_text("\n".join(lines) + "\n")
 
 
+def with_planner_models(trained, which: str):
+    """``trained`` as the planners should see it: ``"shipped"`` keeps its planner models
+    (``planner_<variant>.pt``), ``"dream"`` drops them so that every variant plans with its dream model."""
+    if which == "shipped":
+        return trained
+    if which == "dream":
+        return dataclasses.replace(trained, planner_dynamics={})
+    raise ValueError(f"unknown planner models {which!r}; expected 'shipped' or 'dream'")
+
+
 def write_csv(path: Path, rows: list[dict]) -> None:
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -394,6 +412,7 @@ def main(argv=None) -> int:
         set_finite_checks(False)
     try:
         trained = load_trained(args.checkpoint, device=device)
+        trained = with_planner_models(trained, args.planner_models)
         for m in args.methods:
             if m.mode == "mpc":
                 check_variant(trained, m.variant)
@@ -477,6 +496,8 @@ def main(argv=None) -> int:
         "seed": args.seed,
         "start": args.start,
         "cell_size": args.cell_size,
+        "planner_models": args.planner_models,
+        "planner_model_variants": list(trained.planner_dynamics),
         "env_overrides": args.env,
         "terrains": args.terrains,
         "methods": [m.name for m in args.methods],

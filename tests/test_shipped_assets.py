@@ -73,3 +73,15 @@ def test_the_shipped_planner_model_beats_the_dream_model_it_came_from(shipped):
     errors = prediction_errors({"planner": planner, "dream": dream}, log, 16)
     assert errors["planner"]["state"][-1] < 0.7 * errors["dream"]["state"][-1], errors
     assert inverse_map_errors(planner, log)["torque_rel_rmse"] < inverse_map_errors(dream, log)["torque_rel_rmse"]
+
+
+def test_evaluate_plans_with_the_dream_models_on_request(shipped):
+    from _scripts import load
+
+    pick = load("scripts/evaluate.py").with_planner_models
+    assert pick(shipped, "shipped").planning_dynamics("ours") is shipped.planner_dynamics["ours"]
+    dream = pick(shipped, "dream")
+    assert dream.planning_dynamics("ours") is shipped.dynamics["ours"] and dream.planner_dynamics == {}
+    assert shipped.planner_dynamics, "the shipped models keep theirs"
+    with pytest.raises(ValueError, match="unknown planner models"):
+        pick(shipped, "best")
