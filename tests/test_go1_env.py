@@ -144,6 +144,30 @@ def test_head_contact_off_leaves_only_the_trunk_body_geoms_on_the_trunk(env4):
     assert (body_only.geom_foot.numpy() >= 0).sum() == 4, "the feet are unchanged"
 
 
+def test_orientation_and_base_height_terms_follow_their_scales(env4):
+    """legged_gym's orientation and base-height penalties, off by default, act with the scales the config gives."""
+    import dataclasses
+
+    from pepc_warp.envs.step_kernels import REWARD_TERMS
+
+    assert env4.cfg.rewards.orientation == 0.0 and env4.cfg.rewards.base_height == 0.0
+    assert "orientation" not in env4.reward_terms and "base_height" not in env4.reward_terms
+    rewards = dataclasses.replace(env4.cfg.rewards, orientation=-1.0, base_height=-2.0, base_height_target=0.25)
+    env = Go1Env(dataclasses.replace(env4.cfg, num_envs=2, rewards=rewards))
+    actions = 0.5 * torch.randn(2, 12, generator=torch.Generator().manual_seed(3))
+    _, _, dones, _ = env.step(actions)
+    assert not bool(dones.any())
+    assert {"orientation", "base_height"} <= set(env.reward_terms)
+    terms = env.reward_term_values
+    g = env.projected_gravity
+    height = env.z[:, 2] - env._ground_height()
+    expected_o = -1.0 * env.dt * (g[:, 0] ** 2 + g[:, 1] ** 2)
+    expected_h = -2.0 * env.dt * (height - 0.25) ** 2
+    torch.testing.assert_close(terms[:, REWARD_TERMS.index("orientation")], expected_o, rtol=1e-4, atol=1e-9)
+    torch.testing.assert_close(terms[:, REWARD_TERMS.index("base_height")], expected_h, rtol=1e-4, atol=1e-9)
+    assert float(expected_o.abs().max()) > 0.0 and float(expected_h.abs().max()) > 0.0
+
+
 def test_timeouts_are_flagged(env4):
     env4.reset()
     env4.episode_length_buf = torch.full((4,), env4.max_episode_length - 1)

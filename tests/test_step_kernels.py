@@ -28,6 +28,7 @@ def _params(g, scales):
     p.max_episode_length, p.resample_steps = 50, 7
     p.cmd_low, p.cmd_high, p.cmd_min_norm = wp.vec3(-1.0, -0.5, -1.0), wp.vec3(1.0, 0.5, 1.0), 0.2
     p.trunk_contact, p.trunk_link, p.max_tilt_cos, p.min_base_height = 1, 0, 0.5, 0.12
+    p.base_height_target = 0.3
     p.scales = _wp(scales)
     lower = -torch.rand(12, generator=g)
     p.soft_lower, p.soft_upper = _wp(lower), _wp(lower + 1.0)
@@ -111,6 +112,8 @@ def test_rewards_kernel_matches_torch_reference():
         "feet_air_time": R.feet_air_time(first, d(air_new), d(cmd), 0.5),
         "collision": R.collision(link, torch.nonzero(penalized).flatten()).double(),
         "dof_pos_limits": R.dof_pos_limits(d(z[:, 6:18]), d(lower), d(upper)),
+        "orientation": R.orientation(d(grav)),
+        "base_height": R.base_height(d(z[:, 2]), d(ground), 0.3),
         "termination": terminated.double(),
     }
     ref_terms = torch.stack([ref[k] for k in REWARD_TERMS], dim=1) * d(scales)

@@ -153,10 +153,17 @@ class RewardScales:
     feet_air_time: float = 1.0
     collision: float = -1.0
     dof_pos_limits: float = -10.0
+    orientation: float = 0.0
+    """Squared x, y of the gravity in the base frame (legged_gym's ``orientation``; 0: off)."""
+    base_height: float = 0.0
+    """Squared error of the base height above the ground against ``base_height_target`` (legged_gym's
+    ``base_height``; 0: off)."""
     termination: float = 0.0
     """Per termination that is not a time-out; added after ``only_positive``'s clip, as legged_gym does."""
     tracking_sigma: float = go1.TRACKING_SIGMA
     """Width of the exp(-err^2 / sigma) tracking kernels."""
+    base_height_target: float = 0.30
+    """Target of the ``base_height`` term [m] (HIMLoco's Go1 setting)."""
     feet_air_time_target: float = 0.5
     """Air time [s] above which a step is rewarded."""
     soft_dof_pos_limit: float = 0.9

@@ -53,3 +53,13 @@ def feet_air_time(
     """Reward steps whose swing lasted longer than ``target``; nothing when commanded to stand."""
     rew = torch.sum((air_time - target) * first_contact.float(), dim=1)
     return rew * (torch.norm(commands[:, :2], dim=1) > 0.1).float()
+
+
+def orientation(gravity_b: torch.Tensor) -> torch.Tensor:
+    """Squared x, y of the projected gravity: zero when the base is level."""
+    return torch.sum(torch.square(gravity_b[:, :2]), dim=1)
+
+
+def base_height(base_z: torch.Tensor, ground_z: torch.Tensor, target: float) -> torch.Tensor:
+    """Squared error of the base height above the ground."""
+    return torch.square(base_z - ground_z - target)

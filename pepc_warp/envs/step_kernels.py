@@ -39,6 +39,8 @@ REWARD_TERMS = (
     "feet_air_time",
     "collision",
     "dof_pos_limits",
+    "orientation",
+    "base_height",
     "termination",
 )
 """Reward terms, in the column order of the per-term arrays."""
@@ -65,6 +67,8 @@ class StepParams:
     trunk_link: int
     max_tilt_cos: float
     min_base_height: float
+    base_height_target: float
+    """Base height above the ground that the ``base_height`` term aims at [m]."""
     scales: wp.array[float]
     """Reward scale x dt per term, shape (NUM_TERMS,)."""
     soft_lower: wp.array[float]
@@ -202,7 +206,10 @@ def rewards_kernel(
     values[7] = air
     values[8] = collisions
     values[9] = limits
-    values[10] = wp.where(term, 1.0, 0.0)
+    values[10] = gravity_b_in[env, 0] * gravity_b_in[env, 0] + gravity_b_in[env, 1] * gravity_b_in[env, 1]
+    dh = z_in[env, Z_BASE_HEIGHT_AT] - ground_height_in[env] - p.base_height_target
+    values[11] = dh * dh
+    values[TERM_TERMINATION] = wp.where(term, 1.0, 0.0)
     total = float(0.0)
     for k in range(NUM_TERMS):
         v = finite_or_zero(values[k]) * p.scales[k]
