@@ -450,7 +450,8 @@ def main(argv=None) -> int:
             row = episode_row(terrain, method, h, stats, latency)
             episodes.append(row)
             print(
-                f"[evaluate] {terrain} {method.name}: survive {row['survival']:.1%}, reward {row['return_mean']:.2f} "
+                f"[evaluate] {terrain} {method.name}: survive {row['survival']:.1%} ({row['survival_ci95_low']:.0%}-"
+                f"{row['survival_ci95_high']:.0%}), reward {row['return_mean']:.2f} "
                 f"+- {row['return_std']:.2f}, tick {_ms(row['tick_ms_median'])} ms, planner "
                 f"{_ms(row['planner_ms_median'])} ms ({time.time() - t0:.0f} s)",
                 flush=True,
