@@ -37,49 +37,44 @@ def _params(g, scales):
     return p, lower, lower + 1.0, penalized
 
 
-def test_rewards_kernel_matches_torch_reference():
-    g = torch.Generator().manual_seed(int(np.random.default_rng().integers(1 << 30)))
-    scales = torch.randn(NUM_TERMS, generator=g)
-    p, lower, upper, penalized = _params(g, scales)
+INT_INPUTS = ("finite", "link", "foot")
+"""The rewards kernel's int32 inputs."""
+
+
+def _random_rewards_inputs(g):
+    """Random inputs of :func:`rewards_kernel` in its argument order, and its in/out state (``io``)."""
     z = torch.randn(N, 36, generator=g)
     z[:, 2] = 0.1 + 0.3 * torch.rand(N, generator=g)
-    lin, ang = torch.randn(N, 3, generator=g), torch.randn(N, 3, generator=g)
-    grav = torch.nn.functional.normalize(torch.randn(N, 3, generator=g), dim=1)
-    finite = (torch.rand(N, generator=g) > 0.05).int()
-    ground = 0.05 * torch.rand(N, generator=g)
-    cmd, act, tau = (
+    ins = {"z": z, "lin": torch.randn(N, 3, generator=g), "ang": torch.randn(N, 3, generator=g)}
+    ins["grav"] = torch.nn.functional.normalize(torch.randn(N, 3, generator=g), dim=1)
+    ins["finite"] = (torch.rand(N, generator=g) > 0.05).int()
+    ins["ground"] = 0.05 * torch.rand(N, generator=g)
+    ins["cmd"], ins["act"], ins["tau"] = (
         torch.randn(N, 3, generator=g),
         torch.randn(N, 12, generator=g),
         10 * torch.randn(N, 12, generator=g),
     )
-    link = (torch.rand(N, L, generator=g) < 0.2).int()
-    foot = (torch.rand(N, 4, generator=g) < 0.5).int()
+    ins["link"] = (torch.rand(N, L, generator=g) < 0.2).int()
+    ins["foot"] = (torch.rand(N, 4, generator=g) < 0.5).int()
     ep_len = torch.randint(0, 60, (N,), generator=g)
     last_act, last_qd = torch.randn(N, 12, generator=g), torch.randn(N, 12, generator=g)
     air = torch.rand(N, 4, generator=g) * (torch.rand(N, 4, generator=g) < 0.7)
     last_foot = (torch.rand(N, 4, generator=g) < 0.5).int()
     sums = torch.randn(N, NUM_TERMS, generator=g)
-    io = [t.clone() for t in (ep_len, last_act, last_qd, air, last_foot, sums)]
+    return ins, (ep_len, last_act, last_qd, air, last_foot, sums)
+
+
+def _launch_rewards(p, ins, io):
+    """:func:`rewards_kernel` on the CPU; returns the in/out state after it (copies of ``io``), the
+    per-term values, the rewards and the terminated and time-out flags."""
+    io = [t.clone() for t in io]
     terms, rew = torch.zeros(N, NUM_TERMS), torch.zeros(N)
     term_o, to_o = torch.zeros(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool)
     wp.launch(
         rewards_kernel,
         dim=N,
         device="cpu",
-        inputs=[
-            p,
-            _wp(z),
-            _wp(lin),
-            _wp(ang),
-            _wp(grav),
-            _wp(finite, wp.int32),
-            _wp(ground),
-            _wp(cmd),
-            _wp(act),
-            _wp(tau),
-            _wp(link, wp.int32),
-            _wp(foot, wp.int32),
-        ],
+        inputs=[p] + [_wp(t, wp.int32) if k in INT_INPUTS else _wp(t) for k, t in ins.items()],
         outputs=[
             _wp(io[0], wp.int64),
             _wp(io[1]),
@@ -93,6 +88,17 @@ def test_rewards_kernel_matches_torch_reference():
             _wp(to_o, wp.bool),
         ],
     )
+    return io, terms, rew, term_o, to_o
+
+
+def test_rewards_kernel_matches_torch_reference():
+    g = torch.Generator().manual_seed(int(np.random.default_rng().integers(1 << 30)))
+    scales = torch.randn(NUM_TERMS, generator=g)
+    p, lower, upper, penalized = _params(g, scales)
+    ins, state = _random_rewards_inputs(g)
+    z, lin, ang, grav, finite, ground, cmd, act, tau, link, foot = ins.values()
+    ep_len, last_act, last_qd, air, last_foot, sums = state
+    io, terms, rew, term_o, to_o = _launch_rewards(p, ins, state)
     # reference (float64, legged_gym formulas)
     d = lambda t: t.double()  # noqa: E731
     terminated = (finite == 0) | (link[:, 0] != 0) | (-grav[:, 2] < 0.5) | (z[:, 2] - ground < 0.12)
@@ -137,51 +143,7 @@ def test_termination_penalty_is_added_after_the_positive_clip():
     scales[REWARD_TERMS.index("termination")] = -5.0
     p, *_ = _params(g, scales)
     p.only_positive = 1
-    z = torch.randn(N, 36, generator=g)
-    z[:, 2] = 0.1 + 0.3 * torch.rand(N, generator=g)
-    grav = torch.nn.functional.normalize(torch.randn(N, 3, generator=g), dim=1)
-    ins = [
-        z,
-        torch.randn(N, 3, generator=g),
-        torch.randn(N, 3, generator=g),
-        grav,
-        (torch.rand(N, generator=g) > 0.05).int(),
-        0.05 * torch.rand(N, generator=g),
-        torch.randn(N, 3, generator=g),
-        torch.randn(N, 12, generator=g),
-        10 * torch.randn(N, 12, generator=g),
-        (torch.rand(N, L, generator=g) < 0.2).int(),
-        (torch.rand(N, 4, generator=g) < 0.5).int(),
-    ]
-    io = [
-        torch.zeros(N, dtype=torch.int64),
-        torch.zeros(N, 12),
-        torch.zeros(N, 12),
-        torch.rand(N, 4, generator=g),
-        torch.zeros(N, 4, dtype=torch.int32),
-        torch.zeros(N, NUM_TERMS),
-    ]
-    terms, rew = torch.zeros(N, NUM_TERMS), torch.zeros(N)
-    term_o, to_o = torch.zeros(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool)
-    int_ins = {4, 9, 10}
-    wp.launch(
-        rewards_kernel,
-        dim=N,
-        device="cpu",
-        inputs=[p] + [_wp(t, wp.int32) if i in int_ins else _wp(t) for i, t in enumerate(ins)],
-        outputs=[
-            _wp(io[0], wp.int64),
-            _wp(io[1]),
-            _wp(io[2]),
-            _wp(io[3]),
-            _wp(io[4], wp.int32),
-            _wp(io[5]),
-            _wp(terms),
-            _wp(rew),
-            _wp(term_o, wp.bool),
-            _wp(to_o, wp.bool),
-        ],
-    )
+    _, terms, rew, term_o, _ = _launch_rewards(p, *_random_rewards_inputs(g))
     k = REWARD_TERMS.index("termination")
     others = torch.cat([terms[:, :k], terms[:, k + 1 :]], dim=1).sum(1)
     expected = others.clamp(min=0.0) + terms[:, k]
