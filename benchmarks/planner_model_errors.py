@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import math
 import sys
 from pathlib import Path
 
@@ -44,18 +43,14 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def rows_for(trained, terrain: str, log: dict, horizon: int) -> list[dict]:
     """CSV rows of every planner model and its dream model on one terrain's ``log``."""
-    from pepc_warp.evaluation import inverse_map_errors, prediction_errors
+    from pepc_warp.evaluation import error_columns, prediction_errors
 
     rows = []
     for variant, planner in trained.planner_dynamics.items():
         models = {"dream": trained.dynamics[variant], "planner": planner}
         errs = prediction_errors(models, log, horizon)
-        for name, model in models.items():
-            inv = inverse_map_errors(model, log) or {"torque_rel_rmse": math.nan, "root_force_rms": math.nan}
-            row = {"terrain": terrain, "variant": variant, "model": name, **inv}
-            row.update({f"state_h{h}": v for h, v in enumerate(errs[name]["state"], start=1)})
-            row.update({f"base_h{h}": v for h, v in enumerate(errs[name]["base"], start=1)})
-            rows.append(row)
+        rows += [{"terrain": terrain, "variant": variant, "model": name, **error_columns(errs[name], model, log)}
+                 for name, model in models.items()]  # fmt: skip
     return rows
 
 

@@ -105,16 +105,12 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def error_rows(errs: dict, terrain: str, stage: str, models: dict, log: dict) -> list[dict]:
     """One CSV row per variant: its prediction errors ``errs`` on ``log`` and its inverse map's."""
-    from pepc_warp.evaluation import inverse_map_errors
+    from pepc_warp.evaluation import error_columns
 
-    rows = []
-    for variant, e in errs.items():
-        inv = inverse_map_errors(models[variant], log) or {"torque_rel_rmse": math.nan, "root_force_rms": math.nan}
-        row = {"terrain": terrain, "variant": variant, "stage": stage, **inv}
-        row.update({f"state_h{h}": float(v) for h, v in enumerate(e["state"], start=1)})
-        row.update({f"base_h{h}": float(v) for h, v in enumerate(e["base"], start=1)})
-        rows.append(row)
-    return rows
+    return [
+        {"terrain": terrain, "variant": variant, "stage": stage, **error_columns(e, models[variant], log)}
+        for variant, e in errs.items()
+    ]
 
 
 def plot(rows: list[dict], horizon: int, path: Path) -> None:

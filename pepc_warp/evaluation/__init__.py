@@ -3,13 +3,14 @@ episodic reward, tracking, latency) and the Dreamer variants' H-step prediction 
 
 from pepc_warp.evaluation.episodes import START_STATES, EpisodeStats, eval_env_config, run_episodes
 from pepc_warp.evaluation.methods import Method, controller_config, parse_method, policy_log, run_method
-from pepc_warp.evaluation.prediction import inverse_map_errors, prediction_errors
+from pepc_warp.evaluation.prediction import error_columns, inverse_map_errors, prediction_errors
 
 __all__ = [
     "START_STATES",
     "EpisodeStats",
     "Method",
     "controller_config",
+    "error_columns",
     "eval_env_config",
     "inverse_map_errors",
     "parse_method",

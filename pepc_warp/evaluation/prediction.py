@@ -92,3 +92,12 @@ def inverse_map_errors(model, log: dict) -> dict[str, float] | None:
     err = model.joint_torques(tau) - u.to(device)
     return {"torque_rel_rmse": float(err.pow(2).mean().sqrt() / u.pow(2).mean().sqrt()),
             "root_force_rms": float(model.root_force(tau)[:, :3].pow(2).sum(-1).mean().sqrt())}  # fmt: skip
+
+
+def error_columns(errs: dict[str, list[float]], model, log: dict) -> dict[str, float]:
+    """The CSV columns of one model: its inverse map's errors on ``log`` (NaN for a model without one)
+    and its ``errs`` (one entry of :func:`prediction_errors`) as ``state_h1..`` and ``base_h1..``."""
+    row = inverse_map_errors(model, log) or {"torque_rel_rmse": math.nan, "root_force_rms": math.nan}
+    row.update({f"state_h{h}": float(v) for h, v in enumerate(errs["state"], start=1)})
+    row.update({f"base_h{h}": float(v) for h, v in enumerate(errs["base"], start=1)})
+    return row
