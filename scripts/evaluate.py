@@ -421,8 +421,10 @@ def main(argv=None) -> int:
             m: apply_overrides(deploy_planner(m.variant), args.planner) for m in args.methods if m.mode == "mpc"
         }
         base_env = apply_overrides(trained.env_cfg, args.env)
-        for terrain in args.terrains:  # a cell size that does not divide the tiles fails here, not mid-run
-            eval_env_config(base_env, terrain, 1, 1.0, device, args.seed, args.start, args.cell_size)
+        env_cfgs = {  # built before any run, so that a cell size that does not divide the tiles fails here
+            t: eval_env_config(base_env, t, args.num_envs, args.seconds, device, args.seed, args.start, args.cell_size)
+            for t in dict.fromkeys([*args.terrains, args.horizons_terrain])
+        }
     except (FileNotFoundError, ValueError, KeyError) as err:
         raise SystemExit(f"evaluate: {err}") from None
     fixed_h = planner.horizon if any(o.split("=", 1)[0].strip() == "horizon" for o in args.planner) else None
@@ -436,10 +438,7 @@ def main(argv=None) -> int:
         if planner is None and method.mode == "mpc":
             planner = planners[method]  # the variant's deployment planner with the --planner overrides
         cfg = controller_config(method, planner, horizon, **guard)
-        env_cfg = eval_env_config(
-            base_env, terrain, args.num_envs, args.seconds, device, args.seed, args.start, args.cell_size
-        )
-        stats, latency = run_method(trained, cfg, env_cfg, record_steps=record_steps, progress=progress)
+        stats, latency = run_method(trained, cfg, env_cfgs[terrain], record_steps=record_steps, progress=progress)
         return stats, latency, cfg.planner.horizon if cfg.planner is not None else None
 
     episodes, predictions, horizons, root_force = [], [], [], []
