@@ -55,7 +55,8 @@ EOF
   mkdir -p .aot && rm -rf .aot/wc
   WARP_CACHE_PATH=$PWD/.aot/wc python benchmarks/aot_cache.py bench_training.py --num-envs 4 --iterations 2 \
       --warmup 1 --num-steps-per-env 8 --variants none ours || exit 1
-  WARP_CACHE_PATH=$PWD/.aot/wc python benchmarks/aot_cache.py evaluate.py --methods policy mpc:ours --num-envs 2 \
+  WARP_CACHE_PATH=$PWD/.aot/wc python benchmarks/aot_cache.py evaluate.py --methods policy mpc:ours mpc:delan mpc:onn \
+      mpc:lnn_forward mpc:lnn_inverse mpc:com_lnn --num-envs 2 \
       --seconds 0.2 --prediction-steps 5 --horizon 2 --terrains flat stairs_16 || exit 1
   ( cd .aot/wc && find . -type f ! -name '*.o' ! -name '*.cpp' -print0 | tar cf - --null -T - ) | xz -T0 -6 \
       > .aot/wc.tar.xz
