@@ -168,6 +168,45 @@ def test_orientation_and_base_height_terms_follow_their_scales(env4):
     assert float(expected_o.abs().max()) > 0.0 and float(expected_h.abs().max()) > 0.0
 
 
+def test_foot_clearance_term_follows_its_scale_and_the_sim_feet(env4):
+    """HIMLoco's swing-height term, off by default, acts with its scale; its forward kinematics puts
+    the feet where the simulator has them."""
+    import dataclasses
+
+    from pepc_warp.envs import rewards as R
+    from pepc_warp.envs.step_kernels import REWARD_TERMS
+
+    assert env4.cfg.rewards.foot_clearance == 0.0 and "foot_clearance" not in env4.reward_terms
+    rewards = dataclasses.replace(env4.cfg.rewards, foot_clearance=-3.0, clearance_height_target=-0.25)
+    env = Go1Env(dataclasses.replace(env4.cfg, num_envs=2, rewards=rewards))
+    actions = 0.5 * torch.randn(2, 12, generator=torch.Generator().manual_seed(4))
+    _, _, dones, _ = env.step(actions)
+    assert not bool(dones.any()) and "foot_clearance" in env.reward_terms
+    z = env.z.double()
+    expected = -3.0 * env.dt * R.foot_clearance(z[:, 6:18], z[:, 24:36], env.base_ang_vel_b.double(), -0.25)
+    got = env.reward_term_values[:, REWARD_TERMS.index("foot_clearance")].double()
+    torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-9)
+    assert float(expected.abs().min()) > 0.0
+    # the feet of forward kinematics against the simulator's calf transforms, in world frame
+    names = list(env.link_names)
+    trunk, calves = names.index(go1.TRUNK_BODY), [names.index(f"{leg}_calf") for leg in go1.LEGS]
+    body_q = env.state_0.body_q.numpy().reshape(2, env.bodies_per_world, 7)
+    feet_b = R.feet_b(z[:, 6:18]).numpy()
+    for w in range(2):
+        tq = body_q[w, trunk]
+        feet_fk = tq[:3] + _rotate_xyzw(tq[3:], feet_b[w])
+        calf = body_q[w, calves]
+        feet_sim = calf[:, :3] + _rotate_xyzw(calf[:, 3:], np.asarray(go1.CALF_TO_FOOT))
+        np.testing.assert_allclose(feet_fk, feet_sim, atol=2e-5)
+
+
+def _rotate_xyzw(q, v):
+    """Vectors ``v`` (..., 3) rotated by the unit quaternion(s) ``q`` (x, y, z, w)."""
+    u, w = q[..., :3], q[..., 3:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
 def test_timeouts_are_flagged(env4):
     env4.reset()
     env4.episode_length_buf = torch.full((4,), env4.max_episode_length - 1)

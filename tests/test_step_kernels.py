@@ -29,6 +29,7 @@ def _params(g, scales):
     p.cmd_low, p.cmd_high, p.cmd_min_norm = wp.vec3(-1.0, -0.5, -1.0), wp.vec3(1.0, 0.5, 1.0), 0.2
     p.trunk_contact, p.trunk_link, p.max_tilt_cos, p.min_base_height = 1, 0, 0.5, 0.12
     p.base_height_target = 0.3
+    p.clearance_target = -0.2
     p.scales = _wp(scales)
     lower = -torch.rand(12, generator=g)
     p.soft_lower, p.soft_upper = _wp(lower), _wp(lower + 1.0)
@@ -120,6 +121,7 @@ def test_rewards_kernel_matches_torch_reference():
         "dof_pos_limits": R.dof_pos_limits(d(z[:, 6:18]), d(lower), d(upper)),
         "orientation": R.orientation(d(grav)),
         "base_height": R.base_height(d(z[:, 2]), d(ground), 0.3),
+        "foot_clearance": R.foot_clearance(d(z[:, 6:18]), d(z[:, 24:36]), d(ang), -0.2),
         "termination": terminated.double(),
     }
     ref_terms = torch.stack([ref[k] for k in REWARD_TERMS], dim=1) * d(scales)

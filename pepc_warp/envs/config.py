@@ -158,12 +158,18 @@ class RewardScales:
     base_height: float = 0.0
     """Squared error of the base height above the ground against ``base_height_target`` (legged_gym's
     ``base_height``; 0: off)."""
+    foot_clearance: float = 0.0
+    """HIMLoco's swing-height term: (foot z - ``clearance_height_target``)^2 x the foot's planar speed,
+    summed over feet, both in the trunk frame (0: off)."""
     termination: float = 0.0
     """Per termination that is not a time-out; added after ``only_positive``'s clip, as legged_gym does."""
     tracking_sigma: float = go1.TRACKING_SIGMA
     """Width of the exp(-err^2 / sigma) tracking kernels."""
     base_height_target: float = 0.30
     """Target of the ``base_height`` term [m] (HIMLoco's Go1 setting)."""
+    clearance_height_target: float = -0.20
+    """Foot height in the trunk frame that ``foot_clearance`` aims at [m] (HIMLoco's Go1 setting:
+    feet 0.1 m above the ground under a 0.3 m base)."""
     feet_air_time_target: float = 0.5
     """Air time [s] above which a step is rewarded."""
     soft_dof_pos_limit: float = 0.9

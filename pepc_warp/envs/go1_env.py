@@ -303,6 +303,7 @@ class Go1Env:
         sp.max_tilt_cos = tc.max_tilt_cos
         sp.min_base_height = tc.min_base_height
         sp.base_height_target = r.base_height_target
+        sp.clearance_target = r.clearance_height_target
         sp.scales = wp.array([getattr(r, k) * self.dt for k in REWARD_TERMS], dtype=float, device=dev)
         sp.soft_lower = wp.from_torch(self.soft_lower.contiguous())
         sp.soft_upper = wp.from_torch(self.soft_upper.contiguous())

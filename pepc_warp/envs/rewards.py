@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from pepc_warp.robots import go1
+
 
 def tracking_lin_vel(commands: torch.Tensor, base_lin_vel_b: torch.Tensor, sigma: float) -> torch.Tensor:
     """exp(-|v_cmd,xy - v_xy|^2 / sigma), base frame."""
@@ -63,3 +65,26 @@ def orientation(gravity_b: torch.Tensor) -> torch.Tensor:
 def base_height(base_z: torch.Tensor, ground_z: torch.Tensor, target: float) -> torch.Tensor:
     """Squared error of the base height above the ground."""
     return torch.square(base_z - ground_z - target)
+
+
+def feet_b(joint_pos: torch.Tensor) -> torch.Tensor:
+    """Foot centres in the trunk frame (N, 4, 3) from the 12 joint angles (forward kinematics)."""
+    hips = torch.tensor(go1.HIP_OFFSETS, dtype=joint_pos.dtype, device=joint_pos.device)
+    a, t, c = joint_pos.view(-1, 4, 3).unbind(-1)
+    l1, l2 = go1.THIGH_LENGTH, -go1.CALF_TO_FOOT[2]
+    side = torch.sign(hips[:, 1])
+    x = -l1 * torch.sin(t) - l2 * torch.sin(t + c)
+    y = go1.THIGH_OFFSET_Y * side.expand_as(x)
+    z = -l1 * torch.cos(t) - l2 * torch.cos(t + c)
+    leg = torch.stack([x, y * torch.cos(a) - z * torch.sin(a), y * torch.sin(a) + z * torch.cos(a)], dim=-1)
+    return hips + leg
+
+
+def foot_clearance(
+    joint_pos: torch.Tensor, joint_vel: torch.Tensor, base_ang_vel_b: torch.Tensor, target: float
+) -> torch.Tensor:
+    """HIMLoco's swing-height term: sum over feet of (foot z - ``target``)^2 x the foot's planar speed,
+    both in the trunk frame (the speed relative to the trunk, with the trunk's rotation)."""
+    p, dp = torch.func.jvp(feet_b, (joint_pos,), (joint_vel,))
+    v = dp + torch.cross(base_ang_vel_b[:, None, :].expand_as(p), p, dim=-1)
+    return torch.sum(torch.square(p[..., 2] - target) * torch.linalg.vector_norm(v[..., :2], dim=-1), dim=1)

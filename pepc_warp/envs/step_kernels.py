@@ -27,6 +27,7 @@ from pepc_warp.envs.observations import (
     Z_JOINT_POS_AT,
     Z_JOINT_VEL_AT,
 )
+from pepc_warp.robots import go1
 
 REWARD_TERMS = (
     "tracking_lin_vel",
@@ -41,12 +42,23 @@ REWARD_TERMS = (
     "dof_pos_limits",
     "orientation",
     "base_height",
+    "foot_clearance",
     "termination",
 )
 """Reward terms, in the column order of the per-term arrays."""
 NUM_TERMS = len(REWARD_TERMS)
 TERM_TERMINATION = wp.constant(REWARD_TERMS.index("termination"))
 """Column of the termination term, the one added after ``only_positive``'s clip."""
+
+
+_HIP_X, _HIP_Y = go1.HIP_OFFSETS[0][:2]
+if go1.HIP_OFFSETS != tuple((sx * _HIP_X, sy * _HIP_Y, 0.0) for sx in (1, -1) for sy in (1, -1)):
+    raise ValueError("foot_leg_b assumes hips mirrored about the trunk's x and y axes (FL, FR, RL, RR)")
+HIP_X = wp.constant(_HIP_X)
+HIP_Y = wp.constant(_HIP_Y)
+THIGH_Y = wp.constant(go1.THIGH_OFFSET_Y)
+THIGH_L = wp.constant(go1.THIGH_LENGTH)
+CALF_L = wp.constant(-go1.CALF_TO_FOOT[2])
 
 
 @wp.struct
@@ -69,6 +81,8 @@ class StepParams:
     min_base_height: float
     base_height_target: float
     """Base height above the ground that the ``base_height`` term aims at [m]."""
+    clearance_target: float
+    """Foot height in the trunk frame that the ``foot_clearance`` term aims at [m]."""
     scales: wp.array[float]
     """Reward scale x dt per term, shape (NUM_TERMS,)."""
     soft_lower: wp.array[float]
@@ -82,6 +96,29 @@ def finite_or_zero(x: float) -> float:
     if wp.isfinite(x):
         return x
     return 0.0
+
+
+@wp.func
+def foot_clearance_leg(z_in: wp.array2d[float], env: int, leg: int, w: wp.vec3, target: float) -> float:
+    """(foot z - target)^2 x planar foot speed of leg ``leg``, trunk frame: forward kinematics of the
+    hip (x axis), thigh and calf (y axes) and its time derivative, plus the trunk's rotation."""
+    j = Z_JOINT_POS_AT + 3 * leg
+    jd = Z_JOINT_VEL_AT + 3 * leg
+    a, t, c = z_in[env, j], z_in[env, j + 1], z_in[env, j + 2]
+    ad, td, tcd = z_in[env, jd], z_in[env, jd + 1], z_in[env, jd + 1] + z_in[env, jd + 2]
+    fore = wp.where(leg < 2, 1.0, -1.0)
+    side = wp.where(leg % 2 == 0, 1.0, -1.0)
+    kx = -THIGH_L * wp.sin(t) - CALF_L * wp.sin(t + c)
+    kz = -THIGH_L * wp.cos(t) - CALF_L * wp.cos(t + c)
+    kxd = -THIGH_L * wp.cos(t) * td - CALF_L * wp.cos(t + c) * tcd
+    kzd = THIGH_L * wp.sin(t) * td + CALF_L * wp.sin(t + c) * tcd
+    y = side * THIGH_Y
+    sa, ca = wp.sin(a), wp.cos(a)
+    p = wp.vec3(fore * HIP_X + kx, side * HIP_Y + y * ca - kz * sa, y * sa + kz * ca)
+    dp = wp.vec3(kxd, -(y * sa + kz * ca) * ad - kzd * sa, (y * ca - kz * sa) * ad + kzd * ca)
+    v = dp + wp.cross(w, p)
+    h = p[2] - target
+    return h * h * wp.sqrt(v[0] * v[0] + v[1] * v[1])
 
 
 @wp.func
@@ -209,6 +246,11 @@ def rewards_kernel(
     values[10] = gravity_b_in[env, 0] * gravity_b_in[env, 0] + gravity_b_in[env, 1] * gravity_b_in[env, 1]
     dh = z_in[env, Z_BASE_HEIGHT_AT] - ground_height_in[env] - p.base_height_target
     values[11] = dh * dh
+    w = wp.vec3(ang_vel_b_in[env, 0], ang_vel_b_in[env, 1], ang_vel_b_in[env, 2])
+    clearance = float(0.0)
+    for leg in range(4):
+        clearance += foot_clearance_leg(z_in, env, leg, w, p.clearance_target)
+    values[12] = clearance
     values[TERM_TERMINATION] = wp.where(term, 1.0, 0.0)
     total = float(0.0)
     for k in range(NUM_TERMS):

@@ -29,6 +29,17 @@ FOOT_RADIUS = 0.023
 CALF_TO_FOOT = (0.0, 0.0, -0.213)
 """Foot centre in the calf body frame [m]."""
 
+HIP_OFFSETS = ((0.1881, 0.04675, 0.0), (0.1881, -0.04675, 0.0), (-0.1881, 0.04675, 0.0), (-0.1881, -0.04675, 0.0))
+"""Hip joint of each leg (:data:`LEGS` order) in the trunk frame [m]; the hip turns about x."""
+
+THIGH_OFFSET_Y = 0.08
+"""Thigh joint in the hip frame, along y: + on the left legs, - on the right [m]; thigh and calf
+turn about y."""
+
+THIGH_LENGTH = 0.213
+"""Thigh joint to calf joint, along the thigh's -z [m] (the calf joint to the foot is
+:data:`CALF_TO_FOOT`)."""
+
 NQ = 18
 """Generalized coordinates q: base position (3), roll-pitch-yaw (3), joints (12)."""
 NU = 12
