@@ -142,6 +142,8 @@ def test_termination_penalty_is_added_after_the_positive_clip():
     g = torch.Generator().manual_seed(int(np.random.default_rng().integers(1 << 30)))
     scales = torch.randn(NUM_TERMS, generator=g)
     scales[REWARD_TERMS.index("lin_vel_z")] = -1e4  # some totals below zero, so that the clip acts
+    k_acc = REWARD_TERMS.index("dof_acc")
+    scales[k_acc] = -scales[k_acc].abs()  # a positive scale on its ~1e5 values would lift every total above zero
     scales[REWARD_TERMS.index("termination")] = -5.0
     p, *_ = _params(g, scales)
     p.only_positive = 1
