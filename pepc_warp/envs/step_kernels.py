@@ -53,7 +53,7 @@ TERM_TERMINATION = wp.constant(REWARD_TERMS.index("termination"))
 
 _HIP_X, _HIP_Y = go1.HIP_OFFSETS[0][:2]
 if go1.HIP_OFFSETS != tuple((sx * _HIP_X, sy * _HIP_Y, 0.0) for sx in (1, -1) for sy in (1, -1)):
-    raise ValueError("foot_leg_b assumes hips mirrored about the trunk's x and y axes (FL, FR, RL, RR)")
+    raise ValueError("foot_clearance_leg assumes hips mirrored about the trunk's x and y axes (FL, FR, RL, RR)")
 HIP_X = wp.constant(_HIP_X)
 HIP_Y = wp.constant(_HIP_Y)
 THIGH_Y = wp.constant(go1.THIGH_OFFSET_Y)
@@ -108,10 +108,11 @@ def foot_clearance_leg(z_in: wp.array2d[float], env: int, leg: int, w: wp.vec3, 
     ad, td, tcd = z_in[env, jd], z_in[env, jd + 1], z_in[env, jd + 1] + z_in[env, jd + 2]
     fore = wp.where(leg < 2, 1.0, -1.0)
     side = wp.where(leg % 2 == 0, 1.0, -1.0)
-    kx = -THIGH_L * wp.sin(t) - CALF_L * wp.sin(t + c)
-    kz = -THIGH_L * wp.cos(t) - CALF_L * wp.cos(t + c)
-    kxd = -THIGH_L * wp.cos(t) * td - CALF_L * wp.cos(t + c) * tcd
-    kzd = THIGH_L * wp.sin(t) * td + CALF_L * wp.sin(t + c) * tcd
+    st, ct, stc, ctc = wp.sin(t), wp.cos(t), wp.sin(t + c), wp.cos(t + c)
+    kx = -THIGH_L * st - CALF_L * stc
+    kz = -THIGH_L * ct - CALF_L * ctc
+    kxd = -THIGH_L * ct * td - CALF_L * ctc * tcd
+    kzd = THIGH_L * st * td + CALF_L * stc * tcd
     y = side * THIGH_Y
     sa, ca = wp.sin(a), wp.cos(a)
     p = wp.vec3(fore * HIP_X + kx, side * HIP_Y + y * ca - kz * sa, y * sa + kz * ca)
