@@ -73,6 +73,16 @@ def test_matrix_matches_quaternion():
     np.testing.assert_allclose(coords.rpy_to_matrix_np(rpy), m_q, atol=1e-12)
 
 
+def test_quat_rotate_matches_the_rotation_matrix():
+    """One quaternion per vector, and one quaternion against several vectors (broadcast)."""
+    rng = np.random.default_rng()
+    rpy = _random_rpy(rng, 64)
+    q, m = coords.rpy_to_quat_np(rpy), coords.rpy_to_matrix_np(rpy)
+    v = rng.normal(size=(64, 3))
+    np.testing.assert_allclose(coords.quat_rotate_np(q, v), np.einsum("nij,nj->ni", m, v), atol=1e-12)
+    np.testing.assert_allclose(coords.quat_rotate_np(q[0], v), v @ m[0].T, atol=1e-12)
+
+
 def test_rates_are_finite_differences_of_rpy():
     """Integrate a rotation with a known world angular velocity; FD of its Euler angles = rates."""
     rng = np.random.default_rng()

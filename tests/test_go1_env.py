@@ -9,7 +9,7 @@ import torch
 from pepc_warp.config import from_dict
 from pepc_warp.envs import POLICY_OBS_DIM, Go1Env, Go1EnvConfig
 from pepc_warp.envs.config import SimConfig
-from pepc_warp.envs.coords import omega_to_rpy_rates_np, quat_to_rpy_np, unwrap_yaw_np
+from pepc_warp.envs.coords import omega_to_rpy_rates_np, quat_rotate_np, quat_to_rpy_np, unwrap_yaw_np
 from pepc_warp.robots import go1
 
 
@@ -194,17 +194,10 @@ def test_foot_clearance_term_follows_its_scale_and_the_sim_feet(env4):
     feet_b = R.feet_b(z[:, 6:18]).numpy()
     for w in range(2):
         tq = body_q[w, trunk]
-        feet_fk = tq[:3] + _rotate_xyzw(tq[3:], feet_b[w])
+        feet_fk = tq[:3] + quat_rotate_np(tq[3:], feet_b[w])
         calf = body_q[w, calves]
-        feet_sim = calf[:, :3] + _rotate_xyzw(calf[:, 3:], np.asarray(go1.CALF_TO_FOOT))
+        feet_sim = calf[:, :3] + quat_rotate_np(calf[:, 3:], np.asarray(go1.CALF_TO_FOOT))
         np.testing.assert_allclose(feet_fk, feet_sim, atol=2e-5)
-
-
-def _rotate_xyzw(q, v):
-    """Vectors ``v`` (..., 3) rotated by the unit quaternion(s) ``q`` (x, y, z, w)."""
-    u, w = q[..., :3], q[..., 3:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
 
 
 def test_timeouts_are_flagged(env4):

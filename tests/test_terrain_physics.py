@@ -20,6 +20,7 @@ import pytest
 import warp as wp
 
 from pepc_warp.envs import SimConfig
+from pepc_warp.envs.coords import quat_rotate_np
 from pepc_warp.envs.physics import Physics
 from pepc_warp.robots import go1
 from pepc_warp.terrains import TerrainConfig, TerrainGrid, TerrainGridConfig
@@ -66,17 +67,10 @@ def _body_index(builder: newton.ModelBuilder, suffix: str) -> int:
     return next(i for i, name in enumerate(builder.body_label) if name.endswith(suffix))
 
 
-def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors v (..., 3) by unit quaternions q (..., 4, x-y-z-w)."""
-    u, w = q[..., :3], q[..., 3:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
-
-
 def _feet_world(body_q: np.ndarray, calves: list[int]) -> np.ndarray:
     """Foot sphere centres (4, 3) from body transforms (p, q x-y-z-w)."""
     calf = body_q[calves]
-    return calf[:, :3] + _quat_rotate(calf[:, 3:], np.array(go1.CALF_TO_FOOT))
+    return calf[:, :3] + quat_rotate_np(calf[:, 3:], np.array(go1.CALF_TO_FOOT))
 
 
 def _pitch_rotation(pitch: float) -> np.ndarray:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pepc_warp.envs.coords import quat_rotate_np
 from pepc_warp.robots import go1
 
 FORMATS = {".gif": "pillow", ".mp4": "ffmpeg"}
@@ -31,13 +32,6 @@ def check_movie_path(path: str | Path) -> Path:
     if not animation.writers.is_available(writer):
         raise ValueError(f"writing {path.suffix} needs matplotlib's {writer!r} writer, not installed here (try .gif)")
     return path
-
-
-def _rotate(quat_xyzw: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``v`` (3,) rotated by the unit quaternions (N, 4) (x, y, z, w)."""
-    u, w = quat_xyzw[:, :3], quat_xyzw[:, 3:]
-    t = 2.0 * np.cross(u, np.broadcast_to(v, u.shape))
-    return v + w * t + np.cross(u, t)
 
 
 class RolloutAnimation:
@@ -64,7 +58,7 @@ class RolloutAnimation:
             body_q = self.env.state_0.body_q[self._first : self._first + self.env.bodies_per_world].numpy()
             chains = np.asarray(self._chains)
             pos, quat = body_q[chains, :3], body_q[chains, 3:]  # (4 legs, 3 links, 3 / 4)
-            foot = pos[:, 2] + _rotate(quat[:, 2], np.asarray(go1.CALF_TO_FOOT, dtype=np.float32))
+            foot = pos[:, 2] + quat_rotate_np(quat[:, 2], np.asarray(go1.CALF_TO_FOOT, dtype=np.float32))
             self.frames.append(np.concatenate([pos, foot[:, None]], axis=1))
             self.times.append(self._calls * self.env.dt)
         self._calls += 1

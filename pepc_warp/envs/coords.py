@@ -95,6 +95,14 @@ def rpy_rates_to_omega(rpy: wp.vec3, rates: wp.vec3) -> wp.vec3:
 # ---------------------------------------------------------------------------------------------
 
 
+def quat_rotate_np(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Vectors ``v`` (..., 3) rotated by unit quaternions ``q`` (..., 4) in ``x, y, z, w`` order,
+    broadcast against each other, in the inputs' dtype."""
+    u, w = q[..., :3], q[..., 3:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
 def quat_to_rpy_np(q: np.ndarray) -> np.ndarray:
     """Roll, pitch, yaw of quaternions ``(..., 4)`` in ``x, y, z, w`` order."""
     x, y, z, w = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
