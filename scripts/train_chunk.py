@@ -34,6 +34,12 @@ MANIFEST = "run.tar.json"
 """Written beside the parts: their names in order, the tar's size and SHA-256 (a lost or cut part
 can otherwise pass as a shorter tar: one that ends where a member's header was cut)."""
 CHECKPOINT = re.compile(r"model_(\d+)\.pt$")
+SMALL_STATE = ["--train", "checkpoint_sim_state=False"]
+"""New runs keep the simulation state out of their checkpoints: at 4096 envs it is about 57 MB and
+the chunk would not fit one call's 64 MiB carry (a resumed run restarts its episodes instead).
+``--train checkpoint_sim_state=True`` after ``--`` keeps it."""
+CARRY_MIB = 40.0
+"""Packed runs larger than this get a warning: with the project's tree they no longer fit one carry."""
 
 
 def newest_checkpoint(run_dir: Path) -> Path | None:
@@ -119,7 +125,7 @@ def run_chunk(args: argparse.Namespace) -> int:
         if args.train_args:
             print(f"[train_chunk] resuming {run_dir.name}: the run's own config applies, ignoring {args.train_args}")
     else:
-        done, argv = 0, ["--log-dir", str(work), *args.train_args]
+        done, argv = 0, ["--log-dir", str(work), *SMALL_STATE, *args.train_args]  # the run's own setting wins
     remaining = args.iterations - done
     if remaining <= 0:
         print(f"[train_chunk] {done} of {args.iterations} iterations done already: nothing to train")
@@ -148,6 +154,12 @@ def run_chunk(args: argparse.Namespace) -> int:
         "parts": [p.name for p in parts],
     }
     (out / "chunk.json").write_text(json.dumps(summary, indent=2))
+    mib = sum(p.stat().st_size for p in parts) / 2**20
+    if mib > CARRY_MIB:
+        print(
+            f"[train_chunk] warning: the packed run is {mib:.1f} MiB, more than {CARRY_MIB:.0f} MiB: with the "
+            "project's tree it does not fit one call's carry (split its parts over calls)"
+        )
     print(f"[train_chunk] {json.dumps(summary)}")
     return 0
 

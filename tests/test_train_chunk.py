@@ -201,6 +201,9 @@ def test_a_run_in_chunks_resumes_and_reaches_the_target(chunk, tmp_path):
     s1 = json.loads((first / "chunk.json").read_text())
     assert s1["iterations_done"] == 1 and s1["iterations_target"] == 3 and s1["chunk_seconds"] > 0
     assert s1["parts"] == sorted(p.name for p in first.glob("run.tar.part*")) and len(s1["parts"]) > 1
+    saved = load_checkpoint_file(next(chunk.unpack(first, tmp_path / "peek").glob("model_*.pt")))
+    assert "sim" not in saved["infos"]["env_state"], "a chunked run keeps the simulation state out (carry size)"
+    assert saved["infos"]["env_state"]["common_step_counter"] > 0, "the rest of the env state is kept"
     # chunk 2: resumes from chunk 1's checkpoint and trains the remaining two iterations
     argv = ["run", "--state", str(first), "--out", str(second), "--time-limit", "600", *common, "--", *TINY_ARGS]
     assert chunk.main(argv) == 0
@@ -220,3 +223,13 @@ def test_a_run_in_chunks_resumes_and_reaches_the_target(chunk, tmp_path):
     assert files_of(chunk.unpack(third, tmp_path / "again")) == files_of(run)
     assert chunk.main(["unpack", "--state", str(third), "--to", str(tmp_path / "cli")]) == 0
     assert (tmp_path / "cli" / run.name / "model_2.pt").is_file()
+
+
+def test_a_chunked_run_keeps_the_sim_state_when_asked(chunk, tmp_path):
+    out, work = tmp_path / "c1", tmp_path / "work"
+    sim_on = [*TINY_ARGS, "--no-dreamer", "--train", "checkpoint_sim_state=True"]
+    argv = ["run", "--out", str(out), "--time-limit", "0.001", "--iterations", "2", "--work", str(work), "--", *sim_on]
+    assert chunk.main(argv) == 0
+    saved = load_checkpoint_file(next(chunk.unpack(out, tmp_path / "back").glob("model_*.pt")))
+    sim = saved["infos"]["env_state"]["sim"]
+    assert sim["obs.policy"].shape[0] == 4 and any(k.startswith("state_0.") for k in sim)

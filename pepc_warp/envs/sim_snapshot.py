@@ -69,7 +69,7 @@ def restore(env, snapshot: dict[str, torch.Tensor]) -> None:
         if isinstance(target, wp.array):
             if tuple(target.numpy().shape) != tuple(value.shape):
                 raise ValueError(f"simulation state {key}: shape {tuple(value.shape)} does not fit {target.shape}")
-            target.assign(value.numpy())
+            target.assign(value.detach().cpu().numpy())  # a checkpoint loaded to the GPU holds CUDA tensors
         elif isinstance(target, torch.Tensor):
             if target.shape != value.shape:
                 raise ValueError(
