@@ -31,10 +31,6 @@
 #   DIST="1 2"         benchmarks/bench_distributed.py --gpus $DIST (multi-GPU kinds)
 #   PLANNER=1          scripts/bench_planner.py ${PLANNER_ARGS}
 #   FUSED="ARGS"       benchmarks/bench_fused_mlp.py ARGS (the fused MLP passes against the layer path)
-#   BG1, BG2           scripts/evaluate.py arguments (no @LAST), run one after the other from the start
-#                      in a second process beside all of the above, so that an evaluation shares the
-#                      call's device time with a training chunk (its timings are then contended);
-#                      results in $OUT/bg1, $OUT/bg2
 set -u
 cd "$(dirname "$0")/.."
 cmd=${1:-}
@@ -88,17 +84,6 @@ run)
     grep -v "^Module \|^Warp " "/tmp/logs/$name.log" | tail -n 25
     return $rc
   }
-  bg_pid=
-  if [ -n "${BG1:-}${BG2:-}" ]; then
-    (
-      for i in 1 2; do
-        v=BG$i; a=${!v:-}
-        [ -n "$a" ] || continue
-        step "bg$i" "${B[@]}" scripts/evaluate.py $a --no-progress --out "$OUT/bg$i"
-      done
-    ) > /tmp/logs/bg.out 2>&1 &
-    bg_pid=$!
-  fi
   if [ -n "${BENCH:-}" ]; then
     step bench "${B[@]}" benchmarks/bench_training.py --num-envs "${BENCH_ENVS:-4096}" --iterations "${BENCH_IT:-9}" \
         --warmup 3 --variants ${BENCH_VARIANTS:-none ours} --preset paper --out "$OUT/bench"
@@ -134,10 +119,6 @@ run)
   fi
   if [ -n "${FUSED:-}" ]; then
     step fused "${B[@]}" benchmarks/bench_fused_mlp.py --out "$OUT/fused" $FUSED
-  fi
-  if [ -n "$bg_pid" ]; then
-    wait "$bg_pid"
-    cat /tmp/logs/bg.out
   fi
   tar czf "$OUT/logs.tgz" -C /tmp logs
   echo "total $(( $(date +%s) - T0 )) s"
