@@ -20,7 +20,9 @@
 #                      ${BENCH_IT:-9} --variants ${BENCH_VARIANTS:-none ours} (paper preset)
 #   TRAIN_S=SECONDS    one chunk of scripts/train_chunk.py (the run's state in /tmp/state, carried
 #                      back as $OUT/chunk); ITERS (total iterations), TRAIN_ARGS (train.py
-#                      arguments of a new run)
+#                      arguments of a new run); STATE=DIR: a returned chunk folder carried in
+#                      (run.tar.*), the run to resume on a fresh machine (else /tmp/state is empty
+#                      there and a new run starts)
 #   FT="ARGS"          scripts/finetune_dynamics.py ARGS --out /tmp/ft --rollouts /tmp/ft_rollouts.pt
 #                      (the new models in /tmp/ft/models, kept while the machine is warm; its results
 #                      and planner files in $OUT/ft.tgz)
@@ -89,6 +91,10 @@ run)
         --warmup 3 --variants ${BENCH_VARIANTS:-none ours} --preset paper --out "$OUT/bench"
   fi
   if [ -n "${TRAIN_S:-}" ]; then
+    if [ -n "${STATE:-}" ]; then
+      ls "$STATE"/run.tar.part* > /dev/null 2>&1 || { echo "STATE=$STATE: no run.tar.part* there" >&2; exit 4; }
+      rm -rf /tmp/state/* && cp "$STATE"/run.tar.* /tmp/state/
+    fi
     if step train "${B[@]}" scripts/train_chunk.py run --state /tmp/state --out "$OUT/chunk" --time-limit "$TRAIN_S" \
         --iterations "${ITERS:-100000}" -- ${TRAIN_ARGS:-}; then
       rm -rf /tmp/state/* && cp "$OUT"/chunk/* /tmp/state/
