@@ -30,6 +30,8 @@
 #   EV1, EV2, EV3      scripts/evaluate.py arguments, each run in turn (@LAST: the newest checkpoint
 #                      of the chunk's run; @FT, @FT2: /tmp/ft/models, /tmp/ft2/models); results in
 #                      $OUT/ev1..3
+#   FRONTIER="ARGS"    benchmarks/curriculum_survival.py ARGS (@LAST as for EV1): survival on every type
+#                      and row of the curriculum; results in $OUT/frontier
 #   DIST="1 2"         benchmarks/bench_distributed.py --gpus $DIST (multi-GPU kinds)
 #   PLANNER=1          scripts/bench_planner.py ${PLANNER_ARGS}
 #   FUSED="ARGS"       benchmarks/bench_fused_mlp.py ARGS (the fused MLP passes against the layer path)
@@ -116,6 +118,10 @@ run)
     a=${a//@FT2//tmp/ft2/models}
     step "ev$i" "${B[@]}" scripts/evaluate.py ${a//@FT//tmp/ft/models} --no-progress --out "$OUT/ev$i"
   done
+  if [ -n "${FRONTIER:-}" ]; then
+    last=$(ls -t /tmp/pepc_chunk/*/model_*.pt 2>/dev/null | head -n 1)
+    step frontier "${B[@]}" benchmarks/curriculum_survival.py ${FRONTIER//@LAST/$last} --no-progress --out "$OUT/frontier"
+  fi
   if [ -n "${DIST:-}" ]; then
     export NCCL_NVLS_ENABLE=0  # NVLink multicast stays off
     step dist "${B[@]}" benchmarks/bench_distributed.py --gpus $DIST --out "$OUT/dist"
