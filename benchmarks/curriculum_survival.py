@@ -45,13 +45,14 @@ def parse_args(argv=None):
     p.add_argument("--num-envs", type=int, default=4096, help="robots, spread over the grid's columns and rows")
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--start", choices=START_STATES, default="trained")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", default=None, help="default: cuda where there is a GPU, else cpu")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
                    help="Go1EnvConfig override after the grid is set, e.g. terrain.num_rows=5")  # fmt: skip
     p.add_argument("--out", type=Path, required=True, help="folder for survival.csv and survival.png")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
+    args.device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     if args.num_envs < 1 or not args.seconds > 0:
         p.error("--num-envs must be >= 1 and --seconds > 0")
     return args
