@@ -51,6 +51,7 @@ def parse_args(argv=None):
                    help="Go1EnvConfig override after the grid is set, e.g. terrain.num_rows=5")  # fmt: skip
     p.add_argument("--out", type=Path, required=True, help="folder for survival.csv and survival.png")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--replot", action="store_true", help="redraw survival.png from the survival.csv in --out")
     args = p.parse_args(argv)
     args.device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     if args.num_envs < 1 or not args.seconds > 0:
@@ -100,6 +101,18 @@ def group_rows(grid, types: torch.Tensor, levels: torch.Tensor, stats) -> list[d
     return out
 
 
+def read_rows(path: Path) -> list[dict]:
+    """The rows of a ``survival.csv``, numbers as numbers."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        r["row"], r["robots"] = int(r["row"]), int(r["robots"])
+        for key in FIELDS[5:]:
+            r[key] = float(r[key])
+        r["value"] = float(r["value"]) if r["value"] else ""
+    return rows
+
+
 def plot(rows: list[dict], path: Path, title: str) -> None:
     import matplotlib
 
@@ -111,11 +124,11 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
         rs = [r for r in rows if r["type"] == name]
         x = [r["row"] for r in rs]
         y = [100 * r["survival"] for r in rs]
-        err = [[100 * (r["survival"] - r["survival_ci95_low"]) for r in rs],
-               [100 * (r["survival_ci95_high"] - r["survival"]) for r in rs]]  # fmt: skip
-        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=name)
+        err = [[max(0.0, 100 * (r["survival"] - r["survival_ci95_low"])) for r in rs],
+               [max(0.0, 100 * (r["survival_ci95_high"] - r["survival"])) for r in rs]]  # fmt: skip
+        color = ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=name)[0].get_color()
         if name.startswith("stairs"):
-            bx.errorbar([100 * r["value"] for r in rs], y, yerr=err, marker="o", capsize=3, label=name)
+            bx.errorbar([100 * r["value"] for r in rs], y, yerr=err, marker="o", capsize=3, label=name, color=color)
     ax.set(xlabel="curriculum row (difficulty)", ylabel="survive the episode [%]", title=title, ylim=(0, 102))
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
@@ -133,6 +146,10 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.replot:
+        rows = read_rows(args.out / "survival.csv")
+        plot(rows, args.out / "survival.png", f"{sum(r['robots'] for r in rows)} robots")
+        return 0
     from pepc_warp.deploy import Controller, env_policy
     from pepc_warp.envs import Go1Env
     from pepc_warp.evaluation import controller_config, parse_method, run_episodes

@@ -52,6 +52,9 @@ def test_runs_on_a_small_grid(tiny_models, tmp_path, capsys):
     assert all(0.0 <= float(r["survival"]) <= 1.0 and int(r["row"]) in (0, 1) for r in rows)
     assert (tmp_path / "survival.png").stat().st_size > 0
     assert "=== curriculum survival: 6 robots" in capsys.readouterr().out
+    (tmp_path / "survival.png").unlink()
+    assert load(SCRIPT).main(["--replot", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "survival.png").stat().st_size > 0, "redrawn from the CSV alone"
 
 
 def test_bad_override_is_named(tiny_models, tmp_path):
