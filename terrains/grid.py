@@ -292,6 +292,7 @@ class TerrainGrid:
         *,
         label: str = "terrain",
         chunks: int = 1,
+        base: float | None = None,
     ) -> list[int]:
         """Add the terrain to ``builder`` as static heightfield shapes; returns their shape indices.
 
@@ -305,13 +306,29 @@ class TerrainGrid:
 
         ``ModelBuilder.finalize`` then also builds a BVH of the field for Newton's own queries:
         about 20 s on Warp's CPU device for the full 10 x 20 grid at 5 cm (6 M cells).
+
+        ``base`` [m] sets the depth of MuJoCo's solid under the lowest point (``mujoco:hfield_base``;
+        the builder needs ``SolverMuJoCo.register_custom_attributes``); ``None`` keeps Newton's
+        1e-4, whose prisms at the lowest cells are 0.1 mm thick.
         """
         if cfg is None:
             cfg = dataclasses.replace(builder.default_shape_cfg, gap=0.0)
+        extra = None
+        if base is not None:
+            if not base > 0.0:
+                raise ValueError(f"base must be > 0, got {base}")
+            if "mujoco:hfield_base" not in builder.custom_attributes:
+                raise ValueError("base needs the builder's MuJoCo attributes: call "
+                                 "newton.solvers.SolverMuJoCo.register_custom_attributes(builder) first")  # fmt: skip
+            extra = {"mujoco:hfield_base": float(base)}
         parts = self.heightfield_chunks(chunks)
         return [
             builder.add_shape_heightfield(
-                xform=xform, heightfield=field, cfg=cfg, label=label if len(parts) == 1 else f"{label}_{k}"
+                xform=xform,
+                heightfield=field,
+                cfg=cfg,
+                label=label if len(parts) == 1 else f"{label}_{k}",
+                custom_attributes=extra,
             )
             for k, (xform, field) in enumerate(parts)
         ]

@@ -47,6 +47,7 @@ def test_bad_variants_name_the_problem():
         ({"collision_pipeline": "physx"}, "collision_pipeline"),
         ({"newton_broad_phase": "bvh"}, "newton_broad_phase"),
         ({"terrain_chunks": 0}, "terrain_chunks"),
+        ({"terrain_base": 0.0}, "terrain_base"),
         ({"contacts_per_world": 0}, "contacts_per_world"),
         ({"solver_iterations": 0}, "solver_iterations"),
         ({"solver_tolerance": -1.0}, "solver_tolerance"),

@@ -30,6 +30,14 @@ def test_critic_has_height_scan(terrain_env):
     assert torch.isfinite(scan).all() and (scan.abs() <= 5.0).all()
 
 
+def test_heightfield_has_a_solid_base(terrain_env):
+    """MuJoCo's heightfield gets ``sim.terrain_base`` of solid under its lowest point, not Newton's 1e-4
+    (prisms 0.1 mm thick at the lowest cells, where the feet lose their footing)."""
+    size = terrain_env.solver.mjw_model.hfield_size.numpy()
+    assert size.shape[0] == 1 and size[0, 3] == pytest.approx(terrain_env.cfg.sim.terrain_base)
+    assert terrain_env.cfg.sim.terrain_base == 1.0
+
+
 def test_robots_stand_on_terrain(terrain_env):
     env = terrain_env
     env.reset()

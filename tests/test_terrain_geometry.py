@@ -240,6 +240,14 @@ def test_heightfield_view_matches_grid():
     (shape,) = grid.add_to_builder(builder)
     assert builder.shape_type[shape] == newton.GeoType.HFIELD and builder.shape_body[shape] == -1
     assert builder.shape_gap[shape] == 0.0
+    with pytest.raises(ValueError, match="register_custom_attributes"):
+        grid.add_to_builder(newton.ModelBuilder(), base=1.0)  # no MuJoCo attributes to carry it
+    mj = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(mj)
+    with pytest.raises(ValueError, match="base must be > 0"):
+        grid.add_to_builder(mj, base=0.0)
+    (shape,) = grid.add_to_builder(mj, base=0.7)
+    assert mj.custom_attributes["mujoco:hfield_base"].values[shape] == pytest.approx(0.7)
     flat = TerrainGrid.from_tile(TerrainConfig("flat"), tile_size=2.0).heightfield()
     assert flat.min_z == 0.0 and np.all(flat.data == 0.0)  # a flat field sits at its height
 

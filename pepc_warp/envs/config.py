@@ -66,6 +66,12 @@ class SimConfig:
     terrain_chunks: int = 1
     """Split the terrain heightfield into ``terrain_chunks`` x ``terrain_chunks`` heightfield
     shapes (sharing their edge rows) instead of one; a collision-cost knob, same surface."""
+    terrain_base: float = 1.0
+    """Depth [m] of the solid under the terrain's lowest point (MuJoCo's heightfield ``size[3]``).
+    MuJoCo collides each cell as a prism down to this base; Newton's default of 1e-4 leaves the
+    prisms at the lowest cells 0.1 mm thick, and there (the floors of the evaluation pits) the
+    Go1's feet lose their footing: survival on the 12 cm pits rose from 71% to 86% with a 1.84 m
+    base (``docs/results.md``)."""
 
     def __post_init__(self):
         if self.collision_pipeline not in COLLISION_PIPELINES:
@@ -76,6 +82,8 @@ class SimConfig:
             raise ValueError(
                 f"sim.newton_broad_phase must be one of {NEWTON_BROAD_PHASES}, got {self.newton_broad_phase!r}"
             )
+        if not self.terrain_base > 0.0:
+            raise ValueError(f"sim.terrain_base must be > 0, got {self.terrain_base}")
         if not 1 <= self.terrain_chunks <= 64:
             raise ValueError(f"sim.terrain_chunks must be in [1, 64], got {self.terrain_chunks}")
         if not self.max_state_speed > 0:

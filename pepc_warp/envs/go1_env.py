@@ -79,7 +79,7 @@ def add_ground(scene: newton.ModelBuilder, cfg: Go1EnvConfig) -> TerrainGrid | N
         return None
     grid = TerrainGrid.from_config(cfg.terrain)
     shape_cfg = dataclasses.replace(scene.default_shape_cfg, gap=0.0, mu=cfg.sim.ground_friction)
-    grid.add_to_builder(scene, shape_cfg, chunks=cfg.sim.terrain_chunks)
+    grid.add_to_builder(scene, shape_cfg, chunks=cfg.sim.terrain_chunks, base=cfg.sim.terrain_base)
     return grid
 
 
