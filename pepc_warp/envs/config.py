@@ -70,8 +70,7 @@ class SimConfig:
     """Depth [m] of the solid under the terrain's lowest point (MuJoCo's heightfield ``size[3]``).
     MuJoCo collides each cell as a prism down to this base; Newton's default of 1e-4 leaves the
     prisms at the lowest cells 0.1 mm thick, and there (the floors of the evaluation pits) the
-    Go1's feet lose their footing: survival on the 12 cm pits rose from 71% to 86% with a 1.84 m
-    base (``docs/results.md``)."""
+    Go1's feet lose their footing."""
 
     def __post_init__(self):
         if self.collision_pipeline not in COLLISION_PIPELINES:
