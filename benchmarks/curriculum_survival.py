@@ -78,12 +78,12 @@ def group_rows(grid, types: torch.Tensor, levels: torch.Tensor, stats) -> list[d
     from pepc_warp.evaluation.episodes import wilson_interval
 
     names = grid.column_types()
-    kind = [names[int(c)] for c in types]
     half = 0.5 * grid.tile_size
     out = []
     for name in dict.fromkeys(names):
+        of_type = torch.isin(types, torch.tensor([c for c, n in enumerate(names) if n == name]))
         for row in range(grid.num_rows):
-            mask = torch.tensor([k == name for k in kind]) & (levels == row)
+            mask = of_type & (levels == row)
             n = int(mask.sum())
             if n == 0:
                 continue

@@ -110,16 +110,15 @@ run)
     step "$f" "${B[@]}" scripts/finetune_dynamics.py $a --out "/tmp/$f" --rollouts /tmp/ft_rollouts.pt
     ( cd "/tmp/$f" && tar czf "$OUT/$f.tgz" --exclude='models/[!cp]*' --exclude='models/policy.pt' . )
   done
+  last=$(ls -t /tmp/pepc_chunk/*/model_*.pt 2>/dev/null | head -n 1)  # @LAST: the chunk's newest checkpoint
   for i in 1 2 3; do
     v=EV$i; a=${!v:-}
     [ -n "$a" ] || continue
-    last=$(ls -t /tmp/pepc_chunk/*/model_*.pt 2>/dev/null | head -n 1)
     a=${a//@LAST/$last}
     a=${a//@FT2//tmp/ft2/models}
     step "ev$i" "${B[@]}" scripts/evaluate.py ${a//@FT//tmp/ft/models} --no-progress --out "$OUT/ev$i"
   done
   if [ -n "${FRONTIER:-}" ]; then
-    last=$(ls -t /tmp/pepc_chunk/*/model_*.pt 2>/dev/null | head -n 1)
     step frontier "${B[@]}" benchmarks/curriculum_survival.py ${FRONTIER//@LAST/$last} --no-progress --out "$OUT/frontier"
   fi
   if [ -n "${DIST:-}" ]; then
