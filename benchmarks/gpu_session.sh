@@ -32,6 +32,9 @@
 #                      $OUT/ev1..3
 #   FRONTIER="ARGS"    benchmarks/curriculum_survival.py ARGS (@LAST as for EV1): survival on every type
 #                      and row of the curriculum; results in $OUT/frontier
+#   SHIP=1             scripts/ship_checkpoint.py @LAST: the chunk's newest checkpoint as the small shipped
+#                      files (no optimizer state), $OUT/ship.tgz (a checkpoint with its optimizers is
+#                      over $OUT's 16 MiB per file)
 #   DIST="1 2"         benchmarks/bench_distributed.py --gpus $DIST (multi-GPU kinds)
 #   PLANNER=1          scripts/bench_planner.py ${PLANNER_ARGS}
 #   FUSED="ARGS"       benchmarks/bench_fused_mlp.py ARGS (the fused MLP passes against the layer path)
@@ -120,6 +123,16 @@ run)
   done
   if [ -n "${FRONTIER:-}" ]; then
     step frontier "${B[@]}" benchmarks/curriculum_survival.py ${FRONTIER//@LAST/$last} --no-progress --out "$OUT/frontier"
+  fi
+  if [ -n "${SHIP:-}" ]; then
+    if [ -z "$last" ]; then
+      echo "SHIP=1: no checkpoint of a chunk in /tmp/pepc_chunk" >&2
+    else
+      gpu=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -n 1)
+      rm -rf /tmp/ship
+      step ship "${B[@]}" scripts/ship_checkpoint.py "$last" --out /tmp/ship --card device="$gpu" \
+          && tar czf "$OUT/ship.tgz" -C /tmp ship
+    fi
   fi
   if [ -n "${DIST:-}" ]; then
     export NCCL_NVLS_ENABLE=0  # NVLink multicast stays off
