@@ -128,7 +128,7 @@ run)
     if [ -z "$last" ]; then
       echo "SHIP=1: no checkpoint of a chunk in /tmp/pepc_chunk" >&2
     else
-      gpu=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -n 1)
+      gpu=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -n 1)
       rm -rf /tmp/ship
       step ship "${B[@]}" scripts/ship_checkpoint.py "$last" --out /tmp/ship --card device="$gpu" \
           && tar czf "$OUT/ship.tgz" -C /tmp ship
