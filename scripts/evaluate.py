@@ -10,7 +10,8 @@ terrain through the batched planner at once) each robot runs one episode (``--se
 commands, no pushes) through :class:`~pepc_warp.deploy.Controller`: the share that survive to the
 time limit, the mean +- std episodic reward, tracking errors, how far each robot got from its
 start (``travel_m``; the evaluation tiles' first step is 1.5 m away), and the controller's and the
-planner's median latency per step (``episodes.csv``). Ticks over the 20 ms budget are counted;
+planner's median latency per step (``episodes.csv``; every robot's outcome and mean |command| in
+``robots.csv``, and survival split by forward speed in the report). Ticks over the 20 ms budget are counted;
 the planner's action is kept unless ``--fallback-on-miss`` (the deployment behaviour).
 
 On the first ``--prediction-steps`` of the first method's rollouts, every trained dynamics variant
@@ -36,6 +37,8 @@ from pathlib import Path
 
 SURVIVAL_FAIL = 0.5
 """A method "fails" a terrain when fewer than this share of its robots survive the episode."""
+FAST_VX = 0.5
+"""Mean |v_x command| [m/s] from which the report counts a robot's episode as a fast one."""
 LATENCY_KEYS = ("tick_ms_median", "planner_ms_median", "budget_misses", "budget_fallback_robots",
                 "nan_fallback_robots", "planner_fallback_robots", "root_force_mean", "discarded_share")  # fmt: skip
 """Columns of the controller's summary kept per row."""
@@ -226,8 +229,24 @@ START_TEXT = {
 """How the report names each ``--start`` (:data:`~pepc_warp.evaluation.START_STATES`)."""
 
 
+def speed_split(robots: list[dict], terrain: str, method: str) -> list[tuple[int, float]]:
+    """(robots, survival share) of one terrain and method, below and from :data:`FAST_VX` mean |v_x| command."""
+    mine = [r for r in robots if r["terrain"] == terrain and r["method"] == method]
+    split = []
+    for fast in (False, True):
+        part = [r for r in mine if math.isfinite(r["cmd_vx_abs"]) and (r["cmd_vx_abs"] >= FAST_VX) == fast]
+        split.append((len(part), sum(r["survived"] for r in part) / len(part) if part else math.nan))
+    return split
+
+
 def write_report(
-    out: Path, meta: dict, episodes: list[dict], predictions: list[dict], horizons: list[dict], root_force: list[dict]
+    out: Path,
+    meta: dict,
+    episodes: list[dict],
+    predictions: list[dict],
+    horizons: list[dict],
+    root_force: list[dict],
+    robots: list[dict] = (),
 ) -> None:
     lines = [
         "# Evaluation",
@@ -280,6 +299,20 @@ def write_report(
             f"{r['travel_m']:.2f} | {_ms(r['tick_ms_median'])} | {_ms(r['planner_ms_median'])} | "
             f"{r['budget_misses']} | {failed} |"
         )
+    if robots:
+        lines += [
+            "",
+            "## Survival by commanded forward speed (`robots.csv`)",
+            "",
+            f"Each robot's mean |v_x| command over its episode, below {FAST_VX:g} m/s and from it.",
+            "",
+            f"| terrain | method | slow: robots | slow: survive | fast (>= {FAST_VX:g} m/s): robots | fast: survive |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in episodes:
+            (n_slow, slow), (n_fast, fast) = speed_split(robots, r["terrain"], r["method"])
+            share = [f"{x:.1%}" if math.isfinite(x) else "-" for x in (slow, fast)]
+            lines.append(f"| {r['terrain']} | {r['method']} | {n_slow} | {share[0]} | {n_fast} | {share[1]} |")
     if horizons:
         lines += [
             "",
@@ -441,7 +474,7 @@ def main(argv=None) -> int:
         stats, latency = run_method(trained, cfg, env_cfgs[terrain], record_steps=record_steps, progress=progress)
         return stats, latency, cfg.planner.horizon if cfg.planner is not None else None
 
-    episodes, predictions, horizons, root_force = [], [], [], []
+    episodes, predictions, horizons, root_force, robots = [], [], [], [], []
     for terrain in args.terrains:
         for i, method in enumerate(args.methods):
             t0 = time.time()
@@ -456,6 +489,8 @@ def main(argv=None) -> int:
                 flush=True,
             )
             write_csv(args.out / "episodes.csv", episodes)  # after every row: a cut-off run keeps what it measured
+            robots += [{"terrain": terrain, "method": method.name, **r} for r in stats.robot_rows()]
+            write_csv(args.out / "robots.csv", robots)
             if i == 0:
                 planned = {v: trained.planning_dynamics(v) for v in trained.dynamics}  # the models the planners use
                 errors = prediction_errors(planned, stats.log, args.horizon, args.max_windows, args.seed)
@@ -512,7 +547,7 @@ def main(argv=None) -> int:
         "on_miss": "the policy's action" if args.fallback_on_miss else "the planner's action, counted",
     }
     (args.out / "settings.json").write_text(json.dumps(meta, indent=2))
-    write_report(args.out, meta, episodes, predictions, horizons, root_force)
+    write_report(args.out, meta, episodes, predictions, horizons, root_force, robots)
     print(f"[evaluate] wrote {args.out}")
     return 0
 

@@ -125,6 +125,7 @@ def bang_bang(seed):
 def test_standing_survives_and_flailing_falls(flat_env):
     env = flat_env
     env.reset()
+    commanded = env.commands[:, :3].abs().clone()  # held for the 1 s episode (resampled every 10 s)
     still = run_episodes(env, zeros, record_steps=5, progress=False)
     env.reset()
     flail = run_episodes(env, bang_bang(0), record_steps=1000, progress=False)
@@ -142,6 +143,14 @@ def test_standing_survives_and_flailing_falls(flat_env):
         # a robot survives exactly when its first episode ran every step
         assert torch.equal(stats.survived, stats.steps == steps)
     assert still.summary()["survival"] == 1.0 and still.summary()["episode_steps"] == steps
+    # every robot stood the whole episode, so its mean |command| is the command it got at the reset
+    assert float(commanded.max()) > 0.05, "the reset samples nonzero commands"
+    torch.testing.assert_close(still.command_abs, commanded, rtol=1e-6, atol=1e-6)
+    rows = flail.robot_rows()
+    assert [r["robot"] for r in rows] == list(range(n))
+    assert [r["survived"] for r in rows] == flail.survived.int().tolist()
+    assert [r["steps"] for r in rows] == flail.steps.int().tolist()
+    assert all(0.0 <= r[k] <= 1.0 + 1e-6 for r in rows for k in ("cmd_vx_abs", "cmd_vy_abs", "cmd_yaw_abs"))
     assert flail.summary()["survival"] <= 0.5 < still.summary()["survival"]
     assert flail.summary()["episode_steps"] < 0.8 * steps
     # travel: a robot standing still stays near its start (reset velocities move it a little); flailing moves it
@@ -350,8 +359,14 @@ def test_evaluate_script_end_to_end(tiny_run, tmp_path):
     argv += ["--horizon", "2", "--prediction-steps", "5", "--device", "cpu", "--out", str(out), "--no-progress"]
     assert script.main(argv) == 0
     assert {p.name for p in out.iterdir()} == {
-        "episodes.csv", "prediction_errors.csv", "prediction_errors.png", "README.md", "settings.json"
+        "episodes.csv", "robots.csv", "prediction_errors.csv", "prediction_errors.png", "README.md", "settings.json"
     }  # fmt: skip
+    robots = read_csv(out / "robots.csv")
+    expected = [(t, i) for t in ("flat", "stairs_16") for i in range(4)]
+    assert [(r["terrain"], int(r["robot"])) for r in robots] == expected
+    for r in robots:
+        assert r["method"] == "policy" and r["survived"] in ("0", "1") and 1 <= int(r["steps"]) <= 10
+        assert all(0.0 <= float(r[k]) <= 1.0 + 1e-6 for k in ("cmd_vx_abs", "cmd_vy_abs", "cmd_yaw_abs"))
     episodes = read_csv(out / "episodes.csv")
     assert [r["terrain"] for r in episodes] == ["flat", "stairs_16"]
     for r in episodes:
@@ -371,6 +386,12 @@ def test_evaluate_script_end_to_end(tiny_run, tmp_path):
     assert settings["seconds"] == 0.2 and settings["horizon"] == 2 and settings["device"] == "cpu"
     report = (out / "README.md").read_text()
     assert "(2 iterations)" in report
+    assert "Survival by commanded forward speed" in report
+    for terrain in ("flat", "stairs_16"):  # the split counts every robot once
+        mine = [r for r in robots if r["terrain"] == terrain]
+        fast = sum(float(r["cmd_vx_abs"]) >= script.FAST_VX for r in mine)
+        line = next(x for x in report.splitlines() if x.startswith(f"| {terrain} | policy | {4 - fast} | "))
+        assert line.split("|")[5].strip() == str(fast), line
     for terrain in ("flat", "stairs_16"):
         assert f"| {terrain} | " in report and f"| {terrain} | onn | " in report
     (out / "prediction_errors.png").unlink()

@@ -94,6 +94,9 @@ class EpisodeStats:
     log: dict | None = None
     """Transitions of the first ``record_steps`` steps (every robot, episodes after a fall too):
     ``z``, ``u``, ``z_next``, ``done`` as NumPy arrays (T, N, ...), for prediction errors."""
+    command_abs: torch.Tensor | None = None
+    """(N, 3) mean |command| (v_x [m/s], v_y [m/s], yaw rate [rad/s]) over the episode's steps: how
+    hard each robot was asked to move (commands are resampled within an episode)."""
 
     def summary(self) -> dict[str, float]:
         """Survival share (with its 95% Wilson interval), mean, std and standard error of the returns,
@@ -115,6 +118,17 @@ class EpisodeStats:
             "travel_m": float(self.travel.double().mean()),
         }
 
+    def robot_rows(self) -> list[dict]:
+        """One row per robot: outcome, return, tracking, travel and mean |command| (``robots.csv``)."""
+        cmd = self.command_abs if self.command_abs is not None else torch.full((len(self.survived), 3), math.nan)
+        columns = zip(self.survived.tolist(), self.steps.tolist(), self.returns.tolist(), self.travel.tolist(),
+                      self.lin_vel_error.tolist(), self.yaw_rate_error.tolist(), cmd.tolist(), strict=True)  # fmt: skip
+        return [
+            {"robot": i, "survived": int(alive), "steps": int(steps), "return": ret, "travel_m": travel,
+             "lin_vel_error": lin, "yaw_rate_error": yaw, "cmd_vx_abs": c[0], "cmd_vy_abs": c[1], "cmd_yaw_abs": c[2]}
+            for i, (alive, steps, ret, travel, lin, yaw, c) in enumerate(columns)
+        ]  # fmt: skip
+
 
 def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = True) -> EpisodeStats:
     """Run every robot of ``env`` through one full episode with ``act(obs) -> actions``.
@@ -134,6 +148,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
     yaw_err = torch.zeros(n, device=device)
     length = torch.zeros(n, device=device)
     travel = torch.zeros(n, device=device)
+    command_abs = torch.zeros(n, 3, device=device)
     record_steps = min(int(record_steps), steps)
     log = {k: [] for k in ("z", "u", "z_next", "done")} if record_steps > 0 else None
     obs = env.get_observations()
@@ -143,6 +158,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
             # tracking of the step about to run, on the velocities the last step left
             lin = torch.norm(env.commands[:, :2] - env.base_lin_vel_b[:, :2], dim=1)
             yaw = (env.commands[:, 2] - env.base_ang_vel_b[:, 2]).abs()
+            cmd = env.commands[:, :3].abs()
             z = obs["state"].clone() if log is not None and t < record_steps else None
             obs, rewards, dones, extras = env.step(act(obs))
             if z is not None:
@@ -156,6 +172,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
             returns += rewards.reshape(-1) * live
             lin_err += lin * live
             yaw_err += yaw * live
+            command_abs += cmd * live[:, None]
             length += live
             ended = running & dones.reshape(-1).bool()
             survived |= ended & extras["time_outs"].reshape(-1).bool()
@@ -171,5 +188,6 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
         yaw_rate_error=(yaw_err / denom).cpu(),
         steps=length.cpu(),
         travel=travel.cpu(),
+        command_abs=(command_abs / denom[:, None]).cpu(),
         log=None if log is None else {k: torch.stack(v).cpu().numpy() for k, v in log.items()},
     )
