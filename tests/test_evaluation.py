@@ -125,7 +125,7 @@ def bang_bang(seed):
 def test_standing_survives_and_flailing_falls(flat_env):
     env = flat_env
     env.reset()
-    commanded = env.commands[:, :3].abs().clone()  # held for the 1 s episode (resampled every 10 s)
+    commanded = env.commands.abs().clone()  # held for the 1 s episode (resampled every 10 s)
     still = run_episodes(env, zeros, record_steps=5, progress=False)
     env.reset()
     flail = run_episodes(env, bang_bang(0), record_steps=1000, progress=False)

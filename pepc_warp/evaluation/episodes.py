@@ -158,7 +158,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
             # tracking of the step about to run, on the velocities the last step left
             lin = torch.norm(env.commands[:, :2] - env.base_lin_vel_b[:, :2], dim=1)
             yaw = (env.commands[:, 2] - env.base_ang_vel_b[:, 2]).abs()
-            cmd = env.commands[:, :3].abs()
+            cmd = env.commands.abs()  # (N, 3): v_x, v_y, yaw rate
             z = obs["state"].clone() if log is not None and t < record_steps else None
             obs, rewards, dones, extras = env.step(act(obs))
             if z is not None:
