@@ -113,8 +113,8 @@ def main(argv=None) -> int:
     names: dict[int, str] = {}
     flags = go1_env.launch_contact_flags
 
-    def recording_flags(mjw_data, geom_link, geom_foot, contact_distance, *rest):
-        flags(mjw_data, geom_link, geom_foot, contact_distance, *rest)
+    def recording_flags(mjw_data, geom_link, geom_foot, contact_distance, *rest, **kwargs):
+        flags(mjw_data, geom_link, geom_foot, contact_distance, *rest, **kwargs)
         n = int(mjw_data.nacon.numpy()[0])
         geoms, dist, world = (
             a.numpy()[:n] for a in (mjw_data.contact.geom, mjw_data.contact.dist, mjw_data.contact.worldid)

@@ -10,9 +10,10 @@ terrain through the batched planner at once) each robot runs one episode (``--se
 commands, no pushes) through :class:`~pepc_warp.deploy.Controller`: the share that survive to the
 time limit, the mean +- std episodic reward, tracking errors, how far each robot got from its
 start (``travel_m``; the evaluation tiles' first step is 1.5 m away), and the controller's and the
-planner's median latency per step (``episodes.csv``; every robot's outcome and mean |command| in
-``robots.csv``, and survival split by forward speed in the report). Ticks over the 20 ms budget are counted;
-the planner's action is kept unless ``--fallback-on-miss`` (the deployment behaviour).
+planner's median latency per step (``episodes.csv``; every robot's outcome, what ended its fall and
+mean |command| in ``robots.csv``, and survival split by forward speed and falls by cause in the
+report). Ticks over the 20 ms budget are counted; the planner's action is kept unless
+``--fallback-on-miss`` (the deployment behaviour).
 
 On the first ``--prediction-steps`` of the first method's rollouts, every trained dynamics variant
 predicts 1..``--horizon`` steps open loop under the recorded torques (the Fig. 5 analog; see
@@ -239,6 +240,16 @@ def speed_split(robots: list[dict], terrain: str, method: str) -> list[tuple[int
     return split
 
 
+def fall_causes(robots: list[dict], terrain: str, method: str) -> tuple[int, dict[str, int]]:
+    """(fallen robots, how many of them each rule of :data:`~pepc_warp.envs.TERMINATION_CAUSES` ended)
+    of one terrain and method; a fall under several rules at once counts under each."""
+    from pepc_warp.envs import TERMINATION_CAUSES
+
+    fell = [r for r in robots if r["terrain"] == terrain and r["method"] == method and not r["survived"]]
+    names = [set(filter(None, r["fall_cause"].split("+"))) for r in fell]
+    return len(fell), {cause: sum(cause in n for n in names) for cause in TERMINATION_CAUSES}
+
+
 def write_report(
     out: Path,
     meta: dict,
@@ -313,6 +324,23 @@ def write_report(
             (n_slow, slow), (n_fast, fast) = speed_split(robots, r["terrain"], r["method"])
             share = [f"{x:.1%}" if math.isfinite(x) else "-" for x in (slow, fast)]
             lines.append(f"| {r['terrain']} | {r['method']} | {n_slow} | {share[0]} | {n_fast} | {share[1]} |")
+        from pepc_warp.envs import TERMINATION_CAUSES
+
+        lines += [
+            "",
+            "## What ended the falls (`robots.csv`)",
+            "",
+            "Fallen robots by the termination rule that held at their last step (a fall under several "
+            "rules counts under each): the head's or the trunk body's geoms on the ground, the base "
+            "tilted past 60 degrees, the base too low over the ground, a non-finite state.",
+            "",
+            "| terrain | method | fell | " + " | ".join(c.replace("_", " ") for c in TERMINATION_CAUSES) + " |",
+            "|---|---|---|" + "---|" * len(TERMINATION_CAUSES),
+        ]
+        for r in episodes:
+            fell, counts = fall_causes(robots, r["terrain"], r["method"])
+            lines.append(f"| {r['terrain']} | {r['method']} | {fell} | "
+                         + " | ".join(str(counts[c]) for c in TERMINATION_CAUSES) + " |")  # fmt: skip
     if horizons:
         lines += [
             "",

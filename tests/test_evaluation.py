@@ -9,9 +9,9 @@ import pytest
 import torch
 from torch import nn
 
-from pepc_warp.envs import Go1Env, Go1EnvConfig
+from pepc_warp.envs import TERMINATION_CAUSES, Go1Env, Go1EnvConfig
 from pepc_warp.envs.go1_env import terrain_from_name
-from pepc_warp.evaluation import EpisodeStats, eval_env_config, prediction_errors, run_episodes
+from pepc_warp.evaluation import EpisodeStats, cause_names, eval_env_config, prediction_errors, run_episodes
 from pepc_warp.evaluation.prediction import BASE_COORDS, windows
 from pepc_warp.robots import go1
 from pepc_warp.training.shipped import SHIPPED_DIR, ship_checkpoint
@@ -152,6 +152,11 @@ def test_standing_survives_and_flailing_falls(flat_env):
     assert [r["steps"] for r in rows] == flail.steps.int().tolist()
     assert all(0.0 <= r[k] <= 1.0 + 1e-6 for r in rows for k in ("cmd_vx_abs", "cmd_vy_abs", "cmd_yaw_abs"))
     assert flail.summary()["survival"] <= 0.5 < still.summary()["survival"]
+    # what ended each fall: some rule for every fallen robot, none for a survivor
+    for stats in (still, flail):
+        assert torch.equal(stats.termination_cause != 0, ~stats.survived)
+        assert [r["fall_cause"] == "" for r in stats.robot_rows()] == stats.survived.tolist()
+    assert all(set(r["fall_cause"].split("+")) <= set(TERMINATION_CAUSES) for r in rows if r["fall_cause"])
     assert flail.summary()["episode_steps"] < 0.8 * steps
     # travel: a robot standing still stays near its start (reset velocities move it a little); flailing moves it
     assert bool((still.travel >= 0).all()) and float(still.travel.max()) < 0.25
@@ -169,6 +174,14 @@ def test_standing_survives_and_flailing_falls(flat_env):
         same = ~log["done"][:-1]
         np.testing.assert_allclose(log["z"][1:][same], log["z_next"][:-1][same], rtol=1e-5, atol=1e-4)
     assert float(np.abs(flail.log["u"][:5]).mean()) > 3 * float(np.abs(still.log["u"]).mean()), "the torques logged"
+
+
+def test_cause_names_reads_the_termination_bits():
+    assert cause_names(0) == ""
+    bits = 1 << TERMINATION_CAUSES.index("head_contact") | 1 << TERMINATION_CAUSES.index("tilt")
+    assert cause_names(bits) == "head_contact+tilt"
+    with pytest.raises(ValueError, match="bits beyond"):
+        cause_names(1 << len(TERMINATION_CAUSES))
 
 
 def test_run_episodes_needs_a_fresh_env(flat_env):
@@ -386,7 +399,12 @@ def test_evaluate_script_end_to_end(tiny_run, tmp_path):
     assert settings["seconds"] == 0.2 and settings["horizon"] == 2 and settings["device"] == "cpu"
     report = (out / "README.md").read_text()
     assert "(2 iterations)" in report
-    assert "Survival by commanded forward speed" in report
+    assert "Survival by commanded forward speed" in report and "What ended the falls" in report
+    for terrain in ("flat", "stairs_16"):  # the fall table counts the fallen robots of robots.csv
+        fell = [r for r in robots if r["terrain"] == terrain and r["method"] == "policy" and r["survived"] == "0"]
+        line = next(x for x in report.splitlines() if x.startswith(f"| {terrain} | policy | {len(fell)} | "))
+        assert len(line.split("|")) == len(TERMINATION_CAUSES) + 5, line
+        assert all(bool(r["fall_cause"]) for r in fell)
     for terrain in ("flat", "stairs_16"):  # the split counts every robot once
         mine = [r for r in robots if r["terrain"] == terrain]
         fast = sum(float(r["cmd_vx_abs"]) >= script.FAST_VX for r in mine)

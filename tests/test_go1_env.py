@@ -10,6 +10,7 @@ from pepc_warp.config import from_dict
 from pepc_warp.envs import POLICY_OBS_DIM, Go1Env, Go1EnvConfig
 from pepc_warp.envs.config import SimConfig
 from pepc_warp.envs.coords import omega_to_rpy_rates_np, quat_rotate_np, quat_to_rpy_np, unwrap_yaw_np
+from pepc_warp.envs.step_kernels import TERMINATION_CAUSES
 from pepc_warp.robots import go1
 
 
@@ -95,6 +96,9 @@ def test_fallen_robot_resets(env4):
     obs, rew, dones, extras = env4.step(torch.zeros(4, 12))
     assert dones.tolist() == [False, False, True, False]
     assert not extras["time_outs"][2]
+    tilt = 1 << TERMINATION_CAUSES.index("tilt")
+    cause = extras["termination_cause"].tolist()
+    assert cause[2] & tilt and cause[0] == cause[1] == cause[3] == 0, cause
     assert extras["terminal_state"][2, 2] < 0.2
     assert env4.episode_length_buf[2] == 0
     assert obs["state"][2, 2] == pytest.approx(env4.cfg.init.base_height, abs=0.02)
@@ -131,17 +135,39 @@ def test_exploded_state_resets_that_env_and_is_not_a_valid_transition(env4):
         SimConfig(max_state_speed=0.0)
 
 
-def test_head_contact_off_leaves_only_the_trunk_body_geoms_on_the_trunk(env4):
+def _nose_down(env, i: int, pitch: float = math.radians(45.0), height: float = 0.2) -> None:
+    """Pose robot ``i`` pitched nose-down at ``height``: the chin (25 cm ahead) below the ground, the
+    trunk's box and cylinders about 7 cm above it, the tilt and base height within their limits."""
+    env.joint_q[i, 2] = height
+    env.joint_q[i, 3:7] = torch.tensor([0.0, math.sin(pitch / 2), 0.0, math.cos(pitch / 2)])
+    env.joint_qd[i] = 0.0
+
+
+def test_head_geoms_are_flagged_apart_from_the_trunk_body(env4):
+    """The head's geoms end an episode only with termination.head_contact, and the cause says so."""
     import dataclasses
 
     from pepc_warp.envs.config import TerminationConfig
+    from pepc_warp.envs.step_kernels import TERMINATION_CAUSES
 
-    trunk_geoms = int((env4.geom_link.numpy() == env4.trunk_link).sum())
+    head_bit = 1 << TERMINATION_CAUSES.index("head_contact")
     cfg = dataclasses.replace(env4.cfg, num_envs=1, termination=TerminationConfig(head_contact=False))
     body_only = Go1Env(cfg)
-    assert trunk_geoms == 3 + len(go1.HEAD_SHAPES), "box, two cylinders and the head's geoms"
-    assert int((body_only.geom_link.numpy() == body_only.trunk_link).sum()) == 3
-    assert (body_only.geom_foot.numpy() >= 0).sum() == 4, "the feet are unchanged"
+    for env in (env4, body_only):
+        assert int((env.geom_link.numpy() == env.trunk_link).sum()) == 3, "box and two cylinders"
+        assert int(env.geom_head.numpy().sum()) == len(go1.HEAD_SHAPES)
+        assert (env.geom_foot.numpy() >= 0).sum() == 4, "the feet are unchanged"
+    env4.reset()
+    _nose_down(env4, 1)
+    _, _, dones, extras = env4.step(torch.zeros(4, 12))
+    assert env4.head_contact.tolist() == [0, 1, 0, 0]
+    assert dones.tolist() == [False, True, False, False]
+    assert extras["termination_cause"].tolist() == [0, head_bit, 0, 0], "the head alone ended it"
+    body_only.reset()
+    _nose_down(body_only, 0)
+    _, _, dones, extras = body_only.step(torch.zeros(1, 12))
+    assert body_only.head_contact.tolist() == [1], "the head's contacts are still flagged"
+    assert not dones.any() and extras["termination_cause"].tolist() == [0]
 
 
 def test_orientation_and_base_height_terms_follow_their_scales(env4):

@@ -1,6 +1,7 @@
 """Fused per-step kernels against their torch references (pepc_warp.envs.rewards), random inputs."""
 
 import numpy as np
+import pytest
 import torch
 import warp as wp
 
@@ -8,6 +9,7 @@ from pepc_warp.envs import rewards as R
 from pepc_warp.envs.step_kernels import (
     NUM_TERMS,
     REWARD_TERMS,
+    TERMINATION_CAUSES,
     ObsParams,
     StepParams,
     observations_kernel,
@@ -28,6 +30,7 @@ def _params(g, scales):
     p.max_episode_length, p.resample_steps = 50, 7
     p.cmd_low, p.cmd_high, p.cmd_min_norm = wp.vec3(-1.0, -0.5, -1.0), wp.vec3(1.0, 0.5, 1.0), 0.2
     p.trunk_contact, p.trunk_link, p.max_tilt_cos, p.min_base_height = 1, 0, 0.5, 0.12
+    p.head_contact = 1
     p.base_height_target = 0.3
     p.clearance_target = -0.2
     p.scales = _wp(scales)
@@ -38,7 +41,7 @@ def _params(g, scales):
     return p, lower, lower + 1.0, penalized
 
 
-INT_INPUTS = ("finite", "link", "foot")
+INT_INPUTS = ("finite", "link", "foot", "head")
 """The rewards kernel's int32 inputs."""
 
 
@@ -57,6 +60,7 @@ def _random_rewards_inputs(g):
     )
     ins["link"] = (torch.rand(N, L, generator=g) < 0.2).int()
     ins["foot"] = (torch.rand(N, 4, generator=g) < 0.5).int()
+    ins["head"] = (torch.rand(N, generator=g) < 0.2).int()
     ep_len = torch.randint(0, 60, (N,), generator=g)
     last_act, last_qd = torch.randn(N, 12, generator=g), torch.randn(N, 12, generator=g)
     air = torch.rand(N, 4, generator=g) * (torch.rand(N, 4, generator=g) < 0.7)
@@ -67,10 +71,11 @@ def _random_rewards_inputs(g):
 
 def _launch_rewards(p, ins, io):
     """:func:`rewards_kernel` on the CPU; returns the in/out state after it (copies of ``io``), the
-    per-term values, the rewards and the terminated and time-out flags."""
+    per-term values, the rewards, the terminated and time-out flags and the termination causes."""
     io = [t.clone() for t in io]
     terms, rew = torch.zeros(N, NUM_TERMS), torch.zeros(N)
     term_o, to_o = torch.zeros(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool)
+    cause = torch.full((N,), -1, dtype=torch.int32)
     wp.launch(
         rewards_kernel,
         dim=N,
@@ -87,9 +92,10 @@ def _launch_rewards(p, ins, io):
             _wp(rew),
             _wp(term_o, wp.bool),
             _wp(to_o, wp.bool),
+            _wp(cause, wp.int32),
         ],
     )
-    return io, terms, rew, term_o, to_o
+    return io, terms, rew, term_o, to_o, cause
 
 
 def test_rewards_kernel_matches_torch_reference():
@@ -97,12 +103,12 @@ def test_rewards_kernel_matches_torch_reference():
     scales = torch.randn(NUM_TERMS, generator=g)
     p, lower, upper, penalized = _params(g, scales)
     ins, state = _random_rewards_inputs(g)
-    z, lin, ang, grav, finite, ground, cmd, act, tau, link, foot = ins.values()
+    z, lin, ang, grav, finite, ground, cmd, act, tau, link, foot, head = ins.values()
     ep_len, last_act, last_qd, air, last_foot, sums = state
-    io, terms, rew, term_o, to_o = _launch_rewards(p, ins, state)
+    io, terms, rew, term_o, to_o, _ = _launch_rewards(p, ins, state)
     # reference (float64, legged_gym formulas)
     d = lambda t: t.double()  # noqa: E731
-    terminated = (finite == 0) | (link[:, 0] != 0) | (-grav[:, 2] < 0.5) | (z[:, 2] - ground < 0.12)
+    terminated = (finite == 0) | (link[:, 0] != 0) | (head != 0) | (-grav[:, 2] < 0.5) | (z[:, 2] - ground < 0.12)
     ep_new = ep_len + 1
     contact = foot.bool()
     filt = contact | last_foot.bool()
@@ -137,6 +143,30 @@ def test_rewards_kernel_matches_torch_reference():
     assert torch.equal(io[1], act) and torch.equal(io[2], z[:, 24:36])
 
 
+@pytest.mark.parametrize("trunk_contact,head_contact", [(1, 1), (1, 0), (0, 1)])
+def test_termination_causes_match_torch_reference(trunk_contact, head_contact):
+    """Each robot's cause bits are the rules that hold (the head's only with both switches on), and a
+    robot terminates exactly where some bit is set."""
+    g = torch.Generator().manual_seed(int(np.random.default_rng().integers(1 << 30)))
+    p, *_ = _params(g, torch.randn(NUM_TERMS, generator=g))
+    p.trunk_contact, p.head_contact = trunk_contact, head_contact
+    ins, state = _random_rewards_inputs(g)
+    _, _, _, term_o, to_o, cause = _launch_rewards(p, ins, state)
+    ref = R.termination_causes(
+        ins["finite"], ins["link"][:, 0], ins["head"], ins["grav"], ins["z"][:, 2] - ins["ground"],
+        trunk_contact=bool(trunk_contact), head_contact=bool(head_contact), max_tilt_cos=0.5, min_base_height=0.12,
+    )  # fmt: skip
+    assert torch.equal(cause, ref.int())
+    assert torch.equal(term_o, cause != 0) and not (to_o & (cause != 0)).any()
+    for i, name in enumerate(TERMINATION_CAUSES):  # every rule fires for some robot and not for others
+        bit = (cause >> i) & 1
+        off = {"trunk_contact": not trunk_contact, "head_contact": not (trunk_contact and head_contact)}
+        if off.get(name, False):
+            assert not bit.any(), name
+        else:
+            assert 0 < int(bit.sum()) < N, name
+
+
 def test_termination_penalty_is_added_after_the_positive_clip():
     """With only_positive, the other terms' total is clipped at 0 and the termination term added after."""
     g = torch.Generator().manual_seed(int(np.random.default_rng().integers(1 << 30)))
@@ -147,7 +177,7 @@ def test_termination_penalty_is_added_after_the_positive_clip():
     scales[REWARD_TERMS.index("termination")] = -5.0
     p, *_ = _params(g, scales)
     p.only_positive = 1
-    _, terms, rew, term_o, _ = _launch_rewards(p, *_random_rewards_inputs(g))
+    _, terms, rew, term_o, _, _ = _launch_rewards(p, *_random_rewards_inputs(g))
     k = REWARD_TERMS.index("termination")
     others = torch.cat([terms[:, :k], terms[:, k + 1 :]], dim=1).sum(1)
     expected = others.clamp(min=0.0) + terms[:, k]

@@ -15,9 +15,11 @@ from pepc_warp.envs.config import (
 )
 from pepc_warp.envs.go1_env import Go1Env, build_robot, resolve_device
 from pepc_warp.envs.observations import POLICY_OBS_DIM
+from pepc_warp.envs.step_kernels import TERMINATION_CAUSES
 
 __all__ = [
     "POLICY_OBS_DIM",
+    "TERMINATION_CAUSES",
     "ActuatorConfig",
     "ActuatorNet",
     "ActuatorNetModule",

@@ -108,8 +108,9 @@ class Go1Env:
     ``extras`` holds ``time_outs``, ``episode`` (per-term mean episode rewards, on resets),
     ``torques`` (u (N, 12), mean applied torque over the control step), ``terminal_state`` (z at
     the end of the step, before resets), ``valid_next_state`` (False where that state was not
-    finite or moved faster than ``sim.max_state_speed``) and ``nan_resets`` (envs reset because
-    their state was not valid).
+    finite or moved faster than ``sim.max_state_speed``), ``termination_cause`` (int32 (N,): the bits
+    of :data:`~pepc_warp.envs.step_kernels.TERMINATION_CAUSES` whose rules ended the episode, 0 for a
+    time-out or a running episode) and ``nan_resets`` (envs reset because their state was not valid).
     """
 
     def __init__(self, cfg: Go1EnvConfig):
@@ -195,7 +196,7 @@ class Go1Env:
         body_labels = [b.rsplit("/", 1)[-1] for b in self.model.body_label[: self.bodies_per_world]]
         geom_link = np.full(len(geom_body), -1, dtype=np.int32)
         geom_foot = np.full(len(geom_body), -1, dtype=np.int32)
-        heads = 0
+        geom_head = np.zeros(len(geom_body), dtype=np.int32)
         for g, b in enumerate(geom_body):
             if b > 0 and body_to_newton[b] >= 0:
                 geom_link[g] = int(body_to_newton[b]) % self.bodies_per_world
@@ -205,15 +206,16 @@ class Go1Env:
                 if name in go1.FOOT_SHAPES:  # feet sit on the calf bodies but are not calf collisions
                     geom_foot[g] = go1.FOOT_SHAPES.index(name)
                     geom_link[g] = -1
-                elif name in go1.HEAD_SHAPES and not self.cfg.termination.head_contact:
-                    geom_link[g] = -1  # the head's contacts end nothing
-                    heads += 1
+                elif name in go1.HEAD_SHAPES:  # flagged apart from the trunk body (termination.head_contact)
+                    geom_head[g] = 1
+                    geom_link[g] = -1
         if sorted(geom_foot[geom_foot >= 0].tolist()) != [0, 1, 2, 3]:
             raise ValueError(f"robot model must have foot collision shapes named {go1.FOOT_SHAPES}")
-        if not self.cfg.termination.head_contact and heads == 0:
+        if not self.cfg.termination.head_contact and not geom_head.any():
             raise ValueError(f"termination.head_contact=False needs head collision shapes named {go1.HEAD_SHAPES}")
         self.geom_link = wp.array(geom_link, dtype=int, device=self.device)
         self.geom_foot = wp.array(geom_foot, dtype=int, device=self.device)
+        self.geom_head = wp.array(geom_head, dtype=int, device=self.device)
         self.link_names = tuple(body_labels)
         self.penalized_links = torch.tensor(
             [body_labels.index(b) for b in go1.PENALIZED_CONTACT_BODIES], device=self.device
@@ -241,6 +243,7 @@ class Go1Env:
         self._finite_wp, self._finite = warp_zeros(n, wp.int32)
         self._link_contact_wp, self.link_contact = warp_zeros((n, nl), wp.int32)
         self._foot_contact_wp, self.foot_contact = warp_zeros((n, 4), wp.int32)
+        self._head_contact_wp, self.head_contact = warp_zeros(n, wp.int32)
         self._reset_mask_wp, self._reset_mask = warp_zeros(n + 1, wp.bool)
         self.motor_strength.fill_(1.0)
         self.actuator = make_actuator(self.cfg.actuator, self.layout, n, self.cfg.sim.decimation, dev)
@@ -277,6 +280,7 @@ class Go1Env:
         self._reward_wp, self._reward = warp_zeros(n)
         self._terminated_wp, self._terminated = warp_zeros(n, wp.bool)
         self._time_out_wp, self._time_outs = warp_zeros(n, wp.bool)
+        self._cause_wp, self.termination_cause = warp_zeros(n, wp.int32)
         self.friction.fill_(1.0)
         hist = self.cfg.history_length
         self._history_wp, self.obs_history = warp_zeros((n, hist, POLICY_OBS_DIM))
@@ -299,6 +303,7 @@ class Go1Env:
         sp.cmd_high = wp.vec3(c.lin_vel_x[1], c.lin_vel_y[1], c.ang_vel_yaw[1])
         sp.cmd_min_norm = c.min_norm
         sp.trunk_contact = int(tc.trunk_contact)
+        sp.head_contact = int(tc.head_contact)
         sp.trunk_link = self.trunk_link
         sp.max_tilt_cos = tc.max_tilt_cos
         sp.min_base_height = tc.min_base_height
@@ -389,6 +394,7 @@ class Go1Env:
         self._torque_wp.zero_()
         self._link_contact_wp.zero_()
         self._foot_contact_wp.zero_()
+        self._head_contact_wp.zero_()
         for _ in range(self.cfg.sim.decimation):
             self.actuator.compute(self._act_buf)
             self.physics.step(self.state_0, self.state_1, self.control, self.cfg.sim.dt)
@@ -401,6 +407,8 @@ class Go1Env:
                 self._link_contact_wp,
                 self._foot_contact_wp,
                 self.device,
+                geom_head=self.geom_head,
+                head_contact=self._head_contact_wp,
             )
 
     def _update_base_state(self) -> None:
@@ -524,6 +532,7 @@ class Go1Env:
                 self._torque_wp,
                 self._link_contact_wp,
                 self._foot_contact_wp,
+                self._head_contact_wp,
             ],
             [
                 self._episode_length_wp,
@@ -536,6 +545,7 @@ class Go1Env:
                 self._reward_wp,
                 self._terminated_wp,
                 self._time_out_wp,
+                self._cause_wp,
             ],
         )
         rew = self._reward.clone()
@@ -546,6 +556,7 @@ class Go1Env:
             "torques": self.torques.clone(),
             "terminal_state": torch.nan_to_num(self.z, nan=0.0, posinf=0.0, neginf=0.0),
             "valid_next_state": self._finite != 0,
+            "termination_cause": self.termination_cause.clone(),
         }
         n_nan = (self._finite == 0).sum()
         self._nan_resets += n_nan

@@ -67,6 +67,30 @@ def base_height(base_z: torch.Tensor, ground_z: torch.Tensor, target: float) -> 
     return torch.square(base_z - ground_z - target)
 
 
+def termination_causes(
+    finite: torch.Tensor,
+    trunk_touch: torch.Tensor,
+    head_touch: torch.Tensor,
+    gravity_b: torch.Tensor,
+    base_height_over_ground: torch.Tensor,
+    *,
+    trunk_contact: bool,
+    head_contact: bool,
+    max_tilt_cos: float,
+    min_base_height: float,
+) -> torch.Tensor:
+    """Per env, the bits (``1 << i``) of the rules of ``step_kernels.TERMINATION_CAUSES`` that hold:
+    non-finite state, trunk body contact, head contact, tilt past ``max_tilt_cos``, base too low."""
+    rules = (
+        ~finite.bool(),
+        trunk_touch.bool() & trunk_contact,
+        head_touch.bool() & (trunk_contact and head_contact),
+        -gravity_b[:, 2] < max_tilt_cos,
+        base_height_over_ground < min_base_height,
+    )
+    return sum(rule.int() << i for i, rule in enumerate(rules))
+
+
 def feet_b(joint_pos: torch.Tensor) -> torch.Tensor:
     """Foot centres in the trunk frame (N, 4, 3) from the 12 joint angles (forward kinematics)."""
     hips = torch.tensor(go1.HIP_OFFSETS, dtype=joint_pos.dtype, device=joint_pos.device)

@@ -3,7 +3,7 @@
 - :func:`launch_base_state`: Newton's free-joint state -> the generalized state z, body-frame
   base velocities, projected gravity and a valid-state flag (finite, no speed beyond a bound), one
   thread per env.
-- :func:`launch_contact_flags`: MuJoCo-Warp's contact list -> per-env link and foot contact flags.
+- :func:`launch_contact_flags`: MuJoCo-Warp's contact list -> per-env link, foot and head contact flags.
 """
 
 from __future__ import annotations
@@ -92,10 +92,12 @@ def contact_flags_kernel(
     contact_worldid_in: wp.array[int],
     geom_link_in: wp.array[int],
     geom_foot_in: wp.array[int],
+    geom_head_in: wp.array[int],
     contact_distance: float,
     # outputs
     link_contact_out: wp.array2d[wp.int32],
     foot_contact_out: wp.array2d[wp.int32],
+    head_contact_out: wp.array[wp.int32],
 ):
     c = wp.tid()
     if c >= nacon_in[0]:
@@ -112,10 +114,16 @@ def contact_flags_kernel(
         foot = geom_foot_in[g]
         if foot >= 0:
             foot_contact_out[world, foot] = 1
+        if geom_head_in[g] != 0:
+            head_contact_out[world] = 1
 
 
-def launch_contact_flags(mjw_data, geom_link, geom_foot, contact_distance, link_contact, foot_contact, device):
-    """OR this substep's touching contacts into ``link_contact`` (N, links) and ``foot_contact`` (N, 4)."""
+def launch_contact_flags(
+    mjw_data, geom_link, geom_foot, contact_distance, link_contact, foot_contact, device, *, geom_head, head_contact
+):
+    """OR this substep's touching contacts into ``link_contact`` (N, links), ``foot_contact`` (N, 4) and
+    ``head_contact`` (N,): a geom's link, foot and head flags come from ``geom_link``, ``geom_foot``
+    (-1: none) and ``geom_head`` (1: one of the head's geoms)."""
     wp.launch(
         contact_flags_kernel,
         dim=mjw_data.contact.dist.shape[0],
@@ -126,8 +134,9 @@ def launch_contact_flags(mjw_data, geom_link, geom_foot, contact_distance, link_
             mjw_data.contact.worldid,
             geom_link,
             geom_foot,
+            geom_head,
             float(contact_distance),
         ],
-        outputs=[link_contact, foot_contact],
+        outputs=[link_contact, foot_contact, head_contact],
         device=device,
     )

@@ -50,6 +50,17 @@ NUM_TERMS = len(REWARD_TERMS)
 TERM_TERMINATION = wp.constant(REWARD_TERMS.index("termination"))
 """Column of the termination term, the one added after ``only_positive``'s clip."""
 
+TERMINATION_CAUSES = ("nonfinite", "trunk_contact", "head_contact", "tilt", "low_base")
+"""The rules that end an episode early; rule ``i`` sets bit ``1 << i`` of ``termination_cause``: a
+non-finite or too fast state, the trunk body's geoms touching the ground, the head's (with
+``termination.head_contact``), the base tilted past ``max_tilt_cos``, the base below
+``min_base_height`` over the ground."""
+CAUSE_NONFINITE = wp.constant(1 << TERMINATION_CAUSES.index("nonfinite"))
+CAUSE_TRUNK = wp.constant(1 << TERMINATION_CAUSES.index("trunk_contact"))
+CAUSE_HEAD = wp.constant(1 << TERMINATION_CAUSES.index("head_contact"))
+CAUSE_TILT = wp.constant(1 << TERMINATION_CAUSES.index("tilt"))
+CAUSE_LOW_BASE = wp.constant(1 << TERMINATION_CAUSES.index("low_base"))
+
 
 _HIP_X, _HIP_Y = go1.HIP_OFFSETS[0][:2]
 if go1.HIP_OFFSETS != tuple((sx * _HIP_X, sy * _HIP_Y, 0.0) for sx in (1, -1) for sy in (1, -1)):
@@ -76,6 +87,8 @@ class StepParams:
     cmd_high: wp.vec3
     cmd_min_norm: float
     trunk_contact: int
+    head_contact: int
+    """1: the head's contacts end episodes too (with ``trunk_contact``)."""
     trunk_link: int
     max_tilt_cos: float
     min_base_height: float
@@ -168,6 +181,7 @@ def rewards_kernel(
     torques_in: wp.array2d[float],
     link_contact_in: wp.array2d[wp.int32],
     foot_contact_in: wp.array2d[wp.int32],
+    head_contact_in: wp.array[wp.int32],
     # outputs
     episode_length_io: wp.array[wp.int64],
     last_actions_io: wp.array2d[float],
@@ -179,22 +193,29 @@ def rewards_kernel(
     reward_out: wp.array[float],
     terminated_out: wp.array[wp.bool],
     time_out_out: wp.array[wp.bool],
+    termination_cause_out: wp.array[wp.int32],
 ):
     env = wp.tid()
     ep_len = episode_length_io[env] + wp.int64(1)
     episode_length_io[env] = ep_len
 
-    # terminations
-    term = finite_in[env] == 0
+    # terminations: the bits of TERMINATION_CAUSES whose rules hold
+    cause = int(0)
+    if finite_in[env] == 0:
+        cause += CAUSE_NONFINITE
     if p.trunk_contact != 0 and link_contact_in[env, p.trunk_link] != 0:
-        term = True
+        cause += CAUSE_TRUNK
+    if p.trunk_contact != 0 and p.head_contact != 0 and head_contact_in[env] != 0:
+        cause += CAUSE_HEAD
     if -gravity_b_in[env, 2] < p.max_tilt_cos:
-        term = True
+        cause += CAUSE_TILT
     if z_in[env, Z_BASE_HEIGHT_AT] - ground_height_in[env] < p.min_base_height:
-        term = True
+        cause += CAUSE_LOW_BASE
+    term = cause != 0
     time_out = ep_len >= wp.int64(p.max_episode_length) and not term
     terminated_out[env] = term
     time_out_out[env] = time_out
+    termination_cause_out[env] = wp.int32(cause)
 
     # feet air time (legged_gym: contact filtered over two steps, reward on touch-down)
     cmd_norm = wp.sqrt(commands_in[env, 0] * commands_in[env, 0] + commands_in[env, 1] * commands_in[env, 1])

@@ -10,6 +10,7 @@ import torch
 from tqdm import trange
 
 from pepc_warp.envs.observations import Z_BASE_XY
+from pepc_warp.envs.step_kernels import TERMINATION_CAUSES
 
 START_STATES = ("trained", "standing")
 """How evaluation episodes start: ``"trained"``, the training's reset distribution (joint angles
@@ -97,6 +98,9 @@ class EpisodeStats:
     command_abs: torch.Tensor | None = None
     """(N, 3) mean |command| (v_x [m/s], v_y [m/s], yaw rate [rad/s]) over the episode's steps: how
     hard each robot was asked to move (commands are resampled within an episode)."""
+    termination_cause: torch.Tensor | None = None
+    """(N,) int: the bits of :data:`~pepc_warp.envs.TERMINATION_CAUSES` whose rules ended each robot's
+    episode (0 where it survived); :func:`cause_names` reads them."""
 
     def summary(self) -> dict[str, float]:
         """Survival share (with its 95% Wilson interval), mean, std and standard error of the returns,
@@ -119,15 +123,27 @@ class EpisodeStats:
         }
 
     def robot_rows(self) -> list[dict]:
-        """One row per robot: outcome, return, tracking, travel and mean |command| (``robots.csv``)."""
-        cmd = self.command_abs if self.command_abs is not None else torch.full((len(self.survived), 3), math.nan)
-        columns = zip(self.survived.tolist(), self.steps.tolist(), self.returns.tolist(), self.travel.tolist(),
+        """One row per robot: outcome and what ended it, return, tracking, travel and mean |command|
+        (``robots.csv``)."""
+        n = len(self.survived)
+        cmd = self.command_abs if self.command_abs is not None else torch.full((n, 3), math.nan)
+        cause = self.termination_cause.tolist() if self.termination_cause is not None else [None] * n
+        columns = zip(self.survived.tolist(), cause, self.steps.tolist(), self.returns.tolist(), self.travel.tolist(),
                       self.lin_vel_error.tolist(), self.yaw_rate_error.tolist(), cmd.tolist(), strict=True)  # fmt: skip
         return [
-            {"robot": i, "survived": int(alive), "steps": int(steps), "return": ret, "travel_m": travel,
+            {"robot": i, "survived": int(alive), "fall_cause": "" if bits is None else cause_names(bits),
+             "steps": int(steps), "return": ret, "travel_m": travel,
              "lin_vel_error": lin, "yaw_rate_error": yaw, "cmd_vx_abs": c[0], "cmd_vy_abs": c[1], "cmd_yaw_abs": c[2]}
-            for i, (alive, steps, ret, travel, lin, yaw, c) in enumerate(columns)
+            for i, (alive, bits, steps, ret, travel, lin, yaw, c) in enumerate(columns)
         ]  # fmt: skip
+
+
+def cause_names(bits: int) -> str:
+    """The rules a termination-cause bit set names, joined by ``+`` in
+    :data:`~pepc_warp.envs.TERMINATION_CAUSES`' order (``""`` for 0, a survivor)."""
+    if not 0 <= int(bits) < 1 << len(TERMINATION_CAUSES):
+        raise ValueError(f"termination cause {bits!r} has bits beyond {TERMINATION_CAUSES}")
+    return "+".join(name for i, name in enumerate(TERMINATION_CAUSES) if int(bits) >> i & 1)
 
 
 def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = True) -> EpisodeStats:
@@ -149,6 +165,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
     length = torch.zeros(n, device=device)
     travel = torch.zeros(n, device=device)
     command_abs = torch.zeros(n, 3, device=device)
+    cause = torch.zeros(n, dtype=torch.int32, device=device)
     record_steps = min(int(record_steps), steps)
     log = {k: [] for k in ("z", "u", "z_next", "done")} if record_steps > 0 else None
     obs = env.get_observations()
@@ -176,6 +193,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
             length += live
             ended = running & dones.reshape(-1).bool()
             survived |= ended & extras["time_outs"].reshape(-1).bool()
+            cause = torch.where(ended, extras["termination_cause"].reshape(-1), cause)
             running &= ~ended
             if not bool(running.any()) and (log is None or t + 1 >= record_steps):
                 break
@@ -189,5 +207,6 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
         steps=length.cpu(),
         travel=travel.cpu(),
         command_abs=(command_abs / denom[:, None]).cpu(),
+        termination_cause=cause.cpu(),
         log=None if log is None else {k: torch.stack(v).cpu().numpy() for k, v in log.items()},
     )
