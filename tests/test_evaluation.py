@@ -40,6 +40,21 @@ def test_eval_env_config_keeps_the_run_settings_but_the_terrain_length_and_pushe
         eval_env_config(base, "lava", 2, 1.0, "cpu")
 
 
+def test_eval_border_keeps_every_robot_on_the_map():
+    """The flat border outgrows the fastest command's reach over long episodes, in whole cells; short
+    ones keep the grid's own."""
+    from pepc_warp.evaluation.episodes import REACH_FACTOR
+
+    cmd = BASE.commands
+    reach = REACH_FACTOR * math.hypot(max(map(abs, cmd.lin_vel_x)), max(map(abs, cmd.lin_vel_y))) * 20.0
+    long = eval_env_config(BASE, "stairs_16", 2, 20.0, "cpu").terrain
+    assert reach <= long.border < reach + long.cell_size and long.border > terrain_from_name("stairs_16").border
+    assert abs(long.border / long.cell_size - round(long.border / long.cell_size)) < 1e-6
+    assert eval_env_config(BASE, "stairs_16", 2, 0.5, "cpu").terrain.border == terrain_from_name("stairs_16").border
+    fine = eval_env_config(BASE, "stairs_16", 2, 20.0, "cpu", cell_size=0.05).terrain
+    assert reach <= fine.border < reach + 0.05
+
+
 def test_eval_env_config_sets_the_heightfield_cell_size():
     cfg = eval_env_config(BASE, "stairs_16", 2, 1.0, "cpu", cell_size=0.05)
     assert cfg.terrain.cell_size == 0.05 and terrain_from_name("stairs_16").cell_size == 0.1

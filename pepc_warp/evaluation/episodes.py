@@ -12,6 +12,11 @@ from tqdm import trange
 from pepc_warp.envs.observations import Z_BASE_XY
 from pepc_warp.envs.step_kernels import TERMINATION_CAUSES
 
+REACH_FACTOR = 1.25
+"""An evaluation grid's border is at least this times the fastest planar command times the episode
+length, so that no robot walks off the heightfield's edge, where it would fall and count as a fall
+(measured with the 5 m training border: docs/results.md)."""
+
 START_STATES = ("trained", "standing")
 """How evaluation episodes start: ``"trained"``, the training's reset distribution (joint angles
 scaled by 0.5-1.5, base velocities up to 0.5 m/s and rad/s per axis), or ``"standing"``, the default
@@ -32,7 +37,8 @@ def eval_env_config(
     :func:`~pepc_warp.envs.go1_env.terrain_from_name`): ``num_envs`` robots, episodes of ``seconds``,
     no pushes, starting as ``start`` says (:data:`START_STATES`; observation noise and the other
     randomizations stay as trained). ``cell_size`` [m] replaces the heightfield's spacing (a stair's
-    riser is a ramp one cell wide); ``flat`` is a plane and ignores it."""
+    riser is a ramp one cell wide); ``flat`` is a plane and ignores it. The grid's flat border grows
+    to :func:`eval_border` so that no robot reaches the map's edge within the episode."""
     from pepc_warp.envs.go1_env import terrain_from_name
 
     if start not in START_STATES:
@@ -44,6 +50,8 @@ def eval_env_config(
     grid = terrain_from_name(terrain)
     if cell_size is not None and grid is not None:
         grid = dataclasses.replace(grid, cell_size=cell_size)  # the grid config checks whole cells
+    if grid is not None:
+        grid = dataclasses.replace(grid, border=eval_border(grid, env_cfg.commands, seconds))
     init = env_cfg.init
     if start == "standing":
         init = dataclasses.replace(init, joint_pos_scale=(1.0, 1.0), base_vel=0.0)
@@ -61,6 +69,14 @@ def eval_env_config(
 
 Z95 = 1.959963984540054
 """The standard normal's two-sided 95% quantile."""
+
+
+def eval_border(grid, commands, seconds: float) -> float:
+    """The flat border [m] of an evaluation grid: the grid's own, or :data:`REACH_FACTOR` x the fastest
+    planar command of ``commands`` (a ``CommandConfig``) x ``seconds`` where that is more, in whole cells."""
+    speed = math.hypot(*(max(abs(lo), abs(hi)) for lo, hi in (commands.lin_vel_x, commands.lin_vel_y)))
+    cells = math.ceil(REACH_FACTOR * speed * seconds / grid.cell_size - 1e-9)
+    return max(grid.border, cells * grid.cell_size)
 
 
 def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
