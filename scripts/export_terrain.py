@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     grid.add_argument("--rows", type=int, default=10, help="difficulty rows (with --grid)")
     grid.add_argument("--cols", type=int, default=20, help="type columns (with --grid)")
     grid.add_argument("--tile-size", type=float, default=8.0, help="tile side [m]")
-    grid.add_argument("--border", type=float, help="flat border [m] (default: 5 for --grid, 1 for a tile)")
+    grid.add_argument("--border", type=float, help="flat border [m] (default: 25 for --grid, 1 for a tile)")
     grid.add_argument("--cell-size", type=float, default=0.05, help="height-grid spacing [m]")
     grid.add_argument("--seed", type=int, default=0, help="seed of the random tiles")
     out = parser.add_argument_group("output")
@@ -102,7 +102,7 @@ def make_grid(args: argparse.Namespace) -> TerrainGrid:
             num_rows=args.rows,
             num_cols=args.cols,
             tile_size=args.tile_size,
-            border=5.0 if args.border is None else args.border,
+            border=TerrainGridConfig.border if args.border is None else args.border,
             cell_size=args.cell_size,
             seed=args.seed,
         )

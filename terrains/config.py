@@ -196,8 +196,9 @@ class TerrainGridConfig:
     """Number of type columns (tiles along y)."""
     tile_size: float = 8.0
     """Tile side [m]; must be a whole number of cells."""
-    border: float = 5.0
-    """Flat border around the grid [m]; must be a whole number of cells."""
+    border: float = 25.0
+    """Flat border around the grid [m] (legged_gym's 25), a whole number of cells: a robot spawned on an
+    edge tile stays on the map for a 20 s episode at the default commands' speed."""
     cell_size: float = 0.1
     """Height-grid spacing [m] (legged_gym's horizontal scale): 0.1 m keeps terrain contact cheap and
     under MuJoCo's 50 heightfield contacts per geom (timings in ``docs/results.md``)."""
