@@ -61,14 +61,16 @@ def parse_args(argv=None):
 
 def env_config(trained_cfg, args):
     """The run's env on its own terrain grid (legged_gym's grid for a run on flat ground), every row
-    a start level, with the evaluation's settings (no pushes, episodes of ``--seconds``)."""
+    a start level, with the evaluation's settings (no pushes, episodes of ``--seconds``, a border that
+    no robot reaches)."""
     from pepc_warp.config import apply_overrides
     from pepc_warp.evaluation import eval_env_config
+    from pepc_warp.evaluation.episodes import eval_border
     from pepc_warp.terrains import TerrainGridConfig
 
     grid = trained_cfg.terrain if trained_cfg.terrain is not None else TerrainGridConfig()
     cfg = apply_overrides(dataclasses.replace(trained_cfg, terrain=grid), args.env)
-    grid = cfg.terrain
+    grid = dataclasses.replace(cfg.terrain, border=eval_border(cfg.terrain, cfg.commands, args.seconds))
     cfg = eval_env_config(cfg, "flat", args.num_envs, args.seconds, args.device, args.seed, args.start)
     return dataclasses.replace(cfg, terrain=grid, terrain_max_init_level=grid.num_rows - 1)
 
