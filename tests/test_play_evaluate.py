@@ -56,6 +56,10 @@ def test_play_policy_on_a_run_checkpoint(tiny_models, capsys):
     assert play_main([str(tiny_models[0]), "--num-envs", "2", "--seconds", "0.06", "--device", "cpu"]) == 0
     out = capsys.readouterr().out
     assert "[play] 2 robots, policy, cpu" in out and "2 envs x 0.06 s: mean |v_cmd - v|" in out
+    # a tilt limit no base meets ends every episode at every step: the summary names the rule
+    tilt = ["--env", "termination.max_tilt_cos=1.01"]
+    assert play_main([str(tiny_models[0]), "--num-envs", "2", "--seconds", "0.06", "--device", "cpu", *tilt]) == 0
+    assert "falls = 6 (tilt 6)" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(

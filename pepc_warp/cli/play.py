@@ -10,7 +10,8 @@ the shipped models). The robots run on the run's env settings (``--terrain`` rep
 an evaluation terrain) with observation noise off unless ``--noise``, under random commands or the
 fixed ``--command``. Control goes through :class:`~pepc_warp.deploy.Controller`: it keeps its own
 observation history and estimates the state with the encoder. Every ``--print-every`` steps it
-prints the controller's latency (and the planner's), the tracking errors and the falls so far;
+prints the controller's latency (and the planner's), the tracking errors and the falls so far
+(at the end with the termination rules that ended them);
 ``--record`` writes env 0's rollout as a time-sampled USD stage, ``--animation`` as a GIF or MP4 of
 its links over the terrain (matplotlib: no OpenGL needed).
 """
@@ -18,6 +19,7 @@ its links over the terrain (matplotlib: no OpenGL needed).
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import sys
 from pathlib import Path
@@ -108,6 +110,7 @@ def main(argv=None) -> int:
 
     from pepc_warp.deploy import Controller, env_policy
     from pepc_warp.envs import Go1Env
+    from pepc_warp.evaluation import cause_names
     from pepc_warp.models import set_finite_checks
     from pepc_warp.training.shipped import load_trained
     from pepc_warp.warp_logging import quiet_warp
@@ -137,6 +140,7 @@ def main(argv=None) -> int:
     obs = env.get_observations()
     steps = max(1, int(round(args.seconds / env.dt)))
     totals = {"lin": 0.0, "yaw": 0.0, "falls": 0}
+    causes = collections.Counter()  # termination rule -> falls it ended
     window = {"lin": 0.0, "yaw": 0.0, "n": 0}
     with torch.inference_mode():
         for t in range(steps):
@@ -145,7 +149,12 @@ def main(argv=None) -> int:
             yaw = float((env.commands[:, 2] - env.base_ang_vel_b[:, 2]).abs().mean())
             totals["lin"] += lin
             totals["yaw"] += yaw
-            totals["falls"] += int((dones & ~extras["time_outs"]).sum())
+            fell = dones & ~extras["time_outs"]
+            if bool(fell.any()):
+                totals["falls"] += int(fell.sum())
+                causes.update(
+                    n for bits in extras["termination_cause"][fell].tolist() for n in cause_names(bits).split("+")
+                )
             window = {"lin": window["lin"] + lin, "yaw": window["yaw"] + yaw, "n": window["n"] + 1}
             if movie is not None:
                 movie.capture()
@@ -168,7 +177,9 @@ def main(argv=None) -> int:
     s = controller.log.summary()
     print(
         f"{env.num_envs} envs x {steps * env.dt:g} s: mean |v_cmd - v| = {totals['lin'] / steps:.3f} m/s, "
-        f"mean |yaw_cmd - yaw rate| = {totals['yaw'] / steps:.3f} rad/s, falls = {totals['falls']}; "
+        f"mean |yaw_cmd - yaw rate| = {totals['yaw'] / steps:.3f} rad/s, falls = {totals['falls']}"
+        + (f" ({', '.join(f'{rule} {count}' for rule, count in causes.most_common())})" if causes else "")
+        + "; "
         f"tick {s['tick_ms_median']:.2f} ms median (p95 {s['tick_ms_p95']:.2f}), planner "
         f"{s['planner_ms_median']:.2f} ms; budget {s['budget_ms']:g} ms missed {s['budget_misses']} times; "
         f"fallbacks: budget {s['budget_fallback_robots']}, NaN {s['nan_fallback_robots']}, "
