@@ -22,7 +22,8 @@
 #                      back as $OUT/chunk); ITERS (total iterations), TRAIN_ARGS (train.py
 #                      arguments of a new run); STATE=DIR: a returned chunk folder carried in
 #                      (run.tar.*), the run to resume on a fresh machine (else /tmp/state is empty
-#                      there and a new run starts)
+#                      there and a new run starts); carry DIR in a call of its own after the three
+#                      install calls (a ~29 MB chunk does not fit beside the tree and a wheel part)
 #   FT="ARGS"          scripts/finetune_dynamics.py ARGS --out /tmp/ft --rollouts /tmp/ft_rollouts.pt
 #                      (the new models in /tmp/ft/models, kept while the machine is warm; its results
 #                      and planner files in $OUT/ft.tgz)
