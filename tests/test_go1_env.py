@@ -148,7 +148,6 @@ def test_head_geoms_are_flagged_apart_from_the_trunk_body(env4):
     import dataclasses
 
     from pepc_warp.envs.config import TerminationConfig
-    from pepc_warp.envs.step_kernels import TERMINATION_CAUSES
 
     head_bit = 1 << TERMINATION_CAUSES.index("head_contact")
     cfg = dataclasses.replace(env4.cfg, num_envs=1, termination=TerminationConfig(head_contact=False))

@@ -108,7 +108,8 @@ def test_rewards_kernel_matches_torch_reference():
     io, terms, rew, term_o, to_o, _ = _launch_rewards(p, ins, state)
     # reference (float64, legged_gym formulas)
     d = lambda t: t.double()  # noqa: E731
-    terminated = (finite == 0) | (link[:, 0] != 0) | (head != 0) | (-grav[:, 2] < 0.5) | (z[:, 2] - ground < 0.12)
+    rules = {"trunk_contact": True, "head_contact": True, "max_tilt_cos": 0.5, "min_base_height": 0.12}
+    terminated = R.termination_causes(finite, link[:, 0], head, grav, z[:, 2] - ground, **rules) != 0
     ep_new = ep_len + 1
     contact = foot.bool()
     filt = contact | last_foot.bool()

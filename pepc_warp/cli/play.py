@@ -150,8 +150,9 @@ def main(argv=None) -> int:
             totals["lin"] += lin
             totals["yaw"] += yaw
             fell = dones & ~extras["time_outs"]
-            if bool(fell.any()):
-                totals["falls"] += int(fell.sum())
+            n_fell = int(fell.sum())  # the one host sync of the step's fall count
+            if n_fell:
+                totals["falls"] += n_fell
                 causes.update(
                     n for bits in extras["termination_cause"][fell].tolist() for n in cause_names(bits).split("+")
                 )
