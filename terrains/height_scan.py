@@ -23,7 +23,14 @@ from .grid import TerrainGrid, interpolate_heights
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["HeightScanner", "height_scan_points", "height_scan_reference"]
+__all__ = [
+    "HeightGridData",
+    "HeightScanner",
+    "flat_grid_data",
+    "grid_height",
+    "height_scan_points",
+    "height_scan_reference",
+]
 
 
 def height_scan_points(size: tuple[float, float] = (1.6, 1.0), resolution: tuple[int, int] = (17, 11)) -> np.ndarray:
@@ -64,6 +71,16 @@ class HeightGridData:
     """World xy of vertex [0, 0] [m]."""
     inv_cell: float
     """1 / cell size [1/m]."""
+
+
+def flat_grid_data(device: wp.context.Devicelike = None) -> HeightGridData:
+    """Flat ground at z = 0 as a :class:`HeightGridData`: 2 x 2 zero vertices, onto which
+    :func:`grid_height` clamps every query."""
+    data = HeightGridData()
+    data.heights = wp.zeros((2, 2), dtype=float, device=device)
+    data.origin = wp.vec2(0.0, 0.0)
+    data.inv_cell = 1.0
+    return data
 
 
 @wp.func
@@ -176,6 +193,11 @@ class HeightScanner:
         self._data.heights = wp.array(grid.heights, dtype=float, device=self.device)
         self._data.origin = wp.vec2(*grid.origin)
         self._data.inv_cell = 1.0 / grid.cell_size
+
+    @property
+    def grid_data(self) -> HeightGridData:
+        """The grid on the device, for kernels that query :func:`grid_height` themselves."""
+        return self._data
 
     def _to_wp(self, x: Any, dtype, name: str) -> wp.array:
         if isinstance(x, wp.array):

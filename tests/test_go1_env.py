@@ -225,6 +225,31 @@ def test_foot_clearance_term_follows_its_scale_and_the_sim_feet(env4):
         np.testing.assert_allclose(feet_fk, feet_sim, atol=2e-5)
 
 
+def test_head_clearance_term_follows_its_scale_and_the_sim_trunk(env4):
+    """The head-clearance penalty, off by default, acts with its scale and target on the head points'
+    lowest height from the simulator's trunk pose; a nose-down robot's chin is below the ground."""
+    import dataclasses
+
+    from pepc_warp.envs.step_kernels import REWARD_TERMS
+
+    assert env4.cfg.rewards.head_clearance == 0.0 and "head_clearance" not in env4.reward_terms
+    rewards = dataclasses.replace(env4.cfg.rewards, head_clearance=-4.0, head_clearance_target=0.3)
+    env = Go1Env(dataclasses.replace(env4.cfg, num_envs=2, rewards=rewards))
+    env.reset()
+    _nose_down(env, 1, pitch=math.radians(35.0), height=0.22)
+    _, _, dones, _ = env.step(torch.zeros(2, 12))
+    assert not dones.any() and "head_clearance" in env.reward_terms
+    names = list(env.link_names)
+    tq = env.state_0.body_q.numpy().reshape(2, env.bodies_per_world, 7)[:, names.index(go1.TRUNK_BODY)]
+    points = np.asarray(go1.HEAD_CLEARANCE_POINTS)
+    lowest = np.array([(tq[w, :3] + quat_rotate_np(tq[w, 3:], points))[:, 2].min() for w in range(2)])
+    np.testing.assert_allclose(env.head_clearance.numpy(), lowest, atol=1e-5)
+    assert 0.2 < lowest[0] < 0.32 and lowest[1] < 0.06, "reset: the chin 0.24-0.29 m up; nose-down: near the ground"
+    expected = -4.0 * env.dt * np.maximum(0.3 - lowest, 0.0)
+    got = env.reward_term_values[:, REWARD_TERMS.index("head_clearance")].numpy()
+    np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-9)
+
+
 def test_timeouts_are_flagged(env4):
     env4.reset()
     env4.episode_length_buf = torch.full((4,), env4.max_episode_length - 1)

@@ -33,6 +33,7 @@ def _params(g, scales):
     p.head_contact = 1
     p.base_height_target = 0.3
     p.clearance_target = -0.2
+    p.head_clearance_target = 0.1
     p.scales = _wp(scales)
     lower = -torch.rand(12, generator=g)
     p.soft_lower, p.soft_upper = _wp(lower), _wp(lower + 1.0)
@@ -53,6 +54,7 @@ def _random_rewards_inputs(g):
     ins["grav"] = torch.nn.functional.normalize(torch.randn(N, 3, generator=g), dim=1)
     ins["finite"] = (torch.rand(N, generator=g) > 0.05).int()
     ins["ground"] = 0.05 * torch.rand(N, generator=g)
+    ins["head_clearance"] = 0.2 * torch.rand(N, generator=g) - 0.02  # on both sides of the 0.1 m target
     ins["cmd"], ins["act"], ins["tau"] = (
         torch.randn(N, 3, generator=g),
         torch.randn(N, 12, generator=g),
@@ -103,7 +105,7 @@ def test_rewards_kernel_matches_torch_reference():
     scales = torch.randn(NUM_TERMS, generator=g)
     p, lower, upper, penalized = _params(g, scales)
     ins, state = _random_rewards_inputs(g)
-    z, lin, ang, grav, finite, ground, cmd, act, tau, link, foot, head = ins.values()
+    z, lin, ang, grav, finite, ground, head_clear, cmd, act, tau, link, foot, head = ins.values()
     ep_len, last_act, last_qd, air, last_foot, sums = state
     io, terms, rew, term_o, to_o, _ = _launch_rewards(p, ins, state)
     # reference (float64, legged_gym formulas)
@@ -129,6 +131,7 @@ def test_rewards_kernel_matches_torch_reference():
         "orientation": R.orientation(d(grav)),
         "base_height": R.base_height(d(z[:, 2]), d(ground), 0.3),
         "foot_clearance": R.foot_clearance(d(z[:, 6:18]), d(z[:, 24:36]), d(ang), -0.2),
+        "head_clearance": R.head_clearance(d(head_clear), 0.1),
         "termination": terminated.double(),
     }
     ref_terms = torch.stack([ref[k] for k in REWARD_TERMS], dim=1) * d(scales)
@@ -256,3 +259,46 @@ def test_observations_kernel_matches_torch():
     run(8)
     err = policy - clean
     assert err.abs().max() <= 0.1 + 1e-6 and err.abs().mean() > 0.03 and err.mean().abs() < 0.01
+
+
+@pytest.mark.parametrize("terrain", ["grid", "flat"])
+def test_head_clearance_kernel_matches_torch_reference(terrain):
+    """The lowest head point over the terrain, kernel against ``rewards.lowest_clearance`` (float64)
+    on random poses over a random height grid, and over flat ground."""
+    from pepc_warp.envs.actuators import JointLayout
+    from pepc_warp.envs.state_kernels import launch_head_clearance
+    from pepc_warp.robots import go1
+    from pepc_warp.terrains import interpolate_heights
+    from pepc_warp.terrains.height_scan import HeightGridData, flat_grid_data
+
+    rng = np.random.default_rng()
+    n, per_world = 64, 19
+    heights = rng.uniform(-0.3, 0.3, size=(23, 31))
+    origin, cell = (-1.2, -0.8), 0.1
+    pos = np.stack([rng.uniform(-1.5, 2.2, n), rng.uniform(-1.0, 1.6, n), rng.uniform(0.1, 0.6, n)], axis=1)
+    quat = rng.normal(size=(n, 4))
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    joint_q = np.zeros((n, per_world))
+    joint_q[:, :3], joint_q[:, 3:7] = pos, quat
+    if terrain == "grid":
+        grid = HeightGridData()
+        grid.heights = wp.array(heights, dtype=float, device="cpu")
+        grid.origin, grid.inv_cell = wp.vec2(*origin), 1.0 / cell
+        height_of = lambda xy: torch.from_numpy(interpolate_heights(heights, origin, cell, xy.numpy()))  # noqa: E731
+    else:
+        grid, height_of = flat_grid_data("cpu"), lambda xy: torch.zeros(xy.shape[:-1], dtype=torch.float64)  # noqa: E731
+    layout = JointLayout()
+    layout.coords_per_world, layout.dofs_per_world, layout.q_offset, layout.qd_offset = per_world, 18, 7, 6
+    points = np.asarray(go1.HEAD_CLEARANCE_POINTS)
+    out = wp.zeros(n, dtype=float, device="cpu")
+    launch_head_clearance(
+        layout,
+        wp.array(joint_q.ravel(), dtype=float, device="cpu"),
+        grid,
+        wp.array(points, dtype=wp.vec3, device="cpu"),
+        out,
+        "cpu",
+    )
+    ref = R.lowest_clearance(torch.from_numpy(pos), torch.from_numpy(quat), torch.from_numpy(points), height_of)
+    np.testing.assert_allclose(out.numpy(), ref.numpy(), rtol=1e-5, atol=2e-6)
+    assert float(ref.std()) > 0.05, "the poses must spread the clearance"

@@ -168,6 +168,10 @@ class RewardScales:
     foot_clearance: float = 0.0
     """HIMLoco's swing-height term: (foot z - ``clearance_height_target``)^2 x the foot's planar speed,
     summed over feet, both in the trunk frame (0: off)."""
+    head_clearance: float = 0.0
+    """How far [m] the head's lowest point (:data:`~pepc_warp.robots.go1.HEAD_CLEARANCE_POINTS`) is
+    below ``head_clearance_target`` over the terrain under it; 0 above it (0: off). Aimed at the chin
+    catching stair edges, the main way the policy falls on the stairs."""
     termination: float = 0.0
     """Per termination that is not a time-out; added after ``only_positive``'s clip, as legged_gym does."""
     tracking_sigma: float = go1.TRACKING_SIGMA
@@ -177,6 +181,9 @@ class RewardScales:
     clearance_height_target: float = -0.20
     """Foot height in the trunk frame that ``foot_clearance`` aims at [m] (HIMLoco's Go1 setting:
     feet 0.1 m above the ground under a 0.3 m base)."""
+    head_clearance_target: float = 0.10
+    """Head height over the terrain [m] below which ``head_clearance`` acts (standing level on flat
+    ground the chin is 0.24 m up; below a 16 cm riser, 0.08 m)."""
     feet_air_time_target: float = 0.5
     """Air time [s] above which a step is rewarded."""
     soft_dof_pos_limit: float = 0.9

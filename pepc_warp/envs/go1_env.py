@@ -17,7 +17,7 @@ from pepc_warp.envs.actuators import JointLayout, _Buffers, make_actuator
 from pepc_warp.envs.config import Go1EnvConfig
 from pepc_warp.envs.observations import CRITIC_BASE_DIM, POLICY_OBS_DIM
 from pepc_warp.envs.physics import Physics
-from pepc_warp.envs.state_kernels import launch_base_state, launch_contact_flags
+from pepc_warp.envs.state_kernels import launch_base_state, launch_contact_flags, launch_head_clearance
 from pepc_warp.envs.step_kernels import (
     NUM_TERMS,
     REWARD_TERMS,
@@ -31,6 +31,7 @@ from pepc_warp.envs.step_kernels import (
 )
 from pepc_warp.robots import go1
 from pepc_warp.terrains import HeightScanner, TerrainCurriculum, TerrainGrid
+from pepc_warp.terrains.height_scan import flat_grid_data
 
 
 def resolve_device(device: str) -> str:
@@ -275,6 +276,9 @@ class Go1Env:
         self._added_mass_wp, self.added_mass = warp_zeros(n)
         self._push_vel_wp, self.push_vel = warp_zeros((n, 2))
         self._ground_wp, self._ground = warp_zeros(n)
+        self._head_clearance_wp, self.head_clearance = warp_zeros(n)
+        self._head_points = wp.array(go1.HEAD_CLEARANCE_POINTS, dtype=wp.vec3, device=dev)
+        self._grid_data = self.scanner.grid_data if self.scanner is not None else flat_grid_data(dev)
         self._episode_sums_wp, self.episode_sums = warp_zeros((n, NUM_TERMS))
         self._terms_wp, self.reward_term_values = warp_zeros((n, NUM_TERMS))
         self._reward_wp, self._reward = warp_zeros(n)
@@ -309,6 +313,7 @@ class Go1Env:
         sp.min_base_height = tc.min_base_height
         sp.base_height_target = r.base_height_target
         sp.clearance_target = r.clearance_height_target
+        sp.head_clearance_target = r.head_clearance_target
         sp.scales = wp.array([getattr(r, k) * self.dt for k in REWARD_TERMS], dtype=float, device=dev)
         sp.soft_lower = wp.from_torch(self.soft_lower.contiguous())
         sp.soft_upper = wp.from_torch(self.soft_upper.contiguous())
@@ -511,6 +516,9 @@ class Go1Env:
         self.common_step_counter += 1
         self._update_base_state()
         self._update_ground_height()
+        launch_head_clearance(
+            self.layout, self.state_0.joint_q, self._grid_data, self._head_points, self._head_clearance_wp, self.device
+        )
         self._launch(
             resample_commands_kernel,
             [self._step_params, self._next_seed(), self._episode_length_wp, 0],
@@ -527,6 +535,7 @@ class Go1Env:
                 self._grav_wp,
                 self._finite_wp,
                 self._ground_wp,
+                self._head_clearance_wp,
                 self._commands_wp,
                 self._actions_wp,
                 self._torque_wp,

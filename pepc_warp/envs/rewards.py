@@ -67,6 +67,23 @@ def base_height(base_z: torch.Tensor, ground_z: torch.Tensor, target: float) -> 
     return torch.square(base_z - ground_z - target)
 
 
+def head_clearance(clearance: torch.Tensor, target: float) -> torch.Tensor:
+    """How far [m] the head's clearance over the terrain is below ``target`` (0 above it)."""
+    return (target - clearance).clamp(min=0.0)
+
+
+def lowest_clearance(
+    base_pos: torch.Tensor, base_quat_xyzw: torch.Tensor, points_b: torch.Tensor, terrain_height
+) -> torch.Tensor:
+    """Lowest height [m] over the terrain of trunk-frame points (P, 3) on bases at (N, 3), (N, 4);
+    ``terrain_height`` maps world xy (..., 2) to heights (...)."""
+    v = points_b.to(base_pos.dtype).expand(base_pos.shape[0], -1, -1)
+    u, w = base_quat_xyzw[:, None, :3].expand_as(v), base_quat_xyzw[:, None, 3:]
+    t = 2.0 * torch.cross(u, v, dim=-1)
+    world = base_pos[:, None, :] + v + w * t + torch.cross(u, t, dim=-1)
+    return (world[..., 2] - terrain_height(world[..., :2])).amin(dim=1)
+
+
 def termination_causes(
     finite: torch.Tensor,
     trunk_touch: torch.Tensor,

@@ -4,6 +4,7 @@
   base velocities, projected gravity and a valid-state flag (finite, no speed beyond a bound), one
   thread per env.
 - :func:`launch_contact_flags`: MuJoCo-Warp's contact list -> per-env link, foot and head contact flags.
+- :func:`launch_head_clearance`: the lowest height of the head's points over the terrain, per env.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import warp as wp
 
 from pepc_warp.envs.actuators import JointLayout
 from pepc_warp.envs.coords import omega_to_rpy_rates, quat_to_rpy, wrap_to_pi
+from pepc_warp.terrains.height_scan import HeightGridData, grid_height
 
 
 @wp.kernel(enable_backward=False)
@@ -138,5 +140,37 @@ def launch_contact_flags(
             float(contact_distance),
         ],
         outputs=[link_contact, foot_contact, head_contact],
+        device=device,
+    )
+
+
+@wp.kernel(enable_backward=False)
+def head_clearance_kernel(
+    layout: JointLayout,
+    joint_q_in: wp.array[float],
+    grid: HeightGridData,
+    points_in: wp.array[wp.vec3],
+    # outputs
+    clearance_out: wp.array[float],
+):
+    env = wp.tid()
+    qs = env * layout.coords_per_world
+    pos = wp.vec3(joint_q_in[qs + 0], joint_q_in[qs + 1], joint_q_in[qs + 2])
+    rot = wp.normalize(wp.quat(joint_q_in[qs + 3], joint_q_in[qs + 4], joint_q_in[qs + 5], joint_q_in[qs + 6]))
+    lowest = float(1.0e6)
+    for k in range(points_in.shape[0]):
+        p = pos + wp.quat_rotate(rot, points_in[k])
+        lowest = wp.min(lowest, p[2] - grid_height(grid, p[0], p[1]))
+    clearance_out[env] = lowest
+
+
+def launch_head_clearance(layout, joint_q, grid, points, clearance, device):
+    """``clearance`` (N,) = the lowest height [m] of the trunk-frame ``points`` over the terrain under
+    them, the trunk posed by Newton's free-joint coordinates ``joint_q``."""
+    wp.launch(
+        head_clearance_kernel,
+        dim=clearance.shape[0],
+        inputs=[layout, joint_q, grid, points],
+        outputs=[clearance],
         device=device,
     )

@@ -43,6 +43,7 @@ REWARD_TERMS = (
     "orientation",
     "base_height",
     "foot_clearance",
+    "head_clearance",
     "termination",
 )
 """Reward terms, in the column order of the per-term arrays."""
@@ -96,6 +97,8 @@ class StepParams:
     """Base height above the ground that the ``base_height`` term aims at [m]."""
     clearance_target: float
     """Foot height in the trunk frame that the ``foot_clearance`` term aims at [m]."""
+    head_clearance_target: float
+    """Head height over the terrain below which the ``head_clearance`` term acts [m]."""
     scales: wp.array[float]
     """Reward scale x dt per term, shape (NUM_TERMS,)."""
     soft_lower: wp.array[float]
@@ -176,6 +179,7 @@ def rewards_kernel(
     gravity_b_in: wp.array2d[float],
     finite_in: wp.array[wp.int32],
     ground_height_in: wp.array[float],
+    head_clearance_in: wp.array[float],
     commands_in: wp.array2d[float],
     actions_in: wp.array2d[float],
     torques_in: wp.array2d[float],
@@ -273,6 +277,7 @@ def rewards_kernel(
     for leg in range(4):
         clearance += foot_clearance_leg(z_in, env, leg, w, p.clearance_target)
     values[12] = clearance
+    values[13] = wp.max(p.head_clearance_target - head_clearance_in[env], 0.0)
     values[TERM_TERMINATION] = wp.where(term, 1.0, 0.0)
     total = float(0.0)
     for k in range(NUM_TERMS):

@@ -82,6 +82,11 @@ HEAD_SHAPES = ("head_face", "head_eye_left", "head_eye_right", "head_chin", "hea
 """The head's collision geoms on the trunk body, 25 cm ahead of its centre (Menagerie's Go1: a face
 box, two eye capsules, a chin capsule 5 cm below the trunk's axis and a top capsule)."""
 
+HEAD_CLEARANCE_POINTS = ((0.25, 0.0, -0.06), (0.25, 0.06, -0.06), (0.25, -0.06, -0.06), (0.30, 0.0, -0.06))
+"""Trunk-frame points [m] whose lowest height over the terrain is the head's clearance: the bottom of
+the chin capsule at its centre and both ends, and 5 cm ahead of its centre (where the next riser meets
+the head first)."""
+
 PENALIZED_CONTACT_BODIES = (
     "FL_thigh",
     "FR_thigh",
