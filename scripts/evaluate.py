@@ -10,10 +10,10 @@ terrain through the batched planner at once) each robot runs one episode (``--se
 commands, no pushes) through :class:`~pepc_warp.deploy.Controller`: the share that survive to the
 time limit, the mean +- std episodic reward, tracking errors, how far each robot got from its
 start (``travel_m``; the evaluation tiles' first step is 1.5 m away), and the controller's and the
-planner's median latency per step (``episodes.csv``; every robot's outcome, what ended its fall and
-mean |command| in ``robots.csv``, and survival split by forward speed and falls by cause in the
-report). Ticks over the 20 ms budget are counted; the planner's action is kept unless
-``--fallback-on-miss`` (the deployment behaviour).
+planner's median latency per step (``episodes.csv``; every robot's outcome, what ended its fall,
+how far up the terrain it got (``rise_m``) and mean |command| in ``robots.csv``, and survival split
+by forward speed, falls by cause and the rise in the report). Ticks over the 20 ms budget are
+counted; the planner's action is kept unless ``--fallback-on-miss`` (the deployment behaviour).
 
 On the first ``--prediction-steps`` of the first method's rollouts, every trained dynamics variant
 predicts 1..``--horizon`` steps open loop under the recorded torques (the Fig. 5 analog; see
@@ -250,6 +250,18 @@ def fall_causes(robots: list[dict], terrain: str, method: str) -> tuple[int, dic
     return len(fell), {cause: sum(cause in n for n in names) for cause in TERMINATION_CAUSES}
 
 
+def rise_quartiles(robots: list[dict], terrain: str, method: str, survived: bool) -> tuple[float, float, float]:
+    """25th, 50th and 75th percentile of ``rise_m`` (terrain height at the episode's end less at its
+    start) over the fallen (or surviving) robots of one terrain and method; NaN where there are none."""
+    rise = [r["rise_m"] for r in robots if r["terrain"] == terrain and r["method"] == method
+            and bool(r["survived"]) == survived and math.isfinite(r.get("rise_m", math.nan))]  # fmt: skip
+    if not rise:
+        return math.nan, math.nan, math.nan
+    import numpy as np
+
+    return tuple(float(q) for q in np.percentile(rise, [25, 50, 75]))
+
+
 def write_report(
     out: Path,
     meta: dict,
@@ -341,6 +353,25 @@ def write_report(
             fell, counts = fall_causes(robots, r["terrain"], r["method"])
             lines.append(f"| {r['terrain']} | {r['method']} | {fell} | "
                          + " | ".join(str(counts[c]) for c in TERMINATION_CAUSES) + " |")  # fmt: skip
+        lines += [
+            "",
+            "## How far up the terrain the robots got (`robots.csv`)",
+            "",
+            "The terrain height under the base where the episode ended less that under its start (`rise_m`): "
+            "on an evaluation pit, the steps a robot had climbed when it fell or when its time ran out. "
+            "Median (25th-75th percentile).",
+            "",
+            "| terrain | method | fell | rise at the fall [m] | survived | rise at the end [m] |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in episodes:
+            cells = []
+            for survived in (False, True):
+                low, mid, high = rise_quartiles(robots, r["terrain"], r["method"], survived)
+                n = sum(x["terrain"] == r["terrain"] and x["method"] == r["method"] and bool(x["survived"]) == survived
+                        for x in robots)  # fmt: skip
+                cells += [str(n), f"{mid:+.2f} ({low:+.2f} to {high:+.2f})" if n else "-"]
+            lines.append(f"| {r['terrain']} | {r['method']} | " + " | ".join(cells) + " |")
     if horizons:
         lines += [
             "",

@@ -173,6 +173,8 @@ def test_standing_survives_and_flailing_falls(flat_env):
         assert [r["fall_cause"] == "" for r in stats.robot_rows()] == stats.survived.tolist()
     assert all(set(r["fall_cause"].split("+")) <= set(TERMINATION_CAUSES) for r in rows if r["fall_cause"])
     assert flail.summary()["episode_steps"] < 0.8 * steps
+    for stats in (still, flail):  # flat ground: no robot gets up or down the terrain
+        assert torch.equal(stats.rise, torch.zeros(n)) and all(r["rise_m"] == 0.0 for r in stats.robot_rows())
     # travel: a robot standing still stays near its start (reset velocities move it a little); flailing moves it
     assert bool((still.travel >= 0).all()) and float(still.travel.max()) < 0.25
     assert float(flail.travel.mean()) > 2 * float(still.travel.mean())
@@ -197,6 +199,25 @@ def test_cause_names_reads_the_termination_bits():
     assert cause_names(bits) == "head_contact+tilt"
     with pytest.raises(ValueError, match="bits beyond"):
         cause_names(1 << len(TERMINATION_CAUSES))
+
+
+def test_rise_is_the_terrain_height_at_the_end_less_at_the_start():
+    """On rough ground, each robot's rise is the terrain height under its last recorded base position
+    (its fall or the time limit) less that under its first, by the NumPy height reference."""
+    from pepc_warp.terrains import interpolate_heights
+
+    env = Go1Env(eval_env_config(BASE, "rough", 4, 0.4, "cpu", seed=5))
+    stats = run_episodes(env, bang_bang(1), record_steps=env.max_episode_length, progress=False)
+    z0, z1 = stats.log["z"][0], stats.log["z_next"]
+    last = stats.steps.long().numpy() - 1
+    end_xy = z1[last, np.arange(4)][:, :2]
+    grid = env.terrain
+    expected = interpolate_heights(grid.heights, grid.origin, grid.cell_size, end_xy) - interpolate_heights(
+        grid.heights, grid.origin, grid.cell_size, z0[:, :2]
+    )
+    np.testing.assert_allclose(stats.rise.numpy(), expected, atol=1e-5)
+    assert float(np.abs(expected).max()) > 1e-3, "the robots must cross some of the rough ground's bumps"
+    assert [r["rise_m"] for r in stats.robot_rows()] == stats.rise.tolist()
 
 
 def test_run_episodes_needs_a_fresh_env(flat_env):
@@ -420,6 +441,13 @@ def test_evaluate_script_end_to_end(tiny_run, tmp_path):
         line = next(x for x in report.splitlines() if x.startswith(f"| {terrain} | policy | {len(fell)} | "))
         assert len(line.split("|")) == len(TERMINATION_CAUSES) + 5, line
         assert all(bool(r["fall_cause"]) for r in fell)
+    assert all(math.isfinite(float(r["rise_m"])) for r in robots)
+    assert all(float(r["rise_m"]) == 0.0 for r in robots if r["terrain"] == "flat")
+    rise_table = report.split("## How far up the terrain the robots got")[1].split("\n## ")[0]
+    for terrain in ("flat", "stairs_16"):  # the rise table counts the fallen and surviving robots
+        fell = sum(r["terrain"] == terrain and r["survived"] == "0" for r in robots)
+        line = next(x for x in rise_table.splitlines() if x.startswith(f"| {terrain} | policy | "))
+        assert [line.split("|")[k].strip() for k in (3, 5)] == [str(fell), str(4 - fell)], line
     for terrain in ("flat", "stairs_16"):  # the split counts every robot once
         mine = [r for r in robots if r["terrain"] == terrain]
         fast = sum(float(r["cmd_vx_abs"]) >= script.FAST_VX for r in mine)

@@ -117,6 +117,10 @@ class EpisodeStats:
     termination_cause: torch.Tensor | None = None
     """(N,) int: the bits of :data:`~pepc_warp.envs.TERMINATION_CAUSES` whose rules ended each robot's
     episode (0 where it survived); :func:`cause_names` reads them."""
+    rise: torch.Tensor | None = None
+    """(N,) terrain height [m] under the base where the episode ended (its fall or the time limit) less
+    that under its start: how far up (or down, negative) the terrain a robot got, e.g. how many steps of
+    an evaluation pit it had climbed when it fell."""
 
     def summary(self) -> dict[str, float]:
         """Survival share (with its 95% Wilson interval), mean, std and standard error of the returns,
@@ -144,13 +148,15 @@ class EpisodeStats:
         n = len(self.survived)
         cmd = self.command_abs if self.command_abs is not None else torch.full((n, 3), math.nan)
         cause = self.termination_cause.tolist() if self.termination_cause is not None else [None] * n
-        columns = zip(self.survived.tolist(), cause, self.steps.tolist(), self.returns.tolist(), self.travel.tolist(),
-                      self.lin_vel_error.tolist(), self.yaw_rate_error.tolist(), cmd.tolist(), strict=True)  # fmt: skip
+        rise = self.rise.tolist() if self.rise is not None else [math.nan] * n
+        columns = zip(self.survived.tolist(), cause, self.steps.tolist(), self.returns.tolist(),
+                      self.travel.tolist(), rise, self.lin_vel_error.tolist(), self.yaw_rate_error.tolist(),
+                      cmd.tolist(), strict=True)  # fmt: skip
         return [
             {"robot": i, "survived": int(alive), "fall_cause": "" if bits is None else cause_names(bits),
-             "steps": int(steps), "return": ret, "travel_m": travel,
+             "steps": int(steps), "return": ret, "travel_m": travel, "rise_m": up,
              "lin_vel_error": lin, "yaw_rate_error": yaw, "cmd_vx_abs": c[0], "cmd_vy_abs": c[1], "cmd_yaw_abs": c[2]}
-            for i, (alive, bits, steps, ret, travel, lin, yaw, c) in enumerate(columns)
+            for i, (alive, bits, steps, ret, travel, up, lin, yaw, c) in enumerate(columns)
         ]  # fmt: skip
 
 
@@ -160,6 +166,13 @@ def cause_names(bits: int) -> str:
     if not 0 <= int(bits) < 1 << len(TERMINATION_CAUSES):
         raise ValueError(f"termination cause {bits!r} has bits beyond {TERMINATION_CAUSES}")
     return "+".join(name for i, name in enumerate(TERMINATION_CAUSES) if int(bits) >> i & 1)
+
+
+def terrain_height(env, xy: torch.Tensor) -> torch.Tensor:
+    """Terrain height [m] under world points ``xy`` (N, 2) of ``env``'s ground (0 on a flat plane)."""
+    if env.scanner is None:
+        return torch.zeros(xy.shape[0], device=xy.device)
+    return env.scanner.terrain_height(xy.contiguous())
 
 
 def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = True) -> EpisodeStats:
@@ -186,6 +199,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
     log = {k: [] for k in ("z", "u", "z_next", "done")} if record_steps > 0 else None
     obs = env.get_observations()
     start_xy = obs["state"][:, Z_BASE_XY].clone()
+    end_xy = start_xy.clone()
     with torch.inference_mode():
         for t in trange(steps, desc="episodes", unit="step", disable=not progress, leave=False):
             # tracking of the step about to run, on the velocities the last step left
@@ -202,6 +216,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
             # where each robot ended the step (the terminal state: a fallen robot is reset inside step)
             away = torch.norm(extras["terminal_state"][:, Z_BASE_XY] - start_xy, dim=1)
             travel = torch.where(running, torch.maximum(travel, away), travel)
+            end_xy = torch.where(running[:, None], extras["terminal_state"][:, Z_BASE_XY], end_xy)
             returns += rewards.reshape(-1) * live
             lin_err += lin * live
             yaw_err += yaw * live
@@ -224,5 +239,6 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
         travel=travel.cpu(),
         command_abs=(command_abs / denom[:, None]).cpu(),
         termination_cause=cause.cpu(),
+        rise=(terrain_height(env, end_xy) - terrain_height(env, start_xy)).cpu(),
         log=None if log is None else {k: torch.stack(v).cpu().numpy() for k, v in log.items()},
     )
