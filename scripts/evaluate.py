@@ -31,7 +31,6 @@ import csv
 import dataclasses
 import json
 import math
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -118,15 +117,6 @@ def parse_args(argv=None) -> argparse.Namespace:
             names = " or ".join(m.name for m in every if m.plans_root_force)
             p.error(f"--root-force-weights needs an inverse-planner method in --methods: {names}")
     return args
-
-
-def git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True,
-                             cwd=Path(__file__).resolve().parent)  # fmt: skip
-        return out.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def _pyplot():
@@ -484,6 +474,8 @@ def main(argv=None) -> int:
     if args.replot:
         replot(args.out, args.budget_ms)
         return 0
+    from pepc_warp.provenance import git_commit
+
     commit = git_commit()  # the code that runs, read before a long run (the checkout may move on meanwhile)
     import torch
 

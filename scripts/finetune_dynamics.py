@@ -28,7 +28,6 @@ import copy
 import csv
 import json
 import math
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -142,14 +141,6 @@ def plot(rows: list[dict], horizon: int, path: Path) -> None:
     plt.close(fig)
 
 
-def commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).parent, check=True).stdout.strip()  # fmt: skip
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 ROLLOUT_KEYS = ("train_terrains", "num_envs", "steps", "rollout_horizon", "test_terrains", "test_envs", "test_steps",
                 "seed")  # fmt: skip
 """The settings that decide the recorded rollouts (with the checkpoint): a ``--rollouts`` file is reused
@@ -202,6 +193,7 @@ def main(argv=None) -> int:
     from pepc_warp.envs.go1_env import terrain_from_name
     from pepc_warp.evaluation import prediction_errors
     from pepc_warp.models.multistep import train_dynamics_rollouts
+    from pepc_warp.provenance import git_commit
     from pepc_warp.training.shipped import SHIPPED_DIR, load_trained, save_trained
     from pepc_warp.warp_logging import quiet_warp
 
@@ -251,7 +243,7 @@ def main(argv=None) -> int:
     final = {v: float(torch.tensor(ls[-10:]).median()) for v, ls in losses.items()}
     card = {"finetune": {"variants": args.variants, "source": str(source), "settings": settings,
                          "windows": int(z0.shape[0]), "final_rollout_losses": final, "train_s": train_s,
-                         "device": device_name, "commit": commit()}}  # fmt: skip
+                         "device": device_name, "commit": git_commit()}}  # fmt: skip
     save_trained(trained, args.out / "models", source, card)
     lines = [f"# Dynamics fine-tune ({device_name}, commit {card['finetune']['commit']})", "",
              f"Settings: `{json.dumps(settings)}`", "",
