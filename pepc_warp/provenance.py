@@ -13,7 +13,7 @@ def git_commit(cwd: Path | str | None = None) -> str:
     files differ from it (a copy whose history lags its files reads so); ``"unknown"`` outside git."""
     try:
         out = subprocess.run(
-            ["git", "describe", "--always", "--dirty", "--abbrev=7"],
+            ["git", "describe", "--always", "--dirty", "--abbrev=7", "--exclude=*"],  # a hash, never a tag name
             capture_output=True,
             text=True,
             check=True,
