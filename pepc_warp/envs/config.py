@@ -171,7 +171,7 @@ class RewardScales:
     head_clearance: float = 0.0
     """How far [m] the head's lowest point (:data:`~pepc_warp.robots.go1.HEAD_CLEARANCE_POINTS`) is
     below ``head_clearance_target`` over the terrain under it; 0 above it (0: off). Aimed at the chin
-    catching stair edges, the main way the policy falls on the stairs."""
+    catching stair edges."""
     termination: float = 0.0
     """Per termination that is not a time-out; added after ``only_positive``'s clip, as legged_gym does."""
     tracking_sigma: float = go1.TRACKING_SIGMA
