@@ -220,14 +220,26 @@ START_TEXT = {
 """How the report names each ``--start`` (:data:`~pepc_warp.evaluation.START_STATES`)."""
 
 
-def speed_split(robots: list[dict], terrain: str, method: str) -> list[tuple[int, float]]:
-    """(robots, survival share) of one terrain and method, below and from :data:`FAST_VX` mean |v_x| command."""
-    mine = [r for r in robots if r["terrain"] == terrain and r["method"] == method]
+def survival_by(robots: list[dict], terrain: str, method: str, key: str, edges: tuple[float, ...]):
+    """(robots, survival share) of one terrain and method in each bin ``[edges[i], edges[i + 1])`` of the
+    ``robots.csv`` column ``key``."""
+    mine = [r for r in robots if r["terrain"] == terrain and r["method"] == method and math.isfinite(r[key])]
     split = []
-    for fast in (False, True):
-        part = [r for r in mine if math.isfinite(r["cmd_vx_abs"]) and (r["cmd_vx_abs"] >= FAST_VX) == fast]
+    for low, high in zip(edges[:-1], edges[1:], strict=True):
+        part = [r for r in mine if low <= r[key] < high]
         split.append((len(part), sum(r["survived"] for r in part) / len(part) if part else math.nan))
     return split
+
+
+def speed_split(robots: list[dict], terrain: str, method: str) -> list[tuple[int, float]]:
+    """(robots, survival share) of one terrain and method, below and from :data:`FAST_VX` mean |v_x| command."""
+    return survival_by(robots, terrain, method, "cmd_vx_abs", (-math.inf, FAST_VX, math.inf))
+
+
+def direction_split(robots: list[dict], terrain: str, method: str) -> list[tuple[int, float]]:
+    """(robots, survival share) of one terrain and method whose last step's v_x command was backward
+    from :data:`FAST_VX`, slower either way, and forward from :data:`FAST_VX`."""
+    return survival_by(robots, terrain, method, "cmd_vx_end", (-math.inf, -FAST_VX, FAST_VX, math.inf))
 
 
 def fall_causes(robots: list[dict], terrain: str, method: str) -> tuple[int, dict[str, int]]:
@@ -326,6 +338,19 @@ def write_report(
             (n_slow, slow), (n_fast, fast) = speed_split(robots, r["terrain"], r["method"])
             share = [f"{x:.1%}" if math.isfinite(x) else "-" for x in (slow, fast)]
             lines.append(f"| {r['terrain']} | {r['method']} | {n_slow} | {share[0]} | {n_fast} | {share[1]} |")
+        lines += [
+            "",
+            "## Survival by the v_x command of the last step (`robots.csv`)",
+            "",
+            f"The command each robot fell under (a survivor: its last one), backward from {FAST_VX:g} m/s, slower, "
+            f"and forward from {FAST_VX:g} m/s. On the stairs a forward robot meets a riser head first.",
+            "",
+            "| terrain | method | backward: robots | survive | slower: robots | survive | forward: robots | survive |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for r in episodes:
+            cells = [f"{n} | {x:.1%}" if n else "0 | -" for n, x in direction_split(robots, r["terrain"], r["method"])]
+            lines.append(f"| {r['terrain']} | {r['method']} | " + " | ".join(cells) + " |")
         from pepc_warp.envs import TERMINATION_CAUSES
 
         lines += [

@@ -143,6 +143,7 @@ def test_standing_survives_and_flailing_falls(flat_env):
     commanded = env.commands.abs().clone()  # held for the 1 s episode (resampled every 10 s)
     still = run_episodes(env, zeros, record_steps=5, progress=False)
     env.reset()
+    flail_commands = env.commands.clone()
     flail = run_episodes(env, bang_bang(0), record_steps=1000, progress=False)
     env.reset()
     n, steps = 4, env.max_episode_length
@@ -161,11 +162,15 @@ def test_standing_survives_and_flailing_falls(flat_env):
     # every robot stood the whole episode, so its mean |command| is the command it got at the reset
     assert float(commanded.max()) > 0.05, "the reset samples nonzero commands"
     torch.testing.assert_close(still.command_abs, commanded, rtol=1e-6, atol=1e-6)
+    # the last step's command, signed: a fallen robot's is the one it fell under, not its reset's new one
+    torch.testing.assert_close(flail.command_end, flail_commands)
+    assert bool((flail_commands < 0).any()), "the check needs a backward or rightward command"
     rows = flail.robot_rows()
     assert [r["robot"] for r in rows] == list(range(n))
     assert [r["survived"] for r in rows] == flail.survived.int().tolist()
     assert [r["steps"] for r in rows] == flail.steps.int().tolist()
     assert all(0.0 <= r[k] <= 1.0 + 1e-6 for r in rows for k in ("cmd_vx_abs", "cmd_vy_abs", "cmd_yaw_abs"))
+    assert [r["cmd_vx_end"] for r in rows] == flail.command_end[:, 0].tolist()
     assert flail.summary()["survival"] <= 0.5 < still.summary()["survival"]
     # what ended each fall: some rule for every fallen robot, none for a survivor
     for stats in (still, flail):
@@ -443,6 +448,13 @@ def test_evaluate_script_end_to_end(tiny_run, tmp_path):
         assert all(bool(r["fall_cause"]) for r in fell)
     assert all(math.isfinite(float(r["rise_m"])) for r in robots)
     assert all(float(r["rise_m"]) == 0.0 for r in robots if r["terrain"] == "flat")
+    by_end = report.split("## Survival by the v_x command of the last step")[1].split("\n## ")[0]
+    for terrain in ("flat", "stairs_16"):  # the three bins count every robot once, by its last command
+        line = next(x for x in by_end.splitlines() if x.startswith(f"| {terrain} | policy | "))
+        counts = [int(line.split("|")[k]) for k in (3, 5, 7)]
+        vx = [float(r["cmd_vx_end"]) for r in robots if r["terrain"] == terrain]
+        assert counts == [sum(v < -script.FAST_VX for v in vx), sum(abs(v) < script.FAST_VX for v in vx),
+                          sum(v >= script.FAST_VX for v in vx)], line  # fmt: skip
     rise_table = report.split("## How far up the terrain the robots got")[1].split("\n## ")[0]
     for terrain in ("flat", "stairs_16"):  # the rise table counts the fallen and surviving robots
         fell = sum(r["terrain"] == terrain and r["survived"] == "0" for r in robots)

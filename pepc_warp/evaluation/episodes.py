@@ -117,6 +117,9 @@ class EpisodeStats:
     termination_cause: torch.Tensor | None = None
     """(N,) int: the bits of :data:`~pepc_warp.envs.TERMINATION_CAUSES` whose rules ended each robot's
     episode (0 where it survived); :func:`cause_names` reads them."""
+    command_end: torch.Tensor | None = None
+    """(N, 3) the command (v_x [m/s], v_y [m/s], yaw rate [rad/s], signed) of each robot's last step: the
+    one it fell under, or the last one of a survivor."""
     rise: torch.Tensor | None = None
     """(N,) terrain height [m] under the base where the episode ended (its fall or the time limit) less
     that under its start: how far up (or down, negative) the terrain a robot got, e.g. how many steps of
@@ -147,16 +150,18 @@ class EpisodeStats:
         (``robots.csv``)."""
         n = len(self.survived)
         cmd = self.command_abs if self.command_abs is not None else torch.full((n, 3), math.nan)
+        end = self.command_end if self.command_end is not None else torch.full((n, 3), math.nan)
         cause = self.termination_cause.tolist() if self.termination_cause is not None else [None] * n
         rise = self.rise.tolist() if self.rise is not None else [math.nan] * n
         columns = zip(self.survived.tolist(), cause, self.steps.tolist(), self.returns.tolist(),
                       self.travel.tolist(), rise, self.lin_vel_error.tolist(), self.yaw_rate_error.tolist(),
-                      cmd.tolist(), strict=True)  # fmt: skip
+                      cmd.tolist(), end.tolist(), strict=True)  # fmt: skip
         return [
             {"robot": i, "survived": int(alive), "fall_cause": "" if bits is None else cause_names(bits),
              "steps": int(steps), "return": ret, "travel_m": travel, "rise_m": up,
-             "lin_vel_error": lin, "yaw_rate_error": yaw, "cmd_vx_abs": c[0], "cmd_vy_abs": c[1], "cmd_yaw_abs": c[2]}
-            for i, (alive, bits, steps, ret, travel, up, lin, yaw, c) in enumerate(columns)
+             "lin_vel_error": lin, "yaw_rate_error": yaw, "cmd_vx_abs": c[0], "cmd_vy_abs": c[1], "cmd_yaw_abs": c[2],
+             "cmd_vx_end": e[0], "cmd_vy_end": e[1], "cmd_yaw_end": e[2]}
+            for i, (alive, bits, steps, ret, travel, up, lin, yaw, c, e) in enumerate(columns)
         ]  # fmt: skip
 
 
@@ -194,6 +199,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
     length = torch.zeros(n, device=device)
     travel = torch.zeros(n, device=device)
     command_abs = torch.zeros(n, 3, device=device)
+    command_end = torch.zeros(n, 3, device=device)
     cause = torch.zeros(n, dtype=torch.int32, device=device)
     record_steps = min(int(record_steps), steps)
     log = {k: [] for k in ("z", "u", "z_next", "done")} if record_steps > 0 else None
@@ -205,7 +211,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
             # tracking of the step about to run, on the velocities the last step left
             lin = torch.norm(env.commands[:, :2] - env.base_lin_vel_b[:, :2], dim=1)
             yaw = (env.commands[:, 2] - env.base_ang_vel_b[:, 2]).abs()
-            cmd = env.commands.abs()  # (N, 3): v_x, v_y, yaw rate
+            command = env.commands.clone()  # (N, 3): v_x, v_y, yaw rate of the step about to run
             z = obs["state"].clone() if log is not None and t < record_steps else None
             obs, rewards, dones, extras = env.step(act(obs))
             if z is not None:
@@ -220,7 +226,8 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
             returns += rewards.reshape(-1) * live
             lin_err += lin * live
             yaw_err += yaw * live
-            command_abs += cmd * live[:, None]
+            command_abs += command.abs() * live[:, None]
+            command_end = torch.where(running[:, None], command, command_end)
             length += live
             ended = running & dones.reshape(-1).bool()
             survived |= ended & extras["time_outs"].reshape(-1).bool()
@@ -238,6 +245,7 @@ def run_episodes(env, act: Callable, record_steps: int = 0, progress: bool = Tru
         steps=length.cpu(),
         travel=travel.cpu(),
         command_abs=(command_abs / denom[:, None]).cpu(),
+        command_end=command_end.cpu(),
         termination_cause=cause.cpu(),
         rise=(terrain_height(env, end_xy) - terrain_height(env, start_xy)).cpu(),
         log=None if log is None else {k: torch.stack(v).cpu().numpy() for k, v in log.items()},
