@@ -2,10 +2,12 @@
 
 Runs the expert policy (through :class:`~pepc_warp.deploy.Controller`, as ``evaluate.py`` does) for
 one episode per robot and, for each robot that terminates before the time limit, records which of
-the env's rules ended it: the base tilted past ``termination.max_tilt_cos``, the base below
-``termination.min_base_height`` over the ground under it, or trunk contact, with the trunk's
-collision geoms that touched (the Go1's trunk has a body box and cylinders and, 25 cm ahead, the
-head's box and capsules). Contacts are read in every physics substep, as the env flags them.
+the env's rules ended it (its ``termination_cause``, named as in
+:data:`~pepc_warp.envs.TERMINATION_CAUSES`: a non-finite state, the trunk body's or the head's geoms on
+the ground, the base tilted past ``termination.max_tilt_cos``, the base below
+``termination.min_base_height`` over the ground under it) and which of the trunk's collision geoms
+touched (the Go1's trunk has a body box and cylinders and, 25 cm ahead, the head's box and capsules).
+Contacts are read in every physics substep, as the env flags them.
 
   python benchmarks/fall_causes.py --terrain stairs_16 --num-envs 64 --start standing --out falls
 """
@@ -16,7 +18,6 @@ import argparse
 import collections
 import csv
 import dataclasses
-import math
 import sys
 from pathlib import Path
 from unittest import mock
@@ -73,28 +74,12 @@ def trunk_geom_names(env) -> dict[int, str]:
     return names
 
 
-def causes(z_end: torch.Tensor, ground: torch.Tensor, touching: set[str], termination) -> list[str]:
-    """The termination rules that a robot's end state ``z_end`` (36,) meets: ``tilt``, ``low_base``
-    and ``trunk_contact`` (when ``touching`` names trunk geoms that end episodes: the head's only
-    with ``termination.head_contact``); ``other`` when none does (a non-finite or exploded state)."""
-    out = []
-    roll, pitch = float(z_end[3]), float(z_end[4])
-    if math.cos(roll) * math.cos(pitch) < termination.max_tilt_cos:
-        out.append("tilt")
-    if float(z_end[2]) - float(ground) < termination.min_base_height:
-        out.append("low_base")
-    ending = touching if termination.head_contact else touching - set(go1.HEAD_SHAPES)
-    if ending and termination.trunk_contact:
-        out.append("trunk_contact")
-    return out or ["other"]
-
-
 def main(argv=None) -> int:
     args = parse_args(argv)
     import pepc_warp.envs.go1_env as go1_env
     from pepc_warp.config import apply_overrides
     from pepc_warp.deploy import Controller, env_policy
-    from pepc_warp.evaluation import controller_config, eval_env_config, parse_method
+    from pepc_warp.evaluation import cause_names, controller_config, eval_env_config, parse_method
     from pepc_warp.models import set_finite_checks
     from pepc_warp.training.shipped import load_trained
     from pepc_warp.warp_logging import quiet_warp
@@ -139,13 +124,13 @@ def main(argv=None) -> int:
                 obs, _, dones, extras = env.step(act(obs))
                 ended = running & dones.bool() & ~extras["time_outs"].bool()
                 if bool(ended.any()):
-                    z = extras["terminal_state"]
+                    z, cause = extras["terminal_state"], extras["termination_cause"]
                     ground = env.scanner.terrain_height(z[:, :2].contiguous()) if env.scanner is not None else None
                     for i in torch.nonzero(ended).flatten().tolist():
                         g = 0.0 if ground is None else float(ground[i])
                         rows.append({
                             "robot": i, "time_s": (t + 1) * env.dt,
-                            "causes": "+".join(causes(z[i].cpu(), g, touching[i], cfg.termination)),
+                            "causes": cause_names(int(cause[i])),
                             "trunk_geoms": "; ".join(sorted(touching[i])),
                             "base_above_ground_m": float(z[i, 2]) - g,
                             "travel_m": float(torch.norm(z[i, :2] - start[i])),
