@@ -80,6 +80,7 @@ def main(argv=None) -> int:
     from pepc_warp.config import apply_overrides
     from pepc_warp.deploy import Controller, env_policy
     from pepc_warp.evaluation import cause_names, controller_config, eval_env_config, parse_method
+    from pepc_warp.evaluation.episodes import terrain_height
     from pepc_warp.models import set_finite_checks
     from pepc_warp.training.shipped import load_trained
     from pepc_warp.warp_logging import quiet_warp
@@ -125,9 +126,9 @@ def main(argv=None) -> int:
                 ended = running & dones.bool() & ~extras["time_outs"].bool()
                 if bool(ended.any()):
                     z, cause = extras["terminal_state"], extras["termination_cause"]
-                    ground = env.scanner.terrain_height(z[:, :2].contiguous()) if env.scanner is not None else None
+                    ground = terrain_height(env, z[:, :2])
                     for i in torch.nonzero(ended).flatten().tolist():
-                        g = 0.0 if ground is None else float(ground[i])
+                        g = float(ground[i])
                         rows.append({
                             "robot": i, "time_s": (t + 1) * env.dt,
                             "causes": cause_names(int(cause[i])),
