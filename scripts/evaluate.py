@@ -252,16 +252,22 @@ def fall_causes(robots: list[dict], terrain: str, method: str) -> tuple[int, dic
     return len(fell), {cause: sum(cause in n for n in names) for cause in TERMINATION_CAUSES}
 
 
-def rise_quartiles(robots: list[dict], terrain: str, method: str, survived: bool) -> tuple[float, float, float]:
-    """25th, 50th and 75th percentile of ``rise_m`` (terrain height at the episode's end less at its
-    start) over the fallen (or surviving) robots of one terrain and method; NaN where there are none."""
+def split_cells(split: list[tuple[int, float]]) -> str:
+    """Table cells ``robots | survive`` for each bin of :func:`survival_by` (``-`` for an empty bin)."""
+    return " | ".join(f"{n} | {share:.1%}" if n else "0 | -" for n, share in split)
+
+
+def rise_quartiles(robots: list[dict], terrain: str, method: str, survived: bool) -> tuple[int, float, float, float]:
+    """How many fallen (or surviving) robots of one terrain and method have a ``rise_m`` (terrain height
+    at the episode's end less at its start), and its 25th, 50th and 75th percentile over them (NaN
+    where there are none)."""
     rise = [r["rise_m"] for r in robots if r["terrain"] == terrain and r["method"] == method
             and bool(r["survived"]) == survived and math.isfinite(r.get("rise_m", math.nan))]  # fmt: skip
     if not rise:
-        return math.nan, math.nan, math.nan
+        return 0, math.nan, math.nan, math.nan
     import numpy as np
 
-    return tuple(float(q) for q in np.percentile(rise, [25, 50, 75]))
+    return (len(rise), *(float(q) for q in np.percentile(rise, [25, 50, 75])))
 
 
 def write_report(
@@ -335,9 +341,9 @@ def write_report(
             "|---|---|---|---|---|---|",
         ]
         for r in episodes:
-            (n_slow, slow), (n_fast, fast) = speed_split(robots, r["terrain"], r["method"])
-            share = [f"{x:.1%}" if math.isfinite(x) else "-" for x in (slow, fast)]
-            lines.append(f"| {r['terrain']} | {r['method']} | {n_slow} | {share[0]} | {n_fast} | {share[1]} |")
+            lines.append(
+                f"| {r['terrain']} | {r['method']} | {split_cells(speed_split(robots, r['terrain'], r['method']))} |"
+            )
         lines += [
             "",
             "## Survival by the v_x command of the last step (`robots.csv`)",
@@ -349,8 +355,8 @@ def write_report(
             "|---|---|---|---|---|---|---|---|",
         ]
         for r in episodes:
-            cells = [f"{n} | {x:.1%}" if n else "0 | -" for n, x in direction_split(robots, r["terrain"], r["method"])]
-            lines.append(f"| {r['terrain']} | {r['method']} | " + " | ".join(cells) + " |")
+            split = direction_split(robots, r["terrain"], r["method"])
+            lines.append(f"| {r['terrain']} | {r['method']} | {split_cells(split)} |")
         from pepc_warp.envs import TERMINATION_CAUSES
 
         lines += [
@@ -382,9 +388,7 @@ def write_report(
         for r in episodes:
             cells = []
             for survived in (False, True):
-                low, mid, high = rise_quartiles(robots, r["terrain"], r["method"], survived)
-                n = sum(x["terrain"] == r["terrain"] and x["method"] == r["method"] and bool(x["survived"]) == survived
-                        for x in robots)  # fmt: skip
+                n, low, mid, high = rise_quartiles(robots, r["terrain"], r["method"], survived)
                 cells += [str(n), f"{mid:+.2f} ({low:+.2f} to {high:+.2f})" if n else "-"]
             lines.append(f"| {r['terrain']} | {r['method']} | " + " | ".join(cells) + " |")
     if horizons:
