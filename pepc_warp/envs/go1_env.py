@@ -276,7 +276,7 @@ class Go1Env:
         self._added_mass_wp, self.added_mass = warp_zeros(n)
         self._push_vel_wp, self.push_vel = warp_zeros((n, 2))
         self._ground_wp, self._ground = warp_zeros(n)
-        self._head_clearance_wp, self.head_clearance = warp_zeros(n)
+        self._head_clearance_wp, self.head_clearance = warp_zeros(n)  # updated while rewards.head_clearance is on
         self._head_points = wp.array(go1.HEAD_CLEARANCE_POINTS, dtype=wp.vec3, device=dev)
         self._grid_data = self.scanner.grid_data if self.scanner is not None else flat_grid_data(dev)
         self._episode_sums_wp, self.episode_sums = warp_zeros((n, NUM_TERMS))
@@ -516,9 +516,15 @@ class Go1Env:
         self.common_step_counter += 1
         self._update_base_state()
         self._update_ground_height()
-        launch_head_clearance(
-            self.layout, self.state_0.joint_q, self._grid_data, self._head_points, self._head_clearance_wp, self.device
-        )
+        if "head_clearance" in self.reward_terms:  # only its reward term reads it
+            launch_head_clearance(
+                self.layout,
+                self.state_0.joint_q,
+                self._grid_data,
+                self._head_points,
+                self._head_clearance_wp,
+                self.device,
+            )
         self._launch(
             resample_commands_kernel,
             [self._step_params, self._next_seed(), self._episode_length_wp, 0],
