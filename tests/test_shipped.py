@@ -94,7 +94,7 @@ def test_shipped_and_checkpoint_load_the_same_trained_modules(tiny_run, shipped,
     out, card = shipped
     a, b = load_trained(out), load_trained(tiny_run / "model_1.pt")
     assert isinstance(a, TrainedGo1) and a.variants == b.variants == ("ours", "onn")
-    assert a.card["iterations"] == 2 and b.card["obs_dims"] == card["obs_dims"]
+    assert a.card["iterations"] == b.card["iterations"] == 2 and b.card["obs_dims"] == card["obs_dims"]
     assert a.env_cfg == b.env_cfg and a.env_cfg.num_envs == 4 and a.train_cfg.dreamer.also_train == ("onn",)
     for m in (a.actor, a.critic, a.encoder, a.dreamer, *a.dynamics.values()):
         assert not m.training

@@ -211,7 +211,12 @@ def load_trained(path: str | Path | None = None, device: str = "cpu") -> Trained
                 planner_dynamics[v].load_state_dict(state)
     except (KeyError, RuntimeError) as err:
         raise ValueError(f"{path} does not match its config.json: {err}") from err
-    card = json.loads((path / CARD).read_text()) if path.is_dir() else {"source": str(path), "obs_dims": dims}
+    if path.is_dir():
+        card = json.loads((path / CARD).read_text())
+    else:  # a run checkpoint: its iteration count as a shipped card would give it
+        card = {"source": str(path), "obs_dims": dims}
+        if "iter" in data:
+            card["iterations"] = int(data["iter"]) + 1
     trained = TrainedGo1(card, env_cfg, train_cfg, actor, critic, encoder, dreamer, dynamics, planner_dynamics)
     trained.to(device)
     for m in (actor, critic, encoder, dreamer, *dynamics.values(), *planner_dynamics.values()):
