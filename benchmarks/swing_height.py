@@ -65,18 +65,6 @@ def parse_checkpoint(p: argparse.ArgumentParser, text: str) -> tuple[str, str]:
     return label, path
 
 
-def feet_world(z: torch.Tensor) -> np.ndarray:
-    """Foot centres in the world (N, 4, 3) from the generalized coordinates in ``z`` (N, 36)."""
-    from pepc_warp.envs.coords import rpy_to_matrix_np
-    from pepc_warp.envs.observations import Z_JOINT_POS
-    from pepc_warp.envs.rewards import feet_b
-
-    q = z.detach().double().cpu()
-    p_b = feet_b(q[:, Z_JOINT_POS]).numpy()
-    rot = rpy_to_matrix_np(q[:, 3:6].numpy())
-    return q[:, None, :3].numpy() + np.einsum("nij,nfj->nfi", rot, p_b)
-
-
 class SwingTracker:
     """Per robot and foot: the running swing's highest clearance, closed into an apex at touchdown."""
 
@@ -104,6 +92,7 @@ def measure(trained, args) -> dict:
     from pepc_warp.config import apply_overrides
     from pepc_warp.deploy import Controller, env_policy
     from pepc_warp.envs import Go1Env
+    from pepc_warp.envs.rewards import feet_world
     from pepc_warp.evaluation import controller_config, eval_env_config, parse_method
     from pepc_warp.evaluation.episodes import terrain_height
 
@@ -127,7 +116,7 @@ def measure(trained, args) -> dict:
             done = dones.bool().cpu().numpy()
             fell |= running & done & ~extras["time_outs"].bool().cpu().numpy()
             counted = running & ~done  # the state after this step is still the first episode's
-            feet = feet_world(obs["state"])
+            feet = feet_world(obs["state"], env.base_ang_vel_b)[0].cpu().numpy()
             xy = torch.as_tensor(feet[..., :2].reshape(-1, 2), dtype=torch.float32, device=env.device)
             clearance = feet[..., 2] - go1.FOOT_RADIUS - terrain_height(env, xy).cpu().numpy().reshape(n, 4)
             swings.update(clearance, env.foot_contact.cpu().numpy() != 0, counted)

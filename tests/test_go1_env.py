@@ -225,6 +225,37 @@ def test_foot_clearance_term_follows_its_scale_and_the_sim_feet(env4):
         np.testing.assert_allclose(feet_fk, feet_sim, atol=2e-5)
 
 
+def test_swing_clearance_term_follows_its_scale_and_the_sim_feet(env4):
+    """The terrain-relative swing term, off by default, acts with its scale on the feet's shortfall
+    below its target times their planar speed; ``rewards.feet_world`` places the feet where the
+    simulator's calves put them."""
+    import dataclasses
+
+    from pepc_warp.envs import rewards as R
+    from pepc_warp.envs.step_kernels import REWARD_TERMS
+
+    assert env4.cfg.rewards.swing_clearance == 0.0 and "swing_clearance" not in env4.reward_terms
+    rewards = dataclasses.replace(env4.cfg.rewards, swing_clearance=-2.0, swing_clearance_target=0.2)
+    env = Go1Env(dataclasses.replace(env4.cfg, num_envs=2, rewards=rewards))
+    _, _, dones, _ = env.step(0.5 * torch.randn(2, 12, generator=torch.Generator().manual_seed(5)))
+    assert not bool(dones.any()) and "swing_clearance" in env.reward_terms
+    z, ang = env.z.double(), env.base_ang_vel_b.double()
+    flat = lambda xy: torch.zeros(xy.shape[:-1], dtype=torch.float64)  # noqa: E731
+    expected = R.swing_clearance(z, ang, flat, 0.2)
+    torch.testing.assert_close(env.swing_clearance.double(), expected, rtol=1e-4, atol=1e-7)
+    got = env.reward_term_values[:, REWARD_TERMS.index("swing_clearance")].double()
+    torch.testing.assert_close(got, -2.0 * env.dt * expected, rtol=1e-4, atol=1e-9)
+    assert float(expected.min()) > 0.0
+    names = list(env.link_names)
+    calves = [names.index(f"{leg}_calf") for leg in go1.LEGS]
+    body_q = env.state_0.body_q.numpy().reshape(2, env.bodies_per_world, 7)
+    feet = R.feet_world(z, ang)[0].numpy()
+    for w in range(2):
+        calf = body_q[w, calves]
+        sim = calf[:, :3] + quat_rotate_np(calf[:, 3:], np.asarray(go1.CALF_TO_FOOT))
+        np.testing.assert_allclose(feet[w], sim, atol=2e-5)
+
+
 def test_head_clearance_term_follows_its_scale_and_the_sim_trunk(env4):
     """The head-clearance penalty, off by default, acts with its scale and target on the head points'
     lowest height from the simulator's trunk pose; a nose-down robot's chin is below the ground."""

@@ -55,6 +55,7 @@ def _random_rewards_inputs(g):
     ins["finite"] = (torch.rand(N, generator=g) > 0.05).int()
     ins["ground"] = 0.05 * torch.rand(N, generator=g)
     ins["head_clearance"] = 0.2 * torch.rand(N, generator=g) - 0.02  # on both sides of the 0.1 m target
+    ins["swing_clearance"] = 0.3 * torch.rand(N, generator=g)
     ins["cmd"], ins["act"], ins["tau"] = (
         torch.randn(N, 3, generator=g),
         torch.randn(N, 12, generator=g),
@@ -105,7 +106,7 @@ def test_rewards_kernel_matches_torch_reference():
     scales = torch.randn(NUM_TERMS, generator=g)
     p, lower, upper, penalized = _params(g, scales)
     ins, state = _random_rewards_inputs(g)
-    z, lin, ang, grav, finite, ground, head_clear, cmd, act, tau, link, foot, head = ins.values()
+    z, lin, ang, grav, finite, ground, head_clear, swing_clear, cmd, act, tau, link, foot, head = ins.values()
     ep_len, last_act, last_qd, air, last_foot, sums = state
     io, terms, rew, term_o, to_o, _ = _launch_rewards(p, ins, state)
     # reference (float64, legged_gym formulas)
@@ -132,6 +133,7 @@ def test_rewards_kernel_matches_torch_reference():
         "base_height": R.base_height(d(z[:, 2]), d(ground), 0.3),
         "foot_clearance": R.foot_clearance(d(z[:, 6:18]), d(z[:, 24:36]), d(ang), -0.2),
         "head_clearance": R.head_clearance(d(head_clear), 0.1),
+        "swing_clearance": d(swing_clear),
         "termination": terminated.double(),
     }
     ref_terms = torch.stack([ref[k] for k in REWARD_TERMS], dim=1) * d(scales)
@@ -261,6 +263,21 @@ def test_observations_kernel_matches_torch():
     assert err.abs().max() <= 0.1 + 1e-6 and err.abs().mean() > 0.03 and err.mean().abs() < 0.01
 
 
+def _random_grid(rng, terrain):
+    """A random height grid (or flat ground) as kernel data and as a float64 torch height function."""
+    from pepc_warp.terrains import interpolate_heights
+    from pepc_warp.terrains.height_scan import HeightGridData, flat_grid_data
+
+    if terrain == "flat":
+        return flat_grid_data("cpu"), lambda xy: torch.zeros(xy.shape[:-1], dtype=torch.float64)
+    heights = rng.uniform(-0.3, 0.3, size=(23, 31))
+    origin, cell = (-1.2, -0.8), 0.1
+    grid = HeightGridData()
+    grid.heights = wp.array(heights, dtype=float, device="cpu")
+    grid.origin, grid.inv_cell = wp.vec2(*origin), 1.0 / cell
+    return grid, lambda xy: torch.from_numpy(interpolate_heights(heights, origin, cell, xy.numpy()))
+
+
 @pytest.mark.parametrize("terrain", ["grid", "flat"])
 def test_head_clearance_kernel_matches_torch_reference(terrain):
     """The lowest head point over the terrain, kernel against ``rewards.lowest_clearance`` (float64)
@@ -268,25 +285,15 @@ def test_head_clearance_kernel_matches_torch_reference(terrain):
     from pepc_warp.envs.actuators import JointLayout
     from pepc_warp.envs.state_kernels import launch_head_clearance
     from pepc_warp.robots import go1
-    from pepc_warp.terrains import interpolate_heights
-    from pepc_warp.terrains.height_scan import HeightGridData, flat_grid_data
 
     rng = np.random.default_rng()
     n, per_world = 64, 19
-    heights = rng.uniform(-0.3, 0.3, size=(23, 31))
-    origin, cell = (-1.2, -0.8), 0.1
+    grid, height_of = _random_grid(rng, terrain)
     pos = np.stack([rng.uniform(-1.5, 2.2, n), rng.uniform(-1.0, 1.6, n), rng.uniform(0.1, 0.6, n)], axis=1)
     quat = rng.normal(size=(n, 4))
     quat /= np.linalg.norm(quat, axis=1, keepdims=True)
     joint_q = np.zeros((n, per_world))
     joint_q[:, :3], joint_q[:, 3:7] = pos, quat
-    if terrain == "grid":
-        grid = HeightGridData()
-        grid.heights = wp.array(heights, dtype=float, device="cpu")
-        grid.origin, grid.inv_cell = wp.vec2(*origin), 1.0 / cell
-        height_of = lambda xy: torch.from_numpy(interpolate_heights(heights, origin, cell, xy.numpy()))  # noqa: E731
-    else:
-        grid, height_of = flat_grid_data("cpu"), lambda xy: torch.zeros(xy.shape[:-1], dtype=torch.float64)  # noqa: E731
     layout = JointLayout()
     layout.coords_per_world, layout.dofs_per_world, layout.q_offset, layout.qd_offset = per_world, 18, 7, 6
     points = np.asarray(go1.HEAD_CLEARANCE_POINTS)
@@ -302,3 +309,52 @@ def test_head_clearance_kernel_matches_torch_reference(terrain):
     ref = R.lowest_clearance(torch.from_numpy(pos), torch.from_numpy(quat), torch.from_numpy(points), height_of)
     np.testing.assert_allclose(out.numpy(), ref.numpy(), rtol=1e-5, atol=2e-6)
     assert float(ref.std()) > 0.05, "the poses must spread the clearance"
+
+
+@pytest.mark.parametrize("terrain", ["grid", "flat"])
+def test_swing_clearance_kernel_matches_torch_reference(terrain):
+    """The feet's shortfall below the clearance target times their planar world speed, kernel against
+    ``rewards.swing_clearance`` (float64) on random states over a random height grid and flat ground."""
+    from pepc_warp.envs.state_kernels import launch_swing_clearance
+    from pepc_warp.robots import go1
+
+    rng = np.random.default_rng()
+    n = 96
+    grid, height_of = _random_grid(rng, terrain)
+    z = np.zeros((n, 36))
+    z[:, 0], z[:, 1], z[:, 2] = rng.uniform(-1.5, 2.2, n), rng.uniform(-1.0, 1.6, n), rng.uniform(0.15, 0.6, n)
+    z[:, 3:5], z[:, 5] = rng.uniform(-0.5, 0.5, (n, 2)), rng.uniform(-np.pi, np.pi, n)
+    z[:, 6:18] = go1.DEFAULT_JOINT_POS + rng.uniform(-0.6, 0.6, (n, 12))
+    z[:, 18:36] = rng.normal(scale=1.0, size=(n, 18))
+    ang = rng.normal(size=(n, 3))
+    out = wp.zeros(n, dtype=float, device="cpu")
+    target = 0.12
+    launch_swing_clearance(
+        wp.array(z, dtype=float, device="cpu"), wp.array(ang, dtype=float, device="cpu"), grid, target, out, "cpu"
+    )
+    ref = R.swing_clearance(torch.from_numpy(z), torch.from_numpy(ang), height_of, target)
+    np.testing.assert_allclose(out.numpy(), ref.numpy(), rtol=1e-4, atol=1e-6)
+    assert float(ref.std()) > 0.02 and 0.05 < float((ref == 0).double().mean()) < 0.95, "mixed shortfalls"
+
+
+def test_feet_world_velocity_is_the_rate_of_their_position():
+    """``rewards.feet_world``'s velocities are the time derivative of its positions along z's rates, with
+    the body-frame angular velocity that the Euler-angle rates give."""
+    from pepc_warp.envs.coords import omega_to_rpy_rates_np, rpy_to_matrix_np
+    from pepc_warp.robots import go1
+
+    rng = np.random.default_rng()
+    n = 32
+    z = np.zeros((n, 36))
+    z[:, :3], z[:, 3:5], z[:, 5] = rng.normal(size=(n, 3)), rng.uniform(-0.6, 0.6, (n, 2)), rng.uniform(-3, 3, n)
+    z[:, 6:18] = go1.DEFAULT_JOINT_POS + rng.uniform(-0.5, 0.5, (n, 12))
+    omega_w = rng.normal(size=(n, 3))
+    z[:, 18:21], z[:, 24:36] = rng.normal(size=(n, 3)), rng.normal(size=(n, 12))
+    z[:, 21:24] = omega_to_rpy_rates_np(z[:, 3:6], omega_w)
+    omega_b = np.einsum("nji,nj->ni", rpy_to_matrix_np(z[:, 3:6]), omega_w)
+    zt = torch.from_numpy(z)
+    pos, vel = R.feet_world(zt, torch.from_numpy(omega_b))
+    position = lambda q: R.feet_world(torch.cat([q, zt[:, 18:]], dim=1), torch.zeros(n, 3, dtype=zt.dtype))[0]  # noqa: E731
+    _, rate = torch.func.jvp(position, (zt[:, :18],), (zt[:, 18:],))
+    torch.testing.assert_close(vel, rate, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(pos, position(zt[:, :18]))

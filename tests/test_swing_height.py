@@ -1,34 +1,14 @@
-"""The swing-height study: feet from z against the simulator, swings closed at touchdown, and the CLI."""
+"""The swing-height study: swings closed at touchdown, and the CLI."""
 
 from __future__ import annotations
 
 import csv
-import dataclasses
 
 import numpy as np
-import torch
-
-from pepc_warp.envs import Go1Env
-from pepc_warp.envs.coords import quat_rotate_np
-from pepc_warp.robots import go1
 
 from _scripts import load
 
 SCRIPT = "benchmarks/swing_height.py"
-
-
-def test_feet_world_matches_the_simulator_calves(env4):
-    swing = load(SCRIPT)
-    env = Go1Env(dataclasses.replace(env4.cfg, num_envs=2))
-    env.step(0.5 * torch.randn(2, 12, generator=torch.Generator().manual_seed(11)))
-    feet = swing.feet_world(env.z)
-    names = list(env.link_names)
-    calves = [names.index(f"{leg}_calf") for leg in go1.LEGS]
-    body_q = env.state_0.body_q.numpy().reshape(2, env.bodies_per_world, 7)
-    for w in range(2):
-        calf = body_q[w, calves]
-        sim = calf[:, :3] + quat_rotate_np(calf[:, 3:], np.asarray(go1.CALF_TO_FOOT))
-        np.testing.assert_allclose(feet[w], sim, atol=2e-5)
 
 
 def test_swing_tracker_keeps_each_swings_highest_point():

@@ -172,6 +172,11 @@ class RewardScales:
     """How far [m] the head's lowest point (:data:`~pepc_warp.robots.go1.HEAD_CLEARANCE_POINTS`) is
     below ``head_clearance_target`` over the terrain under it; 0 above it (0: off). Aimed at the chin
     catching stair edges."""
+    swing_clearance: float = 0.0
+    """Sum over feet of how far [m] the foot sphere's bottom is below ``swing_clearance_target`` over the
+    terrain under it, times the foot's planar speed in the world (0: off). A foot standing still costs
+    nothing and heights above the target are free (mjlab's terrain-relative ``feet_clearance``), unlike
+    ``foot_clearance``, which a lower trunk also meets."""
     termination: float = 0.0
     """Per termination that is not a time-out; added after ``only_positive``'s clip, as legged_gym does."""
     tracking_sigma: float = go1.TRACKING_SIGMA
@@ -184,6 +189,8 @@ class RewardScales:
     head_clearance_target: float = 0.10
     """Head height over the terrain [m] below which ``head_clearance`` acts (standing level on flat
     ground the chin is 0.24 m up; below a 16 cm riser, 0.08 m)."""
+    swing_clearance_target: float = 0.12
+    """Foot clearance over the terrain under it [m] below which a moving foot pays ``swing_clearance``."""
     feet_air_time_target: float = 0.5
     """Air time [s] above which a step is rewarded."""
     soft_dof_pos_limit: float = 0.9

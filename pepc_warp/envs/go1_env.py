@@ -17,7 +17,12 @@ from pepc_warp.envs.actuators import JointLayout, _Buffers, make_actuator
 from pepc_warp.envs.config import Go1EnvConfig
 from pepc_warp.envs.observations import CRITIC_BASE_DIM, POLICY_OBS_DIM
 from pepc_warp.envs.physics import Physics
-from pepc_warp.envs.state_kernels import launch_base_state, launch_contact_flags, launch_head_clearance
+from pepc_warp.envs.state_kernels import (
+    launch_base_state,
+    launch_contact_flags,
+    launch_head_clearance,
+    launch_swing_clearance,
+)
 from pepc_warp.envs.step_kernels import (
     NUM_TERMS,
     REWARD_TERMS,
@@ -278,6 +283,7 @@ class Go1Env:
         self._ground_wp, self._ground = warp_zeros(n)
         self._head_clearance_wp, self.head_clearance = warp_zeros(n)  # updated while rewards.head_clearance is on
         self._head_points = wp.array(go1.HEAD_CLEARANCE_POINTS, dtype=wp.vec3, device=dev)
+        self._swing_clearance_wp, self.swing_clearance = warp_zeros(n)  # updated while rewards.swing_clearance is on
         self._grid_data = self.scanner.grid_data if self.scanner is not None else flat_grid_data(dev)
         self._episode_sums_wp, self.episode_sums = warp_zeros((n, NUM_TERMS))
         self._terms_wp, self.reward_term_values = warp_zeros((n, NUM_TERMS))
@@ -525,6 +531,15 @@ class Go1Env:
                 self._head_clearance_wp,
                 self.device,
             )
+        if "swing_clearance" in self.reward_terms:
+            launch_swing_clearance(
+                self._z_wp,
+                self._ang_wp,
+                self._grid_data,
+                self.cfg.rewards.swing_clearance_target,
+                self._swing_clearance_wp,
+                self.device,
+            )
         self._launch(
             resample_commands_kernel,
             [self._step_params, self._next_seed(), self._episode_length_wp, 0],
@@ -542,6 +557,7 @@ class Go1Env:
                 self._finite_wp,
                 self._ground_wp,
                 self._head_clearance_wp,
+                self._swing_clearance_wp,
                 self._commands_wp,
                 self._actions_wp,
                 self._torque_wp,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from pepc_warp.envs.observations import Z_BASE_POS, Z_BASE_VEL, Z_JOINT_POS, Z_JOINT_VEL
 from pepc_warp.robots import go1
 
 
@@ -119,6 +120,36 @@ def feet_b(joint_pos: torch.Tensor) -> torch.Tensor:
     z = -l1 * torch.cos(t) - l2 * torch.cos(t + c)
     leg = torch.stack([x, y * torch.cos(a) - z * torch.sin(a), y * torch.sin(a) + z * torch.cos(a)], dim=-1)
     return hips + leg
+
+
+def rpy_matrix(rpy: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (N, 3, 3) = Rz(yaw) Ry(pitch) Rx(roll) of roll-pitch-yaw angles (N, 3)."""
+    cr, cp, cy = torch.cos(rpy).unbind(-1)
+    sr, sp, sy = torch.sin(rpy).unbind(-1)
+    rows = (
+        (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+        (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+        (-sp, cp * sr, cp * cr),
+    )
+    return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
+
+
+def feet_world(z: torch.Tensor, base_ang_vel_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Foot centres (N, 4, 3) and their velocities (N, 4, 3) in the world, from the generalized state
+    ``z`` (N, 36) and the body-frame angular velocity (N, 3)."""
+    p, dp = torch.func.jvp(feet_b, (z[:, Z_JOINT_POS],), (z[:, Z_JOINT_VEL],))
+    rot = rpy_matrix(z[:, 3:6])
+    v_b = dp + torch.cross(base_ang_vel_b[:, None, :].expand_as(p), p, dim=-1)
+    pos = z[:, None, Z_BASE_POS] + torch.einsum("nij,nfj->nfi", rot, p)
+    return pos, z[:, None, Z_BASE_VEL] + torch.einsum("nij,nfj->nfi", rot, v_b)
+
+
+def swing_clearance(z: torch.Tensor, base_ang_vel_b: torch.Tensor, terrain_height, target: float) -> torch.Tensor:
+    """Sum over feet of the foot sphere's shortfall below ``target`` over the terrain under it times the
+    foot's planar world speed; ``terrain_height`` maps world xy (..., 2) to heights (...)."""
+    pos, vel = feet_world(z, base_ang_vel_b)
+    clearance = pos[..., 2] - go1.FOOT_RADIUS - terrain_height(pos[..., :2])
+    return torch.sum((target - clearance).clamp(min=0.0) * torch.linalg.vector_norm(vel[..., :2], dim=-1), dim=1)
 
 
 def foot_clearance(

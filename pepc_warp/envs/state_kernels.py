@@ -5,6 +5,8 @@
   thread per env.
 - :func:`launch_contact_flags`: MuJoCo-Warp's contact list -> per-env link, foot and head contact flags.
 - :func:`launch_head_clearance`: the lowest height of the head's points over the terrain, per env.
+- :func:`launch_swing_clearance`: the feet's shortfall below a clearance over the terrain, weighted by
+  their planar speed, per env.
 """
 
 from __future__ import annotations
@@ -12,8 +14,13 @@ from __future__ import annotations
 import warp as wp
 
 from pepc_warp.envs.actuators import JointLayout
-from pepc_warp.envs.coords import omega_to_rpy_rates, quat_to_rpy, wrap_to_pi
+from pepc_warp.envs.coords import omega_to_rpy_rates, quat_to_rpy, rpy_to_quat, wrap_to_pi
+from pepc_warp.envs.leg_kinematics import foot_trunk
+from pepc_warp.envs.observations import Z_BASE_VEL_AT
+from pepc_warp.robots import go1
 from pepc_warp.terrains.height_scan import HeightGridData, grid_height
+
+FOOT_RADIUS = wp.constant(go1.FOOT_RADIUS)
 
 
 @wp.kernel(enable_backward=False)
@@ -172,5 +179,42 @@ def launch_head_clearance(layout, joint_q, grid, points, clearance, device):
         dim=clearance.shape[0],
         inputs=[layout, joint_q, grid, points],
         outputs=[clearance],
+        device=device,
+    )
+
+
+@wp.kernel(enable_backward=False)
+def swing_clearance_kernel(
+    z_in: wp.array2d[float],
+    ang_vel_b_in: wp.array2d[float],
+    grid: HeightGridData,
+    target: float,
+    # outputs
+    shortfall_out: wp.array[float],
+):
+    env = wp.tid()
+    base = wp.vec3(z_in[env, 0], z_in[env, 1], z_in[env, 2])
+    rot = rpy_to_quat(wp.vec3(z_in[env, 3], z_in[env, 4], z_in[env, 5]))
+    v_base = wp.vec3(z_in[env, Z_BASE_VEL_AT], z_in[env, Z_BASE_VEL_AT + 1], z_in[env, Z_BASE_VEL_AT + 2])
+    w = wp.vec3(ang_vel_b_in[env, 0], ang_vel_b_in[env, 1], ang_vel_b_in[env, 2])
+    total = float(0.0)
+    for leg in range(4):
+        p, dp = foot_trunk(z_in, env, leg)
+        foot = base + wp.quat_rotate(rot, p)
+        v = v_base + wp.quat_rotate(rot, dp + wp.cross(w, p))
+        clearance = foot[2] - FOOT_RADIUS - grid_height(grid, foot[0], foot[1])
+        total += wp.max(target - clearance, 0.0) * wp.sqrt(v[0] * v[0] + v[1] * v[1])
+    shortfall_out[env] = total
+
+
+def launch_swing_clearance(z, ang_vel_b, grid, target, shortfall, device):
+    """``shortfall`` (N,) = the sum over feet of how far [m] the foot sphere's bottom is below ``target``
+    over the terrain under it, times the foot's planar speed in the world [m/s], from the generalized
+    state ``z`` (N, 36) and the body-frame angular velocity ``ang_vel_b`` (N, 3)."""
+    wp.launch(
+        swing_clearance_kernel,
+        dim=shortfall.shape[0],
+        inputs=[z, ang_vel_b, grid, float(target)],
+        outputs=[shortfall],
         device=device,
     )

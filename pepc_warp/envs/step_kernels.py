@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from pepc_warp.envs.leg_kinematics import foot_trunk
 from pepc_warp.envs.observations import (
     CRITIC_ADDED_MASS_AT,
     CRITIC_FOOT_CONTACT_AT,
@@ -27,7 +28,6 @@ from pepc_warp.envs.observations import (
     Z_JOINT_POS_AT,
     Z_JOINT_VEL_AT,
 )
-from pepc_warp.robots import go1
 
 REWARD_TERMS = (
     "tracking_lin_vel",
@@ -44,6 +44,7 @@ REWARD_TERMS = (
     "base_height",
     "foot_clearance",
     "head_clearance",
+    "swing_clearance",
     "termination",
 )
 """Reward terms, in the column order of the per-term arrays."""
@@ -61,16 +62,6 @@ CAUSE_TRUNK = wp.constant(1 << TERMINATION_CAUSES.index("trunk_contact"))
 CAUSE_HEAD = wp.constant(1 << TERMINATION_CAUSES.index("head_contact"))
 CAUSE_TILT = wp.constant(1 << TERMINATION_CAUSES.index("tilt"))
 CAUSE_LOW_BASE = wp.constant(1 << TERMINATION_CAUSES.index("low_base"))
-
-
-_HIP_X, _HIP_Y = go1.HIP_OFFSETS[0][:2]
-if go1.HIP_OFFSETS != tuple((sx * _HIP_X, sy * _HIP_Y, 0.0) for sx in (1, -1) for sy in (1, -1)):
-    raise ValueError("foot_clearance_leg assumes hips mirrored about the trunk's x and y axes (FL, FR, RL, RR)")
-HIP_X = wp.constant(_HIP_X)
-HIP_Y = wp.constant(_HIP_Y)
-THIGH_Y = wp.constant(go1.THIGH_OFFSET_Y)
-THIGH_L = wp.constant(go1.THIGH_LENGTH)
-CALF_L = wp.constant(-go1.CALF_TO_FOOT[2])
 
 
 @wp.struct
@@ -116,23 +107,8 @@ def finite_or_zero(x: float) -> float:
 
 @wp.func
 def foot_clearance_leg(z_in: wp.array2d[float], env: int, leg: int, w: wp.vec3, target: float) -> float:
-    """(foot z - target)^2 x planar foot speed of leg ``leg``, trunk frame: forward kinematics of the
-    hip (x axis), thigh and calf (y axes) and its time derivative, plus the trunk's rotation."""
-    j = Z_JOINT_POS_AT + 3 * leg
-    jd = Z_JOINT_VEL_AT + 3 * leg
-    a, t, c = z_in[env, j], z_in[env, j + 1], z_in[env, j + 2]
-    ad, td, tcd = z_in[env, jd], z_in[env, jd + 1], z_in[env, jd + 1] + z_in[env, jd + 2]
-    fore = wp.where(leg < 2, 1.0, -1.0)
-    side = wp.where(leg % 2 == 0, 1.0, -1.0)
-    st, ct, stc, ctc = wp.sin(t), wp.cos(t), wp.sin(t + c), wp.cos(t + c)
-    kx = -THIGH_L * st - CALF_L * stc
-    kz = -THIGH_L * ct - CALF_L * ctc
-    kxd = -THIGH_L * ct * td - CALF_L * ctc * tcd
-    kzd = THIGH_L * st * td + CALF_L * stc * tcd
-    y = side * THIGH_Y
-    sa, ca = wp.sin(a), wp.cos(a)
-    p = wp.vec3(fore * HIP_X + kx, side * HIP_Y + y * ca - kz * sa, y * sa + kz * ca)
-    dp = wp.vec3(kxd, -(y * sa + kz * ca) * ad - kzd * sa, (y * ca - kz * sa) * ad + kzd * ca)
+    """(foot z - target)^2 x planar foot speed of leg ``leg``, trunk frame, with the trunk's rotation."""
+    p, dp = foot_trunk(z_in, env, leg)
     v = dp + wp.cross(w, p)
     h = p[2] - target
     return h * h * wp.sqrt(v[0] * v[0] + v[1] * v[1])
@@ -180,6 +156,7 @@ def rewards_kernel(
     finite_in: wp.array[wp.int32],
     ground_height_in: wp.array[float],
     head_clearance_in: wp.array[float],
+    swing_clearance_in: wp.array[float],
     commands_in: wp.array2d[float],
     actions_in: wp.array2d[float],
     torques_in: wp.array2d[float],
@@ -278,6 +255,7 @@ def rewards_kernel(
         clearance += foot_clearance_leg(z_in, env, leg, w, p.clearance_target)
     values[12] = clearance
     values[13] = wp.max(p.head_clearance_target - head_clearance_in[env], 0.0)
+    values[14] = swing_clearance_in[env]
     values[TERM_TERMINATION] = wp.where(term, 1.0, 0.0)
     total = float(0.0)
     for k in range(NUM_TERMS):
