@@ -8,6 +8,7 @@
 #                                           # the tracked tree fit one 64 MiB carry) and the sm_90
 #                                           # kernel cache of the training and evaluation runs as
 #                                           # .aot/wc.tar.xz (benchmarks/aot_cache.py), ~10 min
+#   bash benchmarks/gpu_session.sh aot      # only the kernel cache, after kernel changes
 # There, three calls in quick succession (the machine keeps /tmp while warm):
 #   1. mkdir -p /tmp/w && cp .whl/q1/* /tmp/w/                          carry [".whl/q1"]
 #   2. cp .whl/q2/* /tmp/w/                                             carry [".whl/q2"]
@@ -29,8 +30,9 @@
 #                      and planner files in $OUT/ft.tgz)
 #   FT2="ARGS"         the same into /tmp/ft2 ($OUT/ft2.tgz), reusing FT's rollouts where the settings match
 #   EV1, EV2, EV3      scripts/evaluate.py arguments, each run in turn (@LAST: the newest checkpoint
-#                      of the chunk's run; @FT, @FT2: /tmp/ft/models, /tmp/ft2/models); results in
-#                      $OUT/ev1..3
+#                      of the chunk's run; @RUN: that run's folder, e.g. @RUN/model_299.pt for a
+#                      checkpoint kept by --train save_interval=100 on this warm machine; @FT, @FT2:
+#                      /tmp/ft/models, /tmp/ft2/models); results in $OUT/ev1..3
 #   FRONTIER="ARGS"    benchmarks/curriculum_survival.py ARGS (@LAST as for EV1): survival on every type
 #                      and row of the curriculum; results in $OUT/frontier
 #   SHIP=1             scripts/ship_checkpoint.py @LAST: the chunk's newest checkpoint as the small shipped
@@ -60,6 +62,9 @@ EOF
   mv "$tmp/sitepart_00" .whl/q1/ && mv "$tmp/sitepart_01" .whl/q2/ && mv "$tmp"/sitepart_0[2-9] .whl/q3/
   cp .whl/p2/install.sh .whl/q1/
   rm -rf "$tmp" .whl/p1 .whl/p2
+  bash benchmarks/gpu_session.sh aot
+  ;;
+aot)
   mkdir -p .aot && rm -rf .aot/wc
   WARP_CACHE_PATH=$PWD/.aot/wc python benchmarks/aot_cache.py bench_training.py --num-envs 4 --iterations 2 \
       --warmup 1 --num-steps-per-env 8 --variants none ours || exit 1
@@ -119,6 +124,7 @@ run)
     v=EV$i; a=${!v:-}
     [ -n "$a" ] || continue
     a=${a//@LAST/$last}
+    a=${a//@RUN/${last%/*}}
     a=${a//@FT2//tmp/ft2/models}
     step "ev$i" "${B[@]}" scripts/evaluate.py ${a//@FT//tmp/ft/models} --no-progress --out "$OUT/ev$i"
   done
