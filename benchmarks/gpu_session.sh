@@ -30,7 +30,7 @@
 #                      and planner files in $OUT/ft.tgz)
 #   FT2="ARGS"         the same into /tmp/ft2 ($OUT/ft2.tgz), reusing FT's rollouts where the settings match
 #   EV1, EV2, EV3      scripts/evaluate.py arguments, each run in turn (@LAST: the newest checkpoint
-#                      of the chunk's run; @RUN: that run's folder, e.g. @RUN/model_299.pt for a
+#                      of the chunk's run; @RUN: that run's folder, e.g. @RUN/model_300.pt for a
 #                      checkpoint kept by --train save_interval=100 on this warm machine; @FT, @FT2:
 #                      /tmp/ft/models, /tmp/ft2/models); results in $OUT/ev1..3
 #   FRONTIER="ARGS"    benchmarks/curriculum_survival.py ARGS (@LAST as for EV1): survival on every type
