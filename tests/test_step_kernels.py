@@ -358,3 +358,4 @@ def test_feet_world_velocity_is_the_rate_of_their_position():
     _, rate = torch.func.jvp(position, (zt[:, :18],), (zt[:, 18:],))
     torch.testing.assert_close(vel, rate, rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(pos, position(zt[:, :18]))
+    torch.testing.assert_close(R.rpy_matrix(zt[:, 3:6]), torch.from_numpy(rpy_to_matrix_np(z[:, 3:6])))
