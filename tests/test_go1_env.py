@@ -327,6 +327,28 @@ def test_commands_in_range(env4):
     assert env4.max_episode_length == math.ceil(20.0 / 0.02)
 
 
+def test_a_reset_leaves_the_other_robots_commands_and_noise_as_they_were(env4):
+    """The in-kernel random streams follow the step counter: resetting one robot mid-run does not
+    shift the commands or the observation noise of the others (two policies at one seed stay paired)."""
+    import dataclasses
+
+    cfg = dataclasses.replace(
+        env4.cfg, num_envs=3, commands=dataclasses.replace(env4.cfg.commands, resampling_time_s=0.1)
+    )
+    assert cfg.noise.enabled
+    a, b = Go1Env(cfg), Go1Env(cfg)
+    zero = torch.zeros(3, 12)
+    for t in range(12):
+        if t == 2:
+            a._reset_envs(torch.tensor([0]))
+        obs_a, _, done_a, _ = a.step(zero)
+        obs_b, _, done_b, _ = b.step(zero)
+        assert not bool(done_a.any() or done_b.any())
+        torch.testing.assert_close(obs_a["policy"][1:], obs_b["policy"][1:], rtol=0, atol=0)
+        torch.testing.assert_close(a.commands[1:], b.commands[1:], rtol=0, atol=0)
+    assert not torch.equal(a.commands, b.commands) or not torch.equal(obs_a["policy"][0], obs_b["policy"][0])
+
+
 def test_reset_distribution(env4):
     """The masked reset kernel draws legged_gym's distribution and clears the per-env buffers."""
     env4.reset()

@@ -102,6 +102,10 @@ def terrain_from_name(name: str):
     raise ValueError(f"unknown terrain {name!r}; expected 'flat', 'curriculum' or one of {sorted(EVAL_TERRAINS)}")
 
 
+SEED_STREAMS = ("commands", "reset", "observations")
+"""The env's in-kernel random streams: command resampling, resets, observation noise."""
+
+
 class Go1Env:
     """N Go1s in separate Newton worlds on one device, stepping at 50 Hz.
 
@@ -365,7 +369,6 @@ class Go1Env:
         self._done_wp, self._done = warp_zeros(n, wp.bool)
         dr = self.cfg.domain_rand
         self._push_steps = int(round(dr.push_interval_s / self.dt)) if dr.enabled and dr.push_interval_s > 0 else 0
-        self._seed_counter = 0
         self._nan_resets = torch.zeros((), dtype=torch.long, device=dev)
 
     def _uniform(self, shape, low, high) -> torch.Tensor:
@@ -510,10 +513,13 @@ class Go1Env:
             self._simulate()
         return self._post_physics()
 
-    def _next_seed(self) -> int:
-        """A fresh seed for the in-kernel random streams (one per launch)."""
-        self._seed_counter += 1
-        return (self.cfg.seed * 1_000_003 + self._seed_counter) % (2**31 - 1)
+    def _stream_seed(self, stream: str) -> int:
+        """The seed of in-kernel random stream ``stream`` (:data:`SEED_STREAMS`) at this control step: a
+        function of the run's seed, the step and the stream alone. A reset launched on one step leaves
+        the commands and noise of every later step as they were, so two policies run at one seed meet
+        the same commands (paired evaluations)."""
+        k = self.common_step_counter * len(SEED_STREAMS) + SEED_STREAMS.index(stream) + 1
+        return (self.cfg.seed * 1_000_003 + k) % (2**31 - 1)
 
     def _launch(self, kernel, inputs, outputs):
         wp.launch(kernel, dim=self.num_envs, inputs=inputs, outputs=outputs, device=self.device)
@@ -542,7 +548,7 @@ class Go1Env:
             )
         self._launch(
             resample_commands_kernel,
-            [self._step_params, self._next_seed(), self._episode_length_wp, 0],
+            [self._step_params, self._stream_seed("commands"), self._episode_length_wp, 0],
             [self._commands_wp],
         )
         self._maybe_push()
@@ -646,7 +652,13 @@ class Go1Env:
         MuJoCo's warm start and applied forces in those worlds (they may hold NaN)."""
         self._launch(
             reset_kernel,
-            [self._reset_params, self._step_params, self._next_seed(), self._done_wp, wp.from_torch(self.env_origins)],
+            [
+                self._reset_params,
+                self._step_params,
+                self._stream_seed("reset"),
+                self._done_wp,
+                wp.from_torch(self.env_origins),
+            ],
             [
                 self.state_0.joint_q,
                 self.state_0.joint_qd,
@@ -683,7 +695,7 @@ class Go1Env:
             observations_kernel,
             [
                 self._obs_params,
-                self._next_seed(),
+                self._stream_seed("observations"),
                 self._z_wp,
                 self._lin_wp,
                 self._ang_wp,

@@ -1,7 +1,8 @@
 """The Go1 env's whole simulation state as CPU tensors, so that a resumed training run continues
 the very episodes it left (bitwise, on one device): the env's own buffers, Newton's states and
-control, the actuator's history, MuJoCo-Warp's solver warm start, the random streams and the
-last observations. The model itself is rebuilt from the config and seed, as at start-up."""
+control, the actuator's history, MuJoCo-Warp's solver warm start, the torch random stream and the
+last observations. The in-kernel random streams follow the env's step counter (in its
+``state_dict``). The model itself is rebuilt from the config and seed, as at start-up."""
 
 from __future__ import annotations
 
@@ -44,7 +45,6 @@ def capture(env) -> dict[str, torch.Tensor]:
     for key, value in env.get_observations().items():
         out[f"obs.{key}"] = value.detach().cpu().clone()
     out["rng.env"] = env._gen.get_state()
-    out["counter.seed"] = torch.tensor(env._seed_counter)
     return out
 
 
@@ -59,8 +59,7 @@ def restore(env, snapshot: dict[str, torch.Tensor]) -> None:
         if group == "rng":
             env._gen.set_state(value.cpu())  # a generator state is a CPU ByteTensor, whatever map_location did
             continue
-        if group == "counter":
-            env._seed_counter = int(value)
+        if group == "counter":  # older snapshots' seed counter: the seeds now follow the env's step counter
             continue
         if group == "obs":
             target = obs[name]
