@@ -104,6 +104,8 @@ def terrain_from_name(name: str):
 
 SEED_STREAMS = ("commands", "reset", "observations")
 """The env's in-kernel random streams: command resampling, resets, observation noise."""
+STEPS_PER_RESET_EPOCH = 1 << 24
+"""Steps of seeds that each call of ``Go1Env.reset`` moves the streams on by (more than a run takes)."""
 
 
 class Go1Env:
@@ -132,6 +134,7 @@ class Go1Env:
         self.max_episode_length = int(math.ceil(cfg.sim.episode_length_s / self.dt))
         self._gen = torch.Generator(device=self.device).manual_seed(cfg.seed)
         self.common_step_counter = 0
+        self._full_resets = 0  # calls of reset(): each starts fresh in-kernel streams
 
         if self.device.startswith("cuda"):
             # torch and Warp share one stream, so torch writes (actions, resets) are ordered with the
@@ -459,7 +462,7 @@ class Go1Env:
     def state_dict(self, sim: bool = False) -> dict:
         """Persistent env state stored in training checkpoints; ``sim`` adds the whole simulation
         state (:mod:`pepc_warp.envs.sim_snapshot`), so that a resumed run continues its episodes."""
-        state = {"common_step_counter": self.common_step_counter}
+        state = {"common_step_counter": self.common_step_counter, "full_resets": self._full_resets}
         if self.curriculum is not None:
             state["terrain_curriculum"] = self.curriculum.state_dict()
         if sim:
@@ -468,6 +471,7 @@ class Go1Env:
 
     def load_state_dict(self, state: dict) -> None:
         self.common_step_counter = int(state.get("common_step_counter", 0))
+        self._full_resets = int(state.get("full_resets", self._full_resets))
         if self.curriculum is not None and "terrain_curriculum" in state:
             self.curriculum.load_state_dict(state["terrain_curriculum"])
             self.env_origins[:] = self.curriculum.spawn_origins()
@@ -480,6 +484,7 @@ class Go1Env:
     def reset(self) -> TensorDict:
         """Reset every env; returns the observations."""
         all_ids = torch.arange(self.num_envs, device=self.device)
+        self._full_resets += 1
         self._reset_envs(all_ids)
         self._update_base_state()
         self._obs = self._compute_observations()  # fresh episodes fill their history
@@ -515,10 +520,11 @@ class Go1Env:
 
     def _stream_seed(self, stream: str) -> int:
         """The seed of in-kernel random stream ``stream`` (:data:`SEED_STREAMS`) at this control step: a
-        function of the run's seed, the step and the stream alone. A reset launched on one step leaves
-        the commands and noise of every later step as they were, so two policies run at one seed meet
-        the same commands (paired evaluations)."""
-        k = self.common_step_counter * len(SEED_STREAMS) + SEED_STREAMS.index(stream) + 1
+        function of the run's seed, the calls of :meth:`reset`, the step and the stream alone. A robot's
+        reset inside a step leaves the commands and noise of every later step as they were, so two
+        policies run at one seed meet the same commands (paired evaluations)."""
+        step = self._full_resets * STEPS_PER_RESET_EPOCH + self.common_step_counter
+        k = step * len(SEED_STREAMS) + SEED_STREAMS.index(stream) + 1
         return (self.cfg.seed * 1_000_003 + k) % (2**31 - 1)
 
     def _launch(self, kernel, inputs, outputs):
