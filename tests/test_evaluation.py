@@ -180,9 +180,12 @@ def test_standing_survives_and_flailing_falls(flat_env):
     assert flail.summary()["episode_steps"] < 0.8 * steps
     for stats in (still, flail):  # flat ground: no robot gets up or down the terrain
         assert torch.equal(stats.rise, torch.zeros(n)) and all(r["rise_m"] == 0.0 for r in stats.robot_rows())
-    # travel: a robot standing still stays near its start (reset velocities move it a little); flailing moves it
+    # travel: a robot standing still stays near its start (reset velocities move it a little); a flailing
+    # robot's is the farthest its base got from its start over its first episode, read from the log
     assert bool((still.travel >= 0).all()) and float(still.travel.max()) < 0.25
-    assert float(flail.travel.mean()) > 2 * float(still.travel.mean())
+    xy0, xy = flail.log["z"][0, :, :2], flail.log["z_next"][..., :2]
+    far = [np.linalg.norm(xy[: int(k), i] - xy0[i], axis=-1).max() for i, k in enumerate(flail.steps.tolist())]
+    torch.testing.assert_close(flail.travel, torch.tensor(far, dtype=torch.float32), rtol=1e-5, atol=1e-6)
     # the log: the first record_steps steps of every robot, past their falls too (record_steps is capped)
     assert {k: v.shape for k, v in still.log.items()} == {
         "z": (5, n, NZ), "u": (5, n, NU), "z_next": (5, n, NZ), "done": (5, n)
