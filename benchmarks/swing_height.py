@@ -92,6 +92,7 @@ def measure(trained, args) -> dict:
     from pepc_warp.config import apply_overrides
     from pepc_warp.deploy import Controller, env_policy
     from pepc_warp.envs import Go1Env
+    from pepc_warp.envs.observations import Z_BASE_POS
     from pepc_warp.envs.rewards import feet_world
     from pepc_warp.evaluation import controller_config, eval_env_config, parse_method
     from pepc_warp.evaluation.episodes import terrain_height
@@ -120,7 +121,7 @@ def measure(trained, args) -> dict:
             xy = torch.as_tensor(feet[..., :2].reshape(-1, 2), dtype=torch.float32, device=env.device)
             clearance = feet[..., 2] - go1.FOOT_RADIUS - terrain_height(env, xy).cpu().numpy().reshape(n, 4)
             swings.update(clearance, env.foot_contact.cpu().numpy() != 0, counted)
-            base = obs["state"][:, :3]
+            base = obs["state"][:, Z_BASE_POS]
             base_height.append((base[:, 2] - terrain_height(env, base[:, :2])).cpu().numpy()[counted])
             running &= ~done
             if not running.any():

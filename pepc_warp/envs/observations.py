@@ -11,6 +11,7 @@ from pepc_warp.robots import go1
 Z_BASE_POS = slice(0, 3)
 Z_BASE_XY = slice(0, 2)
 Z_BASE_HEIGHT = 2
+Z_BASE_RPY = slice(3, 6)
 Z_BASE_YAW = 5
 Z_BASE_VEL = slice(go1.NQ, go1.NQ + 3)
 Z_JOINT_POS = slice(go1.NQ - go1.NU, go1.NQ)
@@ -52,6 +53,7 @@ def command_scale(scales) -> tuple[float, float, float]:
 
 # First columns for the Warp kernels.
 Z_BASE_HEIGHT_AT = wp.constant(Z_BASE_HEIGHT)
+Z_BASE_RPY_AT = wp.constant(Z_BASE_RPY.start)
 Z_BASE_VEL_AT = wp.constant(Z_BASE_VEL.start)
 Z_JOINT_POS_AT = wp.constant(Z_JOINT_POS.start)
 Z_JOINT_VEL_AT = wp.constant(Z_JOINT_VEL.start)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from pepc_warp.envs.observations import Z_BASE_POS, Z_BASE_VEL, Z_JOINT_POS, Z_JOINT_VEL
+from pepc_warp.envs.observations import Z_BASE_POS, Z_BASE_RPY, Z_BASE_VEL, Z_JOINT_POS, Z_JOINT_VEL
 from pepc_warp.robots import go1
 
 
@@ -138,7 +138,7 @@ def feet_world(z: torch.Tensor, base_ang_vel_b: torch.Tensor) -> tuple[torch.Ten
     """Foot centres (N, 4, 3) and their velocities (N, 4, 3) in the world, from the generalized state
     ``z`` (N, 36) and the body-frame angular velocity (N, 3)."""
     p, dp = torch.func.jvp(feet_b, (z[:, Z_JOINT_POS],), (z[:, Z_JOINT_VEL],))
-    rot = rpy_matrix(z[:, 3:6])
+    rot = rpy_matrix(z[:, Z_BASE_RPY])
     v_b = dp + torch.cross(base_ang_vel_b[:, None, :].expand_as(p), p, dim=-1)
     pos = z[:, None, Z_BASE_POS] + torch.einsum("nij,nfj->nfi", rot, p)
     return pos, z[:, None, Z_BASE_VEL] + torch.einsum("nij,nfj->nfi", rot, v_b)

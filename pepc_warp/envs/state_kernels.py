@@ -16,7 +16,7 @@ import warp as wp
 from pepc_warp.envs.actuators import JointLayout
 from pepc_warp.envs.coords import omega_to_rpy_rates, quat_to_rpy, rpy_to_quat, wrap_to_pi
 from pepc_warp.envs.leg_kinematics import foot_trunk
-from pepc_warp.envs.observations import Z_BASE_VEL_AT
+from pepc_warp.envs.observations import Z_BASE_RPY_AT, Z_BASE_VEL_AT
 from pepc_warp.robots import go1
 from pepc_warp.terrains.height_scan import HeightGridData, grid_height
 
@@ -194,7 +194,7 @@ def swing_clearance_kernel(
 ):
     env = wp.tid()
     base = wp.vec3(z_in[env, 0], z_in[env, 1], z_in[env, 2])
-    rot = rpy_to_quat(wp.vec3(z_in[env, 3], z_in[env, 4], z_in[env, 5]))
+    rot = rpy_to_quat(wp.vec3(z_in[env, Z_BASE_RPY_AT], z_in[env, Z_BASE_RPY_AT + 1], z_in[env, Z_BASE_RPY_AT + 2]))
     v_base = wp.vec3(z_in[env, Z_BASE_VEL_AT], z_in[env, Z_BASE_VEL_AT + 1], z_in[env, Z_BASE_VEL_AT + 2])
     w = wp.vec3(ang_vel_b_in[env, 0], ang_vel_b_in[env, 1], ang_vel_b_in[env, 2])
     total = float(0.0)
